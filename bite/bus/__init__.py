@@ -1,0 +1,32 @@
+"""The bus: the only part of bite that imports zenoh.
+
+Session setup (:class:`BusConfig`), the key-expression scheme (:class:`Keys`), wire messages
+(:class:`Codec`, :func:`register`), the batched zenoh→asyncio bridge, membership by liveliness,
+and :class:`Bus`, one robot's connection to its team.
+"""
+
+from .bus import Bus, BusCounters
+from .keyexpr import Keys, chunk
+from .membership import Membership
+from .messages import MAX_MESSAGE_BYTES, Codec, Inform, Message, RobotState, Stats, register
+from .router import Router
+from .session import BusConfig, free_port, open_session
+
+__all__ = [
+    "MAX_MESSAGE_BYTES",
+    "Bus",
+    "BusConfig",
+    "BusCounters",
+    "Codec",
+    "Inform",
+    "Keys",
+    "Membership",
+    "Message",
+    "RobotState",
+    "Router",
+    "Stats",
+    "chunk",
+    "free_port",
+    "open_session",
+    "register",
+]

@@ -1,0 +1,74 @@
+"""The bridge from zenoh's threads into asyncio, in batches.
+
+One reader thread per handler blocks in ``recv()`` (the GIL is released), drains what else is
+queued with ``try_recv()`` up to ``max_batch``, and hands the batch to the loop with a single
+``call_soon_threadsafe``: one hand-off per batch, not per sample. The thread ends when the
+subscriber is undeclared (its channel closes) or the loop is gone.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+from collections.abc import Callable
+from typing import Any
+
+import zenoh
+
+__all__ = ["Bridge", "Received"]
+
+Received = tuple[str, bytes, bool]  # key, payload, is_delete
+
+
+def _convert(sample: zenoh.Sample) -> Received:
+    return (str(sample.key_expr), sample.payload.to_bytes(), sample.kind == zenoh.SampleKind.DELETE)
+
+
+class Bridge:
+    """Moves samples from one zenoh handler to ``on_batch`` on the event loop."""
+
+    def __init__(
+        self,
+        loop: asyncio.AbstractEventLoop,
+        handler: Any,
+        on_batch: Callable[[list[Received]], None],
+        name: str,
+        max_batch: int = 512,
+    ) -> None:
+        self._loop = loop
+        self._handler = handler
+        self._on_batch = on_batch
+        self._max = max_batch
+        self.batches = 0
+        self.samples = 0
+        self._thread = threading.Thread(target=self._read, name=f"bite-bridge:{name}", daemon=True)
+
+    def start(self) -> None:
+        """Start the reader thread."""
+        self._thread.start()
+
+    def join(self, timeout: float = 2.0) -> None:
+        """Wait for the reader to end (after its subscriber was undeclared)."""
+        self._thread.join(timeout)
+
+    def _read(self) -> None:
+        while True:
+            try:
+                first = self._handler.recv()
+            except zenoh.ZError:
+                return  # undeclared: the channel is closed
+            batch = [_convert(first)]
+            while len(batch) < self._max:
+                try:
+                    more = self._handler.try_recv()
+                except zenoh.ZError:
+                    more = None
+                if more is None:
+                    break
+                batch.append(_convert(more))
+            self.batches += 1
+            self.samples += len(batch)
+            try:
+                self._loop.call_soon_threadsafe(self._on_batch, batch)
+            except RuntimeError:
+                return  # the loop is closed

@@ -1,0 +1,285 @@
+"""One agent's connection to the team: channels for decisions, informs, state, membership.
+
+The bus holds one subscription over ``team/**`` and dispatches in-process by decision instance,
+so a message that arrives before this robot reaches the point is kept until the instance opens
+(bounded: the oldest pending instance is evicted first, and counted). Messages of closed
+instances are ignored. A message that is too large, malformed, or whose sender disagrees with its
+key is counted, logged and dropped; it never ends a subscription.
+
+Lifecycle: ``await bus.start()`` opens the session (in a thread), declares the subscribers and the
+liveliness token; ``await bus.close()`` undeclares everything and closes the session. Use it as
+``async with Bus(...) as bus``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import msgspec
+import structlog
+import zenoh
+
+from ..errors import ClosedError, WireError
+from ..kernel.interaction import MembersChanged
+from .bridge import Bridge, Received
+from .keyexpr import Keys
+from .membership import Membership
+from .messages import Codec, Inform, Message, RobotState
+from .session import BusConfig, open_session
+
+__all__ = ["Bus", "BusCounters"]
+
+_log = structlog.get_logger("bite.bus")
+
+
+@dataclass
+class BusCounters:
+    """What went through the bus (readable at any time)."""
+
+    sent: int = 0  # coordination traffic: decisions and informs
+    sent_bytes: int = 0
+    state_sent: int = 0  # monitoring traffic: robot states
+    state_bytes: int = 0
+    received: int = 0
+    malformed: int = 0
+    spoofed: int = 0
+    late: int = 0
+    evicted: int = 0
+    overflow: int = 0
+
+
+class _Channel:
+    """The messages of one decision instance (implements the kernel's Channel)."""
+
+    def __init__(self, bus: Bus, subteam: str, instance: str, capacity: int) -> None:
+        self._bus = bus
+        self.subteam = subteam
+        self.instance = instance
+        self.me = bus.robot
+        self._queue: asyncio.Queue[Any] = asyncio.Queue(maxsize=capacity)
+        self.closed = False
+
+    def deliver(self, item: Any) -> None:
+        try:
+            self._queue.put_nowait(item)
+        except asyncio.QueueFull:
+            self._bus.counters.overflow += 1
+
+    async def send(self, message: Message) -> None:
+        if self.closed:
+            raise ClosedError(f"channel {self.instance} is closed")
+        msg = msgspec.structs.replace(message, sender=self.me, instance=self.instance)
+        tag = type(message).__struct_config__.tag
+        self._bus.publish(self._bus.keys.step(self.subteam, self.instance, str(tag), self.me), msg)
+
+    async def receive(self) -> Any:
+        return await self._queue.get()
+
+    def alive(self) -> frozenset[str]:
+        return self._bus.membership.alive()
+
+    def close(self) -> None:
+        if not self.closed:
+            self.closed = True
+            self._bus._close_channel(self.instance)
+
+
+class Bus:
+    """Zenoh traffic of one robot in one mission."""
+
+    def __init__(
+        self,
+        mission: str,
+        robot: str,
+        config: BusConfig,
+        *,
+        pending_limit: int = 4096,
+        channel_capacity: int = 1024,
+        codec: Codec | None = None,
+    ) -> None:
+        self.mission = mission
+        self.robot = robot
+        self.config = config
+        self.keys = Keys(mission)
+        self.codec = codec or Codec()
+        self.counters = BusCounters()
+        self.membership = Membership()
+        self.on_inform: Callable[[str, Inform], None] | None = None
+        self.on_state: Callable[[RobotState], None] | None = None
+        self._pending_limit = pending_limit
+        self._capacity = channel_capacity
+        self._channels: dict[str, _Channel] = {}
+        self._pending: collections.OrderedDict[str, list[Message]] = collections.OrderedDict()
+        self._pending_count = 0
+        self._closed_ids: collections.OrderedDict[str, None] = collections.OrderedDict()
+        self._session: zenoh.Session | None = None
+        self._entities: list[Any] = []
+        self._bridges: list[Bridge] = []
+        self._token: Any = None
+        self._started = False
+
+    async def __aenter__(self) -> Bus:
+        await self.start()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+    async def start(self, *, monitor_states: bool = False, token: bool = True) -> None:
+        """Open the session, subscribe, and declare this robot alive."""
+        loop = asyncio.get_running_loop()
+        self._session = await asyncio.to_thread(open_session, self.config)
+        s = self._session
+        team = s.declare_subscriber(self.keys.team_all(), zenoh.handlers.FifoChannel(4096))
+        alive = s.liveliness().declare_subscriber(
+            self.keys.alive_all(), zenoh.handlers.FifoChannel(256), history=True
+        )
+        self._entities += [team, alive]
+        self._bridges += [
+            Bridge(loop, team.handler, self._on_team, "team"),
+            Bridge(loop, alive.handler, self._on_alive, "alive"),
+        ]
+        if monitor_states:
+            states = s.declare_subscriber(self.keys.state_all(), zenoh.handlers.RingChannel(256))
+            self._entities.append(states)
+            self._bridges.append(Bridge(loop, states.handler, self._on_states, "state"))
+        for b in self._bridges:
+            b.start()
+        if token:
+            self._token = s.liveliness().declare_token(self.keys.alive(self.robot))
+        self._started = True
+
+    async def close(self) -> None:
+        """Undeclare everything and close the session (idempotent, bounded)."""
+        if self._session is None:
+            return
+        session, self._session = self._session, None
+        for ch in list(self._channels.values()):
+            ch.closed = True
+        try:
+            if self._token is not None:
+                self._token.undeclare()
+            for e in self._entities:
+                e.undeclare()
+        except zenoh.ZError as exc:
+            _log.warning("undeclare_failed", error=str(exc))
+        for b in self._bridges:
+            await asyncio.to_thread(b.join, 2.0)
+        await asyncio.to_thread(session.close)
+
+    # -- sending ------------------------------------------------------------------------------
+
+    def publish(self, key: str, message: Message, *, priority: str = "high", monitoring: bool = False) -> None:
+        """Encode and put ``message`` under ``key`` (from the loop thread; never blocks long)."""
+        if self._session is None:
+            raise ClosedError("the bus is closed")
+        data = self.codec.encode(message)
+        prio = {
+            "high": zenoh.Priority.DATA_HIGH,
+            "low": zenoh.Priority.DATA_LOW,
+        }[priority]
+        congestion = zenoh.CongestionControl.BLOCK if priority == "high" else zenoh.CongestionControl.DROP
+        try:
+            self._session.put(key, data, priority=prio, congestion_control=congestion)
+        except zenoh.ZError as exc:
+            raise ClosedError(f"put on {key} failed: {exc}") from None
+        if monitoring:
+            self.counters.state_sent += 1
+            self.counters.state_bytes += len(data)
+        else:
+            self.counters.sent += 1
+            self.counters.sent_bytes += len(data)
+
+    def inform(self, subteam: str, message: Inform, *, priority: str = "high") -> None:
+        """Send facts to ``subteam`` (Algorithm 2 uses high priority, helpful ones low)."""
+        self.publish(self.keys.inform(subteam, self.robot), message, priority=priority)
+
+    def publish_state(self, state: RobotState, *, final: bool = False) -> None:
+        """Publish this robot's state for monitors: low priority and droppable, but a final
+        state (done, failed, stopped) goes reliably at high priority."""
+        self.publish(self.keys.state(self.robot), state, priority="high" if final else "low", monitoring=True)
+
+    # -- channels (the kernel's ChannelFactory) -------------------------------------------------
+
+    def open(self, subteam: str, instance: str) -> _Channel:
+        """A channel for ``instance``; messages that arrived early are delivered first."""
+        ch = _Channel(self, subteam, instance, self._capacity)
+        self._channels[instance] = ch
+        for msg in self._pending.pop(instance, []):
+            self._pending_count -= 1
+            ch.deliver(msg)
+        return ch
+
+    def alive(self) -> frozenset[str]:
+        """Robots alive now."""
+        return self.membership.alive()
+
+    def _close_channel(self, instance: str) -> None:
+        self._channels.pop(instance, None)
+        self._closed_ids[instance] = None
+        while len(self._closed_ids) > 16384:
+            self._closed_ids.popitem(last=False)
+
+    # -- receiving (on the loop, one call per batch) ------------------------------------------
+
+    def _decode(self, key: str, payload: bytes, robot: str | None) -> Message | None:
+        self.counters.received += 1
+        try:
+            msg = self.codec.decode(payload)
+        except WireError as exc:
+            self.counters.malformed += 1
+            _log.warning("message_dropped", key=key, reason=str(exc), malformed=self.counters.malformed)
+            return None
+        if robot is not None and msg.sender != robot:
+            self.counters.spoofed += 1
+            _log.warning("message_dropped", key=key, reason=f"sender {msg.sender!r} does not match key")
+            return None
+        return msg
+
+    def _on_team(self, batch: list[Received]) -> None:
+        for key, payload, _ in batch:
+            parsed = self.keys.parse_team(key)
+            if parsed is None:
+                self.counters.malformed += 1
+                continue
+            msg = self._decode(key, payload, parsed.robot)
+            if msg is None:
+                continue
+            if isinstance(msg, Inform):
+                if self.on_inform is not None and msg.sender != self.robot:
+                    self.on_inform(parsed.subteam, msg)
+                continue
+            ch = self._channels.get(msg.instance)
+            if ch is not None:
+                ch.deliver(msg)
+            elif msg.instance in self._closed_ids:
+                self.counters.late += 1
+            else:
+                self._pending.setdefault(msg.instance, []).append(msg)
+                self._pending.move_to_end(msg.instance)
+                self._pending_count += 1
+                while self._pending_count > self._pending_limit:
+                    _, dropped = self._pending.popitem(last=False)
+                    self._pending_count -= len(dropped)
+                    self.counters.evicted += len(dropped)
+
+    def _on_alive(self, batch: list[Received]) -> None:
+        for key, _, deleted in batch:
+            robot = self.keys.robot_of(key)
+            if robot is not None:
+                self.membership.update(robot, not deleted)
+        alive = self.membership.alive()
+        for ch in list(self._channels.values()):
+            ch.deliver(MembersChanged(alive))
+
+    def _on_states(self, batch: list[Received]) -> None:
+        for key, payload, deleted in batch:
+            if deleted:
+                continue
+            msg = self._decode(key, payload, self.keys.robot_of(key))
+            if isinstance(msg, RobotState) and self.on_state is not None:
+                self.on_state(msg)

@@ -1,0 +1,49 @@
+"""A Zenoh router run from Python (``bite router``, and the embedded default of ``bite run``)."""
+
+from __future__ import annotations
+
+import asyncio
+from typing import Any
+
+from .session import BusConfig, free_port, open_session
+
+__all__ = ["Router"]
+
+
+class Router:
+    """A router session listening on ``listen`` (a free loopback port by default)."""
+
+    def __init__(self, listen: tuple[str, ...] = (), config_file: str | None = None) -> None:
+        if not listen and not config_file:
+            listen = (f"tcp/127.0.0.1:{free_port()}",)
+        self.config = BusConfig(mode="router", listen=listen, config_file=config_file)
+        self._session: Any = None
+
+    @property
+    def endpoints(self) -> tuple[str, ...]:
+        """Where clients connect."""
+        return self.config.listen
+
+    def open(self) -> Router:
+        """Start routing (blocking)."""
+        self._session = open_session(self.config)
+        return self
+
+    def close(self) -> None:
+        """Stop routing."""
+        if self._session is not None:
+            self._session.close()
+            self._session = None
+
+    async def __aenter__(self) -> Router:
+        await asyncio.to_thread(self.open)
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await asyncio.to_thread(self.close)
+
+    def __enter__(self) -> Router:
+        return self.open()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

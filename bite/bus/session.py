@@ -1,0 +1,78 @@
+"""Zenoh session setup: modes, endpoints, multicast scouting (off unless asked), lease.
+
+Zenoh exceptions never leave this package: a session that cannot open raises
+:class:`~bite.errors.PeerLostError` naming the endpoints it tried.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import zenoh
+
+from ..errors import BiteError, PeerLostError
+
+__all__ = ["BusConfig", "free_port", "open_session", "zenoh_config"]
+
+MODES = ("client", "peer", "router")
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    """How an agent (or router) joins Zenoh.
+
+    Robots connect as ``client`` to a router (peers behind one router do not relay through it).
+    ``lease_ms`` bounds how long a frozen or cut-off robot looks alive (killed ones vanish at once).
+    ``extra`` holds further zenoh config keys (``transport/link/tls/...``) as JSON values.
+    """
+
+    mode: str = "client"
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
+    multicast: bool = False
+    lease_ms: int = 2000
+    config_file: str | None = None
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise BiteError(f"mode must be one of {', '.join(MODES)}, not {self.mode!r}")
+
+
+def zenoh_config(cfg: BusConfig) -> zenoh.Config:
+    """The zenoh Config for ``cfg`` (a config file, if given, is the base)."""
+    try:
+        z = zenoh.Config.from_file(cfg.config_file) if cfg.config_file else zenoh.Config()
+        z.insert_json5("mode", json.dumps(cfg.mode))
+        if not cfg.config_file or cfg.connect:
+            z.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))
+        if not cfg.config_file or cfg.listen:
+            z.insert_json5("listen/endpoints", json.dumps(list(cfg.listen)))
+        if not cfg.config_file:
+            z.insert_json5("scouting/multicast/enabled", json.dumps(cfg.multicast))
+            z.insert_json5("transport/link/tx/lease", json.dumps(cfg.lease_ms))
+        for key, value in cfg.extra.items():
+            z.insert_json5(key, json.dumps(value))
+    except zenoh.ZError as exc:
+        raise BiteError(f"bad zenoh configuration: {exc}") from None
+    return z
+
+
+def open_session(cfg: BusConfig) -> zenoh.Session:
+    """Open a session (blocking: call it from a thread when a loop is running)."""
+    try:
+        return zenoh.open(zenoh_config(cfg))
+    except zenoh.ZError as exc:
+        where = ", ".join(cfg.connect or cfg.listen) or "(no endpoint)"
+        raise PeerLostError(f"cannot open a zenoh {cfg.mode} session on {where}: {exc}") from None
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port free on ``host`` right now."""
+    with socket.socket() as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])

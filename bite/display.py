@@ -1,0 +1,98 @@
+"""What a person sees during a team run: a live table on a terminal, lines otherwise; a summary."""
+
+from __future__ import annotations
+
+import sys
+import time
+from typing import IO
+
+from rich.console import Console
+from rich.live import Live
+from rich.table import Table
+
+from .bus import RobotState
+from .team import TeamReport
+
+__all__ = ["TeamDisplay", "summary"]
+
+
+class TeamDisplay:
+    """Shows each robot's status, behavior stack and running interaction as they change."""
+
+    def __init__(self, robots: list[str], out: IO[str] | None = None, *, live: bool | None = None) -> None:
+        self.out = out or sys.stdout
+        self.robots = robots
+        self.states: dict[str, RobotState] = {}
+        self._seen: dict[str, tuple[str, tuple[str, ...], str]] = {}
+        self._t0 = time.monotonic()
+        self.live = self.out.isatty() if live is None else live
+        self._live: Live | None = None
+
+    def __enter__(self) -> TeamDisplay:
+        if self.live:
+            self._live = Live(self._table(), console=Console(file=self.out), refresh_per_second=8, transient=False)
+            self._live.__enter__()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._live is not None:
+            self._live.update(self._table())
+            self._live.__exit__(None, None, None)
+            self._live = None
+
+    def update(self, state: RobotState) -> None:
+        """Take a robot's state (called for every state message)."""
+        old = self.states.get(state.sender)
+        if old is not None and old.seq > state.seq and state.status == "running":
+            return  # out of order
+        self.states[state.sender] = state
+        key = (state.status, tuple(state.stack), state.interaction)
+        if self._seen.get(state.sender) == key:
+            if self._live is not None:
+                self._live.update(self._table())
+            return
+        self._seen[state.sender] = key
+        if self._live is not None:
+            self._live.update(self._table())
+        else:
+            t = time.monotonic() - self._t0
+            stack = " > ".join(state.stack) or "-"
+            extra = f"   [{state.interaction}]" if state.interaction else ""
+            err = f"   {state.error}" if state.error else ""
+            print(f"{t:7.2f}s  {state.sender:<6} {state.status:<8} {stack}{extra}{err}", file=self.out, flush=True)
+
+    def _table(self) -> Table:
+        table = Table(title=f"team  ({time.monotonic() - self._t0:5.1f} s)", expand=False)
+        for col in ("robot", "status", "behavior stack", "interaction", "x, y (mm)"):
+            table.add_column(col)
+        for r in self.robots:
+            s = self.states.get(r)
+            if s is None:
+                table.add_row(r, "-", "", "", "")
+                continue
+            pose = f"{s.pose[0]:7.0f}, {s.pose[1]:6.0f}" if len(s.pose) == 3 else ""
+            table.add_row(r, s.status, " > ".join(s.stack), s.interaction, pose)
+        return table
+
+
+def summary(report: TeamReport) -> str:
+    """The end-of-run summary, as printed by ``bite run``."""
+    lines = [
+        f"configuration       {report.configuration or '(as written)'}",
+        f"result              {'completed' if report.ok else 'FAILED'}",
+        f"task time           {report.task_s:8.2f} s   (wall clock {report.wall_s:.2f} s)",
+        "interaction time    per robot, mean",
+        f"  decide            {report.mean('decide_s'):8.3f} s",
+        f"  allocate          {report.mean('allocate_s'):8.3f} s",
+        f"  terminate         {report.mean('terminate_s'):8.3f} s",
+        f"  total             {report.mean('decide_s') + report.mean('allocate_s') + report.mean('terminate_s'):8.3f} s",
+        f"decisions           {int(report.mean('decisions'))} per robot ({int(report.total('fallbacks'))} fell back)",
+        f"messages sent       {int(report.total('messages'))} ({int(report.total('bytes'))} bytes), coordination only",
+    ]
+    dropped = int(report.total("dropped"))
+    if dropped:
+        lines.append(f"messages dropped    {dropped} (malformed, spoofed or overflow)")
+    for r in report.reports:
+        if r.status != "done":
+            lines.append(f"robot {r.robot}: {r.status}: {r.error}")
+    return "\n".join(lines)

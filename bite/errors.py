@@ -1,0 +1,63 @@
+"""Every error bite raises; the hierarchy is drawn in :mod:`bite.kernel.errors`."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from .kernel.errors import (
+    BiteError,
+    InteractionError,
+    InteractionFailed,
+    InteractionTimeout,
+    TaskworkError,
+)
+
+__all__ = [
+    "BiteError",
+    "ClosedError",
+    "InteractionError",
+    "InteractionFailed",
+    "InteractionTimeout",
+    "PeerLostError",
+    "Problem",
+    "RobotUnavailable",
+    "SpecError",
+    "TaskworkError",
+    "WireError",
+]
+
+
+@dataclass(frozen=True, slots=True)
+class Problem:
+    """One thing wrong with a spec: the file, the path inside it, and what is wrong."""
+
+    file: str
+    path: str
+    message: str
+
+    def __str__(self) -> str:
+        return f"{self.file}: {self.path}: {self.message}" if self.path else f"{self.file}: {self.message}"
+
+
+class SpecError(BiteError):
+    """A team spec was refused; ``problems`` lists everything wrong with it."""
+
+    def __init__(self, problems: list[Problem]) -> None:
+        self.problems = problems
+        super().__init__("\n".join(str(p) for p in problems))
+
+
+class ClosedError(BiteError):
+    """A resource (bus, driver) was used after it was closed."""
+
+
+class PeerLostError(BiteError):
+    """A teammate or the link to the team was lost."""
+
+
+class RobotUnavailable(BiteError):
+    """The robot driver cannot act."""
+
+
+class WireError(BiteError):
+    """Data from the network that is not a valid message (counted and dropped by receivers)."""

@@ -1,0 +1,55 @@
+"""The library of social interaction behaviors, and how a spec names them.
+
+A name is either a built-in (``SF1``, ``SF2``, ``SF8``, ``S3``) or ``package.module:ATTRIBUTE``
+for a protocol of your own: an :class:`~bite.kernel.Interaction` defined in your package. Adding a
+built-in is one new module here exposing ``INTERACTION``, and one line in ``BUILTIN``.
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import replace
+
+from ..kernel import Interaction
+
+__all__ = ["BUILTIN", "Library", "load"]
+
+BUILTIN: dict[str, str] = {
+    "SF1": "bite.interactions.sf1",
+    "SF2": "bite.interactions.sf2",
+    "SF8": "bite.interactions.sf8",
+    "S3": "bite.interactions.s3",
+}
+
+
+def load(name: str) -> Interaction:
+    """The interaction called ``name``; LookupError saying why when it cannot be loaded."""
+    if name in BUILTIN:
+        module, attr = BUILTIN[name], "INTERACTION"
+    elif ":" in name:
+        module, attr = name.split(":", 1)
+    else:
+        known = ", ".join(BUILTIN)
+        raise LookupError(f"unknown interaction {name!r} (built-in: {known}; or module:ATTRIBUTE)")
+    try:
+        obj = getattr(importlib.import_module(module), attr)
+    except (ImportError, AttributeError) as exc:
+        raise LookupError(f"interaction {name!r} does not import: {exc}") from None
+    if not isinstance(obj, Interaction):
+        raise LookupError(f"{name!r} is a {type(obj).__name__}, not an Interaction")
+    return obj
+
+
+class Library:
+    """Resolves names to interactions once each, with per-spec timeout overrides."""
+
+    def __init__(self, timeouts: dict[str, float] | None = None) -> None:
+        self._timeouts = timeouts or {}
+        self._cache: dict[str, Interaction] = {}
+
+    def __call__(self, name: str) -> Interaction:
+        if name not in self._cache:
+            it = load(name)
+            t = self._timeouts.get(name, self._timeouts.get(it.name))
+            self._cache[name] = replace(it, timeout=t) if t is not None else it
+        return self._cache[name]

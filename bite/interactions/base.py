@@ -1,0 +1,76 @@
+"""Helpers to write interaction behaviors as behavior graphs of steps."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+
+from ..kernel import (
+    Behavior,
+    BehaviorGraph,
+    InteractionContext,
+    InteractionFailed,
+    MembersChanged,
+    Point,
+    PointKind,
+    Step,
+)
+from ..kernel.interaction import Interaction, Result
+from ..bus.messages import Message
+
+__all__ = ["chain", "node", "receive_from", "single_step"]
+
+
+def node(
+    name: str,
+    *,
+    next: Sequence[str] = (),
+    children: Sequence[str] = (),
+    members: int | None = None,
+    points: Mapping[PointKind, str] | None = None,
+) -> Behavior:
+    """A behavior of an interaction graph; ``points`` binds its own points to other interactions."""
+    bound = {k: Point(k, v) for k, v in (points or {}).items()}
+    return Behavior(name, team=True, next=tuple(next), children=tuple(children), points=bound, members=members)
+
+
+def chain(*names: str) -> list[Behavior]:
+    """Atomic steps run one after the other."""
+    return [node(n, next=(names[i + 1],) if i + 1 < len(names) else ()) for i, n in enumerate(names)]
+
+
+def single_step(
+    name: str,
+    kind: PointKind,
+    step: type[Step],
+    *,
+    talks: bool,
+    doc: str,
+    timeout: float = 5.0,
+    fallback: Callable[[InteractionContext], Result | None] | None = None,
+) -> Interaction:
+    """An interaction whose graph is one atomic step."""
+    graph = BehaviorGraph([node("rule")], "rule")
+    return Interaction(name, kind, graph, {"rule": step}, timeout=timeout, talks=talks, fallback=fallback, doc=doc)
+
+
+async def receive_from(
+    ctx: InteractionContext, kind: type[Message], senders: set[str]
+) -> dict[str, Message]:
+    """Collect one ``kind`` message from each of ``senders`` still alive.
+
+    The wait set shrinks when members leave (liveliness), so this ends when every live sender has
+    spoken; the interaction's timeout bounds it otherwise. Raises InteractionFailed if every
+    sender is gone before anything arrived from them.
+    """
+    got: dict[str, Message] = {}
+    waiting = set(senders) & ctx.channel.alive()
+    while waiting - got.keys():
+        item = await ctx.channel.receive()
+        if isinstance(item, MembersChanged):
+            waiting &= item.alive
+            if senders and not waiting and not got:
+                raise InteractionFailed(ctx.protocol, ctx.instance, f"{sorted(senders)} left")
+            continue
+        if isinstance(item, kind) and item.sender in senders and item.sender not in got:
+            got[item.sender] = item
+    return got

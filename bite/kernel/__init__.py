@@ -1,0 +1,64 @@
+"""The behavior-management kernel: graph, hierarchy, stack, Algorithm 1, interaction runner.
+
+Self-contained: it imports nothing from the rest of bite and knows nothing of Zenoh, robots or
+the world model; those reach it through the small interfaces defined here (``ChannelFactory``,
+``ConditionLink``, ``Atomic``, ``Observer``).
+"""
+
+from .conditions import Condition, ConditionSyntaxError, Value, parse_condition
+from .control import Atomic, ConditionLink, Control, Observer, Truths
+from .errors import BiteError, InteractionError, InteractionFailed, InteractionTimeout, TaskworkError
+from .graph import POINT_KINDS, Behavior, BehaviorGraph, Point, PointKind
+from .hierarchy import WHOLE_TEAM, TeamHierarchy
+from .interaction import (
+    AllocateResult,
+    Channel,
+    ChannelFactory,
+    DecideResult,
+    Interaction,
+    InteractionContext,
+    MembersChanged,
+    Result,
+    Step,
+    TerminateResult,
+)
+from .rules import allocate_by_ids, first_enabled
+from .stack import BehaviorStack, Frame
+
+__all__ = [
+    "POINT_KINDS",
+    "WHOLE_TEAM",
+    "AllocateResult",
+    "Atomic",
+    "Behavior",
+    "BehaviorGraph",
+    "BehaviorStack",
+    "BiteError",
+    "Channel",
+    "ChannelFactory",
+    "Condition",
+    "ConditionLink",
+    "ConditionSyntaxError",
+    "Control",
+    "DecideResult",
+    "Frame",
+    "Interaction",
+    "InteractionContext",
+    "InteractionError",
+    "InteractionFailed",
+    "InteractionTimeout",
+    "MembersChanged",
+    "Observer",
+    "Point",
+    "PointKind",
+    "Result",
+    "Step",
+    "TaskworkError",
+    "TeamHierarchy",
+    "TerminateResult",
+    "Truths",
+    "Value",
+    "allocate_by_ids",
+    "first_enabled",
+    "parse_condition",
+]

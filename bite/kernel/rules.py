@@ -1,0 +1,48 @@
+"""Deterministic rules every member computes alike, without messages.
+
+They are SF1's and SF2's rules, and the kernel's defaults where a point has no interaction bound.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+
+from .graph import Behavior
+
+__all__ = ["allocate_by_ids", "first_enabled"]
+
+
+def first_enabled(candidates: Sequence[str]) -> str:
+    """The first candidate in graph order: what the lowest-id member would pick (SF1)."""
+    return candidates[0]
+
+
+def allocate_by_ids(members: Iterable[str], children: Sequence[Behavior]) -> dict[str, str]:
+    """Assign children by robot id (SF2).
+
+    Robots in id order take the children in declared order, one each; robots left over then go
+    round-robin to the children that still have room (``members`` quota). A robot for which no
+    child has room is left unassigned.
+    """
+    robots = sorted(members)
+    load = dict.fromkeys((c.name for c in children), 0)
+    room = {c.name: (c.members if c.members is not None else len(robots)) for c in children}
+    out: dict[str, str] = {}
+    order = [c.name for c in children]
+    pending = list(robots)
+    for name in order:
+        if not pending:
+            break
+        if room[name] > 0:
+            out[pending.pop(0)] = name
+            load[name] += 1
+    i = 0
+    while pending:
+        open_ = [n for n in order if load[n] < room[n]]
+        if not open_:
+            break
+        name = open_[i % len(open_)]
+        out[pending.pop(0)] = name
+        load[name] += 1
+        i += 1
+    return out

@@ -1,0 +1,201 @@
+"""A simple 2D kinematic world: robots move as commanded, and perceive teammates in view.
+
+It is the stand-in robot of the foundation (the Tekkotsu AIBO adapter and its simulator come
+later). Planar kinematics from body velocities, clamped to an AIBO's limits (180 mm/s forward,
+140 mm/s sideways, 1.8 rad/s turning); the head pans toward its command at a bounded speed; a
+teammate is *seen* when it is within range and inside the head's field of view, so searching
+really means turning the head.
+
+One world holds every robot of a team run in one process. When each agent runs in its own
+process, each has a world of its own where the teammates are *ghosts*: their poses come from
+what they publish (:meth:`KinematicWorld.place`), and only the local robot is integrated.
+
+``speed`` scales time: the world (and every driver's clock) runs that many times faster than
+real time.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from dataclasses import dataclass, field
+
+from .driver import Reading, Sighting
+
+__all__ = ["KinematicDriver", "KinematicWorld", "Limits"]
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Motion and perception limits (AIBO ERS-7 defaults)."""
+
+    forward: float = 180.0
+    strafe: float = 140.0
+    turn: float = 1.8
+    head_speed: float = 3.0  # rad/s
+    pan: float = 1.6  # rad either side
+    fov: float = math.radians(56.9)  # full horizontal field of view
+    sight: float = 4000.0  # mm
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def _clamp(v: float, lim: float) -> float:
+    if math.isnan(v):
+        return 0.0
+    return max(-lim, min(lim, v))
+
+
+@dataclass
+class _Body:
+    x: float
+    y: float
+    heading: float
+    ghost: bool = False
+    cmd: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    pan: float = 0.0
+    pan_cmd: float = 0.0
+    tilt: float = 0.0
+    driver: KinematicDriver | None = None
+    path: list[tuple[float, float]] = field(default_factory=list)
+
+
+class _SimClock:
+    def __init__(self, world: KinematicWorld) -> None:
+        self._world = world
+
+    def now(self) -> float:
+        return self._world.t
+
+    async def sleep(self, seconds: float) -> None:
+        await asyncio.sleep(max(0.0, seconds) / self._world.speed)
+
+
+class KinematicWorld:
+    """Robots on a plane, stepped at ``rate`` Hz of real time."""
+
+    def __init__(self, *, speed: float = 1.0, rate: float = 50.0, limits: Limits | None = None) -> None:
+        if speed <= 0:
+            raise ValueError("speed must be positive")
+        self.speed = speed
+        self.rate = rate
+        self.limits = limits or Limits()
+        self.t = 0.0
+        self.bodies: dict[str, _Body] = {}
+        self.clock = _SimClock(self)
+
+    def add(self, robot: str, x: float, y: float, heading: float) -> KinematicDriver:
+        """A robot of this process at a pose (mm, mm, rad); returns its driver."""
+        body = self.bodies.setdefault(robot, _Body(x, y, heading))
+        body.ghost = False
+        body.x, body.y, body.heading = x, y, heading
+        body.driver = KinematicDriver(self, robot)
+        return body.driver
+
+    def place(self, robot: str, x: float, y: float, heading: float) -> None:
+        """Move a ghost (a teammate simulated elsewhere) to its reported pose."""
+        body = self.bodies.get(robot)
+        if body is None:
+            self.bodies[robot] = _Body(x, y, heading, ghost=True)
+        elif body.ghost:
+            body.x, body.y, body.heading = x, y, heading
+
+    def pose(self, robot: str) -> tuple[float, float, float]:
+        """Ground truth pose of ``robot``."""
+        b = self.bodies[robot]
+        return b.x, b.y, b.heading
+
+    def step(self, dt: float) -> None:
+        """Advance the world by ``dt`` seconds of world time and hand out readings."""
+        self.t += dt
+        lim = self.limits
+        for body in self.bodies.values():
+            if body.ghost:
+                continue
+            f, s, w = body.cmd
+            c, sn = math.cos(body.heading), math.sin(body.heading)
+            body.x += (f * c - s * sn) * dt
+            body.y += (f * sn + s * c) * dt
+            body.heading = _wrap(body.heading + w * dt)
+            delta = body.pan_cmd - body.pan
+            body.pan += max(-lim.head_speed * dt, min(lim.head_speed * dt, delta))
+            if not body.path or math.dist(body.path[-1], (body.x, body.y)) > 20:
+                body.path.append((body.x, body.y))
+        for name, body in self.bodies.items():
+            if body.driver is not None:
+                body.driver._publish(self._reading(name, body))
+
+    def _reading(self, name: str, body: _Body) -> Reading:
+        seen = []
+        half = self.limits.fov / 2
+        for other, ob in self.bodies.items():
+            if other == name:
+                continue
+            dx, dy = ob.x - body.x, ob.y - body.y
+            dist = math.hypot(dx, dy)
+            rel = _wrap(math.atan2(dy, dx) - body.heading)
+            if dist <= self.limits.sight and abs(_wrap(rel - body.pan)) <= half:
+                seen.append(Sighting(other, dist, rel))
+        return Reading(self.t, body.x, body.y, body.heading, body.pan, body.tilt, tuple(seen))
+
+    async def run(self) -> None:
+        """Step forever at ``rate`` Hz (cancel to stop); the first step happens at once."""
+        period = 1.0 / self.rate
+        loop = asyncio.get_running_loop()
+        last = loop.time()
+        self.step(0.0)
+        while True:
+            await asyncio.sleep(period)
+            now = loop.time()
+            self.step((now - last) * self.speed)
+            last = now
+
+
+class KinematicDriver:
+    """The driver of one robot in a :class:`KinematicWorld`."""
+
+    def __init__(self, world: KinematicWorld, robot: str) -> None:
+        self.robot = robot
+        self.clock = world.clock
+        self._world = world
+        self._latest = Reading(world.t, *world.pose(robot))
+        self._fresh = asyncio.Event()
+        self.commands = 0
+
+    @property
+    def _body(self) -> _Body:
+        return self._world.bodies[self.robot]
+
+    async def start(self) -> None:
+        self.stop()
+
+    async def close(self) -> None:
+        self.stop()
+
+    def walk(self, forward: float, strafe: float, turn: float) -> None:
+        lim = self._world.limits
+        self._body.cmd = (_clamp(forward, lim.forward), _clamp(strafe, lim.strafe), _clamp(turn, lim.turn))
+        self.commands += 1
+
+    def head(self, pan: float, tilt: float = 0.0) -> None:
+        self._body.pan_cmd = _clamp(pan, self._world.limits.pan)
+        self._body.tilt = _clamp(tilt, 1.0)
+        self.commands += 1
+
+    def stop(self) -> None:
+        self._body.cmd = (0.0, 0.0, 0.0)
+
+    @property
+    def latest(self) -> Reading:
+        return self._latest
+
+    async def next_reading(self) -> Reading:
+        self._fresh.clear()
+        await self._fresh.wait()
+        return self._latest
+
+    def _publish(self, reading: Reading) -> None:
+        self._latest = reading
+        self._fresh.set()

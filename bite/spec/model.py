@@ -1,0 +1,97 @@
+"""The team spec as typed, frozen structures (decoded from YAML with msgspec).
+
+A spec holds the mission's robots, its subteams, the facts its conditions read, the behavior
+graph with the interaction bound at each point, and named configurations that rebind labelled
+points. ``bite schema`` prints the JSON Schema of :class:`TeamSpec`.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+import msgspec
+
+__all__ = ["BehaviorSpec", "Binding", "Configuration", "FactSpec", "RobotSpec", "Settings", "TeamSpec"]
+
+Name = Annotated[str, msgspec.Meta(pattern=r"^[A-Za-z][A-Za-z0-9_-]*$", description="a name: letters, digits, _ and -")]
+Scalar = float | int | bool | str
+
+
+class _Strict(msgspec.Struct, frozen=True, forbid_unknown_fields=True, omit_defaults=True):
+    pass
+
+
+class RobotSpec(_Strict, frozen=True):
+    """One robot of the team."""
+
+    id: Name
+    color: str | None = None
+    start: Annotated[list[float], msgspec.Meta(min_length=3, max_length=3, description="x mm, y mm, heading degrees")] | None = None
+    attributes: dict[str, Scalar] = {}
+
+
+class FactSpec(_Strict, frozen=True):
+    """A world-model fact that conditions may read."""
+
+    type: Literal["number", "bool", "text"] = "number"
+    initial: Scalar | None = None
+    merge: Annotated[Literal["latest", "max", "min"], msgspec.Meta(description="how a teammate's report combines with what this robot knows")] = "latest"
+    doc: str = ""
+
+
+class Binding(_Strict, frozen=True):
+    """The interaction used at a point, with the point's label (configurations rebind by label)."""
+
+    use: str
+    label: Name | None = None
+
+
+Point = Annotated[Binding | str, msgspec.Meta(description="an interaction name (SF1, SF8, module:NAME) or {use, label}")]
+
+
+class BehaviorSpec(_Strict, frozen=True):
+    """One behavior of the graph."""
+
+    team: bool = False
+    doc: str = ""
+    when: Annotated[str, msgspec.Meta(description="precondition, e.g. 'peers_seen >= 2'")] | None = None
+    until: Annotated[str, msgspec.Meta(description="termination condition")] | None = None
+    next: list[str] = []
+    children: list[str] = []
+    taskwork: Annotated[str, msgspec.Meta(description="module:Class of an atomic behavior")] | None = None
+    params: dict[str, Scalar] = {}
+    members: Annotated[int, msgspec.Meta(ge=1)] | None = None
+    decide: Point | None = None
+    allocate: Point | None = None
+    terminate: Point | None = None
+
+
+class Configuration(_Strict, frozen=True):
+    """A named rebinding of labelled points (paper, Table II)."""
+
+    points: dict[str, str]
+    doc: str = ""
+
+
+class Settings(_Strict, frozen=True):
+    """Run-time settings of the mission."""
+
+    timeouts: Annotated[dict[str, float], msgspec.Meta(description="interaction name -> seconds")] = {}
+    join_timeout: float = 30.0
+    mission_timeout: float = 600.0
+    on_member_lost: Literal["abort", "continue"] = "abort"
+
+
+class TeamSpec(_Strict, frozen=True):
+    """A team task: robots, organization, facts, behavior graph, configurations."""
+
+    mission: Name
+    robots: list[RobotSpec]
+    start: str
+    behaviors: dict[str, BehaviorSpec]
+    subteams: dict[str, list[str]] = {}
+    facts: dict[str, FactSpec] = {}
+    configurations: dict[str, Configuration] = {}
+    default_configuration: str | None = None
+    settings: Settings = Settings()
+    doc: str = ""

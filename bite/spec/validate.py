@@ -1,0 +1,265 @@
+"""Semantic checks of a decoded spec; every problem is reported, none stops the others.
+
+What is checked, each with the path of the offending entry:
+
+- references: unknown robots in subteams, unknown behaviors in ``start``, ``next``, ``children``;
+- a decomposition cycle (a behavior its own ancestor; sequential cycles are fine);
+- a sequential edge between behaviors of different parents, or a chain shared by two parents;
+- interactions: that each bound one loads, serves the kind of point it is bound to, sits on a team
+  behavior at a real choice/allocation point, and that "interaction X uses Y" has no cycle;
+- taskwork: ``module:Class`` imports (the spec's folder is on the import path), and only on
+  atomic behaviors;
+- conditions: parse, and name only declared facts;
+- configurations: name existing labels with interactions of the right kind;
+- facts: initial values of the declared type; settings: timeouts for known interactions.
+"""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+
+from ..errors import Problem
+from ..interactions import load
+from ..kernel import ConditionSyntaxError, Interaction, parse_condition
+from ..kernel.graph import POINT_KINDS
+from .load import _Collector, binding_of
+from .model import TeamSpec
+
+__all__ = ["validate"]
+
+RESERVED = {"team"}
+_TYPES = {"number": (int, float), "bool": (bool,), "text": (str,)}
+
+
+def validate(spec: TeamSpec, file: str, lines: dict[str, int], configuration: str | None = None) -> list[Problem]:
+    """Every semantic problem of ``spec``; an empty list means it can run."""
+    c = _Collector(file, lines)
+    _robots(spec, c)
+    _references(spec, c)
+    _structure(spec, c)
+    _facts(spec, c)
+    _conditions(spec, c)
+    _taskwork(spec, c)
+    _interactions(spec, c)
+    _configurations(spec, c, configuration)
+    return c.problems
+
+
+def _robots(spec: TeamSpec, c: _Collector) -> None:
+    seen: set[str] = set()
+    for i, r in enumerate(spec.robots):
+        if r.id in seen:
+            c.add(f"robots[{i}].id", f"robot {r.id!r} is listed twice")
+        if r.id in RESERVED:
+            c.add(f"robots[{i}].id", f"{r.id!r} is reserved for the whole team")
+        seen.add(r.id)
+    if not spec.robots:
+        c.add("robots", "a team needs at least one robot")
+    for name, members in spec.subteams.items():
+        if name in seen or name in RESERVED:
+            c.add(f"subteams.{name}", f"subteam name {name!r} is taken by a robot or the whole team")
+        for j, m in enumerate(members):
+            if m not in seen:
+                c.add(f"subteams.{name}[{j}]", f"unknown robot {m!r}")
+
+
+def _references(spec: TeamSpec, c: _Collector) -> None:
+    names = spec.behaviors
+    if spec.start not in names:
+        c.add("start", f"unknown behavior {spec.start!r}")
+    for name, b in names.items():
+        for field in ("next", "children"):
+            for i, ref in enumerate(getattr(b, field)):
+                if ref not in names:
+                    c.add(f"behaviors.{name}.{field}[{i}]", f"unknown behavior {ref!r}")
+        if b.children and b.taskwork:
+            c.add(f"behaviors.{name}.taskwork", "a behavior with children is not atomic: taskwork goes on its children")
+
+
+def _chain(spec: TeamSpec, head: str) -> list[str]:
+    out, todo = [], [head]
+    while todo:
+        n = todo.pop()
+        if n in out or n not in spec.behaviors:
+            continue
+        out.append(n)
+        todo.extend(spec.behaviors[n].next)
+    return out
+
+
+def _structure(spec: TeamSpec, c: _Collector) -> None:
+    """Parents (one each), sequential edges within one parent, and no decomposition cycle."""
+    parent: dict[str, str | None] = {}
+    if spec.start in spec.behaviors:
+        for n in _chain(spec, spec.start):
+            parent.setdefault(n, None)
+    for name, b in spec.behaviors.items():
+        for i, head in enumerate(b.children):
+            if head not in spec.behaviors:
+                continue
+            for n in _chain(spec, head):
+                if n in parent and parent[n] != name:
+                    where = f"the chain of {parent[n]!r}" if parent[n] else "the top-level chain"
+                    c.add(f"behaviors.{name}.children[{i}]", f"{n!r} is already on {where}; a chain has one parent")
+                    break
+                parent[n] = name
+    for name, b in spec.behaviors.items():
+        for i, nxt in enumerate(b.next):
+            if nxt in spec.behaviors and name in parent and nxt in parent and parent[name] != parent[nxt]:
+                c.add(
+                    f"behaviors.{name}.next[{i}]",
+                    f"sequential edge to {nxt!r} crosses parents ({parent[name]!r} vs {parent[nxt]!r})",
+                )
+    # decomposition cycle: b contains every behavior on the chains of its children
+    contains = {n: {m for h in b.children for m in _chain(spec, h)} for n, b in spec.behaviors.items()}
+    state: dict[str, int] = {}
+
+    def visit(n: str, trail: list[str]) -> None:
+        state[n] = 1
+        for m in sorted(contains.get(n, ())):
+            if state.get(m) == 1:
+                cycle = [*trail[trail.index(m) :], m] if m in trail else [n, m]
+                c.add(f"behaviors.{m}", "decomposition cycle: " + " > ".join(cycle) + " (a behavior cannot be its own ancestor)")
+            elif m not in state:
+                visit(m, [*trail, m])
+        state[n] = 2
+
+    for n in spec.behaviors:
+        if n not in state:
+            visit(n, [n])
+
+
+def _facts(spec: TeamSpec, c: _Collector) -> None:
+    for name, f in spec.facts.items():
+        if f.initial is not None:
+            ok = isinstance(f.initial, _TYPES[f.type]) and not (f.type == "number" and isinstance(f.initial, bool))
+            if not ok:
+                c.add(f"facts.{name}.initial", f"{f.initial!r} is not a {f.type}")
+        if f.merge in ("max", "min") and f.type != "number":
+            c.add(f"facts.{name}.merge", f"merge {f.merge!r} needs a number fact")
+
+
+def _conditions(spec: TeamSpec, c: _Collector) -> None:
+    for name, b in spec.behaviors.items():
+        for field in ("when", "until"):
+            text = getattr(b, field)
+            if text is None:
+                continue
+            try:
+                cond = parse_condition(text)
+            except ConditionSyntaxError as exc:
+                c.add(f"behaviors.{name}.{field}", f"condition does not parse: {exc}")
+                continue
+            for fact in sorted(cond.names - set(spec.facts)):
+                known = ", ".join(sorted(spec.facts)) or "none declared"
+                c.add(f"behaviors.{name}.{field}", f"unknown fact {fact!r} (facts: {known})")
+
+
+def _taskwork(spec: TeamSpec, c: _Collector) -> None:
+    for name, b in spec.behaviors.items():
+        if b.taskwork is None:
+            continue
+        path = f"behaviors.{name}.taskwork"
+        module, _, attr = b.taskwork.partition(":")
+        if not attr:
+            c.add(path, f"{b.taskwork!r} is not of the form module:Class")
+            continue
+        try:
+            obj = getattr(importlib.import_module(module), attr)
+        except Exception as exc:  # any import-time failure of user code is a spec problem
+            c.add(path, f"{b.taskwork!r} does not import: {type(exc).__name__}: {exc}")
+            continue
+        if not inspect.isclass(obj):
+            c.add(path, f"{b.taskwork!r} is not a class")
+
+
+def _interactions(spec: TeamSpec, c: _Collector) -> None:
+    loaded: dict[str, Interaction | None] = {}
+
+    def get(name: str, path: str) -> Interaction | None:
+        if name not in loaded:
+            try:
+                loaded[name] = load(name)
+            except LookupError as exc:
+                loaded[name] = None
+                c.add(path, str(exc.args[0]))
+        return loaded[name]
+
+    labels: dict[str, str] = {}
+    for name, b in spec.behaviors.items():
+        for kind in POINT_KINDS:
+            binding = binding_of(b, kind)
+            if binding is None:
+                continue
+            path = f"behaviors.{name}.{kind}"
+            if not b.team:
+                c.add(path, "interactions coordinate team behaviors: add 'team: true' or remove the binding")
+            if kind == "decide" and len(b.next) < 2:
+                c.add(path, f"not a choice point: {name!r} has {len(b.next)} next behavior(s)")
+            if kind == "allocate" and len(b.children) < 2:
+                c.add(path, f"not an allocation point: {name!r} has {len(b.children)} child(ren)")
+            if binding.label is not None:
+                other = labels.setdefault(binding.label, kind)
+                if other != kind:
+                    c.add(path, f"label {binding.label!r} is already used by a {other} point")
+            it = get(binding.use, path)
+            if it is not None and it.kind != kind:
+                c.add(path, f"{binding.use} is a {it.kind} interaction, bound here to a {kind} point")
+    for name, secs in spec.settings.timeouts.items():
+        if secs <= 0:
+            c.add(f"settings.timeouts.{name}", "a timeout must be positive")
+        get(name, f"settings.timeouts.{name}")
+    for name, conf in spec.configurations.items():
+        for label, use in conf.points.items():
+            get(use, f"configurations.{name}.points.{label}")
+    _uses_cycle({n: i for n, i in loaded.items() if i is not None}, c)
+
+
+def _uses_cycle(roots: dict[str, Interaction], c: _Collector) -> None:
+    """Recursive social interactions must be finite: no cycle in "X uses Y"."""
+    state: dict[str, int] = {}
+
+    def visit(name: str, trail: list[str]) -> None:
+        state[name] = 1
+        try:
+            it = roots.get(name) or load(name)
+        except LookupError as exc:
+            c.add(f"interactions.{trail[0]}", f"{' > '.join(trail)}: {exc.args[0]}")
+            state[name] = 2
+            return
+        for used in sorted(it.uses()):
+            if state.get(used) == 1:
+                c.add(f"interactions.{trail[0]}", "interaction cycle: " + " > ".join([*trail, used]))
+            elif used not in state:
+                visit(used, [*trail, used])
+        state[name] = 2
+
+    for name in sorted(roots):
+        if name not in state:
+            visit(name, [name])
+
+
+def _configurations(spec: TeamSpec, c: _Collector, chosen: str | None) -> None:
+    kinds: dict[str, str] = {}
+    for name, b in spec.behaviors.items():
+        for kind in POINT_KINDS:
+            binding = binding_of(b, kind)
+            if binding is not None and binding.label:
+                kinds[binding.label] = kind
+    for cname, conf in spec.configurations.items():
+        for label, use in conf.points.items():
+            path = f"configurations.{cname}.points.{label}"
+            if label not in kinds:
+                c.add(path, f"no point is labelled {label!r} (labels: {', '.join(sorted(kinds)) or 'none'})")
+                continue
+            try:
+                it = load(use)
+            except LookupError:
+                continue  # reported by _interactions
+            if it.kind != kinds[label]:
+                c.add(path, f"{use} is a {it.kind} interaction, but point {label!r} is a {kinds[label]} point")
+    for field, value in (("default_configuration", spec.default_configuration), ("--config", chosen)):
+        if value is not None and value not in spec.configurations:
+            names = ", ".join(spec.configurations) or "none"
+            c.add(field, f"unknown configuration {value!r} (configurations: {names})")

@@ -1,0 +1,167 @@
+"""The world-model coroutine: facts in, condition truths out, and Algorithm 2.
+
+It runs beside the kernel and shares state with it only through bounded queues: the kernel puts
+stack changes into :attr:`WorldModel.inbox` (through :meth:`stack_changed`, the kernel's
+``ConditionLink``); sensors, taskwork and teammates' informs put facts there too (:meth:`offer`);
+the world model answers with :class:`~bite.kernel.Truths` through the kernel's inbox.
+
+What it watches: the termination condition of every behavior on the stack, and the precondition
+of every next behavior of each of them (and of the behavior whose successor is being chosen).
+
+**Algorithm 2** (focused inform): when a watched condition becomes true and a fact it reads was
+set by this robot, the facts it reads are sent to the subteam responsible for the behavior on
+the stack that the condition concerns, so teammates come to the same belief. Facts reported by
+teammates are not echoed back.
+
+Queue policy: the inbox is bounded (1024); a fact update offered while it is full is dropped and
+counted in :attr:`dropped` (sensor updates are periodic, the next one carries the news). Stack
+changes wait for room.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Awaitable, Callable, Mapping
+from dataclasses import dataclass
+
+import structlog
+
+from ..bus.messages import Inform
+from ..kernel import BehaviorGraph, Condition, Frame, Truths, Value
+from .store import LOCAL, FactStore
+
+__all__ = ["WorldModel"]
+
+_log = structlog.get_logger("bite.worldmodel")
+
+
+@dataclass(frozen=True, slots=True)
+class _Stack:
+    frames: tuple[Frame, ...]
+    version: int
+    deciding: Frame | None
+
+
+@dataclass(frozen=True, slots=True)
+class _Facts:
+    facts: Mapping[str, Value]
+    source: str
+
+
+@dataclass(frozen=True, slots=True)
+class _Watch:
+    kind: str  # until | when
+    behavior: str
+    cond: Condition
+    frame: Frame  # the stack behavior the condition concerns (its subteam is informed)
+
+
+class WorldModel:
+    """Owns the fact store; evaluates the conditions that matter for the current stack."""
+
+    def __init__(
+        self,
+        graph: BehaviorGraph,
+        store: FactStore,
+        me: str,
+        *,
+        post: Callable[[Truths], Awaitable[None]],
+        inform: Callable[[str, Inform], None] | None = None,
+        queue_size: int = 1024,
+    ) -> None:
+        self.graph = graph
+        self.store = store
+        self.me = me
+        self._post = post
+        self._inform = inform
+        self.inbox: asyncio.Queue[_Stack | _Facts] = asyncio.Queue(maxsize=queue_size)
+        self.dropped = 0
+        self.informs = 0
+        self._version = 0
+        self._watch: list[_Watch] = []
+        self._holds: frozenset[tuple[str, str]] = frozenset()
+        self._last_sent: dict[str, dict[str, Value]] = {}
+
+    @property
+    def facts(self) -> Mapping[str, Value]:
+        """Read-only view of the current fact values."""
+        return self.store.view
+
+    async def stack_changed(self, frames: tuple[Frame, ...], version: int, deciding: Frame | None) -> None:
+        """The kernel's stack changed (waits for room in the inbox)."""
+        await self.inbox.put(_Stack(frames, version, deciding))
+
+    def offer(self, facts: Mapping[str, Value], source: str = LOCAL) -> bool:
+        """Offer fact values from ``source`` (``local`` or a teammate's id); False if dropped."""
+        try:
+            self.inbox.put_nowait(_Facts(facts, source))
+        except asyncio.QueueFull:
+            self.dropped += 1
+            return False
+        return True
+
+    async def run(self) -> None:
+        """Process the inbox until cancelled."""
+        while True:
+            event = await self.inbox.get()
+            restack = False
+            changed = False
+            while True:  # take everything already queued before evaluating once
+                if isinstance(event, _Stack):
+                    self._restack(event)
+                    restack = True
+                else:
+                    for name, value in event.facts.items():
+                        changed |= self.store.set(name, value, event.source)
+                try:
+                    event = self.inbox.get_nowait()
+                except asyncio.QueueEmpty:
+                    break
+            if restack or changed:
+                await self._evaluate(force=restack)
+
+    def _restack(self, ev: _Stack) -> None:
+        self._version = ev.version
+        watch: list[_Watch] = []
+        for f in ev.frames:
+            if f.behavior.until is not None:
+                watch.append(_Watch("until", f.name, f.behavior.until, f))
+            watch += self._successors(f)
+        if ev.deciding is not None:
+            watch += self._successors(ev.deciding)
+        self._watch = watch
+
+    def _successors(self, f: Frame) -> list[_Watch]:
+        out = []
+        for s in f.behavior.next:
+            cond = self.graph[s].when
+            if cond is not None:
+                out.append(_Watch("when", s, cond, f))
+        return out
+
+    async def _evaluate(self, *, force: bool) -> None:
+        view = self.store.view
+        true = [w for w in self._watch if w.cond.evaluate(view)]
+        holds = frozenset((w.kind, w.behavior) for w in true)
+        newly = [w for w in true if (w.kind, w.behavior) not in self._holds]
+        if force or holds != self._holds:
+            self._holds = holds
+            await self._post(Truths(self._version, holds))
+        for w in newly:
+            self._algorithm2(w)
+
+    def _algorithm2(self, w: _Watch) -> None:
+        """Inform the subteam responsible for ``w.frame`` of the facts that made ``w`` true."""
+        if self._inform is None or len(w.frame.members) < 2:
+            return
+        names = sorted(w.cond.names)
+        if not any(self.store.source(n) == LOCAL for n in names):
+            return  # we believe it because a teammate told us: no echo
+        facts = self.store.snapshot(names)
+        team = w.frame.subteam
+        if self._last_sent.get(team) == facts:
+            return
+        self._last_sent[team] = facts
+        self.informs += 1
+        self._inform(team, Inform(sender=self.me, facts=facts, behavior=w.behavior, reason=w.kind))
+        _log.debug("inform", subteam=team, behavior=w.behavior, reason=w.kind, facts=facts)

@@ -1,0 +1,101 @@
+"""Taskwork of the formation example: get ready, search, lead, follow a slot.
+
+The course runs along +x from x = 0, so a robot's progress is its x. Angles are radians, headings
+counter-clockwise from +x; a slot is given behind and to the left of the robot followed.
+"""
+
+from __future__ import annotations
+
+import math
+
+from bite import Reading, Taskwork
+
+COURSE_SPEED = 150.0  # mm/s: the leader's pace, leaving followers room to catch up (max 180)
+SWEEP = 1.55  # rad: how far the head pans either side while searching
+
+
+def _hold_heading(heading: float) -> float:
+    return -2.0 * math.atan2(math.sin(heading), math.cos(heading))
+
+
+class GetReady(Taskwork):
+    """Stand still, head forward, for half a second."""
+
+    async def run(self) -> None:
+        self.ctx.robot.stop()
+        self.ctx.robot.head(0.0)
+        self.ctx.set_fact("progress", self.ctx.robot.latest.x)
+        await self.ctx.clock.sleep(0.5)
+
+
+class Search(Taskwork):
+    """Pan the head until every teammate has been seen; turn the body if a sweep is not enough."""
+
+    async def setup(self) -> None:
+        self.seen: set[str] = set()
+        self.direction = 1.0
+        self.sweeps = 0
+        self.team = len(self.ctx.attributes) - 1
+        self.ctx.set_fact("peers_seen", 0)
+
+    def step(self, r: Reading) -> bool:
+        before = len(self.seen)
+        self.seen.update(s.robot for s in r.seen)
+        if len(self.seen) != before:
+            self.ctx.set_fact("peers_seen", len(self.seen))
+        if abs(r.head_pan - self.direction * SWEEP) < 0.05:
+            self.direction = -self.direction
+            self.sweeps += 1
+        self.ctx.robot.head(self.direction * SWEEP)
+        turn = 0.8 if self.sweeps >= 2 and len(self.seen) < self.team else 0.0
+        self.ctx.robot.walk(0.0, 0.0, turn)
+        return False
+
+    async def stop(self) -> None:
+        self.ctx.robot.stop()
+        self.ctx.robot.head(0.0)
+
+
+class Lead(Taskwork):
+    """Walk the course straight at the course speed."""
+
+    async def setup(self) -> None:
+        self.lane = self.ctx.robot.latest.y
+        self.ctx.robot.head(0.0)
+
+    def step(self, r: Reading) -> bool:
+        self.ctx.set_fact("progress", r.x)
+        strafe = 1.0 * (self.lane - r.y)
+        self.ctx.robot.walk(COURSE_SPEED, strafe, _hold_heading(r.heading))
+        return False
+
+
+class Follow(Taskwork):
+    """Hold a slot ``behind`` mm behind and ``left`` mm left of the robot running ``target``."""
+
+    async def setup(self) -> None:
+        p = self.ctx.params
+        self.behind = float(p.get("behind", 500))
+        self.left = float(p.get("left", 0))
+        self.target_behavior = str(p["target"])
+        self.target: str | None = None
+        # where the target should be, in this robot's frame: ahead by behind, right by left
+        self.want = (self.behind, -self.left)
+        self.ctx.robot.head(math.atan2(self.want[1], self.want[0]))
+
+    def step(self, r: Reading) -> bool:
+        self.ctx.set_fact("progress", r.x)
+        if self.target is None:
+            who = sorted(self.ctx.who(self.target_behavior))
+            self.target = who[0] if who else None
+        sight = next((s for s in r.seen if s.robot == self.target), None)
+        turn = _hold_heading(r.heading)
+        if sight is None:
+            self.ctx.robot.walk(COURSE_SPEED, 0.0, turn)
+            return False
+        rel = (sight.distance * math.cos(sight.bearing), sight.distance * math.sin(sight.bearing))
+        ex, ey = rel[0] - self.want[0], rel[1] - self.want[1]
+        self.ctx.set_fact("formation_error", round(math.hypot(ex, ey), 1))
+        self.ctx.robot.walk(COURSE_SPEED + 1.2 * ex, 1.2 * ey, turn)
+        self.ctx.robot.head(math.atan2(rel[1], rel[0]))
+        return False

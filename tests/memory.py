@@ -1,0 +1,72 @@
+"""An in-memory ChannelFactory: the fast deterministic tier beside the real-Zenoh tests."""
+
+from __future__ import annotations
+
+import asyncio
+from typing import Any
+
+import msgspec
+
+from bite.kernel import MembersChanged
+
+
+class MemoryNet:
+    """Shared by the robots of one test; delivers every message to every open channel of its instance."""
+
+    def __init__(self, robots: list[str]) -> None:
+        self.alive_set = set(robots)
+        self.channels: dict[tuple[str, str], MemoryChannel] = {}
+        self.pending: dict[tuple[str, str], list[Any]] = {}
+        self.sent: list[Any] = []
+
+    def factory(self, robot: str) -> MemoryFactory:
+        return MemoryFactory(self, robot)
+
+    def kill(self, robot: str) -> None:
+        self.alive_set.discard(robot)
+        for ch in self.channels.values():
+            ch.queue.put_nowait(MembersChanged(frozenset(self.alive_set)))
+
+    def deliver(self, instance: str, msg: Any) -> None:
+        self.sent.append(msg)
+        for robot in sorted(self.alive_set):
+            ch = self.channels.get((robot, instance))
+            if ch is not None:
+                ch.queue.put_nowait(msg)
+            else:
+                self.pending.setdefault((robot, instance), []).append(msg)
+
+
+class MemoryFactory:
+    def __init__(self, net: MemoryNet, robot: str) -> None:
+        self.net = net
+        self.robot = robot
+
+    def open(self, subteam: str, instance: str) -> MemoryChannel:
+        ch = MemoryChannel(self.net, self.robot, instance)
+        self.net.channels[(self.robot, instance)] = ch
+        for msg in self.net.pending.pop((self.robot, instance), []):
+            ch.queue.put_nowait(msg)
+        return ch
+
+
+class MemoryChannel:
+    def __init__(self, net: MemoryNet, me: str, instance: str) -> None:
+        self.net = net
+        self.me = me
+        self.instance = instance
+        self.queue: asyncio.Queue[Any] = asyncio.Queue()
+
+    async def send(self, message: Any) -> None:
+        if self.me in self.net.alive_set:
+            msg = msgspec.structs.replace(message, sender=self.me, instance=self.instance)
+            self.net.deliver(self.instance, msg)
+
+    async def receive(self) -> Any:
+        return await self.queue.get()
+
+    def alive(self) -> frozenset[str]:
+        return frozenset(self.net.alive_set)
+
+    def close(self) -> None:
+        self.net.channels.pop((self.me, self.instance), None)
