@@ -297,6 +297,7 @@ class Agent(Observer):
             messages=c.sent,
             bytes=c.sent_bytes,
             dropped=c.malformed + c.spoofed + c.overflow + c.evicted,
+            by_kind=dict(c.by_tag),
         )
 
 

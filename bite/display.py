@@ -80,8 +80,9 @@ def summary(report: TeamReport) -> str:
     lines = [
         f"configuration       {report.configuration or '(as written)'}",
         f"result              {'completed' if report.ok else 'FAILED'}",
-        f"task time           {report.task_s:8.2f} s   (wall clock {report.wall_s:.2f} s)",
-        "interaction time    per robot, mean",
+        f"task time           {report.robot_task_s:8.2f} s of robot time"
+        + (f" ({report.task_s:.2f} s wall clock at speed x{report.speed:g})" if report.speed != 1 else ""),
+        "interaction time    per robot, mean, wall clock",
         f"  decide            {report.mean('decide_s'):8.3f} s",
         f"  allocate          {report.mean('allocate_s'):8.3f} s",
         f"  terminate         {report.mean('terminate_s'):8.3f} s",
@@ -89,6 +90,9 @@ def summary(report: TeamReport) -> str:
         f"decisions           {int(report.mean('decisions'))} per robot ({int(report.total('fallbacks'))} fell back)",
         f"messages sent       {int(report.total('messages'))} ({int(report.total('bytes'))} bytes), coordination only",
     ]
+    kinds = report.kinds()
+    if kinds:
+        lines.append("  by type           " + ", ".join(f"{k} {n}" for k, n in kinds.items()))
     dropped = int(report.total("dropped"))
     if dropped:
         lines.append(f"messages dropped    {dropped} (malformed, spoofed or overflow)")

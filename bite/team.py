@@ -40,6 +40,7 @@ class TeamReport:
     configuration: str | None
     reports: list[AgentReport]
     wall_s: float
+    speed: float = 1.0  # robot (simulated) seconds per wall-clock second
 
     @property
     def ok(self) -> bool:
@@ -48,12 +49,25 @@ class TeamReport:
 
     @property
     def task_s(self) -> float:
-        """The team's task time: the slowest robot's mission time."""
+        """The team's task time in wall-clock seconds: the slowest robot's mission time."""
         return max((r.stats.task_s for r in self.reports), default=0.0)
+
+    @property
+    def robot_task_s(self) -> float:
+        """The team's task time in the robots' own (simulated) seconds."""
+        return self.task_s * self.speed
 
     def total(self, field: str) -> float:
         """``field`` of Stats summed over robots."""
         return float(sum(getattr(r.stats, field) for r in self.reports))
+
+    def kinds(self) -> dict[str, int]:
+        """Coordination messages sent by the team, by message type."""
+        out: dict[str, int] = {}
+        for r in self.reports:
+            for k, n in r.stats.by_kind.items():
+                out[k] = out.get(k, 0) + n
+        return dict(sorted(out.items()))
 
     def mean(self, field: str) -> float:
         """``field`` of Stats averaged over robots."""
@@ -84,7 +98,7 @@ async def run_team(
                 reports = await _run_in_process(team, router.endpoints, speed, lease_ms)
         finally:
             await monitor.close()
-    return TeamReport(team.configuration, reports, loop.time() - t0)
+    return TeamReport(team.configuration, reports, loop.time() - t0, speed)
 
 
 async def _run_in_process(team: Team, endpoints: tuple[str, ...], speed: float, lease_ms: int) -> list[AgentReport]:

@@ -103,7 +103,9 @@ def _report_json(report) -> dict[str, object]:  # type: ignore[no-untyped-def]
     return {
         "configuration": report.configuration,
         "ok": report.ok,
-        "task_s": report.task_s,
+        "task_s": report.robot_task_s,
+        "task_wall_s": report.task_s,
+        "speed": report.speed,
         "wall_s": report.wall_s,
         "robots": [
             {"robot": r.robot, "status": r.status, "error": r.error, "stats": msgspec.to_builtins(r.stats)} for r in report.reports

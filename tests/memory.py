@@ -18,6 +18,14 @@ class MemoryNet:
         self.channels: dict[tuple[str, str], MemoryChannel] = {}
         self.pending: dict[tuple[str, str], list[Any]] = {}
         self.sent: list[Any] = []
+        self._opened: dict[tuple[str, str], asyncio.Event] = {}
+
+    def _open_event(self, robot: str, instance: str) -> asyncio.Event:
+        return self._opened.setdefault((robot, instance), asyncio.Event())
+
+    async def opened(self, robot: str, instance: str) -> None:
+        """Wait until ``robot`` has opened a channel for ``instance``."""
+        await self._open_event(robot, instance).wait()
 
     def factory(self, robot: str) -> MemoryFactory:
         return MemoryFactory(self, robot)
@@ -45,6 +53,7 @@ class MemoryFactory:
     def open(self, subteam: str, instance: str) -> MemoryChannel:
         ch = MemoryChannel(self.net, self.robot, instance)
         self.net.channels[(self.robot, instance)] = ch
+        self.net._open_event(self.robot, instance).set()
         for msg in self.net.pending.pop((self.robot, instance), []):
             ch.queue.put_nowait(msg)
         return ch

@@ -16,7 +16,7 @@ from __future__ import annotations
 import asyncio
 import collections
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import msgspec
@@ -50,6 +50,7 @@ class BusCounters:
     late: int = 0
     evicted: int = 0
     overflow: int = 0
+    by_tag: dict[str, int] = field(default_factory=dict)  # coordination messages sent, by type
 
 
 class _Channel:
@@ -193,6 +194,8 @@ class Bus:
         else:
             self.counters.sent += 1
             self.counters.sent_bytes += len(data)
+            tag = str(type(message).__struct_config__.tag)
+            self.counters.by_tag[tag] = self.counters.by_tag.get(tag, 0) + 1
 
     def inform(self, subteam: str, message: Inform, *, priority: str = "high") -> None:
         """Send facts to ``subteam`` (Algorithm 2 uses high priority, helpful ones low)."""

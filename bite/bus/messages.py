@@ -57,6 +57,7 @@ class Stats(msgspec.Struct, frozen=True, kw_only=True):
     messages: int = 0
     bytes: int = 0
     dropped: int = 0
+    by_kind: dict[str, int] = {}
 
 
 class RobotState(Message, frozen=True, kw_only=True, tag="state"):

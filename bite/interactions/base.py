@@ -64,12 +64,14 @@ async def receive_from(
     """
     got: dict[str, Message] = {}
     waiting = set(senders) & ctx.channel.alive()
+    if senders and not waiting:
+        raise InteractionFailed(ctx.protocol, ctx.instance, f"{', '.join(sorted(senders))} not alive")
     while waiting - got.keys():
         item = await ctx.channel.receive()
         if isinstance(item, MembersChanged):
             waiting &= item.alive
-            if senders and not waiting and not got:
-                raise InteractionFailed(ctx.protocol, ctx.instance, f"{sorted(senders)} left")
+            if not waiting and not got:
+                raise InteractionFailed(ctx.protocol, ctx.instance, f"{', '.join(sorted(senders))} left")
             continue
         if isinstance(item, kind) and item.sender in senders and item.sender not in got:
             got[item.sender] = item

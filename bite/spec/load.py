@@ -96,9 +96,10 @@ class _Collector:
     def _nearest(self, path: str) -> dict[str, int]:
         p = path
         while p and p not in self.lines:
-            p = re.sub(r"(\.[^.\[]+|\[\d+\])$", "", p)
-            if p == path:
+            shorter = re.sub(r"(\.[^.\[]+|\[\d+\])$", "", p)
+            if shorter == p:
                 break
+            p = shorter
         return {path: self.lines[p]} if p in self.lines else {}
 
     def convert(self, value: Any, typ: Any, path: str) -> Any:

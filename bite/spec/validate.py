@@ -98,12 +98,12 @@ def _structure(spec: TeamSpec, c: _Collector) -> None:
         for i, head in enumerate(b.children):
             if head not in spec.behaviors:
                 continue
+            if head in parent and parent[head] != name:
+                where = f"a child of {parent[head]!r}" if parent[head] else "on the top-level chain"
+                c.add(f"behaviors.{name}.children[{i}]", f"{head!r} is already {where}; a chain has one parent")
+                continue
             for n in _chain(spec, head):
-                if n in parent and parent[n] != name:
-                    where = f"the chain of {parent[n]!r}" if parent[n] else "the top-level chain"
-                    c.add(f"behaviors.{name}.children[{i}]", f"{n!r} is already on {where}; a chain has one parent")
-                    break
-                parent[n] = name
+                parent.setdefault(n, name)  # a crossing edge is reported at the edge below
     for name, b in spec.behaviors.items():
         for i, nxt in enumerate(b.next):
             if nxt in spec.behaviors and name in parent and nxt in parent and parent[name] != parent[nxt]:
@@ -176,8 +176,10 @@ def _taskwork(spec: TeamSpec, c: _Collector) -> None:
 
 def _interactions(spec: TeamSpec, c: _Collector) -> None:
     loaded: dict[str, Interaction | None] = {}
+    where: dict[str, str] = {}
 
     def get(name: str, path: str) -> Interaction | None:
+        where.setdefault(name, path)
         if name not in loaded:
             try:
                 loaded[name] = load(name)
@@ -213,10 +215,10 @@ def _interactions(spec: TeamSpec, c: _Collector) -> None:
     for name, conf in spec.configurations.items():
         for label, use in conf.points.items():
             get(use, f"configurations.{name}.points.{label}")
-    _uses_cycle({n: i for n, i in loaded.items() if i is not None}, c)
+    _uses_cycle({n: i for n, i in loaded.items() if i is not None}, where, c)
 
 
-def _uses_cycle(roots: dict[str, Interaction], c: _Collector) -> None:
+def _uses_cycle(roots: dict[str, Interaction], where: dict[str, str], c: _Collector) -> None:
     """Recursive social interactions must be finite: no cycle in "X uses Y"."""
     state: dict[str, int] = {}
 
@@ -225,12 +227,12 @@ def _uses_cycle(roots: dict[str, Interaction], c: _Collector) -> None:
         try:
             it = roots.get(name) or load(name)
         except LookupError as exc:
-            c.add(f"interactions.{trail[0]}", f"{' > '.join(trail)}: {exc.args[0]}")
+            c.add(where[trail[0]], f"{' > '.join(trail)}: {exc.args[0]}")
             state[name] = 2
             return
         for used in sorted(it.uses()):
             if state.get(used) == 1:
-                c.add(f"interactions.{trail[0]}", "interaction cycle: " + " > ".join([*trail, used]))
+                c.add(where[trail[0]], "interaction cycle: " + " > ".join([*trail, used]) + " (recursive interactions must be finite)")
             elif used not in state:
                 visit(used, [*trail, used])
         state[name] = 2

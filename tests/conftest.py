@@ -1,0 +1,34 @@
+"""Shared fixtures: paths, a spec writer, and a real Zenoh router on a free loopback port."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import AsyncIterator, Callable
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+FORMATION = ROOT / "examples" / "formation" / "formation.yaml"
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+
+@pytest.fixture
+def write_spec(tmp_path: Path) -> Callable[[str], Path]:
+    """Write a YAML spec into a temp folder and return its path."""
+
+    def write(text: str, name: str = "spec.yaml") -> Path:
+        p = tmp_path / name
+        p.write_text(text)
+        return p
+
+    return write
+
+
+@pytest.fixture
+async def router() -> AsyncIterator[tuple[str, ...]]:
+    """An embedded Zenoh router on a free loopback port; yields its endpoints."""
+    from bite.bus import Router
+
+    async with Router() as r:
+        yield r.endpoints

@@ -1,0 +1,141 @@
+"""Small graphs for kernel tests: a fake condition link and scripted atomic behaviors."""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Awaitable, Callable
+from typing import Any
+
+from bite.interactions import Library
+from bite.kernel import Behavior, BehaviorGraph, Control, Frame, Point, TeamHierarchy, Truths, parse_condition
+from memory import MemoryNet
+
+
+def B(name: str, **kw: Any) -> Behavior:  # noqa: N802 -- reads like the paper's B
+    """A behavior with conditions given as text and points as {kind: protocol}."""
+    for field in ("when", "until"):
+        if isinstance(kw.get(field), str):
+            kw[field] = parse_condition(kw[field])
+    if "points" in kw:
+        kw["points"] = {k: Point(k, v) for k, v in kw["points"].items()}
+    for field in ("next", "children"):
+        if field in kw:
+            kw[field] = tuple(kw[field])
+    return Behavior(name, **kw)
+
+
+class Facts:
+    """A stand-in world model: holds facts, evaluates the stack's conditions, posts Truths."""
+
+    def __init__(self, graph: BehaviorGraph, **values: Any) -> None:
+        self.graph = graph
+        self.values: dict[str, Any] = dict(values)
+        self.control: Control | None = None
+        self.frames: tuple[Frame, ...] = ()
+        self.deciding: Frame | None = None
+        self.version = 0
+        self.changes = 0
+        self.deciding_seen = asyncio.Event()
+
+    async def stack_changed(self, frames: tuple[Frame, ...], version: int, deciding: Frame | None) -> None:
+        self.frames, self.version, self.deciding = frames, version, deciding
+        self.changes += 1
+        if deciding is not None:
+            self.deciding_seen.set()
+        await self.publish()
+
+    async def publish(self) -> None:
+        holds = set()
+        watched = [*self.frames, *([self.deciding] if self.deciding else [])]
+        for f in watched:
+            if f.behavior.until is not None and f.behavior.until.evaluate(self.values):
+                holds.add(("until", f.name))
+            for s in f.behavior.next:
+                when = self.graph[s].when
+                if when is not None and when.evaluate(self.values):
+                    holds.add(("when", s))
+        assert self.control is not None
+        await self.control.post(Truths(self.version, frozenset(holds)))
+
+    async def set(self, **values: Any) -> None:
+        self.values.update(values)
+        await self.publish()
+
+
+Script = Callable[[Frame, "Recorder"], Awaitable[None]]
+
+
+class Recorder:
+    """Runs scripted atomics and records what happened, per robot."""
+
+    def __init__(self, scripts: dict[str, Script] | None = None) -> None:
+        self.scripts = scripts or {}
+        self.events: list[tuple[str, str, str]] = []
+        self._started: dict[tuple[str, str], asyncio.Event] = {}
+
+    def _event(self, robot: str, name: str) -> asyncio.Event:
+        return self._started.setdefault((robot, name), asyncio.Event())
+
+    async def started(self, robot: str, name: str) -> None:
+        """Wait until ``robot`` has started behavior ``name``."""
+        await self._event(robot, name).wait()
+
+    def atomic(self, robot: str) -> Callable[[Frame], Any]:
+        rec = self
+
+        class _Atomic:
+            def __init__(self, frame: Frame) -> None:
+                self.frame = frame
+
+            async def run(self) -> None:
+                rec.events.append((robot, "run", self.frame.name))
+                rec._event(robot, self.frame.name).set()
+                script = rec.scripts.get(self.frame.name)
+                if script is None:
+                    return
+                await script(self.frame, rec)
+
+            async def stop(self) -> None:
+                rec.events.append((robot, "stop", self.frame.name))
+
+        return _Atomic
+
+    def ran(self, robot: str) -> list[str]:
+        return [b for r, e, b in self.events if r == robot and e == "run"]
+
+
+async def forever(frame: Frame, rec: Recorder) -> None:
+    await asyncio.Event().wait()
+
+
+def controls(
+    graph: BehaviorGraph,
+    robots: list[str],
+    rec: Recorder,
+    net: MemoryNet | None = None,
+    *,
+    team: list[str] | None = None,
+    **kw: Any,
+) -> list[Control]:
+    """One Control per robot in ``robots``; the hierarchy holds ``team`` (default: ``robots``)."""
+    net = net or MemoryNet(team or robots)
+    lib = Library()
+    return [
+        Control(
+            graph,
+            TeamHierarchy(team or robots),
+            r,
+            resolve=lib,
+            atomic=rec.atomic(r),
+            channels=net.factory(r),
+            alive=lambda: frozenset(net.alive_set),
+            **kw,
+        )
+        for r in robots
+    ]
+
+
+async def settle(rounds: int = 50) -> None:
+    """Let every ready task run (yields to the loop; no time passes)."""
+    for _ in range(rounds):
+        await asyncio.sleep(0)

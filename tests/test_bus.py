@@ -1,0 +1,129 @@
+"""The bus: key expressions, strict codec, and real Zenoh sessions through a loopback router."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+from functools import partial
+
+import pytest
+import zenoh
+
+from bite.bus import Bus, BusConfig, Codec, Inform, Keys, chunk
+from bite.errors import WireError
+from bite.interactions.s3 import Done
+from bite.interactions.sf8 import Ballot
+from bite.kernel import MembersChanged
+
+
+def test_keys_are_scoped_and_canonical() -> None:
+    """Keys follow the scheme, end in the sender's id, and are made valid chunks."""
+    k = Keys("formation")
+    assert k.step("team", "walk_t~allocate~1", "sf8.call", "a") == "bite/formation/team/team/walk_t~allocate~1/sf8.call/a"
+    assert k.inform("b+c", "b") == "bite/formation/team/b+c/inform/b"
+    assert k.alive("a") == "bite/formation/alive/a" and k.state("a") == "bite/formation/robot/a/state"
+    assert chunk("a/b*c?d#e$") == "a-b-c-d-e-"
+    parsed = k.parse_team("bite/formation/team/team/x~decide~2/sf8.ballot/c")
+    assert parsed is not None and (parsed.instance, parsed.robot) == ("x~decide~2", "c")
+    assert k.parse_team("bite/formation/team/oops") is None
+
+
+def test_codec_round_trip_and_strict_decoding() -> None:
+    """Messages round-trip; oversized, malformed and unknown payloads raise WireError."""
+    c = Codec(max_bytes=256)
+    msg = Ballot(sender="a", instance="i", choice="x")
+    assert c.decode(c.encode(msg)) == msg
+    with pytest.raises(WireError, match="exceeds the cap"):
+        c.decode(b"\x00" * 300)
+    with pytest.raises(WireError, match="malformed"):
+        c.decode(b"\xc1garbage")
+    with pytest.raises(WireError, match="malformed"):
+        c.decode(c._encoder.encode({"t": "no.such.tag", "sender": "a"}))
+    with pytest.raises(WireError, match="malformed"):
+        c.decode(c._encoder.encode({"t": "sf8.ballot", "sender": "a", "choice": 3}))
+
+
+def raw_session(endpoints: tuple[str, ...]) -> zenoh.Session:
+    cfg = zenoh.Config()
+    cfg.insert_json5("mode", '"client"')
+    cfg.insert_json5("connect/endpoints", json.dumps(list(endpoints)))
+    cfg.insert_json5("scouting/multicast/enabled", "false")
+    return zenoh.open(cfg)
+
+
+async def next_message(ch):  # type: ignore[no-untyped-def]
+    """The next protocol message of a channel, skipping membership changes."""
+    while True:
+        item = await ch.receive()
+        if not isinstance(item, MembersChanged):
+            return item
+
+
+async def until(pred, timeout: float = 5.0) -> None:  # type: ignore[no-untyped-def]
+    """Wait (bounded) for a condition that other threads make true."""
+    async with asyncio.timeout(timeout):
+        while not pred():
+            await asyncio.sleep(0.01)
+
+
+async def test_channel_messages_cross_sessions_and_early_ones_wait(router: tuple[str, ...]) -> None:
+    """A message sent before the receiver opens the instance is kept and delivered on open."""
+    cfg = BusConfig(connect=router)
+    async with Bus("m", "a", cfg) as a, Bus("m", "b", cfg) as b:
+        await a.membership.wait_for({"a", "b"}, 5)
+        await b.membership.wait_for({"a", "b"}, 5)
+        ch_a = a.open("team", "x~terminate~1")
+        await ch_a.send(Done(sender="a"))
+        await until(lambda: b._pending_count == 1)
+        ch_b = b.open("team", "x~terminate~1")
+        got = await asyncio.wait_for(next_message(ch_b), 5)
+        assert isinstance(got, Done) and got.sender == "a" and got.instance == "x~terminate~1"
+        own = await asyncio.wait_for(next_message(ch_a), 5)  # the sender hears itself too
+        assert isinstance(own, Done)
+        assert a.counters.sent == 1 and a.counters.sent_bytes > 0
+
+
+async def test_bad_messages_are_counted_and_dropped(router: tuple[str, ...]) -> None:
+    """Garbage, oversized and spoofed messages are dropped and counted; the bus keeps working."""
+    async with Bus("m", "b", BusConfig(connect=router)) as b:
+        ch = b.open("team", "i")
+        raw = await asyncio.to_thread(raw_session, router)
+        try:
+            codec = Codec()
+            put = partial(raw.put, congestion_control=zenoh.CongestionControl.BLOCK)
+            put("bite/m/team/team/i/sf8.ballot/a", b"\xc1\xc1not msgpack")
+            put("bite/m/team/team/i/sf8.ballot/a", b"\x00" * (70 * 1024))
+            put("bite/m/team/team/i/sf8.ballot/a", codec.encode(Ballot(sender="c", instance="i", choice="x")))
+            put("bite/m/team/team/i/sf8.ballot/a", codec.encode(Ballot(sender="a", instance="i", choice="y")))
+            got = await asyncio.wait_for(next_message(ch), 5)
+        finally:
+            await asyncio.to_thread(raw.close)
+        assert isinstance(got, Ballot) and got.choice == "y"
+        assert b.counters.malformed == 2 and b.counters.spoofed == 1
+
+
+async def test_informs_reach_the_world_model_callback(router: tuple[str, ...]) -> None:
+    """Informs from a teammate are handed to on_inform; the sender does not hear its own."""
+    cfg = BusConfig(connect=router)
+    async with Bus("m", "a", cfg) as a, Bus("m", "b", cfg) as b:
+        heard: dict[str, list[Inform]] = {"a": [], "b": []}
+        a.on_inform = lambda team, m: heard["a"].append(m)
+        b.on_inform = lambda team, m: heard["b"].append(m)
+        await b.membership.wait_for({"a"}, 5)
+        a.inform("team", Inform(sender="a", facts={"progress": 3000}, behavior="triangle", reason="until"))
+        await until(lambda: len(heard["b"]) == 1)
+        assert heard["b"][0].facts == {"progress": 3000} and heard["a"] == []
+
+
+async def test_membership_follows_liveliness(router: tuple[str, ...]) -> None:
+    """A robot appears when its bus starts and disappears when it closes."""
+    cfg = BusConfig(connect=router)
+    async with Bus("m", "a", cfg) as a:
+        events: list[tuple[str, bool]] = []
+        a.membership.subscribe(lambda r, j: events.append((r, j)))
+        b = Bus("m", "b", cfg)
+        await b.start()
+        assert await a.membership.wait_for({"b"}, 5) == frozenset()
+        await b.close()
+        await until(lambda: "b" not in a.alive())
+        assert [e for e in events if e[0] == "b"] == [("b", True), ("b", False)]

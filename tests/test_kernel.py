@@ -1,0 +1,136 @@
+"""Algorithm 1 on small graphs: choice, allocation, termination, cycles, chain ends."""
+
+from __future__ import annotations
+
+import asyncio
+
+import pytest
+
+from bite.kernel import BehaviorGraph, Frame, TaskworkError
+from kernel_helpers import B, Facts, Recorder, controls, forever, settle
+
+
+async def run_all(*cs: object, timeout: float = 5.0) -> None:
+    async with asyncio.timeout(timeout):
+        await asyncio.gather(*(c.run() for c in cs))  # type: ignore[attr-defined]
+
+
+async def test_chain_runs_in_order_and_ends() -> None:
+    """A chain s -> t -> u runs in order and the stack empties at its end."""
+    g = BehaviorGraph([B("s", next=["t"]), B("t", next=["u"]), B("u")], "s")
+    rec = Recorder()
+    (c,) = controls(g, ["a"], rec)
+    await run_all(c)
+    assert rec.ran("a") == ["s", "t", "u"]
+    assert not c.stack
+
+
+async def test_decide_takes_an_enabled_next() -> None:
+    """At a choice point only next behaviors whose precondition holds are candidates."""
+    g = BehaviorGraph(
+        [B("s", team=True, next=["x", "y"], points={"decide": "SF1"}), B("x", when="f > 1"), B("y", when="f <= 1")], "s"
+    )
+    for f, expected in ((0, "y"), (5, "x")):
+        rec = Recorder()
+        (c,) = controls(g, ["a"], rec)
+        c.conditions = facts = Facts(g, f=f)
+        facts.control = c
+        await run_all(c)
+        assert rec.ran("a") == ["s", expected]
+
+
+async def test_waits_for_a_precondition_without_polling() -> None:
+    """With no next behavior enabled the kernel sleeps until a fact change enables one."""
+    g = BehaviorGraph([B("s", next=["x"]), B("x", when="go")], "s")
+    rec = Recorder()
+    (c,) = controls(g, ["a"], rec)
+    c.conditions = facts = Facts(g, go=False)
+    facts.control = c
+    task = asyncio.get_running_loop().create_task(c.run())
+    await facts.deciding_seen.wait()
+    await settle()
+    assert rec.ran("a") == ["s"] and not task.done()
+    changes = facts.changes
+    await settle()
+    assert facts.changes == changes  # nothing asked for while idle: event driven
+    await facts.set(go=True)
+    async with asyncio.timeout(2):
+        await task
+    assert rec.ran("a") == ["s", "x"]
+
+
+async def test_allocation_gives_each_robot_a_child_and_links_both_ways() -> None:
+    """Allocate (SF2) splits three robots over three children and records the links."""
+    g = BehaviorGraph(
+        [B("p", team=True, children=["lead", "left", "right"], points={"allocate": "SF2"}), B("lead"), B("left"), B("right")],
+        "p",
+    )
+    rec = Recorder()
+    cs = controls(g, ["a", "b", "c"], rec)
+    await run_all(*cs)
+    assert [rec.ran(r) for r in "abc"] == [["lead"], ["left"], ["right"]]
+    for c in cs:
+        assert c.hierarchy.who("lead") == {"a"} and c.hierarchy.team_of("left") == "b"
+        assert c.hierarchy.behaviors_of("c") == {"right"}
+        assert c.hierarchy.team_of("p") == "team"
+
+
+async def test_termination_condition_pops_descendants() -> None:
+    """When a parent's termination condition holds, its running descendants are stopped."""
+    g = BehaviorGraph([B("p", until="done", children=["c"], next=["q"]), B("c"), B("q")], "p")
+    rec = Recorder({"c": forever})
+    (c,) = controls(g, ["a"], rec)
+    c.conditions = facts = Facts(g, done=False)
+    facts.control = c
+    task = asyncio.get_running_loop().create_task(c.run())
+    await rec.started("a", "c")
+    await facts.set(done=True)
+    async with asyncio.timeout(2):
+        await task
+    assert rec.events == [("a", "run", "c"), ("a", "stop", "c"), ("a", "run", "q"), ("a", "stop", "q")]
+
+
+async def test_sequential_cycle_repeats_a_behavior() -> None:
+    """A sequential edge back to the same behavior repeats it until another is chosen."""
+    g = BehaviorGraph(
+        [B("s", team=True, when="n < 3", next=["s", "out"], points={"decide": "SF1"}), B("out", when="n >= 3")], "s"
+    )
+
+    async def count(frame: Frame, rec: Recorder) -> None:
+        await facts.set(n=facts.values["n"] + 1)
+
+    rec = Recorder({"s": count})
+    (c,) = controls(g, ["a"], rec)
+    c.conditions = facts = Facts(g, n=0)
+    facts.control = c
+    await run_all(c)
+    assert rec.ran("a") == ["s", "s", "s", "out"]
+
+
+async def test_chain_end_terminates_the_parent() -> None:
+    """The end of a child chain terminates its parent (synchronized by S3), then the parent's next runs."""
+    g = BehaviorGraph(
+        [
+            B("p", team=True, children=["c1"], next=["q"], points={"terminate": "S3"}),
+            B("c1", next=["c2"]),
+            B("c2"),
+            B("q"),
+        ],
+        "p",
+    )
+    rec = Recorder()
+    cs = controls(g, ["a", "b"], rec)
+    await run_all(*cs)
+    assert rec.ran("a") == ["c1", "c2", "q"] == rec.ran("b")
+
+
+async def test_taskwork_error_ends_the_run() -> None:
+    """An atomic behavior that raises ends the run with TaskworkError naming it."""
+
+    async def boom(frame: Frame, rec: Recorder) -> None:
+        raise RuntimeError("motor on fire")
+
+    g = BehaviorGraph([B("s", next=["t"]), B("t")], "s")
+    (c,) = controls(g, ["a"], Recorder({"t": boom}))
+    with pytest.raises(TaskworkError, match="'t' failed.*motor on fire"):
+        await run_all(c)

@@ -1,0 +1,194 @@
+"""The spec format and its validation: every problem at once, each with its path."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from bite.errors import SpecError
+from bite.spec import json_schema, load_team
+from bite_cli.main import app
+from conftest import FORMATION
+
+GOOD = """
+mission: m
+robots: [{id: a}, {id: b}]
+facts: {f: {type: number}}
+start: s
+behaviors:
+  s:
+    team: true
+    next: [x, y]
+    decide: {use: SF8, label: p}
+  x: {team: true, when: f > 1, children: [x1, x2], allocate: SF2}
+  x1: {}
+  x2: {}
+  y: {}
+configurations:
+  one: {points: {p: SF1}}
+"""
+
+Write = Callable[[str], Path]
+
+
+def problems(write: Write, text: str) -> list[str]:
+    with pytest.raises(SpecError) as info:
+        load_team(write(text))
+    return [f"{p.path}: {p.message}" for p in info.value.problems]
+
+
+def one(write: Write, text: str) -> str:
+    found = problems(write, text)
+    assert len(found) == 1, found
+    return found[0]
+
+
+def test_good_spec_loads(write_spec: Write) -> None:
+    """A correct spec compiles to a graph with its points bound."""
+    team = load_team(write_spec(GOOD))
+    assert team.robots == ["a", "b"]
+    assert team.graph["s"].points["decide"].protocol == "SF8"
+    assert team.graph.parent("x1") == "x"
+
+
+def test_configuration_rebinds_by_label(write_spec: Write) -> None:
+    """A named configuration rebinds labelled points without touching the graph."""
+    team = load_team(write_spec(GOOD), "one")
+    assert team.graph["s"].points["decide"].protocol == "SF1"
+    assert team.graph["x"].points["allocate"].protocol == "SF2"
+
+
+def test_formation_example_loads() -> None:
+    """The shipped formation example is valid in every configuration it declares."""
+    team = load_team(FORMATION)
+    for name in team.spec.configurations:
+        assert load_team(FORMATION, name).configuration == name
+
+
+def test_unknown_reference(write_spec: Write) -> None:
+    """A next or child naming no behavior is refused at its path."""
+    msg = one(write_spec, GOOD.replace("children: [x1, x2]", "children: [x1, x3]"))
+    assert msg.startswith("behaviors.x.children[1]") and "unknown behavior 'x3'" in msg
+
+
+def test_decomposition_cycle(write_spec: Write) -> None:
+    """A behavior that is its own ancestor is refused; a sequential cycle is fine."""
+    text = GOOD.replace("x1: {}", "x1: {children: [z1, z2]}\n  z1: {children: [x]}\n  z2: {}")
+    found = problems(write_spec, text)
+    assert any("decomposition cycle" in p for p in found), found
+    ok = GOOD.replace("  y: {}", "  y: {next: [y]}")
+    load_team(write_spec(ok))
+
+
+def test_sequential_edge_across_parents(write_spec: Write) -> None:
+    """A next edge from a child chain to a behavior of another parent is refused."""
+    msg = one(write_spec, GOOD.replace("  x1: {}", "  x1: {next: [y]}"))
+    assert msg.startswith("behaviors.x1.next[0]") and "crosses parents" in msg
+
+
+def test_interaction_at_wrong_kind_of_point(write_spec: Write) -> None:
+    """A decide protocol bound to an allocation point is refused."""
+    msg = one(write_spec, GOOD.replace("allocate: SF2", "allocate: SF1"))
+    assert msg.startswith("behaviors.x.allocate") and "SF1 is a decide interaction" in msg
+
+
+def test_unknown_interaction(write_spec: Write) -> None:
+    """An interaction that does not exist is refused with the built-ins listed."""
+    msg = one(write_spec, GOOD.replace("allocate: SF2", "allocate: SF99"))
+    assert "unknown interaction 'SF99'" in msg and "SF1" in msg
+
+
+def test_interaction_cycle(write_spec: Write) -> None:
+    """Recursive social interactions must be finite: X uses Y uses X is refused."""
+    text = GOOD.replace("allocate: SF2", "allocate: cyclic_protocols:PING")
+    found = problems(write_spec, text)
+    assert any("interaction cycle" in p and "PING" in p and "PONG" in p for p in found), found
+
+
+def test_taskwork_that_does_not_import(write_spec: Write) -> None:
+    """A taskwork class that does not import is refused with the reason."""
+    msg = one(write_spec, GOOD.replace("x1: {}", "x1: {taskwork: 'no_such_module:Thing'}"))
+    assert msg.startswith("behaviors.x1.taskwork") and "does not import" in msg
+
+
+def test_taskwork_from_the_spec_folder(tmp_path: Path) -> None:
+    """module:Class is found in the spec's own folder."""
+    (tmp_path / "mytasks.py").write_text((Path(__file__).parent / "userpkg" / "mytasks.py").read_text())
+    spec = tmp_path / "s.yaml"
+    spec.write_text(GOOD.replace("x1: {}", "x1: {taskwork: 'mytasks:Wait'}"))
+    assert load_team(spec).graph["x1"].taskwork == "mytasks:Wait"
+
+
+def test_condition_that_does_not_parse(write_spec: Write) -> None:
+    """A condition with a syntax error is refused with the column."""
+    msg = one(write_spec, GOOD.replace("when: f > 1", "when: f >> 1"))
+    assert msg.startswith("behaviors.x.when") and "column 4" in msg
+
+
+def test_condition_with_unknown_fact(write_spec: Write) -> None:
+    """A condition naming an undeclared fact is refused, listing the declared ones."""
+    msg = one(write_spec, GOOD.replace("when: f > 1", "when: g > 1"))
+    assert "unknown fact 'g'" in msg and "facts: f" in msg
+
+
+def test_bad_configuration(write_spec: Write) -> None:
+    """A configuration naming an unknown label, or the wrong kind of protocol, is refused."""
+    found = problems(write_spec, GOOD.replace("points: {p: SF1}", "points: {p: SF2, q: SF1}"))
+    assert any("points.p" in p and "SF2 is a allocate interaction" in p for p in found), found
+    assert any("points.q" in p and "no point is labelled 'q'" in p for p in found), found
+
+
+def test_structural_errors_have_paths_and_lines(write_spec: Write) -> None:
+    """Type errors and unknown fields name the path and the line in the file."""
+    found = problems(write_spec, GOOD.replace("x2: {}", "x2: {members: zero, colour: red}"))
+    assert any(p.startswith("behaviors.x2") and "line" in p for p in found), found
+
+
+def test_every_problem_at_once(write_spec: Write) -> None:
+    """Several mistakes in one spec are all reported in one refusal."""
+    text = (
+        GOOD.replace("children: [x1, x2]", "children: [x1, nope]")
+        .replace("when: f > 1", "when: g > 1")
+        .replace("allocate: SF2", "allocate: SF1")
+        .replace("robots: [{id: a}, {id: b}]", "robots: [{id: a}, {id: a}]")
+    )
+    found = problems(write_spec, text)
+    assert len(found) >= 4, found
+    joined = "\n".join(found)
+    for needle in ("unknown behavior 'nope'", "unknown fact 'g'", "SF1 is a decide interaction", "listed twice"):
+        assert needle in joined
+
+
+def test_not_yaml(write_spec: Write) -> None:
+    """A file that is not YAML is refused with the line."""
+    found = problems(write_spec, "mission: [unclosed\n")
+    assert "not valid YAML" in found[0] and "line" in found[0]
+
+
+def test_check_command_lists_problems_and_exits_2(write_spec: Write) -> None:
+    """`bite check` prints every problem with its path and exits 2."""
+    text = GOOD.replace("children: [x1, x2]", "children: [x1, nope]").replace("when: f > 1", "when: g > 1")
+    result = CliRunner().invoke(app, ["check", str(write_spec(text))])
+    assert result.exit_code == 2
+    assert "2 problems" in result.output
+    assert "behaviors.x.children[1]" in result.output and "behaviors.x.when" in result.output
+
+
+def test_check_command_summarizes_a_good_spec() -> None:
+    """`bite check` on the formation example exits 0 with the points listed."""
+    result = CliRunner().invoke(app, ["check", str(FORMATION)])
+    assert result.exit_code == 0, result.output
+    assert "walk_t" in result.output and "allocate" in result.output and "SF2 [d]" in result.output
+
+
+def test_schema_command_prints_the_json_schema() -> None:
+    """`bite schema` prints a JSON Schema describing behaviors and robots."""
+    result = CliRunner().invoke(app, ["schema"])
+    assert result.exit_code == 0
+    schema = json.loads(result.output)
+    assert schema == json_schema()
+    assert {"BehaviorSpec", "RobotSpec", "TeamSpec"} <= set(schema["$defs"])

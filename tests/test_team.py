@@ -1,0 +1,168 @@
+"""Whole teams on real Zenoh: in one process, as separate processes through a router, under faults."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import shutil
+import signal
+import sys
+from pathlib import Path
+
+import pytest
+
+from bite.bus import Bus, BusConfig, RobotState, free_port
+from bite.spec import load_team
+from bite.team import run_team
+from conftest import FORMATION, ROOT
+
+pytestmark = pytest.mark.slow
+SPEED = "20"
+GUARD = 60.0  # hang guard for whole runs, not a performance bound
+
+
+@pytest.fixture
+def spec_copy(tmp_path: Path) -> Path:
+    """The formation example copied to a folder of its own (so its processes can be told apart)."""
+    for f in ("formation.yaml", "formation_tasks.py"):
+        shutil.copy(FORMATION.parent / f, tmp_path / f)
+    return tmp_path / "formation.yaml"
+
+
+@pytest.mark.parametrize("config", ["1", "vote"])
+async def test_three_agents_in_one_process_complete_the_mission(config: str) -> None:
+    """Three agents, each with its own Zenoh session through an embedded router, finish together."""
+    states: list[RobotState] = []
+    team = load_team(FORMATION, config)
+    async with asyncio.timeout(GUARD):
+        report = await run_team(team, speed=float(SPEED), on_state=states.append)
+    assert report.ok, [r.error for r in report.reports]
+    assert [r.robot for r in report.reports] == ["a", "b", "c"]
+    for r in report.reports:
+        assert r.stats.decisions == 7 and r.stats.fallbacks == 0
+    seen = {tuple(s.stack) for s in states}
+    assert ("triangle", "walk_t", "lead_t") in seen and ("column", "line_walk", "follow_2") in seen
+    kinds = report.kinds()
+    assert kinds["s3.done"] == 2 * 3  # S3 at the end of triangle and of column, one "done" each
+    votes = 3 if config == "vote" else 0  # points a, b and c
+    assert kinds.get("sf8.call", 0) == votes and kinds.get("sf8.result", 0) == votes
+    assert kinds.get("sf8.ballot", 0) == 2 * votes  # N - 1 ballots per vote
+    assert report.total("messages") == sum(kinds.values())
+
+
+def start(*args: str, **kw: object) -> asyncio.subprocess.Process:
+    return asyncio.create_subprocess_exec(*args, env={**os.environ, "PYTHONUNBUFFERED": "1"}, **kw)  # type: ignore[return-value]
+
+
+async def start_router() -> tuple[asyncio.subprocess.Process, str]:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    proc = await start(sys.executable, "-m", "bite_cli.main", "router", "--listen", endpoint, stdout=asyncio.subprocess.PIPE)
+    assert proc.stdout is not None
+    line = await asyncio.wait_for(proc.stdout.readline(), 20)
+    assert b"router listening" in line
+    return proc, endpoint
+
+
+async def start_agent(spec: Path, robot: str, endpoint: str, report: Path) -> asyncio.subprocess.Process:
+    return await start(
+        sys.executable, "-m", "bite_cli.agent", "--spec", str(spec), "--robot", robot, "--connect", endpoint,
+        "--speed", SPEED, "--report", str(report), "--log-level", "warning",
+    )
+
+
+async def stop(proc: asyncio.subprocess.Process) -> None:
+    if proc.returncode is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            await asyncio.wait_for(proc.wait(), 10)
+        except TimeoutError:
+            proc.kill()
+            await proc.wait()
+
+
+async def test_three_agent_processes_through_a_router_process(spec_copy: Path, tmp_path: Path) -> None:
+    """`bite router` plus three `bite-agent` processes started by hand complete the task."""
+    router, endpoint = await start_router()
+    try:
+        agents = {r: await start_agent(spec_copy, r, endpoint, tmp_path / f"{r}.json") for r in "abc"}
+        async with asyncio.timeout(GUARD):
+            codes = {r: await p.wait() for r, p in agents.items()}
+    finally:
+        await stop(router)
+    assert codes == {"a": 0, "b": 0, "c": 0}
+    for r in "abc":
+        rep = json.loads((tmp_path / f"{r}.json").read_text())
+        assert rep["status"] == "done" and rep["stats"]["decisions"] == 7
+
+
+async def test_a_killed_agent_is_noticed_and_the_others_stop_cleanly(spec_copy: Path, tmp_path: Path) -> None:
+    """Killing one agent mid-mission ends the others with a clear error instead of a hang."""
+    router, endpoint = await start_router()
+    monitor = Bus("formation", "monitor", BusConfig(connect=(endpoint,)))
+    walking = asyncio.Event()
+    await monitor.start(monitor_states=True, token=False)
+    monitor.on_state = lambda s: walking.set() if s.sender == "c" and "walk_t" in s.stack else None
+    agents = {r: await start_agent(spec_copy, r, endpoint, tmp_path / f"{r}.json") for r in "abc"}
+    try:
+        async with asyncio.timeout(GUARD):
+            await walking.wait()
+            agents["c"].kill()
+            loop = asyncio.get_running_loop()
+            t0 = loop.time()
+            codes = {r: await agents[r].wait() for r in "ab"}
+            noticed = loop.time() - t0
+    finally:
+        for p in agents.values():
+            await stop(p)
+        await monitor.close()
+        await stop(router)
+    assert codes == {"a": 1, "b": 1}
+    for r in "ab":
+        rep = json.loads((tmp_path / f"{r}.json").read_text())
+        assert rep["status"] == "failed" and "'c' was lost" in rep["error"], rep
+    print(f"survivors stopped {noticed:.2f} s after the kill")
+
+
+async def test_ctrl_c_stops_a_team_of_processes(spec_copy: Path) -> None:
+    """SIGINT to `bite run --processes` stops every agent, closes everything, exits 130."""
+    proc = await start(
+        sys.executable, "-m", "bite_cli.main", "run", str(spec_copy), "--processes", "--speed", "1",
+        stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE,
+    )
+    assert proc.stdout is not None
+    async with asyncio.timeout(GUARD):
+        while b"running" not in await proc.stdout.readline():
+            pass
+        proc.send_signal(signal.SIGINT)
+        out, err = await proc.communicate()
+    assert proc.returncode == 130, err.decode()
+    assert b"stopped" in err
+    leftovers = [
+        p for p in Path("/proc").iterdir()
+        if p.name.isdigit() and str(spec_copy).encode() in _cmdline(p) and int(p.name) != os.getpid()
+    ]
+    assert leftovers == []
+
+
+def _cmdline(p: Path) -> bytes:
+    try:
+        return (p / "cmdline").read_bytes()
+    except OSError:
+        return b""
+
+
+def test_bite_run_prints_the_summary_and_writes_json(tmp_path: Path) -> None:
+    """`bite run` on the example completes and reports task time, interaction split and traffic."""
+    import subprocess
+
+    out = tmp_path / "summary.json"
+    result = subprocess.run(
+        [sys.executable, "-m", "bite_cli.main", "run", str(FORMATION), "--speed", SPEED, "--json", str(out)],
+        capture_output=True, text=True, timeout=GUARD, cwd=ROOT,
+    )
+    assert result.returncode == 0, result.stderr
+    for needle in ("task time", "decide", "allocate", "terminate", "messages sent"):
+        assert needle in result.stdout
+    data = json.loads(out.read_text())
+    assert data["ok"] and data["speed"] == float(SPEED) and len(data["robots"]) == 3
