@@ -20,13 +20,14 @@ from __future__ import annotations
 import asyncio
 import importlib
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import structlog
 
-from .bus import Bus, RobotState, Stats
+from .bus import Bus, Inform, RobotState, Stats
 from .errors import BiteError, PeerLostError
-from .kernel import Atomic, Control, Frame, InteractionContext, Observer
+from .kernel import Atomic, Control, Frame, InteractionContext, Observer, Value
 from .robots import Driver, KinematicWorld
 from .spec import Team
 from .taskwork import Idle, TaskContext, Taskwork, TaskworkRunner
@@ -143,7 +144,11 @@ class Agent(Observer):
         wm = WorldModel(self.team.graph, self.store, self.robot, post=control.post, inform=self.bus.inform)
         control.conditions = wm
         self.wm = wm
-        self.bus.on_inform = lambda subteam, msg: wm.offer(msg.facts, msg.sender)
+
+        def heard(subteam: str, msg: Inform) -> None:
+            wm.offer(msg.facts, msg.sender)
+
+        self.bus.on_inform = heard
         try:
             async with asyncio.TaskGroup() as tg:
                 helpers = [
@@ -191,11 +196,15 @@ class Agent(Observer):
             robot=self.driver,
             params=frame.behavior.params,
             facts=self.store.view,
-            set_facts=self.wm.offer,
+            set_facts=self._set_facts,
             who=self.hierarchy.who,
             attributes=self.team.attributes(),
         )
         return TaskworkRunner(cls(ctx))
+
+    def _set_facts(self, facts: Mapping[str, Value]) -> None:
+        if not self.wm.offer(facts):
+            _log.warning("facts_dropped", facts=sorted(facts), dropped=self.wm.dropped)
 
     async def _pump(self, wm: WorldModel) -> None:
         """Sensor readings become facts (those the spec declares)."""
@@ -280,7 +289,11 @@ class Agent(Observer):
             self._fallbacks += 1
             _log.warning("interaction_fallback", decision=ctx.instance, protocol=ctx.protocol, outcome=outcome)
         _log.debug(
-            "interaction_done", decision=ctx.instance, protocol=ctx.protocol, result=repr(ctx.result), ms=round(seconds * 1e3, 2)
+            "interaction_done",
+            decision=ctx.instance,
+            protocol=ctx.protocol,
+            result=repr(ctx.result),
+            ms=round(seconds * 1e3, 2),
         )
         self._interaction = ""
 
@@ -309,4 +322,3 @@ def start_pose(team: Team, robot: str) -> tuple[float, float, float]:
         return x, y, math.radians(deg)
     i = team.robots.index(robot)
     return 0.0, 600.0 * i, 0.0
-

@@ -77,6 +77,7 @@ class TeamDisplay:
 
 def summary(report: TeamReport) -> str:
     """The end-of-run summary, as printed by ``bite run``."""
+    spent = report.mean("decide_s") + report.mean("allocate_s") + report.mean("terminate_s")
     lines = [
         f"configuration       {report.configuration or '(as written)'}",
         f"result              {'completed' if report.ok else 'FAILED'}",
@@ -86,7 +87,7 @@ def summary(report: TeamReport) -> str:
         f"  decide            {report.mean('decide_s'):8.3f} s",
         f"  allocate          {report.mean('allocate_s'):8.3f} s",
         f"  terminate         {report.mean('terminate_s'):8.3f} s",
-        f"  total             {report.mean('decide_s') + report.mean('allocate_s') + report.mean('terminate_s'):8.3f} s",
+        f"  total             {spent:8.3f} s",
         f"decisions           {int(report.mean('decisions'))} per robot ({int(report.total('fallbacks'))} fell back)",
         f"messages sent       {int(report.total('messages'))} ({int(report.total('bytes'))} bytes), coordination only",
     ]

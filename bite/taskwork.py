@@ -54,7 +54,8 @@ class TaskContext:
     @property
     def log(self) -> structlog.typing.FilteringBoundLogger:
         """A logger bound to this behavior."""
-        return structlog.get_logger("bite.taskwork").bind(behavior=self.behavior)
+        log: structlog.typing.FilteringBoundLogger = structlog.get_logger("bite.taskwork")
+        return log.bind(behavior=self.behavior)
 
 
 class Taskwork:

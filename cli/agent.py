@@ -26,12 +26,20 @@ app = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
 def agent(
     spec: Annotated[str, typer.Option("--spec", help="The team spec (YAML).")],
     robot: Annotated[str, typer.Option("--robot", help="Which robot of the spec this agent runs.")],
-    connect: Annotated[list[str], typer.Option("--connect", help="Router endpoint, e.g. tcp/127.0.0.1:7447 (repeatable).")] = ["tcp/127.0.0.1:7447"],  # noqa: B006
+    connect: Annotated[
+        list[str], typer.Option("--connect", help="Router endpoint, e.g. tcp/127.0.0.1:7447 (repeatable).")
+    ] = ["tcp/127.0.0.1:7447"],  # noqa: B006
     config: Annotated[str | None, typer.Option("--config", "-c", help="A named configuration of the spec.")] = None,
     mode: Annotated[str, typer.Option("--mode", help="Zenoh mode: client (to a router) or peer.")] = "client",
-    speed: Annotated[float, typer.Option("--speed", min=0.1, max=100.0, help="Simulated time scale of the kinematic robot.")] = 1.0,
-    lease_ms: Annotated[int, typer.Option("--lease-ms", min=200, help="Liveliness lease: a frozen teammate is noticed after this.")] = 2000,
-    report: Annotated[str | None, typer.Option("--report", help="Write this agent's final report as JSON here.")] = None,
+    speed: Annotated[
+        float, typer.Option("--speed", min=0.1, max=100.0, help="Simulated time scale of the kinematic robot.")
+    ] = 1.0,
+    lease_ms: Annotated[
+        int, typer.Option("--lease-ms", min=200, help="Liveliness lease: a frozen teammate is noticed after this.")
+    ] = 2000,
+    report: Annotated[
+        str | None, typer.Option("--report", help="Write this agent's final report as JSON here.")
+    ] = None,
     log_level: Annotated[str, typer.Option("--log-level", help="debug, info, warning or error.")] = "info",
 ) -> None:
     """Exit 0 when the mission is done, 1 when it failed, 2 for bad input, 130 on Ctrl-C."""
@@ -73,7 +81,12 @@ def agent(
 
 def _write(path: str | None, result: AgentReport) -> None:
     if path:
-        data = {"robot": result.robot, "status": result.status, "error": result.error, "stats": msgspec.to_builtins(result.stats)}
+        data = {
+            "robot": result.robot,
+            "status": result.status,
+            "error": result.error,
+            "stats": msgspec.to_builtins(result.stats),
+        }
         Path(path).write_text(json.dumps(data))
 
 

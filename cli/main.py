@@ -45,7 +45,8 @@ def check(spec: SpecArg, config: ConfigOpt = None) -> None:
     print(f"  robots      {', '.join(team.robots)}")
     subteams = ", ".join(f"{k} {{{', '.join(v)}}}" for k, v in s.subteams.items()) or "(whole team and singletons)"
     print(f"  subteams    {subteams}")
-    print(f"  behaviors   {len(g.behaviors)} ({atomic} atomic, {len(g.behaviors) - atomic} with children), start: {g.start}")
+    composite = len(g.behaviors) - atomic
+    print(f"  behaviors   {len(g.behaviors)} ({atomic} atomic, {composite} with children), start: {g.start}")
     print(f"  facts       {', '.join(s.facts) or '-'}")
     print(f"  configuration {team.configuration or '(as written)'}; available: {', '.join(s.configurations) or '-'}")
     print("  points")
@@ -65,9 +66,16 @@ def run(
     spec: SpecArg,
     config: ConfigOpt = None,
     processes: Annotated[bool, typer.Option("--processes", help="Run each agent in its own OS process.")] = False,
-    speed: Annotated[float, typer.Option("--speed", min=0.1, max=100.0, help="Simulated time runs this many times faster than real time.")] = 1.0,
-    listen: Annotated[list[str] | None, typer.Option("--listen", help="Router endpoint (default: a free loopback port).")] = None,
-    log_level: Annotated[str, typer.Option("--log-level", help="debug, info, warning or error (logs go to stderr).")] = "warning",
+    speed: Annotated[
+        float,
+        typer.Option("--speed", min=0.1, max=100.0, help="Simulated time runs this many times faster than real time."),
+    ] = 1.0,
+    listen: Annotated[
+        list[str] | None, typer.Option("--listen", help="Router endpoint (default: a free loopback port).")
+    ] = None,
+    log_level: Annotated[
+        str, typer.Option("--log-level", help="debug, info, warning or error (logs go to stderr).")
+    ] = "warning",
     json_out: Annotated[str | None, typer.Option("--json", help="Also write the summary as JSON to this file.")] = None,
 ) -> None:
     """Run the whole team on this machine: an embedded Zenoh router and one agent per robot.
@@ -81,7 +89,14 @@ def run(
     try:
         with display:
             report = asyncio.run(
-                run_team(team, processes=processes, speed=speed, on_state=display.update, listen=tuple(listen or ()), agent_log_level=log_level)
+                run_team(
+                    team,
+                    processes=processes,
+                    speed=speed,
+                    on_state=display.update,
+                    listen=tuple(listen or ()),
+                    agent_log_level=log_level,
+                )
             )
     except KeyboardInterrupt:
         print("\nstopped: every robot was stopped and every session closed", file=sys.stderr)
@@ -108,14 +123,17 @@ def _report_json(report) -> dict[str, object]:  # type: ignore[no-untyped-def]
         "speed": report.speed,
         "wall_s": report.wall_s,
         "robots": [
-            {"robot": r.robot, "status": r.status, "error": r.error, "stats": msgspec.to_builtins(r.stats)} for r in report.reports
+            {"robot": r.robot, "status": r.status, "error": r.error, "stats": msgspec.to_builtins(r.stats)}
+            for r in report.reports
         ],
     }
 
 
 @app.command()
 def router(
-    listen: Annotated[list[str] | None, typer.Option("--listen", help="Endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable).")] = None,
+    listen: Annotated[
+        list[str] | None, typer.Option("--listen", help="Endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable).")
+    ] = None,
     config_file: Annotated[str | None, typer.Option("--config", help="A zenoh router config file (json5).")] = None,
 ) -> None:
     """Run a Zenoh router that agents join with ``bite-agent --connect``. Ctrl-C stops it."""

@@ -6,12 +6,13 @@ import asyncio
 from collections.abc import Awaitable, Callable
 from typing import Any
 
-from bite.interactions import Library
-from bite.kernel import Behavior, BehaviorGraph, Control, Frame, Point, TeamHierarchy, Truths, parse_condition
 from memory import MemoryNet
 
+from bite.interactions import Library
+from bite.kernel import Behavior, BehaviorGraph, Control, Frame, Point, TeamHierarchy, Truths, parse_condition
 
-def B(name: str, **kw: Any) -> Behavior:  # noqa: N802 -- reads like the paper's B
+
+def B(name: str, **kw: Any) -> Behavior:
     """A behavior with conditions given as text and points as {kind: protocol}."""
     for field in ("when", "until"):
         if isinstance(kw.get(field), str):

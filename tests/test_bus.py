@@ -19,7 +19,9 @@ from bite.kernel import MembersChanged
 def test_keys_are_scoped_and_canonical() -> None:
     """Keys follow the scheme, end in the sender's id, and are made valid chunks."""
     k = Keys("formation")
-    assert k.step("team", "walk_t~allocate~1", "sf8.call", "a") == "bite/formation/team/team/walk_t~allocate~1/sf8.call/a"
+    assert (
+        k.step("team", "walk_t~allocate~1", "sf8.call", "a") == "bite/formation/team/team/walk_t~allocate~1/sf8.call/a"
+    )
     assert k.inform("b+c", "b") == "bite/formation/team/b+c/inform/b"
     assert k.alive("a") == "bite/formation/alive/a" and k.state("a") == "bite/formation/robot/a/state"
     assert chunk("a/b*c?d#e$") == "a-b-c-d-e-"
@@ -59,10 +61,13 @@ async def next_message(ch):  # type: ignore[no-untyped-def]
             return item
 
 
-async def until(pred, timeout: float = 5.0) -> None:  # type: ignore[no-untyped-def]
-    """Wait (bounded) for a condition that other threads make true."""
-    async with asyncio.timeout(timeout):
-        while not pred():
+async def until(pred, within: float = 5.0) -> None:  # type: ignore[no-untyped-def]
+    """Wait (bounded) for a condition that zenoh traffic makes true.
+
+    The state is changed by batches the bridge hands to the loop; there is no event to wait on.
+    """
+    async with asyncio.timeout(within):
+        while not pred():  # noqa: ASYNC110 -- see docstring
             await asyncio.sleep(0.01)
 
 

@@ -18,7 +18,7 @@ from bite.kernel import ConditionSyntaxError, parse_condition
         ("(a or b) and not c", {"a": False, "b": True, "c": False}, True),
         ("t == -1.5", {"t": -1.5}, True),
         ("true", {}, True),
-        ("mode == \"column\"", {"mode": "column"}, True),
+        ('mode == "column"', {"mode": "column"}, True),
         ("n", {"n": 0}, False),
         ("n", {"n": 2}, True),
     ],

@@ -5,12 +5,12 @@ from __future__ import annotations
 import asyncio
 
 import pytest
+from kernel_helpers import B, Recorder, controls, settle
+from memory import MemoryNet
 
 from bite.interactions import load
 from bite.interactions.sf8 import Ballot, VoteCall, VoteResult
-from bite.kernel import BehaviorGraph, Frame, InteractionTimeout
-from kernel_helpers import B, Recorder, controls, settle
-from memory import MemoryNet
+from bite.kernel import BehaviorGraph, InteractionTimeout
 
 ROBOTS = ["a", "b", "c"]
 
@@ -28,7 +28,9 @@ async def test_sf1_and_sf2_send_nothing() -> None:
         [
             B("s", team=True, next=["p", "y"], points={"decide": "SF1"}),
             B("p", team=True, children=["l", "f"], points={"allocate": "SF2"}),
-            B("l"), B("f"), B("y"),
+            B("l"),
+            B("f"),
+            B("y"),
         ],
         "s",
     )

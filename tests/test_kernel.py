@@ -5,13 +5,13 @@ from __future__ import annotations
 import asyncio
 
 import pytest
-
-from bite.kernel import BehaviorGraph, Frame, TaskworkError
 from kernel_helpers import B, Facts, Recorder, controls, forever, settle
 
+from bite.kernel import BehaviorGraph, Frame, TaskworkError
 
-async def run_all(*cs: object, timeout: float = 5.0) -> None:
-    async with asyncio.timeout(timeout):
+
+async def run_all(*cs: object, within: float = 5.0) -> None:
+    async with asyncio.timeout(within):
         await asyncio.gather(*(c.run() for c in cs))  # type: ignore[attr-defined]
 
 
@@ -62,7 +62,12 @@ async def test_waits_for_a_precondition_without_polling() -> None:
 async def test_allocation_gives_each_robot_a_child_and_links_both_ways() -> None:
     """Allocate (SF2) splits three robots over three children and records the links."""
     g = BehaviorGraph(
-        [B("p", team=True, children=["lead", "left", "right"], points={"allocate": "SF2"}), B("lead"), B("left"), B("right")],
+        [
+            B("p", team=True, children=["lead", "left", "right"], points={"allocate": "SF2"}),
+            B("lead"),
+            B("left"),
+            B("right"),
+        ],
         "p",
     )
     rec = Recorder()
@@ -132,5 +137,5 @@ async def test_taskwork_error_ends_the_run() -> None:
 
     g = BehaviorGraph([B("s", next=["t"]), B("t")], "s")
     (c,) = controls(g, ["a"], Recorder({"t": boom}))
-    with pytest.raises(TaskworkError, match="'t' failed.*motor on fire"):
+    with pytest.raises(TaskworkError, match=r"'t' failed.*motor on fire"):
         await run_all(c)

@@ -11,11 +11,11 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import FORMATION, ROOT
 
 from bite.bus import Bus, BusConfig, RobotState, free_port
 from bite.spec import load_team
 from bite.team import run_team
-from conftest import FORMATION, ROOT
 
 pytestmark = pytest.mark.slow
 SPEED = "20"
@@ -57,7 +57,9 @@ def start(*args: str, **kw: object) -> asyncio.subprocess.Process:
 
 async def start_router() -> tuple[asyncio.subprocess.Process, str]:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    proc = await start(sys.executable, "-m", "bite_cli.main", "router", "--listen", endpoint, stdout=asyncio.subprocess.PIPE)
+    proc = await start(
+        sys.executable, "-m", "bite_cli.main", "router", "--listen", endpoint, stdout=asyncio.subprocess.PIPE
+    )
     assert proc.stdout is not None
     line = await asyncio.wait_for(proc.stdout.readline(), 20)
     assert b"router listening" in line
@@ -66,8 +68,21 @@ async def start_router() -> tuple[asyncio.subprocess.Process, str]:
 
 async def start_agent(spec: Path, robot: str, endpoint: str, report: Path) -> asyncio.subprocess.Process:
     return await start(
-        sys.executable, "-m", "bite_cli.agent", "--spec", str(spec), "--robot", robot, "--connect", endpoint,
-        "--speed", SPEED, "--report", str(report), "--log-level", "warning",
+        sys.executable,
+        "-m",
+        "bite_cli.agent",
+        "--spec",
+        str(spec),
+        "--robot",
+        robot,
+        "--connect",
+        endpoint,
+        "--speed",
+        SPEED,
+        "--report",
+        str(report),
+        "--log-level",
+        "warning",
     )
 
 
@@ -127,22 +142,35 @@ async def test_a_killed_agent_is_noticed_and_the_others_stop_cleanly(spec_copy: 
 async def test_ctrl_c_stops_a_team_of_processes(spec_copy: Path) -> None:
     """SIGINT to `bite run --processes` stops every agent, closes everything, exits 130."""
     proc = await start(
-        sys.executable, "-m", "bite_cli.main", "run", str(spec_copy), "--processes", "--speed", "1",
-        stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE,
+        sys.executable,
+        "-m",
+        "bite_cli.main",
+        "run",
+        str(spec_copy),
+        "--processes",
+        "--speed",
+        "1",
+        stdout=asyncio.subprocess.PIPE,
+        stderr=asyncio.subprocess.PIPE,
     )
     assert proc.stdout is not None
     async with asyncio.timeout(GUARD):
         while b"running" not in await proc.stdout.readline():
             pass
         proc.send_signal(signal.SIGINT)
-        out, err = await proc.communicate()
+        _, err = await proc.communicate()
     assert proc.returncode == 130, err.decode()
     assert b"stopped" in err
-    leftovers = [
-        p for p in Path("/proc").iterdir()
-        if p.name.isdigit() and str(spec_copy).encode() in _cmdline(p) and int(p.name) != os.getpid()
-    ]
-    assert leftovers == []
+    assert processes_mentioning(str(spec_copy)) == []
+
+
+def processes_mentioning(text: str) -> list[int]:
+    """Pids of processes (other than this one) whose command line contains ``text``."""
+    pids = []
+    for p in Path("/proc").iterdir():
+        if p.name.isdigit() and int(p.name) != os.getpid() and text.encode() in _cmdline(p):
+            pids.append(int(p.name))
+    return pids
 
 
 def _cmdline(p: Path) -> bytes:
@@ -159,7 +187,10 @@ def test_bite_run_prints_the_summary_and_writes_json(tmp_path: Path) -> None:
     out = tmp_path / "summary.json"
     result = subprocess.run(
         [sys.executable, "-m", "bite_cli.main", "run", str(FORMATION), "--speed", SPEED, "--json", str(out)],
-        capture_output=True, text=True, timeout=GUARD, cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=GUARD,
+        cwd=ROOT,
     )
     assert result.returncode == 0, result.stderr
     for needle in ("task time", "decide", "allocate", "terminate", "messages sent"):

@@ -136,9 +136,7 @@ class Bus:
         self._session = await asyncio.to_thread(open_session, self.config)
         s = self._session
         team = s.declare_subscriber(self.keys.team_all(), zenoh.handlers.FifoChannel(4096))
-        alive = s.liveliness().declare_subscriber(
-            self.keys.alive_all(), zenoh.handlers.FifoChannel(256), history=True
-        )
+        alive = s.liveliness().declare_subscriber(self.keys.alive_all(), zenoh.handlers.FifoChannel(256), history=True)
         self._entities += [team, alive]
         self._bridges += [
             Bridge(loop, team.handler, self._on_team, "team"),

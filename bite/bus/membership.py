@@ -39,11 +39,11 @@ class Membership:
         for listener in list(self._listeners):
             listener(robot, present)
 
-    async def wait_for(self, robots: Iterable[str], timeout: float) -> frozenset[str]:
-        """Wait until all ``robots`` are alive; return those still missing at the timeout."""
+    async def wait_for(self, robots: Iterable[str], within: float) -> frozenset[str]:
+        """Wait up to ``within`` seconds until all ``robots`` are alive; return those still missing."""
         want = frozenset(robots)
         try:
-            async with asyncio.timeout(timeout):
+            async with asyncio.timeout(within):
                 while not want <= self._alive:
                     self._changed.clear()
                     await self._changed.wait()

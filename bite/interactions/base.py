@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 
+from ..bus.messages import Message
 from ..kernel import (
     Behavior,
     BehaviorGraph,
@@ -15,7 +16,6 @@ from ..kernel import (
     Step,
 )
 from ..kernel.interaction import Interaction, Result
-from ..bus.messages import Message
 
 __all__ = ["chain", "node", "receive_from", "single_step"]
 
@@ -53,9 +53,7 @@ def single_step(
     return Interaction(name, kind, graph, {"rule": step}, timeout=timeout, talks=talks, fallback=fallback, doc=doc)
 
 
-async def receive_from(
-    ctx: InteractionContext, kind: type[Message], senders: set[str]
-) -> dict[str, Message]:
+async def receive_from(ctx: InteractionContext, kind: type[Message], senders: set[str]) -> dict[str, Message]:
     """Collect one ``kind`` message from each of ``senders`` still alive.
 
     The wait set shrinks when members leave (liveliness), so this ends when every live sender has

@@ -24,6 +24,7 @@ import operator
 import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from typing import Any
 
 from .errors import BiteError
 
@@ -49,7 +50,7 @@ _TOKEN = re.compile(
     r"|(?P<op><=|>=|==|!=|<|>|\(|\)|-))"
 )
 _KEYWORDS = {"and", "or", "not", "true", "false"}
-_COMPARE: dict[str, Callable[[object, object], bool]] = {
+_COMPARE: dict[str, Callable[[Any, Any], bool]] = {
     "<": operator.lt,
     "<=": operator.le,
     ">": operator.gt,
@@ -189,7 +190,7 @@ class _Parser:
         return node
 
     def parse_bool(self, op: str) -> _Node:
-        sub = (lambda: self.parse_bool("and")) if op == "or" else self.parse_not
+        sub: Callable[[], _Node] = (lambda: self.parse_bool("and")) if op == "or" else self.parse_not
         args = [sub()]
         while self.peek()[0] == op:
             self.take()

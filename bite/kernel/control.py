@@ -95,9 +95,7 @@ class Observer:
     def interaction_started(self, control: Control, ctx: InteractionContext) -> None:
         """An interaction instance opened."""
 
-    def interaction_ended(
-        self, control: Control, ctx: InteractionContext, seconds: float, outcome: str
-    ) -> None:
+    def interaction_ended(self, control: Control, ctx: InteractionContext, seconds: float, outcome: str) -> None:
         """An interaction instance closed: ``outcome`` is "ok" or "fallback: <reason>"."""
 
 
@@ -371,7 +369,9 @@ class Control:
             async with asyncio.timeout(interaction.timeout):
                 await sub.run()
         except TimeoutError:
-            raise InteractionTimeout(interaction.name, ctx.instance, f"no result in {interaction.timeout:g} s") from None
+            raise InteractionTimeout(
+                interaction.name, ctx.instance, f"no result in {interaction.timeout:g} s"
+            ) from None
         if ctx.result is None:
             raise InteractionFailed(interaction.name, ctx.instance, "the protocol ended without a result")
         return ctx.result

@@ -10,7 +10,7 @@ interaction behaviors, from Python) and never changes while it runs.
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 from .conditions import Condition, Value
@@ -105,20 +105,5 @@ class BehaviorGraph:
                 k: Point(k, bindings.get(p.label, p.protocol) if p.label else p.protocol, p.label)
                 for k, p in b.points.items()
             }
-            out.append(Behavior(**{**_fields(b), "points": points}))
+            out.append(replace(b, points=points))
         return BehaviorGraph(out, self.start)
-
-
-def _fields(b: Behavior) -> dict[str, object]:
-    return {
-        "name": b.name,
-        "team": b.team,
-        "when": b.when,
-        "until": b.until,
-        "next": b.next,
-        "children": b.children,
-        "points": b.points,
-        "taskwork": b.taskwork,
-        "params": b.params,
-        "members": b.members,
-    }

@@ -63,7 +63,10 @@ class Driver(Protocol):
     """One robot."""
 
     robot: str
-    clock: Clock
+
+    @property
+    def clock(self) -> Clock:
+        """The robot's clock."""
 
     async def start(self) -> None:
         """Connect (bounded by the driver's own timeout)."""

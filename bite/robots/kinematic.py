@@ -158,11 +158,15 @@ class KinematicDriver:
 
     def __init__(self, world: KinematicWorld, robot: str) -> None:
         self.robot = robot
-        self.clock = world.clock
         self._world = world
         self._latest = Reading(world.t, *world.pose(robot))
         self._fresh = asyncio.Event()
         self.commands = 0
+
+    @property
+    def clock(self) -> _SimClock:
+        """The world's clock (scaled by its speed)."""
+        return self._world.clock
 
     @property
     def _body(self) -> _Body:

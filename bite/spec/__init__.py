@@ -31,4 +31,5 @@ def json_schema() -> dict[str, Any]:
     schema = msgspec.json.schema(TeamSpec)
     schema["$schema"] = "https://json-schema.org/draft/2020-12/schema"
     schema["title"] = "bite team spec"
-    return json.loads(json.dumps(schema))
+    out: dict[str, Any] = json.loads(json.dumps(schema))
+    return out

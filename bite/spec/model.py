@@ -26,7 +26,10 @@ class RobotSpec(_Strict, frozen=True):
 
     id: Name
     color: str | None = None
-    start: Annotated[list[float], msgspec.Meta(min_length=3, max_length=3, description="x mm, y mm, heading degrees")] | None = None
+    start: (
+        Annotated[list[float], msgspec.Meta(min_length=3, max_length=3, description="x mm, y mm, heading degrees")]
+        | None
+    ) = None
     attributes: dict[str, Scalar] = {}
 
 
@@ -35,7 +38,10 @@ class FactSpec(_Strict, frozen=True):
 
     type: Literal["number", "bool", "text"] = "number"
     initial: Scalar | None = None
-    merge: Annotated[Literal["latest", "max", "min"], msgspec.Meta(description="how a teammate's report combines with what this robot knows")] = "latest"
+    merge: Annotated[
+        Literal["latest", "max", "min"],
+        msgspec.Meta(description="how a teammate's report combines with what this robot knows"),
+    ] = "latest"
     doc: str = ""
 
 
@@ -46,7 +52,9 @@ class Binding(_Strict, frozen=True):
     label: Name | None = None
 
 
-Point = Annotated[Binding | str, msgspec.Meta(description="an interaction name (SF1, SF8, module:NAME) or {use, label}")]
+Point = Annotated[
+    Binding | str, msgspec.Meta(description="an interaction name (SF1, SF8, module:NAME) or {use, label}")
+]
 
 
 class BehaviorSpec(_Strict, frozen=True):

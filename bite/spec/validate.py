@@ -120,7 +120,10 @@ def _structure(spec: TeamSpec, c: _Collector) -> None:
         for m in sorted(contains.get(n, ())):
             if state.get(m) == 1:
                 cycle = [*trail[trail.index(m) :], m] if m in trail else [n, m]
-                c.add(f"behaviors.{m}", "decomposition cycle: " + " > ".join(cycle) + " (a behavior cannot be its own ancestor)")
+                c.add(
+                    f"behaviors.{m}",
+                    "decomposition cycle: " + " > ".join(cycle) + " (a behavior cannot be its own ancestor)",
+                )
             elif m not in state:
                 visit(m, [*trail, m])
         state[n] = 2
@@ -232,7 +235,10 @@ def _uses_cycle(roots: dict[str, Interaction], where: dict[str, str], c: _Collec
             return
         for used in sorted(it.uses()):
             if state.get(used) == 1:
-                c.add(where[trail[0]], "interaction cycle: " + " > ".join([*trail, used]) + " (recursive interactions must be finite)")
+                c.add(
+                    where[trail[0]],
+                    "interaction cycle: " + " > ".join([*trail, used]) + " (recursive interactions must be finite)",
+                )
             elif used not in state:
                 visit(used, [*trail, used])
         state[name] = 2
@@ -244,7 +250,7 @@ def _uses_cycle(roots: dict[str, Interaction], where: dict[str, str], c: _Collec
 
 def _configurations(spec: TeamSpec, c: _Collector, chosen: str | None) -> None:
     kinds: dict[str, str] = {}
-    for name, b in spec.behaviors.items():
+    for b in spec.behaviors.values():
         for kind in POINT_KINDS:
             binding = binding_of(b, kind)
             if binding is not None and binding.label:
