@@ -7,7 +7,17 @@ import sys
 
 import structlog
 
+from .kernel import DECISION
+
 __all__ = ["configure_logging"]
+
+
+def _decision(logger: object, method: str, event: dict[str, object]) -> dict[str, object]:
+    """Bind the decision instance the logging task works for, if any."""
+    decision = DECISION.get()
+    if decision:
+        event.setdefault("decision", decision)
+    return event
 
 
 def configure_logging(level: str = "warning", *, json: bool | None = None) -> None:
@@ -16,6 +26,7 @@ def configure_logging(level: str = "warning", *, json: bool | None = None) -> No
     as_json = not sys.stderr.isatty() if json is None else json
     processors: list[structlog.typing.Processor] = [
         structlog.contextvars.merge_contextvars,
+        _decision,
         structlog.processors.add_log_level,
         structlog.processors.TimeStamper(fmt="iso", utc=True),
     ]

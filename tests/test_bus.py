@@ -132,3 +132,14 @@ async def test_membership_follows_liveliness(router: tuple[str, ...]) -> None:
         await b.close()
         await until(lambda: "b" not in a.alive())
         assert [e for e in events if e[0] == "b"] == [("b", True), ("b", False)]
+
+
+async def test_a_robot_cannot_join_twice(router: tuple[str, ...]) -> None:
+    """A second agent for a robot id already running is refused with a clear error."""
+    from bite.errors import BiteError
+
+    cfg = BusConfig(connect=router)
+    async with Bus("m", "a", cfg):
+        twin = Bus("m", "a", cfg)
+        with pytest.raises(BiteError, match="'a' is already running in mission 'm'"):
+            await twin.start()

@@ -131,3 +131,21 @@ async def test_timeout_is_a_typed_failure_without_fallback() -> None:
     caller.resolve = Lib()
     with pytest.raises(InteractionTimeout, match=r"SF8 .*no result in 0.2 s"):
         await caller.run()
+
+
+async def test_user_protocol_from_outside_the_package(write_spec) -> None:  # type: ignore[no-untyped-def]
+    """A spec can name a protocol of the user's own module; its steps see their decision id."""
+    import my_protocols
+
+    from bite.spec import load_team
+
+    spec = write_spec(
+        "mission: m\nrobots: [{id: a}]\nstart: s\nbehaviors:\n"
+        "  s: {team: true, next: [x, y], decide: my_protocols:LAST}\n  x: {}\n  y: {}\n"
+    )
+    team = load_team(spec)
+    rec = Recorder()
+    (c,) = controls(team.graph, ["a"], rec)
+    await c.run()
+    assert rec.ran("a") == ["s", "y"]
+    assert my_protocols.SEEN[-1] == "s~decide~1"

@@ -139,15 +139,17 @@ async def test_a_killed_agent_is_noticed_and_the_others_stop_cleanly(spec_copy: 
     print(f"survivors stopped {noticed:.2f} s after the kill")
 
 
-async def test_ctrl_c_stops_a_team_of_processes(spec_copy: Path) -> None:
-    """SIGINT to `bite run --processes` stops every agent, closes everything, exits 130."""
+@pytest.mark.parametrize("mode", ["--processes", "--in-process"])
+async def test_ctrl_c_stops_the_team(spec_copy: Path, mode: str) -> None:
+    """SIGINT to `bite run` stops every agent, closes everything, exits 130."""
+    extra = [mode] if mode == "--processes" else []
     proc = await start(
         sys.executable,
         "-m",
         "bite_cli.main",
         "run",
         str(spec_copy),
-        "--processes",
+        *extra,
         "--speed",
         "1",
         stdout=asyncio.subprocess.PIPE,

@@ -23,7 +23,7 @@ import msgspec
 import structlog
 import zenoh
 
-from ..errors import ClosedError, WireError
+from ..errors import BiteError, ClosedError, WireError
 from ..kernel.interaction import MembersChanged
 from .bridge import Bridge, Received
 from .keyexpr import Keys
@@ -149,8 +149,18 @@ class Bus:
         for b in self._bridges:
             b.start()
         if token:
-            self._token = s.liveliness().declare_token(self.keys.alive(self.robot))
+            key = self.keys.alive(self.robot)
+            if await asyncio.to_thread(self._present, key):
+                await self.close()
+                raise BiteError(f"robot {self.robot!r} is already running in mission {self.mission!r}")
+            self._token = s.liveliness().declare_token(key)
         self._started = True
+
+    def _present(self, key: str) -> bool:
+        """True when some session already holds liveliness token ``key`` (blocking, bounded)."""
+        assert self._session is not None
+        replies = self._session.liveliness().get(key, timeout=1.0)
+        return any(r.ok is not None for r in replies)
 
     async def close(self) -> None:
         """Undeclare everything and close the session (idempotent, bounded)."""

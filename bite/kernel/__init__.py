@@ -6,7 +6,7 @@ the world model; those reach it through the small interfaces defined here (``Cha
 """
 
 from .conditions import Condition, ConditionSyntaxError, Value, parse_condition
-from .control import Atomic, ConditionLink, Control, Observer, Truths
+from .control import DECISION, Atomic, ConditionLink, Control, Observer, Truths
 from .errors import BiteError, InteractionError, InteractionFailed, InteractionTimeout, TaskworkError
 from .graph import POINT_KINDS, Behavior, BehaviorGraph, Point, PointKind
 from .hierarchy import WHOLE_TEAM, TeamHierarchy
@@ -26,6 +26,7 @@ from .rules import allocate_by_ids, first_enabled
 from .stack import BehaviorStack, Frame
 
 __all__ = [
+    "DECISION",
     "POINT_KINDS",
     "WHOLE_TEAM",
     "AllocateResult",

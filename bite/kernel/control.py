@@ -24,6 +24,7 @@ running atomic behavior (its ``stop`` hook is awaited, bounded) and propagates.
 from __future__ import annotations
 
 import asyncio
+import contextvars
 import logging
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -45,7 +46,7 @@ from .interaction import (
 from .rules import allocate_by_ids, first_enabled
 from .stack import BehaviorStack, Frame
 
-__all__ = ["Atomic", "ConditionLink", "Control", "Observer", "Truths"]
+__all__ = ["DECISION", "Atomic", "ConditionLink", "Control", "Observer", "Truths"]
 
 STOP_TIMEOUT = 2.0
 _log = logging.getLogger("bite.kernel")
@@ -61,6 +62,17 @@ class Truths:
 
     version: int
     holds: frozenset[tuple[str, str]]
+
+
+DECISION: contextvars.ContextVar[str] = contextvars.ContextVar("bite_decision", default="")
+"""The decision instance the current task works for ("" outside interactions); logs bind it."""
+
+
+class _Wake:
+    """Fresh truths are waiting in the kernel's single truths slot."""
+
+
+_WAKE = _Wake()
 
 
 @dataclass(frozen=True, slots=True)
@@ -142,7 +154,9 @@ class Control:
         self._alive = alive
         self.depth = depth
         self.stack = BehaviorStack()
-        self.inbox: asyncio.Queue[Truths | _Finished] = asyncio.Queue(maxsize=inbox_size)
+        self.inbox: asyncio.Queue[_Wake | _Finished] = asyncio.Queue(maxsize=inbox_size)
+        self._posted = Truths(-1, frozenset())
+        self._wake_queued = False
         self.runs: dict[str, int] = {}
         self._counts: dict[tuple[tuple[str, ...], str], int] = {}
         self._version = 0
@@ -154,8 +168,17 @@ class Control:
     # -- inputs -------------------------------------------------------------------------------
 
     async def post(self, truths: Truths) -> None:
-        """Deliver fresh condition truths (the world model calls this; waits if the inbox is full)."""
-        await self.inbox.put(truths)
+        """Deliver fresh condition truths; never waits.
+
+        Truths are snapshots, so only the newest matters: it replaces any not yet read, and at
+        most one wake-up sits in the inbox. The world model therefore never blocks on the kernel,
+        which rules out a deadlock between the two bounded queues.
+        """
+        if truths.version >= self._posted.version:
+            self._posted = truths
+        if not self._wake_queued:
+            self._wake_queued = True
+            self.inbox.put_nowait(_WAKE)
 
     # -- Algorithm 1 --------------------------------------------------------------------------
 
@@ -335,6 +358,7 @@ class Control:
         t0 = loop.time()
         self.observer.interaction_started(self, ctx)
         outcome = "ok"
+        token = DECISION.set(instance)
         try:
             result = await self._run_interaction(interaction, ctx)
         except InteractionError as exc:
@@ -344,6 +368,7 @@ class Control:
                 raise
             result, outcome = fallback, f"fallback: {exc.reason}"
         finally:
+            DECISION.reset(token)
             channel.close()
         self.observer.interaction_ended(self, ctx, loop.time() - t0, outcome)
         return result
@@ -443,9 +468,10 @@ class Control:
 
     async def _next_event(self) -> None:
         event = await self.inbox.get()
-        if isinstance(event, Truths):
-            if event.version >= self._truths.version:
-                self._truths = event
+        if isinstance(event, _Wake):
+            self._wake_queued = False
+            if self._posted.version >= self._truths.version:
+                self._truths = self._posted
         elif any(f.id == event.frame_id for f in self.stack):
             self._finished[event.frame_id] = event.error
 

@@ -71,7 +71,11 @@ class Lead(Taskwork):
 
 
 class Follow(Taskwork):
-    """Hold a slot ``behind`` mm behind and ``left`` mm left of the robot running ``target``."""
+    """Hold a slot ``behind`` mm behind and ``left`` mm left of the robot running ``target``.
+
+    While the target is out of sight the follower slows down (a target abreast or behind then
+    moves ahead into view) and sweeps its head to find it.
+    """
 
     async def setup(self) -> None:
         p = self.ctx.params
@@ -81,7 +85,9 @@ class Follow(Taskwork):
         self.target: str | None = None
         # where the target should be, in this robot's frame: ahead by behind, right by left
         self.want = (self.behind, -self.left)
-        self.ctx.robot.head(math.atan2(self.want[1], self.want[0]))
+        self.look = math.atan2(self.want[1], self.want[0])
+        self.direction = 1.0
+        self.ctx.robot.head(self.look)
 
     def step(self, r: Reading) -> bool:
         self.ctx.set_fact("progress", r.x)
@@ -91,11 +97,14 @@ class Follow(Taskwork):
         sight = next((s for s in r.seen if s.robot == self.target), None)
         turn = _hold_heading(r.heading)
         if sight is None:
-            self.ctx.robot.walk(COURSE_SPEED, 0.0, turn)
+            if abs(r.head_pan - self.direction * SWEEP) < 0.05:
+                self.direction = -self.direction
+            self.ctx.robot.head(self.direction * SWEEP)
+            self.ctx.robot.walk(0.5 * COURSE_SPEED, 0.0, turn)
             return False
         rel = (sight.distance * math.cos(sight.bearing), sight.distance * math.sin(sight.bearing))
         ex, ey = rel[0] - self.want[0], rel[1] - self.want[1]
         self.ctx.set_fact("formation_error", round(math.hypot(ex, ey), 1))
         self.ctx.robot.walk(COURSE_SPEED + 1.2 * ex, 1.2 * ey, turn)
-        self.ctx.robot.head(math.atan2(rel[1], rel[0]))
+        self.ctx.robot.head(sight.bearing)
         return False
