@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import logging
 import sys
+from collections.abc import MutableMapping
+from typing import Any
 
 import structlog
 
@@ -12,7 +14,7 @@ from .kernel import DECISION
 __all__ = ["configure_logging"]
 
 
-def _decision(logger: object, method: str, event: dict[str, object]) -> dict[str, object]:
+def _decision(logger: Any, method: str, event: MutableMapping[str, Any]) -> MutableMapping[str, Any]:
     """Bind the decision instance the logging task works for, if any."""
     decision = DECISION.get()
     if decision:
