@@ -87,6 +87,8 @@ class Agent(Observer):
         self._seq = 0
         self._t0: float | None = None
         self._task_s = 0.0
+        self._reported = {n for n, f in team.spec.facts.items() if f.report and f.type == "number"}
+        self._samples: dict[str, tuple[int, float, float]] = {}  # name -> count, sum, max
 
     # -- the run --------------------------------------------------------------------------------
 
@@ -203,18 +205,25 @@ class Agent(Observer):
         return TaskworkRunner(cls(ctx))
 
     def _set_facts(self, facts: Mapping[str, Value]) -> None:
+        for name in self._reported.intersection(facts):
+            v = facts[name]
+            if isinstance(v, (int, float)) and not isinstance(v, bool):
+                n, total, worst = self._samples.get(name, (0, 0.0, -math.inf))
+                self._samples[name] = (n + 1, total + v, max(worst, v))
         if not self.wm.offer(facts):
             _log.warning("facts_dropped", facts=sorted(facts), dropped=self.wm.dropped)
 
     async def _pump(self, wm: WorldModel) -> None:
         """Sensor readings become facts (those the spec declares)."""
         wanted = [n for n in SENSOR_FACTS if n in self.store.decls]
-        if not wanted:
-            return
+        decls = self.store.decls
         while True:
             r = await self.driver.next_reading()
-            values = {"x": r.x, "y": r.y, "heading": r.heading, "head_pan": r.head_pan}
-            wm.offer({n: values[n] for n in wanted})
+            values: dict[str, Value] = {"x": r.x, "y": r.y, "heading": r.heading, "head_pan": r.head_pan}
+            facts = {n: values[n] for n in wanted}
+            facts.update({k: v for k, v in r.sensors.items() if k in decls})
+            if facts:
+                wm.offer(facts)
 
     async def _publish_loop(self) -> None:
         while True:
@@ -311,7 +320,23 @@ class Agent(Observer):
             bytes=c.sent_bytes,
             dropped=c.malformed + c.spoofed + c.overflow + c.evicted,
             by_kind=dict(c.by_tag),
+            extras=self._extras(),
         )
+
+    def _extras(self) -> dict[str, float]:
+        out: dict[str, float] = {}
+        for name, (n, total, worst) in sorted(self._samples.items()):
+            out[f"{name}.mean"] = round(total / n, 2)
+            out[f"{name}.max"] = round(worst, 2)
+        astats = getattr(self.driver, "stats", None)
+        if astats is not None and self._task_s > 0:
+            wall = self._task_s
+            out["adapter.walk_records_per_s"] = round(astats.walk_records / wall, 1)
+            out["adapter.head_records_per_s"] = round(astats.head_records / wall, 1)
+            out["adapter.worldstate_per_s"] = round(astats.worldstate_packets / wall, 1)
+            out["adapter.reconnects"] = float(astats.reconnects)
+            out["adapter.garbled"] = float(astats.garbled)
+        return out
 
 
 def start_pose(team: Team, robot: str) -> tuple[float, float, float]:

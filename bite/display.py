@@ -94,6 +94,23 @@ def summary(report: TeamReport) -> str:
     kinds = report.kinds()
     if kinds:
         lines.append("  by type           " + ", ".join(f"{k} {n}" for k, n in kinds.items()))
+    fe_mean, fe_max = report.extra("formation_error.mean"), report.extra("formation_error.max", "max")
+    if fe_mean is not None and fe_max is not None:
+        lines.append(
+            f"formation error     mean {fe_mean:.0f} mm, worst {fe_max:.0f} mm (followers' view of their slots)"
+        )
+    if report.world is not None:
+        walked = ", ".join(f"{r.robot} {report.distance(r.robot) / 1000:.2f} m" for r in report.reports)
+        lines.append(f"distance covered    {walked}; collisions {report.world.collisions}")
+    walk_hz = report.extra("adapter.walk_records_per_s")
+    if walk_hz is not None:
+        ws_hz = report.extra("adapter.worldstate_per_s") or 0.0
+        head_hz = report.extra("adapter.head_records_per_s") or 0.0
+        reconnects = int(sum(r.stats.extras.get("adapter.reconnects", 0) for r in report.reports))
+        lines.append(
+            f"AIBO adapter        per robot, wall clock: {walk_hz:.0f} walk records/s, {head_hz:.0f} head records/s,"
+            f" {ws_hz:.0f} WorldState packets/s; {reconnects} reconnects"
+        )
     dropped = int(report.total("dropped"))
     if dropped:
         lines.append(f"messages dropped    {dropped} (malformed, spoofed or overflow)")

@@ -16,54 +16,83 @@ from bite.bus import Bus, BusConfig
 from bite.errors import BiteError
 from bite.logs import configure_logging
 from bite.robots import KinematicWorld
+from bite.robots.aibo import FLAVORS, MODELS, PORTS, AiboDriver
 
 from .common import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, team_or_exit
 
 app = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
 
+Opt = typer.Option
+
 
 @app.command(help="Run one robot's agent: the kernel and world model of ROBOT, on the team's Zenoh network.")
 def agent(
-    spec: Annotated[str, typer.Option("--spec", help="The team spec (YAML).")],
-    robot: Annotated[str, typer.Option("--robot", help="Which robot of the spec this agent runs.")],
-    connect: Annotated[
-        list[str], typer.Option("--connect", help="Router endpoint, e.g. tcp/127.0.0.1:7447 (repeatable).")
-    ] = ["tcp/127.0.0.1:7447"],  # noqa: B006
-    config: Annotated[str | None, typer.Option("--config", "-c", help="A named configuration of the spec.")] = None,
-    mode: Annotated[str, typer.Option("--mode", help="Zenoh mode: client (to a router) or peer.")] = "client",
-    speed: Annotated[
-        float, typer.Option("--speed", min=0.1, max=100.0, help="Simulated time scale of the kinematic robot.")
-    ] = 1.0,
-    lease_ms: Annotated[
-        int, typer.Option("--lease-ms", min=200, help="Liveliness lease: a frozen teammate is noticed after this.")
-    ] = 2000,
-    report: Annotated[
-        str | None, typer.Option("--report", help="Write this agent's final report as JSON here.")
+    spec: Annotated[str, Opt("--spec", help="The team spec (YAML).")],
+    robot: Annotated[str, Opt("--robot", help="Which robot of the spec this agent runs.")],
+    connect: Annotated[list[str], Opt("--connect", help="Router endpoint (repeatable).")] = ["tcp/127.0.0.1:7447"],  # noqa: B006
+    config: Annotated[str | None, Opt("--config", "-c", help="A named configuration of the spec.")] = None,
+    mode: Annotated[str, Opt("--mode", help="Zenoh mode: client (to a router) or peer.")] = "client",
+    driver: Annotated[
+        str, Opt("--driver", help="kinematic (simulated here) or aibo (Tekkotsu over TCP).")
+    ] = "kinematic",
+    aibo_host: Annotated[str, Opt("--aibo-host", help="The AIBO's address (with --driver aibo).")] = "127.0.1.1",
+    aibo_model: Annotated[str, Opt("--aibo-model", help="ERS-7, ERS-210 or ERS-220; must match the robot.")] = "ERS-7",
+    aibo_flavor: Annotated[
+        str | None, Opt("--aibo-flavor", help="Tekkotsu 2.4, 4.x or 5.x (default: 5.x, else 4.x).")
     ] = None,
-    log_level: Annotated[str, typer.Option("--log-level", help="debug, info, warning or error.")] = "info",
+    port_offset: Annotated[int, Opt("--port-offset", help="Add this to every Tekkotsu port.")] = 0,
+    perception: Annotated[
+        bool, Opt("--perception/--no-perception", help="Use the simulator's perception feed.")
+    ] = True,
+    speed: Annotated[float, Opt("--speed", min=0.1, max=100.0, help="Robot time runs this many times faster.")] = 1.0,
+    lease_ms: Annotated[int, Opt("--lease-ms", min=200, help="A frozen teammate is noticed after this.")] = 2000,
+    report: Annotated[str | None, Opt("--report", help="Write this agent's final report as JSON here.")] = None,
+    log_level: Annotated[str, Opt("--log-level", help="debug, info, warning or error.")] = "info",
 ) -> None:
     """Exit 0 when the mission is done, 1 when it failed, 2 for bad input, 130 on Ctrl-C."""
     configure_logging(log_level)
     team = team_or_exit(spec, config)
+    problems = []
     if robot not in team.robots:
-        print(f"error: robot {robot!r} is not in {spec} (robots: {', '.join(team.robots)})", file=sys.stderr)
-        raise typer.Exit(EXIT_BAD_INPUT)
+        problems.append(f"robot {robot!r} is not in {spec} (robots: {', '.join(team.robots)})")
+    if driver not in ("kinematic", "aibo"):
+        problems.append(f"--driver must be kinematic or aibo, not {driver!r}")
+    if aibo_model not in MODELS:
+        problems.append(f"--aibo-model must be one of {', '.join(MODELS)}, not {aibo_model!r}")
+    if aibo_flavor is not None and aibo_flavor not in FLAVORS:
+        problems.append(f"--aibo-flavor must be one of {', '.join(FLAVORS)}, not {aibo_flavor!r}")
     try:
         bus_config = BusConfig(mode=mode, connect=tuple(connect), lease_ms=lease_ms)
     except BiteError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        raise typer.Exit(EXIT_BAD_INPUT) from None
+        problems.append(str(exc))
+    if problems:
+        for p in problems:
+            print(f"error: {p}", file=sys.stderr)
+        raise typer.Exit(EXIT_BAD_INPUT)
 
     async def main() -> AgentReport:
+        bus = Bus(team.spec.mission, robot, bus_config)
+        pose = start_pose(team, robot)
+        if driver == "aibo":
+            aibo = AiboDriver(
+                robot,
+                aibo_host,
+                model=aibo_model,
+                flavor=aibo_flavor,
+                ports=PORTS.shifted(port_offset),
+                speed=speed,
+                perception=perception,
+                pose=pose,
+            )
+            return await Agent(team, robot, bus, aibo).run()
         world = KinematicWorld(speed=speed)
         for other in team.robots:
             world.place(other, *start_pose(team, other))
-        driver = world.add(robot, *start_pose(team, robot))
-        bus = Bus(team.spec.mission, robot, bus_config)
+        kin = world.add(robot, *pose)
         async with asyncio.TaskGroup() as tg:
             ticker = tg.create_task(world.run())
             try:
-                return await Agent(team, robot, bus, driver, world=world).run()
+                return await Agent(team, robot, bus, kin, world=world).run()
             finally:
                 ticker.cancel()
 

@@ -15,10 +15,13 @@ from bite.bus import Router
 from bite.display import TeamDisplay, summary
 from bite.errors import BiteError
 from bite.logs import configure_logging
+from bite.robots.aibo import FLAVORS, MODELS, PORTS, FleetConfig, SimFleet
 from bite.spec import json_schema
 from bite.team import run_team
 
 from .common import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, team_or_exit
+
+Opt = typer.Option
 
 app = typer.Typer(
     help="bite: a robot team runs a team task written as data, while bite does the coordination.",
@@ -77,6 +80,12 @@ def run(
         str, typer.Option("--log-level", help="debug, info, warning or error (logs go to stderr).")
     ] = "warning",
     json_out: Annotated[str | None, typer.Option("--json", help="Also write the summary as JSON to this file.")] = None,
+    driver: Annotated[str, Opt("--driver", help="aibo: simulated AIBOs via the Tekkotsu adapter; kinematic.")] = "aibo",
+    model: Annotated[str, Opt("--model", help="Simulated AIBO model: ERS-7, ERS-210 or ERS-220.")] = "ERS-7",
+    flavor: Annotated[str, Opt("--flavor", help="Simulated Tekkotsu version: 2.4, 4.x or 5.x.")] = "5.x",
+    noise: Annotated[str, Opt("--noise", help="Perception noise: relative distance, bearing (rad).")] = "0,0",
+    seed: Annotated[int, Opt("--seed", help="Seed of the perception noise.")] = 0,
+    plot: Annotated[str | None, Opt("--plot", help="Write a picture of the robots' paths to this PNG.")] = None,
 ) -> None:
     """Run the whole team on this machine: an embedded Zenoh router and one agent per robot.
 
@@ -85,6 +94,7 @@ def run(
     """
     configure_logging(log_level)
     team = team_or_exit(spec, config)
+    fleet = _fleet_or_exit(driver, model, flavor, noise, seed)
     display = TeamDisplay(team.robots)
     try:
         with display:
@@ -96,6 +106,8 @@ def run(
                     on_state=display.update,
                     listen=tuple(listen or ()),
                     agent_log_level=log_level,
+                    driver=driver,
+                    fleet=fleet,
                 )
             )
     except KeyboardInterrupt:
@@ -106,10 +118,38 @@ def run(
         raise typer.Exit(EXIT_FAILED) from None
     print()
     print(summary(report))
+    if plot:
+        try:
+            from bite.plot import plot_run
+        except ImportError:
+            print("error: --plot needs matplotlib (pip install matplotlib)", file=sys.stderr)
+        else:
+            plot_run(report, team, plot)
+            print(f"plot written to {plot}")
     if json_out:
         with open(json_out, "w") as f:
             json.dump(_report_json(report), f, indent=2)
     raise typer.Exit(0 if report.ok else EXIT_FAILED)
+
+
+def _fleet_or_exit(driver: str, model: str, flavor: str, noise: str, seed: int) -> FleetConfig:
+    problems = []
+    if driver not in ("aibo", "kinematic"):
+        problems.append(f"--driver must be aibo or kinematic, not {driver!r}")
+    if model not in MODELS:
+        problems.append(f"--model must be one of {', '.join(MODELS)}, not {model!r}")
+    if flavor not in FLAVORS:
+        problems.append(f"--flavor must be one of {', '.join(FLAVORS)}, not {flavor!r}")
+    try:
+        d, b = (float(v) for v in noise.split(","))
+    except ValueError:
+        problems.append(f"--noise takes two numbers, e.g. 0.05,0.02, not {noise!r}")
+        d = b = 0.0
+    if problems:
+        for p in problems:
+            print(f"error: {p}", file=sys.stderr)
+        raise typer.Exit(EXIT_BAD_INPUT)
+    return FleetConfig(model=model, flavor=flavor, noise=(d, b), seed=seed)
 
 
 def _report_json(report) -> dict[str, object]:  # type: ignore[no-untyped-def]
@@ -123,9 +163,16 @@ def _report_json(report) -> dict[str, object]:  # type: ignore[no-untyped-def]
         "speed": report.speed,
         "wall_s": report.wall_s,
         "robots": [
-            {"robot": r.robot, "status": r.status, "error": r.error, "stats": msgspec.to_builtins(r.stats)}
+            {
+                "robot": r.robot,
+                "status": r.status,
+                "error": r.error,
+                "distance_mm": round(report.distance(r.robot), 1),
+                "stats": msgspec.to_builtins(r.stats),
+            }
             for r in report.reports
         ],
+        "collisions": report.world.collisions if report.world else None,
     }
 
 
@@ -150,6 +197,67 @@ def router(
     except BiteError as exc:
         print(f"error: {exc}", file=sys.stderr)
         raise typer.Exit(EXIT_BAD_INPUT) from None
+
+
+@app.command("aibo-sim")
+def aibo_sim(
+    robots: Annotated[int, Opt("--robots", min=1, max=250, help="How many simulated AIBOs.")] = 3,
+    spec: Annotated[str | None, Opt("--spec", help="Name and place the robots as this spec's robots.")] = None,
+    model: Annotated[str, Opt("--model", help="ERS-7, ERS-210 or ERS-220.")] = "ERS-7",
+    flavor: Annotated[str, Opt("--flavor", help="Tekkotsu version: 2.4, 4.x or 5.x.")] = "5.x",
+    speed: Annotated[float, Opt("--speed", min=0.1, max=100.0, help="The world runs this many times faster.")] = 1.0,
+    block: Annotated[str, Opt("--block", help="Robot i listens on BLOCK.i (a 127.x.y loopback block).")] = "127.0.1",
+    port_offset: Annotated[int, Opt("--port-offset", help="Add this to every Tekkotsu port.")] = 0,
+    noise: Annotated[str, Opt("--noise", help="Perception noise: relative distance, bearing (rad).")] = "0,0",
+    seed: Annotated[int, Opt("--seed", help="Seed of the perception noise.")] = 0,
+) -> None:
+    """Run simulated AIBOs in one shared 2D world, each on its own loopback address; Ctrl-C stops them."""
+    from bite.agent import start_pose
+
+    base = _fleet_or_exit("aibo", model, flavor, noise, seed)
+    parts = block.split(".")
+    if len(parts) != 3 or parts[0] != "127" or not all(p.isdigit() and int(p) < 256 for p in parts):
+        print(f"error: --block must be a 127.x.y loopback block, not {block!r}", file=sys.stderr)
+        raise typer.Exit(EXIT_BAD_INPUT)
+    if spec is not None:
+        team = team_or_exit(spec, None)
+        placed = [(r, start_pose(team, r)) for r in team.robots]
+    else:
+        names = [chr(ord("a") + i) if i < 26 else f"r{i + 1}" for i in range(robots)]
+        placed = [(n, (0.0, 600.0 * i, 0.0)) for i, n in enumerate(names)]
+    config = FleetConfig(
+        model=base.model,
+        flavor=base.flavor,
+        block=block,
+        ports=PORTS.shifted(port_offset),
+        speed=speed,
+        noise=base.noise,
+        seed=seed,
+    )
+    fleet = SimFleet(placed, config)
+
+    async def serve() -> None:
+        try:
+            await fleet.start()
+        except OSError as exc:
+            await fleet.close()
+            print(f"error: cannot listen: {exc}", file=sys.stderr)
+            raise typer.Exit(EXIT_BAD_INPUT) from None
+        for name, sim in fleet.sims.items():
+            print(
+                f"{name}: {config.model} (Tekkotsu {config.flavor}) on {sim.host}, port {config.ports.controller}",
+                flush=True,
+            )
+        print(f"world running at x{speed:g}; Ctrl-C stops it", flush=True)
+        try:
+            await fleet.world.run()
+        finally:
+            await fleet.close()
+
+    try:
+        asyncio.run(serve())
+    except KeyboardInterrupt:
+        raise typer.Exit(EXIT_INTERRUPTED) from None
 
 
 def main() -> None:

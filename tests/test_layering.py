@@ -55,8 +55,8 @@ def test_only_the_bus_imports_zenoh() -> None:
 
 
 def test_robots_know_nothing_of_teams() -> None:
-    """bite/robots imports only itself (no kernel, bus, interactions or world model)."""
-    assert offenders(BITE / "robots", ("bite.robots",)) == []
+    """bite/robots imports only itself and the error root (no kernel, bus, interactions, world model)."""
+    assert offenders(BITE / "robots", ("bite.robots", "bite.errors")) == []
 
 
 def test_interactions_and_worldmodel_use_only_kernel_and_bus() -> None:

@@ -58,6 +58,7 @@ class Stats(msgspec.Struct, frozen=True, kw_only=True):
     bytes: int = 0
     dropped: int = 0
     by_kind: dict[str, int] = {}
+    extras: dict[str, float] = {}  # reported facts (name.mean, name.max) and robot adapter figures
 
 
 class RobotState(Message, frozen=True, kw_only=True, tag="state"):

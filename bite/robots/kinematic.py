@@ -11,13 +11,19 @@ process, each has a world of its own where the teammates are *ghosts*: their pos
 what they publish (:meth:`KinematicWorld.place`), and only the local robot is integrated.
 
 ``speed`` scales time: the world (and every driver's clock) runs that many times faster than
-real time.
+real time. Perception noise (``noise``: relative distance error and bearing error, standard
+deviations) is drawn from a generator seeded with ``seed``, so a run can be repeated. Bodies that
+come closer than twice ``Limits.radius`` are counted as collisions (detected, not resolved).
+Code that must act on every step (the simulated AIBO's dead-man timer, its WorldState push)
+registers with :meth:`KinematicWorld.on_step`.
 """
 
 from __future__ import annotations
 
 import asyncio
 import math
+import random
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from .driver import Reading, Sighting
@@ -36,6 +42,7 @@ class Limits:
     pan: float = 1.6  # rad either side
     fov: float = math.radians(56.9)  # full horizontal field of view
     sight: float = 4000.0  # mm
+    radius: float = 120.0  # mm: half an AIBO's body, for collisions
 
 
 def _wrap(a: float) -> float:
@@ -76,15 +83,43 @@ class _SimClock:
 class KinematicWorld:
     """Robots on a plane, stepped at ``rate`` Hz of real time."""
 
-    def __init__(self, *, speed: float = 1.0, rate: float = 50.0, limits: Limits | None = None) -> None:
+    def __init__(
+        self,
+        *,
+        speed: float = 1.0,
+        rate: float = 50.0,
+        limits: Limits | None = None,
+        noise: tuple[float, float] = (0.0, 0.0),
+        seed: int = 0,
+    ) -> None:
         if speed <= 0:
             raise ValueError("speed must be positive")
         self.speed = speed
         self.rate = rate
         self.limits = limits or Limits()
+        self.noise = noise
+        self.rng = random.Random(seed)
         self.t = 0.0
         self.bodies: dict[str, _Body] = {}
         self.clock = _SimClock(self)
+        self.collisions = 0
+        self._touching: set[tuple[str, str]] = set()
+        self._hooks: list[Callable[[float], None]] = []
+
+    def on_step(self, hook: Callable[[float], None]) -> None:
+        """Call ``hook(t)`` after every step (t in world seconds)."""
+        self._hooks.append(hook)
+
+    def body(self, robot: str, x: float = 0.0, y: float = 0.0, heading: float = 0.0) -> _Body:
+        """The body of ``robot``, created at a pose if new (for simulators driving it directly)."""
+        b = self.bodies.get(robot)
+        if b is None:
+            b = self.bodies[robot] = _Body(x, y, heading)
+        return b
+
+    def sightings(self, robot: str) -> tuple[Sighting, ...]:
+        """What ``robot``'s camera would show now: teammates in view, with noise."""
+        return self._reading(robot, self.bodies[robot]).seen
 
     def add(self, robot: str, x: float, y: float, heading: float) -> KinematicDriver:
         """A robot of this process at a pose (mm, mm, rad); returns its driver."""
@@ -123,9 +158,23 @@ class KinematicWorld:
             body.pan += max(-lim.head_speed * dt, min(lim.head_speed * dt, delta))
             if not body.path or math.dist(body.path[-1], (body.x, body.y)) > 20:
                 body.path.append((body.x, body.y))
+        self._collide()
         for name, body in self.bodies.items():
             if body.driver is not None:
                 body.driver._publish(self._reading(name, body))
+        for hook in list(self._hooks):
+            hook(self.t)
+
+    def _collide(self) -> None:
+        names = sorted(self.bodies)
+        touching = set()
+        for i, a in enumerate(names):
+            for b in names[i + 1 :]:
+                ba, bb = self.bodies[a], self.bodies[b]
+                if math.hypot(ba.x - bb.x, ba.y - bb.y) < 2 * self.limits.radius:
+                    touching.add((a, b))
+        self.collisions += len(touching - self._touching)
+        self._touching = touching
 
     def _reading(self, name: str, body: _Body) -> Reading:
         seen = []
@@ -137,6 +186,10 @@ class KinematicWorld:
             dist = math.hypot(dx, dy)
             rel = _wrap(math.atan2(dy, dx) - body.heading)
             if dist <= self.limits.sight and abs(_wrap(rel - body.pan)) <= half:
+                sd, sb = self.noise
+                if sd or sb:
+                    dist *= 1.0 + self.rng.gauss(0.0, sd)
+                    rel = _wrap(rel + self.rng.gauss(0.0, sb))
                 seen.append(Sighting(other, dist, rel))
         return Reading(self.t, body.x, body.y, body.heading, body.pan, body.tilt, tuple(seen))
 

@@ -42,6 +42,7 @@ class FactSpec(_Strict, frozen=True):
         Literal["latest", "max", "min"],
         msgspec.Meta(description="how a teammate's report combines with what this robot knows"),
     ] = "latest"
+    report: Annotated[bool, msgspec.Meta(description="summarise this number (mean, worst) at the end of a run")] = False
     doc: str = ""
 
 

@@ -30,7 +30,7 @@ robots:
 facts:
   progress: {type: number, merge: max, doc: "mm covered along the course (the team's furthest)"}
   peers_seen: {type: number, merge: min, doc: "teammates this robot has seen in its current search"}
-  formation_error: {type: number, doc: "mm between this follower and its slot"}
+  formation_error: {type: number, report: true, doc: "mm between this follower and its slot, as it sees it"}
 
 start: get_ready
 default_configuration: "1"

@@ -105,6 +105,7 @@ class Follow(Taskwork):
         rel = (sight.distance * math.cos(sight.bearing), sight.distance * math.sin(sight.bearing))
         ex, ey = rel[0] - self.want[0], rel[1] - self.want[1]
         self.ctx.set_fact("formation_error", round(math.hypot(ex, ey), 1))
-        self.ctx.robot.walk(COURSE_SPEED + 1.2 * ex, 1.2 * ey, turn)
+        # never walk backwards: a follower ahead of its slot holds back and lets the target pass
+        self.ctx.robot.walk(max(0.0, COURSE_SPEED + 1.2 * ex), 1.2 * ey, turn)
         self.ctx.robot.head(sight.bearing)
         return False

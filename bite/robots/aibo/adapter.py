@@ -1,0 +1,479 @@
+"""The AIBO driver: Tekkotsu's remote-control servers behind bite's robot driver interface.
+
+What it does, as the robot's quirks require (shared/reference/aibo-tekkotsu.md §8):
+
+- switches the walk, head and WorldState servers on through the Controller (10020) with
+  ``!select``, waits for their ``load`` announcements, and connects (retrying while they start);
+- sends ``f``, ``s`` and ``r`` together as whole 5-byte records, resent at a steady rate (10 Hz of
+  robot time, far under the 3 s dead-man); skips a resend rather than queue behind a stalled link,
+  so a record is never split across a connection that breaks;
+- clamps every value to -1…1 (ERS-7 tilt to -1…0); ``\\n``-only lines on the e-stop;
+- sends ``start`` once connected (the robot boots in e-stop) and ``stop`` on shutdown and on any
+  error; zeroes the walk first;
+- reconnects with backoff when a link drops, re-selecting the walk server (5.x stops it when its
+  client goes); while the robot stays out of reach longer than ``unavailable_after``,
+  :meth:`next_reading` raises :class:`~bite.errors.RobotUnavailable`;
+- decodes WorldState (format A by its in-band counts, model name checked; format B for 2.4),
+  resynchronising on the next packet after a garbled one, and turns it into readings: head angles,
+  IR distances, accelerations, buttons. The pose is dead-reckoned from the commanded velocities
+  (an AIBO reports no odometry); teammates come from the simulator's perception feed when there is
+  one (a real AIBO would need vision for that).
+
+Its timers follow the robot's clock (``speed`` times real time), so a simulated world running
+faster stays faithful.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import math
+import socket
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass, field
+
+import structlog
+
+from ...errors import BiteError, RobotUnavailable
+from ..driver import Reading, Sighting
+from .protocol import (
+    FLAVORS,
+    MODELS,
+    PORTS,
+    IncompleteError,
+    Ports,
+    WorldStateError,
+    decode_worldstate,
+    menu_names,
+    record,
+)
+
+__all__ = ["AiboDriver", "AiboStats", "ScaledClock"]
+
+_log = structlog.get_logger("bite.aibo")
+SERVERS = ("walk", "head", "worldstate")
+
+
+class ScaledClock:
+    """Robot time running ``speed`` times faster than real time."""
+
+    def __init__(self, speed: float = 1.0) -> None:
+        self.speed = speed
+        self._loop_t0: float | None = None
+
+    def now(self) -> float:
+        loop = asyncio.get_running_loop()
+        return loop.time() * self.speed
+
+    async def sleep(self, seconds: float) -> None:
+        await asyncio.sleep(max(0.0, seconds) / self.speed)
+
+
+@dataclass
+class AiboStats:
+    """The adapter's message counts (rates are these over the run's time)."""
+
+    walk_records: int = 0
+    head_records: int = 0
+    worldstate_packets: int = 0
+    worldstate_bytes: int = 0
+    garbled: int = 0
+    reconnects: int = 0
+    skipped_resends: int = 0
+    perception_lines: int = 0
+    estop: list[str] = field(default_factory=list)
+
+
+class _Link:
+    """One TCP connection to one server port."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self.reader: asyncio.StreamReader | None = None
+        self.writer: asyncio.StreamWriter | None = None
+
+    @property
+    def up(self) -> bool:
+        return self.writer is not None and not self.writer.transport.is_closing()
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.transport.abort()
+        self.reader = self.writer = None
+
+
+class AiboDriver:
+    """Drives one AIBO running Tekkotsu (or the simulator) at ``host``."""
+
+    def __init__(
+        self,
+        robot: str,
+        host: str,
+        *,
+        model: str = "ERS-7",
+        flavor: str | None = None,
+        ports: Ports = PORTS,
+        speed: float = 1.0,
+        resend_hz: float = 10.0,
+        perception: bool = True,
+        pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        connect_timeout: float = 5.0,
+        unavailable_after: float = 5.0,
+    ) -> None:
+        if model not in MODELS:
+            raise BiteError(f"unknown AIBO model {model!r} (models: {', '.join(MODELS)})")
+        if flavor is not None and flavor not in FLAVORS:
+            raise BiteError(f"unknown Tekkotsu flavor {flavor!r} (flavors: {', '.join(FLAVORS)})")
+        self.robot = robot
+        self.host = host
+        self.model = MODELS[model]
+        self.flavor = flavor
+        self.ports = ports
+        self.clock = ScaledClock(speed)
+        self.resend_period = 1.0 / resend_hz
+        self.use_perception = perception
+        self.connect_timeout = connect_timeout
+        self.unavailable_after = unavailable_after
+        self.stats = AiboStats()
+        self._links = {n: _Link(n) for n in ("controller", "estop", "walk", "head", "worldstate", "perception")}
+        self._components = [0.0, 0.0, 0.0]
+        self._head = (0.0, 0.0)  # pan, tilt normalised
+        self._head_dirty = True
+        self._x, self._y, self._heading = pose
+        self._last_ts: int | None = None
+        self._seen: tuple[Sighting, ...] = ()
+        self._latest = Reading(0.0, self._x, self._y, self._heading)
+        self._fresh = asyncio.Event()
+        self._loaded: dict[str, asyncio.Event] = {}
+        self._load_ports: dict[str, int] = {}
+        self._estopped = True
+        self._down_since: float | None = None
+        self._closing = False
+        self._fatal: BiteError | None = None
+        self._tg: asyncio.TaskGroup | None = None
+        self._tasks: list[asyncio.Task[None]] = []
+        self._started_at = 0.0
+
+    # -- lifecycle ------------------------------------------------------------------------------
+
+    async def start(self) -> None:
+        """Connect every server and release the e-stop (bounded by ``connect_timeout`` each)."""
+        loop = asyncio.get_running_loop()
+        self._started_at = loop.time()
+        self._tg = asyncio.TaskGroup()
+        await self._tg.__aenter__()  # exited in close(): the links' readers live in it
+        try:
+            await self._connect_all()
+        except (OSError, TimeoutError) as exc:
+            await self._teardown()
+            raise RobotUnavailable(f"AIBO {self.robot} at {self.host}: cannot connect ({exc})") from None
+        for job in (self._resend, self._supervise):
+            self._tasks.append(self._tg.create_task(job(), name=f"aibo:{self.robot}:{job.__name__}"))
+        await self._send_estop("start")
+
+    async def close(self) -> None:
+        """Zero the walk, engage the e-stop, close every link (bounded)."""
+        self._closing = True
+        self._components = [0.0, 0.0, 0.0]
+        with contextlib.suppress(OSError, ConnectionError):
+            self._write_walk(force=True)
+            await self._send_estop("stop")
+            for link in self._links.values():
+                if link.writer is not None:
+                    with contextlib.suppress(TimeoutError):
+                        await asyncio.wait_for(link.writer.drain(), 0.5)
+        await self._teardown()
+
+    async def _teardown(self) -> None:
+        for t in self._tasks:
+            t.cancel()
+        if self._tg is not None:
+            tg, self._tg = self._tg, None
+            with contextlib.suppress(BaseExceptionGroup, asyncio.CancelledError):
+                await tg.__aexit__(None, None, None)
+        self._tasks.clear()
+        for link in self._links.values():
+            link.close()
+
+    # -- the driver interface -------------------------------------------------------------------
+
+    def walk(self, forward: float, strafe: float, turn: float) -> None:
+        lim = _MAX
+        self._components = [_unit(forward / lim[0]), _unit(strafe / lim[1]), _unit(turn / lim[2])]
+
+    def head(self, pan: float, tilt: float = 0.0) -> None:
+        m = self.model
+        pan_v = _unit(pan / m.pan[1] if pan >= 0 else -pan / m.pan[0])
+        tilt_v = _unit(tilt / m.tilt[1] if tilt > 0 and m.tilt[1] > 0 else (-tilt / m.tilt[0] if tilt < 0 else 0.0))
+        if m.name == "ERS-7":
+            tilt_v = min(0.0, tilt_v)
+        new = (pan_v, tilt_v)
+        if new != self._head:
+            self._head = new
+            self._head_dirty = True
+
+    def stop(self) -> None:
+        self._components = [0.0, 0.0, 0.0]
+        with contextlib.suppress(OSError, ConnectionError):
+            self._write_walk(force=True)
+
+    @property
+    def latest(self) -> Reading:
+        return self._latest
+
+    async def next_reading(self) -> Reading:
+        while True:
+            self._check_available()
+            self._fresh.clear()
+            try:
+                async with asyncio.timeout(1.0):
+                    await self._fresh.wait()
+                return self._latest
+            except TimeoutError:
+                continue  # re-check availability; a live robot pushes every 32 ms
+
+    @property
+    def estopped(self) -> bool:
+        """The robot's e-stop as it last reported it."""
+        return self._estopped
+
+    def _check_available(self) -> None:
+        if self._fatal is not None:
+            raise self._fatal
+        if self._down_since is None:
+            return
+        down = asyncio.get_running_loop().time() - self._down_since
+        if down > self.unavailable_after:
+            raise RobotUnavailable(f"AIBO {self.robot} at {self.host} unreachable for {down:.1f} s")
+
+    # -- connecting -----------------------------------------------------------------------------
+
+    async def _connect_all(self) -> None:
+        await self._open("controller", self.ports.controller, self._read_controller)
+        await self._open("estop", self.ports.estop, self._read_estop)
+        self._links["estop"].writer.write(b"refresh\n")  # type: ignore[union-attr]
+        await self._select(SERVERS)
+        for name in SERVERS:
+            await self._open_server(name)
+        if self.use_perception:
+            try:
+                await self._open("perception", self.ports.perception, self._read_perception, attempts=1)
+            except OSError:
+                _log.info("no_perception_feed", robot=self.robot, host=self.host)
+                self.use_perception = False
+
+    async def _select(self, servers: tuple[str, ...]) -> None:
+        """``!select`` each server by its menu name, trying the 5.x names first unless told."""
+        flavors = [self.flavor] if self.flavor else ["5.x", "4.x"]
+        for flavor in flavors:
+            names = menu_names(flavor)
+            waits = []
+            for s in servers:
+                ev = self._loaded[names[s]] = asyncio.Event()
+                waits.append(ev.wait())
+                self._write("controller", f'!select "{names[s]}"\n'.encode())
+            try:
+                async with asyncio.timeout(self.connect_timeout / len(flavors)):
+                    await asyncio.gather(*waits)
+                self.flavor = self.flavor or flavor
+                return
+            except TimeoutError:
+                continue
+        # no load announcement: the servers may already run (autostart); connecting will tell
+
+    async def _open_server(self, name: str) -> None:
+        port = self._load_ports.get(menu_names(self.flavor or "5.x")[name], getattr(self.ports, name))
+        reader = {"walk": self._hold, "head": self._hold, "worldstate": self._read_worldstate}[name]
+        await self._open(name, port, reader)
+        if name == "walk":
+            self._write_walk(force=True)
+
+    async def _open(
+        self, name: str, port: int, reader: Callable[[asyncio.StreamReader], Awaitable[None]], attempts: int = 0
+    ) -> None:
+        """Connect ``name`` (retrying refused connects until ``connect_timeout``) and start its reader."""
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + self.connect_timeout
+        tries = 0
+        while True:
+            tries += 1
+            try:
+                r, w = await asyncio.wait_for(asyncio.open_connection(self.host, port), self.connect_timeout)
+                break
+            except OSError:
+                if (attempts and tries >= attempts) or loop.time() > deadline:
+                    raise
+                await asyncio.sleep(0.05)
+        sock = w.get_extra_info("socket")
+        if sock is not None:
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        link = self._links[name]
+        link.reader, link.writer = r, w
+        assert self._tg is not None
+        self._tasks.append(self._tg.create_task(self._guard(name, reader(r)), name=f"aibo:{self.robot}:{name}"))
+
+    async def _guard(self, name: str, job: Awaitable[None]) -> None:
+        """Run a link's reader; a broken link is for the supervisor, a fatal error for the agent."""
+        try:
+            await job
+        except (ConnectionError, asyncio.IncompleteReadError, OSError):
+            pass
+        except BiteError as exc:
+            self._fatal = exc
+            self._fresh.set()
+        link = self._links[name]
+        if link.reader is not None and not self._closing:
+            link.close()
+            _log.warning("aibo_link_lost", robot=self.robot, link=name)
+
+    async def _supervise(self) -> None:
+        """Reconnect lost links with backoff; re-select the walk server when it was lost."""
+        loop = asyncio.get_running_loop()
+        backoff = 0.1
+        while True:
+            await self.clock.sleep(self.resend_period)
+            needed = [n for n in ("controller", "estop", *SERVERS) if not self._links[n].up]
+            if not needed:
+                self._down_since = None
+                backoff = 0.1
+                continue
+            if self._down_since is None:
+                self._down_since = loop.time()
+            try:
+                if "controller" in needed:
+                    await self._open("controller", self.ports.controller, self._read_controller, attempts=1)
+                if "estop" in needed:
+                    await self._open("estop", self.ports.estop, self._read_estop, attempts=1)
+                    await self._send_estop("start")
+                lost = tuple(s for s in SERVERS if s in needed)
+                if "walk" in lost:
+                    await self._select(("walk",))
+                for name in lost:
+                    await self._open_server(name)
+                self.stats.reconnects += 1
+                _log.info("aibo_reconnected", robot=self.robot, links=needed)
+            except (OSError, TimeoutError):
+                await asyncio.sleep(backoff)
+                backoff = min(2.0, backoff * 2)
+
+    # -- sending --------------------------------------------------------------------------------
+
+    def _write(self, name: str, data: bytes) -> bool:
+        link = self._links[name]
+        if not link.up:
+            return False
+        assert link.writer is not None
+        link.writer.write(data)
+        return True
+
+    def _write_walk(self, *, force: bool = False) -> None:
+        link = self._links["walk"]
+        if not link.up:
+            return
+        assert link.writer is not None
+        if not force and link.writer.transport.get_write_buffer_size() > 0:
+            self.stats.skipped_resends += 1  # never queue records behind a stalled link
+            return
+        f, s, r = self._components
+        link.writer.write(record(b"f", f) + record(b"s", s) + record(b"r", r))
+        self.stats.walk_records += 3
+
+    def _write_head(self) -> None:
+        pan, tilt = self._head
+        if self._write("head", record(b"p", pan) + record(b"t", tilt)):
+            self.stats.head_records += 2
+            self._head_dirty = False
+
+    async def _send_estop(self, line: str) -> None:
+        self._write("estop", f"{line}\n".encode())
+
+    async def _resend(self) -> None:
+        """Resend the walk (all three components) and any head change, at a steady rate."""
+        while True:
+            self._write_walk()
+            if self._head_dirty:
+                self._write_head()
+            await self.clock.sleep(self.resend_period)
+
+    # -- receiving ------------------------------------------------------------------------------
+
+    async def _hold(self, reader: asyncio.StreamReader) -> None:
+        while await reader.read(1024):
+            pass  # walk and head never answer; reading only notices the disconnect
+
+    async def _read_controller(self, reader: asyncio.StreamReader) -> None:
+        while line := await reader.readline():
+            if line.strip() == b"load":
+                fields = [(await reader.readline()).decode("latin-1").rstrip("\n") for _ in range(4)]
+                _cls, name, port = fields[0], fields[1], fields[2]
+                with contextlib.suppress(ValueError):
+                    self._load_ports[name] = int(port)
+                ev = self._loaded.get(name)
+                if ev is not None:
+                    ev.set()
+
+    async def _read_estop(self, reader: asyncio.StreamReader) -> None:
+        while line := await reader.readline():
+            state = line.decode("latin-1").strip()
+            if state in ("on", "off"):
+                self._estopped = state == "on"
+                self.stats.estop.append(state)
+
+    async def _read_perception(self, reader: asyncio.StreamReader) -> None:
+        while line := await reader.readline():
+            try:
+                data = json.loads(line)
+                self._seen = tuple(Sighting(str(r), float(d), float(b)) for r, d, b in data["seen"])
+                self.stats.perception_lines += 1
+            except (ValueError, KeyError, TypeError):
+                continue
+
+    async def _read_worldstate(self, reader: asyncio.StreamReader) -> None:
+        buf = bytearray()
+        name = self.model.name
+        expect = None if self.flavor == "2.4" else name
+        while data := await reader.read(65536):
+            buf += data
+            while buf:
+                try:
+                    ws, used = decode_worldstate(buf, expect)
+                except IncompleteError:
+                    break
+                except WorldStateError as exc:
+                    self.stats.garbled += 1
+                    if "model" in str(exc) and not bytes(buf).startswith(name.encode()):
+                        raise RobotUnavailable(f"AIBO {self.robot}: {exc}") from None
+                    _log.warning("worldstate_garbled", robot=self.robot, error=str(exc))
+                    nxt = bytes(buf).find(name.encode() + b"\0", 1)
+                    del buf[: nxt if nxt > 0 else len(buf)]  # resynchronise on the next packet
+                    continue
+                del buf[:used]
+                self.stats.worldstate_packets += 1
+                self.stats.worldstate_bytes += used
+                self._on_worldstate(ws)
+
+    def _on_worldstate(self, ws) -> None:  # type: ignore[no-untyped-def]
+        t = ws.timestamp / 1000.0
+        if self._last_ts is not None and not self._estopped:
+            dt = max(0.0, (ws.timestamp - self._last_ts) / 1000.0)
+            f, s, r = (c * m for c, m in zip(self._components, _MAX, strict=True))
+            c, sn = math.cos(self._heading), math.sin(self._heading)
+            self._x += (f * c - s * sn) * dt
+            self._y += (f * sn + s * c) * dt
+            self._heading = math.atan2(math.sin(self._heading + r * dt), math.cos(self._heading + r * dt))
+        self._last_ts = ws.timestamp
+        tilt, pan, _ = ws.head(self.model)
+        sensors = {f"sensor_{n}": v for n, v in zip(self.model.sensor_names, ws.sensors, strict=False)}
+        sensors.update({f"button_{n}": v for n, v in zip(self.model.button_names, ws.buttons, strict=False)})
+        self._latest = Reading(t, self._x, self._y, self._heading, pan, tilt, self._seen, sensors)
+        self._fresh.set()
+
+
+_MAX = (180.0, 140.0, 1.8)  # mm/s, mm/s, rad/s: Tekkotsu's default walk limits
+
+
+def _unit(v: float) -> float:
+    if not math.isfinite(v):
+        return 0.0
+    return max(-1.0, min(1.0, v))

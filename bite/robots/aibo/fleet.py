@@ -1,0 +1,73 @@
+"""A team of simulated AIBOs in one shared world, each on its own loopback address."""
+
+from __future__ import annotations
+
+import random
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from ..kinematic import KinematicWorld
+from .protocol import PORTS, Ports
+from .simulator import SimAibo, loopback_host, port_free
+
+__all__ = ["FleetConfig", "SimFleet", "free_block"]
+
+
+@dataclass(frozen=True)
+class FleetConfig:
+    """How the simulated robots are set up."""
+
+    model: str = "ERS-7"
+    flavor: str = "5.x"
+    block: str = "127.0.1"  # robot i listens on <block>.i
+    ports: Ports = PORTS
+    speed: float = 1.0
+    noise: tuple[float, float] = (0.0, 0.0)
+    seed: int = 0
+    startup_delay: float = 0.2
+
+
+def free_block(ports: Ports, count: int, preferred: str = "127.0.1") -> str:
+    """A 127.x.y block whose first ``count`` addresses have Tekkotsu's ports free."""
+    rng = random.Random()
+    candidates = [preferred] + [f"127.{rng.randint(2, 250)}.{rng.randint(2, 250)}" for _ in range(20)]
+    for block in candidates:
+        if all(
+            port_free(loopback_host(i + 1, block), p) for i in range(count) for p in (ports.controller, ports.estop)
+        ):
+            return block
+    raise OSError("no free loopback block for the simulated robots")
+
+
+class SimFleet:
+    """Simulated AIBOs named after the spec's robots, at their start poses."""
+
+    def __init__(self, robots: Sequence[tuple[str, tuple[float, float, float]]], config: FleetConfig) -> None:
+        self.config = config
+        self.world = KinematicWorld(speed=config.speed, noise=config.noise, seed=config.seed)
+        self.sims: dict[str, SimAibo] = {}
+        for i, (robot, pose) in enumerate(robots):
+            self.sims[robot] = SimAibo(
+                self.world,
+                robot,
+                loopback_host(i + 1, config.block),
+                model=config.model,
+                flavor=config.flavor,
+                ports=config.ports,
+                startup_delay=config.startup_delay,
+                pose=pose,
+            )
+
+    def host(self, robot: str) -> str:
+        """Where ``robot``'s simulator listens."""
+        return self.sims[robot].host
+
+    async def start(self) -> None:
+        """Boot every robot (OSError if an address is taken)."""
+        for sim in self.sims.values():
+            await sim.start()
+
+    async def close(self) -> None:
+        """Power every robot off."""
+        for sim in self.sims.values():
+            await sim.close()
