@@ -6,10 +6,10 @@ import asyncio
 from collections.abc import Awaitable, Callable
 from typing import Any
 
-from memory import MemoryNet
-
 from bite.interactions import Library
 from bite.kernel import Behavior, BehaviorGraph, Control, Frame, Point, TeamHierarchy, Truths, parse_condition
+
+from memory import MemoryNet
 
 
 def B(name: str, **kw: Any) -> Behavior:

@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import pytest
-from kernel_helpers import B
 
 from bite.kernel import WHOLE_TEAM, TeamHierarchy, allocate_by_ids
+
+from kernel_helpers import B
 
 
 def test_whole_team_and_singletons_exist() -> None:

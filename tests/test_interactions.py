@@ -5,12 +5,13 @@ from __future__ import annotations
 import asyncio
 
 import pytest
-from kernel_helpers import B, Recorder, controls, settle
-from memory import MemoryNet
 
 from bite.interactions import load
 from bite.interactions.sf8 import Ballot, VoteCall, VoteResult
 from bite.kernel import BehaviorGraph, InteractionTimeout
+
+from kernel_helpers import B, Recorder, controls, settle
+from memory import MemoryNet
 
 ROBOTS = ["a", "b", "c"]
 
@@ -135,9 +136,9 @@ async def test_timeout_is_a_typed_failure_without_fallback() -> None:
 
 async def test_user_protocol_from_outside_the_package(write_spec) -> None:  # type: ignore[no-untyped-def]
     """A spec can name a protocol of the user's own module; its steps see their decision id."""
-    import my_protocols
-
     from bite.spec import load_team
+
+    import my_protocols
 
     spec = write_spec(
         "mission: m\nrobots: [{id: a}]\nstart: s\nbehaviors:\n"

@@ -5,9 +5,10 @@ from __future__ import annotations
 import asyncio
 
 import pytest
-from kernel_helpers import B, Facts, Recorder, controls, forever, settle
 
 from bite.kernel import BehaviorGraph, Frame, TaskworkError
+
+from kernel_helpers import B, Facts, Recorder, controls, forever, settle
 
 
 async def run_all(*cs: object, within: float = 5.0) -> None:

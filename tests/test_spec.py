@@ -7,12 +7,13 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-from bite_cli.main import app
-from conftest import FORMATION
 from typer.testing import CliRunner
 
 from bite.errors import SpecError
 from bite.spec import json_schema, load_team
+from bite_cli.main import app
+
+from conftest import FORMATION
 
 GOOD = """
 mission: m

@@ -11,11 +11,12 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import FORMATION, ROOT
 
 from bite.bus import Bus, BusConfig, RobotState, free_port
 from bite.spec import load_team
 from bite.team import run_team
+
+from conftest import FORMATION, ROOT
 
 pytestmark = pytest.mark.slow
 SPEED = "20"
@@ -199,3 +200,34 @@ def test_bite_run_prints_the_summary_and_writes_json(tmp_path: Path) -> None:
         assert needle in result.stdout
     data = json.loads(out.read_text())
     assert data["ok"] and data["speed"] == float(SPEED) and len(data["robots"]) == 3
+
+
+@pytest.mark.parametrize(("model", "flavor"), [("ERS-210", "4.x"), ("ERS-220", "2.4")])
+async def test_formation_through_other_aibo_models_and_flavors(model: str, flavor: str) -> None:
+    """The team completes on simulated ERS-210 (Tekkotsu 4.x) and ERS-220 (2.4, WorldState format B)."""
+    from bite.robots.aibo import FleetConfig
+
+    team = load_team(FORMATION)
+    async with asyncio.timeout(GUARD):
+        report = await run_team(team, speed=float(SPEED), fleet=FleetConfig(model=model, flavor=flavor))
+    assert report.ok, [r.error for r in report.reports]
+    assert report.world is not None and all(report.distance(r) > 4000 for r in team.robots)
+    for r in report.reports:
+        assert r.stats.extras["adapter.worldstate_per_s"] > 0 and r.stats.extras["adapter.garbled"] == 0
+
+
+async def test_aibo_run_reports_formation_error_distance_and_plot(tmp_path: Path) -> None:
+    """An AIBO-backed run reports formation error and distance, and --plot draws a PNG."""
+    pytest.importorskip("matplotlib")
+    from bite.plot import plot_run
+
+    team = load_team(FORMATION)
+    async with asyncio.timeout(GUARD):
+        report = await run_team(team, speed=float(SPEED))
+    assert report.ok
+    mean, worst = report.extra("formation_error.mean"), report.extra("formation_error.max", "max")
+    assert mean is not None and worst is not None and 0 <= mean <= worst
+    assert len(report.switches) >= 3  # every robot switched from triangle to column
+    out = tmp_path / "run.png"
+    plot_run(report, team, str(out))
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

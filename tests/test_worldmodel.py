@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import asyncio
 
-from kernel_helpers import B
-
 from bite.bus.messages import Inform
 from bite.kernel import BehaviorGraph, BehaviorStack, Truths
 from bite.worldmodel import FactDecl, FactStore, WorldModel
+
+from kernel_helpers import B
 
 
 def test_store_merge_policies() -> None:

@@ -87,7 +87,7 @@ class KinematicWorld:
         self,
         *,
         speed: float = 1.0,
-        rate: float = 50.0,
+        rate: float | None = None,
         limits: Limits | None = None,
         noise: tuple[float, float] = (0.0, 0.0),
         seed: int = 0,
@@ -95,7 +95,7 @@ class KinematicWorld:
         if speed <= 0:
             raise ValueError("speed must be positive")
         self.speed = speed
-        self.rate = rate
+        self.rate = rate if rate is not None else min(200.0, 50.0 * max(1.0, speed))  # steps per real second
         self.limits = limits or Limits()
         self.noise = noise
         self.rng = random.Random(seed)

@@ -148,6 +148,7 @@ class AiboDriver:
         self._loaded: dict[str, asyncio.Event] = {}
         self._load_ports: dict[str, int] = {}
         self._estopped = True
+        self._estop_changed = asyncio.Event()
         self._down_since: float | None = None
         self._closing = False
         self._fatal: BiteError | None = None
@@ -171,6 +172,14 @@ class AiboDriver:
         for job in (self._resend, self._supervise):
             self._tasks.append(self._tg.create_task(job(), name=f"aibo:{self.robot}:{job.__name__}"))
         await self._send_estop("start")
+        try:
+            async with asyncio.timeout(self.connect_timeout):
+                while self._estopped:
+                    self._estop_changed.clear()
+                    await self._estop_changed.wait()
+        except TimeoutError:
+            await self.close()
+            raise RobotUnavailable(f"AIBO {self.robot} at {self.host}: the e-stop did not release") from None
 
     async def close(self) -> None:
         """Zero the walk, engage the e-stop, close every link (bounded)."""
@@ -322,6 +331,10 @@ class AiboDriver:
         except BiteError as exc:
             self._fatal = exc
             self._fresh.set()
+        except Exception as exc:  # a reader must never take the agent down: report it instead
+            _log.exception("aibo_reader_failed", robot=self.robot, link=name)
+            self._fatal = RobotUnavailable(f"AIBO {self.robot}: {name} reader failed: {exc!r}")
+            self._fresh.set()
         link = self._links[name]
         if link.reader is not None and not self._closing:
             link.close()
@@ -419,6 +432,7 @@ class AiboDriver:
             if state in ("on", "off"):
                 self._estopped = state == "on"
                 self.stats.estop.append(state)
+                self._estop_changed.set()
 
     async def _read_perception(self, reader: asyncio.StreamReader) -> None:
         while line := await reader.readline():

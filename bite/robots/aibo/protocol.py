@@ -196,7 +196,11 @@ def decode_worldstate(data: bytes | bytearray | memoryview, expect_model: str | 
     that is malformed, of another model than ``expect_model``, or IndexError-free truncated (then
     ``IncompleteError``).
     """
-    buf = memoryview(data)
+    with memoryview(data) as buf:  # released on every exit, so callers may resize ``data``
+        return _decode(buf, expect_model)
+
+
+def _decode(buf: memoryview, expect_model: str | None) -> tuple[WorldState, int]:
     if bytes(buf[:4]) == b"ERS-":
         end = bytes(buf[:32]).find(b"\0")
         if end < 0:

@@ -81,7 +81,10 @@ class _Port:
         self.server: asyncio.Server | None = None
         self.writer: asyncio.StreamWriter | None = None
         self.running = False
-        self._task: asyncio.Task[None] | None = None
+        self._handlers = 0
+        self._tasks: set[asyncio.Task[object] | None] = set()
+        self._idle = asyncio.Event()
+        self._idle.set()
 
     async def listen(self) -> None:
         self.running = True
@@ -89,14 +92,26 @@ class _Port:
 
     async def _open(self) -> None:
         if self.server is None and self.running:
-            self.server = await asyncio.start_server(self._accept, self.sim.host, self.port, reuse_address=True)
+            server = await asyncio.start_server(self._accept, self.sim.host, self.port, reuse_address=True)
+            if self.running and self.server is None:
+                self.server = server
+            else:  # stopped (or reopened) while we were binding
+                server.close()
 
     async def stop(self) -> None:
+        """Stop listening, cut the client, and wait (bounded) until its handler has ended."""
         self.running = False
         if self.server is not None:
             self.server.close()
             self.server = None
         self.drop()
+        if asyncio.current_task() in self._tasks:
+            return  # the server stops itself from its own handler (5.x walk): nothing to wait for
+        try:
+            async with asyncio.timeout(2.0):
+                await self._idle.wait()
+        except TimeoutError:
+            _log.warning("sim_port_handler_stuck", robot=self.sim.robot, port=self.name)
 
     def drop(self) -> None:
         """Cut the current client, as a wireless drop would."""
@@ -110,6 +125,10 @@ class _Port:
             _abort(writer)
             return
         self.writer = writer
+        self._handlers += 1
+        me = asyncio.current_task()
+        self._tasks.add(me)
+        self._idle.clear()
         if self.server is not None:  # one client per port: stop listening while it is here
             self.server.close()
             self.server = None
@@ -121,8 +140,14 @@ class _Port:
             if self.writer is writer:
                 self.writer = None
             _abort(writer)
-            await self.sim._client_gone(self)
-            await self._open()
+            try:
+                await self.sim._client_gone(self)
+                await self._open()
+            finally:
+                self._tasks.discard(me)
+                self._handlers -= 1
+                if not self._handlers:
+                    self._idle.set()
 
 
 def _abort(writer: asyncio.StreamWriter) -> None:
@@ -379,6 +404,9 @@ class SimAibo:
             pass
 
     async def _worldstate(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        sock = writer.get_extra_info("socket")
+        if sock is not None:  # the AIBO's send buffer holds about 4 packets: model it
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, BUFFERED_PACKETS * self.model.packet_bytes)
         self._last_push = -math.inf
         await self._hold(reader, writer)
 
@@ -396,13 +424,18 @@ class SimAibo:
             self.body.pan_cmd = self.head_target[1]
             self.body.tilt = self.head_target[0]
         interval = max(PUSH_PERIOD, float(self.settings.get("main.worldState_interval", 0) or 0) / 1000.0)
-        if t - self._last_push >= interval:
-            self._last_push = t
-            self._push(t)
+        if t - self._last_push > 10 * interval:
+            self._last_push = t - interval  # first push, or after a stall: do not replay history
+        pushes = 0
+        while t - self._last_push >= interval and pushes < 4:
+            # keep the 32 ms cadence of world time (about 31 Hz) whatever the world's step
+            self._last_push += interval
+            pushes += 1
+            self._push(t, perception=pushes == 1)
 
-    def _push(self, t: float) -> None:
+    def _push(self, t: float, *, perception: bool = True) -> None:
         ws = self._ports["worldstate"].writer
-        pe = self._ports["perception"].writer
+        pe = self._ports["perception"].writer if perception else None
         if ws is None and pe is None:
             return
         self._frame += 4
@@ -410,7 +443,8 @@ class SimAibo:
             packet = self._packet(t)
             if self._garble:
                 self._garble -= 1
-                packet = packet[:7] + b"\xff\xff\xff\x7f" + packet[11:]
+                at = 4 if self.flavor == "2.4" else len(self.model.name) + 1 + 8  # the first count
+                packet = packet[:at] + b"\xff\xff\xff\x7f" + packet[at + 4 :]
             if ws.transport.get_write_buffer_size() + len(packet) > BUFFERED_PACKETS * len(packet):
                 self.counters.dropped += 1  # the client is slow: drop, never queue, never close
             else:

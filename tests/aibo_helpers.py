@@ -1,0 +1,109 @@
+"""Simulated AIBOs on a random loopback block, with raw TCP helpers."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import random
+import struct
+from collections.abc import AsyncIterator, Callable
+
+from bite.robots import KinematicWorld
+from bite.robots.aibo import PORTS, SimAibo
+
+_opened: list[asyncio.StreamWriter] = []
+
+
+def block() -> str:
+    """A random 127.x.y block, so tests never meet another listener."""
+    return f"127.{random.randint(2, 250)}.{random.randint(2, 250)}"
+
+
+@contextlib.asynccontextmanager
+async def sim_world(
+    *robots: str, speed: float = 10.0, flavor: str = "5.x", model: str = "ERS-7", startup_delay: float = 0.05
+) -> AsyncIterator[tuple[KinematicWorld, dict[str, SimAibo]]]:
+    """A running world with one SimAibo per robot (robot i on <block>.i)."""
+    world = KinematicWorld(speed=speed)
+    b = block()
+    sims = {
+        r: SimAibo(
+            world,
+            r,
+            f"{b}.{i + 1}",
+            flavor=flavor,
+            model=model,
+            startup_delay=startup_delay,
+            pose=(0.0, 600.0 * i, 0.0),
+        )
+        for i, r in enumerate(robots)
+    }
+    for s in sims.values():
+        await s.start()
+    async with asyncio.TaskGroup() as tg:
+        ticker = tg.create_task(world.run())
+        try:
+            yield world, sims
+        finally:
+            ticker.cancel()
+            while _opened:
+                w = _opened.pop()
+                w.close()
+                with contextlib.suppress(ConnectionError, OSError):
+                    await w.wait_closed()
+            for s in sims.values():
+                await s.close()
+
+
+async def connect(host: str, port: int) -> tuple[asyncio.StreamReader, asyncio.StreamWriter]:
+    """A raw TCP link to a simulator port, closed when the simulated world shuts down."""
+    r, w = await asyncio.wait_for(asyncio.open_connection(host, port), 5)
+    _opened.append(w)
+    return r, w
+
+
+async def select(host: str, name: str) -> tuple[asyncio.StreamReader, asyncio.StreamWriter]:
+    """Connect to the Controller and !select a server; return the controller link."""
+    r, w = await connect(host, PORTS.controller)
+    w.write(f'!select "{name}"\n'.encode())
+    await w.drain()
+    return r, w
+
+
+async def read_until(reader: asyncio.StreamReader, marker: bytes, within: float = 5.0) -> bytes:
+    """Read until ``marker`` has been seen (bounded)."""
+    data = b""
+    async with asyncio.timeout(within):
+        while marker not in data:
+            chunk = await reader.read(4096)
+            if not chunk:
+                break
+            data += chunk
+    return data
+
+
+def rec(c: bytes, v: float) -> bytes:
+    return struct.pack("<cf", c, v)
+
+
+async def until(pred: Callable[[], bool], within: float = 10.0) -> None:
+    """Wait, bounded, for state that TCP traffic and the world's steps change (no event to wait on)."""
+    async with asyncio.timeout(within):
+        while not pred():  # noqa: ASYNC110 -- see docstring
+            await asyncio.sleep(0.01)
+
+
+async def world_time_passes(world: KinematicWorld, seconds: float) -> None:
+    """Wait until ``seconds`` of world time have passed (bounded by 10 s of real time)."""
+    end = world.t + seconds
+    await until(lambda: world.t >= end)
+
+
+async def connect_retry(host: str, port: int, within: float = 5.0) -> tuple[asyncio.StreamReader, asyncio.StreamWriter]:
+    """Connect to a port that is about to listen again (a daemon after its client left)."""
+    async with asyncio.timeout(within):
+        while True:
+            try:
+                return await connect(host, port)
+            except ConnectionRefusedError:
+                await asyncio.sleep(0.01)
