@@ -18,7 +18,7 @@ from bite.logs import configure_logging
 from bite.robots import KinematicWorld
 from bite.robots.aibo import FLAVORS, MODELS, PORTS, AiboDriver
 
-from .common import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, team_or_exit
+from .common import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_TERMINATED, Terminated, run_async, team_or_exit
 
 app = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
 
@@ -97,11 +97,11 @@ def agent(
                 ticker.cancel()
 
     try:
-        result = asyncio.run(main())
-    except KeyboardInterrupt:
-        result = AgentReport(robot, "stopped", "stopped by the user")
+        result = run_async(main())
+    except (KeyboardInterrupt, Terminated) as exc:
+        result = AgentReport(robot, "stopped", "stopped by a signal")
         _write(report, result)
-        raise typer.Exit(EXIT_INTERRUPTED) from None
+        raise typer.Exit(EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED) from None
     _write(report, result)
     if result.status != "done":
         print(f"robot {robot}: {result.status}: {result.error}", file=sys.stderr)

@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import asyncio
+import signal
 import sys
+from collections.abc import Coroutine
+from typing import Any, TypeVar
 
 import typer
 
@@ -13,6 +17,41 @@ EXIT_OK = 0
 EXIT_FAILED = 1
 EXIT_BAD_INPUT = 2
 EXIT_INTERRUPTED = 130
+EXIT_TERMINATED = 143
+
+T = TypeVar("T")
+
+
+class Terminated(Exception):
+    """SIGTERM arrived; everything was stopped in order."""
+
+
+def run_async(main: Coroutine[Any, Any, T]) -> T:
+    """``asyncio.run(main)`` where SIGTERM, like Ctrl-C, cancels ``main`` so it shuts down in order.
+
+    Raises KeyboardInterrupt after Ctrl-C and :class:`Terminated` after SIGTERM.
+    """
+    terminated = False
+
+    async def wrapper() -> T:
+        nonlocal terminated
+        task = asyncio.current_task()
+        assert task is not None
+
+        def on_term() -> None:
+            nonlocal terminated
+            terminated = True
+            task.cancel()
+
+        asyncio.get_running_loop().add_signal_handler(signal.SIGTERM, on_term)
+        return await main
+
+    try:
+        return asyncio.run(wrapper())
+    except asyncio.CancelledError:
+        if terminated:
+            raise Terminated from None
+        raise
 
 
 def team_or_exit(spec: str, config: str | None) -> Team:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import asyncio
 import json
 import signal
 import sys
@@ -19,7 +18,15 @@ from bite.robots.aibo import FLAVORS, MODELS, PORTS, FleetConfig, SimFleet
 from bite.spec import json_schema
 from bite.team import run_team
 
-from .common import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, team_or_exit
+from .common import (
+    EXIT_BAD_INPUT,
+    EXIT_FAILED,
+    EXIT_INTERRUPTED,
+    EXIT_TERMINATED,
+    Terminated,
+    run_async,
+    team_or_exit,
+)
 
 Opt = typer.Option
 
@@ -98,7 +105,7 @@ def run(
     display = TeamDisplay(team.robots)
     try:
         with display:
-            report = asyncio.run(
+            report = run_async(
                 run_team(
                     team,
                     processes=processes,
@@ -110,9 +117,9 @@ def run(
                     fleet=fleet,
                 )
             )
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, Terminated) as exc:
         print("\nstopped: every robot was stopped and every session closed", file=sys.stderr)
-        raise typer.Exit(EXIT_INTERRUPTED) from None
+        raise typer.Exit(EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED) from None
     except BiteError as exc:
         print(f"error: {exc}", file=sys.stderr)
         raise typer.Exit(EXIT_FAILED) from None
@@ -255,9 +262,11 @@ def aibo_sim(
             await fleet.close()
 
     try:
-        asyncio.run(serve())
+        run_async(serve())
     except KeyboardInterrupt:
         raise typer.Exit(EXIT_INTERRUPTED) from None
+    except Terminated:
+        raise typer.Exit(EXIT_TERMINATED) from None
 
 
 def main() -> None:

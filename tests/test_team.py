@@ -231,3 +231,25 @@ async def test_aibo_run_reports_formation_error_distance_and_plot(tmp_path: Path
     out = tmp_path / "run.png"
     plot_run(report, team, str(out))
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+async def test_sigterm_stops_an_agent_in_order(spec_copy: Path, tmp_path: Path) -> None:
+    """SIGTERM (docker stop, systemd) stops a waiting agent cleanly with exit 143 and a report."""
+    router, endpoint = await start_router()
+    try:
+        proc = await start_agent(spec_copy, "a", endpoint, tmp_path / "a.json")  # b and c never come
+        monitor = Bus("formation", "monitor", BusConfig(connect=(endpoint,)))
+        joined = asyncio.Event()
+        await monitor.start(monitor_states=True, token=False)
+        monitor.on_state = lambda s: joined.set() if s.sender == "a" else None
+        try:
+            async with asyncio.timeout(GUARD):
+                await joined.wait()
+                proc.terminate()
+                code = await proc.wait()
+        finally:
+            await monitor.close()
+    finally:
+        await stop(router)
+    assert code == 143
+    assert json.loads((tmp_path / "a.json").read_text())["status"] == "stopped"
