@@ -64,6 +64,7 @@ class Agent(Observer):
         *,
         world: KinematicWorld | None = None,
         state_rate: float = 20.0,
+        inform: str = "focused",
     ) -> None:
         if robot not in team.robots:
             raise BiteError(f"robot {robot!r} is not in the spec (robots: {', '.join(team.robots)})")
@@ -73,6 +74,7 @@ class Agent(Observer):
         self.driver = driver
         self.world = world
         self.state_rate = state_rate
+        self.inform_mode = inform
         self.hierarchy = team.hierarchy()
         decls = {n: FactDecl(f.type, f.initial, f.merge) for n, f in team.spec.facts.items()}
         self.store = FactStore(decls)
@@ -143,7 +145,9 @@ class Agent(Observer):
             alive=self.bus.alive,
             attributes=self.team.attributes(),
         )
-        wm = WorldModel(self.team.graph, self.store, self.robot, post=control.post, inform=self.bus.inform)
+        wm = WorldModel(
+            self.team.graph, self.store, self.robot, post=control.post, inform=self.bus.inform, mode=self.inform_mode
+        )
         control.conditions = wm
         self.wm = wm
 

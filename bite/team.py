@@ -105,6 +105,7 @@ async def run_team(
     agent_log_level: str = "warning",
     driver: str = "aibo",
     fleet: FleetConfig | None = None,
+    inform: str = "focused",
 ) -> TeamReport:
     """Run every robot of ``team`` to the end of its mission; cancellation stops them all."""
     loop = asyncio.get_running_loop()
@@ -140,7 +141,7 @@ async def run_team(
             if processes:
                 reports, world = await _run_processes(team, router.endpoints, speed, lease_ms, agent_log_level, sims)
             else:
-                reports, world = await _run_in_process(team, router.endpoints, speed, lease_ms, sims)
+                reports, world = await _run_in_process(team, router.endpoints, speed, lease_ms, sims, inform)
         finally:
             if sims is not None:
                 await sims.close()
@@ -149,7 +150,7 @@ async def run_team(
 
 
 async def _run_in_process(
-    team: Team, endpoints: tuple[str, ...], speed: float, lease_ms: int, sims: SimFleet | None
+    team: Team, endpoints: tuple[str, ...], speed: float, lease_ms: int, sims: SimFleet | None, inform: str
 ) -> tuple[list[AgentReport], KinematicWorld]:
     world = sims.world if sims is not None else KinematicWorld(speed=speed)
     agents = []
@@ -163,7 +164,7 @@ async def _run_in_process(
         else:
             driver = world.add(robot, *pose)
         bus = Bus(team.spec.mission, robot, BusConfig(connect=endpoints, lease_ms=lease_ms))
-        agents.append(Agent(team, robot, bus, driver))
+        agents.append(Agent(team, robot, bus, driver, inform=inform))
     async with asyncio.TaskGroup() as tg:
         ticker = tg.create_task(world.run(), name="world")
         try:

@@ -104,3 +104,30 @@ def test_full_inbox_drops_and_counts() -> None:
     assert wm.offer({"f": 1}) and wm.offer({"f": 2})
     assert not wm.offer({"f": 3})
     assert wm.dropped == 1
+
+
+async def test_broadcast_baseline_sends_every_local_change_to_the_team() -> None:
+    """The broadcast-everything baseline informs the whole team of every local change, nothing focused."""
+    g = BehaviorGraph([B("s", until="f >= 3")], "s")
+    h = Harness(g)
+    h.wm.mode = "broadcast"
+    async with asyncio.TaskGroup() as tg:
+        task = tg.create_task(h.wm.run())
+        await h.push("s", 1)
+        for v in (1, 2, 3):
+            h.wm.offer({"f": v})
+        h.wm.offer({"g": 5}, source="b")  # a teammate's fact is not rebroadcast
+        await h.truths.get()  # f >= 3 now holds: the batch was processed
+        task.cancel()
+    assert [(t, m.facts, m.reason) for t, m in h.sent] == [
+        ("team", {"f": 1}, "broadcast"),
+        ("team", {"f": 2}, "broadcast"),
+        ("team", {"f": 3}, "broadcast"),
+    ]
+
+
+def test_local_facts_ignore_teammates() -> None:
+    """A 'local' fact (this robot's own perception) never takes a teammate's value."""
+    s = FactStore({"seen": FactDecl(merge="local")})
+    assert not s.set("seen", 2, source="b")
+    assert s.set("seen", 1) and s.view["seen"] == 1

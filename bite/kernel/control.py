@@ -15,6 +15,8 @@ behavior stack exactly as the paper states it:
 The loop is event driven: it sleeps on its inbox, woken by condition truths from the world model
 (:class:`Truths`), by an atomic behavior finishing, and by interaction results (awaited inline as
 sub-tasks). Interaction behaviors run through a nested :class:`Control` over their own graph.
+Without a condition link (an interaction's graph) nothing but the running step can end a behavior,
+so steps are awaited inline rather than as tasks of their own: the same semantics, fewer hops.
 
 Errors: an atomic behavior that raises ends the run with :class:`TaskworkError`; an interaction
 that fails without a fallback propagates its :class:`InteractionError`. Cancellation stops the
@@ -41,6 +43,7 @@ from .interaction import (
     Interaction,
     InteractionContext,
     Result,
+    Step,
     TerminateResult,
 )
 from .rules import allocate_by_ids, first_enabled
@@ -162,7 +165,7 @@ class Control:
         self._version = 0
         self._truths = Truths(-1, frozenset())
         self._finished: dict[int, BaseException | None] = {}
-        self._leaf: tuple[Frame, Atomic, asyncio.Task[None]] | None = None
+        self._leaf: tuple[Frame, Atomic, asyncio.Task[None] | None] | None = None
         self._tg: asyncio.TaskGroup | None = None
 
     # -- inputs -------------------------------------------------------------------------------
@@ -192,22 +195,32 @@ class Control:
             raise
 
     async def _run(self) -> None:
+        if self.conditions is None:  # everything runs inline: no tasks to own
+            try:
+                await self._loop()
+            finally:
+                await self._stop_leaf()
+            return
         async with asyncio.TaskGroup() as tg:
             self._tg = tg
             try:
-                root = self.hierarchy.members(self.root_subteam)
-                self._push(self.graph[self.graph.start], self.root_subteam, root)  # lines 1-2
-                while self.stack:
-                    await self._expand()  # line 3
-                    frame, error = await self._execute()  # line 4
-                    if isinstance(error, InteractionError):
-                        raise error  # a step of an interaction graph gave up
-                    if error is not None:
-                        raise TaskworkError(f"behavior {frame.name!r} failed: {error!r}") from error
-                    await self._terminate_from(frame)  # lines 5-9
+                await self._loop()
             finally:
                 await self._stop_leaf()
                 self._tg = None
+
+    async def _loop(self) -> None:
+        """Algorithm 1 proper (lines 1-9)."""
+        root = self.hierarchy.members(self.root_subteam)
+        self._push(self.graph[self.graph.start], self.root_subteam, root)  # lines 1-2
+        while self.stack:
+            await self._expand()  # line 3
+            frame, error = await self._execute()  # line 4
+            if isinstance(error, InteractionError):
+                raise error  # a step of an interaction graph gave up
+            if error is not None:
+                raise TaskworkError(f"behavior {frame.name!r} failed: {error!r}") from error
+            await self._terminate_from(frame)  # lines 5-9
 
     async def _terminate_from(self, frame: Frame) -> None:
         """Lines 4b-8: pop ``frame``'s descendants, terminate it, select what follows."""
@@ -246,11 +259,13 @@ class Control:
                 break  # nothing for this robot under top: it waits for top to terminate
             self._push(*mine)
         top = self.stack.top
-        if top.behavior.atomic and (self._leaf is None or self._leaf[0].id != top.id):
+        if self.conditions is not None and top.behavior.atomic and (self._leaf is None or self._leaf[0].id != top.id):
             self._start_leaf(top)
 
     async def _execute(self) -> tuple[Frame, BaseException | None]:
         """Line 4: wait until a behavior on the stack terminates; the outermost one wins."""
+        if self.conditions is None:
+            return await self._execute_inline()
         await self._sync(None)
         while True:
             for f in self.stack:
@@ -260,6 +275,21 @@ class Control:
             if top.id in self._finished:
                 return top, self._finished.pop(top.id)
             await self._next_event()
+
+    async def _execute_inline(self) -> tuple[Frame, BaseException | None]:
+        """Line 4 when no condition can end a behavior: run the atomic top to its end, here."""
+        top = self.stack.top
+        if not top.behavior.atomic:
+            raise InteractionFailed("-", self.prefix, f"nothing to run under {top.name!r}")
+        atomic = self._atomic(top)
+        self._leaf = (top, atomic, None)
+        try:
+            await atomic.run()
+        except asyncio.CancelledError:
+            raise
+        except Exception as exc:  # reported by the kernel loop, as for a task
+            return top, exc
+        return top, None
 
     async def _select(self, b: Frame, q: Sequence[str]) -> str:
         """Lines 8c-8d: wait until some next behavior is enabled, then Decide if there are several."""
@@ -446,9 +476,11 @@ class Control:
             return
         frame, atomic, task = self._leaf
         self._leaf = None
-        if not task.done():
+        if task is not None and not task.done():
             task.cancel()
             await asyncio.wait({task}, timeout=STOP_TIMEOUT)
+        if getattr(type(atomic), "stop", None) is Step.stop:
+            return  # the base step's stop does nothing: skip the bounded wait
         try:
             async with asyncio.timeout(STOP_TIMEOUT):
                 await atomic.stop()

@@ -39,7 +39,7 @@ class FactSpec(_Strict, frozen=True):
     type: Literal["number", "bool", "text"] = "number"
     initial: Scalar | None = None
     merge: Annotated[
-        Literal["latest", "max", "min"],
+        Literal["latest", "max", "min", "local"],
         msgspec.Meta(description="how a teammate's report combines with what this robot knows"),
     ] = "latest"
     report: Annotated[bool, msgspec.Meta(description="summarise this number (mean, worst) at the end of a run")] = False

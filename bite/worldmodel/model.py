@@ -13,6 +13,9 @@ set by this robot, the facts it reads are sent to the subteam responsible for th
 the stack that the condition concerns, so teammates come to the same belief. Facts reported by
 teammates are not echoed back.
 
+``inform="broadcast"`` is the baseline Algorithm 2 replaced: every fact this robot changes is sent
+to the whole team at once. It exists to measure what focusing saves.
+
 Queue policy: the inbox is bounded (1024); a fact update offered while it is full is dropped and
 counted in :attr:`dropped` (sensor updates are periodic, the next one carries the news). Stack
 changes wait for room.
@@ -27,7 +30,7 @@ from dataclasses import dataclass
 import structlog
 
 from ..bus.messages import Inform
-from ..kernel import BehaviorGraph, Condition, Frame, Truths, Value
+from ..kernel import WHOLE_TEAM, BehaviorGraph, Condition, Frame, Truths, Value
 from .store import LOCAL, FactStore
 
 __all__ = ["WorldModel"]
@@ -68,7 +71,11 @@ class WorldModel:
         post: Callable[[Truths], Awaitable[None]],
         inform: Callable[[str, Inform], None] | None = None,
         queue_size: int = 1024,
+        mode: str = "focused",
     ) -> None:
+        if mode not in ("focused", "broadcast"):
+            raise ValueError(f"inform mode must be focused or broadcast, not {mode!r}")
+        self.mode = mode
         self.graph = graph
         self.store = store
         self.me = me
@@ -111,8 +118,15 @@ class WorldModel:
                     self._restack(event)
                     restack = True
                 else:
+                    local: dict[str, Value] = {}
                     for name, value in event.facts.items():
-                        changed |= self.store.set(name, value, event.source)
+                        if self.store.set(name, value, event.source):
+                            changed = True
+                            if event.source == LOCAL and self.store.decls[name].merge != "local":
+                                local[name] = self.store.view[name]
+                    if local and self.mode == "broadcast" and self._inform is not None:
+                        self.informs += 1
+                        self._inform(WHOLE_TEAM, Inform(sender=self.me, facts=local, reason="broadcast"))
                 try:
                     event = self.inbox.get_nowait()
                 except asyncio.QueueEmpty:
@@ -152,11 +166,11 @@ class WorldModel:
 
     def _algorithm2(self, w: _Watch) -> None:
         """Inform the subteam responsible for ``w.frame`` of the facts that made ``w`` true."""
-        if self._inform is None or len(w.frame.members) < 2:
+        if self._inform is None or self.mode != "focused" or len(w.frame.members) < 2:
             return
-        names = sorted(w.cond.names)
+        names = sorted(n for n in w.cond.names if self.store.decls[n].merge != "local")
         if not any(self.store.source(n) == LOCAL for n in names):
-            return  # we believe it because a teammate told us: no echo
+            return  # a teammate told us (no echo), or only this robot's own perception is involved
         facts = self.store.snapshot(names)
         team = w.frame.subteam
         if self._last_sent.get(team) == facts:

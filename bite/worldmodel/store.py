@@ -2,7 +2,8 @@
 
 A value set by this robot (sensors, taskwork) replaces the old one. A value reported by a
 teammate combines with it by the fact's ``merge`` policy: ``latest`` takes it, ``max`` / ``min``
-keep the larger / smaller. Undeclared facts are refused (counted) so a typo never goes unseen.
+keep the larger / smaller; ``local`` ignores it (a robot's own perception, meaningless to others).
+Undeclared facts are refused (counted) so a typo never goes unseen.
 """
 
 from __future__ import annotations
@@ -53,6 +54,8 @@ class FactStore:
             self.refused += 1
             return False
         old = self._values[name]
+        if source != LOCAL and decl.merge == "local":
+            return False
         if source != LOCAL and decl.merge in ("max", "min") and isinstance(old, (int, float)):
             assert isinstance(value, (int, float))
             value = max(old, value) if decl.merge == "max" else min(old, value)

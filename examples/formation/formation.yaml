@@ -29,7 +29,7 @@ robots:
 
 facts:
   progress: {type: number, merge: max, doc: "mm covered along the course (the team's furthest)"}
-  peers_seen: {type: number, merge: min, doc: "teammates this robot has seen in its current search"}
+  peers_seen: {type: number, merge: local, doc: "teammates this robot has seen in its current search"}
   formation_error: {type: number, report: true, doc: "mm between this follower and its slot, as it sees it"}
 
 start: get_ready

@@ -1,0 +1,1 @@
+"""bite's benchmarks: what coordination costs, against the transport's floor (``python -m bench``)."""

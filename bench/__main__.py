@@ -1,0 +1,141 @@
+"""``python -m bench [--quick] [--out DIR]``: run every benchmark, print tables, write JSON.
+
+Ratios are measured side by side in one run so they hold on a noisy machine; nothing here is an
+assertion. ``--quick`` runs each benchmark once at small N (the test suite uses it to prove the
+benchmarks run).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from bite.logs import configure_logging
+
+from . import decisions, footprint, inform, kernel
+from .common import machine, table
+
+
+def report(results: dict[str, Any]) -> str:
+    out = []
+    lat = results["decisions"]["latency"]
+    out.append(
+        table(
+            "1. Decision latency, start of the point to the last member committing (ms; p50 / p99)",
+            ["N", "floor (raw zenoh vote)", "SF8 via bite", "SF1 via bite", "SF8 / floor (p50)"],
+            [
+                [
+                    r["n"],
+                    f"{r['floor']['p50_ms']} / {r['floor']['p99_ms']}",
+                    f"{r['SF8']['p50_ms']} / {r['SF8']['p99_ms']}",
+                    f"{r['SF1']['p50_ms']} / {r['SF1']['p99_ms']}",
+                    r["SF8_over_floor_p50"],
+                ]  # fmt: skip
+                for r in lat
+            ],
+        )
+    )
+    out.append(
+        table(
+            "2. Messages and bytes per decision",
+            ["N", "protocol", "messages", "bytes", "by type"],
+            [
+                [
+                    m["n"],
+                    m["protocol"],
+                    m["messages"],
+                    m["bytes"],
+                    ", ".join(f"{k} {v:g}" for k, v in sorted(m["by_type"].items())) or "-",
+                ]
+                for m in results["decisions"]["messages"]
+            ],  # fmt: skip
+        )
+    )
+    inf = results["inform"]
+    out.append(
+        table(
+            "3. Information sharing on one formation mission (all coordination traffic)",
+            ["inform", "informs", "messages", "bytes", "task time (s)"],
+            [
+                [k, inf[k]["inform_messages"], inf[k]["messages"], inf[k]["bytes"], inf[k]["task_s"]]
+                for k in ("focused", "broadcast")
+            ],
+        )
+        + f"\nfocused / broadcast: bytes {inf['bytes_ratio']}, messages {inf['messages_ratio']}"
+    )
+    k = results["kernel"]
+    out.append(
+        f"4. Kernel reaction (fact change -> next behavior started), {k['switches']} switches: p50 {k['p50_ms']} ms, p99 {k['p99_ms']} ms"
+    )
+    fp = results["footprint"]
+    rows = [
+        [
+            "1 agent",
+            fp["one"]["rss_mb_per_agent"],
+            fp["one"]["cpu_pct_per_agent"],
+            fp["one"]["rss_mb_total"],
+            fp["one"]["cpu_pct_total"],
+        ]
+    ]
+    if "ten" in fp:
+        t = fp["ten"]
+        rows.append(["10 agents", t["rss_mb_per_agent"], t["cpu_pct_per_agent"], t["rss_mb_total"], t["cpu_pct_total"]])
+    out.append(
+        table(
+            "5. Footprint of idle agents (separate processes)",
+            ["team", "RSS MB/agent", "CPU %/agent", "RSS MB total", "CPU % total"],
+            rows,
+        )
+    )
+    out.append("6. Experiment wall-clock: not measured (the experiment runner is issue 4)")
+    return "\n\n".join(out)
+
+
+async def main_async(quick: bool) -> dict[str, Any]:
+    results: dict[str, Any] = {
+        "machine": machine(),
+        "quick": quick,
+        "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
+    t0 = time.monotonic()
+    print("running: decisions", flush=True)
+    results["decisions"] = await decisions.run(quick)
+    print("running: kernel reaction", flush=True)
+    results["kernel"] = await kernel.run(quick)
+    print("running: information sharing", flush=True)
+    results["inform"] = await inform.run(quick)
+    print("running: footprint", flush=True)
+    results["footprint"] = await asyncio.to_thread(footprint.run, quick)
+    results["seconds"] = round(time.monotonic() - t0, 1)
+    return results
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m bench", description=__doc__.splitlines()[0] if __doc__ else None)
+    parser.add_argument("--quick", action="store_true", help="each benchmark once at small N (seconds, for CI)")
+    parser.add_argument("--out", default="bench-out", help="folder for results.json (default: bench-out)")
+    args = parser.parse_args(argv)
+    configure_logging("error")
+    try:
+        results = asyncio.run(main_async(args.quick))
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "results.json").write_text(json.dumps(results, indent=2))
+    print()
+    print(report(results))
+    print(
+        f"\nmachine: {results['machine']['cpu']}, {results['machine']['cores']} cores; {results['seconds']} s; JSON in {out / 'results.json'}"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

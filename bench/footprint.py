@@ -1,0 +1,109 @@
+"""Benchmark 5: resident memory and idle CPU of one agent process, and of a 10-agent team.
+
+Agents run as ``bite-agent`` processes (kinematic robots) through a ``bite router`` process; once
+every agent runs, its idle behavior (no taskwork, a termination condition that never holds) keeps
+it busy with nothing but its own loops: the sensor pump, the state publisher, Zenoh keep-alives.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from bite.bus import free_port
+
+TICK = os.sysconf("SC_CLK_TCK")
+
+
+def _spec(n: int) -> str:
+    robots = ", ".join(f"{{id: r{i:02d}}}" for i in range(n))
+    return (
+        f"mission: idle{n}\nrobots: [{robots}]\nfacts: {{never: {{type: bool}}}}\nstart: wait\n"
+        "behaviors:\n  wait: {team: true, until: never}\n"
+    )
+
+
+def _rss_mb(pid: int) -> float:
+    with open(f"/proc/{pid}/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    return 0.0
+
+
+def _cpu_s(pid: int) -> float:
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / TICK
+
+
+def measure(n: int, settle: float, window: float) -> dict[str, Any]:
+    with tempfile.TemporaryDirectory() as tmp:
+        spec = Path(tmp) / "idle.yaml"
+        spec.write_text(_spec(n))
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
+        router = subprocess.Popen(
+            [sys.executable, "-m", "bite_cli.main", "router", "--listen", endpoint], stdout=subprocess.PIPE
+        )
+        procs = []
+        try:
+            assert router.stdout is not None
+            router.stdout.readline()
+            for i in range(n):
+                procs.append(
+                    subprocess.Popen(
+                        [
+                            sys.executable,
+                            "-m",
+                            "bite_cli.agent",
+                            "--spec",
+                            str(spec),
+                            "--robot",
+                            f"r{i:02d}",
+                            "--connect",
+                            endpoint,
+                            "--log-level",
+                            "error",
+                        ],  # fmt: skip
+                    )
+                )
+            time.sleep(settle)
+            if any(p.poll() is not None for p in procs):
+                raise RuntimeError("an idle agent exited early")
+            cpu0 = [_cpu_s(p.pid) for p in procs]
+            t0 = time.monotonic()
+            time.sleep(window)
+            wall = time.monotonic() - t0
+            cpu = [(_cpu_s(p.pid) - c) / wall * 100 for p, c in zip(procs, cpu0, strict=True)]
+            rss = [_rss_mb(p.pid) for p in procs]
+        finally:
+            for p in [*procs, router]:
+                p.send_signal(signal.SIGINT if p is router else signal.SIGTERM)
+            for p in [*procs, router]:
+                try:
+                    p.wait(10)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+    return {
+        "agents": n,
+        "rss_mb_per_agent": round(sum(rss) / n, 1),
+        "rss_mb_total": round(sum(rss), 1),
+        "cpu_pct_per_agent": round(sum(cpu) / n, 2),
+        "cpu_pct_total": round(sum(cpu), 2),
+    }
+
+
+def run(quick: bool) -> dict[str, Any]:
+    settle, window = (3.0, 2.0) if quick else (6.0, 10.0)
+    out = {"one": measure(1, settle, window)}
+    print("  footprint: one agent done", flush=True)
+    if not quick:
+        out["ten"] = measure(10, settle + 4, window)
+        print("  footprint: ten agents done", flush=True)
+    return out
