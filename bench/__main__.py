@@ -35,7 +35,7 @@ def report(results: dict[str, Any]) -> str:
                     f"{r['SF8']['p50_ms']} / {r['SF8']['p99_ms']}",
                     f"{r['SF1']['p50_ms']} / {r['SF1']['p99_ms']}",
                     r["SF8_over_floor_p50"],
-                ]  # fmt: skip
+                ]
                 for r in lat
             ],
         )
@@ -53,7 +53,7 @@ def report(results: dict[str, Any]) -> str:
                     ", ".join(f"{k} {v:g}" for k, v in sorted(m["by_type"].items())) or "-",
                 ]
                 for m in results["decisions"]["messages"]
-            ],  # fmt: skip
+            ],
         )
     )
     inf = results["inform"]

@@ -169,7 +169,7 @@ async def through_bite(
                     observer=obs,
                     alive=b.alive,
                     instance_prefix=f"k{k}.",
-                )  # fmt: skip
+                )
                 for r, b in zip(robots, buses, strict=True)
             ]
             t0 = loop.time()

@@ -70,7 +70,7 @@ def measure(n: int, settle: float, window: float) -> dict[str, Any]:
                             endpoint,
                             "--log-level",
                             "error",
-                        ],  # fmt: skip
+                        ],
                     )
                 )
             time.sleep(settle)
