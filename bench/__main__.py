@@ -70,7 +70,8 @@ def report(results: dict[str, Any]) -> str:
     )
     k = results["kernel"]
     out.append(
-        f"4. Kernel reaction (fact change -> next behavior started), {k['switches']} switches: p50 {k['p50_ms']} ms, p99 {k['p99_ms']} ms"
+        f"4. Kernel reaction (fact change -> next behavior started), {k['switches']} switches:"
+        f" p50 {k['p50_ms']} ms, p99 {k['p99_ms']} ms"
     )
     fp = results["footprint"]
     rows = [
@@ -131,9 +132,8 @@ def main(argv: list[str] | None = None) -> int:
     (out / "results.json").write_text(json.dumps(results, indent=2))
     print()
     print(report(results))
-    print(
-        f"\nmachine: {results['machine']['cpu']}, {results['machine']['cores']} cores; {results['seconds']} s; JSON in {out / 'results.json'}"
-    )
+    m = results["machine"]
+    print(f"\nmachine: {m['cpu']}, {m['cores']} cores; {results['seconds']} s; JSON in {out / 'results.json'}")
     return 0
 
 
