@@ -218,11 +218,18 @@ class Agent(Observer):
             _log.warning("facts_dropped", facts=sorted(facts), dropped=self.wm.dropped)
 
     async def _pump(self, wm: WorldModel) -> None:
-        """Sensor readings become facts (those the spec declares)."""
+        """Sensor readings become facts (those the spec declares).
+
+        It also notices a robot that became unreachable (``next_reading`` raises), so it keeps
+        waiting on readings even when no fact wants them.
+        """
         wanted = [n for n in SENSOR_FACTS if n in self.store.decls]
         decls = self.store.decls
+        sensors = any(n.startswith(("sensor_", "button_")) for n in decls)
         while True:
             r = await self.driver.next_reading()
+            if not wanted and not sensors:
+                continue
             values: dict[str, Value] = {"x": r.x, "y": r.y, "heading": r.heading, "head_pan": r.head_pan}
             facts = {n: values[n] for n in wanted}
             facts.update({k: v for k, v in r.sensors.items() if k in decls})
@@ -230,9 +237,17 @@ class Agent(Observer):
                 wm.offer(facts)
 
     async def _publish_loop(self) -> None:
+        """Publish the state at ``state_rate`` while the robot moves, else once a second."""
+        last_pose: tuple[float, float, float] | None = None
+        quiet = 0
         while True:
             await asyncio.sleep(1.0 / self.state_rate)
-            self._publish("running")
+            r = self.driver.latest
+            pose = (round(r.x), round(r.y), round(r.heading, 2))
+            quiet += 1
+            if pose != last_pose or quiet >= self.state_rate:
+                last_pose, quiet = pose, 0
+                self._publish("running")
 
     def _publish(self, status: str, *, error: str = "", stats: Stats | None = None) -> None:
         r = self.driver.latest
