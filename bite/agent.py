@@ -18,10 +18,12 @@ behavior, stop the robot, publish the final state, linger briefly so it leaves, 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import importlib
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import structlog
 
@@ -65,6 +67,7 @@ class Agent(Observer):
         world: KinematicWorld | None = None,
         state_rate: float = 20.0,
         inform: str = "focused",
+        health_file: str | None = None,
     ) -> None:
         if robot not in team.robots:
             raise BiteError(f"robot {robot!r} is not in the spec (robots: {', '.join(team.robots)})")
@@ -75,6 +78,7 @@ class Agent(Observer):
         self.world = world
         self.state_rate = state_rate
         self.inform_mode = inform
+        self.health_file = health_file
         self.hierarchy = team.hierarchy()
         decls = {n: FactDecl(f.type, f.initial, f.merge) for n, f in team.spec.facts.items()}
         self.store = FactStore(decls)
@@ -248,6 +252,9 @@ class Agent(Observer):
             if pose != last_pose or quiet >= self.state_rate:
                 last_pose, quiet = pose, 0
                 self._publish("running")
+                if self.health_file:  # container health checks read its age
+                    with contextlib.suppress(OSError):
+                        await asyncio.to_thread(Path(self.health_file).touch)
 
     def _publish(self, status: str, *, error: str = "", stats: Stats | None = None) -> None:
         r = self.driver.latest

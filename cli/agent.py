@@ -29,7 +29,16 @@ Opt = typer.Option
 def agent(
     spec: Annotated[str, Opt("--spec", help="The team spec (YAML).")],
     robot: Annotated[str, Opt("--robot", help="Which robot of the spec this agent runs.")],
-    connect: Annotated[list[str], Opt("--connect", help="Router endpoint (repeatable).")] = ["tcp/127.0.0.1:7447"],  # noqa: B006
+    connect: Annotated[
+        list[str] | None, Opt("--connect", help="Router endpoint (repeatable; default tcp/127.0.0.1:7447).")
+    ] = None,
+    zenoh_config: Annotated[
+        str | None, Opt("--zenoh-config", help="A zenoh client config (json5), e.g. deployments/lab/agent-a.json5.")
+    ] = None,
+    tls_ca: Annotated[str | None, Opt("--tls-ca", help="CA certificate of a TLS router.")] = None,
+    tls_cert: Annotated[str | None, Opt("--tls-cert", help="This robot's certificate (mutual TLS).")] = None,
+    tls_key: Annotated[str | None, Opt("--tls-key", help="This robot's private key (mutual TLS).")] = None,
+    health_file: Annotated[str | None, Opt("--health-file", help="Touch this file every second while healthy.")] = None,
     config: Annotated[str | None, Opt("--config", "-c", help="A named configuration of the spec.")] = None,
     mode: Annotated[str, Opt("--mode", help="Zenoh mode: client (to a router) or peer.")] = "client",
     driver: Annotated[
@@ -62,7 +71,13 @@ def agent(
     if aibo_flavor is not None and aibo_flavor not in FLAVORS:
         problems.append(f"--aibo-flavor must be one of {', '.join(FLAVORS)}, not {aibo_flavor!r}")
     try:
-        bus_config = BusConfig(mode=mode, connect=tuple(connect), lease_ms=lease_ms)
+        if (tls_cert is None) != (tls_key is None):
+            raise BiteError("--tls-cert and --tls-key go together")
+        if tls_cert and not tls_ca:
+            raise BiteError("--tls-cert needs --tls-ca")
+        endpoints = tuple(connect or ()) or (() if zenoh_config else ("tcp/127.0.0.1:7447",))
+        extra = BusConfig.tls(tls_ca, tls_cert, tls_key) if tls_ca else {}
+        bus_config = BusConfig(mode=mode, connect=endpoints, lease_ms=lease_ms, config_file=zenoh_config, extra=extra)
     except BiteError as exc:
         problems.append(str(exc))
     if problems:
@@ -84,7 +99,7 @@ def agent(
                 perception=perception,
                 pose=pose,
             )
-            return await Agent(team, robot, bus, aibo).run()
+            return await Agent(team, robot, bus, aibo, health_file=health_file).run()
         world = KinematicWorld(speed=speed)
         for other in team.robots:
             world.place(other, *start_pose(team, other))
@@ -92,7 +107,7 @@ def agent(
         async with asyncio.TaskGroup() as tg:
             ticker = tg.create_task(world.run())
             try:
-                return await Agent(team, robot, bus, kin, world=world).run()
+                return await Agent(team, robot, bus, kin, world=world, health_file=health_file).run()
             finally:
                 ticker.cancel()
 

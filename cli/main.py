@@ -217,6 +217,10 @@ def aibo_sim(
     port_offset: Annotated[int, Opt("--port-offset", help="Add this to every Tekkotsu port.")] = 0,
     noise: Annotated[str, Opt("--noise", help="Perception noise: relative distance, bearing (rad).")] = "0,0",
     seed: Annotated[int, Opt("--seed", help="Seed of the perception noise.")] = 0,
+    bind: Annotated[
+        str | None, Opt("--bind", help="Serve every robot on this address instead (robot i's ports + i * stride).")
+    ] = None,
+    port_stride: Annotated[int, Opt("--port-stride", help="With --bind: port distance between robots.")] = 100,
 ) -> None:
     """Run simulated AIBOs in one shared 2D world, each on its own loopback address; Ctrl-C stops them."""
     from bite.agent import start_pose
@@ -240,6 +244,8 @@ def aibo_sim(
         speed=speed,
         noise=base.noise,
         seed=seed,
+        bind=bind,
+        stride=port_stride,
     )
     fleet = SimFleet(placed, config)
 
@@ -252,7 +258,7 @@ def aibo_sim(
             raise typer.Exit(EXIT_BAD_INPUT) from None
         for name, sim in fleet.sims.items():
             print(
-                f"{name}: {config.model} (Tekkotsu {config.flavor}) on {sim.host}, port {config.ports.controller}",
+                f"{name}: {config.model} (Tekkotsu {config.flavor}) on {sim.host}, port {sim.ports.controller}",
                 flush=True,
             )
         print(f"world running at x{speed:g}; Ctrl-C stops it", flush=True)
@@ -267,6 +273,95 @@ def aibo_sim(
         raise typer.Exit(EXIT_INTERRUPTED) from None
     except Terminated:
         raise typer.Exit(EXIT_TERMINATED) from None
+
+
+deploy = typer.Typer(help="Deployment files: lint a router config, make lab certificates, generate configs.")
+app.add_typer(deploy, name="deploy")
+
+
+@deploy.command("check")
+def deploy_check(config_file: Annotated[str, typer.Argument(help="A zenoh router config (json5).")]) -> None:
+    """Refuse an insecure lab config: multicast on, plain TCP, no mTLS, no ACL, wildcard subjects, no size bound."""
+    from bite.bus.lint import lint_config
+
+    problems = lint_config(config_file)
+    if problems:
+        print(f"{config_file}: {len(problems)} problem{'s' if len(problems) != 1 else ''}:", file=sys.stderr)
+        for p in problems:
+            print(f"  {p}", file=sys.stderr)
+        raise typer.Exit(EXIT_BAD_INPUT)
+    print(f"{config_file}: ok (mutual TLS, deny-by-default ACL, multicast off, bounded messages)")
+
+
+@deploy.command("certs")
+def deploy_certs(
+    spec: SpecArg,
+    out: Annotated[str, Opt("--out", help="Folder for the CA, router, robot and operator certificates.")] = "certs",
+    routers: Annotated[str, Opt("--routers", help="Router names, comma separated (one certificate each).")] = "router",
+    hosts: Annotated[str, Opt("--hosts", help="Names and addresses routers answer on, comma separated.")] = (
+        "localhost,127.0.0.1"
+    ),
+    days: Annotated[int, Opt("--days", min=1, help="Validity in days.")] = 365,
+) -> None:
+    """Make a lab CA and one certificate per router, robot (CN = robot id) and operator."""
+    from pathlib import Path
+
+    try:
+        from bite.deploy import make_certs
+
+        team = team_or_exit(spec, None)
+        files = make_certs(Path(out), team.robots, routers=routers.split(","), hosts=hosts.split(","), days=days)
+    except ImportError:
+        print("error: certificates need the cryptography package (pip install 'bite[lab]')", file=sys.stderr)
+        raise typer.Exit(EXIT_BAD_INPUT) from None
+    print(f"wrote {len(files)} files to {out}/ (keep ca.key offline; each robot gets ca.pem and its own pair)")
+
+
+@deploy.command("lab-config")
+def deploy_lab_config(
+    spec: SpecArg,
+    out: Annotated[str, Opt("--out", help="Folder for router.json5 and agent-<robot>.json5.")] = ".",
+    certs: Annotated[str, Opt("--certs", help="Where the certificates are, as router and agents see it.")] = "certs",
+    listen: Annotated[str, Opt("--listen", help="The router's TLS endpoint.")] = "tls/127.0.0.1:7447",
+    connect: Annotated[str, Opt("--connect", help="Where agents reach the router.")] = "tls/localhost:7447",
+    mesh: Annotated[str, Opt("--mesh", help="Other rooms' routers to connect to, comma separated.")] = "",
+    name: Annotated[str, Opt("--name", help="This router's certificate name.")] = "router",
+    trunk: Annotated[str, Opt("--trunk", help="Certificate names of meshed routers, comma separated.")] = "",
+) -> None:
+    """Write a secured router config for the spec's robots and a matching client config per robot."""
+    from pathlib import Path
+
+    from bite.deploy import client_config, router_config
+
+    team = team_or_exit(spec, None)
+    folder = Path(out)
+    folder.mkdir(parents=True, exist_ok=True)
+    peers = [m for m in mesh.split(",") if m]
+    router_file = folder / ("router.json5" if name == "router" else f"{name}.json5")
+    others = [t for t in trunk.split(",") if t]
+    config = router_config(team, certs, [listen], peers, name=name, trunk=others)
+    router_file.write_text(json.dumps(config, indent=2) + "\n")
+    for r in team.robots:
+        (folder / f"agent-{r}.json5").write_text(json.dumps(client_config(r, certs, [connect]), indent=2) + "\n")
+    print(f"wrote {router_file} and {len(team.robots)} agent configs; check with: bite deploy check {router_file}")
+
+
+@deploy.command("compose")
+def deploy_compose(
+    spec: SpecArg,
+    spec_in_image: Annotated[str, Opt("--spec-in-image", help="The spec's path inside the image.")] = (
+        "/app/examples/formation/formation.yaml"
+    ),
+    speed: Annotated[float, Opt("--speed", help="Simulated time scale.")] = 1.0,
+) -> None:
+    """Print a docker-compose file: a zenoh router, the simulated AIBOs, one agent per robot of the spec."""
+    import yaml
+
+    from bite.deploy import compose
+
+    team = team_or_exit(spec, None)
+    print(f"# generated by: bite deploy compose {spec}   (the robots come from the spec)")
+    print(yaml.safe_dump(compose(team, spec_in_image, speed=speed), sort_keys=False), end="")
 
 
 def main() -> None:

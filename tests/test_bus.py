@@ -15,6 +15,8 @@ from bite.interactions.s3 import Done
 from bite.interactions.sf8 import Ballot
 from bite.kernel import MembersChanged
 
+from aibo_helpers import until
+
 
 def test_keys_are_scoped_and_canonical() -> None:
     """Keys follow the scheme, end in the sender's id, and are made valid chunks."""
@@ -59,16 +61,6 @@ async def next_message(ch):  # type: ignore[no-untyped-def]
         item = await ch.receive()
         if not isinstance(item, MembersChanged):
             return item
-
-
-async def until(pred, within: float = 5.0) -> None:  # type: ignore[no-untyped-def]
-    """Wait (bounded) for a condition that zenoh traffic makes true.
-
-    The state is changed by batches the bridge hands to the loop; there is no event to wait on.
-    """
-    async with asyncio.timeout(within):
-        while not pred():  # noqa: ASYNC110 -- see docstring
-            await asyncio.sleep(0.01)
 
 
 async def test_channel_messages_cross_sessions_and_early_ones_wait(router: tuple[str, ...]) -> None:

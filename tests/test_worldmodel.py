@@ -100,7 +100,10 @@ async def test_no_inform_for_a_singleton_subteam() -> None:
 def test_full_inbox_drops_and_counts() -> None:
     """Fact offers beyond the bounded inbox are dropped and counted, never block."""
     g = BehaviorGraph([B("s")], "s")
-    wm = WorldModel(g, FactStore({"f": FactDecl()}), "a", post=lambda t: asyncio.sleep(0), queue_size=2)
+    async def ignore(truths: Truths) -> None:
+        return None
+
+    wm = WorldModel(g, FactStore({"f": FactDecl()}), "a", post=ignore, queue_size=2)
     assert wm.offer({"f": 1}) and wm.offer({"f": 2})
     assert not wm.offer({"f": 3})
     assert wm.dropped == 1

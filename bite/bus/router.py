@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import asyncio
+import json
 from typing import Any
+
+import zenoh
 
 from .session import BusConfig, free_port, open_session
 
@@ -21,8 +24,14 @@ class Router:
 
     @property
     def endpoints(self) -> tuple[str, ...]:
-        """Where clients connect."""
-        return self.config.listen
+        """Where clients connect (read from the config file when it gives them)."""
+        if self.config.listen or not self.config.config_file:
+            return self.config.listen
+        try:
+            value = json.loads(zenoh.Config.from_file(self.config.config_file).get_json("listen/endpoints"))
+        except (zenoh.ZError, ValueError):
+            return ()
+        return tuple(value) if isinstance(value, list) else ()
 
     def open(self) -> Router:
         """Start routing (blocking)."""

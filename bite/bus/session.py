@@ -38,6 +38,20 @@ class BusConfig:
     config_file: str | None = None
     extra: Mapping[str, Any] = field(default_factory=dict)
 
+    @staticmethod
+    def tls(ca: str, cert: str | None = None, key: str | None = None) -> dict[str, Any]:
+        """The ``extra`` keys of a TLS client (mutual TLS when ``cert`` and ``key`` are given)."""
+        out: dict[str, Any] = {"transport/link/tls/root_ca_certificate": ca}
+        if cert and key:
+            out.update(
+                {
+                    "transport/link/tls/enable_mtls": True,
+                    "transport/link/tls/connect_certificate": cert,
+                    "transport/link/tls/connect_private_key": key,
+                }
+            )
+        return out
+
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise BiteError(f"mode must be one of {', '.join(MODES)}, not {self.mode!r}")

@@ -25,6 +25,8 @@ class FleetConfig:
     noise: tuple[float, float] = (0.0, 0.0)
     seed: int = 0
     startup_delay: float = 0.2
+    bind: str | None = None  # every robot on this address (robot i's ports shifted by i * stride)
+    stride: int = 100
 
 
 def free_block(ports: Ports, count: int, preferred: str = "127.0.1") -> str:
@@ -47,13 +49,15 @@ class SimFleet:
         self.world = KinematicWorld(speed=config.speed, noise=config.noise, seed=config.seed)
         self.sims: dict[str, SimAibo] = {}
         for i, (robot, pose) in enumerate(robots):
+            host = config.bind or loopback_host(i + 1, config.block)
+            ports = config.ports.shifted(i * config.stride) if config.bind else config.ports
             self.sims[robot] = SimAibo(
                 self.world,
                 robot,
-                loopback_host(i + 1, config.block),
+                host,
                 model=config.model,
                 flavor=config.flavor,
-                ports=config.ports,
+                ports=ports,
                 startup_delay=config.startup_delay,
                 pose=pose,
             )

@@ -1,0 +1,281 @@
+"""Deployment files generated from a spec: lab certificates, router and client configs, compose.
+
+The spec names the robots, so it is the one place a deployment's robots are set:
+
+- :func:`make_certs` makes a lab CA and one certificate per robot, per router and per operator
+  (common name = the id, so the router's ACL can tell robots apart);
+- :func:`router_config` is a zenoh router config (for ``zenohd`` and ``bite router --config``):
+  mutual TLS listeners, multicast scouting off, a bounded message size, and a deny-by-default ACL in
+  which each robot may publish only under keys ending in its own id and subscribe to its team's;
+- :func:`client_config` is the matching config of one robot's agent;
+- :func:`compose` is a docker-compose file: a zenoh router, the simulated AIBO world and one agent
+  container per robot.
+"""
+
+from __future__ import annotations
+
+import datetime
+import ipaddress
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from .spec import Team
+
+__all__ = ["MAX_MESSAGE_SIZE", "ZENOH_VERSION", "client_config", "compose", "make_certs", "router_config"]
+
+ZENOH_VERSION = "1.10.2"  # the eclipse/zenoh image matching the Python package
+MAX_MESSAGE_SIZE = 131072  # bytes; bite's own cap is 64 KiB of payload
+
+
+def make_certs(out: Path, robots: Sequence[str], *, routers: Sequence[str] = ("router",),
+               operators: Sequence[str] = ("operator",), hosts: Sequence[str] = ("localhost", "127.0.0.1"),
+               days: int = 365) -> list[Path]:  # fmt: skip
+    """Write ``ca.pem``/``ca.key`` and ``<name>.pem``/``<name>.key`` for every name; return the files.
+
+    Needs the ``cryptography`` package (``pip install 'bite[lab]'``). Keys are written 0600.
+    """
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes, serialization
+    from cryptography.hazmat.primitives.asymmetric import ec
+    from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+
+    out.mkdir(parents=True, exist_ok=True)
+    now = datetime.datetime.now(datetime.UTC)
+    valid = (now - datetime.timedelta(minutes=5), now + datetime.timedelta(days=days))
+
+    def key_file(name: str, key: ec.EllipticCurvePrivateKey) -> Path:
+        p = out / f"{name}.key"
+        p.write_bytes(
+            key.private_bytes(
+                serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption()
+            )
+        )
+        p.chmod(0o600)
+        return p
+
+    ca_key = ec.generate_private_key(ec.SECP256R1())
+    ca_name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "bite-lab-ca")])
+    ca = (
+        x509.CertificateBuilder().subject_name(ca_name).issuer_name(ca_name).public_key(ca_key.public_key())
+        .serial_number(x509.random_serial_number()).not_valid_before(valid[0]).not_valid_after(valid[1])
+        .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
+        .add_extension(x509.KeyUsage(False, False, False, False, False, True, True, False, False), critical=True)
+        .sign(ca_key, hashes.SHA256())
+    )  # fmt: skip
+    files = [key_file("ca", ca_key)]
+    (out / "ca.pem").write_bytes(ca.public_bytes(serialization.Encoding.PEM))
+    files.append(out / "ca.pem")
+    sans: list[x509.GeneralName] = []
+    for h in hosts:
+        try:
+            sans.append(x509.IPAddress(ipaddress.ip_address(h)))
+        except ValueError:
+            sans.append(x509.DNSName(h))
+    for name in [*routers, *robots, *operators]:
+        key = ec.generate_private_key(ec.SECP256R1())
+        cert = (
+            x509.CertificateBuilder().subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, name)]))
+            .issuer_name(ca_name).public_key(key.public_key()).serial_number(x509.random_serial_number())
+            .not_valid_before(valid[0]).not_valid_after(valid[1])
+            .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+            .add_extension(x509.SubjectAlternativeName([*sans, x509.DNSName(name)]), critical=False)
+            .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]),
+                           critical=False)
+            .sign(ca_key, hashes.SHA256())
+        )  # fmt: skip
+        files.append(key_file(name, key))
+        (out / f"{name}.pem").write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+        files.append(out / f"{name}.pem")
+    return files
+
+
+def _acl(mission: str, robots: Sequence[str], operators: Sequence[str], trunk: Sequence[str] = ()) -> dict[str, Any]:
+    m = mission
+    rules: list[dict[str, Any]] = []
+    policies = []
+    subjects = []
+    for r in robots:
+        rules.append(
+            {
+                "id": f"{r}-speaks-for-itself",
+                "permission": "allow",
+                "flows": ["ingress"],
+                "messages": ["put", "delete"],
+                "key_exprs": [f"bite/{m}/team/*/*/*/{r}", f"bite/{m}/team/*/inform/{r}", f"bite/{m}/robot/{r}/state"],
+            }
+        )
+        rules.append(
+            {
+                "id": f"{r}-alive",
+                "permission": "allow",
+                "flows": ["ingress"],
+                "messages": ["liveliness_token"],
+                "key_exprs": [f"bite/{m}/alive/{r}"],
+            }
+        )
+        subjects.append({"id": f"robot-{r}", "cert_common_names": [r]})
+        policies.append(
+            {
+                "rules": [f"{r}-speaks-for-itself", f"{r}-alive", "listen-to-team", "hear-team"],
+                "subjects": [f"robot-{r}"],
+            }
+        )
+    rules.append(
+        {
+            "id": "listen-to-team",
+            "permission": "allow",
+            "flows": ["ingress"],
+            "messages": ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"],
+            "key_exprs": [f"bite/{m}/team/**", f"bite/{m}/robot/*/state", f"bite/{m}/alive/*"],
+        }
+    )
+    rules.append(
+        {
+            "id": "hear-team",
+            "permission": "allow",
+            "flows": ["egress"],
+            "messages": ["put", "delete", "liveliness_token", "reply"],
+            "key_exprs": [f"bite/{m}/**"],
+        }
+    )
+    if operators:
+        subjects.append({"id": "operators", "cert_common_names": list(operators)})
+        policies.append({"rules": ["listen-to-team", "hear-team"], "subjects": ["operators"]})
+    if trunk:
+        rules.append(
+            {
+                "id": "trunk",
+                "permission": "allow",
+                "flows": ["ingress", "egress"],
+                "messages": [
+                    "put",
+                    "delete",
+                    "declare_subscriber",
+                    "liveliness_token",
+                    "declare_liveliness_subscriber",
+                    "liveliness_query",
+                    "reply",
+                ],
+                "key_exprs": [f"bite/{m}/**"],
+            }
+        )
+        subjects.append({"id": "routers", "cert_common_names": list(trunk)})
+        policies.append({"rules": ["trunk"], "subjects": ["routers"]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
+
+
+def router_config(team: Team, certs: str, listen: Sequence[str] = ("tls/127.0.0.1:7447",),
+                  connect: Sequence[str] = (), operators: Sequence[str] = ("operator",),
+                  name: str = "router", trunk: Sequence[str] = ()) -> dict[str, Any]:  # fmt: skip
+    """A secured router config for ``team`` (certificate paths under ``certs``).
+
+    ``trunk`` names the certificates of the other rooms' routers this one is meshed with: they may
+    carry the mission's traffic both ways (each router still checks its own robots).
+    """
+    tls = {
+        "root_ca_certificate": f"{certs}/ca.pem",
+        "listen_private_key": f"{certs}/{name}.key",
+        "listen_certificate": f"{certs}/{name}.pem",
+        "enable_mtls": True,
+        "verify_name_on_connect": True,
+    }
+    if connect:  # a router of another room: this one connects to it as a client of the CA too
+        tls.update({"connect_private_key": f"{certs}/{name}.key", "connect_certificate": f"{certs}/{name}.pem"})
+    return {
+        "mode": "router",
+        "listen": {"endpoints": list(listen)},
+        "connect": {"endpoints": list(connect)},
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": True}},
+        "adminspace": {"enabled": False},
+        "transport": {
+            "link": {
+                "protocols": ["tls"],
+                "tls": tls,
+                "rx": {"max_message_size": MAX_MESSAGE_SIZE},
+                "tx": {"lease": 2000},
+            }
+        },
+        "access_control": _acl(team.spec.mission, team.robots, operators, trunk),
+    }
+
+
+def client_config(robot: str, certs: str, connect: Sequence[str] = ("tls/localhost:7447",)) -> dict[str, Any]:
+    """The zenoh config of ``robot``'s agent for a secured router (``bite-agent --zenoh-config``)."""
+    return {
+        "mode": "client",
+        "connect": {"endpoints": list(connect)},
+        "scouting": {"multicast": {"enabled": False}},
+        "transport": {
+            "link": {
+                "tls": {
+                    "root_ca_certificate": f"{certs}/ca.pem",
+                    "enable_mtls": True,
+                    "connect_private_key": f"{certs}/{robot}.key",
+                    "connect_certificate": f"{certs}/{robot}.pem",
+                },
+                "tx": {"lease": 2000},
+            }
+        },
+    }
+
+
+def compose(team: Team, spec_in_image: str, *, stride: int = 100, speed: float = 1.0) -> dict[str, Any]:
+    """A docker-compose file: router, simulated AIBO world, one agent per robot of ``team``."""
+
+    def image() -> dict[str, Any]:  # a fresh copy per service: no YAML anchors in the output
+        return {"build": {"context": "../..", "dockerfile": "deployments/Dockerfile"}, "image": "bite:latest"}
+
+    services: dict[str, Any] = {
+        "zenohd": {
+            "image": f"eclipse/zenoh:{ZENOH_VERSION}",
+            "restart": "unless-stopped",
+            "command": ["--no-multicast-scouting", "-l", "tcp/0.0.0.0:7447"],
+            "environment": ["RUST_LOG=info"],
+        },
+        "aibo-sim": {
+            **image(),
+            "entrypoint": ["bite"],
+            "command": [
+                "aibo-sim",
+                "--spec",
+                spec_in_image,
+                "--bind",
+                "0.0.0.0",
+                "--port-stride",
+                str(stride),
+                "--speed",
+                str(speed),
+            ],
+            "healthcheck": {
+                "test": ["CMD", "python", "-c", "import socket; socket.create_connection(('127.0.0.1', 10020), 2)"],
+                "interval": "5s",
+                "timeout": "3s",
+                "retries": 5,
+            },
+        },
+    }
+    for i, robot in enumerate(team.robots):
+        services[f"agent-{robot}"] = {
+            **image(),
+            "command": [
+                "--spec",
+                spec_in_image,
+                "--robot",
+                robot,
+                "--connect",
+                "tcp/zenohd:7447",
+                "--driver",
+                "aibo",
+                "--aibo-host",
+                "aibo-sim",
+                "--port-offset",
+                str(i * stride),
+                "--speed",
+                str(speed),
+                "--health-file",
+                "/tmp/bite-health",
+            ],
+            "depends_on": {"zenohd": {"condition": "service_started"}, "aibo-sim": {"condition": "service_healthy"}},
+        }
+    return {"name": f"bite-{team.spec.mission}", "services": services}

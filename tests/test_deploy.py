@@ -1,0 +1,396 @@
+"""Deployments: the secured router (mutual TLS, ACL) on loopback, the lint, compose and Dockerfile."""
+
+from __future__ import annotations
+
+import asyncio
+import copy
+import json
+import shlex
+import time
+from collections.abc import AsyncIterator, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+import typer
+import yaml
+import zenoh
+
+from bite.agent import Agent
+from bite.bus import Bus, BusConfig, Router, free_port, open_session
+from bite.bus.lint import lint_config
+from bite.deploy import ZENOH_VERSION, client_config, make_certs, router_config
+from bite.errors import PeerLostError
+from bite.robots import KinematicWorld
+from bite.spec import load_team
+from bite_cli.agent import app as agent_app
+
+from conftest import FORMATION, ROOT
+
+pytest.importorskip("cryptography")
+TEAM = load_team(FORMATION)
+M = TEAM.spec.mission
+
+
+@pytest.fixture(scope="module")
+def pki(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A lab CA with router, robot (a, b, c), operator and intruder certificates; and a foreign CA."""
+    root = tmp_path_factory.mktemp("pki")
+    make_certs(root / "lab", [*TEAM.robots, "intruder"], routers=("router", "room2"))
+    make_certs(root / "foreign", ["a"])
+    return root
+
+
+@pytest.fixture
+def secured(pki: Path, tmp_path: Path) -> Iterator[str]:
+    """A bite router with the lab config on a free loopback port; yields the client endpoint."""
+    port = free_port()
+    cfg = router_config(TEAM, str(pki / "lab"), [f"tls/127.0.0.1:{port}"])
+    path = tmp_path / "router.json5"
+    path.write_text(json.dumps(cfg))
+    with Router(config_file=str(path)):
+        yield f"tls/localhost:{port}"
+
+
+def client(pki: Path, endpoint: str, who: str | None, ca: str = "lab") -> zenoh.Session:
+    """A raw zenoh client of the secured router, as robot ``who`` (None: no certificate)."""
+    if who is None:
+        cfg = client_config("a", str(pki / "lab"), [endpoint])
+        del (
+            cfg["transport"]["link"]["tls"]["connect_certificate"],
+            cfg["transport"]["link"]["tls"]["connect_private_key"],
+        )
+        cfg["transport"]["link"]["tls"]["enable_mtls"] = False
+    else:
+        cfg = client_config(who, str(pki / ca), [endpoint])
+    z = zenoh.Config()
+    for key, value in _flatten(cfg).items():
+        z.insert_json5(key, json.dumps(value))
+    return zenoh.open(z)
+
+
+def _flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        key = f"{prefix}/{k}" if prefix else k
+        if isinstance(v, dict):
+            out.update(_flatten(v, key))
+        else:
+            out[key] = v
+    return out
+
+
+def heard(session: zenoh.Session, key: str) -> list[str]:
+    """Start collecting the keys of samples under ``key`` (a list that fills in the background)."""
+    got: list[str] = []
+    sub = session.declare_subscriber(key, lambda s: got.append(str(s.key_expr)))
+    heard.subs.append(sub)  # type: ignore[attr-defined]
+    return got
+
+
+heard.subs = []  # type: ignore[attr-defined]
+
+
+def grace() -> None:
+    """A moment for a message that has no marker behind it to arrive if the router let it through."""
+    time.sleep(0.1)
+
+
+def arrives(got: list[str], key: str, put: Any = None, within: float = 5.0) -> None:
+    """Wait (bounded) until ``key`` shows in ``got``, re-sending it with ``put`` while routes settle.
+
+    Used as a marker: a publisher's messages arrive in order, so once its marker has arrived,
+    anything it sent before and that the router let through has arrived too.
+    """
+    deadline = time.monotonic() + within
+    while key not in got:
+        if time.monotonic() > deadline:
+            raise AssertionError(f"{key} never arrived (got {got})")
+        if put is not None:
+            put(key, b"marker")
+        time.sleep(0.05)
+
+
+def test_clients_without_a_lab_certificate_are_refused(pki: Path, secured: str) -> None:
+    """No certificate, or one from another CA, cannot connect; a lab robot can."""
+    with pytest.raises(zenoh.ZError):
+        client(pki, secured, None)
+    with pytest.raises(zenoh.ZError):
+        client(pki, secured, "a", ca="foreign")
+    client(pki, secured, "a").close()
+
+
+def test_bite_reports_a_refused_connection_clearly(pki: Path, secured: str, tmp_path: Path) -> None:
+    """Through bite, the refusal is a PeerLostError naming the endpoint."""
+    path = tmp_path / "foreign-a.json5"
+    path.write_text(json.dumps(client_config("a", str(pki / "foreign"), [secured])))
+    with pytest.raises(PeerLostError, match="cannot open a zenoh client session"):
+        open_session(BusConfig(config_file=str(path)))
+
+
+def test_a_robot_speaks_only_for_itself(pki: Path, secured: str) -> None:
+    """Rule <robot>-speaks-for-itself: a's puts under its own keys arrive; under b's keys they do not."""
+    a, b = client(pki, secured, "a"), client(pki, secured, "b")
+    try:
+        got = heard(b, f"bite/{M}/team/**")  # the team's keys, as bite subscribes to them
+        got_state = heard(b, f"bite/{M}/robot/*/state")
+        arrives(got, f"bite/{M}/team/team/probe/s/a", a.put)
+        arrives(got_state, f"bite/{M}/robot/a/state", a.put)
+        for key in (f"bite/{M}/team/team/x/s/b", f"bite/{M}/team/team/inform/b", f"bite/{M}/robot/b/state"):
+            a.put(key, b"forged")
+        a.put(f"bite/{M}/team/team/inform/a", b"ok")
+        arrives(got, f"bite/{M}/team/team/inform/a")
+        assert not [k for k in got + got_state if k.endswith("/b")]  # nothing under b's keys got through
+    finally:
+        for s in heard.subs:  # type: ignore[attr-defined]
+            s.undeclare()
+        heard.subs.clear()  # type: ignore[attr-defined]
+        a.close()
+        b.close()
+
+
+def test_liveliness_only_under_its_own_id(pki: Path, secured: str) -> None:
+    """Rule <robot>-alive: a's token under its own id is seen; a token claiming b's id is not."""
+    a, b = client(pki, secured, "a"), client(pki, secured, "b")
+    seen: list[str] = []
+    sub = b.liveliness().declare_subscriber(f"bite/{M}/alive/*", lambda s: seen.append(str(s.key_expr)), history=True)
+    try:
+        forged = a.liveliness().declare_token(f"bite/{M}/alive/c")
+        own = a.liveliness().declare_token(f"bite/{M}/alive/a")
+        arrives(seen, f"bite/{M}/alive/a")
+        assert seen == [f"bite/{M}/alive/a"]
+        own.undeclare()
+        forged.undeclare()
+    finally:
+        sub.undeclare()
+        a.close()
+        b.close()
+
+
+def test_team_traffic_reaches_subscribers_and_operators(pki: Path, secured: str) -> None:
+    """Rules listen-to-team and hear-team: robots and operators hear the team; operators cannot speak."""
+    a, c, op = client(pki, secured, "a"), client(pki, secured, "c"), client(pki, secured, "operator")
+    try:
+        got_c, got_c_state = heard(c, f"bite/{M}/team/**"), heard(c, f"bite/{M}/robot/*/state")
+        got_op = heard(op, f"bite/{M}/robot/*/state")
+        arrives(got_c, f"bite/{M}/team/team/x/s/a", a.put)  # robots hear the team
+        arrives(got_op, f"bite/{M}/robot/a/state", a.put)  # operators hear the robots' states
+        op.put(f"bite/{M}/robot/b/state", b"operators only listen")
+        a.put(f"bite/{M}/robot/a/state", b"marker after")
+        arrives(got_c_state, f"bite/{M}/robot/a/state")
+        grace()  # the operator is another publisher: its (denied) put has no marker to wait on
+        assert f"bite/{M}/robot/b/state" not in got_c_state
+    finally:
+        for s in heard.subs:  # type: ignore[attr-defined]
+            s.undeclare()
+        heard.subs.clear()  # type: ignore[attr-defined]
+        for s in (a, c, op):
+            s.close()
+
+
+def test_default_deny_for_a_certificate_no_policy_names(pki: Path, secured: str) -> None:
+    """A lab certificate that no subject names ("intruder") may connect but neither speaks nor hears."""
+    a, intruder = client(pki, secured, "a"), client(pki, secured, "intruder")
+    try:
+        got_intruder = heard(intruder, f"bite/{M}/team/**")
+        got_a = heard(a, f"bite/{M}/team/**")
+        b = client(pki, secured, "b")
+        try:
+            arrives(got_a, f"bite/{M}/team/team/x/s/b", b.put)  # the router carries b's traffic to a...
+            intruder.put(f"bite/{M}/team/team/x/s/intruder", b"noise")
+            grace()  # ...but not the intruder's (no marker of its own can pass), nor a's to the intruder:
+            assert f"bite/{M}/team/team/x/s/intruder" not in got_a
+            assert f"bite/{M}/team/team/x/s/b" not in got_intruder
+        finally:
+            b.close()
+    finally:
+        for s in heard.subs:  # type: ignore[attr-defined]
+            s.undeclare()
+        heard.subs.clear()  # type: ignore[attr-defined]
+        a.close()
+        intruder.close()
+
+
+def test_routers_meshed_across_rooms_carry_the_team(pki: Path, tmp_path: Path) -> None:
+    """Two secured routers trunked over mutual TLS: a robot in each room hears the other; forgeries still stop."""
+    p1, p2 = free_port(), free_port()
+    certs = str(pki / "lab")
+    room1 = router_config(TEAM, certs, [f"tls/127.0.0.1:{p1}"], trunk=["room2"])
+    room2 = router_config(TEAM, certs, [f"tls/127.0.0.1:{p2}"], [f"tls/localhost:{p1}"], name="room2", trunk=["router"])
+    (tmp_path / "r1.json5").write_text(json.dumps(room1))
+    (tmp_path / "r2.json5").write_text(json.dumps(room2))
+    assert lint_config(str(tmp_path / "r2.json5")) == []
+    with Router(config_file=str(tmp_path / "r1.json5")), Router(config_file=str(tmp_path / "r2.json5")):
+        a, b = client(pki, f"tls/localhost:{p1}", "a"), client(pki, f"tls/localhost:{p2}", "b")
+        try:
+            got = heard(b, f"bite/{M}/team/**")
+            arrives(got, f"bite/{M}/team/team/x/s/a", a.put, within=10)  # across the hall
+            a.put(f"bite/{M}/team/team/x/s/c", b"forged")
+            a.put(f"bite/{M}/team/team/y/s/a", b"marker")
+            arrives(got, f"bite/{M}/team/team/y/s/a")
+            assert f"bite/{M}/team/team/x/s/c" not in got
+        finally:
+            for s in heard.subs:  # type: ignore[attr-defined]
+                s.undeclare()
+            heard.subs.clear()  # type: ignore[attr-defined]
+            a.close()
+            b.close()
+
+
+@pytest.fixture
+async def secured_async(pki: Path, tmp_path: Path) -> AsyncIterator[tuple[str, Path]]:
+    port = free_port()
+    path = tmp_path / "router.json5"
+    path.write_text(json.dumps(router_config(TEAM, str(pki / "lab"), [f"tls/127.0.0.1:{port}"])))
+    async with Router(config_file=str(path)):
+        yield f"tls/localhost:{port}", tmp_path
+
+
+@pytest.mark.slow
+async def test_three_robot_mission_through_the_secured_router(pki: Path, secured_async: tuple[str, Path]) -> None:
+    """The formation mission completes with every agent on mutual TLS through the ACL'd router."""
+    endpoint, folder = secured_async
+    from bite.agent import start_pose
+
+    world = KinematicWorld(speed=20.0)
+    agents = []
+    for r in TEAM.robots:
+        path = folder / f"agent-{r}.json5"
+        path.write_text(json.dumps(client_config(r, str(pki / "lab"), [endpoint])))
+        bus = Bus(M, r, BusConfig(config_file=str(path)))
+        agents.append(Agent(TEAM, r, bus, world.add(r, *start_pose(TEAM, r))))
+    async with asyncio.timeout(60), asyncio.TaskGroup() as tg:
+        ticker = tg.create_task(world.run())
+        reports = await asyncio.gather(*(a.run() for a in agents))
+        ticker.cancel()
+    assert [r.status for r in reports] == ["done"] * 3, [r.error for r in reports]
+
+
+# -- bite deploy check ------------------------------------------------------------------------------
+
+
+def _lint(cfg: dict[str, Any], tmp_path: Path) -> list[str]:
+    path = tmp_path / "c.json5"
+    path.write_text(json.dumps(cfg))
+    return lint_config(str(path))
+
+
+SECURE = router_config(TEAM, "certs")
+
+
+def test_the_shipped_lab_config_passes_the_lint() -> None:
+    """deployments/lab/router.json5 is what the generator writes, and it passes."""
+    assert lint_config(str(ROOT / "deployments" / "lab" / "router.json5")) == []
+    assert lint_config_dict_equal()
+
+
+def lint_config_dict_equal() -> bool:
+    shipped = json.loads((ROOT / "deployments" / "lab" / "router.json5").read_text())
+    return shipped == router_config(TEAM, "deployments/lab/certs")
+
+
+@pytest.mark.parametrize(
+    ("change", "needle"),
+    [
+        (lambda c: c["scouting"]["multicast"].update(enabled=True), "multicast scouting is on"),
+        (lambda c: c["listen"].update(endpoints=["tcp/0.0.0.0:7447"]), "tcp/0.0.0.0:7447 is not encrypted"),
+        (lambda c: c["transport"]["link"]["tls"].update(enable_mtls=False), "mutual TLS is off"),
+        (lambda c: c["access_control"].update(enabled=False), "no access control"),
+        (lambda c: c["access_control"].update(default_permission="allow"), "not deny"),
+        (lambda c: c["access_control"]["subjects"][0].update(cert_common_names=["*"]), "wildcard subject"),
+        (lambda c: c["transport"]["link"].pop("rx"), "message size unbounded"),
+    ],
+)
+def test_lint_refuses_each_insecure_setting(change, needle: str, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    """Each insecure setting is refused with a message naming it."""
+    assert _lint(SECURE, tmp_path) == []
+    cfg = copy.deepcopy(SECURE)
+    change(cfg)
+    problems = _lint(cfg, tmp_path)
+    assert any(needle in p for p in problems), problems
+
+
+def test_deploy_check_command_exit_codes(tmp_path: Path) -> None:
+    """`bite deploy check` exits 2 listing problems, 0 on the shipped config."""
+    from typer.testing import CliRunner
+
+    from bite_cli.main import app
+
+    bad = copy.deepcopy(SECURE)
+    bad["scouting"]["multicast"]["enabled"] = True
+    path = tmp_path / "bad.json5"
+    path.write_text(json.dumps(bad))
+    runner = CliRunner()
+    result = runner.invoke(app, ["deploy", "check", str(path)])
+    assert result.exit_code == 2 and "multicast" in result.output
+    ok = runner.invoke(app, ["deploy", "check", str(ROOT / "deployments" / "lab" / "router.json5")])
+    assert ok.exit_code == 0, ok.output
+
+
+# -- compose and Dockerfile (checked without a Docker engine) ----------------------------------------
+
+COMPOSE = ROOT / "deployments" / "compose" / "docker-compose.yml"
+DOCKERFILE = ROOT / "deployments" / "Dockerfile"
+COMPOSE_KEYS = {"version", "name", "services", "networks", "volumes", "configs", "secrets", "include"}
+SERVICE_KEYS = {
+    "image", "build", "command", "entrypoint", "environment", "depends_on", "healthcheck", "restart",
+    "ports", "volumes", "networks", "user", "working_dir", "env_file", "labels", "expose",
+}  # fmt: skip
+
+
+def test_compose_file_is_well_formed_and_current() -> None:
+    """The compose file has the spec's shape, is what the generator writes, and pins the zenoh image."""
+    from bite.deploy import compose
+
+    data = yaml.safe_load(COMPOSE.read_text())
+    assert set(data) <= COMPOSE_KEYS
+    assert data == compose(TEAM, "/app/examples/formation/formation.yaml")
+    services = data["services"]
+    for name, svc in services.items():
+        assert set(svc) <= SERVICE_KEYS, (name, set(svc) - SERVICE_KEYS)
+        assert "image" in svc or "build" in svc
+        assert all(isinstance(a, str) for a in svc.get("command", []))
+        for dep in svc.get("depends_on", {}):
+            assert dep in services
+    assert services["zenohd"]["image"] == f"eclipse/zenoh:{ZENOH_VERSION}"
+    assert {n for n in services if n.startswith("agent-")} == {f"agent-{r}" for r in TEAM.robots}
+
+
+def test_compose_agent_commands_parse_as_bite_agent_arguments() -> None:
+    """Every agent service's command is a valid bite-agent command line (parsed, not run)."""
+    command = typer.main.get_command(agent_app)
+    for name, svc in yaml.safe_load(COMPOSE.read_text())["services"].items():
+        if name.startswith("agent-"):
+            ctx = command.make_context("bite-agent", list(svc["command"]))
+            assert ctx.params["robot"] == name.removeprefix("agent-")
+            assert ctx.params["driver"] == "aibo"
+
+
+def test_dockerfile_structure() -> None:
+    """The Dockerfile starts FROM, runs as a non-root user, has a health check, and its entrypoint is bite-agent."""
+    lines = [ln.strip() for ln in DOCKERFILE.read_text().replace("\\\n", " ").splitlines()]
+    steps = [ln for ln in lines if ln and not ln.startswith("#")]
+    assert steps[0].startswith("FROM ")
+    final = steps[max(i for i, s in enumerate(steps) if s.startswith("FROM ")) :]
+    users = [s.split()[1] for s in final if s.startswith("USER ")]
+    assert users and users[-1] not in ("root", "0")
+    assert any(s.startswith("HEALTHCHECK ") for s in final)
+    entry = [s for s in final if s.startswith("ENTRYPOINT ")]
+    assert entry and json.loads(entry[-1].removeprefix("ENTRYPOINT ")) == ["bite-agent"]
+    scripts = (ROOT / "pyproject.toml").read_text()
+    assert 'bite-agent = "bite_cli.agent:main"' in scripts
+    known = {
+        "FROM",
+        "RUN",
+        "COPY",
+        "WORKDIR",
+        "USER",
+        "HEALTHCHECK",
+        "ENTRYPOINT",
+        "CMD",
+        "ENV",
+        "ARG",
+        "EXPOSE",
+        "LABEL",
+    }
+    assert all(shlex.split(s)[0] in known for s in steps)
