@@ -7,6 +7,7 @@ import json
 from functools import partial
 
 import pytest
+import structlog
 import zenoh
 
 from bite.bus import Bus, BusConfig, Codec, Inform, Keys, chunk
@@ -135,3 +136,21 @@ async def test_a_robot_cannot_join_twice(router: tuple[str, ...]) -> None:
         twin = Bus("m", "a", cfg)
         with pytest.raises(BiteError, match="'a' is already running in mission 'm'"):
             await twin.start()
+
+
+async def test_an_agent_may_start_before_its_router() -> None:
+    """Bus.start retries a router that is not up yet, and names the endpoint when it gives up."""
+    from bite.bus import Router, free_port
+    from bite.errors import PeerLostError
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with pytest.raises(PeerLostError, match=endpoint):
+        await Bus("m", "a", BusConfig(connect=(endpoint,))).start(connect_within=0.5)
+    bus = Bus("m", "a", BusConfig(connect=(endpoint,)))
+    with structlog.testing.capture_logs() as logs:
+        starting = asyncio.get_running_loop().create_task(bus.start(connect_within=20))
+        await until(lambda: any(e["event"] == "router_unreachable_retrying" for e in logs))  # retrying...
+    async with Router((endpoint,)):  # ...when the router comes up
+        await asyncio.wait_for(starting, 20)
+        assert await bus.membership.wait_for({"a"}, 5) == frozenset()
+        await bus.close()

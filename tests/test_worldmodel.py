@@ -100,6 +100,7 @@ async def test_no_inform_for_a_singleton_subteam() -> None:
 def test_full_inbox_drops_and_counts() -> None:
     """Fact offers beyond the bounded inbox are dropped and counted, never block."""
     g = BehaviorGraph([B("s")], "s")
+
     async def ignore(truths: Truths) -> None:
         return None
 

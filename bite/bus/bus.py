@@ -23,7 +23,7 @@ import msgspec
 import structlog
 import zenoh
 
-from ..errors import BiteError, ClosedError, WireError
+from ..errors import BiteError, ClosedError, PeerLostError, WireError
 from ..kernel.interaction import MembersChanged
 from .bridge import Bridge, Received
 from .keyexpr import Keys
@@ -130,10 +130,25 @@ class Bus:
     async def __aexit__(self, *exc: object) -> None:
         await self.close()
 
-    async def start(self, *, monitor_states: bool = False, token: bool = True) -> None:
-        """Open the session, subscribe, and declare this robot alive."""
+    async def start(self, *, monitor_states: bool = False, token: bool = True, connect_within: float = 30.0) -> None:
+        """Open the session, subscribe, and declare this robot alive.
+
+        A router that is not up yet is retried with backoff for ``connect_within`` seconds (an
+        agent may start before its router); then PeerLostError names the endpoints tried.
+        """
         loop = asyncio.get_running_loop()
-        self._session = await asyncio.to_thread(open_session, self.config)
+        deadline = loop.time() + connect_within
+        backoff = 0.2
+        while True:
+            try:
+                self._session = await asyncio.to_thread(open_session, self.config)
+                break
+            except PeerLostError as exc:
+                if self.config.mode != "client" or loop.time() + backoff > deadline:
+                    raise
+                _log.info("router_unreachable_retrying", error=str(exc), retry_in_s=backoff)
+                await asyncio.sleep(backoff)
+                backoff = min(2.0, backoff * 2)
         s = self._session
         team = s.declare_subscriber(self.keys.team_all(), zenoh.handlers.FifoChannel(4096))
         alive = s.liveliness().declare_subscriber(self.keys.alive_all(), zenoh.handlers.FifoChannel(256), history=True)

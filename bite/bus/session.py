@@ -78,11 +78,24 @@ def zenoh_config(cfg: BusConfig) -> zenoh.Config:
 
 def open_session(cfg: BusConfig) -> zenoh.Session:
     """Open a session (blocking: call it from a thread when a loop is running)."""
+    z = zenoh_config(cfg)
     try:
-        return zenoh.open(zenoh_config(cfg))
+        return zenoh.open(z)
     except zenoh.ZError as exc:
-        where = ", ".join(cfg.connect or cfg.listen) or "(no endpoint)"
+        where = ", ".join(cfg.connect or cfg.listen) or ", ".join(_endpoints(z)) or "(no endpoint)"
         raise PeerLostError(f"cannot open a zenoh {cfg.mode} session on {where}: {exc}") from None
+
+
+def _endpoints(z: zenoh.Config) -> list[str]:
+    out = []
+    for key in ("connect/endpoints", "listen/endpoints"):
+        try:
+            value = json.loads(z.get_json(key))
+        except (zenoh.ZError, ValueError):
+            continue
+        if isinstance(value, list):
+            out += [str(v) for v in value]
+    return out
 
 
 def free_port(host: str = "127.0.0.1") -> int:
