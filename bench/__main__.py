@@ -27,19 +27,35 @@ def report(results: dict[str, Any]) -> str:
     out.append(
         table(
             "1. Decision latency, start of the point to the last member committing (ms; p50 / p99)",
-            ["N", "floor (raw zenoh vote)", "SF8 via bite", "SF1 via bite", "SF8 / floor (p50)"],
+            [
+                "N",
+                "floor (raw zenoh vote)",
+                "SF8 (all vote)",
+                "S1 (called vote)",
+                "SF1 (no messages)",
+                "SF8/floor",
+                "S1/floor",
+            ],
             [
                 [
                     r["n"],
                     f"{r['floor']['p50_ms']} / {r['floor']['p99_ms']}",
                     f"{r['SF8']['p50_ms']} / {r['SF8']['p99_ms']}",
+                    f"{r['S1']['p50_ms']} / {r['S1']['p99_ms']}",
                     f"{r['SF1']['p50_ms']} / {r['SF1']['p99_ms']}",
                     r["SF8_over_floor_p50"],
+                    r["S1_over_floor_p50"],
                 ]
                 for r in lat
             ],
         )
     )
+    for a in results["decisions"].get("allocation", []):
+        out.append(
+            f"S2 market allocation of {a['roles']} roles among {a['n']} robots:"
+            f" p50 {a['p50_ms']} ms, p99 {a['p99_ms']} ms"
+            " (Open-RMF's dispatcher waits a fixed 2 s bid window per task)"
+        )
     out.append(
         table(
             "2. Messages and bytes per decision",

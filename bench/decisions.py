@@ -194,15 +194,15 @@ async def run(quick: bool) -> dict[str, Any]:
     """Benchmarks 1 and 2."""
     sizes = [3] if quick else [3, 5, 10, 25, 50]
     iters = {3: 200, 5: 200, 10: 100, 25: 40, 50: 20}
-    out: dict[str, Any] = {"latency": [], "messages": []}
+    out: dict[str, Any] = {"latency": [], "messages": [], "allocation": []}
     async with Router() as router:
         ep = router.endpoints
         for n in sizes:
             it = 10 if quick else iters[n]
             fl = await asyncio.to_thread(floor, ep, n, it)
             row: dict[str, Any] = {"n": n, "floor": summary_ms(fl)}
-            for proto, kind in (("SF8", "decide"), ("SF1", "decide")):
-                lat, per, nbytes = await through_bite(ep, n, proto, kind, it)
+            for proto in ("SF8", "S1", "SF1"):
+                lat, per, nbytes = await through_bite(ep, n, proto, "decide", it)
                 row[proto] = summary_ms(lat)
                 if n <= 10:
                     out["messages"].append(
@@ -214,12 +214,17 @@ async def run(quick: bool) -> dict[str, Any]:
                             "by_type": per,
                         }
                     )
-            row["SF8_over_floor_p50"] = round(row["SF8"]["p50_ms"] / row["floor"]["p50_ms"], 2)
+            for proto in ("SF8", "S1"):
+                row[f"{proto}_over_floor_p50"] = round(row[proto]["p50_ms"] / row["floor"]["p50_ms"], 2)
             out["latency"].append(row)
             print(f"  decisions: N={n} done", flush=True)
+        lat, per, _ = await through_bite(ep, 3, "S2", "allocate", 20 if quick else 200)
+        out["allocation"].append({"n": 3, "protocol": "S2", "roles": 3, **summary_ms(lat)})
+        extra = [("SF4", "decide"), ("SF5", "decide"), ("SF7", "decide"), ("SF9", "decide"), ("SF2", "allocate"),
+                 ("SF3", "allocate"), ("SF6", "allocate"), ("S2", "allocate"), ("S3", "terminate")]  # fmt: skip
         for n in [3] if quick else [3, 5, 10]:
-            for proto, kind in (("SF2", "allocate"), ("S3", "terminate")):
-                lat, per, nbytes = await through_bite(ep, n, proto, kind, 10 if quick else 50)
+            for proto, kind in extra:
+                lat, per, nbytes = await through_bite(ep, n, proto, kind, 10 if quick else 30)
                 out["messages"].append(
                     {
                         "n": n,

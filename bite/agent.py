@@ -148,6 +148,7 @@ class Agent(Observer):
             observer=self,
             alive=self.bus.alive,
             attributes=self.team.attributes(),
+            facts=self.store.view,
         )
         wm = WorldModel(
             self.team.graph, self.store, self.robot, post=control.post, inform=self.bus.inform, mode=self.inform_mode

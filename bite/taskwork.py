@@ -87,14 +87,19 @@ class Taskwork:
 
 
 class TaskworkRunner:
-    """Adapts a Taskwork to the kernel's Atomic: setup (bounded) then run; stop."""
+    """Adapts a Taskwork to the kernel's Atomic: setup (bounded), run, stop.
+
+    The kernel runs ``setup`` first and judges the behavior's termination condition only after it.
+    """
 
     def __init__(self, work: Taskwork) -> None:
         self.work = work
 
-    async def run(self) -> None:
+    async def setup(self) -> None:
         async with asyncio.timeout(SETUP_TIMEOUT):
             await self.work.setup()
+
+    async def run(self) -> None:
         await self.work.run()
 
     async def stop(self) -> None:

@@ -32,3 +32,13 @@ async def router() -> AsyncIterator[tuple[str, ...]]:
 
     async with Router() as r:
         yield r.endpoints
+
+
+def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
+    """Every zenoh session a test opened through bite must be closed by the end of the run."""
+    from bite.bus.session import live_sessions
+
+    left = live_sessions()
+    if left:
+        session.exitstatus = 1
+        print(f"\n{left} zenoh session(s) opened through bite were never closed")

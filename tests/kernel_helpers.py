@@ -116,6 +116,7 @@ def controls(
     net: MemoryNet | None = None,
     *,
     team: list[str] | None = None,
+    attributes: dict[str, dict[str, Any]] | None = None,
     **kw: Any,
 ) -> list[Control]:
     """One Control per robot in ``robots``; the hierarchy holds ``team`` (default: ``robots``)."""
@@ -130,6 +131,7 @@ def controls(
             atomic=rec.atomic(r),
             channels=net.factory(r),
             alive=lambda: frozenset(net.alive_set),
+            attributes=attributes,
             **kw,
         )
         for r in robots

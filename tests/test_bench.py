@@ -25,9 +25,20 @@ def test_quick_benchmarks_run_and_write_json(tmp_path: Path) -> None:
     assert {"machine", "decisions", "kernel", "inform", "footprint"} <= set(data)
     assert data["machine"]["cores"] >= 1
     row = data["decisions"]["latency"][0]
-    assert row["n"] == 3 and {"floor", "SF8", "SF1"} <= set(row)
-    votes = [m for m in data["decisions"]["messages"] if m["protocol"] == "SF8"]
-    assert votes[0]["by_type"] == {"sf8.call": 1.0, "sf8.ballot": 2.0, "sf8.result": 1.0}
+    assert row["n"] == 3 and {"floor", "SF8", "S1", "SF1"} <= set(row)
+    called = [m for m in data["decisions"]["messages"] if m["protocol"] == "S1"]
+    assert called[0]["by_type"] == {"s1.call": 1.0, "s1.ballot": 2.0, "s1.result": 1.0}
+    assert {m["protocol"] for m in data["decisions"]["messages"]} >= {
+        "SF3",
+        "SF4",
+        "SF5",
+        "SF6",
+        "SF7",
+        "SF9",
+        "S2",
+        "S3",
+    }
+    assert data["decisions"]["allocation"][0]["protocol"] == "S2"
     assert data["inform"]["focused"]["bytes"] > 0 and data["inform"]["broadcast"]["bytes"] > 0
     assert data["footprint"]["one"]["rss_mb_per_agent"] > 0
     assert "1. Decision latency" in result.stdout

@@ -12,8 +12,8 @@ import zenoh
 
 from bite.bus import Bus, BusConfig, Codec, Inform, Keys, chunk
 from bite.errors import WireError
+from bite.interactions.s1 import Ballot
 from bite.interactions.s3 import Done
-from bite.interactions.sf8 import Ballot
 from bite.kernel import MembersChanged
 
 from aibo_helpers import until
@@ -22,13 +22,11 @@ from aibo_helpers import until
 def test_keys_are_scoped_and_canonical() -> None:
     """Keys follow the scheme, end in the sender's id, and are made valid chunks."""
     k = Keys("formation")
-    assert (
-        k.step("team", "walk_t~allocate~1", "sf8.call", "a") == "bite/formation/team/team/walk_t~allocate~1/sf8.call/a"
-    )
+    assert k.step("team", "walk_t~allocate~1", "s1.call", "a") == "bite/formation/team/team/walk_t~allocate~1/s1.call/a"
     assert k.inform("b+c", "b") == "bite/formation/team/b+c/inform/b"
     assert k.alive("a") == "bite/formation/alive/a" and k.state("a") == "bite/formation/robot/a/state"
     assert chunk("a/b*c?d#e$") == "a-b-c-d-e-"
-    parsed = k.parse_team("bite/formation/team/team/x~decide~2/sf8.ballot/c")
+    parsed = k.parse_team("bite/formation/team/team/x~decide~2/s1.ballot/c")
     assert parsed is not None and (parsed.instance, parsed.robot) == ("x~decide~2", "c")
     assert k.parse_team("bite/formation/team/oops") is None
 
@@ -45,7 +43,7 @@ def test_codec_round_trip_and_strict_decoding() -> None:
     with pytest.raises(WireError, match="malformed"):
         c.decode(c._encoder.encode({"t": "no.such.tag", "sender": "a"}))
     with pytest.raises(WireError, match="malformed"):
-        c.decode(c._encoder.encode({"t": "sf8.ballot", "sender": "a", "choice": 3}))
+        c.decode(c._encoder.encode({"t": "s1.ballot", "sender": "a", "choice": 3}))
 
 
 def raw_session(endpoints: tuple[str, ...]) -> zenoh.Session:
@@ -89,10 +87,10 @@ async def test_bad_messages_are_counted_and_dropped(router: tuple[str, ...]) -> 
         try:
             codec = Codec()
             put = partial(raw.put, congestion_control=zenoh.CongestionControl.BLOCK)
-            put("bite/m/team/team/i/sf8.ballot/a", b"\xc1\xc1not msgpack")
-            put("bite/m/team/team/i/sf8.ballot/a", b"\x00" * (70 * 1024))
-            put("bite/m/team/team/i/sf8.ballot/a", codec.encode(Ballot(sender="c", instance="i", choice="x")))
-            put("bite/m/team/team/i/sf8.ballot/a", codec.encode(Ballot(sender="a", instance="i", choice="y")))
+            put("bite/m/team/team/i/s1.ballot/a", b"\xc1\xc1not msgpack")
+            put("bite/m/team/team/i/s1.ballot/a", b"\x00" * (70 * 1024))
+            put("bite/m/team/team/i/s1.ballot/a", codec.encode(Ballot(sender="c", instance="i", choice="x")))
+            put("bite/m/team/team/i/s1.ballot/a", codec.encode(Ballot(sender="a", instance="i", choice="y")))
             got = await asyncio.wait_for(next_message(ch), 5)
         finally:
             await asyncio.to_thread(raw.close)

@@ -140,3 +140,40 @@ async def test_taskwork_error_ends_the_run() -> None:
     (c,) = controls(g, ["a"], Recorder({"t": boom}))
     with pytest.raises(TaskworkError, match=r"'t' failed.*motor on fire"):
         await run_all(c)
+
+
+async def test_termination_counts_only_after_setup() -> None:
+    """A fact reset in a behavior's setup is seen before its termination condition is judged."""
+    g = BehaviorGraph([B("s", next=["t"]), B("t", until="seen >= 2", next=["u"]), B("u")], "s")
+    rec = Recorder()
+    (c,) = controls(g, ["a"], rec)
+    c.conditions = facts = Facts(g, seen=2)  # stale: left over from an earlier behavior
+    facts.control = c
+    ran_t = asyncio.Event()
+
+    class WithSetup:
+        def __init__(self, frame: Frame) -> None:
+            self.frame = frame
+
+        async def setup(self) -> None:
+            if self.frame.name == "t":
+                await facts.set(seen=0)  # t starts by resetting what it counts
+
+        async def run(self) -> None:
+            rec.events.append(("a", "run", self.frame.name))
+            if self.frame.name == "t":
+                ran_t.set()
+                await asyncio.Event().wait()
+
+        async def stop(self) -> None:
+            rec.events.append(("a", "stop", self.frame.name))
+
+    c._atomic = WithSetup
+    task = asyncio.get_running_loop().create_task(c.run())
+    await ran_t.wait()
+    await settle()
+    assert not task.done() and c.stack.top.name == "t"  # not ended by the stale value
+    await facts.set(seen=2)
+    async with asyncio.timeout(2):
+        await task
+    assert rec.ran("a") == ["s", "t", "u"]

@@ -47,8 +47,8 @@ async def test_three_agents_in_one_process_complete_the_mission(config: str) -> 
     kinds = report.kinds()
     assert kinds["s3.done"] == 2 * 3  # S3 at the end of triangle and of column, one "done" each
     votes = 3 if config == "vote" else 0  # points a, b and c
-    assert kinds.get("sf8.call", 0) == votes and kinds.get("sf8.result", 0) == votes
-    assert kinds.get("sf8.ballot", 0) == 2 * votes  # N - 1 ballots per vote
+    assert kinds.get("s1.call", 0) == votes and kinds.get("s1.result", 0) == votes
+    assert kinds.get("s1.ballot", 0) == 2 * votes  # N - 1 ballots per vote (the vote configuration uses S1)
     assert report.total("messages") == sum(kinds.values())
 
 

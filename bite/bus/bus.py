@@ -29,7 +29,7 @@ from .bridge import Bridge, Received
 from .keyexpr import Keys
 from .membership import Membership
 from .messages import Codec, Inform, Message, RobotState
-from .session import BusConfig, open_session
+from .session import BusConfig, close_session, open_session
 
 __all__ = ["Bus", "BusCounters"]
 
@@ -193,7 +193,7 @@ class Bus:
             _log.warning("undeclare_failed", error=str(exc))
         for b in self._bridges:
             await asyncio.to_thread(b.join, 2.0)
-        await asyncio.to_thread(session.close)
+        await asyncio.to_thread(close_session, session)
 
     # -- sending ------------------------------------------------------------------------------
 

@@ -8,7 +8,7 @@ from typing import Any
 
 import zenoh
 
-from .session import BusConfig, free_port, open_session
+from .session import BusConfig, close_session, free_port, open_session
 
 __all__ = ["Router"]
 
@@ -41,7 +41,7 @@ class Router:
     def close(self) -> None:
         """Stop routing."""
         if self._session is not None:
-            self._session.close()
+            close_session(self._session)
             self._session = None
 
     async def __aenter__(self) -> Router:

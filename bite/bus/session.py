@@ -6,6 +6,7 @@ Zenoh exceptions never leave this package: a session that cannot open raises
 
 from __future__ import annotations
 
+import atexit
 import json
 import socket
 from collections.abc import Mapping
@@ -16,7 +17,32 @@ import zenoh
 
 from ..errors import BiteError, PeerLostError
 
-__all__ = ["BusConfig", "free_port", "open_session", "zenoh_config"]
+__all__ = ["BusConfig", "close_session", "free_port", "live_sessions", "open_session", "zenoh_config"]
+
+_live: set[zenoh.Session] = set()
+
+
+def live_sessions() -> int:
+    """How many sessions opened here are not closed yet."""
+    return len(_live)
+
+
+def close_session(session: zenoh.Session) -> None:
+    """Close a session opened by :func:`open_session` (blocking, idempotent)."""
+    _live.discard(session)
+    session.close()  # type: ignore[no-untyped-call]
+
+
+@atexit.register
+def _close_leftovers() -> None:
+    # a session left open at exit can hang or crash the interpreter (zenoh threads re-entering a
+    # finalizing Python): close whatever a caller forgot
+    for s in list(_live):
+        try:
+            close_session(s)
+        except zenoh.ZError:
+            pass
+
 
 MODES = ("client", "peer", "router")
 
@@ -80,10 +106,12 @@ def open_session(cfg: BusConfig) -> zenoh.Session:
     """Open a session (blocking: call it from a thread when a loop is running)."""
     z = zenoh_config(cfg)
     try:
-        return zenoh.open(z)
+        session = zenoh.open(z)
     except zenoh.ZError as exc:
         where = ", ".join(cfg.connect or cfg.listen) or ", ".join(_endpoints(z)) or "(no endpoint)"
         raise PeerLostError(f"cannot open a zenoh {cfg.mode} session on {where}: {exc}") from None
+    _live.add(session)
+    return session
 
 
 def _endpoints(z: zenoh.Config) -> list[str]:

@@ -1,8 +1,9 @@
 """The library of social interaction behaviors, and how a spec names them.
 
-A name is either a built-in (``SF1``, ``SF2``, ``SF8``, ``S3``) or ``package.module:ATTRIBUTE``
-for a protocol of your own: an :class:`~bite.kernel.Interaction` defined in your package. Adding a
-built-in is one new module here exposing ``INTERACTION``, and one line in ``BUILTIN``.
+A name is either a built-in (``SF1``-``SF9``, ``S1``-``S3``: the paper's Table I and Fig. 1-c)
+or ``package.module:ATTRIBUTE`` for a protocol of your own: an :class:`~bite.kernel.Interaction`
+defined in your package. Adding a built-in is one new module here exposing ``INTERACTION``, and
+one line in ``BUILTIN``.
 """
 
 from __future__ import annotations
@@ -17,7 +18,15 @@ __all__ = ["BUILTIN", "Library", "load"]
 BUILTIN: dict[str, str] = {
     "SF1": "bite.interactions.sf1",
     "SF2": "bite.interactions.sf2",
+    "SF3": "bite.interactions.sf3",
+    "SF4": "bite.interactions.sf4",
+    "SF5": "bite.interactions.sf5",
+    "SF6": "bite.interactions.sf6",
+    "SF7": "bite.interactions.sf7",
     "SF8": "bite.interactions.sf8",
+    "SF9": "bite.interactions.sf9",
+    "S1": "bite.interactions.s1",
+    "S2": "bite.interactions.s2",
     "S3": "bite.interactions.s3",
 }
 

@@ -74,3 +74,46 @@ async def receive_from(ctx: InteractionContext, kind: type[Message], senders: se
         if isinstance(item, kind) and item.sender in senders and item.sender not in got:
             got[item.sender] = item
     return got
+
+
+async def exchange(ctx: InteractionContext, mine: Message, kind: type[Message]) -> dict[str, Message]:
+    """Send ``mine`` to the subteam and collect one ``kind`` message from every live member (self too)."""
+    await ctx.channel.send(mine)
+    got = await receive_from(ctx, kind, set(ctx.members))
+    if ctx.me not in got:  # our own message comes back through the bus; keep ours if it has not yet
+        got[ctx.me] = mine
+    return got
+
+
+def roles(root: str, lead: str, lead_steps: Sequence[str], rest: str, rest_steps: Sequence[str]) -> list[Behavior]:
+    """A graph whose first step allocates one member to ``lead`` and the others to ``rest``, through SF2.
+
+    This is how protocols here coordinate their own steps through another interaction (recursive
+    social interaction): who leads is itself decided by an allocation bound to SF2.
+    """
+    return [
+        node(root, children=(lead, rest), points={"allocate": "SF2"}),
+        node(lead, children=(lead_steps[0],), members=1),
+        node(rest, children=(rest_steps[0],)),
+        *chain(*lead_steps),
+        *chain(*rest_steps),
+    ]
+
+
+def role_holder(ctx: InteractionContext, role: str) -> str:
+    """The member allocated to ``role`` in this interaction's own graph."""
+    assert ctx.team is not None
+    who = sorted(ctx.team.who(role))
+    if not who:
+        raise InteractionFailed(ctx.protocol, ctx.instance, f"nobody was allocated to {role}")
+    return who[0]
+
+
+def ordered_assignment(order: Sequence[str], children: Sequence[Behavior]) -> dict[str, str]:
+    """SF2's filling rule applied to robots in ``order`` (instead of id order)."""
+    from ..kernel import allocate_by_ids
+
+    rank = {r: f"{i:06d}" for i, r in enumerate(order)}
+    by_rank = allocate_by_ids(rank.values(), children)
+    back = {v: k for k, v in rank.items()}
+    return {back[k]: c for k, c in by_rank.items()}

@@ -15,6 +15,9 @@ behavior stack exactly as the paper states it:
 The loop is event driven: it sleeps on its inbox, woken by condition truths from the world model
 (:class:`Truths`), by an atomic behavior finishing, and by interaction results (awaited inline as
 sub-tasks). Interaction behaviors run through a nested :class:`Control` over their own graph.
+A behavior's own termination condition counts once the behavior has started: an atomic
+behavior with a ``setup`` hook (taskwork) runs it first, and the kernel re-reads the conditions
+after it, so facts a behavior resets when it starts are never judged stale.
 Without a condition link (an interaction's graph) nothing but the running step can end a behavior,
 so steps are awaited inline rather than as tasks of their own: the same semantics, fewer hops.
 
@@ -79,6 +82,11 @@ _WAKE = _Wake()
 
 
 @dataclass(frozen=True, slots=True)
+class _Ready:
+    frame_id: int
+
+
+@dataclass(frozen=True, slots=True)
 class _Finished:
     frame_id: int
     error: BaseException | None
@@ -140,6 +148,7 @@ class Control:
         instance_prefix: str = "",
         attributes: Mapping[str, Mapping[str, Value]] | None = None,
         alive: Callable[[], frozenset[str]] | None = None,
+        facts: Mapping[str, Value] | None = None,
         depth: int = 0,
         inbox_size: int = 256,
     ) -> None:
@@ -155,9 +164,11 @@ class Control:
         self.prefix = instance_prefix
         self.attributes = attributes or {}
         self._alive = alive
+        self.facts: Mapping[str, Value] = facts if facts is not None else {}
         self.depth = depth
         self.stack = BehaviorStack()
-        self.inbox: asyncio.Queue[_Wake | _Finished] = asyncio.Queue(maxsize=inbox_size)
+        self.inbox: asyncio.Queue[_Wake | _Ready | _Finished] = asyncio.Queue(maxsize=inbox_size)
+        self._ready: set[int] = set()
         self._posted = Truths(-1, frozenset())
         self._wake_queued = False
         self.runs: dict[str, int] = {}
@@ -268,13 +279,22 @@ class Control:
             return await self._execute_inline()
         await self._sync(None)
         while True:
-            for f in self.stack:
-                if self._holds("until", f.behavior):
-                    return f, None
             top = self.stack.top
+            started = self._started(top)
+            for f in self.stack:
+                if (f.id != top.id or started) and self._holds("until", f.behavior):
+                    return f, None
             if top.id in self._finished:
                 return top, self._finished.pop(top.id)
             await self._next_event()
+            if not started and self._started(top):
+                await self._sync(None)  # its setup's facts are in the world model now
+
+    def _started(self, frame: Frame) -> bool:
+        """True once ``frame``'s behavior runs: its setup (if any) is done."""
+        if self._leaf is None or self._leaf[0].id != frame.id:
+            return True
+        return frame.id in self._ready or getattr(self._leaf[1], "setup", None) is None
 
     async def _execute_inline(self) -> tuple[Frame, BaseException | None]:
         """Line 4 when no condition can end a behavior: run the atomic top to its end, here."""
@@ -383,6 +403,7 @@ class Control:
             children=children,
             attributes=self.attributes,
             runs=dict(self.runs),
+            facts=self.facts,
         )
         loop = asyncio.get_running_loop()
         t0 = loop.time()
@@ -417,6 +438,7 @@ class Control:
             instance_prefix=ctx.instance + ".",
             attributes=self.attributes,
             alive=self._alive,
+            facts=self.facts,
             depth=self.depth + 1,
         )
         ctx.team = sub.hierarchy
@@ -448,6 +470,7 @@ class Control:
             await self._stop_leaf()
         frame = self.stack.pop()
         self._finished.pop(frame.id, None)
+        self._ready.discard(frame.id)
         self.observer.stack(self, self.stack.frames)
         return frame
 
@@ -464,6 +487,10 @@ class Control:
     async def _run_leaf(self, frame: Frame, atomic: Atomic) -> None:
         error: BaseException | None = None
         try:
+            setup = getattr(atomic, "setup", None)
+            if setup is not None:
+                await setup()
+                await self.inbox.put(_Ready(frame.id))
             await atomic.run()
         except asyncio.CancelledError:
             raise
@@ -504,6 +531,9 @@ class Control:
             self._wake_queued = False
             if self._posted.version >= self._truths.version:
                 self._truths = self._posted
+        elif isinstance(event, _Ready):
+            if any(f.id == event.frame_id for f in self.stack):
+                self._ready.add(event.frame_id)
         elif any(f.id == event.frame_id for f in self.stack):
             self._finished[event.frame_id] = event.error
 

@@ -110,6 +110,7 @@ class InteractionContext:
     children: tuple[Behavior, ...] = ()  # allocate: the complementary children
     attributes: Mapping[str, Mapping[str, Value]] = field(default_factory=dict)
     runs: Mapping[str, int] = field(default_factory=dict)  # how often each behavior has run
+    facts: Mapping[str, Value] = field(default_factory=dict)  # this robot's world model, read-only
     blackboard: dict[str, Any] = field(default_factory=dict)
     team: TeamHierarchy | None = None  # the interaction's own hierarchy: who has which role
     result: Result | None = None

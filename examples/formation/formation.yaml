@@ -9,16 +9,11 @@
 #   D = c  decide   at triangle (1):     switch to column (13) or stay in triangle (1)
 #   E = e  allocate at line_walk (21):   lead / follow_1 / follow_2
 #
-# Table II configurations (A-B-C-D-E):
-#   1  SF1-SF1-SF2-SF1-SF2      runs now (configuration "1")
-#   2  SF1-SF9-SF2-SF1-SF2      waits for SF9 (the interaction library, issue 4)
-#   3  SF1-SF9-SF2-SF1-SF2      waits for SF9
-#   4  SF5-SF1-SF2-SF1-SF2      waits for SF5
-#   5  SF8-SF9-SF3-SF1-SF2      waits for SF9, SF3
-#   6  SF1-SF7-SF3-SF4-SF6      waits for SF7, SF3, SF4, SF6
-#   7  SF5-SF1-SF2-SF5-SF2      waits for SF5
-# Configuration "vote" is not in Table II: it puts SF8 voting at every choice point, to show
-# a talking protocol at work until the rest of the library exists.
+# Table II configurations (A-B-C-D-E), all declared below under their numbers:
+#   1  SF1-SF1-SF2-SF1-SF2      2, 3  SF1-SF9-SF2-SF1-SF2      4  SF5-SF1-SF2-SF1-SF2
+#   5  SF8-SF9-SF3-SF1-SF2      6     SF1-SF7-SF3-SF4-SF6      7  SF5-SF1-SF2-SF5-SF2
+# (2 and 3 are the same binding; the paper ran them as separate series.) Configurations "vote"
+# and "market" are not in Table II: S1 voting at every choice point, and S2 at both allocations.
 mission: formation
 doc: Three robots walk 6 m in triangle, then in column formation.
 
@@ -31,6 +26,7 @@ facts:
   progress: {type: number, merge: max, doc: "mm covered along the course (the team's furthest)"}
   peers_seen: {type: number, merge: local, doc: "teammates this robot has seen in its current search"}
   formation_error: {type: number, report: true, doc: "mm between this follower and its slot, as it sees it"}
+  head_pan: {type: number, merge: local, doc: "this robot's head pan (rad), from its sensors; SF3 exchanges it"}
 
 start: get_ready
 default_configuration: "1"
@@ -102,12 +98,15 @@ behaviors:
     params: {target: follow_1, behind: 600, left: 0}
 
 configurations:
-  "1":
-    doc: Table II configuration 1 (no messages at any point)
-    points: {a: SF1, b: SF1, d: SF2, c: SF1, e: SF2}
-  vote:
-    doc: not in Table II; SF8 voting at every choice point
-    points: {a: SF8, b: SF8, d: SF2, c: SF8, e: SF2}
+  "1": {doc: "Table II configuration 1", points: {a: SF1, b: SF1, d: SF2, c: SF1, e: SF2}}
+  "2": {doc: "Table II configuration 2", points: {a: SF1, b: SF9, d: SF2, c: SF1, e: SF2}}
+  "3": {doc: "Table II configuration 3 (the same binding as 2)", points: {a: SF1, b: SF9, d: SF2, c: SF1, e: SF2}}
+  "4": {doc: "Table II configuration 4", points: {a: SF5, b: SF1, d: SF2, c: SF1, e: SF2}}
+  "5": {doc: "Table II configuration 5", points: {a: SF8, b: SF9, d: SF3, c: SF1, e: SF2}}
+  "6": {doc: "Table II configuration 6", points: {a: SF1, b: SF7, d: SF3, c: SF4, e: SF6}}
+  "7": {doc: "Table II configuration 7", points: {a: SF5, b: SF1, d: SF2, c: SF5, e: SF2}}
+  vote: {doc: "not in Table II: S1 (a called vote) at every choice point", points: {a: S1, b: S1, d: SF2, c: S1, e: SF2}}
+  market: {doc: "not in Table II: S2 market allocation at both allocation points", points: {a: SF1, b: SF1, d: S2, c: SF1, e: S2}}
 
 settings:
   join_timeout: 30

@@ -1,0 +1,170 @@
+"""S1, a called vote: one member calls the vote, every member votes, the caller announces the winner.
+
+The voting behavior of the paper's Fig. 1-c.
+
+Its graph (a recursive social interaction: who calls is an allocation bound to SF2)::
+
+    vote ──allocate (SF2)──┬── caller (1 robot):  call → collect → announce
+                           └── voter:             await_call → cast → await_result
+
+- Messages: 1 call + (N-1) ballots + 1 result = N+1 for N members (the caller's own ballot is
+  not sent). Rounds: 3.
+- Ballot: each voter votes for its first enabled candidate that the call lists (else the call's
+  first). Tally: most votes; ties go to the earlier candidate in graph order.
+- Agreement: every member that commits takes the caller's announced winner. Validity: the winner
+  is one of the caller's enabled candidates.
+- Termination: the caller waits only for live members (liveliness shrinks the wait set); a voter
+  whose caller dies fails at once. Either way the 5 s timeout bounds it.
+- Partition: no quorum; the side without the caller fails over to the fallback, so both sides
+  progress and reconcile only through later decisions.
+- Fallback (timeout, caller lost): the local SF1 rule, first enabled candidate.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+
+from ..bus.messages import Message, register
+from ..kernel import BehaviorGraph, DecideResult, InteractionContext, InteractionFailed, Step, first_enabled
+from ..kernel.interaction import Interaction, Result
+from .base import chain, node, receive_from
+
+
+class VoteCall(Message, frozen=True, kw_only=True, tag="s1.call"):
+    """The caller opens the vote on these candidates."""
+
+    candidates: list[str]
+
+
+class Ballot(Message, frozen=True, kw_only=True, tag="s1.ballot"):
+    """One member's vote."""
+
+    choice: str
+
+
+class VoteResult(Message, frozen=True, kw_only=True, tag="s1.result"):
+    """The caller's announcement."""
+
+    winner: str
+
+
+register(VoteCall, Ballot, VoteResult)
+
+
+def _preference(ctx: InteractionContext, offered: list[str]) -> str:
+    for c in ctx.candidates:
+        if c in offered:
+            return c
+    return offered[0]
+
+
+def _caller(ctx: InteractionContext) -> str:
+    assert ctx.team is not None
+    who = sorted(ctx.team.who("caller"))
+    if not who:
+        raise InteractionFailed(ctx.protocol, ctx.instance, "nobody was allocated to call the vote")
+    return who[0]
+
+
+class Call(Step):
+    """Send the call, and count the caller's own ballot."""
+
+    async def run(self) -> None:
+        ctx = self.ctx
+        ctx.blackboard["offered"] = list(ctx.candidates)
+        ctx.blackboard["ballots"] = {ctx.me: ctx.candidates[0]}
+        await ctx.channel.send(VoteCall(sender=ctx.me, candidates=list(ctx.candidates)))
+
+
+class Collect(Step):
+    """Wait for a ballot from every live member."""
+
+    async def run(self) -> None:
+        ctx = self.ctx
+        others = set(ctx.members) - {ctx.me}
+        got = await receive_from(ctx, Ballot, others) if others else {}
+        offered = ctx.blackboard["offered"]
+        ballots = ctx.blackboard["ballots"]
+        for sender, msg in got.items():
+            assert isinstance(msg, Ballot)
+            if msg.choice in offered:
+                ballots[sender] = msg.choice
+
+
+class Announce(Step):
+    """Tally and announce."""
+
+    async def run(self) -> None:
+        ctx = self.ctx
+        offered: list[str] = ctx.blackboard["offered"]
+        tally = Counter(ctx.blackboard["ballots"].values())
+        winner = max(offered, key=lambda c: (tally[c], -offered.index(c)))
+        await ctx.channel.send(VoteResult(sender=ctx.me, winner=winner))
+        ctx.result = DecideResult(winner)
+
+
+class AwaitCall(Step):
+    """Wait for the caller's call."""
+
+    async def run(self) -> None:
+        ctx = self.ctx
+        caller = _caller(ctx)
+        got = await receive_from(ctx, VoteCall, {caller})
+        msg = got[caller]
+        assert isinstance(msg, VoteCall)
+        ctx.blackboard["offered"] = list(msg.candidates)
+
+
+class Cast(Step):
+    """Send this member's ballot."""
+
+    async def run(self) -> None:
+        ctx = self.ctx
+        choice = _preference(ctx, ctx.blackboard["offered"])
+        await ctx.channel.send(Ballot(sender=ctx.me, choice=choice))
+
+
+class AwaitResult(Step):
+    """Wait for the announcement and adopt it."""
+
+    async def run(self) -> None:
+        ctx = self.ctx
+        caller = _caller(ctx)
+        got = await receive_from(ctx, VoteResult, {caller})
+        msg = got[caller]
+        assert isinstance(msg, VoteResult)
+        ctx.result = DecideResult(msg.winner)
+
+
+def _fallback(ctx: InteractionContext) -> Result | None:
+    return DecideResult(first_enabled(ctx.candidates)) if ctx.candidates else None
+
+
+GRAPH = BehaviorGraph(
+    [
+        node("vote", children=("caller", "voter"), points={"allocate": "SF2"}),
+        node("caller", children=("call",), members=1),
+        node("voter", children=("await_call",)),
+        *chain("call", "collect", "announce"),
+        *chain("await_call", "cast", "await_result"),
+    ],
+    "vote",
+)
+
+INTERACTION = Interaction(
+    "S1",
+    "decide",
+    GRAPH,
+    {
+        "call": Call,
+        "collect": Collect,
+        "announce": Announce,
+        "await_call": AwaitCall,
+        "cast": Cast,
+        "await_result": AwaitResult,
+    },
+    timeout=5.0,
+    talks=True,
+    fallback=_fallback,
+    doc=__doc__ or "",
+)

@@ -1,0 +1,146 @@
+"""S2, market allocation: the auctioneer calls for bids, members bid, the auctioneer awards.
+
+Graph (recursive: the auctioneer is allocated through SF2)::
+
+    s2 ──allocate (SF2)──┬── auctioneer: call_for_bids → collect_bids → award
+                         └── bidder:     await_call → bid → await_award
+
+Each member bids a cost for every child: the world-model fact ``cost_<child>`` when the spec
+declares one (say, a robot's distance to a role's slot), else a neutral cost (its rank among the
+members' ids against the child's position). The auctioneer awards greedily, cheapest bid first,
+one robot per child while robots last; robots left over go where SF2 would put them.
+
+- Messages: 1 call + (N-1) bids + 1 award = N+1. Rounds: 3. No fixed bid window: the auctioneer
+  closes as soon as every live member has bid.
+- Agreement: everyone adopts the award. Validity: every member gets at most one child; the
+  children are covered while robots last.
+- Termination: dead bidders drop out; bidders whose auctioneer dies fail over at once; bounded by
+  the 5 s timeout. Partition: the side without the auctioneer falls back.
+- Fallback: SF2's rule by id.
+"""
+
+from __future__ import annotations
+
+from ..bus.messages import Message, register
+from ..kernel import AllocateResult, BehaviorGraph, InteractionContext, Step, allocate_by_ids
+from ..kernel.interaction import Interaction, Result
+from .base import receive_from, role_holder, roles
+
+
+class CallForBids(Message, frozen=True, kw_only=True, tag="s2.call"):
+    children: list[str]
+
+
+class Bid(Message, frozen=True, kw_only=True, tag="s2.bid"):
+    costs: dict[str, float]
+
+
+class Award(Message, frozen=True, kw_only=True, tag="s2.award"):
+    assignment: dict[str, str]
+
+
+register(CallForBids, Bid, Award)
+
+
+def _costs(ctx: InteractionContext, children: list[str]) -> dict[str, float]:
+    rank = sorted(ctx.members).index(ctx.me) if ctx.me in ctx.members else 0
+    out = {}
+    for i, child in enumerate(children):
+        v = ctx.facts.get(f"cost_{child}")
+        out[child] = float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else float(abs(rank - i))
+    return out
+
+
+class CallBids(Step):
+    async def run(self) -> None:
+        ctx = self.ctx
+        children = [c.name for c in ctx.children]
+        ctx.blackboard["bids"] = {ctx.me: _costs(ctx, children)}
+        await ctx.channel.send(CallForBids(sender=ctx.me, children=children))
+
+
+class CollectBids(Step):
+    async def run(self) -> None:
+        ctx = self.ctx
+        others = set(ctx.members) - {ctx.me}
+        if others:
+            for sender, msg in (await receive_from(ctx, Bid, others)).items():
+                assert isinstance(msg, Bid)
+                ctx.blackboard["bids"][sender] = msg.costs
+
+
+class AwardStep(Step):
+    async def run(self) -> None:
+        ctx = self.ctx
+        bids: dict[str, dict[str, float]] = ctx.blackboard["bids"]
+        order = [c.name for c in ctx.children]
+        offers = sorted(
+            (cost, robot, order.index(child), child) for robot, cs in bids.items() for child, cost in cs.items()
+        )
+        assignment: dict[str, str] = {}
+        taken: set[str] = set()
+        for _, robot, _, child in offers:
+            if robot not in assignment and child not in taken:
+                assignment[robot] = child
+                taken.add(child)
+        left = [r for r in sorted(bids) if r not in assignment]
+        if left:
+            extra = allocate_by_ids(left, ctx.children)
+            assignment.update(extra)
+        await ctx.channel.send(Award(sender=ctx.me, assignment=assignment))
+        ctx.result = AllocateResult(assignment)
+
+
+class AwaitCall(Step):
+    async def run(self) -> None:
+        ctx = self.ctx
+        boss = role_holder(ctx, "auctioneer")
+        msg = (await receive_from(ctx, CallForBids, {boss}))[boss]
+        assert isinstance(msg, CallForBids)
+        ctx.blackboard["children"] = list(msg.children)
+
+
+class BidStep(Step):
+    async def run(self) -> None:
+        ctx = self.ctx
+        await ctx.channel.send(Bid(sender=ctx.me, costs=_costs(ctx, ctx.blackboard["children"])))
+
+
+class AwaitAward(Step):
+    async def run(self) -> None:
+        ctx = self.ctx
+        boss = role_holder(ctx, "auctioneer")
+        msg = (await receive_from(ctx, Award, {boss}))[boss]
+        assert isinstance(msg, Award)
+        ctx.result = AllocateResult(dict(msg.assignment))
+
+
+def _fallback(ctx: InteractionContext) -> Result | None:
+    return AllocateResult(allocate_by_ids(ctx.members, ctx.children))
+
+
+INTERACTION = Interaction(
+    "S2",
+    "allocate",
+    BehaviorGraph(
+        roles(
+            "s2",
+            "auctioneer",
+            ["call_for_bids", "collect_bids", "award"],
+            "bidder",
+            ["await_call", "bid", "await_award"],
+        ),
+        "s2",
+    ),
+    {
+        "call_for_bids": CallBids,
+        "collect_bids": CollectBids,
+        "award": AwardStep,
+        "await_call": AwaitCall,
+        "bid": BidStep,
+        "await_award": AwaitAward,
+    },
+    timeout=5.0,
+    fallback=_fallback,
+    doc=__doc__ or "",
+)
