@@ -275,6 +275,59 @@ def aibo_sim(
         raise typer.Exit(EXIT_TERMINATED) from None
 
 
+@app.command()
+def experiment(
+    spec: SpecArg,
+    runs: Annotated[int, Opt("--runs", min=1, max=100, help="Runs per configuration.")] = 5,
+    configs: Annotated[str | None, Opt("--configs", help="Configurations, comma separated (default: all).")] = None,
+    speed: Annotated[float, Opt("--speed", min=0.5, max=100.0, help="Simulated time scale.")] = 5.0,
+    out: Annotated[str, Opt("--out", help="Folder for experiment.csv and experiment.png.")] = "experiment-out",
+) -> None:
+    """Run every configuration N times with simulated AIBOs; write a CSV, a PNG and a table of means."""
+    from pathlib import Path
+
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from bite.experiment import plot_experiment, run_experiment, summary_table, write_csv
+
+    configure_logging("error")
+    team = team_or_exit(spec, None)
+    names = [c for c in (configs.split(",") if configs else team.spec.configurations) if c]
+    unknown = [c for c in names if c not in team.spec.configurations]
+    if unknown or not names:
+        print(
+            f"error: unknown configuration(s) {', '.join(unknown) or '(none given)'}; the spec has "
+            f"{', '.join(team.spec.configurations) or 'none'}",
+            file=sys.stderr,
+        )
+        raise typer.Exit(EXIT_BAD_INPUT)
+    folder = Path(out)
+    folder.mkdir(parents=True, exist_ok=True)
+    columns = [TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn()]
+    try:
+        with Progress(*columns, transient=False) as bar:
+            task = bar.add_task(f"{len(names)} configurations x {runs} runs", total=len(names) * runs)
+
+            def advance(config: str, run: int) -> None:
+                bar.update(task, advance=1, description=f"configuration {config}, run {run}/{runs}")
+                if not sys.stdout.isatty():  # no live bar off a terminal: one line per run instead
+                    done = int(bar.tasks[0].completed)
+                    print(f"run {done}/{len(names) * runs} done: configuration {config}, run {run}", flush=True)
+
+            rows = run_async(run_experiment(spec, names, runs, speed=speed, progress=advance))
+    except (KeyboardInterrupt, Terminated):
+        print("\nstopped: the experiment was interrupted; nothing was written", file=sys.stderr)
+        raise typer.Exit(EXIT_INTERRUPTED) from None
+    write_csv(rows, folder / "experiment.csv")
+    print(summary_table(rows))
+    try:
+        plot_experiment(rows, folder / "experiment.png", f"{team.spec.mission}: {runs} runs per configuration")
+        print(f"\nwrote {folder / 'experiment.csv'} and {folder / 'experiment.png'}")
+    except ImportError:
+        print(f"\nwrote {folder / 'experiment.csv'} (the PNG needs matplotlib)")
+    raise typer.Exit(0 if all(r.success for r in rows) else EXIT_FAILED)
+
+
 deploy = typer.Typer(help="Deployment files: lint a router config, make lab certificates, generate configs.")
 app.add_typer(deploy, name="deploy")
 

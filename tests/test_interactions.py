@@ -238,3 +238,33 @@ async def test_s3_and_sf8_go_on_without_a_dead_member() -> None:
     async with asyncio.timeout(5):
         await task
     assert rec.ran("a")[-1] == rec.ran("b")[-1]
+
+
+async def test_the_documented_example_protocol_runs(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """The worked example of docs/interactions.md loads from the spec's folder and agrees among three robots."""
+    import re
+    import sys
+
+    from bite.spec import load_team
+
+    from conftest import ROOT
+
+    doc = (ROOT / "docs" / "interactions.md").read_text()
+    code = re.search(r"```python\n(# my_protocols.py.*?)```", doc, re.S)
+    assert code is not None
+    (tmp_path / "doc_protocols.py").write_text(code.group(1))
+    spec = tmp_path / "spec.yaml"
+    spec.write_text(
+        "mission: m\nrobots: [{id: a}, {id: b}, {id: c}]\nfacts: {battery: {type: number, initial: 0.9}}\nstart: s\n"
+        "behaviors:\n  s: {team: true, next: [x, y], decide: 'doc_protocols:BATTERY'}\n  x: {}\n  y: {}\n"
+    )
+    try:
+        team = load_team(spec)
+        net = MemoryNet(ROBOTS)
+        rec = Recorder()
+        async with asyncio.timeout(5):
+            await asyncio.gather(*(c.run() for c in controls(team.graph, ROBOTS, rec, net)))
+    finally:
+        sys.modules.pop("doc_protocols", None)
+    assert {rec.ran(r)[-1] for r in ROBOTS} == {"x"}  # batteries unknown to the fake: default 1.0, first candidate
+    assert len(net.sent) == 3

@@ -17,7 +17,7 @@ from ..kernel import (
 )
 from ..kernel.interaction import Interaction, Result
 
-__all__ = ["chain", "node", "receive_from", "single_step"]
+__all__ = ["chain", "exchange", "node", "ordered_assignment", "receive_from", "role_holder", "roles", "single_step"]
 
 
 def node(

@@ -1,0 +1,159 @@
+"""The paper's experiment (§IV-A): every configuration, several runs, one row per run.
+
+Each run is a whole team through :func:`bite.team.run_team`: simulated AIBOs through the real
+Tekkotsu adapter, real Zenoh through an embedded router, with perception noise seeded by the run
+number so runs differ. Times are in robot seconds (the world runs ``speed`` times faster); the
+interaction split is the team's mean per robot.
+"""
+
+from __future__ import annotations
+
+import csv
+import statistics
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+
+from .robots.aibo import FleetConfig
+from .spec import load_team
+from .team import run_team
+
+__all__ = ["COLUMNS", "RunRow", "plot_experiment", "run_experiment", "summary_table", "write_csv"]
+
+
+@dataclass(frozen=True)
+class RunRow:
+    """One run of one configuration."""
+
+    configuration: str
+    run: int
+    seed: int
+    task_s: float
+    interaction_s: float
+    synchronization_s: float  # decide points
+    allocation_s: float
+    termination_s: float
+    messages: int
+    bytes: int
+    formation_error_mm: float
+    success: bool
+
+
+COLUMNS = [f.name for f in fields(RunRow)]
+
+
+async def run_experiment(
+    spec: str,
+    configurations: Sequence[str],
+    runs: int,
+    *,
+    speed: float = 5.0,
+    noise: tuple[float, float] = (0.03, 0.01),
+    progress: Callable[[str, int], None] | None = None,
+) -> list[RunRow]:
+    """Run every configuration ``runs`` times; ``progress(configuration, run)`` after each."""
+    rows = []
+    for name in configurations:
+        team = load_team(spec, name)
+        for k in range(runs):
+            report = await run_team(team, speed=speed, fleet=FleetConfig(noise=noise, seed=k))
+            s = speed  # interaction times are wall clock inside the run: express them in robot time
+            decide, alloc, term = (report.mean(f) * s for f in ("decide_s", "allocate_s", "terminate_s"))
+            fe = report.extra("formation_error.mean")
+            rows.append(
+                RunRow(
+                    configuration=name,
+                    run=k + 1,
+                    seed=k,
+                    task_s=round(report.robot_task_s, 3),
+                    interaction_s=round(decide + alloc + term, 4),
+                    synchronization_s=round(decide, 4),
+                    allocation_s=round(alloc, 4),
+                    termination_s=round(term, 4),
+                    messages=int(report.total("messages")),
+                    bytes=int(report.total("bytes")),
+                    formation_error_mm=round(fe, 1) if fe is not None else float("nan"),
+                    success=report.ok,
+                )
+            )
+            if progress is not None:
+                progress(name, k + 1)
+    return rows
+
+
+def write_csv(rows: Sequence[RunRow], path: Path) -> None:
+    """One row per run, with a header."""
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=COLUMNS)
+        w.writeheader()
+        for r in rows:
+            w.writerow(asdict(r))
+
+
+def _by_config(rows: Sequence[RunRow]) -> dict[str, list[RunRow]]:
+    out: dict[str, list[RunRow]] = {}
+    for r in rows:
+        out.setdefault(r.configuration, []).append(r)
+    return out
+
+
+def _mean_sd(vals: Sequence[float]) -> tuple[float, float]:
+    return (statistics.fmean(vals), statistics.stdev(vals) if len(vals) > 1 else 0.0)
+
+
+def summary_table(rows: Sequence[RunRow]) -> str:
+    """Means (± standard deviation) per configuration."""
+    lines = [
+        f"{'config':<8} {'runs':>4} {'ok':>3} {'task time (s)':>16} {'interaction (s)':>17} {'sync (s)':>14}"
+        f" {'alloc (s)':>14} {'term (s)':>14} {'messages':>9} {'form. err (mm)':>15}"
+    ]
+    for name, rs in _by_config(rows).items():
+
+        def ms(attr: str, digits: int = 2, rs: list[RunRow] = rs) -> str:
+            m, sd = _mean_sd([getattr(r, attr) for r in rs])
+            return f"{m:.{digits}f} ± {sd:.{digits}f}"
+
+        lines.append(
+            f"{name:<8} {len(rs):>4} {sum(r.success for r in rs):>3} {ms('task_s'):>16} {ms('interaction_s', 3):>17}"
+            f" {ms('synchronization_s', 3):>14} {ms('allocation_s', 3):>14} {ms('termination_s', 3):>14}"
+            f" {statistics.fmean([r.messages for r in rs]):>9.1f} {ms('formation_error_mm', 0):>15}"
+        )
+    return "\n".join(lines)
+
+
+def plot_experiment(rows: Sequence[RunRow], path: Path, title: str = "") -> None:
+    """Task time per configuration (right axis) and interaction, synchronization and allocation
+    time (left axis), in the spirit of the paper's Fig. 3 (needs matplotlib)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups = _by_config(rows)
+    names = list(groups)
+    x = list(range(len(names)))
+    fig, left = plt.subplots(figsize=(9, 4.5))
+    for attr, label, style in (
+        ("interaction_s", "interaction time", "o-"),
+        ("synchronization_s", "synchronization time", "s--"),
+        ("allocation_s", "allocation time", "^:"),
+    ):
+        means = [_mean_sd([getattr(r, attr) for r in groups[n]])[0] for n in names]
+        left.plot(x, means, style, label=label)
+    left.set_ylabel("time in interactions (s, robot time, mean per robot)")
+    left.set_xlabel("configuration")
+    left.set_xticks(x, names)
+    right = left.twinx()
+    task = [_mean_sd([r.task_s for r in groups[n]]) for n in names]
+    right.errorbar(
+        x, [m for m, _ in task], yerr=[sd for _, sd in task], fmt="D-", color="black", capsize=4, label="task time"
+    )
+    right.set_ylabel("task time (s)")
+    handles = left.get_legend_handles_labels()[0] + right.get_legend_handles_labels()[0]
+    labels = left.get_legend_handles_labels()[1] + right.get_legend_handles_labels()[1]
+    left.legend(handles, labels, loc="upper left", fontsize=8)
+    left.set_title(title or "task time and interaction time per configuration")
+    left.grid(True, alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
