@@ -109,7 +109,10 @@ def report(results: dict[str, Any]) -> str:
             rows,
         )
     )
-    out.append("6. Experiment wall-clock: not measured (the experiment runner is issue 4)")
+    out.append(
+        "6. Experiment wall-clock: not run here (it takes minutes); measure it with"
+        " `bite experiment examples/formation/formation.yaml --runs 5` (docs/experiments.md records one run)"
+    )
     return "\n\n".join(out)
 
 

@@ -219,7 +219,7 @@ async def run(quick: bool) -> dict[str, Any]:
             out["latency"].append(row)
             print(f"  decisions: N={n} done", flush=True)
         lat, per, _ = await through_bite(ep, 3, "S2", "allocate", 20 if quick else 200)
-        out["allocation"].append({"n": 3, "protocol": "S2", "roles": 3, **summary_ms(lat)})
+        out["allocation"].append({**summary_ms(lat), "samples": len(lat), "n": 3, "protocol": "S2", "roles": 3})
         extra = [("SF4", "decide"), ("SF5", "decide"), ("SF7", "decide"), ("SF9", "decide"), ("SF2", "allocate"),
                  ("SF3", "allocate"), ("SF6", "allocate"), ("S2", "allocate"), ("S3", "terminate")]  # fmt: skip
         for n in [3] if quick else [3, 5, 10]:
