@@ -150,8 +150,20 @@ class Agent(Observer):
             attributes=self.team.attributes(),
             facts=self.store.view,
         )
+
+        def inform(subteam: str, msg: Inform) -> None:
+            # Algorithm 3's helpful informs go at low priority, behind the obligatory ones
+            self.bus.inform(subteam, msg, priority="low" if msg.reason.startswith("helpful") else "high")
+
         wm = WorldModel(
-            self.team.graph, self.store, self.robot, post=control.post, inform=self.bus.inform, mode=self.inform_mode
+            self.team.graph,
+            self.store,
+            self.robot,
+            post=control.post,
+            inform=inform,
+            mode=self.inform_mode,
+            links=self.hierarchy.links,
+            team_of=self.hierarchy.members,
         )
         control.conditions = wm
         self.wm = wm

@@ -135,3 +135,22 @@ def test_local_facts_ignore_teammates() -> None:
     s = FactStore({"seen": FactDecl(merge="local")})
     assert not s.set("seen", 2, source="b")
     assert s.set("seen", 1) and s.view["seen"] == 1
+
+
+async def test_algorithm3_helps_other_subteams_once() -> None:
+    """A robot not running 'lead' that sees lead's termination come true tells lead's subteam, once."""
+    g = BehaviorGraph([B("walk", children=["lead", "follow"]), B("lead", until="f >= 3"), B("follow")], "walk")
+    h = Harness(g)
+    h.wm._links = lambda: [("a", "follow"), ("b", "lead")]
+    h.wm._team_of = lambda t: frozenset({t})
+    async with asyncio.TaskGroup() as tg:
+        task = tg.create_task(h.wm.run())
+        h.stack.push(g["walk"], "team", frozenset({"a", "b"}))
+        await h.push("follow", 1)
+        h.wm.offer({"f": 5})  # a's own sensing says lead should end
+        h.wm.offer({"f": 6})  # still true: no second helpful inform while it holds
+        h.wm.offer({"g": 1})
+        await h.push("follow", 2)  # a stack change makes the world model evaluate (and post) again
+        task.cancel()
+    helpful = [(t, m.behavior, m.reason) for t, m in h.sent if m.reason.startswith("helpful")]
+    assert helpful == [("b", "lead", "helpful-until")]

@@ -76,6 +76,10 @@ class TeamHierarchy:
         """The behaviors ``subteam`` is linked to."""
         return set(self._team_behaviors.get(subteam, ()))
 
+    def links(self) -> list[tuple[str, str]]:
+        """Every (subteam, behavior) link, as allocation left them."""
+        return [(t, b) for b, t in self._behavior_team.items()]
+
     def who(self, behavior: str) -> frozenset[str]:
         """The robots linked to ``behavior`` (empty if nobody is)."""
         team = self._behavior_team.get(behavior)

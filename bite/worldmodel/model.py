@@ -13,6 +13,13 @@ set by this robot, the facts it reads are sent to the subteam responsible for th
 the stack that the condition concerns, so teammates come to the same belief. Facts reported by
 teammates are not echoed back.
 
+**Algorithm 3** (helpful information, when a ``links`` view of the organization is given): for
+every subteam linked to a behavior that is *not* on this robot's stack, when that behavior's
+termination condition, or a precondition of one of its next behaviors, becomes true because of
+what this robot sensed, the facts are sent to that subteam too, at a lower priority than
+Algorithm 2's obligatory informs (``priority="low"``). In the paper's example: a follower that
+sees the leader's termination condition come true tells the leader's subteam.
+
 ``inform="broadcast"`` is the baseline Algorithm 2 replaced: every fact this robot changes is sent
 to the whole team at once. It exists to measure what focusing saves.
 
@@ -72,10 +79,15 @@ class WorldModel:
         inform: Callable[[str, Inform], None] | None = None,
         queue_size: int = 1024,
         mode: str = "focused",
+        links: Callable[[], list[tuple[str, str]]] | None = None,
+        team_of: Callable[[str], frozenset[str]] | None = None,
     ) -> None:
         if mode not in ("focused", "broadcast"):
             raise ValueError(f"inform mode must be focused or broadcast, not {mode!r}")
         self.mode = mode
+        self._links = links
+        self._team_of = team_of
+        self.helpful = 0
         self.graph = graph
         self.store = store
         self.me = me
@@ -88,6 +100,8 @@ class WorldModel:
         self._watch: list[_Watch] = []
         self._holds: frozenset[tuple[str, str]] = frozenset()
         self._last_sent: dict[str, dict[str, Value]] = {}
+        self._frames: tuple[Frame, ...] = ()
+        self._helped: set[tuple[str, str, str]] = set()
 
     @property
     def facts(self) -> Mapping[str, Value]:
@@ -136,6 +150,7 @@ class WorldModel:
 
     def _restack(self, ev: _Stack) -> None:
         self._version = ev.version
+        self._frames = ev.frames
         watch: list[_Watch] = []
         for f in ev.frames:
             if f.behavior.until is not None:
@@ -163,6 +178,39 @@ class WorldModel:
             await self._post(Truths(self._version, holds))
         for w in newly:
             self._algorithm2(w)
+        if self._links is not None and self.mode == "focused":
+            self._algorithm3(view)
+
+    def _algorithm3(self, view: Mapping[str, Value]) -> None:
+        """Helpful informs to subteams linked to behaviors this robot is not running."""
+        assert self._links is not None
+        mine = {f.name for f in self._frames}
+        now: set[tuple[str, str, str]] = set()
+        for team, name in self._links():
+            if name in mine or name not in self.graph:
+                continue
+            b = self.graph[name]
+            conds = [("until", name, b.until)] + [("when", s, self.graph[s].when) for s in b.next]
+            for kind, target, cond in conds:
+                if cond is None or not cond.evaluate(view):
+                    continue
+                key = (team, kind, target)
+                now.add(key)
+                if key in self._helped:
+                    continue  # already told while it held
+                names = sorted(n for n in cond.names if self.store.decls[n].merge != "local")
+                if not names or not any(self.store.source(n) == LOCAL for n in names):
+                    continue
+                members = self._team_of(team) if self._team_of is not None else frozenset()
+                if self.me in members:
+                    continue  # its own subteam: that is Algorithm 2's job
+                assert self._inform is not None
+                self.helpful += 1
+                self._inform(
+                    team,
+                    Inform(sender=self.me, facts=self.store.snapshot(names), behavior=name, reason=f"helpful-{kind}"),
+                )
+        self._helped = now
 
     def _algorithm2(self, w: _Watch) -> None:
         """Inform the subteam responsible for ``w.frame`` of the facts that made ``w`` true."""
