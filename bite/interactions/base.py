@@ -17,7 +17,17 @@ from ..kernel import (
 )
 from ..kernel.interaction import Interaction, Result
 
-__all__ = ["chain", "exchange", "node", "ordered_assignment", "receive_from", "role_holder", "roles", "single_step"]
+__all__ = [
+    "allocate_by_exchange",
+    "chain",
+    "exchange",
+    "node",
+    "ordered_assignment",
+    "receive_from",
+    "role_holder",
+    "roles",
+    "single_step",
+]
 
 
 def node(
@@ -117,3 +127,35 @@ def ordered_assignment(order: Sequence[str], children: Sequence[Behavior]) -> di
     by_rank = allocate_by_ids(rank.values(), children)
     back = {v: k for k, v in rank.items()}
     return {back[k]: c for k, c in by_rank.items()}
+
+
+def allocate_by_exchange(
+    name: str,
+    message: type[Message],
+    mine: Callable[[InteractionContext], Message],
+    order: Callable[[dict[str, Message]], list[str]],
+    doc: str,
+) -> Interaction:
+    """An allocation that exchanges one value per member, then orders robots by it (SF3, SF6).
+
+    Graph ``share → assign``: every member sends ``mine(ctx)`` and collects everyone's; all order
+    the robots with ``order`` and fill the children as SF2 does. Falls back to SF2's rule by id.
+    """
+    from ..kernel import AllocateResult, allocate_by_ids
+
+    class Share(Step):
+        async def run(self) -> None:
+            self.ctx.blackboard["shared"] = await exchange(self.ctx, mine(self.ctx), message)
+
+    class Assign(Step):
+        async def run(self) -> None:
+            ctx = self.ctx
+            ctx.result = AllocateResult(ordered_assignment(order(ctx.blackboard["shared"]), ctx.children))
+
+    def fallback(ctx: InteractionContext) -> Result | None:
+        return AllocateResult(allocate_by_ids(ctx.members, ctx.children))
+
+    graph = BehaviorGraph(chain("share", "assign"), "share")
+    return Interaction(
+        name, "allocate", graph, {"share": Share, "assign": Assign}, timeout=5.0, fallback=fallback, doc=doc
+    )

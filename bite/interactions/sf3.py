@@ -12,9 +12,8 @@ leftward-looking to the most rightward (ties by id) take the children as SF2 fil
 from __future__ import annotations
 
 from ..bus.messages import Message, register
-from ..kernel import AllocateResult, BehaviorGraph, InteractionContext, Step, allocate_by_ids
-from ..kernel.interaction import Interaction, Result
-from .base import chain, exchange, ordered_assignment
+from ..kernel import InteractionContext
+from .base import allocate_by_exchange
 
 
 class HeadAngle(Message, frozen=True, kw_only=True, tag="sf3.head"):
@@ -26,32 +25,13 @@ class HeadAngle(Message, frozen=True, kw_only=True, tag="sf3.head"):
 register(HeadAngle)
 
 
-class Share(Step):
-    async def run(self) -> None:
-        ctx = self.ctx
-        pan = ctx.facts.get("head_pan", 0.0)
-        mine = HeadAngle(sender=ctx.me, pan=float(pan) if isinstance(pan, (int, float)) else 0.0)
-        ctx.blackboard["angles"] = await exchange(ctx, mine, HeadAngle)
+def _mine(ctx: InteractionContext) -> HeadAngle:
+    pan = ctx.facts.get("head_pan", 0.0)
+    return HeadAngle(sender=ctx.me, pan=float(pan) if isinstance(pan, (int, float)) else 0.0)
 
 
-class Assign(Step):
-    async def run(self) -> None:
-        ctx = self.ctx
-        got = ctx.blackboard["angles"]
-        order = sorted(got, key=lambda r: (-got[r].pan, r))
-        ctx.result = AllocateResult(ordered_assignment(order, ctx.children))
+def _order(got: dict[str, Message]) -> list[str]:
+    return sorted(got, key=lambda r: (-got[r].pan, r))  # type: ignore[attr-defined]
 
 
-def _fallback(ctx: InteractionContext) -> Result | None:
-    return AllocateResult(allocate_by_ids(ctx.members, ctx.children))
-
-
-INTERACTION = Interaction(
-    "SF3",
-    "allocate",
-    BehaviorGraph(chain("share", "assign"), "share"),
-    {"share": Share, "assign": Assign},
-    timeout=5.0,
-    fallback=_fallback,
-    doc=__doc__ or "",
-)
+INTERACTION = allocate_by_exchange("SF3", HeadAngle, _mine, _order, __doc__ or "")

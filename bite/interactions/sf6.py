@@ -11,9 +11,8 @@ the order of their colors' names (ties by id) take the children as SF2 fills the
 from __future__ import annotations
 
 from ..bus.messages import Message, register
-from ..kernel import AllocateResult, BehaviorGraph, InteractionContext, Step, allocate_by_ids
-from ..kernel.interaction import Interaction, Result
-from .base import chain, exchange, ordered_assignment
+from ..kernel import InteractionContext
+from .base import allocate_by_exchange
 
 
 class Color(Message, frozen=True, kw_only=True, tag="sf6.color"):
@@ -25,31 +24,12 @@ class Color(Message, frozen=True, kw_only=True, tag="sf6.color"):
 register(Color)
 
 
-class Share(Step):
-    async def run(self) -> None:
-        ctx = self.ctx
-        color = str(ctx.attributes.get(ctx.me, {}).get("color", ""))
-        ctx.blackboard["colors"] = await exchange(ctx, Color(sender=ctx.me, color=color), Color)
+def _mine(ctx: InteractionContext) -> Color:
+    return Color(sender=ctx.me, color=str(ctx.attributes.get(ctx.me, {}).get("color", "")))
 
 
-class Assign(Step):
-    async def run(self) -> None:
-        ctx = self.ctx
-        got = ctx.blackboard["colors"]
-        order = sorted(got, key=lambda r: (got[r].color, r))
-        ctx.result = AllocateResult(ordered_assignment(order, ctx.children))
+def _order(got: dict[str, Message]) -> list[str]:
+    return sorted(got, key=lambda r: (got[r].color, r))  # type: ignore[attr-defined]
 
 
-def _fallback(ctx: InteractionContext) -> Result | None:
-    return AllocateResult(allocate_by_ids(ctx.members, ctx.children))
-
-
-INTERACTION = Interaction(
-    "SF6",
-    "allocate",
-    BehaviorGraph(chain("share", "assign"), "share"),
-    {"share": Share, "assign": Assign},
-    timeout=5.0,
-    fallback=_fallback,
-    doc=__doc__ or "",
-)
+INTERACTION = allocate_by_exchange("SF6", Color, _mine, _order, __doc__ or "")

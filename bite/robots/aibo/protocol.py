@@ -210,31 +210,27 @@ def _decode(buf: memoryview, expect_model: str | None) -> tuple[WorldState, int]
         model = bytes(buf[:end]).decode("ascii", "replace")
         if expect_model and model != expect_model:
             raise WorldStateError(f"model {model!r}, expected {expect_model!r}")
-        pos = end + 1
-        ts, frame = _unpack(buf, pos, "<II")
-        pos += 8
-        arrays = []
-        for _ in range(4):
-            (n,) = _unpack(buf, pos, "<I")
-            if n > _MAX_COUNT:
-                raise WorldStateError(f"implausible count {n}")
-            pos += 4
-            arrays.append(list(_unpack(buf, pos, f"<{n}f")))
-            pos += 4 * n
+        ts, frame = _unpack(buf, end + 1, "<II")
+        arrays, pos = _counted(buf, end + 9, 4)
         return WorldState(model, ts, frame, *arrays), pos
     (ts,) = _unpack(buf, 0, "<i")
-    pos = 4
+    arrays, pos = _counted(buf, 4, 3)
+    duties = list(_unpack(buf, pos, f"<{len(arrays[0])}f"))
+    pos += 4 * len(arrays[0])
+    return WorldState("", ts, 0, arrays[0], arrays[1], arrays[2], duties), pos
+
+
+def _counted(buf: memoryview, pos: int, how_many: int) -> tuple[list[list[float]], int]:
+    """``how_many`` float arrays, each after its uint32 count; the arrays and the end position."""
     arrays = []
-    for _ in range(3):
+    for _ in range(how_many):
         (n,) = _unpack(buf, pos, "<I")
         if n > _MAX_COUNT:
             raise WorldStateError(f"implausible count {n}")
         pos += 4
         arrays.append(list(_unpack(buf, pos, f"<{n}f")))
         pos += 4 * n
-    duties = list(_unpack(buf, pos, f"<{len(arrays[0])}f"))
-    pos += 4 * len(arrays[0])
-    return WorldState("", ts, 0, arrays[0], arrays[1], arrays[2], duties), pos
+    return arrays, pos
 
 
 class IncompleteError(WorldStateError):
