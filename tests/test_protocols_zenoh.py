@@ -59,7 +59,7 @@ def graph_for(protocol: str) -> BehaviorGraph:
     )
 
 
-@pytest.mark.parametrize("protocol", sorted(BUILTIN))
+@pytest.mark.parametrize("protocol", [*sorted(BUILTIN), "my_protocols:LAST"])
 async def test_protocol_agrees_over_zenoh(protocol: str, router: tuple[str, ...]) -> None:
     """All members commit the same valid result, without falling back, over real Zenoh."""
     buses = [Bus("proto", r, BusConfig(connect=router)) for r in ROBOTS]
@@ -96,6 +96,8 @@ async def test_protocol_agrees_over_zenoh(protocol: str, router: tuple[str, ...]
         assert sorted(results[0].assignment.values()) == ["f", "g", "l"]  # type: ignore[union-attr]
     elif kind == "decide":
         assert results[0].choice in ("x", "y")  # type: ignore[union-attr]
+    if protocol == "my_protocols:LAST":  # the user's protocol, loaded from outside the package
+        assert results[0].choice == "y"  # type: ignore[union-attr]
 
 
 TALKING = sorted(n for n in BUILTIN if load(n).talks)
