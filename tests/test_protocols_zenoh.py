@@ -155,8 +155,15 @@ async def test_protocol_ends_when_a_member_dies_mid_protocol(protocol: str, rout
             await survivors
     finally:
         await asyncio.gather(*(b.close() for b in buses))
+    assert set(obs.results) >= {"a", "b"}  # both survivors ended, within the bound
     ra, rb = obs.results["a"][0], obs.results["b"][0]
-    assert ra == rb  # agreement among the survivors
+    if protocol in AGREE_UNDER_CRASH:
+        assert ra == rb  # the survivors adopt the (surviving) caller's announcement
+    # SF3, SF5, SF6, SF8 are one-round exchanges: a member that spoke and then died may be counted
+    # by one survivor and not the other (their docstrings say so), so only termination is promised
+
+
+AGREE_UNDER_CRASH = {"S1", "S2", "S3", "SF4", "SF9"}
 
 
 @pytest.mark.parametrize("protocol", TALKING)

@@ -4,7 +4,11 @@ Graph: ``share → assign``. Each member sends its current head pan (the world-m
 ``head_pan``, radians; 0 if the spec does not declare it); robots ordered from the most
 leftward-looking to the most rightward (ties by id) take the children as SF2 fills them.
 
-- Messages: N. Rounds: 1. Agreement: all order the same exchanged angles. Validity: as SF2.
+- Messages: N. Rounds: 1. Validity: as SF2.
+- Agreement: all order the same exchanged values while every member stays alive. A member
+  that sends its value and then dies may be counted by some survivors and not others (one
+  round, no announcement), so under a crash only termination is promised; S2 or a called
+  protocol closes the gap.
 - Termination: dead members drop out; bounded by the 5 s timeout. Partition: both sides allocate
   among themselves. Fallback: SF2's rule by id.
 """

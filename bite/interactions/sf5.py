@@ -7,7 +7,9 @@ uniformly among its enabled candidates, with a generator seeded by the instance.
 
 - Messages: N candidacies + 1 announcement. Rounds: 2.
 - Agreement: every member elects the same leader from the same candidacies, then adopts its
-  announcement. Validity: the leader's enabled candidate.
+  announcement. A member that stands and then dies may be counted by some and not others, so
+  under a crash two leaders can be elected; only termination is promised then. Validity: the
+  leader's enabled candidate.
 - Termination: dead members drop out of the election; a member whose leader dies fails over at
   once; bounded by the 5 s timeout. Partition: each side elects its own leader and progresses.
 - Fallback: the local SF1 rule.
