@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
+from typing import Any
 
 from ..bus.messages import Message
 from ..kernel import (
@@ -84,6 +85,11 @@ async def receive_from(ctx: InteractionContext, kind: type[Message], senders: se
         if isinstance(item, kind) and item.sender in senders and item.sender not in got:
             got[item.sender] = item
     return got
+
+
+async def receive_one(ctx: InteractionContext, kind: type[Message], sender: str) -> Any:
+    """The ``kind`` message from ``sender`` (InteractionFailed if it dies first; see receive_from)."""
+    return (await receive_from(ctx, kind, {sender}))[sender]
 
 
 async def exchange(ctx: InteractionContext, mine: Message, kind: type[Message]) -> dict[str, Message]:

@@ -27,7 +27,7 @@ from collections import Counter
 from ..bus.messages import Message, register
 from ..kernel import BehaviorGraph, DecideResult, InteractionContext, InteractionFailed, Step, first_enabled
 from ..kernel.interaction import Interaction, Result
-from .base import chain, node, receive_from
+from .base import chain, node, receive_from, receive_one
 
 
 class VoteCall(Message, frozen=True, kw_only=True, tag="s1.call"):
@@ -109,9 +109,7 @@ class AwaitCall(Step):
     async def run(self) -> None:
         ctx = self.ctx
         caller = _caller(ctx)
-        got = await receive_from(ctx, VoteCall, {caller})
-        msg = got[caller]
-        assert isinstance(msg, VoteCall)
+        msg = await receive_one(ctx, VoteCall, caller)
         ctx.blackboard["offered"] = list(msg.candidates)
 
 
@@ -130,9 +128,7 @@ class AwaitResult(Step):
     async def run(self) -> None:
         ctx = self.ctx
         caller = _caller(ctx)
-        got = await receive_from(ctx, VoteResult, {caller})
-        msg = got[caller]
-        assert isinstance(msg, VoteResult)
+        msg = await receive_one(ctx, VoteResult, caller)
         ctx.result = DecideResult(msg.winner)
 
 

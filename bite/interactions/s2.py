@@ -24,7 +24,7 @@ from __future__ import annotations
 from ..bus.messages import Message, register
 from ..kernel import AllocateResult, BehaviorGraph, InteractionContext, Step, allocate_by_ids
 from ..kernel.interaction import Interaction, Result
-from .base import receive_from, role_holder, roles
+from .base import receive_from, receive_one, role_holder, roles
 
 
 class CallForBids(Message, frozen=True, kw_only=True, tag="s2.call"):
@@ -95,8 +95,7 @@ class AwaitCall(Step):
     async def run(self) -> None:
         ctx = self.ctx
         boss = role_holder(ctx, "auctioneer")
-        msg = (await receive_from(ctx, CallForBids, {boss}))[boss]
-        assert isinstance(msg, CallForBids)
+        msg = await receive_one(ctx, CallForBids, boss)
         ctx.blackboard["children"] = list(msg.children)
 
 
@@ -110,8 +109,7 @@ class AwaitAward(Step):
     async def run(self) -> None:
         ctx = self.ctx
         boss = role_holder(ctx, "auctioneer")
-        msg = (await receive_from(ctx, Award, {boss}))[boss]
-        assert isinstance(msg, Award)
+        msg = await receive_one(ctx, Award, boss)
         ctx.result = AllocateResult(dict(msg.assignment))
 
 

@@ -19,7 +19,7 @@ from __future__ import annotations
 from ..bus.messages import Message, register
 from ..kernel import BehaviorGraph, DecideResult, InteractionContext, Step
 from ..kernel.interaction import Interaction, Result
-from .base import receive_from, role_holder, roles
+from .base import receive_one, role_holder, roles
 
 
 class Decision(Message, frozen=True, kw_only=True, tag="sf4.decision"):
@@ -58,8 +58,7 @@ class AwaitDecision(Step):
     async def run(self) -> None:
         ctx = self.ctx
         leader = role_holder(ctx, "leader")
-        msg = (await receive_from(ctx, Decision, {leader}))[leader]
-        assert isinstance(msg, Decision)
+        msg = await receive_one(ctx, Decision, leader)
         ctx.result = DecideResult(msg.choice)
 
 

@@ -23,7 +23,7 @@ import zlib
 from ..bus.messages import Message, register
 from ..kernel import BehaviorGraph, DecideResult, InteractionContext, Step, first_enabled
 from ..kernel.interaction import Interaction, Result
-from .base import chain, exchange, receive_from
+from .base import chain, exchange, receive_one
 
 
 class Candidacy(Message, frozen=True, kw_only=True, tag="sf5.candidacy"):
@@ -73,8 +73,7 @@ class AwaitPick(Step):
         ctx = self.ctx
         if ctx.result is None:
             leader = ctx.blackboard["leader"]
-            msg = (await receive_from(ctx, Pick, {leader}))[leader]
-            assert isinstance(msg, Pick)
+            msg = await receive_one(ctx, Pick, leader)
             ctx.result = DecideResult(msg.choice)
 
 

@@ -22,7 +22,7 @@ from __future__ import annotations
 from ..bus.messages import Message, register
 from ..kernel import BehaviorGraph, DecideResult, InteractionContext, Step, first_enabled
 from ..kernel.interaction import Interaction, Result
-from .base import receive_from, role_holder, roles
+from .base import receive_from, receive_one, role_holder, roles
 
 
 class Call(Message, frozen=True, kw_only=True, tag="sf9.call"):
@@ -98,8 +98,7 @@ class AwaitCall(Step):
     async def run(self) -> None:
         ctx = self.ctx
         caller = role_holder(ctx, "caller")
-        msg = (await receive_from(ctx, Call, {caller}))[caller]
-        assert isinstance(msg, Call)
+        msg = await receive_one(ctx, Call, caller)
         ctx.blackboard["offered"] = list(msg.candidates)
 
 
@@ -113,8 +112,7 @@ class AwaitWinner(Step):
     async def run(self) -> None:
         ctx = self.ctx
         caller = role_holder(ctx, "caller")
-        msg = (await receive_from(ctx, Winner, {caller}))[caller]
-        assert isinstance(msg, Winner)
+        msg = await receive_one(ctx, Winner, caller)
         ctx.blackboard["winner"] = msg.winner
 
 
@@ -127,8 +125,7 @@ class AwaitCommit(Step):
     async def run(self) -> None:
         ctx = self.ctx
         caller = role_holder(ctx, "caller")
-        msg = (await receive_from(ctx, Commit, {caller}))[caller]
-        assert isinstance(msg, Commit)
+        msg = await receive_one(ctx, Commit, caller)
         ctx.result = DecideResult(msg.winner)
 
 
