@@ -10,8 +10,6 @@ from __future__ import annotations
 
 import re
 import sys
-from collections.abc import Iterator
-from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -144,21 +142,16 @@ def read_spec(path: str | Path) -> tuple[TeamSpec | None, list[Problem], dict[st
     for key in ("mission", "robots", "start", "behaviors"):
         if key not in data:
             c.add(key, "missing (required)")
-    parts: dict[str, Any] = {}
-    if "mission" in data:
-        parts["mission"] = c.convert(data["mission"], Name, "mission")
-    if "start" in data:
-        parts["start"] = c.convert(data["start"], str, "start")
-    if "doc" in data:
-        parts["doc"] = c.convert(data["doc"], str, "doc")
-    if "default_configuration" in data:
-        parts["default_configuration"] = c.convert(data["default_configuration"], str, "default_configuration")
-    parts["robots"] = _convert_list(c, data.get("robots", []), RobotSpec, "robots")
-    parts["behaviors"] = _convert_map(c, data.get("behaviors", {}), BehaviorSpec, "behaviors")
-    parts["facts"] = _convert_map(c, data.get("facts", {}) or {}, FactSpec, "facts")
-    parts["configurations"] = _convert_map(c, data.get("configurations", {}) or {}, Configuration, "configurations")
-    parts["subteams"] = c.convert(data.get("subteams", {}) or {}, dict[str, list[str]], "subteams") or {}
-    parts["settings"] = c.convert(data.get("settings", {}) or {}, Settings, "settings") or Settings()
+    # each section and entry on its own, so that one bad entry does not hide another
+    for key, typ in (("mission", Name), ("start", str), ("doc", str), ("default_configuration", str)):
+        if key in data:
+            c.convert(data[key], typ, key)
+    _convert_list(c, data.get("robots", []), RobotSpec, "robots")
+    _convert_map(c, data.get("behaviors", {}), BehaviorSpec, "behaviors")
+    _convert_map(c, data.get("facts") or {}, FactSpec, "facts")
+    _convert_map(c, data.get("configurations") or {}, Configuration, "configurations")
+    c.convert(data.get("subteams") or {}, dict[str, list[str]], "subteams")
+    c.convert(data.get("settings") or {}, Settings, "settings")
     if c.problems:
         return None, c.problems, lines
     try:
@@ -188,17 +181,14 @@ def _convert_map(c: _Collector, value: Any, typ: type, path: str) -> dict[str, A
     return out
 
 
-@contextmanager
-def spec_import_path(file: str) -> Iterator[None]:
-    """Put the spec's folder on ``sys.path`` so ``module:Class`` finds the user's modules."""
+def add_spec_folder_to_path(file: str) -> None:
+    """Put the spec's folder on ``sys.path`` so ``module:Class`` finds the user's modules.
+
+    It stays there: the run imports the taskwork classes again when it starts.
+    """
     folder = str(Path(file).resolve().parent)
-    added = folder not in sys.path
-    if added:
+    if folder not in sys.path:
         sys.path.insert(0, folder)
-    try:
-        yield
-    finally:
-        pass  # kept on the path: taskwork classes are imported again when the run starts
 
 
 def compile_graph(spec: TeamSpec) -> BehaviorGraph:
@@ -237,8 +227,8 @@ def load_team(path: str | Path, configuration: str | None = None) -> Team:
     spec, problems, lines = read_spec(path)
     if spec is None:
         raise SpecError(problems)
-    with spec_import_path(file):
-        problems = validate(spec, file, lines, configuration)
+    add_spec_folder_to_path(file)
+    problems = validate(spec, file, lines, configuration)
     if problems:
         raise SpecError(problems)
     graph = compile_graph(spec)
