@@ -20,7 +20,7 @@ from typing import Any
 import zenoh
 
 from bite.bus import Bus, BusConfig, Router
-from bite.interactions import Library
+from bite.interactions import Library, load
 from bite.kernel import Behavior, BehaviorGraph, Control, Observer, Point, TeamHierarchy
 
 from .common import summary_ms
@@ -100,7 +100,9 @@ class _Ends(Observer):
             self.ends[control.me] = asyncio.get_running_loop().time()
 
 
-class _Instant:
+class Instant:
+    """An atomic behavior that ends at once (the decisions are what is measured)."""
+
     def __init__(self, frame: object) -> None:
         pass
 
@@ -111,34 +113,32 @@ class _Instant:
         return None
 
 
-def _graph(protocol: str, kind: str) -> BehaviorGraph:
+def point_graph(protocol: str) -> BehaviorGraph:
+    """The smallest graph with one point of the kind ``protocol`` serves, bound to it."""
+    kind = load(protocol).kind
+    point = {kind: Point(kind, protocol)}
     if kind == "decide":
-        return BehaviorGraph(
-            [
-                Behavior("s", team=True, next=("x", "y"), points={"decide": Point("decide", protocol)}),
-                Behavior("x"),
-                Behavior("y"),
-            ],
-            "s",
-        )
-    if kind == "allocate":
-        return BehaviorGraph(
-            [
-                Behavior("s", team=True, children=("l", "f", "g"), points={"allocate": Point("allocate", protocol)}),
-                Behavior("l"),
-                Behavior("f"),
-                Behavior("g"),
-            ],
-            "s",
-        )
-    return BehaviorGraph(
-        [Behavior("s", team=True, children=("w",), points={"terminate": Point("terminate", protocol)}), Behavior("w")],
-        "s",
-    )
+        root, leaves = Behavior("s", team=True, next=("x", "y"), points=point), ("x", "y")
+    elif kind == "allocate":
+        root, leaves = Behavior("s", team=True, children=("l", "f", "g"), points=point), ("l", "f", "g")
+    else:
+        root, leaves = Behavior("s", team=True, children=("w",), points=point), ("w",)
+    return BehaviorGraph([root, *map(Behavior, leaves)], "s")
+
+
+def _message_row(n: int, protocol: str, per: dict[str, float], nbytes: float, **more: Any) -> dict[str, Any]:
+    return {
+        "n": n,
+        "protocol": protocol,
+        "messages": round(sum(per.values()), 2),
+        "bytes": round(nbytes),
+        "by_type": per,
+        **more,
+    }
 
 
 async def through_bite(
-    endpoints: tuple[str, ...], n: int, protocol: str, kind: str, iterations: int
+    endpoints: tuple[str, ...], n: int, protocol: str, iterations: int
 ) -> tuple[list[float], dict[str, float], float]:
     """Latencies (s) of ``protocol`` among n agents, messages per decision by type, bytes per decision."""
     robots = [f"r{i:02d}" for i in range(n)]
@@ -150,7 +150,7 @@ async def through_bite(
             if missing:
                 raise RuntimeError(f"{len(missing)} agents never came alive")
         lib = Library()
-        graph = _graph(protocol, kind)
+        graph = point_graph(protocol)
         loop = asyncio.get_running_loop()
         lat = []
         before = [dict(b.counters.by_tag) for b in buses]
@@ -164,7 +164,7 @@ async def through_bite(
                     TeamHierarchy(robots),
                     r,
                     resolve=lib,
-                    atomic=_Instant,
+                    atomic=Instant,
                     channels=b,
                     observer=obs,
                     alive=b.alive,
@@ -202,37 +202,19 @@ async def run(quick: bool) -> dict[str, Any]:
             fl = await asyncio.to_thread(floor, ep, n, it)
             row: dict[str, Any] = {"n": n, "floor": summary_ms(fl)}
             for proto in ("SF8", "S1", "SF1"):
-                lat, per, nbytes = await through_bite(ep, n, proto, "decide", it)
+                lat, per, nbytes = await through_bite(ep, n, proto, it)
                 row[proto] = summary_ms(lat)
                 if n <= 10:
-                    out["messages"].append(
-                        {
-                            "n": n,
-                            "protocol": proto,
-                            "messages": round(sum(per.values()), 2),
-                            "bytes": round(nbytes),
-                            "by_type": per,
-                        }
-                    )
+                    out["messages"].append(_message_row(n, proto, per, nbytes))
             for proto in ("SF8", "S1"):
                 row[f"{proto}_over_floor_p50"] = round(row[proto]["p50_ms"] / row["floor"]["p50_ms"], 2)
             out["latency"].append(row)
             print(f"  decisions: N={n} done", flush=True)
-        lat, per, _ = await through_bite(ep, 3, "S2", "allocate", 20 if quick else 200)
+        lat, per, _ = await through_bite(ep, 3, "S2", 20 if quick else 200)
         out["allocation"].append({**summary_ms(lat), "samples": len(lat), "n": 3, "protocol": "S2", "roles": 3})
-        extra = [("SF4", "decide"), ("SF5", "decide"), ("SF7", "decide"), ("SF9", "decide"), ("SF2", "allocate"),
-                 ("SF3", "allocate"), ("SF6", "allocate"), ("S2", "allocate"), ("S3", "terminate")]  # fmt: skip
+        extra = ["SF4", "SF5", "SF7", "SF9", "SF2", "SF3", "SF6", "S2", "S3"]
         for n in [3] if quick else [3, 5, 10]:
-            for proto, kind in extra:
-                lat, per, nbytes = await through_bite(ep, n, proto, kind, 10 if quick else 30)
-                out["messages"].append(
-                    {
-                        "n": n,
-                        "protocol": proto,
-                        "messages": round(sum(per.values()), 2),
-                        "bytes": round(nbytes),
-                        "by_type": per,
-                        "latency": summary_ms(lat),
-                    }
-                )
+            for proto in extra:
+                lat, per, nbytes = await through_bite(ep, n, proto, 10 if quick else 30)
+                out["messages"].append(_message_row(n, proto, per, nbytes, latency=summary_ms(lat)))
     return out

@@ -11,6 +11,7 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 FORMATION = ROOT / "examples" / "formation" / "formation.yaml"
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(ROOT))  # bench/ helpers, however pytest is started
 
 
 @pytest.fixture

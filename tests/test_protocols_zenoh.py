@@ -6,9 +6,10 @@ import asyncio
 
 import pytest
 
+from bench.decisions import Instant, point_graph
 from bite.bus import Bus, BusConfig
 from bite.interactions import BUILTIN, Library, load
-from bite.kernel import Behavior, BehaviorGraph, Control, Observer, Point, TeamHierarchy
+from bite.kernel import Control, Observer, TeamHierarchy
 
 ROBOTS = ["a", "b", "c"]
 
@@ -20,43 +21,6 @@ class Results(Observer):
     def interaction_ended(self, control, ctx, seconds, outcome) -> None:  # type: ignore[no-untyped-def]
         if control.depth == 0:
             self.results[control.me] = (ctx.result, outcome)
-
-
-class Instant:
-    def __init__(self, frame: object) -> None:
-        pass
-
-    async def run(self) -> None:
-        return None
-
-    async def stop(self) -> None:
-        return None
-
-
-def graph_for(protocol: str) -> BehaviorGraph:
-    kind = load(protocol).kind
-    if kind == "decide":
-        return BehaviorGraph(
-            [
-                Behavior("s", team=True, next=("x", "y"), points={"decide": Point("decide", protocol)}),
-                Behavior("x"),
-                Behavior("y"),
-            ],
-            "s",
-        )
-    if kind == "allocate":
-        kids = ("l", "f", "g")
-        return BehaviorGraph(
-            [
-                Behavior("s", team=True, children=kids, points={"allocate": Point("allocate", protocol)}),
-                *(Behavior(k) for k in kids),
-            ],
-            "s",
-        )
-    return BehaviorGraph(
-        [Behavior("s", team=True, children=("w",), points={"terminate": Point("terminate", protocol)}), Behavior("w")],
-        "s",
-    )
 
 
 @pytest.mark.parametrize("protocol", [*sorted(BUILTIN), "my_protocols:LAST"])
@@ -71,7 +35,7 @@ async def test_protocol_agrees_over_zenoh(protocol: str, router: tuple[str, ...]
         attrs = {"a": {"color": "pink"}, "b": {"color": "blue"}, "c": {"color": "yellow"}}
         controls = [
             Control(
-                graph_for(protocol),
+                point_graph(protocol),
                 TeamHierarchy(ROBOTS),
                 r,
                 resolve=Library(),
@@ -115,7 +79,7 @@ def _control(protocol: str, robot: str, bus: Bus, obs: Results) -> Control:
     attrs = {"a": {"color": "pink"}, "b": {"color": "blue"}, "c": {"color": "yellow"}}
     lib = Library({protocol: 1.0, "SF2": 1.0})
     return Control(
-        graph_for(protocol),
+        point_graph(protocol),
         TeamHierarchy(ROBOTS),
         robot,
         resolve=lib,
