@@ -9,7 +9,7 @@ import struct
 from collections.abc import AsyncIterator, Callable
 
 from bite.robots import KinematicWorld
-from bite.robots.aibo import PORTS, SimAibo
+from bite.robots.aibo import PORTS, AiboDriver, SimAibo
 
 _opened: list[asyncio.StreamWriter] = []
 
@@ -107,3 +107,14 @@ async def connect_retry(host: str, port: int, within: float = 5.0) -> tuple[asyn
                 return await connect(host, port)
             except ConnectionRefusedError:
                 await asyncio.sleep(0.01)
+
+
+@contextlib.asynccontextmanager
+async def driving(world: KinematicWorld, sim: SimAibo, **kw: object) -> AsyncIterator[AiboDriver]:
+    """An adapter started against ``sim`` (at the world's speed), closed afterwards."""
+    d = AiboDriver(sim.robot, sim.host, speed=world.speed, **kw)  # type: ignore[arg-type]
+    await d.start()
+    try:
+        yield d
+    finally:
+        await d.close()

@@ -13,7 +13,7 @@ import pytest
 from bite.errors import RobotUnavailable
 from bite.robots.aibo import MODELS, PORTS, AiboDriver, WorldState, decode_worldstate, encode_worldstate
 
-from aibo_helpers import connect, connect_retry, read_until, rec, select, sim_world, until, world_time_passes
+from aibo_helpers import connect, connect_retry, driving, read_until, rec, select, sim_world, until, world_time_passes
 
 # -- the simulator, spoken to byte by byte ----------------------------------------------------------
 
@@ -201,9 +201,7 @@ async def test_adapter_drives_the_robot_and_reads_it() -> None:
     """start() selects, connects, releases the e-stop; walk and head move the simulated robot."""
     async with sim_world("a", "b") as (world, sims):
         sim = sims["a"]
-        d = AiboDriver("a", sim.host, speed=world.speed, pose=(0.0, 0.0, 0.0))
-        await d.start()
-        try:
+        async with driving(world, sim, pose=(0.0, 0.0, 0.0)) as d:
             assert not sim.estopped and d.flavor == "5.x"
             d.walk(150.0, 0.0, 0.0)
             d.head(1.4)  # look left, where b stands
@@ -216,8 +214,6 @@ async def test_adapter_drives_the_robot_and_reads_it() -> None:
             assert r.head_pan == pytest.approx(1.4, abs=0.05)
             assert saw_b  # b stands to the left, where the head looks
             assert "sensor_NearIRDist" in r.sensors
-        finally:
-            await d.close()
         assert sim.estopped  # shut down: e-stop engaged
         assert all(n % 5 == 0 for n in sim.counters.walk_bytes)  # whole records only
 
@@ -226,25 +222,19 @@ async def test_adapter_clamps() -> None:
     """Values beyond the robot's range are clamped to -1..1 (ERS-7 tilt to -1..0)."""
     async with sim_world("a") as (world, sims):
         sim = sims["a"]
-        d = AiboDriver("a", sim.host, speed=world.speed)
-        await d.start()
-        try:
+        async with driving(world, sim) as d:
             d.walk(10_000.0, -10_000.0, math.nan)
             d.head(5.0, tilt=1.0)
             await world_time_passes(world, 0.5)
             assert sim.components == [1.0, -1.0, 0.0]
             assert sim.head_target[0] == 0.0 and sim.head_target[1] == pytest.approx(MODELS["ERS-7"].pan[1])
-        finally:
-            await d.close()
 
 
 async def test_adapter_reconnects_and_reselects_after_a_drop() -> None:
     """When the link drops mid-walk, the adapter reconnects, re-selects walk (5.x stopped it) and resumes."""
     async with sim_world("a") as (world, sims):
         sim = sims["a"]
-        d = AiboDriver("a", sim.host, speed=world.speed)
-        await d.start()
-        try:
+        async with driving(world, sim) as d:
             d.walk(150.0, 0.0, 0.0)
             await world_time_passes(world, 1.0)
             sim.drop_connections()
@@ -255,36 +245,26 @@ async def test_adapter_reconnects_and_reselects_after_a_drop() -> None:
             assert world.pose("a")[0] > x0 + 50  # walking again
             assert sim.running("walk") and not sim.estopped
             assert all(n % 5 == 0 for n in sim.counters.walk_bytes)  # no partial record, ever
-        finally:
-            await d.close()
 
 
 async def test_garbled_worldstate_is_logged_and_resynchronised() -> None:
     """A garbled packet is counted and skipped; readings go on from the next packet."""
     async with sim_world("a") as (world, sims):
         sim = sims["a"]
-        d = AiboDriver("a", sim.host, speed=world.speed)
-        await d.start()
-        try:
+        async with driving(world, sim) as d:
             await d.next_reading()
             sim.garble_next_worldstate(2)
             for _ in range(20):
                 await d.next_reading()
             assert d.stats.garbled >= 1
-        finally:
-            await d.close()
 
 
 async def test_wrong_model_is_refused() -> None:
     """An adapter told ERS-7 that meets an ERS-210 reports the robot unavailable, naming both."""
     async with sim_world("a", model="ERS-210") as (world, sims):
-        d = AiboDriver("a", sims["a"].host, speed=world.speed, model="ERS-7")
-        await d.start()
-        try:
+        async with driving(world, sims["a"], model="ERS-7") as d:
             with pytest.raises(RobotUnavailable, match=r"ERS-210.*expected 'ERS-7'"):
                 await read_many(d, 50)
-        finally:
-            await d.close()
 
 
 async def read_many(d: AiboDriver, n: int) -> None:
