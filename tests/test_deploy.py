@@ -80,15 +80,39 @@ def _flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
     return out
 
 
-def heard(session: zenoh.Session, key: str) -> list[str]:
-    """Start collecting the keys of samples under ``key`` (a list that fills in the background)."""
-    got: list[str] = []
-    sub = session.declare_subscriber(key, lambda s: got.append(str(s.key_expr)))
-    heard.subs.append(sub)  # type: ignore[attr-defined]
-    return got
+class Raw:
+    """Raw zenoh clients of the secured routers; their subscribers and sessions close at teardown."""
+
+    def __init__(self, pki: Path) -> None:
+        self.pki = pki
+        self.sessions: list[zenoh.Session] = []
+        self.subs: list[Any] = []
+
+    def client(self, endpoint: str, who: str) -> zenoh.Session:
+        s = client(self.pki, endpoint, who)
+        self.sessions.append(s)
+        return s
+
+    def heard(self, session: zenoh.Session, key: str) -> list[str]:
+        """Start collecting the keys of samples under ``key`` (a list that fills in the background)."""
+        got: list[str] = []
+        self.subs.append(session.declare_subscriber(key, lambda s: got.append(str(s.key_expr))))
+        return got
+
+    def close(self) -> None:
+        for sub in self.subs:
+            sub.undeclare()
+        for s in self.sessions:
+            s.close()
 
 
-heard.subs = []  # type: ignore[attr-defined]
+@pytest.fixture
+def raw(pki: Path) -> Iterator[Raw]:
+    r = Raw(pki)
+    try:
+        yield r
+    finally:
+        r.close()
 
 
 def grace() -> None:
@@ -128,90 +152,62 @@ def test_bite_reports_a_refused_connection_clearly(pki: Path, secured: str, tmp_
         open_session(BusConfig(config_file=str(path)))
 
 
-def test_a_robot_speaks_only_for_itself(pki: Path, secured: str) -> None:
+def test_a_robot_speaks_only_for_itself(secured: str, raw: Raw) -> None:
     """Rule <robot>-speaks-for-itself: a's puts under its own keys arrive; under b's keys they do not."""
-    a, b = client(pki, secured, "a"), client(pki, secured, "b")
-    try:
-        got = heard(b, f"bite/{M}/team/**")  # the team's keys, as bite subscribes to them
-        got_state = heard(b, f"bite/{M}/robot/*/state")
-        arrives(got, f"bite/{M}/team/team/probe/s/a", a.put)
-        arrives(got_state, f"bite/{M}/robot/a/state", a.put)
-        for key in (f"bite/{M}/team/team/x/s/b", f"bite/{M}/team/team/inform/b", f"bite/{M}/robot/b/state"):
-            a.put(key, b"forged")
-        a.put(f"bite/{M}/team/team/inform/a", b"ok")
-        arrives(got, f"bite/{M}/team/team/inform/a")
-        assert not [k for k in got + got_state if k.endswith("/b")]  # nothing under b's keys got through
-    finally:
-        for s in heard.subs:  # type: ignore[attr-defined]
-            s.undeclare()
-        heard.subs.clear()  # type: ignore[attr-defined]
-        a.close()
-        b.close()
+    a, b = raw.client(secured, "a"), raw.client(secured, "b")
+    got = raw.heard(b, f"bite/{M}/team/**")  # the team's keys, as bite subscribes to them
+    got_state = raw.heard(b, f"bite/{M}/robot/*/state")
+    arrives(got, f"bite/{M}/team/team/probe/s/a", a.put)
+    arrives(got_state, f"bite/{M}/robot/a/state", a.put)
+    for key in (f"bite/{M}/team/team/x/s/b", f"bite/{M}/team/team/inform/b", f"bite/{M}/robot/b/state"):
+        a.put(key, b"forged")
+    a.put(f"bite/{M}/team/team/inform/a", b"ok")
+    arrives(got, f"bite/{M}/team/team/inform/a")
+    assert not [k for k in got + got_state if k.endswith("/b")]  # nothing under b's keys got through
 
 
-def test_liveliness_only_under_its_own_id(pki: Path, secured: str) -> None:
+def test_liveliness_only_under_its_own_id(secured: str, raw: Raw) -> None:
     """Rule <robot>-alive: a's token under its own id is seen; a token claiming b's id is not."""
-    a, b = client(pki, secured, "a"), client(pki, secured, "b")
+    a, b = raw.client(secured, "a"), raw.client(secured, "b")
     seen: list[str] = []
-    sub = b.liveliness().declare_subscriber(f"bite/{M}/alive/*", lambda s: seen.append(str(s.key_expr)), history=True)
-    try:
-        forged = a.liveliness().declare_token(f"bite/{M}/alive/c")
-        own = a.liveliness().declare_token(f"bite/{M}/alive/a")
-        arrives(seen, f"bite/{M}/alive/a")
-        assert seen == [f"bite/{M}/alive/a"]
-        own.undeclare()
-        forged.undeclare()
-    finally:
-        sub.undeclare()
-        a.close()
-        b.close()
+    raw.subs.append(
+        b.liveliness().declare_subscriber(f"bite/{M}/alive/*", lambda s: seen.append(str(s.key_expr)), history=True)
+    )
+    forged = a.liveliness().declare_token(f"bite/{M}/alive/c")
+    own = a.liveliness().declare_token(f"bite/{M}/alive/a")
+    arrives(seen, f"bite/{M}/alive/a")
+    assert seen == [f"bite/{M}/alive/a"]
+    own.undeclare()
+    forged.undeclare()
 
 
-def test_team_traffic_reaches_subscribers_and_operators(pki: Path, secured: str) -> None:
+def test_team_traffic_reaches_subscribers_and_operators(secured: str, raw: Raw) -> None:
     """Rules listen-to-team and hear-team: robots and operators hear the team; operators cannot speak."""
-    a, c, op = client(pki, secured, "a"), client(pki, secured, "c"), client(pki, secured, "operator")
-    try:
-        got_c, got_c_state = heard(c, f"bite/{M}/team/**"), heard(c, f"bite/{M}/robot/*/state")
-        got_op = heard(op, f"bite/{M}/robot/*/state")
-        arrives(got_c, f"bite/{M}/team/team/x/s/a", a.put)  # robots hear the team
-        arrives(got_op, f"bite/{M}/robot/a/state", a.put)  # operators hear the robots' states
-        op.put(f"bite/{M}/robot/b/state", b"operators only listen")
-        a.put(f"bite/{M}/robot/a/state", b"marker after")
-        arrives(got_c_state, f"bite/{M}/robot/a/state")
-        grace()  # the operator is another publisher: its (denied) put has no marker to wait on
-        assert f"bite/{M}/robot/b/state" not in got_c_state
-    finally:
-        for s in heard.subs:  # type: ignore[attr-defined]
-            s.undeclare()
-        heard.subs.clear()  # type: ignore[attr-defined]
-        for s in (a, c, op):
-            s.close()
+    a, c, op = raw.client(secured, "a"), raw.client(secured, "c"), raw.client(secured, "operator")
+    got_c, got_c_state = raw.heard(c, f"bite/{M}/team/**"), raw.heard(c, f"bite/{M}/robot/*/state")
+    got_op = raw.heard(op, f"bite/{M}/robot/*/state")
+    arrives(got_c, f"bite/{M}/team/team/x/s/a", a.put)  # robots hear the team
+    arrives(got_op, f"bite/{M}/robot/a/state", a.put)  # operators hear the robots' states
+    op.put(f"bite/{M}/robot/b/state", b"operators only listen")
+    a.put(f"bite/{M}/robot/a/state", b"marker after")
+    arrives(got_c_state, f"bite/{M}/robot/a/state")
+    grace()  # the operator is another publisher: its (denied) put has no marker to wait on
+    assert f"bite/{M}/robot/b/state" not in got_c_state
 
 
-def test_default_deny_for_a_certificate_no_policy_names(pki: Path, secured: str) -> None:
+def test_default_deny_for_a_certificate_no_policy_names(secured: str, raw: Raw) -> None:
     """A lab certificate that no subject names ("intruder") may connect but neither speaks nor hears."""
-    a, intruder = client(pki, secured, "a"), client(pki, secured, "intruder")
-    try:
-        got_intruder = heard(intruder, f"bite/{M}/team/**")
-        got_a = heard(a, f"bite/{M}/team/**")
-        b = client(pki, secured, "b")
-        try:
-            arrives(got_a, f"bite/{M}/team/team/x/s/b", b.put)  # the router carries b's traffic to a...
-            intruder.put(f"bite/{M}/team/team/x/s/intruder", b"noise")
-            grace()  # ...but not the intruder's (no marker of its own can pass), nor a's to the intruder:
-            assert f"bite/{M}/team/team/x/s/intruder" not in got_a
-            assert f"bite/{M}/team/team/x/s/b" not in got_intruder
-        finally:
-            b.close()
-    finally:
-        for s in heard.subs:  # type: ignore[attr-defined]
-            s.undeclare()
-        heard.subs.clear()  # type: ignore[attr-defined]
-        a.close()
-        intruder.close()
+    a, b, intruder = raw.client(secured, "a"), raw.client(secured, "b"), raw.client(secured, "intruder")
+    got_intruder = raw.heard(intruder, f"bite/{M}/team/**")
+    got_a = raw.heard(a, f"bite/{M}/team/**")
+    arrives(got_a, f"bite/{M}/team/team/x/s/b", b.put)  # the router carries b's traffic to a...
+    intruder.put(f"bite/{M}/team/team/x/s/intruder", b"noise")
+    grace()  # ...but not the intruder's (no marker of its own can pass), nor a's to the intruder:
+    assert f"bite/{M}/team/team/x/s/intruder" not in got_a
+    assert f"bite/{M}/team/team/x/s/b" not in got_intruder
 
 
-def test_routers_meshed_across_rooms_carry_the_team(pki: Path, tmp_path: Path) -> None:
+def test_routers_meshed_across_rooms_carry_the_team(pki: Path, tmp_path: Path, raw: Raw) -> None:
     """Two secured routers trunked over mutual TLS: a robot in each room hears the other; forgeries still stop."""
     p1, p2 = free_port(), free_port()
     certs = str(pki / "lab")
@@ -221,20 +217,13 @@ def test_routers_meshed_across_rooms_carry_the_team(pki: Path, tmp_path: Path) -
     (tmp_path / "r2.json5").write_text(json.dumps(room2))
     assert lint_config(str(tmp_path / "r2.json5")) == []
     with Router(config_file=str(tmp_path / "r1.json5")), Router(config_file=str(tmp_path / "r2.json5")):
-        a, b = client(pki, f"tls/localhost:{p1}", "a"), client(pki, f"tls/localhost:{p2}", "b")
-        try:
-            got = heard(b, f"bite/{M}/team/**")
-            arrives(got, f"bite/{M}/team/team/x/s/a", a.put, within=10)  # across the hall
-            a.put(f"bite/{M}/team/team/x/s/c", b"forged")
-            a.put(f"bite/{M}/team/team/y/s/a", b"marker")
-            arrives(got, f"bite/{M}/team/team/y/s/a")
-            assert f"bite/{M}/team/team/x/s/c" not in got
-        finally:
-            for s in heard.subs:  # type: ignore[attr-defined]
-                s.undeclare()
-            heard.subs.clear()  # type: ignore[attr-defined]
-            a.close()
-            b.close()
+        a, b = raw.client(f"tls/localhost:{p1}", "a"), raw.client(f"tls/localhost:{p2}", "b")
+        got = raw.heard(b, f"bite/{M}/team/**")
+        arrives(got, f"bite/{M}/team/team/x/s/a", a.put, within=10)  # across the hall
+        a.put(f"bite/{M}/team/team/x/s/c", b"forged")
+        a.put(f"bite/{M}/team/team/y/s/a", b"marker")
+        arrives(got, f"bite/{M}/team/team/y/s/a")
+        assert f"bite/{M}/team/team/x/s/c" not in got
 
 
 @pytest.fixture
