@@ -21,15 +21,26 @@ import asyncio
 import contextlib
 import importlib
 import math
+import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import structlog
 
-from .bus import Bus, Inform, RobotState, Stats
+from .bus import Bus, DecisionRecord, Inform, RobotState, Stats
 from .errors import BiteError, PeerLostError
-from .kernel import Atomic, Control, Frame, InteractionContext, Observer, Value
+from .kernel import (
+    AllocateResult,
+    Atomic,
+    Control,
+    DecideResult,
+    Frame,
+    InteractionContext,
+    Observer,
+    TerminateResult,
+    Value,
+)
 from .robots import Driver, KinematicWorld
 from .spec import Team
 from .taskwork import Idle, TaskContext, Taskwork, TaskworkRunner
@@ -336,14 +347,32 @@ class Agent(Observer):
         if outcome != "ok":
             self._fallbacks += 1
             _log.warning("interaction_fallback", decision=ctx.instance, protocol=ctx.protocol, outcome=outcome)
+        result = describe_result(ctx.result)
         _log.debug(
             "interaction_done",
             decision=ctx.instance,
             protocol=ctx.protocol,
-            result=repr(ctx.result),
+            result=result,
             ms=round(seconds * 1e3, 2),
         )
         self._interaction = ""
+        with contextlib.suppress(BiteError):
+            self.bus.publish_decision(
+                DecisionRecord(
+                    sender=self.robot,
+                    instance=ctx.instance,
+                    point=ctx.behavior.name,
+                    kind=ctx.kind,
+                    protocol=ctx.protocol,
+                    subteam=ctx.subteam,
+                    members=sorted(ctx.members),
+                    result=result,
+                    outcome=outcome,
+                    fallback=outcome.startswith("fallback"),
+                    started=time.time() - seconds,
+                    ms=round(seconds * 1e3, 3),
+                )
+            )
 
     def stats(self) -> Stats:
         """What this agent measured so far."""
@@ -376,6 +405,17 @@ class Agent(Observer):
             out["adapter.reconnects"] = float(astats.reconnects)
             out["adapter.garbled"] = float(astats.garbled)
         return out
+
+
+def describe_result(result: object) -> str:
+    """A committed result as text: the choice, ``robot=child`` pairs, or the next child / ``-``."""
+    if isinstance(result, DecideResult):
+        return result.choice
+    if isinstance(result, AllocateResult):
+        return ",".join(f"{r}={c}" for r, c in sorted(result.assignment.items()))
+    if isinstance(result, TerminateResult):
+        return result.next or "-"
+    return "" if result is None else repr(result)
 
 
 def start_pose(team: Team, robot: str) -> tuple[float, float, float]:

@@ -8,7 +8,7 @@ and :class:`Bus`, one robot's connection to its team.
 from .bus import Bus, BusCounters
 from .keyexpr import Keys, chunk
 from .membership import Membership
-from .messages import MAX_MESSAGE_BYTES, Codec, Inform, Message, RobotState, Stats, register
+from .messages import MAX_MESSAGE_BYTES, Codec, DecisionRecord, Inform, Message, RobotState, Stats, register
 from .router import Router
 from .session import BusConfig, free_port, open_session
 
@@ -22,6 +22,7 @@ __all__ = [
     "Keys",
     "Membership",
     "Message",
+    "DecisionRecord",
     "RobotState",
     "Router",
     "Stats",

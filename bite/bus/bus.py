@@ -28,7 +28,7 @@ from ..kernel.interaction import MembersChanged
 from .bridge import Bridge, Received
 from .keyexpr import Keys
 from .membership import Membership
-from .messages import Codec, Inform, Message, RobotState
+from .messages import Codec, DecisionRecord, Inform, Message, RobotState
 from .session import BusConfig, close_session, open_session
 
 __all__ = ["Bus", "BusCounters"]
@@ -228,6 +228,10 @@ class Bus:
         """Publish this robot's state for monitors: low priority and droppable, but a final
         state (done, failed, stopped) goes reliably at high priority."""
         self.publish(self.keys.state(self.robot), state, priority="high" if final else "low", monitoring=True)
+
+    def publish_decision(self, record: DecisionRecord) -> None:
+        """Publish what this robot committed for one decision instance, reliably."""
+        self.publish(self.keys.decision(self.robot), record, priority="high", monitoring=True)
 
     # -- channels (the kernel's ChannelFactory) -------------------------------------------------
 

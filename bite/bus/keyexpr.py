@@ -6,6 +6,7 @@
     bite/<mission>/team/<subteam>/<instance>/<step>/<robot>     traffic of one decision instance
     bite/<mission>/team/<subteam>/inform/<robot>                world-model facts for a subteam
     bite/<mission>/robot/<robot>/state                          stack and status, for monitors
+    bite/<mission>/robot/<robot>/decision                       what the robot committed, per instance
 
 A robot only publishes under keys whose robot chunk is its own id, so a router ACL can keep robot
 ``a`` from speaking for robot ``b``; receivers also drop messages whose sender field disagrees with
@@ -73,6 +74,14 @@ class Keys:
     def state(self, robot: str) -> str:
         """The state of ``robot`` for monitors."""
         return f"{self.root}/robot/{chunk(robot)}/state"
+
+    def decision(self, robot: str) -> str:
+        """The decision records of ``robot`` (one message per committed instance)."""
+        return f"{self.root}/robot/{chunk(robot)}/decision"
+
+    def decision_all(self) -> str:
+        """Every robot's decision records."""
+        return f"{self.root}/robot/*/decision"
 
     def state_all(self) -> str:
         """Every robot's state."""

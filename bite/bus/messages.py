@@ -17,6 +17,7 @@ from ..errors import WireError
 __all__ = [
     "MAX_MESSAGE_BYTES",
     "Codec",
+    "DecisionRecord",
     "Inform",
     "Message",
     "RobotState",
@@ -73,6 +74,27 @@ class RobotState(Message, frozen=True, kw_only=True, tag="state"):
     seq: int = 0
 
 
+class DecisionRecord(Message, frozen=True, kw_only=True, tag="decision"):
+    """What one robot committed for one decision instance, published for monitors and checkers.
+
+    ``result`` is the committed result as text: the chosen behavior (decide), ``robot=child``
+    pairs sorted by robot (allocate), or the next child / ``-`` (terminate). ``outcome`` is
+    ``ok`` or the reason the protocol's fallback ran; ``fallback`` is then True and ``result``
+    is what the fallback chose.
+    """
+
+    point: str  # the behavior whose point this is
+    kind: str  # decide | allocate | terminate
+    protocol: str
+    subteam: str
+    members: list[str] = []
+    result: str = ""
+    outcome: str = "ok"
+    fallback: bool = False
+    started: float = 0.0  # wall-clock seconds (time.time()) when the instance opened
+    ms: float = 0.0
+
+
 _registry: dict[str, type[Message]] = {}
 
 
@@ -88,7 +110,7 @@ def register(*types: type[Message]) -> None:
         _registry[tag] = t
 
 
-register(Inform, RobotState)
+register(Inform, RobotState, DecisionRecord)
 
 
 class Codec:

@@ -418,6 +418,7 @@ class Control:
                 self.observer.interaction_ended(self, ctx, loop.time() - t0, f"failed: {exc.reason}")
                 raise
             result, outcome = fallback, f"fallback: {exc.reason}"
+            ctx.result = fallback  # observers record what the fallback chose
         finally:
             DECISION.reset(token)
             channel.close()
