@@ -11,6 +11,7 @@ from .membership import Membership
 from .messages import MAX_MESSAGE_BYTES, Codec, DecisionRecord, Inform, Message, RobotState, Stats, register
 from .router import Router
 from .session import BusConfig, free_port, open_session
+from .tap import Event, Tap
 
 __all__ = [
     "MAX_MESSAGE_BYTES",
@@ -18,14 +19,16 @@ __all__ = [
     "BusConfig",
     "BusCounters",
     "Codec",
+    "DecisionRecord",
+    "Event",
     "Inform",
     "Keys",
     "Membership",
     "Message",
-    "DecisionRecord",
     "RobotState",
     "Router",
     "Stats",
+    "Tap",
     "chunk",
     "free_port",
     "open_session",
