@@ -11,7 +11,7 @@ import asyncio
 from typing import Any
 
 from bite.interactions import Library
-from bite.kernel import Behavior, BehaviorGraph, Control, TeamHierarchy, parse_condition
+from bite.kernel import Behavior, BehaviorGraph, Control, Inbox, TeamHierarchy, parse_condition
 from bite.worldmodel import FactDecl, FactStore, WorldModel
 
 from .common import summary_ms
@@ -40,9 +40,9 @@ async def run(quick: bool) -> dict[str, Any]:
         async def stop(self) -> None:
             return None
 
-    control = Control(graph, TeamHierarchy(["a"]), "a", resolve=Library(), atomic=Mark)
-    wm = WorldModel(graph, FactStore({"tick": FactDecl()}), "a", post=control.post)
-    control.conditions = wm
+    inbox = Inbox()
+    wm = WorldModel(graph, FactStore({"tick": FactDecl()}), "a", post=inbox.post)
+    control = Control(graph, TeamHierarchy(["a"]), "a", resolve=Library(), atomic=Mark, conditions=wm, inbox=inbox)
     samples = []
     async with asyncio.TaskGroup() as tg:
         tasks = [tg.create_task(wm.run()), tg.create_task(control.run())]

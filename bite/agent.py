@@ -36,6 +36,7 @@ from .kernel import (
     Control,
     DecideResult,
     Frame,
+    GraphRun,
     InteractionContext,
     Observer,
     TerminateResult,
@@ -328,18 +329,18 @@ class Agent(Observer):
 
     # -- kernel observer ------------------------------------------------------------------------
 
-    def stack(self, control: Control, frames: tuple[Frame, ...]) -> None:
+    def stack(self, control: GraphRun, frames: tuple[Frame, ...]) -> None:
         if control.depth == 0:
             self._stack = tuple(f.name for f in frames)
             if self._t0 is not None:
                 self._publish("running")
 
-    def interaction_started(self, control: Control, ctx: InteractionContext) -> None:
+    def interaction_started(self, control: GraphRun, ctx: InteractionContext) -> None:
         if control.depth == 0:
             self._interaction = f"{ctx.protocol} {ctx.kind} @{ctx.behavior.name}"
             self._publish("running")
 
-    def interaction_ended(self, control: Control, ctx: InteractionContext, seconds: float, outcome: str) -> None:
+    def interaction_ended(self, control: GraphRun, ctx: InteractionContext, seconds: float, outcome: str) -> None:
         if control.depth != 0:
             return
         self._spent[ctx.kind] += seconds

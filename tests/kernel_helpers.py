@@ -7,7 +7,7 @@ from collections.abc import Awaitable, Callable
 from typing import Any
 
 from bite.interactions import Library
-from bite.kernel import Behavior, BehaviorGraph, Control, Frame, Point, TeamHierarchy, Truths, parse_condition
+from bite.kernel import Behavior, BehaviorGraph, Control, Frame, Inbox, Point, TeamHierarchy, Truths, parse_condition
 
 from memory import MemoryNet
 
@@ -26,12 +26,16 @@ def B(name: str, **kw: Any) -> Behavior:
 
 
 class Facts:
-    """A stand-in world model: holds facts, evaluates the stack's conditions, posts Truths."""
+    """A stand-in world model: holds facts, evaluates the stack's conditions, posts Truths.
+
+    It owns the kernel's inbox (as the agent assembly creates it first), so the kernel is built
+    with ``conditions=facts, inbox=facts.inbox`` and nothing is patched afterwards.
+    """
 
     def __init__(self, graph: BehaviorGraph, **values: Any) -> None:
         self.graph = graph
         self.values: dict[str, Any] = dict(values)
-        self.control: Control | None = None
+        self.inbox = Inbox()
         self.frames: tuple[Frame, ...] = ()
         self.deciding: Frame | None = None
         self.version = 0
@@ -55,8 +59,7 @@ class Facts:
                 when = self.graph[s].when
                 if when is not None and when.evaluate(self.values):
                     holds.add(("when", s))
-        assert self.control is not None
-        await self.control.post(Truths(self.version, frozenset(holds)))
+        await self.inbox.post(Truths(self.version, frozenset(holds)))
 
     async def set(self, **values: Any) -> None:
         self.values.update(values)

@@ -33,9 +33,8 @@ async def test_decide_takes_an_enabled_next() -> None:
     )
     for f, expected in ((0, "y"), (5, "x")):
         rec = Recorder()
-        (c,) = controls(g, ["a"], rec)
-        c.conditions = facts = Facts(g, f=f)
-        facts.control = c
+        facts = Facts(g, f=f)
+        (c,) = controls(g, ["a"], rec, conditions=facts, inbox=facts.inbox)
         await run_all(c)
         assert rec.ran("a") == ["s", expected]
 
@@ -44,9 +43,8 @@ async def test_waits_for_a_precondition_without_polling() -> None:
     """With no next behavior enabled the kernel sleeps until a fact change enables one."""
     g = BehaviorGraph([B("s", next=["x"]), B("x", when="go")], "s")
     rec = Recorder()
-    (c,) = controls(g, ["a"], rec)
-    c.conditions = facts = Facts(g, go=False)
-    facts.control = c
+    facts = Facts(g, go=False)
+    (c,) = controls(g, ["a"], rec, conditions=facts, inbox=facts.inbox)
     task = asyncio.get_running_loop().create_task(c.run())
     await facts.deciding_seen.wait()
     await settle()
@@ -85,9 +83,8 @@ async def test_termination_condition_pops_descendants() -> None:
     """When a parent's termination condition holds, its running descendants are stopped."""
     g = BehaviorGraph([B("p", until="done", children=["c"], next=["q"]), B("c"), B("q")], "p")
     rec = Recorder({"c": forever})
-    (c,) = controls(g, ["a"], rec)
-    c.conditions = facts = Facts(g, done=False)
-    facts.control = c
+    facts = Facts(g, done=False)
+    (c,) = controls(g, ["a"], rec, conditions=facts, inbox=facts.inbox)
     task = asyncio.get_running_loop().create_task(c.run())
     await rec.started("a", "c")
     await facts.set(done=True)
@@ -106,9 +103,8 @@ async def test_sequential_cycle_repeats_a_behavior() -> None:
         await facts.set(n=facts.values["n"] + 1)
 
     rec = Recorder({"s": count})
-    (c,) = controls(g, ["a"], rec)
-    c.conditions = facts = Facts(g, n=0)
-    facts.control = c
+    facts = Facts(g, n=0)
+    (c,) = controls(g, ["a"], rec, conditions=facts, inbox=facts.inbox)
     await run_all(c)
     assert rec.ran("a") == ["s", "s", "s", "out"]
 
@@ -146,9 +142,8 @@ async def test_termination_counts_only_after_setup() -> None:
     """A fact reset in a behavior's setup is seen before its termination condition is judged."""
     g = BehaviorGraph([B("s", next=["t"]), B("t", until="seen >= 2", next=["u"]), B("u")], "s")
     rec = Recorder()
-    (c,) = controls(g, ["a"], rec)
-    c.conditions = facts = Facts(g, seen=2)  # stale: left over from an earlier behavior
-    facts.control = c
+    facts = Facts(g, seen=2)  # stale: left over from an earlier behavior
+    (c,) = controls(g, ["a"], rec, conditions=facts, inbox=facts.inbox)
     ran_t = asyncio.Event()
 
     class WithSetup:

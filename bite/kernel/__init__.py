@@ -6,8 +6,8 @@ the world model; those reach it through the small interfaces defined here (``Cha
 """
 
 from .conditions import Condition, ConditionSyntaxError, Value, parse_condition
-from .control import DECISION, Atomic, ConditionLink, Control, Observer, Truths
-from .errors import BiteError, InteractionError, InteractionFailed, InteractionTimeout, TaskworkError
+from .control import Control
+from .errors import BiteError, InteractionError, InteractionFailed, InteractionTimeout, TaskworkError, origin
 from .graph import POINT_KINDS, Behavior, BehaviorGraph, Point, PointKind
 from .hierarchy import WHOLE_TEAM, TeamHierarchy
 from .interaction import (
@@ -22,7 +22,9 @@ from .interaction import (
     Step,
     TerminateResult,
 )
+from .links import DECISION, Atomic, ConditionLink, Inbox, Observer, Resolver, Services, Truths
 from .rules import allocate_by_ids, first_enabled
+from .run import GraphRun, InteractionRun
 from .stack import BehaviorStack, Frame
 
 __all__ = [
@@ -43,16 +45,21 @@ __all__ = [
     "Control",
     "DecideResult",
     "Frame",
+    "GraphRun",
+    "Inbox",
     "Interaction",
     "InteractionContext",
     "InteractionError",
     "InteractionFailed",
+    "InteractionRun",
     "InteractionTimeout",
     "MembersChanged",
     "Observer",
     "Point",
     "PointKind",
+    "Resolver",
     "Result",
+    "Services",
     "Step",
     "TaskworkError",
     "TeamHierarchy",
@@ -61,5 +68,6 @@ __all__ = [
     "Value",
     "allocate_by_ids",
     "first_enabled",
+    "origin",
     "parse_condition",
 ]

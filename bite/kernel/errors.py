@@ -4,17 +4,58 @@ Hierarchy (the rest live in :mod:`bite.errors`, which re-exports these)::
 
     BiteError                      anything bite raises on purpose
     ├── SpecError                  a bad team spec (bite.errors; carries every problem)
+    ├── ConfigError                a bad option or agent configuration (bite.errors)
     ├── ClosedError                a resource used after it was closed (bite.errors)
     ├── PeerLostError              a teammate or link broke (bite.errors)
     ├── RobotUnavailable           the robot driver cannot act (bite.errors)
     ├── WireError                  bad data from the network (bite.errors; counted, dropped)
-    ├── TaskworkError              a taskwork class raised while running a behavior
+    ├── MissionTimeout             the mission did not end within its bound (bite.errors)
+    ├── ConditionSyntaxError       a condition that does not parse (bite.kernel.conditions)
+    ├── TaskworkError              user taskwork raised (construction, setup, run or stop)
     └── InteractionError           a social interaction behavior did not produce a result
         ├── InteractionTimeout     ...within its timeout
-        └── InteractionFailed      ...because its rule could not be applied
+        └── InteractionFailed      ...because its rule could not be applied, or a step raised
+
+User code never leaves as a raw exception: a taskwork failure becomes :class:`TaskworkError`
+(the original exception is its ``__cause__``, its traceback kept, and :attr:`TaskworkError.where`
+names the file and line); a failure inside a protocol step becomes that protocol's
+:class:`InteractionFailed`, so the protocol's fallback runs.
 """
 
 from __future__ import annotations
+
+import os
+import sysconfig
+import traceback
+
+_STDLIB = os.path.normcase(sysconfig.get_paths()["stdlib"])
+_HERE = os.path.normcase(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # the bite package
+
+
+def origin(exc: BaseException) -> str:
+    """Where ``exc`` was raised, as ``file:line in function``: the innermost frame of user code.
+
+    Frames inside bite and the standard library are skipped, so a ``KeyError`` raised by a dict
+    lookup in a taskwork's ``step`` names that line; with no such frame, the innermost one.
+    """
+    frames = traceback.extract_tb(exc.__traceback__)
+    if not frames:
+        return "unknown location"
+    pick = frames[-1]
+    for f in reversed(frames):
+        name = os.path.normcase(os.path.abspath(f.filename))
+        if not name.startswith((_STDLIB, _HERE)):
+            pick = f
+            break
+    return f"{_short(pick.filename)}:{pick.lineno} in {pick.name}"
+
+
+def _short(path: str) -> str:
+    try:
+        rel = os.path.relpath(path)
+    except ValueError:
+        return path
+    return rel if not rel.startswith("..") else path
 
 
 class BiteError(Exception):
@@ -22,7 +63,19 @@ class BiteError(Exception):
 
 
 class TaskworkError(BiteError):
-    """A taskwork class raised while its behavior ran."""
+    """User taskwork raised while its behavior was built, set up, run or stopped.
+
+    ``behavior`` is the behavior, ``phase`` what was happening (e.g. ``"__init__ of
+    mymod:Walk"``), ``where`` the file and line in user code; the original exception is the
+    ``__cause__`` (raise it ``from`` the original), so its traceback stays available.
+    """
+
+    def __init__(self, behavior: str, error: BaseException, phase: str = "run") -> None:
+        self.behavior = behavior
+        self.phase = phase
+        self.error = error
+        self.where = origin(error)
+        super().__init__(f"behavior {behavior!r} failed in {phase}: {type(error).__name__}: {error} at {self.where}")
 
 
 class InteractionError(BiteError):
@@ -40,4 +93,4 @@ class InteractionTimeout(InteractionError):
 
 
 class InteractionFailed(InteractionError):
-    """The interaction's rule could not be applied (no candidates, no members...)."""
+    """The interaction's rule could not be applied (no candidates, no members, a step raised...)."""

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 from .graph import Behavior
@@ -40,7 +41,7 @@ class BehaviorStack:
     def __bool__(self) -> bool:
         return bool(self._frames)
 
-    def __iter__(self):  # type: ignore[no-untyped-def]
+    def __iter__(self) -> Iterator[Frame]:
         return iter(self._frames)
 
     @property

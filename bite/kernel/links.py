@@ -1,0 +1,144 @@
+"""What a run of a behavior graph talks through: its inbox, its collaborators, its hooks.
+
+- :class:`Truths` and :class:`Inbox`: the world model posts condition truths into the kernel's
+  inbox; only the newest truths matter, so the inbox holds one truths slot plus at most one
+  wake-up, and posting never waits (the world model can never block on the kernel).
+- :class:`ConditionLink`: the kernel's side of the world-model queues.
+- :class:`Atomic`: the code of an atomic behavior (taskwork, or an interaction step).
+- :class:`Observer`: hooks for monitors and metrics.
+- :class:`Services`: the collaborators every run shares with the runs nested in it (the protocol
+  resolver, the channel factory, the observer, the robots' attributes, who is alive, the facts),
+  so an interaction's run is created from its parent's in one call.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextvars
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Protocol
+
+from .conditions import Value
+from .interaction import ChannelFactory, Interaction, InteractionContext
+
+if TYPE_CHECKING:
+    from .run import GraphRun
+    from .stack import Frame
+
+__all__ = ["DECISION", "Atomic", "ConditionLink", "Inbox", "Observer", "Resolver", "Services", "Truths"]
+
+DECISION: contextvars.ContextVar[str] = contextvars.ContextVar("bite_decision", default="")
+"""The decision instance the current task works for ("" outside interactions); logs bind it."""
+
+Resolver = Callable[[str], Interaction]
+
+
+@dataclass(frozen=True, slots=True)
+class Truths:
+    """Which watched conditions hold, as of the kernel's stack ``version``.
+
+    ``holds`` contains ``("until", name)`` for termination conditions and ``("when", name)`` for
+    preconditions that are true.
+    """
+
+    version: int
+    holds: frozenset[tuple[str, str]]
+
+
+@dataclass(frozen=True, slots=True)
+class Ready:
+    """The atomic behavior of frame ``frame_id`` finished its setup."""
+
+    frame_id: int
+
+
+@dataclass(frozen=True, slots=True)
+class Finished:
+    """The atomic behavior of frame ``frame_id`` returned (``error`` None) or raised."""
+
+    frame_id: int
+    error: BaseException | None
+
+
+class Wake:
+    """Fresh truths wait in the inbox's truths slot."""
+
+
+WAKE = Wake()
+
+
+class Inbox:
+    """The kernel's inbox: the newest truths, at most one wake-up, and behaviors' events.
+
+    Created before the kernel and the world model, so neither is patched onto the other.
+    """
+
+    def __init__(self, size: int = 256) -> None:
+        self.queue: asyncio.Queue[Wake | Ready | Finished] = asyncio.Queue(maxsize=size)
+        self.posted = Truths(-1, frozenset())
+        self._wake_queued = False
+
+    async def post(self, truths: Truths) -> None:
+        """Deliver fresh condition truths; never waits (the newer replaces any not yet read)."""
+        if truths.version >= self.posted.version:
+            self.posted = truths
+        if not self._wake_queued:
+            self._wake_queued = True
+            self.queue.put_nowait(WAKE)
+
+    async def get(self) -> Wake | Ready | Finished:
+        """The next event; a :class:`Wake` means ``posted`` may be newer."""
+        event = await self.queue.get()
+        if isinstance(event, Wake):
+            self._wake_queued = False
+        return event
+
+
+class Atomic(Protocol):
+    """The code of an atomic behavior: taskwork, or an interaction step.
+
+    An atomic behavior may also have ``async setup()``; the kernel runs it first and judges the
+    behavior's termination condition only after it.
+    """
+
+    async def run(self) -> None:
+        """Act until done; returning terminates the behavior."""
+
+    async def stop(self) -> None:
+        """Clean up after being pre-empted (called after cancellation)."""
+
+
+class ConditionLink(Protocol):
+    """The kernel's side of the world-model queues."""
+
+    async def stack_changed(self, frames: tuple[Frame, ...], version: int, deciding: Frame | None) -> None:
+        """Tell the world model the stack (and which behavior's successors are being chosen)."""
+
+
+class Observer:
+    """Hooks for monitors and metrics; every method is a no-op by default.
+
+    ``run.depth`` is 0 for the task's own graph and grows by one per nested interaction.
+    """
+
+    def stack(self, run: GraphRun, frames: tuple[Frame, ...]) -> None:
+        """The stack changed."""
+
+    def interaction_started(self, run: GraphRun, ctx: InteractionContext) -> None:
+        """An interaction instance opened."""
+
+    def interaction_ended(self, run: GraphRun, ctx: InteractionContext, seconds: float, outcome: str) -> None:
+        """An interaction instance closed: ``outcome`` is "ok", "fallback: <reason>" or "failed: <reason>"."""
+
+
+@dataclass(frozen=True)
+class Services:
+    """The collaborators a run shares with every interaction run nested in it."""
+
+    resolve: Resolver
+    channels: ChannelFactory | None = None
+    observer: Observer = field(default_factory=Observer)
+    attributes: Mapping[str, Mapping[str, Value]] = field(default_factory=dict)
+    alive: Callable[[], frozenset[str]] | None = None
+    facts: Mapping[str, Value] = field(default_factory=dict)

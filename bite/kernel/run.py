@@ -1,0 +1,400 @@
+"""Algorithm 1 (CONTROL) over a behavior stack, and the interaction runs nested in it.
+
+:class:`GraphRun` is the stack machinery both kinds of run share, exactly as the paper states
+the algorithm:
+
+1-2. push b0;
+3.   expand: push the single child, or ``Allocate`` among several children;
+4.   execute every behavior on the stack concurrently until the first terminates (its termination
+     condition holds, or its atomic code returns), and pop its descendants;
+5-7. pop it and ``Terminate`` (which may return a new child for the same parent);
+8.   else ``Decide`` among its next behaviors whose preconditions hold; no next behavior means the
+     chain ended, which terminates the parent (back to 5);
+9.   repeat while the stack is not empty.
+
+How line 4 executes is what tells the two runs apart. A task graph
+(:class:`~bite.kernel.control.Control`) runs each atomic behavior as a task and sleeps on its
+inbox until a condition or the behavior ends it. An interaction's graph (:class:`InteractionRun`)
+has no condition link, so nothing but the running step can end a behavior: steps are awaited
+inline, the same semantics with fewer hops.
+
+Each Decide / Allocate / Terminate runs the interaction bound at the point as an
+:class:`InteractionRun` over the interaction's own graph, created from this run's
+:class:`~bite.kernel.links.Services` in one call; a failed interaction falls back to its local
+rule when it has one.
+
+Errors: user code that raises (taskwork, a protocol step) never leaves as a raw exception. In a
+task graph it ends the run with :class:`TaskworkError`; inside an interaction it is that
+protocol's failure (:class:`InteractionFailed`, logged with its traceback), so the protocol's
+fallback runs. Cancellation stops the running atomic behavior and propagates.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Mapping, Sequence
+from dataclasses import replace
+from typing import TYPE_CHECKING
+
+import structlog
+
+from .errors import InteractionError, InteractionFailed, InteractionTimeout, origin
+from .graph import Behavior, BehaviorGraph, Point
+from .hierarchy import WHOLE_TEAM, TeamHierarchy
+from .interaction import (
+    AllocateResult,
+    DecideResult,
+    Interaction,
+    InteractionContext,
+    Result,
+    Step,
+    TerminateResult,
+)
+from .links import DECISION, Observer, Resolver, Services
+from .rules import allocate_by_ids, first_enabled
+from .stack import BehaviorStack, Frame
+
+if TYPE_CHECKING:
+    from .links import Atomic
+
+__all__ = ["GraphRun", "InteractionRun"]
+
+_log = structlog.get_logger("bite.kernel")
+
+
+class _Preempted(Exception):
+    """A behavior further up the stack terminated while a successor was being chosen."""
+
+    def __init__(self, frame: Frame) -> None:
+        self.frame = frame
+
+
+class GraphRun:
+    """One robot's run of one behavior graph: the stack, Algorithm 1, and the points.
+
+    Subclasses say how line 4 executes (:meth:`_execute`), whether conditions are watched
+    (:meth:`_sync`, :meth:`_holds`, :meth:`_next_event`), and how a leaf starts and stops.
+    """
+
+    def __init__(
+        self,
+        graph: BehaviorGraph,
+        hierarchy: TeamHierarchy,
+        me: str,
+        services: Services,
+        *,
+        root_subteam: str = WHOLE_TEAM,
+        instance_prefix: str = "",
+        depth: int = 0,
+    ) -> None:
+        self.graph = graph
+        self.hierarchy = hierarchy
+        self.me = me
+        self.services = services
+        self.root_subteam = root_subteam
+        self.prefix = instance_prefix
+        self.depth = depth
+        self.stack = BehaviorStack()
+        self.runs: dict[str, int] = {}
+        self._counts: dict[tuple[tuple[str, ...], str], int] = {}
+
+    @property
+    def observer(self) -> Observer:
+        """The observer of this run and the runs nested in it."""
+        return self.services.observer
+
+    @property
+    def resolve(self) -> Resolver:
+        """How protocol names become interactions (replaceable before the run starts)."""
+        return self.services.resolve
+
+    @resolve.setter
+    def resolve(self, resolve: Resolver) -> None:
+        self.services = replace(self.services, resolve=resolve)
+
+    async def run(self) -> None:
+        """Run the graph from b0 until the stack is empty."""
+        raise NotImplementedError
+
+    async def _loop(self) -> None:
+        """Algorithm 1 proper (lines 1-9)."""
+        root = self.hierarchy.members(self.root_subteam)
+        self._push(self.graph[self.graph.start], self.root_subteam, root)  # lines 1-2
+        while self.stack:
+            await self._expand()  # line 3
+            frame = await self._execute()  # line 4
+            await self._terminate_from(frame)  # lines 5-9
+
+    # -- what subclasses decide -----------------------------------------------------------------
+
+    async def _execute(self) -> Frame:
+        """Line 4: wait until a behavior on the stack terminates; return it."""
+        raise NotImplementedError
+
+    def _begin(self, top: Frame) -> None:
+        """The atomic ``top`` is on the stack, expanded: start it if it runs on its own."""
+
+    async def _end(self, frame: Frame) -> None:
+        """``frame`` leaves the stack: stop its atomic behavior if it is the running one."""
+
+    async def _sync(self, deciding: Frame | None) -> None:
+        """Tell whoever watches conditions the stack, and wait for truths as new as it."""
+
+    def _holds(self, kind: str, behavior: Behavior) -> bool:
+        """Whether ``behavior``'s termination condition ("until") or precondition ("when") holds."""
+        return kind == "when"
+
+    async def _next_event(self) -> None:
+        """Wait for something that may change what holds."""
+        raise InteractionFailed("-", self.prefix, "nothing can change while a choice waits")
+
+    # -- Algorithm 1, lines 3-9 -----------------------------------------------------------------
+
+    async def _terminate_from(self, frame: Frame) -> None:
+        """Lines 4b-8: pop ``frame``'s descendants, terminate it, select what follows."""
+        b = frame
+        while True:
+            await self._pop_to(b)  # 4b: pop the descendants, 5: then b itself
+            await self._pop()
+            try:
+                c = await self._terminate(b)  # 6
+                if c is not None:  # 7
+                    self._push(self.graph[c], b.subteam, b.members)
+                    return
+                q = b.behavior.next  # 8a
+                if not q:  # 8b: the chain ended, which terminates the parent
+                    if not self.stack:
+                        return
+                    b = self.stack.top
+                    continue
+                s = await self._select(b, q)  # 8c-8d
+            except _Preempted as p:
+                b = p.frame
+                continue
+            self._push(self.graph[s], b.subteam, b.members)  # 8e
+            return
+
+    async def _expand(self) -> None:
+        """Line 3: push children until the top is atomic, allocating where there are several."""
+        while not self.stack.top.behavior.atomic:
+            top = self.stack.top
+            kids = top.behavior.children
+            if len(kids) == 1:  # 3b
+                self._push(self.graph[kids[0]], top.subteam, top.members)
+                continue
+            mine = await self._allocate(top)  # 3c
+            if mine is None:
+                break  # nothing for this robot under top: it waits for top to terminate
+            self._push(*mine)
+        if self.stack.top.behavior.atomic:
+            self._begin(self.stack.top)
+
+    async def _select(self, b: Frame, q: Sequence[str]) -> str:
+        """Lines 8c-8d: wait until some next behavior is enabled, then Decide if there are several."""
+        await self._sync(b)
+        while True:
+            for f in self.stack:
+                if self._holds("until", f.behavior):
+                    raise _Preempted(f)
+            enabled = tuple(s for s in q if self._holds("when", self.graph[s]))
+            if enabled:
+                break
+            await self._next_event()
+        if len(q) == 1:
+            return q[0]
+        return await self._decide(b, enabled)
+
+    # -- Decide / Allocate / Terminate ----------------------------------------------------------
+
+    async def _decide(self, b: Frame, enabled: tuple[str, ...]) -> str:
+        point = b.behavior.points.get("decide")
+        if point is None:
+            return first_enabled(enabled)
+        result = await self._interact(point, b, candidates=enabled)
+        if not isinstance(result, DecideResult) or result.choice not in b.behavior.next:
+            raise InteractionFailed(point.protocol, "-", f"invalid decision {result!r}")
+        return result.choice
+
+    async def _allocate(self, top: Frame) -> tuple[Behavior, str, frozenset[str]] | None:
+        kids = tuple(self.graph[c] for c in top.behavior.children)
+        point = top.behavior.points.get("allocate")
+        if point is None:
+            assignment: Mapping[str, str] = allocate_by_ids(self._members(top), kids)
+        else:
+            result = await self._interact(point, top, children=kids)
+            if not isinstance(result, AllocateResult):
+                raise InteractionFailed(point.protocol, "-", f"invalid allocation {result!r}")
+            assignment = result.assignment
+        names = {k.name for k in kids}
+        bad = {r: c for r, c in assignment.items() if c not in names}
+        if bad:
+            raise InteractionFailed(point.protocol if point else "default", "-", f"unknown children {bad}")
+        for kid in kids:  # update the links both ways, for every child
+            group = frozenset(r for r, c in assignment.items() if c == kid.name)
+            if group:
+                self.hierarchy.link(kid.name, self.hierarchy.name_for(group))
+        child = assignment.get(self.me)
+        if child is None:
+            _log.warning("no_child_allocated", robot=self.me, parent=top.name)
+            return None
+        team = self.hierarchy.team_of(child)
+        assert team is not None
+        return self.graph[child], team, self.hierarchy.members(team)
+
+    async def _terminate(self, b: Frame) -> str | None:
+        point = b.behavior.points.get("terminate")
+        if point is None:
+            return None
+        result = await self._interact(point, b)
+        if not isinstance(result, TerminateResult):
+            raise InteractionFailed(point.protocol, "-", f"invalid termination {result!r}")
+        if result.next is not None and result.next not in self.graph:
+            raise InteractionFailed(point.protocol, "-", f"unknown behavior {result.next!r}")
+        return result.next
+
+    async def _interact(
+        self,
+        point: Point,
+        frame: Frame,
+        *,
+        candidates: tuple[str, ...] = (),
+        children: tuple[Behavior, ...] = (),
+    ) -> Result:
+        """Run the interaction bound at ``point`` as a sub-task; apply its fallback on failure."""
+        svc = self.services
+        interaction = svc.resolve(point.protocol)
+        key = (frame.path, point.kind)
+        n = self._counts[key] = self._counts.get(key, 0) + 1
+        instance = f"{self.prefix}{'.'.join(frame.path)}~{point.kind}~{n}"
+        if svc.channels is None:
+            raise InteractionFailed(point.protocol, instance, "no channel factory")
+        channel = svc.channels.open(frame.subteam, instance)
+        ctx = InteractionContext(
+            protocol=interaction.name,
+            kind=point.kind,
+            instance=instance,
+            me=self.me,
+            members=self._members(frame),
+            subteam=frame.subteam,
+            behavior=frame.behavior,
+            channel=channel,
+            candidates=candidates,
+            children=children,
+            attributes=svc.attributes,
+            runs=dict(self.runs),
+            facts=svc.facts,
+        )
+        loop = asyncio.get_running_loop()
+        t0 = loop.time()
+        svc.observer.interaction_started(self, ctx)
+        outcome = "ok"
+        token = DECISION.set(instance)
+        try:
+            result = await InteractionRun(interaction, ctx, svc, depth=self.depth + 1).run()
+        except InteractionError as exc:
+            fallback = interaction.fallback(ctx) if interaction.fallback else None
+            if fallback is None:
+                svc.observer.interaction_ended(self, ctx, loop.time() - t0, f"failed: {exc.reason}")
+                raise
+            result, outcome = fallback, f"fallback: {exc.reason}"
+            ctx.result = fallback  # observers record what the fallback chose
+        finally:
+            DECISION.reset(token)
+            channel.close()
+        svc.observer.interaction_ended(self, ctx, loop.time() - t0, outcome)
+        return result
+
+    # -- the stack ------------------------------------------------------------------------------
+
+    def _members(self, frame: Frame) -> frozenset[str]:
+        alive = self.services.alive() if self.services.alive else None
+        return frame.members & alive if alive is not None else frame.members
+
+    def _push(self, behavior: Behavior, subteam: str, members: frozenset[str]) -> None:
+        self.stack.push(behavior, subteam, members)
+        self.hierarchy.link(behavior.name, subteam)
+        self.runs[behavior.name] = self.runs.get(behavior.name, 0) + 1
+        self.services.observer.stack(self, self.stack.frames)
+
+    async def _pop(self) -> Frame:
+        await self._end(self.stack.top)
+        frame = self.stack.pop()
+        self.services.observer.stack(self, self.stack.frames)
+        return frame
+
+    async def _pop_to(self, frame: Frame) -> None:
+        while self.stack and self.stack.top.id != frame.id:
+            await self._pop()
+
+
+class InteractionRun(GraphRun):
+    """An interaction's graph, run for one decision instance: its steps are awaited inline.
+
+    Nothing but the running step can end a behavior here (an interaction's graph has no condition
+    link), so each atomic step runs to its end where it stands. The whole run is bounded by the
+    interaction's timeout.
+    """
+
+    def __init__(self, interaction: Interaction, ctx: InteractionContext, services: Services, *, depth: int) -> None:
+        members = sorted(ctx.members)
+        super().__init__(
+            interaction.graph,
+            TeamHierarchy(members, {ctx.subteam: members}),
+            ctx.me,
+            services,
+            root_subteam=ctx.subteam,
+            instance_prefix=ctx.instance + ".",
+            depth=depth,
+        )
+        self.interaction = interaction
+        self.ctx = ctx
+        ctx.team = self.hierarchy
+
+    async def run(self) -> Result:  # type: ignore[override]
+        """The protocol's result; :class:`InteractionError` if it cannot give one in time."""
+        i, ctx = self.interaction, self.ctx
+        try:
+            async with asyncio.timeout(i.timeout):
+                await self._loop()
+        except TimeoutError:
+            raise InteractionTimeout(i.name, ctx.instance, f"no result in {i.timeout:g} s") from None
+        if ctx.result is None:
+            raise InteractionFailed(i.name, ctx.instance, "the protocol ended without a result")
+        return ctx.result
+
+    async def _execute(self) -> Frame:
+        top = self.stack.top
+        if not top.behavior.atomic:
+            raise InteractionFailed(self.interaction.name, self.ctx.instance, f"nothing to run under {top.name!r}")
+        step = self._make_step(top)
+        try:
+            await step.run()
+        except (asyncio.CancelledError, InteractionError):
+            await self._stop(step)
+            raise
+        except Exception as exc:  # a bug in a step is the protocol's failure: its fallback runs
+            _log.error("protocol_step_failed", protocol=self.interaction.name, step=top.name, exc_info=exc)
+            raise InteractionFailed(
+                self.interaction.name,
+                self.ctx.instance,
+                f"step {top.name!r} raised {type(exc).__name__}: {exc} ({origin(exc)})",
+            ) from exc
+        return top
+
+    def _make_step(self, frame: Frame) -> Atomic:
+        try:
+            return self.interaction.steps[frame.name](self.ctx, frame)
+        except Exception as exc:
+            raise InteractionFailed(
+                self.interaction.name,
+                self.ctx.instance,
+                f"step {frame.name!r} could not be built: {type(exc).__name__}: {exc} ({origin(exc)})",
+            ) from exc
+
+    async def _stop(self, step: Atomic) -> None:
+        if getattr(type(step), "stop", None) is Step.stop:
+            return  # the base step's stop does nothing
+        try:
+            await step.stop()
+        except Exception as exc:
+            _log.warning("protocol_step_stop_failed", protocol=self.interaction.name, exc_info=exc)
