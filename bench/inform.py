@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from bite.spec import load_team
-from bite.team import run_team
+from bite.team import run_team, team_config
 
 FORMATION = Path(__file__).resolve().parent.parent / "examples" / "formation" / "formation.yaml"
 
@@ -18,7 +18,7 @@ async def run(quick: bool) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for mode in ("focused", "broadcast"):
         async with asyncio.timeout(180):
-            report = await run_team(team, speed=20.0, inform=mode)
+            report = await run_team(team, team_config(team, speed=20.0, inform=mode))
         if not report.ok:
             raise RuntimeError(f"the {mode} mission failed: {[r.error for r in report.reports]}")
         informs = report.kinds().get("inform", 0)

@@ -75,8 +75,8 @@ class TeamDisplay:
         return table
 
 
-def summary(report: TeamReport) -> str:
-    """The end-of-run summary, as printed by ``bite run``."""
+def summary(report: TeamReport, *, debug: bool = False) -> str:
+    """The end-of-run summary, as printed by ``bite run`` (with user-code tracebacks when ``debug``)."""
     spent = report.mean("decide_s") + report.mean("allocate_s") + report.mean("terminate_s")
     lines = [
         f"configuration       {report.configuration or '(as written)'}",
@@ -117,4 +117,6 @@ def summary(report: TeamReport) -> str:
     for r in report.reports:
         if r.status != "done":
             lines.append(f"robot {r.robot}: {r.status}: {r.error}")
+            if debug and r.traceback:
+                lines.append(r.traceback.rstrip())
     return "\n".join(lines)

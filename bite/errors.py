@@ -15,9 +15,11 @@ from .kernel.errors import (
 __all__ = [
     "BiteError",
     "ClosedError",
+    "ConfigError",
     "InteractionError",
     "InteractionFailed",
     "InteractionTimeout",
+    "MissionTimeout",
     "PeerLostError",
     "Problem",
     "RobotUnavailable",
@@ -45,6 +47,14 @@ class SpecError(BiteError):
     def __init__(self, problems: list[Problem]) -> None:
         self.problems = problems
         super().__init__("\n".join(str(p) for p in problems))
+
+
+class ConfigError(BiteError):
+    """A bad option or agent configuration; the message names the field (``$.driver.model``)."""
+
+
+class MissionTimeout(BiteError):
+    """The mission did not end within its bound (``settings.mission_timeout``)."""
 
 
 class ClosedError(BiteError):

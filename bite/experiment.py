@@ -16,7 +16,7 @@ from pathlib import Path
 
 from .robots.aibo import FleetConfig
 from .spec import load_team
-from .team import run_team
+from .team import run_team, team_config
 
 __all__ = ["COLUMNS", "RunRow", "plot_experiment", "run_experiment", "summary_table", "write_csv"]
 
@@ -56,7 +56,7 @@ async def run_experiment(
     for name in configurations:
         team = load_team(spec, name)
         for k in range(runs):
-            report = await run_team(team, speed=speed, fleet=FleetConfig(noise=noise, seed=k))
+            report = await run_team(team, team_config(team, speed=speed), fleet=FleetConfig(noise=noise, seed=k))
             s = speed  # interaction times are wall clock inside the run: express them in robot time
             decide, alloc, term = (report.mean(f) * s for f in ("decide_s", "allocate_s", "terminate_s"))
             fe = report.extra("formation_error.mean")

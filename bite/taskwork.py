@@ -10,21 +10,24 @@ A taskwork class derives :class:`Taskwork` and overrides the hooks it needs, eac
 - ``async stop()``: the behavior was pre-empted or finished; the default stops the robot.
 
 A behavior also ends when its ``until`` condition holds; the kernel then cancels ``run`` and calls
-``stop``. An exception from a hook ends the robot's mission with a ``TaskworkError``.
+``stop``. An exception from any hook (or from ``__init__``, or a taskwork name that does not
+import) ends the robot's mission with a :class:`~bite.errors.TaskworkError` naming the behavior,
+the class, the hook, and the file and line where it was raised.
 """
 
 from __future__ import annotations
 
 import asyncio
+import importlib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 import structlog
 
-from .kernel import Value
+from .kernel import Frame, TaskworkError, Value
 from .robots import Clock, Driver, Reading
 
-__all__ = ["SETUP_TIMEOUT", "TaskContext", "Taskwork"]
+__all__ = ["SETUP_TIMEOUT", "TaskContext", "Taskwork", "TaskworkFactory"]
 
 SETUP_TIMEOUT = 10.0
 
@@ -90,20 +93,75 @@ class TaskworkRunner:
     """Adapts a Taskwork to the kernel's Atomic: setup (bounded), run, stop.
 
     The kernel runs ``setup`` first and judges the behavior's termination condition only after it.
+    Whatever a hook raises becomes a :class:`TaskworkError` naming the behavior and the class.
     """
 
-    def __init__(self, work: Taskwork) -> None:
+    def __init__(self, work: Taskwork, behavior: str, name: str) -> None:
         self.work = work
+        self.behavior = behavior
+        self.name = name
+
+    def _failed(self, hook: str, exc: Exception) -> TaskworkError:
+        return TaskworkError(self.behavior, exc, f"{hook}() of {self.name}")
 
     async def setup(self) -> None:
-        async with asyncio.timeout(SETUP_TIMEOUT):
-            await self.work.setup()
+        try:
+            async with asyncio.timeout(SETUP_TIMEOUT):
+                await self.work.setup()
+        except TimeoutError as exc:
+            raise self._failed("setup", exc) from exc
+        except Exception as exc:
+            raise self._failed("setup", exc) from exc
 
     async def run(self) -> None:
-        await self.work.run()
+        try:
+            await self.work.run()
+        except Exception as exc:
+            raise self._failed("run", exc) from exc
 
     async def stop(self) -> None:
-        await self.work.stop()
+        try:
+            await self.work.stop()
+        except Exception as exc:
+            raise self._failed("stop", exc) from exc
+
+
+@dataclass
+class TaskworkFactory:
+    """Builds the atomic behavior of a frame: the spec's taskwork class (``module:Class``), or Idle.
+
+    ``context(frame)`` makes the :class:`TaskContext` of one activation. Classes are imported once;
+    a name that does not import, or an ``__init__`` that raises, is a :class:`TaskworkError`.
+    """
+
+    context: Callable[[Frame], TaskContext]
+
+    def __post_init__(self) -> None:
+        self._classes: dict[str, type[Taskwork]] = {}
+
+    def resolve(self, name: str, behavior: str) -> type[Taskwork]:
+        """The class named ``module:Class``."""
+        cls = self._classes.get(name)
+        if cls is None:
+            module, _, attr = name.partition(":")
+            try:
+                found = getattr(importlib.import_module(module), attr)
+            except Exception as exc:
+                raise TaskworkError(behavior, exc, f"import of {name}") from exc
+            if not (isinstance(found, type) and issubclass(found, Taskwork)):
+                raise TaskworkError(behavior, TypeError(f"{name} is not a Taskwork class"), f"import of {name}")
+            cls = self._classes[name] = found
+        return cls
+
+    def __call__(self, frame: Frame) -> TaskworkRunner:
+        name = frame.behavior.taskwork
+        cls = Idle if name is None else self.resolve(name, frame.name)
+        label = name or "Idle"
+        try:
+            work = cls(self.context(frame))
+        except Exception as exc:
+            raise TaskworkError(frame.name, exc, f"__init__ of {label}") from exc
+        return TaskworkRunner(work, frame.name, label)
 
 
 class Idle(Taskwork):

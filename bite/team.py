@@ -1,37 +1,45 @@
 """Running a whole team on this machine: an embedded router, one agent per robot.
 
-By default the robots are simulated AIBOs (:class:`~bite.robots.aibo.SimFleet`: one shared world,
-each robot serving Tekkotsu's protocol on its own loopback address) driven through the real
-Tekkotsu adapter; ``driver="kinematic"`` uses the plain kinematic robot instead. Every agent runs
-in this process, each with its own Zenoh session (a client of the router), or with
-``processes=True`` in its own OS process (``bite-agent``). A monitor session follows the robots'
-states for the display, and cancellation (Ctrl-C) stops every agent in order.
+Every agent is configured by one :class:`~bite.config.AgentConfig` made from the team's template
+(:func:`team_config`), with only the robot, the router's endpoints and the robot's own driver
+address filled in per robot; in this process each goes through :func:`bite.assembly.open_agent`,
+and with ``processes=True`` the very same config goes as JSON to its own ``bite-agent`` OS
+process, so an option reaches an agent the same way on both paths.
+
+With an :class:`~bite.config.AiboDrive` the robots are simulated AIBOs
+(:class:`~bite.robots.aibo.SimFleet`: one shared world, each robot serving Tekkotsu's protocol on
+its own loopback address) driven through the real Tekkotsu adapter; with a
+:class:`~bite.config.KinematicDrive` they are kinematic robots in one shared world (each process
+simulates its own when agents run as processes). A monitor session follows the robots' states
+for the display, and cancellation (Ctrl-C) stops every agent in order.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import itertools
-import json
 import math
 import os
 import signal
 import sys
 import tempfile
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import msgspec
 import structlog
 
-from .agent import Agent, AgentReport, start_pose
-from .bus import Bus, BusConfig, RobotState, Router, Stats
-from .robots import Driver, KinematicWorld
-from .robots.aibo import AiboDriver, FleetConfig, SimFleet, free_block
+from .assembly import open_agent, start_pose
+from .bus import Bus, BusConfig, RobotState, Router
+from .config import AgentConfig, AgentReport, AiboDrive, agent_config, read_report
+from .robots import KinematicWorld
+from .robots.aibo import FleetConfig, SimFleet, free_block
 from .spec import Team
 
-__all__ = ["TeamReport", "run_team"]
+__all__ = ["TeamReport", "agent_command", "run_team", "team_config"]
 
 _log = structlog.get_logger("bite.team")
 STOP_GRACE = 5.0
@@ -94,20 +102,33 @@ class TeamReport:
         return self.total(field) / len(self.reports) if self.reports else 0.0
 
 
+def team_config(team: Team, **fields: Any) -> AgentConfig:
+    """The template every agent of ``team`` is configured from (validated; robot filled per robot).
+
+    ``fields`` are :class:`AgentConfig` fields (``bus`` and ``driver`` as dicts or structs); the
+    driver defaults to simulated AIBOs, as ``bite run``'s does.
+    """
+    fields.setdefault("driver", AiboDrive())
+    return agent_config(spec=team.file, robot=team.robots[0], configuration=team.configuration, **fields)
+
+
 async def run_team(
     team: Team,
+    template: AgentConfig | None = None,
     *,
     processes: bool = False,
-    speed: float = 1.0,
-    on_state: Callable[[RobotState], None] | None = None,
     listen: tuple[str, ...] = (),
-    lease_ms: int = 2000,
-    agent_log_level: str = "warning",
-    driver: str = "aibo",
     fleet: FleetConfig | None = None,
-    inform: str = "focused",
+    on_state: Callable[[RobotState], None] | None = None,
 ) -> TeamReport:
-    """Run every robot of ``team`` to the end of its mission; cancellation stops them all."""
+    """Run every robot of ``team`` to the end of its mission; cancellation stops them all.
+
+    ``template`` configures every agent (default: :func:`team_config` with no options); ``fleet``
+    sets the simulated AIBOs' noise, seed and ports (model, flavor and speed come from the
+    template).
+    """
+    template = template or team_config(team)
+    speed = template.speed
     loop = asyncio.get_running_loop()
     t0 = loop.time()
     switches: list[tuple[float, str, tuple[float, float]]] = []
@@ -124,94 +145,74 @@ async def run_team(
             on_state(state)
 
     async with Router(listen) as router:
-        monitor = Bus(team.spec.mission, "monitor", BusConfig(connect=router.endpoints, lease_ms=lease_ms))
+        lease = template.bus.lease_ms
+        monitor = Bus(team.spec.mission, "monitor", BusConfig(connect=router.endpoints, lease_ms=lease))
         await monitor.start(monitor_states=True, token=False)
         monitor.on_state = watch
         sims: SimFleet | None = None
         try:
-            if driver == "aibo":
+            bus = msgspec.structs.replace(template.bus, connect=router.endpoints, zenoh_config=None)
+            configs = {r: msgspec.structs.replace(template, robot=r, bus=bus) for r in team.robots}
+            drive = template.driver
+            if isinstance(drive, AiboDrive):
                 base = fleet or FleetConfig()
-                config = FleetConfig(
-                    **{**base.__dict__, "speed": speed, "block": free_block(base.ports, len(team.robots), base.block)}
+                sims = SimFleet(
+                    [(r, start_pose(team, r)) for r in team.robots],
+                    replace(
+                        base,
+                        model=drive.model,
+                        flavor=drive.flavor or "5.x",
+                        speed=speed,
+                        block=free_block(base.ports, len(team.robots), base.block),
+                    ),
                 )
-                sims = SimFleet([(r, start_pose(team, r)) for r in team.robots], config)
                 await sims.start()
-            elif driver != "kinematic":
-                raise ValueError(f"unknown driver {driver!r} (aibo or kinematic)")
+                offset = sims.config.ports.controller - 10020
+                for r in team.robots:
+                    aibo = msgspec.structs.replace(drive, host=sims.host(r), port_offset=offset)
+                    configs[r] = msgspec.structs.replace(configs[r], driver=aibo)
+            world = sims.world if sims is not None else KinematicWorld(speed=speed)
             if processes:
-                reports, world = await _run_processes(team, router.endpoints, speed, lease_ms, agent_log_level, sims)
+                reports = await _run_processes(team, configs, sims)
             else:
-                reports, world = await _run_in_process(team, router.endpoints, speed, lease_ms, sims, inform)
+                reports = await _run_in_process(team, configs, world)
         finally:
             if sims is not None:
                 await sims.close()
             await monitor.close()
-    return TeamReport(team.configuration, reports, loop.time() - t0, speed, world, switches)
+    shown = world if sims is not None or not processes else None
+    return TeamReport(team.configuration, reports, loop.time() - t0, speed, shown, switches)
 
 
-async def _run_in_process(
-    team: Team, endpoints: tuple[str, ...], speed: float, lease_ms: int, sims: SimFleet | None, inform: str
-) -> tuple[list[AgentReport], KinematicWorld]:
-    world = sims.world if sims is not None else KinematicWorld(speed=speed)
-    agents = []
-    for robot in team.robots:
-        pose = start_pose(team, robot)
-        if sims is not None:
-            c = sims.config
-            driver: Driver = AiboDriver(
-                robot, sims.host(robot), model=c.model, flavor=c.flavor, ports=c.ports, speed=speed, pose=pose
-            )
-        else:
-            driver = world.add(robot, *pose)
-        bus = Bus(team.spec.mission, robot, BusConfig(connect=endpoints, lease_ms=lease_ms))
-        agents.append(Agent(team, robot, bus, driver, inform=inform))
-    async with asyncio.TaskGroup() as tg:
-        ticker = tg.create_task(world.run(), name="world")
-        try:
-            runs = [tg.create_task(a.run(), name=f"agent:{a.robot}") for a in agents]
-            done = [await r for r in runs]
-        finally:
-            ticker.cancel()
-    return done, world
+async def _run_in_process(team: Team, configs: dict[str, AgentConfig], world: KinematicWorld) -> list[AgentReport]:
+    async with contextlib.AsyncExitStack() as stack:
+        agents = [await stack.enter_async_context(open_agent(configs[r], team, world=world)) for r in team.robots]
+        async with asyncio.TaskGroup() as tg:
+            ticker = tg.create_task(world.run(), name="world")
+            try:
+                runs = [tg.create_task(a.run(), name=f"agent:{a.robot}") for a in agents]
+                return [await r for r in runs]
+            finally:
+                ticker.cancel()
+    raise AssertionError("unreachable")  # pragma: no cover
 
 
-def agent_command(
-    team: Team,
-    robot: str,
-    endpoints: tuple[str, ...],
-    speed: float,
-    lease_ms: int,
-    report: Path,
-    log_level: str,
-    sims: SimFleet | None = None,
-) -> list[str]:
-    """The ``bite-agent`` command line of one robot."""
-    cmd = [sys.executable, "-m", "bite_cli.agent", "--spec", team.file, "--robot", robot, "--speed", str(speed)]
-    if sims is not None:
-        c = sims.config
-        offset = c.ports.controller - 10020
-        cmd += ["--driver", "aibo", "--aibo-host", sims.host(robot), "--aibo-model", c.model, "--aibo-flavor", c.flavor]
-        cmd += ["--port-offset", str(offset)]
-    for ep in endpoints:
-        cmd += ["--connect", ep]
-    if team.configuration:
-        cmd += ["--config", team.configuration]
-    cmd += ["--lease-ms", str(lease_ms), "--report", str(report), "--log-level", log_level]
-    return cmd
+def agent_command(config: AgentConfig, report: Path) -> list[str]:
+    """The ``bite-agent`` command line that runs ``config`` and writes its report to ``report``."""
+    return [sys.executable, "-m", "bite_cli.agent", "--config-json", config.to_json().decode(), "--report", str(report)]
 
 
-async def _run_processes(
-    team: Team, endpoints: tuple[str, ...], speed: float, lease_ms: int, log_level: str, sims: SimFleet | None
-) -> tuple[list[AgentReport], KinematicWorld | None]:
+async def _run_processes(team: Team, configs: dict[str, AgentConfig], sims: SimFleet | None) -> list[AgentReport]:
     settings = team.spec.settings
     bound = settings.join_timeout + settings.mission_timeout + 30
+    codes: dict[str, int] = {}
     with tempfile.TemporaryDirectory(prefix="bite-") as tmp:
         files = {r: Path(tmp) / f"{r}.json" for r in team.robots}
         procs = {}
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         try:
             for robot in team.robots:
-                cmd = agent_command(team, robot, endpoints, speed, lease_ms, files[robot], log_level, sims)
+                cmd = agent_command(configs[robot], files[robot])
                 procs[robot] = await asyncio.create_subprocess_exec(*cmd, env=env, start_new_session=True)
             async with asyncio.TaskGroup() as tg:
                 ticker = tg.create_task(sims.world.run()) if sims is not None else None
@@ -223,31 +224,23 @@ async def _run_processes(
                         ticker.cancel()
         finally:
             await _stop_all(procs)
-        return [_read_report(r, files[r], codes.get(r)) for r in team.robots], sims.world if sims else None
+        return [read_report(files[r], r, codes.get(r)) for r in team.robots]
 
 
 async def _stop_all(procs: dict[str, asyncio.subprocess.Process]) -> None:
     """SIGINT every agent still running, then SIGKILL what is left after a grace."""
     alive = [p for p in procs.values() if p.returncode is None]
     for p in alive:
-        try:
+        with contextlib.suppress(ProcessLookupError):
             p.send_signal(signal.SIGINT)
-        except ProcessLookupError:
-            pass
     if not alive:
         return
     try:
-        await asyncio.wait_for(asyncio.gather(*(p.wait() for p in alive)), STOP_GRACE)
+        async with asyncio.timeout(STOP_GRACE):
+            await asyncio.gather(*(p.wait() for p in alive))
     except TimeoutError:
         for p in alive:
             if p.returncode is None:
                 p.kill()
-        await asyncio.wait_for(asyncio.gather(*(p.wait() for p in alive)), STOP_GRACE)
-
-
-def _read_report(robot: str, path: Path, code: int | None) -> AgentReport:
-    try:
-        data = json.loads(path.read_text())
-        return AgentReport(robot, data["status"], data.get("error", ""), msgspec.convert(data["stats"], Stats))
-    except (OSError, ValueError, KeyError, msgspec.ValidationError):
-        return AgentReport(robot, "failed", f"agent process exited with code {code} and no report")
+        async with asyncio.timeout(STOP_GRACE):
+            await asyncio.gather(*(p.wait() for p in alive))

@@ -1,34 +1,61 @@
-"""``bite-agent``: one robot's agent, joining its team through a Zenoh router."""
+"""``bite-agent``: one robot's agent, joining its team through a Zenoh router.
+
+The flags only fill an :class:`~bite.config.AgentConfig` (or ``--config-json`` gives one whole,
+as ``bite run --processes`` does); validation, assembly and the run are the library's.
+"""
 
 from __future__ import annotations
 
-import asyncio
-import json
 import sys
-from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
-import msgspec
 import typer
 
-from bite.agent import Agent, AgentReport, start_pose
-from bite.bus import Bus, BusConfig
-from bite.errors import BiteError
+from bite.assembly import open_agent
+from bite.config import AgentConfig, AgentReport, agent_config, write_report
+from bite.errors import BiteError, ConfigError, SpecError
 from bite.logs import configure_logging
-from bite.robots import KinematicWorld
-from bite.robots.aibo import FLAVORS, MODELS, PORTS, AiboDriver
 
-from .common import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_TERMINATED, Terminated, run_async, team_or_exit
+from .common import (
+    EXIT_BAD_INPUT,
+    EXIT_FAILED,
+    EXIT_INTERRUPTED,
+    EXIT_TERMINATED,
+    Terminated,
+    print_spec_error,
+    run_async,
+)
 
 app = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
 
 Opt = typer.Option
 
+# what a config path means as a flag, for error messages
+FLAGS = {
+    "$.driver.model": "--aibo-model",
+    "$.driver.flavor": "--aibo-flavor",
+    "$.driver.port_offset": "--port-offset",
+    "$.driver": "--driver",
+    "$.bus.mode": "--mode",
+    "$.bus.lease_ms": "--lease-ms",
+    "$.speed": "--speed",
+    "$.inform": "--inform",
+    "$.log_level": "--log-level",
+}
+
+
+def flag_error(message: str) -> str:
+    """A config error, with the field's path named as the flag that sets it."""
+    for path, flag in sorted(FLAGS.items(), key=lambda kv: -len(kv[0])):
+        if f"`{path}`" in message:
+            return message.replace(f"`{path}`", f"{flag} ({path})")
+    return message
+
 
 @app.command(help="Run one robot's agent: the kernel and world model of ROBOT, on the team's Zenoh network.")
 def agent(
-    spec: Annotated[str, Opt("--spec", help="The team spec (YAML).")],
-    robot: Annotated[str, Opt("--robot", help="Which robot of the spec this agent runs.")],
+    spec: Annotated[str | None, Opt("--spec", help="The team spec (YAML).")] = None,
+    robot: Annotated[str | None, Opt("--robot", help="Which robot of the spec this agent runs.")] = None,
     connect: Annotated[
         list[str] | None, Opt("--connect", help="Router endpoint (repeatable; default tcp/127.0.0.1:7447).")
     ] = None,
@@ -53,85 +80,81 @@ def agent(
     perception: Annotated[
         bool, Opt("--perception/--no-perception", help="Use the simulator's perception feed.")
     ] = True,
-    speed: Annotated[float, Opt("--speed", min=0.1, max=100.0, help="Robot time runs this many times faster.")] = 1.0,
-    lease_ms: Annotated[int, Opt("--lease-ms", min=200, help="A frozen teammate is noticed after this.")] = 2000,
+    speed: Annotated[float, Opt("--speed", help="Robot time runs this many times faster (0.1 to 100).")] = 1.0,
+    lease_ms: Annotated[int, Opt("--lease-ms", help="A frozen teammate is noticed after this (>= 200).")] = 2000,
+    inform: Annotated[
+        str, Opt("--inform", help="focused (Algorithms 2 and 3) or broadcast (the baseline).")
+    ] = "focused",
     report: Annotated[str | None, Opt("--report", help="Write this agent's final report as JSON here.")] = None,
     log_level: Annotated[str, Opt("--log-level", help="debug, info, warning or error.")] = "info",
+    config_json: Annotated[
+        str | None, Opt("--config-json", help="The whole agent configuration as JSON (instead of the flags).")
+    ] = None,
 ) -> None:
     """Exit 0 when the mission is done, 1 when it failed, 2 for bad input, 130 on Ctrl-C."""
-    configure_logging(log_level)
-    team = team_or_exit(spec, config)
-    problems = []
-    if robot not in team.robots:
-        problems.append(f"robot {robot!r} is not in {spec} (robots: {', '.join(team.robots)})")
-    if driver not in ("kinematic", "aibo"):
-        problems.append(f"--driver must be kinematic or aibo, not {driver!r}")
-    if aibo_model not in MODELS:
-        problems.append(f"--aibo-model must be one of {', '.join(MODELS)}, not {aibo_model!r}")
-    if aibo_flavor is not None and aibo_flavor not in FLAVORS:
-        problems.append(f"--aibo-flavor must be one of {', '.join(FLAVORS)}, not {aibo_flavor!r}")
     try:
-        if (tls_cert is None) != (tls_key is None):
-            raise BiteError("--tls-cert and --tls-key go together")
-        if tls_cert and not tls_ca:
-            raise BiteError("--tls-cert needs --tls-ca")
-        endpoints = tuple(connect or ()) or (() if zenoh_config else ("tcp/127.0.0.1:7447",))
-        extra = BusConfig.tls(tls_ca, tls_cert, tls_key) if tls_ca else {}
-        bus_config = BusConfig(mode=mode, connect=endpoints, lease_ms=lease_ms, config_file=zenoh_config, extra=extra)
-    except BiteError as exc:
-        problems.append(str(exc))
-    if problems:
-        for p in problems:
-            print(f"error: {p}", file=sys.stderr)
-        raise typer.Exit(EXIT_BAD_INPUT)
+        if config_json is not None:
+            cfg = AgentConfig.from_json(config_json)
+        else:
+            if spec is None or robot is None:
+                raise ConfigError("--spec and --robot are required (or --config-json)")
+            drive: dict[str, Any] = {"kind": driver}
+            if driver == "aibo":
+                drive.update(
+                    host=aibo_host, model=aibo_model, flavor=aibo_flavor, port_offset=port_offset, perception=perception
+                )
+            cfg = agent_config(
+                spec=spec,
+                robot=robot,
+                configuration=config,
+                bus={
+                    "mode": mode,
+                    "connect": list(connect or ()),
+                    "lease_ms": lease_ms,
+                    "zenoh_config": zenoh_config,
+                    "tls_ca": tls_ca,
+                    "tls_cert": tls_cert,
+                    "tls_key": tls_key,
+                },
+                driver=drive,
+                speed=speed,
+                inform=inform,
+                health_file=health_file,
+                log_level=log_level,
+            )
+    except ConfigError as exc:
+        print(f"error: {flag_error(str(exc))}", file=sys.stderr)
+        raise typer.Exit(EXIT_BAD_INPUT) from None
+    configure_logging(cfg.log_level)
 
     async def main() -> AgentReport:
-        bus = Bus(team.spec.mission, robot, bus_config)
-        pose = start_pose(team, robot)
-        if driver == "aibo":
-            aibo = AiboDriver(
-                robot,
-                aibo_host,
-                model=aibo_model,
-                flavor=aibo_flavor,
-                ports=PORTS.shifted(port_offset),
-                speed=speed,
-                perception=perception,
-                pose=pose,
-            )
-            return await Agent(team, robot, bus, aibo, health_file=health_file).run()
-        world = KinematicWorld(speed=speed)
-        for other in team.robots:
-            world.place(other, *start_pose(team, other))
-        kin = world.add(robot, *pose)
-        async with asyncio.TaskGroup() as tg:
-            ticker = tg.create_task(world.run())
-            try:
-                return await Agent(team, robot, bus, kin, world=world, health_file=health_file).run()
-            finally:
-                ticker.cancel()
+        async with open_agent(cfg) as a:
+            return await a.run()
 
     try:
         result = run_async(main())
+    except SpecError as exc:
+        print_spec_error(cfg.spec, exc)
+        raise typer.Exit(EXIT_BAD_INPUT) from None
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        raise typer.Exit(EXIT_BAD_INPUT) from None
     except (KeyboardInterrupt, Terminated) as exc:
-        result = AgentReport(robot, "stopped", "stopped by a signal")
-        _write(report, result)
+        if report:
+            write_report(
+                report, AgentReport(robot=cfg.robot, status="stopped", error="stopped by a signal", config=cfg)
+            )
         raise typer.Exit(EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED) from None
-    _write(report, result)
+    except BiteError as exc:
+        print(f"robot {cfg.robot}: error: {exc}", file=sys.stderr)
+        raise typer.Exit(EXIT_FAILED) from None
+    if report:
+        write_report(report, result)
     if result.status != "done":
-        print(f"robot {robot}: {result.status}: {result.error}", file=sys.stderr)
+        print(f"robot {cfg.robot}: {result.status}: {result.error}", file=sys.stderr)
+        if result.traceback and cfg.log_level == "debug":
+            print(result.traceback, file=sys.stderr)
         raise typer.Exit(EXIT_FAILED)
-
-
-def _write(path: str | None, result: AgentReport) -> None:
-    if path:
-        data = {
-            "robot": result.robot,
-            "status": result.status,
-            "error": result.error,
-            "stats": msgspec.to_builtins(result.stats),
-        }
-        Path(path).write_text(json.dumps(data))
 
 
 def main() -> None:

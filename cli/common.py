@@ -54,13 +54,18 @@ def run_async(main: Coroutine[Any, Any, T]) -> T:
         raise
 
 
+def print_spec_error(spec: str, exc: SpecError) -> None:
+    """Print every problem of a refused spec, with its path inside the file."""
+    n = len(exc.problems)
+    print(f"{spec}: {n} problem{'s' if n != 1 else ''}:", file=sys.stderr)
+    for p in exc.problems:
+        print(f"  {p.path or '(file)'}: {p.message}", file=sys.stderr)
+
+
 def team_or_exit(spec: str, config: str | None) -> Team:
     """Load and check ``spec``; on problems print them all and exit 2."""
     try:
         return load_team(spec, config)
     except SpecError as exc:
-        n = len(exc.problems)
-        print(f"{spec}: {n} problem{'s' if n != 1 else ''}:", file=sys.stderr)
-        for p in exc.problems:
-            print(f"  {p.path or '(file)'}: {p.message}", file=sys.stderr)
+        print_spec_error(spec, exc)
         raise typer.Exit(EXIT_BAD_INPUT) from None

@@ -3,21 +3,24 @@
 from __future__ import annotations
 
 import json
+import os
 import signal
 import sys
 import threading
+from pathlib import Path
 from typing import Annotated
 
 import typer
 
 from bite.bus import Router
 from bite.display import TeamDisplay, summary
-from bite.errors import BiteError
+from bite.errors import BiteError, ConfigError
 from bite.logs import configure_logging
 from bite.robots.aibo import FLAVORS, MODELS, PORTS, FleetConfig, SimFleet
 from bite.spec import json_schema
-from bite.team import run_team
+from bite.team import run_team, team_config
 
+from .agent import flag_error
 from .common import (
     EXIT_BAD_INPUT,
     EXIT_FAILED,
@@ -102,19 +105,34 @@ def run(
     configure_logging(log_level)
     team = team_or_exit(spec, config)
     fleet = _fleet_or_exit(driver, model, flavor, noise, seed)
+    problems = [p for p in (_output_problem(json_out, "--json"), _output_problem(plot, "--plot")) if p]
+    drive: dict[str, object] = {"kind": driver}
+    if driver == "aibo":
+        drive.update(model=model, flavor=flavor)
+    try:
+        template = team_config(
+            team,
+            driver=drive,
+            speed=speed,
+            log_level=agent_log_level(log_level),
+        )
+    except ConfigError as exc:
+        problems.append(flag_error(str(exc)))
+    if problems:
+        for p in problems:
+            print(f"error: {p}", file=sys.stderr)
+        raise typer.Exit(EXIT_BAD_INPUT)
     display = TeamDisplay(team.robots)
     try:
         with display:
             report = run_async(
                 run_team(
                     team,
+                    template,
                     processes=processes,
-                    speed=speed,
-                    on_state=display.update,
                     listen=tuple(listen or ()),
-                    agent_log_level=log_level,
-                    driver=driver,
                     fleet=fleet,
+                    on_state=display.update,
                 )
             )
     except (KeyboardInterrupt, Terminated) as exc:
@@ -124,19 +142,36 @@ def run(
         print(f"error: {exc}", file=sys.stderr)
         raise typer.Exit(EXIT_FAILED) from None
     print()
-    print(summary(report))
+    print(summary(report, debug=log_level == "debug"))
     if plot:
-        try:
-            from bite.plot import plot_run
-        except ImportError:
-            print("error: --plot needs matplotlib (pip install matplotlib)", file=sys.stderr)
-        else:
-            plot_run(report, team, plot)
-            print(f"plot written to {plot}")
+        from bite.plot import plot_run
+
+        plot_run(report, team, plot)
+        print(f"plot written to {plot}")
     if json_out:
         with open(json_out, "w") as f:
             json.dump(_report_json(report), f, indent=2)
     raise typer.Exit(0 if report.ok else EXIT_FAILED)
+
+
+def agent_log_level(level: str) -> str:
+    """The agents' log level under ``bite run``: as asked, but never below warning's noise."""
+    return level if level in ("debug", "info", "warning", "error") else "warning"
+
+
+def _output_problem(path: str | None, flag: str) -> str | None:
+    """Why ``path`` cannot be written after the run (checked before it, so no result is lost)."""
+    if not path:
+        return None
+    p = Path(path)
+    if p.is_dir():
+        return f"{flag} {path}: is a folder"
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.is_dir():
+        return f"{flag} {path}: the folder {parent} does not exist"
+    if not os.access(parent, os.W_OK) or (p.exists() and not os.access(p, os.W_OK)):
+        return f"{flag} {path}: not writable"
+    return None
 
 
 def _fleet_or_exit(driver: str, model: str, flavor: str, noise: str, seed: int) -> FleetConfig:
@@ -223,7 +258,7 @@ def aibo_sim(
     port_stride: Annotated[int, Opt("--port-stride", help="With --bind: port distance between robots.")] = 100,
 ) -> None:
     """Run simulated AIBOs in one shared 2D world, each on its own loopback address; Ctrl-C stops them."""
-    from bite.agent import start_pose
+    from bite.assembly import start_pose
 
     base = _fleet_or_exit("aibo", model, flavor, noise, seed)
     parts = block.split(".")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import copy
 import json
 import shlex
@@ -16,9 +17,10 @@ import typer
 import yaml
 import zenoh
 
-from bite.agent import Agent
-from bite.bus import Bus, BusConfig, Router, free_port, open_session
+from bite.assembly import open_agent
+from bite.bus import BusConfig, Router, free_port, open_session
 from bite.bus.lint import lint_config
+from bite.config import agent_config
 from bite.deploy import ZENOH_VERSION, client_config, make_certs, router_config
 from bite.errors import PeerLostError
 from bite.robots import KinematicWorld
@@ -239,19 +241,18 @@ async def secured_async(pki: Path, tmp_path: Path) -> AsyncIterator[tuple[str, P
 async def test_three_robot_mission_through_the_secured_router(pki: Path, secured_async: tuple[str, Path]) -> None:
     """The formation mission completes with every agent on mutual TLS through the ACL'd router."""
     endpoint, folder = secured_async
-    from bite.agent import start_pose
-
     world = KinematicWorld(speed=20.0)
-    agents = []
-    for r in TEAM.robots:
-        path = folder / f"agent-{r}.json5"
-        path.write_text(json.dumps(client_config(r, str(pki / "lab"), [endpoint])))
-        bus = Bus(M, r, BusConfig(config_file=str(path)))
-        agents.append(Agent(TEAM, r, bus, world.add(r, *start_pose(TEAM, r))))
-    async with asyncio.timeout(60), asyncio.TaskGroup() as tg:
-        ticker = tg.create_task(world.run())
-        reports = await asyncio.gather(*(a.run() for a in agents))
-        ticker.cancel()
+    async with contextlib.AsyncExitStack() as stack:
+        agents = []
+        for r in TEAM.robots:
+            path = folder / f"agent-{r}.json5"
+            path.write_text(json.dumps(client_config(r, str(pki / "lab"), [endpoint])))
+            cfg = agent_config(spec=TEAM.file, robot=r, bus={"zenoh_config": str(path)}, speed=20.0)
+            agents.append(await stack.enter_async_context(open_agent(cfg, TEAM, world=world)))
+        async with asyncio.timeout(60), asyncio.TaskGroup() as tg:
+            ticker = tg.create_task(world.run())
+            reports = await asyncio.gather(*(a.run() for a in agents))
+            ticker.cancel()
     assert [r.status for r in reports] == ["done"] * 3, [r.error for r in reports]
 
 

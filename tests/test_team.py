@@ -14,7 +14,7 @@ import pytest
 
 from bite.bus import Bus, BusConfig, RobotState, free_port
 from bite.spec import load_team
-from bite.team import run_team
+from bite.team import run_team, team_config
 
 from conftest import FORMATION, ROOT
 
@@ -37,7 +37,7 @@ async def test_three_agents_in_one_process_complete_the_mission(config: str) -> 
     states: list[RobotState] = []
     team = load_team(FORMATION, config)
     async with asyncio.timeout(GUARD):
-        report = await run_team(team, speed=float(SPEED), on_state=states.append)
+        report = await run_team(team, team_config(team, speed=float(SPEED)), on_state=states.append)
     assert report.ok, [r.error for r in report.reports]
     assert [r.robot for r in report.reports] == ["a", "b", "c"]
     for r in report.reports:
@@ -205,11 +205,10 @@ def test_bite_run_prints_the_summary_and_writes_json(tmp_path: Path) -> None:
 @pytest.mark.parametrize(("model", "flavor"), [("ERS-210", "4.x"), ("ERS-220", "2.4")])
 async def test_formation_through_other_aibo_models_and_flavors(model: str, flavor: str) -> None:
     """The team completes on simulated ERS-210 (Tekkotsu 4.x) and ERS-220 (2.4, WorldState format B)."""
-    from bite.robots.aibo import FleetConfig
-
     team = load_team(FORMATION)
     async with asyncio.timeout(GUARD):
-        report = await run_team(team, speed=float(SPEED), fleet=FleetConfig(model=model, flavor=flavor))
+        cfg = team_config(team, speed=float(SPEED), driver={"kind": "aibo", "model": model, "flavor": flavor})
+        report = await run_team(team, cfg)
     assert report.ok, [r.error for r in report.reports]
     assert report.world is not None and all(report.distance(r) > 4000 for r in team.robots)
     for r in report.reports:
@@ -223,7 +222,7 @@ async def test_aibo_run_reports_formation_error_distance_and_plot(tmp_path: Path
 
     team = load_team(FORMATION)
     async with asyncio.timeout(GUARD):
-        report = await run_team(team, speed=float(SPEED))
+        report = await run_team(team, team_config(team, speed=float(SPEED)))
     assert report.ok
     mean, worst = report.extra("formation_error.mean"), report.extra("formation_error.max", "max")
     assert mean is not None and worst is not None and 0 <= mean <= worst

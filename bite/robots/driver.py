@@ -89,3 +89,6 @@ class Driver(Protocol):
 
     async def next_reading(self) -> Reading:
         """Wait for the next reading."""
+
+    def figures(self, wall_s: float) -> Mapping[str, float]:
+        """The driver's own figures for the run's summary (rates over ``wall_s`` seconds)."""

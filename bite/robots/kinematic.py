@@ -241,6 +241,10 @@ class KinematicDriver:
         self._body.tilt = _clamp(tilt, 1.0)
         self.commands += 1
 
+    def figures(self, wall_s: float) -> dict[str, float]:
+        """A kinematic robot has no figures of its own."""
+        return {}
+
     def stop(self) -> None:
         self._body.cmd = (0.0, 0.0, 0.0)
 

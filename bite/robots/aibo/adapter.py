@@ -222,6 +222,17 @@ class AiboDriver:
             self._head = new
             self._head_dirty = True
 
+    def figures(self, wall_s: float) -> dict[str, float]:
+        """The adapter's traffic over ``wall_s`` seconds: records and packets per second, reconnects."""
+        st = self.stats
+        return {
+            "adapter.walk_records_per_s": round(st.walk_records / wall_s, 1),
+            "adapter.head_records_per_s": round(st.head_records / wall_s, 1),
+            "adapter.worldstate_per_s": round(st.worldstate_packets / wall_s, 1),
+            "adapter.reconnects": float(st.reconnects),
+            "adapter.garbled": float(st.garbled),
+        }
+
     def stop(self) -> None:
         self._components = [0.0, 0.0, 0.0]
         with contextlib.suppress(OSError, ConnectionError):

@@ -1,0 +1,178 @@
+"""The one place an agent is assembled, from one :class:`~bite.config.AgentConfig`.
+
+:func:`open_agent` builds, in dependency order and with nothing patched afterwards: the robot
+driver (:func:`make_driver`, the only place a driver is built), the bus, the fact store, the
+kernel's inbox, the world model (posting into that inbox), the telemetry observer, the team
+watch, and the kernel's :class:`~bite.kernel.Control` (linked to the world model), and yields the
+:class:`~bite.agent.Agent`. ``bite-agent``, an in-process team and a team of processes all come
+through here.
+
+A kinematic robot runs in the team's shared world when one is given (an in-process team);
+otherwise the agent simulates a world of its own, places its teammates at their start poses and
+then where their published states say, and ticks that world as one of its services.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import AsyncIterator, Mapping
+from contextlib import asynccontextmanager
+
+import structlog
+
+from .agent import Agent, Service
+from .bus import Bus, Inform, RobotState
+from .config import AgentConfig, AiboDrive
+from .errors import ConfigError
+from .kernel import Control, Frame, Inbox, Value
+from .robots import Driver, KinematicWorld
+from .robots.aibo import PORTS, AiboDriver
+from .spec import Team, load_team
+from .taskwork import TaskContext, TaskworkFactory
+from .teamwatch import TeamWatch
+from .telemetry import Telemetry
+from .worldmodel import FactDecl, FactStore, WorldModel
+
+__all__ = ["make_driver", "open_agent", "start_pose"]
+
+_log = structlog.get_logger("bite.agent")
+
+
+def start_pose(team: Team, robot: str) -> tuple[float, float, float]:
+    """The robot's start pose from the spec (mm, mm, rad), or a line abreast by default."""
+    spec = {r.id: r for r in team.spec.robots}[robot]
+    if spec.start is not None:
+        x, y, deg = spec.start
+        return x, y, math.radians(deg)
+    i = team.robots.index(robot)
+    return 0.0, 600.0 * i, 0.0
+
+
+def make_driver(
+    cfg: AgentConfig, team: Team, world: KinematicWorld | None = None
+) -> tuple[Driver, KinematicWorld | None, list[Service]]:
+    """The robot driver of ``cfg``, the world to place teammates into (if the agent owns one),
+    and the services the driver needs running (a world's ticker)."""
+    pose = start_pose(team, cfg.robot)
+    d = cfg.driver
+    if isinstance(d, AiboDrive):
+        aibo = AiboDriver(
+            cfg.robot,
+            d.host,
+            model=d.model,
+            flavor=d.flavor,
+            ports=PORTS.shifted(d.port_offset),
+            speed=cfg.speed,
+            perception=d.perception,
+            pose=pose,
+        )
+        return aibo, None, []
+    if world is not None:  # the team's shared world: the team ticks it
+        return world.add(cfg.robot, *pose), None, []
+    own = KinematicWorld(speed=cfg.speed)
+    for other in team.robots:
+        own.place(other, *start_pose(team, other))
+    return own.add(cfg.robot, *pose), own, [own.run]
+
+
+@asynccontextmanager
+async def open_agent(
+    cfg: AgentConfig, team: Team | None = None, *, world: KinematicWorld | None = None
+) -> AsyncIterator[Agent]:
+    """Build the agent of ``cfg`` (loading its spec unless ``team`` is given) and close it after.
+
+    Raises :class:`~bite.errors.SpecError` for a bad spec and :class:`ConfigError` for a config
+    that does not fit it, before anything is started.
+    """
+    team = team or load_team(cfg.spec, cfg.configuration)
+    problems = cfg.problems(team.robots)
+    if problems:
+        raise ConfigError("; ".join(problems))
+    robot = cfg.robot
+    driver, own_world, services = make_driver(cfg, team, world)
+    bus = Bus(team.spec.mission, robot, cfg.bus.bus_config())
+    hierarchy = team.hierarchy()
+    store = FactStore({n: FactDecl(f.type, f.initial, f.merge) for n, f in team.spec.facts.items()})
+    inbox = Inbox()
+
+    def inform(subteam: str, msg: Inform) -> None:
+        # Algorithm 3's helpful informs go at low priority, behind the obligatory ones
+        bus.inform(subteam, msg, priority="low" if msg.reason.startswith("helpful") else "high")
+
+    wm = WorldModel(
+        team.graph,
+        store,
+        robot,
+        post=inbox.post,
+        inform=inform,
+        mode=cfg.inform,
+        links=hierarchy.links,
+        team_of=hierarchy.members,
+    )
+    reported = frozenset(n for n, f in team.spec.facts.items() if f.report and f.type == "number")
+    telemetry = Telemetry(robot, bus, driver, reported=reported, state_rate=cfg.state_rate, health_file=cfg.health_file)
+
+    def where() -> str:
+        return " > ".join(telemetry.stack_names) or "-"
+
+    watch = TeamWatch(robot, team.robots, bus, policy=team.spec.settings.on_member_lost, where=where)
+    attributes = team.attributes()
+
+    def set_facts(facts: Mapping[str, Value]) -> None:
+        telemetry.sample(facts)
+        if not wm.offer(facts):
+            _log.warning("facts_dropped", facts=sorted(facts), dropped=wm.dropped)
+
+    def context(frame: Frame) -> TaskContext:
+        return TaskContext(
+            me=robot,
+            behavior=frame.name,
+            robot=driver,
+            params=frame.behavior.params,
+            facts=store.view,
+            set_facts=set_facts,
+            who=hierarchy.who,
+            attributes=attributes,
+        )
+
+    control = Control(
+        team.graph,
+        hierarchy,
+        robot,
+        resolve=team.library,
+        atomic=TaskworkFactory(context),
+        channels=bus,
+        conditions=wm,
+        inbox=inbox,
+        observer=telemetry,
+        alive=bus.alive,
+        attributes=attributes,
+        facts=store.view,
+    )
+
+    def on_state(state: RobotState) -> None:
+        watch.on_state(state)
+        if own_world is not None and state.sender != robot and len(state.pose) == 3:
+            if all(math.isfinite(v) for v in state.pose):
+                own_world.place(state.sender, *state.pose)
+
+    def heard(subteam: str, msg: Inform) -> None:
+        wm.offer(msg.facts, msg.sender)
+
+    bus.on_state = on_state
+    bus.on_inform = heard
+    agent = Agent(
+        cfg,
+        team,
+        bus=bus,
+        driver=driver,
+        world_model=wm,
+        control=control,
+        telemetry=telemetry,
+        watch=watch,
+        services=services,
+    )
+    try:
+        yield agent
+    finally:
+        await agent.close()

@@ -1,0 +1,167 @@
+"""One agent's configuration, and how its run ended: typed, validated once, the same everywhere.
+
+:class:`AgentConfig` is everything an agent needs besides the spec file's content: which robot,
+which configuration of the spec, how to join Zenoh (:class:`BusSettings`), which robot to drive
+(:class:`KinematicDrive` or :class:`AiboDrive`, a tagged union), the inform mode, and the
+monitoring options. The same struct is built by ``bite-agent`` from its flags, by ``bite run``
+for an in-process team, and handed as JSON to each ``bite-agent --config-json`` of a team of
+processes: an option added here reaches every path, or none.
+
+Validation happens in one place, by msgspec, when a config is decoded or converted
+(:func:`agent_config`, :meth:`AgentConfig.from_json`); :class:`~bite.errors.ConfigError` names
+the field's path (``$.driver.model``) and what is wrong. :meth:`AgentConfig.problems` adds the
+checks msgspec cannot make (the robot is in the spec, TLS files go together).
+
+:class:`AgentReport` is how one agent's mission ended; :func:`write_report` and
+:func:`read_report` are the only code that encodes and decodes it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import msgspec
+
+from .bus import BusConfig, Stats
+from .errors import ConfigError
+
+__all__ = [
+    "DEFAULT_ROUTER",
+    "AgentConfig",
+    "AgentReport",
+    "AiboDrive",
+    "BusSettings",
+    "Drive",
+    "KinematicDrive",
+    "agent_config",
+    "read_report",
+    "write_report",
+]
+
+DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
+
+Model = Literal["ERS-7", "ERS-210", "ERS-220"]
+Flavor = Literal["2.4", "4.x", "5.x"]
+InformMode = Literal["focused", "broadcast"]
+LogLevel = Literal["debug", "info", "warning", "error"]
+Speed = Annotated[float, msgspec.Meta(ge=0.1, le=100.0)]
+
+
+class KinematicDrive(msgspec.Struct, frozen=True, kw_only=True, tag="kinematic", tag_field="kind"):
+    """A simulated kinematic robot (in the team's shared world, or this agent's own)."""
+
+
+class AiboDrive(msgspec.Struct, frozen=True, kw_only=True, tag="aibo", tag_field="kind"):
+    """A Sony AIBO running Tekkotsu (real, or ``bite aibo-sim``) at ``host``."""
+
+    host: str = "127.0.1.1"
+    model: Model = "ERS-7"
+    flavor: Flavor | None = None  # None: detected (5.x, else 4.x)
+    port_offset: Annotated[int, msgspec.Meta(ge=0, le=50000)] = 0
+    perception: bool = True  # read the simulator's teammate feed
+
+
+Drive = KinematicDrive | AiboDrive
+
+
+class BusSettings(msgspec.Struct, frozen=True, kw_only=True):
+    """How the agent joins Zenoh: a client of a router by default."""
+
+    mode: Literal["client", "peer"] = "client"
+    connect: tuple[str, ...] = ()  # router endpoints; none: DEFAULT_ROUTER, unless zenoh_config names them
+    lease_ms: Annotated[int, msgspec.Meta(ge=200)] = 2000
+    zenoh_config: str | None = None  # a zenoh client config file (json5); its endpoints apply
+    tls_ca: str | None = None
+    tls_cert: str | None = None
+    tls_key: str | None = None
+
+    def problems(self) -> list[str]:
+        """What msgspec cannot check: the TLS options that go together."""
+        out = []
+        if (self.tls_cert is None) != (self.tls_key is None):
+            out.append("tls_cert and tls_key go together")
+        if self.tls_cert and not self.tls_ca:
+            out.append("tls_cert needs tls_ca")
+        return out
+
+    def bus_config(self) -> BusConfig:
+        """The bus's own configuration."""
+        extra = BusConfig.tls(self.tls_ca, self.tls_cert, self.tls_key) if self.tls_ca else {}
+        connect = self.connect or (() if self.zenoh_config else (DEFAULT_ROUTER,))
+        return BusConfig(
+            mode=self.mode, connect=connect, lease_ms=self.lease_ms, config_file=self.zenoh_config, extra=extra
+        )
+
+
+class AgentConfig(msgspec.Struct, frozen=True, kw_only=True):
+    """Everything one agent needs, besides what the spec file says."""
+
+    spec: str
+    robot: str
+    configuration: str | None = None
+    bus: BusSettings = BusSettings()
+    driver: Drive = KinematicDrive()
+    speed: Speed = 1.0  # the robot's clock runs this many times faster than real time
+    inform: InformMode = "focused"
+    state_rate: Annotated[float, msgspec.Meta(gt=0, le=100)] = 20.0  # state messages per second while moving
+    health_file: str | None = None  # touched while healthy (container health checks)
+    record: str | None = None  # write what this agent sees to this MCAP file
+    log_level: LogLevel = "info"
+
+    def problems(self, robots: Sequence[str]) -> list[str]:
+        """What is wrong beyond the types, given the spec's ``robots``."""
+        out = [f"bus: {p}" for p in self.bus.problems()]
+        if self.robot not in robots:
+            out.insert(0, f"robot {self.robot!r} is not in {self.spec} (robots: {', '.join(robots)})")
+        return out
+
+    def to_json(self) -> bytes:
+        """The config as JSON (for ``bite-agent --config-json``)."""
+        return msgspec.json.encode(self)
+
+    @classmethod
+    def from_json(cls, data: bytes | str) -> AgentConfig:
+        """Decode and validate; :class:`ConfigError` names the path of what is wrong."""
+        try:
+            return msgspec.json.decode(data, type=cls)
+        except (msgspec.ValidationError, msgspec.DecodeError) as exc:
+            raise ConfigError(str(exc)) from None
+
+
+def agent_config(**fields: Any) -> AgentConfig:
+    """An :class:`AgentConfig` from plain values (nested dicts for ``bus`` and ``driver``).
+
+    Every field is validated; :class:`ConfigError` names the path of what is wrong.
+    """
+    try:
+        return msgspec.convert(fields, AgentConfig)
+    except msgspec.ValidationError as exc:
+        raise ConfigError(str(exc)) from None
+
+
+class AgentReport(msgspec.Struct, kw_only=True):
+    """How one agent's mission ended, and what it measured."""
+
+    robot: str
+    status: Literal["done", "failed", "stopped"]
+    error: str = ""
+    stats: Stats = Stats()
+    config: AgentConfig | None = None  # what the agent ran with
+    traceback: str = ""  # of the failure, when user code raised
+
+
+def write_report(path: str | Path, report: AgentReport) -> None:
+    """Write ``report`` as JSON."""
+    Path(path).write_bytes(msgspec.json.encode(report))
+
+
+def read_report(path: str | Path, robot: str, exit_code: int | None) -> AgentReport:
+    """The report an agent process wrote; a failed one naming the exit code if there is none."""
+    try:
+        return msgspec.json.decode(Path(path).read_bytes(), type=AgentReport)
+    except (OSError, msgspec.DecodeError, msgspec.ValidationError):
+        return AgentReport(
+            robot=robot, status="failed", error=f"agent process exited with code {exit_code} and no report"
+        )

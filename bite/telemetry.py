@@ -1,0 +1,191 @@
+"""What an agent tells the world about itself: its state, its decisions, its figures.
+
+:class:`Telemetry` is the kernel's observer at the task's level (depth 0). It keeps the stack and
+the running interaction, times every interaction by kind, publishes a :class:`RobotState` on every
+stack change (and while the robot moves, at most ``state_rate`` times a second; once a second
+otherwise), publishes a :class:`DecisionRecord` for every committed decision (with what a fallback
+chose), samples the facts the spec marks ``report``, and assembles the agent's :class:`Stats`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import time
+from collections.abc import Mapping
+from pathlib import Path
+
+import structlog
+
+from .bus import Bus, DecisionRecord, RobotState, Stats
+from .errors import BiteError
+from .kernel import (
+    AllocateResult,
+    DecideResult,
+    Frame,
+    GraphRun,
+    InteractionContext,
+    Observer,
+    TerminateResult,
+    Value,
+)
+from .robots import Driver
+
+__all__ = ["Telemetry", "describe_result"]
+
+_log = structlog.get_logger("bite.agent")
+
+
+def describe_result(result: object) -> str:
+    """A committed result as text: the choice, ``robot=child`` pairs, or the next child / ``-``."""
+    if isinstance(result, DecideResult):
+        return result.choice
+    if isinstance(result, AllocateResult):
+        return ",".join(f"{r}={c}" for r, c in sorted(result.assignment.items()))
+    if isinstance(result, TerminateResult):
+        return result.next or "-"
+    return "" if result is None else repr(result)
+
+
+class Telemetry(Observer):
+    """Observes one agent's task run and publishes what monitors need."""
+
+    def __init__(
+        self,
+        robot: str,
+        bus: Bus,
+        driver: Driver,
+        *,
+        reported: frozenset[str] = frozenset(),
+        state_rate: float = 20.0,
+        health_file: str | None = None,
+    ) -> None:
+        self.robot = robot
+        self.bus = bus
+        self.driver = driver
+        self.state_rate = state_rate
+        self.health_file = health_file
+        self.reported = reported
+        self.stack_names: tuple[str, ...] = ()
+        self.interaction = ""
+        self.running = False  # publish on stack changes only once the mission runs
+        self.spent = {"decide": 0.0, "allocate": 0.0, "terminate": 0.0}
+        self.decisions = 0
+        self.fallbacks = 0
+        self.task_s = 0.0
+        self._seq = 0
+        self._samples: dict[str, tuple[int, float, float]] = {}  # name -> count, sum, max
+
+    # -- kernel observer ------------------------------------------------------------------------
+
+    def stack(self, run: GraphRun, frames: tuple[Frame, ...]) -> None:
+        if run.depth == 0:
+            self.stack_names = tuple(f.name for f in frames)
+            if self.running:
+                self.publish("running")
+
+    def interaction_started(self, run: GraphRun, ctx: InteractionContext) -> None:
+        if run.depth == 0:
+            self.interaction = f"{ctx.protocol} {ctx.kind} @{ctx.behavior.name}"
+            self.publish("running")
+
+    def interaction_ended(self, run: GraphRun, ctx: InteractionContext, seconds: float, outcome: str) -> None:
+        if run.depth != 0:
+            return
+        self.spent[ctx.kind] += seconds
+        self.decisions += 1
+        result = describe_result(ctx.result)
+        fallback = outcome.startswith("fallback")
+        if outcome != "ok":
+            self.fallbacks += 1
+            _log.warning("interaction_fallback", protocol=ctx.protocol, outcome=outcome, chose=result)
+        _log.info("decision", protocol=ctx.protocol, point=ctx.behavior.name, result=result, ms=round(seconds * 1e3, 2))
+        self.interaction = ""
+        with contextlib.suppress(BiteError):
+            self.bus.publish_decision(
+                DecisionRecord(
+                    sender=self.robot,
+                    instance=ctx.instance,
+                    point=ctx.behavior.name,
+                    kind=ctx.kind,
+                    protocol=ctx.protocol,
+                    subteam=ctx.subteam,
+                    members=sorted(ctx.members),
+                    result=result,
+                    outcome=outcome,
+                    fallback=fallback,
+                    started=time.time() - seconds,
+                    ms=round(seconds * 1e3, 3),
+                )
+            )
+
+    # -- state ----------------------------------------------------------------------------------
+
+    def publish(self, status: str, *, error: str = "", stats: Stats | None = None) -> None:
+        """Publish this robot's state (a final one reliably)."""
+        r = self.driver.latest
+        self._seq += 1
+        state = RobotState(
+            sender=self.robot,
+            status=status,
+            stack=list(self.stack_names),
+            interaction=self.interaction,
+            pose=[round(r.x, 1), round(r.y, 1), round(r.heading, 4)],
+            error=error,
+            stats=stats,
+            seq=self._seq,
+        )
+        self.bus.publish_state(state, final=status in ("done", "failed", "stopped"))
+
+    async def run(self) -> None:
+        """Publish the state at ``state_rate`` while the robot moves, else once a second."""
+        last_pose: tuple[float, float, float] | None = None
+        quiet = 0
+        while True:
+            await asyncio.sleep(1.0 / self.state_rate)
+            r = self.driver.latest
+            pose = (round(r.x), round(r.y), round(r.heading, 2))
+            quiet += 1
+            if pose != last_pose or quiet >= self.state_rate:
+                last_pose, quiet = pose, 0
+                self.publish("running")
+                if self.health_file:  # container health checks read its age
+                    with contextlib.suppress(OSError):
+                        await asyncio.to_thread(Path(self.health_file).touch)
+
+    # -- figures --------------------------------------------------------------------------------
+
+    def sample(self, facts: Mapping[str, Value]) -> None:
+        """Note the values of the facts the spec reports (mean and max go into the stats)."""
+        for name in self.reported.intersection(facts):
+            v = facts[name]
+            if isinstance(v, (int, float)) and not isinstance(v, bool):
+                n, total, worst = self._samples.get(name, (0, 0.0, -math.inf))
+                self._samples[name] = (n + 1, total + v, max(worst, v))
+
+    def stats(self) -> Stats:
+        """What this agent measured so far."""
+        c = self.bus.counters
+        return Stats(
+            task_s=round(self.task_s, 4),
+            decide_s=round(self.spent["decide"], 4),
+            allocate_s=round(self.spent["allocate"], 4),
+            terminate_s=round(self.spent["terminate"], 4),
+            decisions=self.decisions,
+            fallbacks=self.fallbacks,
+            messages=c.sent,
+            bytes=c.sent_bytes,
+            dropped=c.malformed + c.spoofed + c.overflow + c.evicted,
+            by_kind=dict(c.by_tag),
+            extras=self._extras(),
+        )
+
+    def _extras(self) -> dict[str, float]:
+        out: dict[str, float] = {}
+        for name, (n, total, worst) in sorted(self._samples.items()):
+            out[f"{name}.mean"] = round(total / n, 2)
+            out[f"{name}.max"] = round(worst, 2)
+        if self.task_s > 0:
+            out.update(self.driver.figures(self.task_s))
+        return out
