@@ -20,6 +20,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from .bus.keyexpr import Keys
 from .spec import Team
 
 __all__ = ["MAX_MESSAGE_SIZE", "ZENOH_VERSION", "client_config", "compose", "make_certs", "router_config"]
@@ -91,7 +92,7 @@ def make_certs(out: Path, robots: Sequence[str], *, routers: Sequence[str] = ("r
 
 
 def _acl(mission: str, robots: Sequence[str], operators: Sequence[str], trunk: Sequence[str] = ()) -> dict[str, Any]:
-    m = mission
+    keys = Keys(mission)
     rules: list[dict[str, Any]] = []
     policies = []
     subjects = []
@@ -102,7 +103,7 @@ def _acl(mission: str, robots: Sequence[str], operators: Sequence[str], trunk: S
                 "permission": "allow",
                 "flows": ["ingress"],
                 "messages": ["put", "delete"],
-                "key_exprs": [f"bite/{m}/team/*/*/*/{r}", f"bite/{m}/team/*/inform/{r}", f"bite/{m}/robot/{r}/state"],
+                "key_exprs": list(keys.published_by(r)),
             }
         )
         rules.append(
@@ -111,7 +112,7 @@ def _acl(mission: str, robots: Sequence[str], operators: Sequence[str], trunk: S
                 "permission": "allow",
                 "flows": ["ingress"],
                 "messages": ["liveliness_token"],
-                "key_exprs": [f"bite/{m}/alive/{r}"],
+                "key_exprs": [keys.alive(r)],
             }
         )
         subjects.append({"id": f"robot-{r}", "cert_common_names": [r]})
@@ -127,7 +128,7 @@ def _acl(mission: str, robots: Sequence[str], operators: Sequence[str], trunk: S
             "permission": "allow",
             "flows": ["ingress"],
             "messages": ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"],
-            "key_exprs": [f"bite/{m}/team/**", f"bite/{m}/robot/*/state", f"bite/{m}/alive/*"],
+            "key_exprs": list(keys.subscriptions()),
         }
     )
     rules.append(
@@ -136,7 +137,7 @@ def _acl(mission: str, robots: Sequence[str], operators: Sequence[str], trunk: S
             "permission": "allow",
             "flows": ["egress"],
             "messages": ["put", "delete", "liveliness_token", "reply"],
-            "key_exprs": [f"bite/{m}/**"],
+            "key_exprs": [keys.mission_all()],
         }
     )
     if operators:
@@ -157,7 +158,7 @@ def _acl(mission: str, robots: Sequence[str], operators: Sequence[str], trunk: S
                     "liveliness_query",
                     "reply",
                 ],
-                "key_exprs": [f"bite/{m}/**"],
+                "key_exprs": [keys.mission_all()],
             }
         )
         subjects.append({"id": "routers", "cert_common_names": list(trunk)})

@@ -10,7 +10,9 @@
 
 A robot only publishes under keys whose robot chunk is its own id, so a router ACL can keep robot
 ``a`` from speaking for robot ``b``; receivers also drop messages whose sender field disagrees with
-the key. Chunks are made canonical: characters zenoh reserves (``* $ ? #``) and ``/`` inside a
+the key. Each key shape is written once, as a template below: the keys the bus uses and the key
+expressions a lab ACL allows (:meth:`Keys.published_by`, :meth:`Keys.subscriptions`) are both
+made from them, so changing the scheme cannot silently break a deployment's ACL. Chunks are made canonical: characters zenoh reserves (``* $ ? #``) and ``/`` inside a
 chunk are replaced, so every key built here is valid.
 """
 
@@ -40,6 +42,15 @@ class TeamKey:
     robot: str
 
 
+# the scheme, once: every key and every ACL key expression is made from these
+_ALIVE = "{root}/alive/{robot}"
+_STEP = "{root}/team/{subteam}/{instance}/{step}/{robot}"
+_INFORM = "{root}/team/{subteam}/inform/{robot}"
+_STATE = "{root}/robot/{robot}/state"
+_DECISION = "{root}/robot/{robot}/decision"
+_TEAM_ALL = "{root}/team/**"
+
+
 @dataclass(frozen=True)
 class Keys:
     """Builds and parses the keys of one mission."""
@@ -51,41 +62,61 @@ class Keys:
         """``bite/<mission>``."""
         return f"bite/{chunk(self.mission)}"
 
+    def mission_all(self) -> str:
+        """Every key of the mission."""
+        return f"{self.root}/**"
+
     def alive(self, robot: str) -> str:
         """The liveliness token of ``robot``."""
-        return f"{self.root}/alive/{chunk(robot)}"
+        return _ALIVE.format(root=self.root, robot=chunk(robot))
 
     def alive_all(self) -> str:
         """Every robot's liveliness token."""
-        return f"{self.root}/alive/*"
+        return _ALIVE.format(root=self.root, robot="*")
 
     def step(self, subteam: str, instance: str, step: str, robot: str) -> str:
         """A protocol message of ``instance`` sent by ``robot``."""
-        return f"{self.root}/team/{chunk(subteam)}/{chunk(instance)}/{chunk(step)}/{chunk(robot)}"
+        return _STEP.format(
+            root=self.root, subteam=chunk(subteam), instance=chunk(instance), step=chunk(step), robot=chunk(robot)
+        )
 
     def inform(self, subteam: str, robot: str) -> str:
         """World-model facts sent by ``robot`` to ``subteam``."""
-        return f"{self.root}/team/{chunk(subteam)}/inform/{chunk(robot)}"
+        return _INFORM.format(root=self.root, subteam=chunk(subteam), robot=chunk(robot))
 
     def team_all(self) -> str:
         """Everything under ``team/`` (one subscription per agent, dispatched in-process)."""
-        return f"{self.root}/team/**"
+        return _TEAM_ALL.format(root=self.root)
 
     def state(self, robot: str) -> str:
         """The state of ``robot`` for monitors."""
-        return f"{self.root}/robot/{chunk(robot)}/state"
+        return _STATE.format(root=self.root, robot=chunk(robot))
 
     def decision(self, robot: str) -> str:
         """The decision records of ``robot`` (one message per committed instance)."""
-        return f"{self.root}/robot/{chunk(robot)}/decision"
+        return _DECISION.format(root=self.root, robot=chunk(robot))
 
     def decision_all(self) -> str:
         """Every robot's decision records."""
-        return f"{self.root}/robot/*/decision"
+        return _DECISION.format(root=self.root, robot="*")
 
     def state_all(self) -> str:
         """Every robot's state."""
-        return f"{self.root}/robot/*/state"
+        return _STATE.format(root=self.root, robot="*")
+
+    def published_by(self, robot: str) -> tuple[str, ...]:
+        """Key expressions covering every key ``robot`` publishes data under (for an ACL)."""
+        r = chunk(robot)
+        return (
+            _STEP.format(root=self.root, subteam="*", instance="*", step="*", robot=r),
+            _INFORM.format(root=self.root, subteam="*", robot=r),
+            _STATE.format(root=self.root, robot=r),
+            _DECISION.format(root=self.root, robot=r),
+        )
+
+    def subscriptions(self) -> tuple[str, ...]:
+        """What an agent subscribes to: its team's traffic, every robot's state, liveliness."""
+        return (self.team_all(), self.state_all(), self.alive_all())
 
     def parse_team(self, key: str) -> TeamKey | None:
         """Split a ``team/`` key; None if it does not have the scheme's shape."""

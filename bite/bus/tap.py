@@ -79,7 +79,7 @@ class Tap:
 
         loop = asyncio.get_running_loop()
         self._session = await asyncio.to_thread(open_session, self.config)
-        data = self._session.declare_subscriber(f"{self.keys.root}/**", zenoh.handlers.FifoChannel(4096))
+        data = self._session.declare_subscriber(self.keys.mission_all(), zenoh.handlers.FifoChannel(4096))
         alive = self._session.liveliness().declare_subscriber(
             self.keys.alive_all(), zenoh.handlers.FifoChannel(256), history=True
         )
