@@ -12,8 +12,9 @@ A robot only publishes under keys whose robot chunk is its own id, so a router A
 ``a`` from speaking for robot ``b``; receivers also drop messages whose sender field disagrees with
 the key. Each key shape is written once, as a template below: the keys the bus uses and the key
 expressions a lab ACL allows (:meth:`Keys.published_by`, :meth:`Keys.subscriptions`) are both
-made from them, so changing the scheme cannot silently break a deployment's ACL. Chunks are made canonical: characters zenoh reserves (``* $ ? #``) and ``/`` inside a
-chunk are replaced, so every key built here is valid.
+made from them, so changing the scheme cannot silently break a deployment's ACL. Chunks are made
+canonical: characters zenoh reserves (``* $ ? #``) and ``/`` inside a chunk are replaced, so every
+key built here is valid.
 """
 
 from __future__ import annotations
