@@ -9,6 +9,7 @@ from .kernel.errors import (
     InteractionError,
     InteractionFailed,
     InteractionTimeout,
+    ProtocolError,
     TaskworkError,
 )
 
@@ -20,6 +21,7 @@ __all__ = [
     "InteractionTimeout",
     "PeerLostError",
     "Problem",
+    "ProtocolError",
     "RobotUnavailable",
     "SpecError",
     "TaskworkError",

@@ -1,14 +1,14 @@
 """The bus: the only part of bite that imports zenoh.
 
 Session setup (:class:`BusConfig`), the key-expression scheme (:class:`Keys`), wire messages
-(:class:`Codec`, :func:`register`), the batched zenoh→asyncio bridge, membership by liveliness,
-and :class:`Bus`, one robot's connection to its team.
+(:class:`Message`, whose subclasses register themselves, and :class:`Codec`), the batched
+zenoh→asyncio bridge, membership by liveliness, and :class:`Bus`, one robot's connection to its team.
 """
 
 from .bus import Bus, BusCounters
 from .keyexpr import Keys, chunk
 from .membership import Membership
-from .messages import MAX_MESSAGE_BYTES, Codec, DecisionRecord, Inform, Message, RobotState, Stats, register
+from .messages import MAX_MESSAGE_BYTES, Codec, DecisionRecord, Inform, Message, RobotState, Stats, declared
 from .router import Router
 from .session import BusConfig, free_port, open_session
 from .tap import Event, Tap
@@ -30,7 +30,7 @@ __all__ = [
     "Stats",
     "Tap",
     "chunk",
+    "declared",
     "free_port",
     "open_session",
-    "register",
 ]

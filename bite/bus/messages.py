@@ -2,17 +2,21 @@
 
 Every message derives :class:`Message` (it carries the sender and, for protocol traffic, the
 decision instance and the sender's epoch). Protocols declare their own message types in their own
-modules and :func:`register` them; the :class:`Codec` builds one decoder for the union of all
-registered types and rebuilds it only when the set changes. A payload larger than the cap, or one
-that does not decode to a registered type, raises :class:`~bite.errors.WireError`; callers count,
-log and drop it.
+modules; declaring the class registers it (``Message``'s metaclass records each subclass by its
+tag as the class is created, so no message type can be forgotten), and a second class with a tag
+already taken raises :class:`~bite.errors.ProtocolError` at once. The :class:`Codec` builds one
+decoder for the union of all declared types and rebuilds it only when a type was declared since.
+A payload larger than the cap, or one that does not decode to a declared type, raises
+:class:`~bite.errors.WireError`; callers count, log and drop it.
 """
 
 from __future__ import annotations
 
+from typing import Any
+
 import msgspec
 
-from ..errors import WireError
+from ..errors import ProtocolError, WireError
 
 __all__ = [
     "MAX_MESSAGE_BYTES",
@@ -22,7 +26,7 @@ __all__ = [
     "Message",
     "RobotState",
     "Stats",
-    "register",
+    "declared",
 ]
 
 MAX_MESSAGE_BYTES = 64 * 1024
@@ -30,8 +34,47 @@ MAX_MESSAGE_BYTES = 64 * 1024
 FactValue = float | int | bool | str
 
 
-class Message(msgspec.Struct, frozen=True, kw_only=True, tag_field="t", forbid_unknown_fields=False):
-    """Base of every wire message."""
+_registry: dict[str, type[Message]] = {}
+_generation = 0  # bumped on each declaration, so codecs know when to rebuild their decoder
+
+
+class _Declared(msgspec.StructMeta):
+    """Registers every subclass of :class:`Message` by its tag as the class is created.
+
+    (``__init_subclass__`` runs before msgspec has settled the class's tag, hence a metaclass.)
+    """
+
+    def __new__(mcls, name: str, bases: tuple[type, ...], namespace: dict[str, Any], **config: Any) -> Any:
+        cls = super().__new__(mcls, name, bases, namespace, **config)
+        if any(isinstance(b, _Declared) for b in bases):
+            _declare(cls)
+        return cls
+
+
+def _declare(cls: Any) -> None:
+    global _generation
+    tag = cls.__struct_config__.tag
+    if not isinstance(tag, str):
+        raise ProtocolError(f"message class {cls.__qualname__} needs a string tag (tag=...)")
+    other = _registry.get(tag)
+    if other is not None and (other.__module__, other.__qualname__) != (cls.__module__, cls.__qualname__):
+        raise ProtocolError(
+            f"message tag {tag!r} is declared twice: by {other.__module__}.{other.__qualname__} "
+            f"and by {cls.__module__}.{cls.__qualname__} (each message class needs its own tag)"
+        )
+    _registry[tag] = cls  # the same class declared again (its module re-imported) replaces the old one
+    _generation += 1
+
+
+def declared() -> dict[str, type[Message]]:
+    """Every declared message class, by tag."""
+    return dict(_registry)
+
+
+class Message(
+    msgspec.Struct, metaclass=_Declared, frozen=True, kw_only=True, tag_field="t", forbid_unknown_fields=False
+):
+    """Base of every wire message; declaring a subclass makes it decodable (no registration)."""
 
     sender: str
     instance: str = ""
@@ -95,46 +138,28 @@ class DecisionRecord(Message, frozen=True, kw_only=True, tag="decision"):
     ms: float = 0.0
 
 
-_registry: dict[str, type[Message]] = {}
-
-
-def register(*types: type[Message]) -> None:
-    """Make message types decodable (protocol modules call this at import)."""
-    for t in types:
-        tag = t.__struct_config__.tag
-        if not isinstance(tag, str):
-            raise TypeError(f"{t.__name__} has no string tag")
-        other = _registry.get(tag)
-        if other is not None and other is not t:
-            raise TypeError(f"tag {tag!r} is used by {other.__name__} and {t.__name__}")
-        _registry[tag] = t
-
-
-register(Inform, RobotState, DecisionRecord)
-
-
 class Codec:
-    """Encoder and strict decoder over every registered message type."""
+    """Encoder and strict decoder over every declared message type."""
 
     def __init__(self, max_bytes: int = MAX_MESSAGE_BYTES) -> None:
         self.max_bytes = max_bytes
         self._encoder = msgspec.msgpack.Encoder()
         self._decoder: msgspec.msgpack.Decoder[Message] | None = None
-        self._known: frozenset[str] = frozenset()
+        self._generation = -1
 
     def encode(self, message: Message) -> bytes:
         """The message's bytes."""
         return self._encoder.encode(message)
 
     def decode(self, data: bytes) -> Message:
-        """A registered message; :class:`WireError` on anything else (too big, malformed)."""
+        """A declared message; :class:`WireError` on anything else (too big, malformed)."""
         if len(data) > self.max_bytes:
             raise WireError(f"message of {len(data)} bytes exceeds the cap of {self.max_bytes}")
-        if self._decoder is None or self._known != frozenset(_registry):
+        if self._decoder is None or self._generation != _generation:
             types = tuple(_registry.values())
             union = types[0] if len(types) == 1 else _union(types)
             self._decoder = msgspec.msgpack.Decoder(union)
-            self._known = frozenset(_registry)
+            self._generation = _generation
         try:
             return self._decoder.decode(data)
         except msgspec.DecodeError as exc:

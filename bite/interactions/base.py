@@ -1,9 +1,16 @@
-"""Helpers to write interaction behaviors as behavior graphs of steps."""
+"""Helpers to write interaction behaviors as behavior graphs of steps.
+
+Graph builders (:func:`node`, :func:`chain`, :func:`roles`), the typed receive helpers
+(:func:`receive_from`, :func:`receive_one`, :func:`exchange`: they return the message class you
+ask for), :func:`role_holder` for protocols whose roles are allocated inside their own graph,
+and two ready-made shapes (:func:`single_step`, :func:`allocate_by_exchange`).
+"""
 
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any
+from dataclasses import dataclass, field
+from typing import Any, Generic, TypeVar
 
 from ..bus.messages import Message
 from ..kernel import (
@@ -12,23 +19,29 @@ from ..kernel import (
     InteractionContext,
     InteractionFailed,
     MembersChanged,
+    NoState,
     Point,
     PointKind,
+    ProtocolError,
     Step,
 )
 from ..kernel.interaction import Interaction, Result
 
 __all__ = [
+    "Shared",
     "allocate_by_exchange",
     "chain",
     "exchange",
     "node",
     "ordered_assignment",
     "receive_from",
+    "receive_one",
     "role_holder",
     "roles",
     "single_step",
 ]
+
+M = TypeVar("M", bound=Message)
 
 
 def node(
@@ -52,26 +65,28 @@ def chain(*names: str) -> list[Behavior]:
 def single_step(
     name: str,
     kind: PointKind,
-    step: type[Step],
+    step: type[Step[NoState]],
     *,
     talks: bool,
     doc: str,
     timeout: float = 5.0,
-    fallback: Callable[[InteractionContext], Result | None] | None = None,
-) -> Interaction:
-    """An interaction whose graph is one atomic step."""
+    fallback: Callable[[InteractionContext[NoState]], Result | None] | None = None,
+) -> Interaction[NoState]:
+    """An interaction whose graph is one atomic step (so it has no state to share)."""
     graph = BehaviorGraph([node("rule")], "rule")
-    return Interaction(name, kind, graph, {"rule": step}, timeout=timeout, talks=talks, fallback=fallback, doc=doc)
+    return Interaction(
+        name, kind, graph, {"rule": step}, NoState, timeout=timeout, talks=talks, fallback=fallback, doc=doc
+    )
 
 
-async def receive_from(ctx: InteractionContext, kind: type[Message], senders: set[str]) -> dict[str, Message]:
-    """Collect one ``kind`` message from each of ``senders`` still alive.
+async def receive_from(ctx: InteractionContext[Any], kind: type[M], senders: set[str]) -> dict[str, M]:
+    """Collect one ``kind`` message from each of ``senders`` still alive, by sender.
 
     The wait set shrinks when members leave (liveliness), so this ends when every live sender has
     spoken; the interaction's timeout bounds it otherwise. Raises InteractionFailed if every
     sender is gone before anything arrived from them.
     """
-    got: dict[str, Message] = {}
+    got: dict[str, M] = {}
     waiting = set(senders) & ctx.channel.alive()
     if senders and not waiting:
         raise InteractionFailed(ctx.protocol, ctx.instance, f"{', '.join(sorted(senders))} not alive")
@@ -87,12 +102,12 @@ async def receive_from(ctx: InteractionContext, kind: type[Message], senders: se
     return got
 
 
-async def receive_one(ctx: InteractionContext, kind: type[Message], sender: str) -> Any:
+async def receive_one(ctx: InteractionContext[Any], kind: type[M], sender: str) -> M:
     """The ``kind`` message from ``sender`` (InteractionFailed if it dies first; see receive_from)."""
     return (await receive_from(ctx, kind, {sender}))[sender]
 
 
-async def exchange(ctx: InteractionContext, mine: Message, kind: type[Message]) -> dict[str, Message]:
+async def exchange(ctx: InteractionContext[Any], mine: M, kind: type[M]) -> dict[str, M]:
     """Send ``mine`` to the subteam and collect one ``kind`` message from every live member (self too)."""
     await ctx.channel.send(mine)
     got = await receive_from(ctx, kind, set(ctx.members))
@@ -101,14 +116,27 @@ async def exchange(ctx: InteractionContext, mine: Message, kind: type[Message]) 
     return got
 
 
-def roles(root: str, lead: str, lead_steps: Sequence[str], rest: str, rest_steps: Sequence[str]) -> list[Behavior]:
-    """A graph whose first step allocates one member to ``lead`` and the others to ``rest``, through SF2.
+def roles(
+    root: str,
+    lead: str,
+    lead_steps: Sequence[str],
+    rest: str,
+    rest_steps: Sequence[str],
+    *,
+    allocate: str = "SF2",
+) -> list[Behavior]:
+    """The nodes of a protocol with one leading role: ``root`` allocates one member to ``lead``.
 
-    This is how protocols here coordinate their own steps through another interaction (recursive
-    social interaction): who leads is itself decided by an allocation bound to SF2.
+    The graph is ``root ──allocate── lead (1 robot): lead_steps... | rest: rest_steps...``; each
+    list of steps runs as a chain. Who leads is decided by the interaction ``allocate`` (SF2 by
+    default, robot ids) bound on ``root``: a recursive social interaction. Bind a step class to
+    each name of ``lead_steps`` and ``rest_steps``; in a step, :func:`role_holder` says who got
+    ``lead``. Pass the nodes to ``BehaviorGraph(nodes, root)``.
     """
+    if not lead_steps or not rest_steps:
+        raise ProtocolError(f"roles({root!r}, ...) needs at least one step for {lead!r} and for {rest!r}", node=root)
     return [
-        node(root, children=(lead, rest), points={"allocate": "SF2"}),
+        node(root, children=(lead, rest), points={"allocate": allocate}),
         node(lead, children=(lead_steps[0],), members=1),
         node(rest, children=(rest_steps[0],)),
         *chain(*lead_steps),
@@ -116,9 +144,14 @@ def roles(root: str, lead: str, lead_steps: Sequence[str], rest: str, rest_steps
     ]
 
 
-def role_holder(ctx: InteractionContext, role: str) -> str:
-    """The member allocated to ``role`` in this interaction's own graph."""
-    assert ctx.team is not None
+def role_holder(ctx: InteractionContext[Any], role: str) -> str:
+    """The member allocated to node ``role`` of this interaction's own graph (the lowest id if several).
+
+    Raises InteractionFailed (so the protocol's fallback runs) when nobody holds the role, for
+    instance because the allocation gave it to a member that has since left.
+    """
+    if ctx.team is None:
+        raise InteractionFailed(ctx.protocol, ctx.instance, f"no roles are allocated yet (asked for {role})")
     who = sorted(ctx.team.who(role))
     if not who:
         raise InteractionFailed(ctx.protocol, ctx.instance, f"nobody was allocated to {role}")
@@ -135,13 +168,20 @@ def ordered_assignment(order: Sequence[str], children: Sequence[Behavior]) -> di
     return {back[k]: c for k, c in by_rank.items()}
 
 
+@dataclass
+class Shared(Generic[M]):
+    """The state of an :func:`allocate_by_exchange` protocol: every member's value, by sender."""
+
+    got: dict[str, M] = field(default_factory=dict)
+
+
 def allocate_by_exchange(
     name: str,
-    message: type[Message],
-    mine: Callable[[InteractionContext], Message],
-    order: Callable[[dict[str, Message]], list[str]],
+    message: type[M],
+    mine: Callable[[InteractionContext[Shared[M]]], M],
+    order: Callable[[dict[str, M]], list[str]],
     doc: str,
-) -> Interaction:
+) -> Interaction[Shared[M]]:
     """An allocation that exchanges one value per member, then orders robots by it (SF3, SF6).
 
     Graph ``share → assign``: every member sends ``mine(ctx)`` and collects everyone's; all order
@@ -149,19 +189,26 @@ def allocate_by_exchange(
     """
     from ..kernel import AllocateResult, allocate_by_ids
 
-    class Share(Step):
+    class Share(Step[Shared[M]]):
         async def run(self) -> None:
-            self.ctx.blackboard["shared"] = await exchange(self.ctx, mine(self.ctx), message)
+            self.state.got = await exchange(self.ctx, mine(self.ctx), message)
 
-    class Assign(Step):
+    class Assign(Step[Shared[M]]):
         async def run(self) -> None:
             ctx = self.ctx
-            ctx.result = AllocateResult(ordered_assignment(order(ctx.blackboard["shared"]), ctx.children))
+            ctx.result = AllocateResult(ordered_assignment(order(self.state.got), ctx.children))
 
-    def fallback(ctx: InteractionContext) -> Result | None:
+    def fallback(ctx: InteractionContext[Shared[M]]) -> Result | None:
         return AllocateResult(allocate_by_ids(ctx.members, ctx.children))
 
     graph = BehaviorGraph(chain("share", "assign"), "share")
     return Interaction(
-        name, "allocate", graph, {"share": Share, "assign": Assign}, timeout=5.0, fallback=fallback, doc=doc
+        name,
+        "allocate",
+        graph,
+        {"share": Share, "assign": Assign},
+        Shared[M],
+        timeout=5.0,
+        fallback=fallback,
+        doc=doc,
     )

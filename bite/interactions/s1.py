@@ -23,11 +23,12 @@ Its graph (a recursive social interaction: who calls is an allocation bound to S
 from __future__ import annotations
 
 from collections import Counter
+from dataclasses import dataclass, field
 
-from ..bus.messages import Message, register
-from ..kernel import BehaviorGraph, DecideResult, InteractionContext, InteractionFailed, Step, first_enabled
+from ..bus.messages import Message
+from ..kernel import BehaviorGraph, DecideResult, InteractionContext, Step, first_enabled
 from ..kernel.interaction import Interaction, Result
-from .base import chain, node, receive_from, receive_one
+from .base import receive_from, receive_one, role_holder, roles
 
 
 class VoteCall(Message, frozen=True, kw_only=True, tag="s1.call"):
@@ -48,102 +49,85 @@ class VoteResult(Message, frozen=True, kw_only=True, tag="s1.result"):
     winner: str
 
 
-register(VoteCall, Ballot, VoteResult)
+@dataclass
+class Vote:
+    """What the steps of one vote share."""
+
+    offered: list[str] = field(default_factory=list)  # the candidates of the call
+    ballots: dict[str, str] = field(default_factory=dict)  # the caller's count: member -> choice
 
 
-def _preference(ctx: InteractionContext, offered: list[str]) -> str:
+def _preference(ctx: InteractionContext[Vote], offered: list[str]) -> str:
     for c in ctx.candidates:
         if c in offered:
             return c
     return offered[0]
 
 
-def _caller(ctx: InteractionContext) -> str:
-    assert ctx.team is not None
-    who = sorted(ctx.team.who("caller"))
-    if not who:
-        raise InteractionFailed(ctx.protocol, ctx.instance, "nobody was allocated to call the vote")
-    return who[0]
-
-
-class Call(Step):
+class Call(Step[Vote]):
     """Send the call, and count the caller's own ballot."""
 
     async def run(self) -> None:
-        ctx = self.ctx
-        ctx.blackboard["offered"] = list(ctx.candidates)
-        ctx.blackboard["ballots"] = {ctx.me: ctx.candidates[0]}
+        ctx, vote = self.ctx, self.state
+        vote.offered = list(ctx.candidates)
+        vote.ballots = {ctx.me: ctx.candidates[0]}
         await ctx.channel.send(VoteCall(sender=ctx.me, candidates=list(ctx.candidates)))
 
 
-class Collect(Step):
+class Collect(Step[Vote]):
     """Wait for a ballot from every live member."""
 
     async def run(self) -> None:
-        ctx = self.ctx
+        ctx, vote = self.ctx, self.state
         others = set(ctx.members) - {ctx.me}
         got = await receive_from(ctx, Ballot, others) if others else {}
-        offered = ctx.blackboard["offered"]
-        ballots = ctx.blackboard["ballots"]
         for sender, msg in got.items():
-            assert isinstance(msg, Ballot)
-            if msg.choice in offered:
-                ballots[sender] = msg.choice
+            if msg.choice in vote.offered:
+                vote.ballots[sender] = msg.choice
 
 
-class Announce(Step):
+class Announce(Step[Vote]):
     """Tally and announce."""
 
     async def run(self) -> None:
-        ctx = self.ctx
-        offered: list[str] = ctx.blackboard["offered"]
-        tally = Counter(ctx.blackboard["ballots"].values())
+        ctx, vote = self.ctx, self.state
+        offered = vote.offered
+        tally = Counter(vote.ballots.values())
         winner = max(offered, key=lambda c: (tally[c], -offered.index(c)))
         await ctx.channel.send(VoteResult(sender=ctx.me, winner=winner))
         ctx.result = DecideResult(winner)
 
 
-class AwaitCall(Step):
+class AwaitCall(Step[Vote]):
     """Wait for the caller's call."""
 
     async def run(self) -> None:
-        ctx = self.ctx
-        caller = _caller(ctx)
-        msg = await receive_one(ctx, VoteCall, caller)
-        ctx.blackboard["offered"] = list(msg.candidates)
+        msg = await receive_one(self.ctx, VoteCall, role_holder(self.ctx, "caller"))
+        self.state.offered = list(msg.candidates)
 
 
-class Cast(Step):
+class Cast(Step[Vote]):
     """Send this member's ballot."""
 
     async def run(self) -> None:
         ctx = self.ctx
-        choice = _preference(ctx, ctx.blackboard["offered"])
-        await ctx.channel.send(Ballot(sender=ctx.me, choice=choice))
+        await ctx.channel.send(Ballot(sender=ctx.me, choice=_preference(ctx, self.state.offered)))
 
 
-class AwaitResult(Step):
+class AwaitResult(Step[Vote]):
     """Wait for the announcement and adopt it."""
 
     async def run(self) -> None:
-        ctx = self.ctx
-        caller = _caller(ctx)
-        msg = await receive_one(ctx, VoteResult, caller)
-        ctx.result = DecideResult(msg.winner)
+        msg = await receive_one(self.ctx, VoteResult, role_holder(self.ctx, "caller"))
+        self.ctx.result = DecideResult(msg.winner)
 
 
-def _fallback(ctx: InteractionContext) -> Result | None:
+def _fallback(ctx: InteractionContext[Vote]) -> Result | None:
     return DecideResult(first_enabled(ctx.candidates)) if ctx.candidates else None
 
 
 GRAPH = BehaviorGraph(
-    [
-        node("vote", children=("caller", "voter"), points={"allocate": "SF2"}),
-        node("caller", children=("call",), members=1),
-        node("voter", children=("await_call",)),
-        *chain("call", "collect", "announce"),
-        *chain("await_call", "cast", "await_result"),
-    ],
+    roles("vote", "caller", ["call", "collect", "announce"], "voter", ["await_call", "cast", "await_result"]),
     "vote",
 )
 
@@ -159,6 +143,7 @@ INTERACTION = Interaction(
         "cast": Cast,
         "await_result": AwaitResult,
     },
+    Vote,
     timeout=5.0,
     talks=True,
     fallback=_fallback,

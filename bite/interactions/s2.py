@@ -21,28 +21,41 @@ one robot per child while robots last; robots left over go where SF2 would put t
 
 from __future__ import annotations
 
-from ..bus.messages import Message, register
+from dataclasses import dataclass, field
+
+from ..bus.messages import Message
 from ..kernel import AllocateResult, BehaviorGraph, InteractionContext, Step, allocate_by_ids
 from ..kernel.interaction import Interaction, Result
 from .base import receive_from, receive_one, role_holder, roles
 
 
 class CallForBids(Message, frozen=True, kw_only=True, tag="s2.call"):
+    """The auctioneer opens the auction on these children."""
+
     children: list[str]
 
 
 class Bid(Message, frozen=True, kw_only=True, tag="s2.bid"):
+    """One member's cost for each child."""
+
     costs: dict[str, float]
 
 
 class Award(Message, frozen=True, kw_only=True, tag="s2.award"):
+    """The auctioneer's assignment: robot -> child."""
+
     assignment: dict[str, str]
 
 
-register(CallForBids, Bid, Award)
+@dataclass
+class Auction:
+    """What the steps of one auction share."""
+
+    bids: dict[str, dict[str, float]] = field(default_factory=dict)  # the auctioneer's: robot -> costs
+    children: list[str] = field(default_factory=list)  # a bidder's: the children called for
 
 
-def _costs(ctx: InteractionContext, children: list[str]) -> dict[str, float]:
+def _costs(ctx: InteractionContext[Auction], children: list[str]) -> dict[str, float]:
     rank = sorted(ctx.members).index(ctx.me) if ctx.me in ctx.members else 0
     out = {}
     for i, child in enumerate(children):
@@ -51,28 +64,33 @@ def _costs(ctx: InteractionContext, children: list[str]) -> dict[str, float]:
     return out
 
 
-class CallBids(Step):
+class CallBids(Step[Auction]):
+    """Call for bids, and enter the auctioneer's own."""
+
     async def run(self) -> None:
         ctx = self.ctx
         children = [c.name for c in ctx.children]
-        ctx.blackboard["bids"] = {ctx.me: _costs(ctx, children)}
+        self.state.bids = {ctx.me: _costs(ctx, children)}
         await ctx.channel.send(CallForBids(sender=ctx.me, children=children))
 
 
-class CollectBids(Step):
+class CollectBids(Step[Auction]):
+    """Wait for a bid from every live member."""
+
     async def run(self) -> None:
         ctx = self.ctx
         others = set(ctx.members) - {ctx.me}
         if others:
             for sender, msg in (await receive_from(ctx, Bid, others)).items():
-                assert isinstance(msg, Bid)
-                ctx.blackboard["bids"][sender] = msg.costs
+                self.state.bids[sender] = msg.costs
 
 
-class AwardStep(Step):
+class AwardStep(Step[Auction]):
+    """Award greedily, cheapest bid first; robots left over go where SF2 would put them."""
+
     async def run(self) -> None:
         ctx = self.ctx
-        bids: dict[str, dict[str, float]] = ctx.blackboard["bids"]
+        bids = self.state.bids
         order = [c.name for c in ctx.children]
         offers = sorted(
             (cost, robot, order.index(child), child) for robot, cs in bids.items() for child, cost in cs.items()
@@ -91,29 +109,31 @@ class AwardStep(Step):
         ctx.result = AllocateResult(assignment)
 
 
-class AwaitCall(Step):
+class AwaitCall(Step[Auction]):
+    """Wait for the auctioneer's call."""
+
+    async def run(self) -> None:
+        msg = await receive_one(self.ctx, CallForBids, role_holder(self.ctx, "auctioneer"))
+        self.state.children = list(msg.children)
+
+
+class BidStep(Step[Auction]):
+    """Send this member's costs."""
+
     async def run(self) -> None:
         ctx = self.ctx
-        boss = role_holder(ctx, "auctioneer")
-        msg = await receive_one(ctx, CallForBids, boss)
-        ctx.blackboard["children"] = list(msg.children)
+        await ctx.channel.send(Bid(sender=ctx.me, costs=_costs(ctx, self.state.children)))
 
 
-class BidStep(Step):
+class AwaitAward(Step[Auction]):
+    """Adopt the auctioneer's award."""
+
     async def run(self) -> None:
-        ctx = self.ctx
-        await ctx.channel.send(Bid(sender=ctx.me, costs=_costs(ctx, ctx.blackboard["children"])))
+        msg = await receive_one(self.ctx, Award, role_holder(self.ctx, "auctioneer"))
+        self.ctx.result = AllocateResult(dict(msg.assignment))
 
 
-class AwaitAward(Step):
-    async def run(self) -> None:
-        ctx = self.ctx
-        boss = role_holder(ctx, "auctioneer")
-        msg = await receive_one(ctx, Award, boss)
-        ctx.result = AllocateResult(dict(msg.assignment))
-
-
-def _fallback(ctx: InteractionContext) -> Result | None:
+def _fallback(ctx: InteractionContext[Auction]) -> Result | None:
     return AllocateResult(allocate_by_ids(ctx.members, ctx.children))
 
 
@@ -138,6 +158,7 @@ INTERACTION = Interaction(
         "bid": BidStep,
         "await_award": AwaitAward,
     },
+    Auction,
     timeout=5.0,
     fallback=_fallback,
     doc=__doc__ or "",

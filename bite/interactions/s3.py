@@ -14,7 +14,7 @@ subteam it is done and waits until every live member has said the same; then all
 
 from __future__ import annotations
 
-from ..bus.messages import Message, register
+from ..bus.messages import Message
 from ..kernel import BehaviorGraph, InteractionContext, Step, TerminateResult
 from ..kernel.interaction import Interaction, Result
 from .base import chain, receive_from
@@ -22,9 +22,6 @@ from .base import chain, receive_from
 
 class Done(Message, frozen=True, kw_only=True, tag="s3.done"):
     """The sender has finished its chain."""
-
-
-register(Done)
 
 
 class AnnounceDone(Step):

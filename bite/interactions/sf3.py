@@ -15,9 +15,9 @@ leftward-looking to the most rightward (ties by id) take the children as SF2 fil
 
 from __future__ import annotations
 
-from ..bus.messages import Message, register
+from ..bus.messages import Message
 from ..kernel import InteractionContext
-from .base import allocate_by_exchange
+from .base import Shared, allocate_by_exchange
 
 
 class HeadAngle(Message, frozen=True, kw_only=True, tag="sf3.head"):
@@ -26,16 +26,13 @@ class HeadAngle(Message, frozen=True, kw_only=True, tag="sf3.head"):
     pan: float
 
 
-register(HeadAngle)
-
-
-def _mine(ctx: InteractionContext) -> HeadAngle:
+def _mine(ctx: InteractionContext[Shared[HeadAngle]]) -> HeadAngle:
     pan = ctx.facts.get("head_pan", 0.0)
     return HeadAngle(sender=ctx.me, pan=float(pan) if isinstance(pan, (int, float)) else 0.0)
 
 
-def _order(got: dict[str, Message]) -> list[str]:
-    return sorted(got, key=lambda r: (-got[r].pan, r))  # type: ignore[attr-defined]
+def _order(got: dict[str, HeadAngle]) -> list[str]:
+    return sorted(got, key=lambda r: (-got[r].pan, r))
 
 
 INTERACTION = allocate_by_exchange("SF3", HeadAngle, _mine, _order, __doc__ or "")

@@ -16,7 +16,9 @@ Graph (recursive: the leader is allocated through SF2)::
 
 from __future__ import annotations
 
-from ..bus.messages import Message, register
+from dataclasses import dataclass
+
+from ..bus.messages import Message
 from ..kernel import BehaviorGraph, DecideResult, InteractionContext, Step
 from ..kernel.interaction import Interaction, Result
 from .base import receive_one, role_holder, roles
@@ -28,41 +30,43 @@ class Decision(Message, frozen=True, kw_only=True, tag="sf4.decision"):
     choice: str
 
 
-register(Decision)
+@dataclass
+class Lead:
+    """What the leader's steps share."""
+
+    choice: str = ""
 
 
-def _by_runs(ctx: InteractionContext) -> str:
+def _by_runs(ctx: InteractionContext[Lead]) -> str:
     n = max(0, ctx.runs.get(ctx.behavior.name, 1) - 1)
     return ctx.candidates[n % len(ctx.candidates)]
 
 
-class Choose(Step):
+class Choose(Step[Lead]):
     """The leader picks."""
 
     async def run(self) -> None:
-        self.ctx.blackboard["choice"] = _by_runs(self.ctx)
+        self.state.choice = _by_runs(self.ctx)
 
 
-class Tell(Step):
+class Tell(Step[Lead]):
     """The leader tells all."""
 
     async def run(self) -> None:
-        ctx = self.ctx
-        await ctx.channel.send(Decision(sender=ctx.me, choice=ctx.blackboard["choice"]))
-        ctx.result = DecideResult(ctx.blackboard["choice"])
+        ctx, choice = self.ctx, self.state.choice
+        await ctx.channel.send(Decision(sender=ctx.me, choice=choice))
+        ctx.result = DecideResult(choice)
 
 
-class AwaitDecision(Step):
+class AwaitDecision(Step[Lead]):
     """Members adopt the leader's choice."""
 
     async def run(self) -> None:
-        ctx = self.ctx
-        leader = role_holder(ctx, "leader")
-        msg = await receive_one(ctx, Decision, leader)
-        ctx.result = DecideResult(msg.choice)
+        msg = await receive_one(self.ctx, Decision, role_holder(self.ctx, "leader"))
+        self.ctx.result = DecideResult(msg.choice)
 
 
-def _fallback(ctx: InteractionContext) -> Result | None:
+def _fallback(ctx: InteractionContext[Lead]) -> Result | None:
     return DecideResult(_by_runs(ctx)) if ctx.candidates else None
 
 
@@ -71,6 +75,7 @@ INTERACTION = Interaction(
     "decide",
     BehaviorGraph(roles("sf4", "leader", ["choose", "tell"], "member", ["await_decision"]), "sf4"),
     {"choose": Choose, "tell": Tell, "await_decision": AwaitDecision},
+    Lead,
     timeout=5.0,
     fallback=_fallback,
     doc=__doc__ or "",

@@ -19,8 +19,9 @@ from __future__ import annotations
 
 import random
 import zlib
+from dataclasses import dataclass, field
 
-from ..bus.messages import Message, register
+from ..bus.messages import Message
 from ..kernel import BehaviorGraph, DecideResult, InteractionContext, Step, first_enabled
 from ..kernel.interaction import Interaction, Result
 from .base import chain, exchange, receive_one
@@ -38,46 +39,57 @@ class Pick(Message, frozen=True, kw_only=True, tag="sf5.pick"):
     choice: str
 
 
-register(Candidacy, Pick)
+@dataclass
+class Election:
+    """What the steps of one election share."""
+
+    candidacies: dict[str, Candidacy] = field(default_factory=dict)
+    leader: str = ""
 
 
 def _seed(*parts: str) -> int:
     return zlib.crc32("|".join(parts).encode())
 
 
-class Stand(Step):
+class Stand(Step[Election]):
+    """Stand with a number drawn from the instance and this member's id; collect everyone's."""
+
     async def run(self) -> None:
         ctx = self.ctx
         number = random.Random(_seed(ctx.instance, ctx.me)).randrange(1 << 30)
-        ctx.blackboard["candidacies"] = await exchange(ctx, Candidacy(sender=ctx.me, number=number), Candidacy)
+        self.state.candidacies = await exchange(ctx, Candidacy(sender=ctx.me, number=number), Candidacy)
 
 
-class Elect(Step):
+class Elect(Step[Election]):
+    """The highest number leads (ties to the lower id)."""
+
+    async def run(self) -> None:
+        got = self.state.candidacies
+        self.state.leader = max(got, key=lambda r: (got[r].number, [-ord(ch) for ch in r]))
+
+
+class PickNext(Step[Election]):
+    """The leader picks at random and tells all."""
+
     async def run(self) -> None:
         ctx = self.ctx
-        got = ctx.blackboard["candidacies"]
-        ctx.blackboard["leader"] = max(got, key=lambda r: (got[r].number, [-ord(ch) for ch in r]))
-
-
-class PickNext(Step):
-    async def run(self) -> None:
-        ctx = self.ctx
-        if ctx.blackboard["leader"] == ctx.me:
+        if self.state.leader == ctx.me:
             choice = random.Random(_seed(ctx.instance)).choice(list(ctx.candidates))
             await ctx.channel.send(Pick(sender=ctx.me, choice=choice))
             ctx.result = DecideResult(choice)
 
 
-class AwaitPick(Step):
+class AwaitPick(Step[Election]):
+    """The others adopt the leader's pick."""
+
     async def run(self) -> None:
         ctx = self.ctx
         if ctx.result is None:
-            leader = ctx.blackboard["leader"]
-            msg = await receive_one(ctx, Pick, leader)
+            msg = await receive_one(ctx, Pick, self.state.leader)
             ctx.result = DecideResult(msg.choice)
 
 
-def _fallback(ctx: InteractionContext) -> Result | None:
+def _fallback(ctx: InteractionContext[Election]) -> Result | None:
     return DecideResult(first_enabled(ctx.candidates)) if ctx.candidates else None
 
 
@@ -86,6 +98,7 @@ INTERACTION = Interaction(
     "decide",
     BehaviorGraph(chain("stand", "elect", "pick", "announce"), "stand"),
     {"stand": Stand, "elect": Elect, "pick": PickNext, "announce": AwaitPick},
+    Election,
     timeout=5.0,
     fallback=_fallback,
     doc=__doc__ or "",

@@ -14,9 +14,9 @@ the order of their colors' names (ties by id) take the children as SF2 fills the
 
 from __future__ import annotations
 
-from ..bus.messages import Message, register
+from ..bus.messages import Message
 from ..kernel import InteractionContext
-from .base import allocate_by_exchange
+from .base import Shared, allocate_by_exchange
 
 
 class Color(Message, frozen=True, kw_only=True, tag="sf6.color"):
@@ -25,15 +25,12 @@ class Color(Message, frozen=True, kw_only=True, tag="sf6.color"):
     color: str
 
 
-register(Color)
-
-
-def _mine(ctx: InteractionContext) -> Color:
+def _mine(ctx: InteractionContext[Shared[Color]]) -> Color:
     return Color(sender=ctx.me, color=str(ctx.attributes.get(ctx.me, {}).get("color", "")))
 
 
-def _order(got: dict[str, Message]) -> list[str]:
-    return sorted(got, key=lambda r: (got[r].color, r))  # type: ignore[attr-defined]
+def _order(got: dict[str, Color]) -> list[str]:
+    return sorted(got, key=lambda r: (got[r].color, r))
 
 
 INTERACTION = allocate_by_exchange("SF6", Color, _mine, _order, __doc__ or "")

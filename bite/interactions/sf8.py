@@ -18,8 +18,9 @@ earlier candidate in graph order), so all commit the same winner without an anno
 from __future__ import annotations
 
 from collections import Counter
+from dataclasses import dataclass, field
 
-from ..bus.messages import Message, register
+from ..bus.messages import Message
 from ..kernel import BehaviorGraph, DecideResult, InteractionContext, Step, first_enabled
 from ..kernel.interaction import Interaction, Result
 from .base import chain, exchange
@@ -32,24 +33,28 @@ class Vote(Message, frozen=True, kw_only=True, tag="sf8.vote"):
     candidates: list[str]
 
 
-register(Vote)
+@dataclass
+class Ballots:
+    """Every member's ballot, by sender."""
+
+    got: dict[str, Vote] = field(default_factory=dict)
 
 
-class Cast(Step):
+class Cast(Step[Ballots]):
     """Vote for this member's first enabled candidate; collect everyone's ballots."""
 
     async def run(self) -> None:
         ctx = self.ctx
-        got = await exchange(ctx, Vote(sender=ctx.me, choice=ctx.candidates[0], candidates=list(ctx.candidates)), Vote)
-        ctx.blackboard["ballots"] = got
+        mine = Vote(sender=ctx.me, choice=ctx.candidates[0], candidates=list(ctx.candidates))
+        self.state.got = await exchange(ctx, mine, Vote)
 
 
-class Tally(Step):
+class Tally(Step[Ballots]):
     """The same count at every member."""
 
     async def run(self) -> None:
         ctx = self.ctx
-        ballots = ctx.blackboard["ballots"]
+        ballots = self.state.got
         order: list[str] = []
         for sender in sorted(ballots):
             for c in ballots[sender].candidates:
@@ -61,7 +66,7 @@ class Tally(Step):
         ctx.result = DecideResult(winner)
 
 
-def _fallback(ctx: InteractionContext) -> Result | None:
+def _fallback(ctx: InteractionContext[Ballots]) -> Result | None:
     return DecideResult(first_enabled(ctx.candidates)) if ctx.candidates else None
 
 
@@ -70,6 +75,7 @@ INTERACTION = Interaction(
     "decide",
     BehaviorGraph(chain("cast", "tally"), "cast"),
     {"cast": Cast, "tally": Tally},
+    Ballots,
     timeout=5.0,
     fallback=_fallback,
     doc=__doc__ or "",

@@ -19,117 +19,145 @@ acknowledges it, then commits; members adopt the winner only on the commit.
 
 from __future__ import annotations
 
-from ..bus.messages import Message, register
+from dataclasses import dataclass, field
+
+from ..bus.messages import Message
 from ..kernel import BehaviorGraph, DecideResult, InteractionContext, Step, first_enabled
 from ..kernel.interaction import Interaction, Result
 from .base import receive_from, receive_one, role_holder, roles
 
 
 class Call(Message, frozen=True, kw_only=True, tag="sf9.call"):
+    """The caller opens the vote on these candidates."""
+
     candidates: list[str]
 
 
 class Ranking(Message, frozen=True, kw_only=True, tag="sf9.ranking"):
+    """A voter's ranked ballot."""
+
     ranking: list[str]
 
 
 class Winner(Message, frozen=True, kw_only=True, tag="sf9.winner"):
+    """The caller's announced winner, to be acknowledged."""
+
     winner: str
 
 
 class Ack(Message, frozen=True, kw_only=True, tag="sf9.ack"):
+    """A voter holds the announced winner."""
+
     winner: str
 
 
 class Commit(Message, frozen=True, kw_only=True, tag="sf9.commit"):
+    """Every live voter acknowledged: adopt the winner."""
+
     winner: str
 
 
-register(Call, Ranking, Winner, Ack, Commit)
+@dataclass
+class RankedVote:
+    """What the steps of one ranked vote share."""
+
+    offered: list[str] = field(default_factory=list)  # the candidates of the call
+    rankings: dict[str, list[str]] = field(default_factory=dict)  # the caller's: member -> ranking
+    winner: str = ""
 
 
-def _rank(ctx: InteractionContext, offered: list[str]) -> list[str]:
+def _rank(ctx: InteractionContext[RankedVote], offered: list[str]) -> list[str]:
     mine = [c for c in ctx.candidates if c in offered]
     return mine + [c for c in offered if c not in mine]
 
 
-class CallVote(Step):
+class CallVote(Step[RankedVote]):
+    """Open the vote; the caller's own ranking is its enabled candidates."""
+
     async def run(self) -> None:
-        ctx = self.ctx
-        ctx.blackboard["offered"] = list(ctx.candidates)
-        ctx.blackboard["rankings"] = {ctx.me: list(ctx.candidates)}
+        ctx, vote = self.ctx, self.state
+        vote.offered = list(ctx.candidates)
+        vote.rankings = {ctx.me: list(ctx.candidates)}
         await ctx.channel.send(Call(sender=ctx.me, candidates=list(ctx.candidates)))
 
 
-class Collect(Step):
+class Collect(Step[RankedVote]):
+    """Wait for a ranking from every live voter."""
+
     async def run(self) -> None:
         ctx = self.ctx
         others = set(ctx.members) - {ctx.me}
         if others:
             for sender, msg in (await receive_from(ctx, Ranking, others)).items():
-                assert isinstance(msg, Ranking)
-                ctx.blackboard["rankings"][sender] = msg.ranking
+                self.state.rankings[sender] = msg.ranking
 
 
-class Announce(Step):
+class Announce(Step[RankedVote]):
+    """Borda count (ties to graph order), then announce the winner."""
+
     async def run(self) -> None:
-        ctx = self.ctx
-        offered: list[str] = ctx.blackboard["offered"]
+        ctx, vote = self.ctx, self.state
+        offered = vote.offered
         score = dict.fromkeys(offered, 0)
-        for ranking in ctx.blackboard["rankings"].values():
+        for ranking in vote.rankings.values():
             for place, c in enumerate(r for r in ranking if r in score):
                 score[c] += len(offered) - place
-        winner = max(offered, key=lambda c: (score[c], -offered.index(c)))
-        ctx.blackboard["winner"] = winner
-        await ctx.channel.send(Winner(sender=ctx.me, winner=winner))
+        vote.winner = max(offered, key=lambda c: (score[c], -offered.index(c)))
+        await ctx.channel.send(Winner(sender=ctx.me, winner=vote.winner))
 
 
-class Confirm(Step):
+class Confirm(Step[RankedVote]):
+    """Wait for every live voter's acknowledgement, then commit."""
+
     async def run(self) -> None:
         ctx = self.ctx
         others = set(ctx.members) - {ctx.me}
         if others:
             await receive_from(ctx, Ack, others)
-        await ctx.channel.send(Commit(sender=ctx.me, winner=ctx.blackboard["winner"]))
-        ctx.result = DecideResult(ctx.blackboard["winner"])
+        await ctx.channel.send(Commit(sender=ctx.me, winner=self.state.winner))
+        ctx.result = DecideResult(self.state.winner)
 
 
-class AwaitCall(Step):
+class AwaitCall(Step[RankedVote]):
+    """Wait for the caller's call."""
+
+    async def run(self) -> None:
+        msg = await receive_one(self.ctx, Call, role_holder(self.ctx, "caller"))
+        self.state.offered = list(msg.candidates)
+
+
+class Rank(Step[RankedVote]):
+    """Send this voter's ranking."""
+
     async def run(self) -> None:
         ctx = self.ctx
-        caller = role_holder(ctx, "caller")
-        msg = await receive_one(ctx, Call, caller)
-        ctx.blackboard["offered"] = list(msg.candidates)
+        await ctx.channel.send(Ranking(sender=ctx.me, ranking=_rank(ctx, self.state.offered)))
 
 
-class Rank(Step):
+class AwaitWinner(Step[RankedVote]):
+    """Wait for the announced winner."""
+
     async def run(self) -> None:
-        ctx = self.ctx
-        await ctx.channel.send(Ranking(sender=ctx.me, ranking=_rank(ctx, ctx.blackboard["offered"])))
+        msg = await receive_one(self.ctx, Winner, role_holder(self.ctx, "caller"))
+        self.state.winner = msg.winner
 
 
-class AwaitWinner(Step):
+class Acknowledge(Step[RankedVote]):
+    """Acknowledge the winner this voter holds."""
+
     async def run(self) -> None:
-        ctx = self.ctx
-        caller = role_holder(ctx, "caller")
-        msg = await receive_one(ctx, Winner, caller)
-        ctx.blackboard["winner"] = msg.winner
+        await self.ctx.channel.send(Ack(sender=self.ctx.me, winner=self.state.winner))
 
 
-class Acknowledge(Step):
+class AwaitCommit(Step[RankedVote]):
+    """Adopt the winner on the caller's commit."""
+
     async def run(self) -> None:
-        await self.ctx.channel.send(Ack(sender=self.ctx.me, winner=self.ctx.blackboard["winner"]))
+        msg = await receive_one(self.ctx, Commit, role_holder(self.ctx, "caller"))
+        self.ctx.result = DecideResult(msg.winner)
 
 
-class AwaitCommit(Step):
-    async def run(self) -> None:
-        ctx = self.ctx
-        caller = role_holder(ctx, "caller")
-        msg = await receive_one(ctx, Commit, caller)
-        ctx.result = DecideResult(msg.winner)
-
-
-def _fallback(ctx: InteractionContext) -> Result | None:
+def _fallback(ctx: InteractionContext[RankedVote]) -> Result | None:
     return DecideResult(first_enabled(ctx.candidates)) if ctx.candidates else None
 
 
@@ -157,6 +185,7 @@ INTERACTION = Interaction(
         "ack": Acknowledge,
         "await_commit": AwaitCommit,
     },
+    RankedVote,
     timeout=5.0,
     fallback=_fallback,
     doc=__doc__ or "",

@@ -7,7 +7,7 @@ the world model; those reach it through the small interfaces defined here (``Cha
 
 from .conditions import Condition, ConditionSyntaxError, Value, parse_condition
 from .control import DECISION, Atomic, ConditionLink, Control, Observer, Truths
-from .errors import BiteError, InteractionError, InteractionFailed, InteractionTimeout, TaskworkError
+from .errors import BiteError, InteractionError, InteractionFailed, InteractionTimeout, ProtocolError, TaskworkError
 from .graph import POINT_KINDS, Behavior, BehaviorGraph, Point, PointKind
 from .hierarchy import WHOLE_TEAM, TeamHierarchy
 from .interaction import (
@@ -18,6 +18,7 @@ from .interaction import (
     Interaction,
     InteractionContext,
     MembersChanged,
+    NoState,
     Result,
     Step,
     TerminateResult,
@@ -49,9 +50,11 @@ __all__ = [
     "InteractionFailed",
     "InteractionTimeout",
     "MembersChanged",
+    "NoState",
     "Observer",
     "Point",
     "PointKind",
+    "ProtocolError",
     "Result",
     "Step",
     "TaskworkError",

@@ -399,6 +399,7 @@ class Control:
             subteam=frame.subteam,
             behavior=frame.behavior,
             channel=channel,
+            state=interaction.new_state(),
             candidates=candidates,
             children=children,
             attributes=self.attributes,

@@ -9,6 +9,7 @@ Hierarchy (the rest live in :mod:`bite.errors`, which re-exports these)::
     ├── RobotUnavailable           the robot driver cannot act (bite.errors)
     ├── WireError                  bad data from the network (bite.errors; counted, dropped)
     ├── TaskworkError              a taskwork class raised while running a behavior
+    ├── ProtocolError              a protocol or message class declared wrongly (raised at import)
     └── InteractionError           a social interaction behavior did not produce a result
         ├── InteractionTimeout     ...within its timeout
         └── InteractionFailed      ...because its rule could not be applied
@@ -23,6 +24,34 @@ class BiteError(Exception):
 
 class TaskworkError(BiteError):
     """A taskwork class raised while its behavior ran."""
+
+
+class ProtocolError(BiteError):
+    """A protocol (an Interaction) or a wire message class is declared wrongly.
+
+    Raised when the declaration runs, so at import time: a graph node without a step, a step
+    naming no node, a duplicate message tag. ``protocol``, ``node`` and ``step`` name what is
+    wrong when it is about one of them; ``file`` and ``line`` say where it was declared.
+    """
+
+    def __init__(
+        self,
+        message: str,
+        *,
+        protocol: str = "",
+        node: str = "",
+        step: str = "",
+        file: str = "",
+        line: int = 0,
+    ) -> None:
+        where = f"{file}:{line}: " if file else ""
+        super().__init__(f"{where}{message}")
+        self.protocol = protocol
+        self.node = node
+        self.step = step
+        self.file = file
+        self.line = line
+        self.reason = message
 
 
 class InteractionError(BiteError):

@@ -4,7 +4,13 @@ An :class:`Interaction` is a behavior graph of atomic *steps* (classes deriving 
 run by the same :class:`~bite.kernel.control.Control` that runs the task, as a sub-task of the
 point that called it. Its points may be bound to other interactions (recursive social
 interactions). Steps talk through a :class:`Channel` scoped to the subteam of the point; they read
-their inputs from the :class:`InteractionContext` and write ``ctx.result`` when done.
+their inputs from the :class:`InteractionContext`, share what they learn through the protocol's
+own typed *state* (``ctx.state``, one fresh object per instance, of the class the protocol
+declares), and write ``ctx.result`` when done.
+
+An :class:`Interaction` is checked when it is built, so a mistake in a protocol fails at import
+with a :class:`~bite.kernel.errors.ProtocolError` naming the protocol, the node and the step
+(see :mod:`.soundness`), never at run time with a ``KeyError``.
 
 A protocol that cannot finish raises an :class:`~bite.kernel.errors.InteractionError`; the
 kernel then applies the protocol's ``fallback`` (a local rule) if it has one.
@@ -14,11 +20,14 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Any, Generic, Protocol
+
+from typing_extensions import TypeVar
 
 from .conditions import Value
 from .graph import Behavior, BehaviorGraph, PointKind
 from .hierarchy import TeamHierarchy
+from .soundness import check_interaction
 
 if TYPE_CHECKING:
     from .stack import Frame
@@ -31,6 +40,7 @@ __all__ = [
     "Interaction",
     "InteractionContext",
     "MembersChanged",
+    "NoState",
     "Result",
     "Step",
     "TerminateResult",
@@ -59,6 +69,18 @@ class TerminateResult:
 
 
 Result = DecideResult | AllocateResult | TerminateResult
+
+S = TypeVar("S", default=Any)
+"""The type of a protocol's shared state (``Any`` where code handles every protocol alike)."""
+
+
+class NoState:
+    """The state of a protocol whose steps share nothing."""
+
+    __slots__ = ()
+
+    def __repr__(self) -> str:
+        return "NoState()"
 
 
 @dataclass(frozen=True, slots=True)
@@ -94,9 +116,9 @@ class ChannelFactory(Protocol):
         """A channel for ``instance`` among ``subteam``."""
 
 
-@dataclass
-class InteractionContext:
-    """Everything a protocol's steps may read, and where they put the result."""
+@dataclass(kw_only=True)
+class InteractionContext(Generic[S]):
+    """Everything a protocol's steps may read, their shared ``state``, and where the result goes."""
 
     protocol: str
     kind: PointKind
@@ -106,26 +128,33 @@ class InteractionContext:
     subteam: str
     behavior: Behavior  # the behavior whose point this is
     channel: Channel
+    state: S  # the protocol's own state, created once per instance (Interaction.new_state)
     candidates: tuple[str, ...] = ()  # decide: enabled next behaviors, in graph order
     children: tuple[Behavior, ...] = ()  # allocate: the complementary children
     attributes: Mapping[str, Mapping[str, Value]] = field(default_factory=dict)
     runs: Mapping[str, int] = field(default_factory=dict)  # how often each behavior has run
     facts: Mapping[str, Value] = field(default_factory=dict)  # this robot's world model, read-only
-    blackboard: dict[str, Any] = field(default_factory=dict)
     team: TeamHierarchy | None = None  # the interaction's own hierarchy: who has which role
     result: Result | None = None
 
 
-class Step:
-    """An atomic interaction behavior. ``run`` returns when the step is done.
+class Step(Generic[S]):
+    """An atomic interaction behavior over a protocol's state ``S``. ``run`` returns when done.
 
+    Declare the state it works on as the type parameter (``class Tally(Step[Votes])``); the
+    :class:`Interaction` checks when it is built that its ``state`` makes that type.
     Cancellation (the interaction timed out or was pre-empted) arrives as ``CancelledError``
     inside ``run``; let it propagate.
     """
 
-    def __init__(self, ctx: InteractionContext, frame: Frame) -> None:
+    def __init__(self, ctx: InteractionContext[S], frame: Frame) -> None:
         self.ctx = ctx
         self.frame = frame
+
+    @property
+    def state(self) -> S:
+        """The state this instance of the protocol shares among its steps (``ctx.state``)."""
+        return self.ctx.state
 
     async def run(self) -> None:
         """Do the step's work."""
@@ -135,17 +164,32 @@ class Step:
 
 
 @dataclass(frozen=True)
-class Interaction:
-    """A protocol: its graph of steps, the kind of point it serves, timeout and fallback."""
+class Interaction(Generic[S]):
+    """A protocol: its graph of steps, their shared state, the kind of point it serves, timeout, fallback.
+
+    ``steps`` maps each atomic node of ``graph`` to its step class; ``state`` makes the fresh
+    state of one instance (a dataclass with defaults, typically). Building one checks the
+    declaration and raises :class:`~bite.kernel.errors.ProtocolError` listing every mistake: a
+    node without a step, a step naming no node, an edge to a missing node, a step written for
+    another state type.
+    """
 
     name: str
     kind: PointKind
     graph: BehaviorGraph
-    steps: Mapping[str, type[Step]]
+    steps: Mapping[str, type[Step[S]]]
+    state: Callable[[], S] = NoState  # type: ignore[assignment]  # a protocol with no state
     timeout: float = 5.0
     talks: bool = True
-    fallback: Callable[[InteractionContext], Result | None] | None = None
+    fallback: Callable[[InteractionContext[S]], Result | None] | None = None
     doc: str = ""
+
+    def __post_init__(self) -> None:
+        check_interaction(self.name, self.kind, self.graph, self.steps, self.state, self.timeout, Step)
+
+    def new_state(self) -> S:
+        """The fresh state of one instance of this protocol."""
+        return self.state()
 
     def uses(self) -> set[str]:
         """Names of the interactions bound inside this one's graph."""
