@@ -3,12 +3,19 @@
 from __future__ import annotations
 
 import asyncio
+import importlib
+import sys
+from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
 
-from bite.interactions import load
-from bite.interactions.s1 import Ballot, VoteCall, VoteResult
-from bite.kernel import BehaviorGraph, InteractionTimeout
+from bite import Interaction, ProtocolError, Step
+from bite.bus import Codec
+from bite.interactions import BUILTIN, load
+from bite.interactions.base import chain, node
+from bite.interactions.s1 import Ballot, Vote, VoteCall, VoteResult
+from bite.kernel import BehaviorGraph, InteractionTimeout, NoState, Observer
 
 from kernel_helpers import B, Recorder, controls, settle
 from memory import MemoryNet
@@ -268,3 +275,177 @@ async def test_the_documented_example_protocol_runs(tmp_path) -> None:  # type: 
         sys.modules.pop("doc_protocols", None)
     assert {rec.ran(r)[-1] for r in ROBOTS} == {"x"}  # batteries unknown to the fake: default 1.0, first candidate
     assert len(net.sent) == 3
+
+
+# -- protocols are checked when they are built; messages register themselves -------------------
+
+BROKEN = Path(__file__).parent / "userpkg" / "broken_protocols.py"
+
+
+def declaring_line(path: Path, text: str) -> int:
+    """The 1-based line of ``path`` that starts with ``text``."""
+    return next(i for i, line in enumerate(path.read_text().splitlines(), 1) if line.startswith(text))
+
+
+@pytest.fixture
+def user_folder(tmp_path: Path) -> Iterator[Path]:
+    """A folder on sys.path for user modules; the modules imported from it are forgotten after."""
+    sys.path.insert(0, str(tmp_path))
+    before = set(sys.modules)
+    try:
+        yield tmp_path
+    finally:
+        sys.path.remove(str(tmp_path))
+        for name in set(sys.modules) - before:
+            if getattr(sys.modules[name], "__file__", "") and str(tmp_path) in str(sys.modules[name].__file__):
+                del sys.modules[name]
+
+
+def test_a_node_without_a_step_fails_at_import(user_folder: Path) -> None:
+    """Importing a protocol whose graph node has no step raises ProtocolError naming protocol, node, file, line."""
+    (user_folder / "no_step_protocols.py").write_text(BROKEN.read_text())
+    with pytest.raises(ProtocolError) as info:
+        importlib.import_module("no_step_protocols")
+    err = info.value
+    line = declaring_line(BROKEN, "BROKEN = Interaction(")
+    assert (err.protocol, err.node) == ("BROKEN", "choose")
+    assert err.file.endswith("no_step_protocols.py") and err.line == line
+    assert f"no_step_protocols.py:{line}: protocol 'BROKEN': node 'choose' has neither a step" in str(err)
+
+
+def test_a_step_naming_a_missing_node_fails() -> None:
+    """A step keyed by a name that is no node of the graph is refused, with the step, its class and a suggestion."""
+    with pytest.raises(ProtocolError) as info:
+        Interaction(
+            "TYPO",
+            "decide",
+            BehaviorGraph(chain("share", "choose"), "share"),
+            {"share": Step, "choose": Step, "chose": Step},
+        )
+    assert info.value.step == "chose"
+    assert "protocol 'TYPO': step 'chose' (Step) names no node of the graph (did you mean 'choose'?)" in str(info.value)
+    assert Path(info.value.file).name == "test_interactions.py"  # the declaration, not the kernel
+
+
+def test_construction_lists_every_mistake_at_once() -> None:
+    """Dangling edges, steps on composite nodes, non-step classes and a bad timeout are all listed in one error."""
+    graph = BehaviorGraph(
+        [node("root", children=("a", "b")), node("a", next=("gone",)), node("b", points={"allocate": "SF2"})], "root"
+    )
+    with pytest.raises(ProtocolError) as info:
+        Interaction("MANY", "decide", graph, {"root": Step, "a": Step, "b": int}, timeout=0)  # type: ignore[dict-item]
+    text = str(info.value)
+    for needle in (
+        "timeout 0 must be positive",
+        "node 'a' lists 'gone' in next, which is not a node",
+        "node 'b' binds an allocate point but has 0 child(ren)",
+        "step 'root' (Step) is bound to node 'root', which has children, so it would never run",
+        "step 'b' (int) is not a Step class",
+    ):
+        assert needle in text, text
+
+
+def test_a_step_written_for_another_state_is_refused() -> None:
+    """A Step[Vote] in a protocol whose state is not a Vote fails when the protocol is built."""
+    from bite.interactions.s1 import Cast, Vote
+
+    with pytest.raises(ProtocolError, match=r"step 'rule' \(Cast\) works on Vote but the protocol's state is NoState"):
+        Interaction("WRONG", "decide", BehaviorGraph([node("rule")], "rule"), {"rule": Cast})
+    ok = Interaction("RIGHT", "decide", BehaviorGraph([node("rule")], "rule"), {"rule": Cast}, Vote)
+    assert ok.new_state() == Vote() and ok.new_state() is not ok.new_state()  # fresh per instance
+    assert isinstance(load("SF1").new_state(), NoState)  # a single-step protocol shares nothing
+
+
+def test_every_builtin_protocol_declares_its_state() -> None:
+    """Each built-in builds, and its state is a fresh object of the type its steps declare (no shared dict)."""
+    for name in BUILTIN:
+        it = load(name)
+        state = it.new_state()
+        assert state is not it.new_state(), name  # one per instance, never shared
+        assert not isinstance(state, dict), name
+
+
+async def test_steps_share_the_typed_state_of_their_instance() -> None:
+    """Two decisions of S1 run back to back each get their own Vote; the caller's tally lives in it."""
+    seen: list[object] = []
+
+    class Spy(Observer):
+        def interaction_ended(self, control, ctx, seconds, outcome) -> None:  # type: ignore[no-untyped-def]
+            if control.depth == 0:
+                seen.append(ctx.state)
+
+    g = BehaviorGraph(
+        [
+            B("s", team=True, next=["x", "y"], points={"decide": "S1"}),
+            B("x", team=True, next=["p", "q"], points={"decide": "S1"}),
+            B("y"),
+            B("p"),
+            B("q"),
+        ],
+        "s",
+    )
+    net = MemoryNet(ROBOTS)
+    cs = controls(g, ROBOTS, Recorder(), net)
+    for c in cs:
+        c.observer = Spy()
+    async with asyncio.timeout(5):
+        await asyncio.gather(*(c.run() for c in cs))
+    votes = [v for v in seen if isinstance(v, Vote)]
+    assert len(votes) == len(seen) == 2 * len(ROBOTS)
+    assert len({id(v) for v in votes}) == len(votes)  # one state per instance and robot
+    tallies = [v.ballots for v in votes if len(v.ballots) == len(ROBOTS)]  # the caller's, once per decision
+    assert len(tallies) == 2 and all(set(t) == set(ROBOTS) for t in tallies)
+
+
+def test_a_declared_message_class_is_decoded_without_register() -> None:
+    """Declaring a Message subclass is enough: a codec made before the class decodes it; register() is gone."""
+    import bite.bus
+    from bite.bus import Codec, Message, declared
+
+    codec = Codec()
+    codec.decode(codec.encode(Ballot(sender="a", choice="x")))  # its decoder is built now
+
+    class Ping(Message, frozen=True, kw_only=True, tag="test.ping"):
+        """Declared after the codec built its decoder."""
+
+        n: int
+
+    assert codec.decode(codec.encode(Ping(sender="a", n=7))) == Ping(sender="a", n=7)
+    assert declared()["test.ping"] is Ping
+    assert not hasattr(bite.bus, "register") and "register" not in bite.bus.__all__
+
+
+def test_a_duplicate_message_tag_is_refused_when_declared() -> None:
+    """A second message class with a tag already taken raises ProtocolError naming both classes."""
+    from bite.bus import Message
+
+    with pytest.raises(ProtocolError, match=r"tag 's1.call' is declared twice: by bite.interactions.s1.VoteCall"):
+
+        class Call(Message, frozen=True, kw_only=True, tag="s1.call"):
+            """Clashes with S1's call."""
+
+    assert type(Codec().decode(Codec().encode(VoteCall(sender="a", candidates=["x"])))) is VoteCall
+
+
+def test_bite_check_reports_a_protocol_construction_error(tmp_path: Path) -> None:
+    """`bite check` names the spec entry (path and line) and the protocol's own file and line, and exits 2."""
+    from typer.testing import CliRunner
+
+    from bite_cli.main import app
+
+    (tmp_path / "check_protocols.py").write_text(BROKEN.read_text())
+    spec = tmp_path / "spec.yaml"
+    spec.write_text(
+        "mission: m\nrobots: [{id: a}, {id: b}]\nstart: s\n"
+        "behaviors:\n  s: {team: true, next: [x, y], decide: 'check_protocols:BROKEN'}\n  x: {}\n  y: {}\n"
+    )
+    try:
+        result = CliRunner().invoke(app, ["check", str(spec)])
+    finally:
+        sys.modules.pop("check_protocols", None)
+    line = declaring_line(BROKEN, "BROKEN = Interaction(")
+    assert result.exit_code == 2, result.output
+    assert "1 problem" in result.output
+    assert "behaviors.s.decide (line 5): interaction 'check_protocols:BROKEN' does not build:" in result.output
+    assert f"check_protocols.py:{line}: protocol 'BROKEN': node 'choose' has neither a step" in result.output
+    assert "step 'chose' (Choose) names no node" in result.output

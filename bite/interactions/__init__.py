@@ -4,14 +4,20 @@ A name is either a built-in (``SF1``-``SF9``, ``S1``-``S3``: the paper's Table I
 or ``package.module:ATTRIBUTE`` for a protocol of your own: an :class:`~bite.kernel.Interaction`
 defined in your package. Adding a built-in is one new module here exposing ``INTERACTION``, and
 one line in ``BUILTIN``.
+
+Loading a protocol imports its module, and so builds (and checks) its :class:`Interaction`: a
+declaration mistake surfaces here as a :class:`LookupError` carrying the
+:class:`~bite.errors.ProtocolError`'s text, with the file and line of the declaration, which
+``bite check`` reports at the spec entry that names the protocol.
 """
 
 from __future__ import annotations
 
 import importlib
+import traceback
 from dataclasses import replace
 
-from ..kernel import Interaction
+from ..kernel import Interaction, ProtocolError
 
 __all__ = ["BUILTIN", "Library", "load"]
 
@@ -32,7 +38,12 @@ BUILTIN: dict[str, str] = {
 
 
 def load(name: str) -> Interaction:
-    """The interaction called ``name``; LookupError saying why when it cannot be loaded."""
+    """The interaction called ``name``; LookupError saying why when it cannot be loaded.
+
+    Why is one of: the name is unknown, its module does not import (any exception raised by the
+    user's module counts, with the file and line it came from), the protocol is declared wrongly
+    (its ProtocolError), or the attribute is not an Interaction.
+    """
     if name in BUILTIN:
         module, attr = BUILTIN[name], "INTERACTION"
     elif ":" in name:
@@ -42,11 +53,21 @@ def load(name: str) -> Interaction:
         raise LookupError(f"unknown interaction {name!r} (built-in: {known}; or module:ATTRIBUTE)")
     try:
         obj = getattr(importlib.import_module(module), attr)
+    except ProtocolError as exc:
+        raise LookupError(f"interaction {name!r} does not build: {exc}") from None
     except (ImportError, AttributeError) as exc:
         raise LookupError(f"interaction {name!r} does not import: {exc}") from None
+    except Exception as exc:  # any import-time failure of the user's module is reported, not raised
+        raise LookupError(f"interaction {name!r} does not import: {_origin(exc)}{type(exc).__name__}: {exc}") from None
     if not isinstance(obj, Interaction):
         raise LookupError(f"{name!r} is a {type(obj).__name__}, not an Interaction")
     return obj
+
+
+def _origin(exc: BaseException) -> str:
+    """``file:line: `` of the innermost frame that raised ``exc``."""
+    frames = traceback.extract_tb(exc.__traceback__)
+    return f"{frames[-1].filename}:{frames[-1].lineno}: " if frames else ""
 
 
 class Library:

@@ -63,9 +63,7 @@ def check_interaction(
                 bad(b.name, "", f"node {b.name!r} binds an allocate point but has {len(b.children)} child(ren)")
     for b in nodes.values():
         if b.atomic and b.name not in steps:
-            unbound = sorted(set(steps) - set(nodes))
-            hint = f"; unbound steps: {', '.join(map(repr, unbound))}" if unbound else ""
-            bad(b.name, "", f"node {b.name!r} has neither a step nor children to run{hint}")
+            bad(b.name, "", f"node {b.name!r} has neither a step nor children to run")
     probe: object = None
     try:
         probe = state()
