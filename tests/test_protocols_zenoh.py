@@ -23,7 +23,7 @@ class Results(Observer):
             self.results[control.me] = (ctx.result, outcome)
 
 
-@pytest.mark.parametrize("protocol", [*sorted(BUILTIN), "my_protocols:LAST"])
+@pytest.mark.parametrize("protocol", [*sorted(BUILTIN), "my_protocols:LAST", "my_protocols:WISH"])
 async def test_protocol_agrees_over_zenoh(protocol: str, router: tuple[str, ...]) -> None:
     """All members commit the same valid result, without falling back, over real Zenoh."""
     buses = [Bus("proto", r, BusConfig(connect=router)) for r in ROBOTS]
@@ -61,6 +61,8 @@ async def test_protocol_agrees_over_zenoh(protocol: str, router: tuple[str, ...]
     elif kind == "decide":
         assert results[0].choice in ("x", "y")  # type: ignore[union-attr]
     if protocol == "my_protocols:LAST":  # the user's protocol, loaded from outside the package
+        assert results[0].choice == "y"  # type: ignore[union-attr]
+    if protocol == "my_protocols:WISH":  # its message class was only declared, never registered
         assert results[0].choice == "y"  # type: ignore[union-attr]
 
 
