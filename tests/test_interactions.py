@@ -449,3 +449,12 @@ def test_bite_check_reports_a_protocol_construction_error(tmp_path: Path) -> Non
     assert "behaviors.s.decide (line 5): interaction 'check_protocols:BROKEN' does not build:" in result.output
     assert f"check_protocols.py:{line}: protocol 'BROKEN': node 'choose' has neither a step" in result.output
     assert "step 'chose' (Choose) names no node" in result.output
+
+
+def test_any_import_error_of_a_protocol_module_is_a_lookup_error_with_its_line(user_folder: Path) -> None:
+    """A user protocol module that raises at import (here a KeyError) is reported with the file and line."""
+    (user_folder / "raising_protocols.py").write_text('TABLE = {}\nX = TABLE["missing"]\n')
+    with pytest.raises(LookupError) as info:
+        load("raising_protocols:X")
+    assert "interaction 'raising_protocols:X' does not import:" in str(info.value)
+    assert "raising_protocols.py:2: KeyError: 'missing'" in str(info.value)

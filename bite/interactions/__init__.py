@@ -2,8 +2,8 @@
 
 A name is either a built-in (``SF1``-``SF9``, ``S1``-``S3``: the paper's Table I and Fig. 1-c)
 or ``package.module:ATTRIBUTE`` for a protocol of your own: an :class:`~bite.kernel.Interaction`
-defined in your package. Adding a built-in is one new module here exposing ``INTERACTION``, and
-one line in ``BUILTIN``.
+defined in your package (the helpers to write one, from :mod:`.base`, are re-exported here).
+Adding a built-in is one new module here exposing ``INTERACTION``, and one line in ``BUILTIN``.
 
 Loading a protocol imports its module, and so builds (and checks) its :class:`Interaction`: a
 declaration mistake surfaces here as a :class:`LookupError` carrying the
@@ -18,8 +18,34 @@ import traceback
 from dataclasses import replace
 
 from ..kernel import Interaction, ProtocolError
+from .base import (
+    Shared,
+    allocate_by_exchange,
+    chain,
+    exchange,
+    node,
+    receive_from,
+    receive_one,
+    role_holder,
+    roles,
+    single_step,
+)
 
-__all__ = ["BUILTIN", "Library", "load"]
+__all__ = [
+    "BUILTIN",
+    "Library",
+    "Shared",
+    "allocate_by_exchange",
+    "chain",
+    "exchange",
+    "load",
+    "node",
+    "receive_from",
+    "receive_one",
+    "role_holder",
+    "roles",
+    "single_step",
+]
 
 BUILTIN: dict[str, str] = {
     "SF1": "bite.interactions.sf1",
