@@ -20,6 +20,7 @@ import difflib
 import sys
 from collections.abc import Callable, Mapping
 from pathlib import Path
+from types import FrameType
 from typing import Any, get_args, get_origin
 
 from .errors import ProtocolError
@@ -113,7 +114,7 @@ def declared_at() -> tuple[str, int]:
     That is the first caller outside the kernel which is either user code or a module of bite
     itself at its top level; helpers that build protocols for their callers are skipped.
     """
-    frame = sys._getframe(1)
+    frame: FrameType | None = sys._getframe(1)
     while frame is not None:
         file = frame.f_code.co_filename
         if not file.startswith("<"):
@@ -122,7 +123,7 @@ def declared_at() -> tuple[str, int]:
             user = not path.is_relative_to(_BITE)
             if outside_kernel and (user or frame.f_code.co_name == "<module>"):
                 return file, frame.f_lineno
-        frame = frame.f_back  # type: ignore[assignment]
+        frame = frame.f_back
     return "", 0
 
 
