@@ -9,6 +9,7 @@ from .kernel.errors import (
     InteractionError,
     InteractionFailed,
     InteractionTimeout,
+    ProtocolError,
     TaskworkError,
 )
 
@@ -22,6 +23,7 @@ __all__ = [
     "MissionTimeout",
     "PeerLostError",
     "Problem",
+    "ProtocolError",
     "RobotUnavailable",
     "SpecError",
     "TaskworkError",

@@ -75,7 +75,10 @@ class Tap:
 
     async def start(self) -> None:
         """Open the session and subscribe; :class:`~bite.errors.PeerLostError` if it cannot open."""
-        import bite.interactions  # noqa: F401  (registers every protocol's message types)
+        from bite.interactions import BUILTIN, load
+
+        for name in BUILTIN:  # importing a protocol declares its message types
+            load(name)
 
         loop = asyncio.get_running_loop()
         self._session = await asyncio.to_thread(open_session, self.config)

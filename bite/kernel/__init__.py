@@ -7,7 +7,15 @@ the world model; those reach it through the small interfaces defined here (``Cha
 
 from .conditions import Condition, ConditionSyntaxError, Value, parse_condition
 from .control import Control
-from .errors import BiteError, InteractionError, InteractionFailed, InteractionTimeout, TaskworkError, origin
+from .errors import (
+    BiteError,
+    InteractionError,
+    InteractionFailed,
+    InteractionTimeout,
+    ProtocolError,
+    TaskworkError,
+    origin,
+)
 from .graph import POINT_KINDS, Behavior, BehaviorGraph, Point, PointKind
 from .hierarchy import WHOLE_TEAM, TeamHierarchy
 from .interaction import (
@@ -18,6 +26,7 @@ from .interaction import (
     Interaction,
     InteractionContext,
     MembersChanged,
+    NoState,
     Result,
     Step,
     TerminateResult,
@@ -54,9 +63,11 @@ __all__ = [
     "InteractionRun",
     "InteractionTimeout",
     "MembersChanged",
+    "NoState",
     "Observer",
     "Point",
     "PointKind",
+    "ProtocolError",
     "Resolver",
     "Result",
     "Services",

@@ -278,6 +278,7 @@ class GraphRun:
             subteam=frame.subteam,
             behavior=frame.behavior,
             channel=channel,
+            state=interaction.new_state(),
             candidates=candidates,
             children=children,
             attributes=svc.attributes,
