@@ -172,3 +172,45 @@ async def test_termination_counts_only_after_setup() -> None:
     async with asyncio.timeout(2):
         await task
     assert rec.ran("a") == ["s", "t", "u"]
+
+
+async def test_a_bug_in_a_protocol_step_is_the_protocols_failure_and_its_fallback_runs() -> None:
+    """A step that raises fails its protocol (logged with the traceback), so the fallback decides."""
+    from dataclasses import replace
+
+    import structlog
+
+    from bite.interactions import Library, load
+    from bite.interactions.sf8 import Ballots
+    from bite.kernel import InteractionContext, Observer, Step
+
+    class Broken(Step[Ballots]):
+        async def run(self) -> None:
+            raise RuntimeError("tally bug")
+
+    sf8 = load("SF8")
+    broken = replace(sf8, steps={**sf8.steps, "tally": Broken})
+
+    class Lib(Library):
+        def __call__(self, name: str):  # type: ignore[no-untyped-def]
+            return broken if name == "SF8" else super().__call__(name)
+
+    ended: list[tuple[str, object]] = []
+
+    class Spy(Observer):
+        def interaction_ended(self, run, ctx: InteractionContext, seconds: float, outcome: str) -> None:  # type: ignore[no-untyped-def]
+            if run.depth == 0:
+                ended.append((outcome, ctx.result))
+
+    g = BehaviorGraph([B("s", team=True, next=["x", "y"], points={"decide": "SF8"}), B("x"), B("y")], "s")
+    rec = Recorder()
+    (c,) = controls(g, ["a"], rec, observer=Spy())
+    c.resolve = Lib()
+    with structlog.testing.capture_logs() as logs:
+        await run_all(c)
+    assert rec.ran("a") == ["s", "x"]  # the fallback (SF1's rule) chose x
+    ((outcome, result),) = ended
+    assert outcome.startswith("fallback: step 'tally' raised RuntimeError: tally bug") and "test_kernel.py:" in outcome
+    assert getattr(result, "choice", None) == "x"
+    failed = [e for e in logs if e["event"] == "protocol_step_failed"]
+    assert failed and isinstance(failed[0]["exc_info"], RuntimeError)
