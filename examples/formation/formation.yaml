@@ -1,6 +1,7 @@
-# The formation task of the BITE paper (Kaminka & Frenkel), Fig. 1 and Fig. 2, as DESIGN.md §6
-# reconstructs it. Three robots walk a straight 6 m course (along +x from x = 0): first in a
-# triangle, then in a column. Behavior numbers are the paper's (path 0-1-5-9-13-17-21).
+# The formation task of the BITE paper (Kaminka & Frenkel), Fig. 1 and Fig. 2, as reconstructed
+# here: the paper's text gives the path 0-1-5-9-13-17-21 and the points, not the figure itself.
+# Three robots walk a straight 6 m course (along +x from x = 0): first in a triangle, then in a
+# column. Behavior numbers are the paper's (path 0-1-5-9-13-17-21).
 #
 # Points, as a run meets them (Table II lists them as A-B-C-D-E):
 #   A = a  decide   at get_ready (0):    triangle (1) or column (13) first
