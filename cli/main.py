@@ -104,20 +104,16 @@ def run(
     """
     configure_logging(log_level)
     team = team_or_exit(spec, config)
-    fleet = _fleet_or_exit(driver, model, flavor, noise, seed)
-    problems = [p for p in (_output_problem(json_out, "--json"), _output_problem(plot, "--plot")) if p]
+    fleet, problems = _fleet(driver, model, flavor, noise, seed)
+    problems += [p for p in (_output_problem(json_out, "--json"), _output_problem(plot, "--plot")) if p]
     drive: dict[str, object] = {"kind": driver}
     if driver == "aibo":
         drive.update(model=model, flavor=flavor)
-    try:
-        template = team_config(
-            team,
-            driver=drive,
-            speed=speed,
-            log_level=agent_log_level(log_level),
-        )
-    except ConfigError as exc:
-        problems.append(flag_error(str(exc)))
+    if not problems:
+        try:
+            template = team_config(team, driver=drive, speed=speed, log_level=agent_log_level(log_level))
+        except ConfigError as exc:
+            problems.append(flag_error(str(exc)))
     if problems:
         for p in problems:
             print(f"error: {p}", file=sys.stderr)
@@ -155,7 +151,7 @@ def run(
 
 
 def agent_log_level(level: str) -> str:
-    """The agents' log level under ``bite run``: as asked, but never below warning's noise."""
+    """The agents' log level under ``bite run``: as asked when it is one of the four, else warning."""
     return level if level in ("debug", "info", "warning", "error") else "warning"
 
 
@@ -175,6 +171,16 @@ def _output_problem(path: str | None, flag: str) -> str | None:
 
 
 def _fleet_or_exit(driver: str, model: str, flavor: str, noise: str, seed: int) -> FleetConfig:
+    fleet, problems = _fleet(driver, model, flavor, noise, seed)
+    if problems:
+        for p in problems:
+            print(f"error: {p}", file=sys.stderr)
+        raise typer.Exit(EXIT_BAD_INPUT)
+    return fleet
+
+
+def _fleet(driver: str, model: str, flavor: str, noise: str, seed: int) -> tuple[FleetConfig, list[str]]:
+    """The simulated fleet's settings, and what is wrong with the options."""
     problems = []
     if driver not in ("aibo", "kinematic"):
         problems.append(f"--driver must be aibo or kinematic, not {driver!r}")
@@ -187,11 +193,7 @@ def _fleet_or_exit(driver: str, model: str, flavor: str, noise: str, seed: int) 
     except ValueError:
         problems.append(f"--noise takes two numbers, e.g. 0.05,0.02, not {noise!r}")
         d = b = 0.0
-    if problems:
-        for p in problems:
-            print(f"error: {p}", file=sys.stderr)
-        raise typer.Exit(EXIT_BAD_INPUT)
-    return FleetConfig(model=model, flavor=flavor, noise=(d, b), seed=seed)
+    return FleetConfig(model=model, flavor=flavor, noise=(d, b), seed=seed), problems
 
 
 def _report_json(report) -> dict[str, object]:  # type: ignore[no-untyped-def]

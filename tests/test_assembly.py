@@ -127,3 +127,19 @@ def test_a_taskwork_init_that_raises_is_a_taskwork_error_with_class_and_line(tmp
     debug = subprocess.run([*cmd, "--log-level", "debug"], capture_output=True, text=True, timeout=GUARD, cwd=ROOT)
     assert debug.returncode == 1
     assert "Traceback (most recent call last)" in debug.stdout and 'self.gain = ctx.params["turn"]' in debug.stdout
+
+
+def test_bite_run_checks_its_outputs_before_the_run(tmp_path: Path) -> None:
+    """Unwritable --json / --plot paths and a bad model are all refused at once, exit 2, before anything runs."""
+    from typer.testing import CliRunner
+
+    from bite_cli.main import app
+
+    result = CliRunner().invoke(
+        app,
+        ["run", str(FORMATION), "--model", "ERS-9", "--json", str(tmp_path / "no" / "x.json"), "--plot", str(tmp_path)],
+    )
+    assert result.exit_code == 2
+    err = result.output
+    assert "--model must be one of" in err and "the folder" in err and "is a folder" in err
+    assert "task time" not in err  # nothing ran
