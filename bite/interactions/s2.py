@@ -8,7 +8,8 @@ Graph (recursive: the auctioneer is allocated through SF2)::
 Each member bids a cost for every child: the world-model fact ``cost_<child>`` when the spec
 declares one (say, a robot's distance to a role's slot), else a neutral cost (its rank among the
 members' ids against the child's position). The auctioneer awards greedily, cheapest bid first,
-one robot per child while robots last; robots left over go where SF2 would put them.
+one robot per child while robots last; robots left over go where SF2 would put them, never past a
+child's ``members`` cap.
 
 - Messages: 1 call + (N-1) bids + 1 award = N+1. Rounds: 3. No fixed bid window: the auctioneer
   closes as soon as every live member has bid.
@@ -92,19 +93,22 @@ class AwardStep(Step[Auction]):
         ctx = self.ctx
         bids = self.state.bids
         order = [c.name for c in ctx.children]
+        cap = {c.name: c.members for c in ctx.children}
         offers = sorted(
-            (cost, robot, order.index(child), child) for robot, cs in bids.items() for child, cost in cs.items()
+            (cost, robot, order.index(child), child)
+            for robot, cs in bids.items()
+            for child, cost in cs.items()
+            if child in cap
         )
         assignment: dict[str, str] = {}
-        taken: set[str] = set()
+        taken: dict[str, int] = {}
         for _, robot, _, child in offers:
-            if robot not in assignment and child not in taken:
+            if robot not in assignment and child not in taken and cap[child] != 0:
                 assignment[robot] = child
-                taken.add(child)
+                taken[child] = 1
         left = [r for r in sorted(bids) if r not in assignment]
-        if left:
-            extra = allocate_by_ids(left, ctx.children)
-            assignment.update(extra)
+        if left:  # the rest where SF2 would put them, within each child's `members` cap
+            assignment.update(allocate_by_ids(left, ctx.children, taken=taken))
         await ctx.channel.send(Award(sender=ctx.me, assignment=assignment))
         ctx.result = AllocateResult(assignment)
 

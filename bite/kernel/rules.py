@@ -5,7 +5,7 @@ They are SF1's and SF2's rules, and the kernel's defaults where a point has no i
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 
 from .graph import Behavior
 
@@ -17,23 +17,26 @@ def first_enabled(candidates: Sequence[str]) -> str:
     return candidates[0]
 
 
-def allocate_by_ids(members: Iterable[str], children: Sequence[Behavior]) -> dict[str, str]:
+def allocate_by_ids(
+    members: Iterable[str], children: Sequence[Behavior], *, taken: Mapping[str, int] | None = None
+) -> dict[str, str]:
     """Assign children by robot id (SF2).
 
     Robots in id order take the children in declared order, one each; robots left over then go
     round-robin to the children that still have room (``members`` quota). A robot for which no
-    child has room is left unassigned.
+    child has room is left unassigned. ``taken`` counts robots already placed per child (by an
+    earlier phase of a protocol), so quotas hold across both.
     """
     robots = sorted(members)
-    load = dict.fromkeys((c.name for c in children), 0)
-    room = {c.name: (c.members if c.members is not None else len(robots)) for c in children}
+    load = {c.name: (taken or {}).get(c.name, 0) for c in children}
+    room = {c.name: (c.members if c.members is not None else len(robots) + load[c.name]) for c in children}
     out: dict[str, str] = {}
     order = [c.name for c in children]
     pending = list(robots)
     for name in order:
         if not pending:
             break
-        if room[name] > 0:
+        if load[name] == 0 and room[name] > 0:
             out[pending.pop(0)] = name
             load[name] += 1
     i = 0
