@@ -20,6 +20,7 @@ __all__ = [
     "InteractionTimeout",
     "PeerLostError",
     "Problem",
+    "RecordError",
     "RobotUnavailable",
     "SpecError",
     "TaskworkError",
@@ -61,3 +62,7 @@ class RobotUnavailable(BiteError):
 
 class WireError(BiteError):
     """Data from the network that is not a valid message (counted and dropped by receivers)."""
+
+
+class RecordError(BiteError):
+    """A recording cannot be written or read (not an MCAP file, not a bite recording, a clash)."""

@@ -18,7 +18,7 @@ import os
 import signal
 import sys
 import tempfile
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -106,8 +106,13 @@ async def run_team(
     driver: str = "aibo",
     fleet: FleetConfig | None = None,
     inform: str = "focused",
+    on_router: Callable[[tuple[str, ...]], Awaitable[None]] | None = None,
 ) -> TeamReport:
-    """Run every robot of ``team`` to the end of its mission; cancellation stops them all."""
+    """Run every robot of ``team`` to the end of its mission; cancellation stops them all.
+
+    ``on_router`` is awaited with the router's endpoints once it listens, before any robot starts
+    (attach a recorder or a monitor there, so it misses nothing).
+    """
     loop = asyncio.get_running_loop()
     t0 = loop.time()
     switches: list[tuple[float, str, tuple[float, float]]] = []
@@ -124,6 +129,8 @@ async def run_team(
             on_state(state)
 
     async with Router(listen) as router:
+        if on_router is not None:
+            await on_router(router.endpoints)
         monitor = Bus(team.spec.mission, "monitor", BusConfig(connect=router.endpoints, lease_ms=lease_ms))
         await monitor.start(monitor_states=True, token=False)
         monitor.on_state = watch

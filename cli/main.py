@@ -328,6 +328,22 @@ def experiment(
     raise typer.Exit(0 if all(r.success for r in rows) else EXIT_FAILED)
 
 
+@app.command("inspect")
+def inspect_cmd(
+    recording: Annotated[str, typer.Argument(help="A recording made with --record (an MCAP file).")],
+    json_out: Annotated[bool, Opt("--json", help="Print the inspection as JSON instead.")] = False,
+) -> None:
+    """Summarize a recording: each decision (who committed what, agreement), message counts, timing."""
+    from bite.record import format_inspection, inspect_recording
+
+    try:
+        ins = inspect_recording(recording)
+    except BiteError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        raise typer.Exit(EXIT_BAD_INPUT) from None
+    print(json.dumps(ins.to_json(), indent=2) if json_out else format_inspection(ins))
+
+
 deploy = typer.Typer(help="Deployment files: lint a router config, make lab certificates, generate configs.")
 app.add_typer(deploy, name="deploy")
 

@@ -8,7 +8,7 @@ and :class:`Bus`, one robot's connection to its team.
 from .bus import Bus, BusCounters
 from .keyexpr import Keys, chunk
 from .membership import Membership
-from .messages import MAX_MESSAGE_BYTES, Codec, DecisionRecord, Inform, Message, RobotState, Stats, register
+from .messages import MAX_MESSAGE_BYTES, Codec, DecisionRecord, Inform, Message, RobotState, Stats, register, registered
 from .router import Router
 from .session import BusConfig, free_port, open_session
 from .tap import Event, Tap
@@ -33,4 +33,5 @@ __all__ = [
     "free_port",
     "open_session",
     "register",
+    "registered",
 ]

@@ -23,6 +23,7 @@ __all__ = [
     "RobotState",
     "Stats",
     "register",
+    "registered",
 ]
 
 MAX_MESSAGE_BYTES = 64 * 1024
@@ -108,6 +109,11 @@ def register(*types: type[Message]) -> None:
         if other is not None and other is not t:
             raise TypeError(f"tag {tag!r} is used by {other.__name__} and {t.__name__}")
         _registry[tag] = t
+
+
+def registered() -> tuple[type[Message], ...]:
+    """Every message type registered so far (to build decoders for other encodings)."""
+    return tuple(_registry.values())
 
 
 register(Inform, RobotState, DecisionRecord)

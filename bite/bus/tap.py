@@ -132,6 +132,12 @@ class Tap:
             robot = self.keys.robot_of(key) or ""
             self._push(Event(now, key, "left" if is_delete else "joined", robot))
 
+    def drain(self) -> list[Event]:
+        """Take the events received but not yielded yet (after :meth:`close`: all that arrived)."""
+        out = list(self._events)
+        self._events.clear()
+        return out
+
     async def events(self) -> AsyncIterator[Event]:
         """Every event from now on, in arrival order, until cancelled."""
         while True:

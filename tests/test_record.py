@@ -1,0 +1,210 @@
+"""MCAP recordings: a real mission through a recording, read back by bite and by the mcap package."""
+
+from __future__ import annotations
+
+import asyncio
+import itertools
+import json
+import math
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+from typer.testing import CliRunner
+
+from bite.bus import DecisionRecord, Event, Inform, RobotState
+from bite.errors import RecordError
+from bite.interactions.s1 import Ballot
+from bite.record import FACT, POSE, Recorder, Recording, inspect_recording, read_events, replay_events
+from bite.record.live import record_team
+from bite.spec import load_team
+from bite.team import TeamReport
+from bite_cli.main import app
+
+from conftest import FORMATION
+
+GUARD = 60.0  # hang guard for the whole run, not a performance bound
+
+
+@dataclass
+class Recorded:
+    """One mission run live with a recorder beside it."""
+
+    path: Path
+    report: TeamReport
+    counts: dict[str, int]
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory: pytest.TempPathFactory) -> Recorded:
+    """The formation mission in its ``vote`` configuration, in-process on real Zenoh, recorded."""
+    path = tmp_path_factory.mktemp("rec") / "formation.mcap"
+    team = load_team(FORMATION, "vote")
+
+    async def run() -> tuple[TeamReport, dict[str, int]]:
+        async with asyncio.timeout(GUARD):
+            report, rec = await record_team(team, path, speed=20.0, driver="kinematic")
+        return report, rec.counts
+
+    report, counts = asyncio.run(run())
+    return Recorded(path, report, counts)
+
+
+@pytest.mark.slow
+def test_the_inspection_of_a_recorded_mission_matches_the_live_summary(recorded: Recorded) -> None:
+    """Decisions per robot, messages by type (per robot too), statuses and final stats agree with the run."""
+    report = recorded.report
+    assert report.ok, [r.error for r in report.reports]
+    ins = inspect_recording(recorded.path)
+    assert ins.mission == "formation" and not ins.truncated and ins.skipped == 0
+    assert list(ins.robots) == [r.robot for r in report.reports]
+    for r in report.reports:
+        seen = ins.robots[r.robot]
+        assert (seen.status, seen.decisions) == ("done", r.stats.decisions)
+        assert seen.sent == r.stats.by_kind
+        assert seen.stats is not None and seen.stats.decisions == r.stats.decisions
+        assert seen.stats.messages == r.stats.messages
+    assert ins.messages == report.kinds()
+    assert {"s1.call", "s1.ballot", "s1.result", "s3.done"} <= set(ins.messages)
+    assert len(ins.decisions) == report.reports[0].stats.decisions
+    assert all(d.complete and d.agreed and not d.fallback for d in ins.decisions)
+    assert {d.protocol for d in ins.decisions} == {"S1", "SF2", "S3"}
+    column = next(d for d in ins.decisions if d.point == "line_walk")
+    assert set(column.results.values()) == {"a=lead_c,b=follow_1,c=follow_2"}
+    assert [e for _, _, e in ins.memberships].count("joined") == len(report.reports)
+    assert ins.mission_s is not None and 0 < ins.mission_s <= ins.span_s
+    assert all(d.slowest_ms > 0 for d in ins.decisions)
+
+
+@pytest.mark.slow
+def test_events_read_back_decode_into_the_wire_structs(recorded: Recorded) -> None:
+    """read_events yields every recorded state, decision, message and membership as the Tap's Event."""
+    events = list(read_events(recorded.path))
+    derived = {POSE, FACT}
+    assert len(events) == sum(n for topic, n in recorded.counts.items() if topic not in derived)
+    assert all(a.t <= b.t for a, b in itertools.pairwise(events))  # arrival order
+    states = [e for e in events if isinstance(e.message, RobotState)]
+    decisions = [e for e in events if isinstance(e.message, DecisionRecord)]
+    assert len(states) == recorded.counts["/state"] and len(decisions) == recorded.counts["/decision"]
+    assert all(e.key == f"bite/formation/robot/{e.robot}/state" for e in states)
+    ballots = [e for e in events if isinstance(e.message, Ballot)]
+    assert ballots and all(e.key.endswith(f"/{e.message.sender}") and e.message.choice for e in ballots)
+    assert any(isinstance(e.message, Inform) and "progress" in e.message.facts for e in events)
+    assert {(e.kind, e.robot) for e in events if e.message is None} >= {("joined", r) for r in "abc"}
+
+
+@pytest.mark.slow
+def test_channels_carry_json_schemas_and_the_mcap_reader_reads_every_message(recorded: Recorded) -> None:
+    """Every channel is JSON with a jsonschema schema; the mcap package's own reader decodes every message."""
+    with recorded.path.open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        assert reader.get_header().profile == "bite"
+        topics = {ch.topic: ch for ch in summary.channels.values()}
+        assert {"/state", "/decision", "/inform", "/membership", "/pose", "/protocol/s1.ballot"} <= set(topics)
+        for ch in summary.channels.values():
+            schema = summary.schemas[ch.schema_id]
+            assert (ch.message_encoding, schema.encoding) == ("json", "jsonschema")
+            doc = json.loads(schema.data)
+            assert doc["type"] == "object" and "$ref" not in json.dumps(doc)
+        pose = json.loads(summary.schemas[topics["/pose"].schema_id].data)
+        assert {k: v["type"] for k, v in pose["properties"].items() if k != "robot"} == dict.fromkeys(
+            ("x", "y", "heading"), "number"
+        )
+        counted: dict[str, int] = {}
+        for _schema, channel, message in reader.iter_messages():
+            body = json.loads(message.data)
+            assert isinstance(body, dict) and message.log_time > 0
+            if channel.topic == "/pose":
+                assert all(isinstance(body[k], float | int) for k in ("x", "y", "heading"))
+            counted[channel.topic] = counted.get(channel.topic, 0) + 1
+    assert counted == recorded.counts
+    assert summary.statistics.message_count == sum(recorded.counts.values())
+
+
+@pytest.mark.slow
+def test_bite_inspect_prints_decisions_and_counts_and_json(recorded: Recorded) -> None:
+    """`bite inspect` shows every decision with its agreement and the counts; --json carries the same."""
+    text = CliRunner().invoke(app, ["inspect", str(recorded.path)])
+    assert text.exit_code == 0, text.output
+    assert "decisions (7, 7 agreed)" in text.output and "line_walk" in text.output and "s1.ballot" in text.output
+    out = CliRunner().invoke(app, ["inspect", str(recorded.path), "--json"])
+    assert out.exit_code == 0, out.output
+    data = json.loads(out.output)
+    assert data["agreed"] == 7 and data["messages"] == recorded.report.kinds()
+    assert [r["decisions"] for r in data["robots"]] == [7, 7, 7]
+
+
+def _events(n: int, step: float) -> list[Event]:
+    t0 = 1_700_000_000.0
+    return [
+        Event(t0 + i * step, "bite/m/robot/a/state", "message", "a", RobotState(sender="a", status="running", seq=i))
+        for i in range(n)
+    ]
+
+
+def test_fact_changes_are_recorded_on_their_own_channel(tmp_path: Path) -> None:
+    """Recorder.fact writes /fact messages that Recording.facts and the mcap reader both read back."""
+    path = tmp_path / "facts.mcap"
+    with Recorder(path, mission="m") as rec:
+        rec.fact("a", "progress", 12.5, t=1_700_000_000.0)
+        rec.fact("b", "ready", True, t=1_700_000_001.0)
+        rec.write(Event(1_700_000_002.0, "bite/m/alive/a", "left", "a"))
+    with Recording(path) as r:
+        facts = [(f.robot, f.name, f.value) for f in r.facts()]
+        assert [e.kind for e in r.events()] == ["left"]
+    assert facts == [("a", "progress", 12.5), ("b", "ready", True)]
+    with path.open("rb") as f:
+        topics = [ch.topic for _, ch, _ in make_reader(f).iter_messages()]
+    assert topics == ["/fact", "/fact", "/membership"]
+    rec.fact("a", "late", 1)  # after close: counted, not written
+    assert rec.late == 1
+
+
+async def test_replay_paces_by_the_recorded_times(tmp_path: Path) -> None:
+    """replay_events delivers the events in order, no faster than the recorded span over the speed."""
+    path = tmp_path / "paced.mcap"
+    with Recorder(path) as rec:
+        for ev in _events(5, 0.25):
+            rec.write(ev)
+    loop = asyncio.get_running_loop()
+    t0 = loop.time()
+    got = [ev async for ev in replay_events(path, speed=10.0)]
+    elapsed = loop.time() - t0
+    assert [e.message.seq for e in got if isinstance(e.message, RobotState)] == [0, 1, 2, 3, 4]
+    assert elapsed >= 1.0 / 10.0 * 0.9  # a lower bound only: pacing never delivers early
+    assert len([ev async for ev in replay_events(path, speed=math.inf)]) == 5
+    with pytest.raises(ValueError, match="positive"):
+        _ = [ev async for ev in replay_events(path, speed=0)]
+
+
+def test_a_recording_whose_writer_died_reads_up_to_its_last_chunk(tmp_path: Path) -> None:
+    """A file copied before close (no summary) still gives the flushed events, and says it is truncated."""
+    path, copy = tmp_path / "live.mcap", tmp_path / "killed.mcap"
+    rec = Recorder(path).open()
+    for ev in _events(3, 0.1):
+        rec.write(ev)
+    rec.flush()
+    rec.write(_events(1, 0.1)[0])  # still in the open chunk: lost with the writer
+    shutil.copy(path, copy)
+    rec.close()
+    with Recording(copy) as r:
+        assert len(list(r.events())) == 3 and r.truncated
+    assert len(list(read_events(path))) == 4
+
+
+def test_what_is_not_a_recording_is_refused(tmp_path: Path) -> None:
+    """Not an MCAP file, or a missing one: RecordError, and `bite inspect` exits 2 naming the file."""
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"this is not mcap at all")
+    with pytest.raises(RecordError, match="not an MCAP file"):
+        list(read_events(junk))
+    with pytest.raises(RecordError, match="cannot read"):
+        list(read_events(tmp_path / "missing.mcap"))
+    result = CliRunner().invoke(app, ["inspect", str(junk)])
+    assert result.exit_code == 2 and "junk.mcap" in result.output
+    with pytest.raises(RecordError, match="cannot write"):
+        Recorder(tmp_path / "no" / "such" / "dir.mcap").open()
