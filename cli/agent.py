@@ -18,9 +18,19 @@ from bite.logs import configure_logging
 from bite.robots import KinematicWorld
 from bite.robots.aibo import FLAVORS, MODELS, PORTS, AiboDriver
 
-from .common import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_TERMINATED, Terminated, run_async, team_or_exit
+from .common import (
+    EXIT_BAD_INPUT,
+    EXIT_FAILED,
+    EXIT_INTERRUPTED,
+    EXIT_TERMINATED,
+    HELP_OPTIONS,
+    Terminated,
+    VersionOpt,
+    run_async,
+    team_or_exit,
+)
 
-app = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
+app = typer.Typer(add_completion=False, pretty_exceptions_enable=False, context_settings=HELP_OPTIONS)
 
 Opt = typer.Option
 
@@ -57,6 +67,7 @@ def agent(
     lease_ms: Annotated[int, Opt("--lease-ms", min=200, help="A frozen teammate is noticed after this.")] = 2000,
     report: Annotated[str | None, Opt("--report", help="Write this agent's final report as JSON here.")] = None,
     log_level: Annotated[str, Opt("--log-level", help="debug, info, warning or error.")] = "info",
+    version: VersionOpt = False,
 ) -> None:
     """Exit 0 when the mission is done, 1 when it failed, 2 for bad input, 130 on Ctrl-C."""
     configure_logging(log_level)

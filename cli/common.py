@@ -1,4 +1,4 @@
-"""What both commands share: loading a spec with a clear refusal, exit codes."""
+"""What both commands share: loading a spec with a clear refusal, exit codes, --version and -h."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import asyncio
 import signal
 import sys
 from collections.abc import Coroutine
-from typing import Any, TypeVar
+from typing import Annotated, Any, TypeVar
 
 import typer
 
@@ -20,6 +20,22 @@ EXIT_INTERRUPTED = 130
 EXIT_TERMINATED = 143
 
 T = TypeVar("T")
+
+HELP_OPTIONS = {"help_option_names": ["-h", "--help"]}
+
+
+def _print_version(value: bool) -> None:
+    if value:
+        from bite import __version__
+
+        print(f"bite {__version__}")
+        raise typer.Exit(0)
+
+
+VersionOpt = Annotated[
+    bool,
+    typer.Option("--version", callback=_print_version, is_eager=True, help="Print the version and exit."),
+]
 
 
 class Terminated(Exception):

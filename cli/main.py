@@ -23,7 +23,9 @@ from .common import (
     EXIT_FAILED,
     EXIT_INTERRUPTED,
     EXIT_TERMINATED,
+    HELP_OPTIONS,
     Terminated,
+    VersionOpt,
     run_async,
     team_or_exit,
 )
@@ -35,7 +37,14 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    context_settings=HELP_OPTIONS,
 )
+
+
+@app.callback()
+def _bite(version: VersionOpt = False) -> None:
+    """bite: a robot team runs a team task written as data, while bite does the coordination."""
+
 
 SpecArg = Annotated[str, typer.Argument(help="The team spec (YAML), e.g. examples/formation/formation.yaml.")]
 ConfigOpt = Annotated[
@@ -344,7 +353,10 @@ def inspect_cmd(
     print(json.dumps(ins.to_json(), indent=2) if json_out else format_inspection(ins))
 
 
-deploy = typer.Typer(help="Deployment files: lint a router config, make lab certificates, generate configs.")
+deploy = typer.Typer(
+    help="Deployment files: lint a router config, make lab certificates, generate configs.",
+    context_settings=HELP_OPTIONS,
+)
 app.add_typer(deploy, name="deploy")
 
 
