@@ -13,12 +13,22 @@ import statistics
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
+from typing import Any
 
 from .robots.aibo import FleetConfig
 from .spec import load_team
 from .team import run_team
 
-__all__ = ["COLUMNS", "RunRow", "plot_experiment", "run_experiment", "summary_table", "write_csv"]
+__all__ = [
+    "COLUMNS",
+    "RunRow",
+    "experiment_figure",
+    "plot_experiment",
+    "run_experiment",
+    "runs_label",
+    "summary_table",
+    "write_csv",
+]
 
 
 @dataclass(frozen=True)
@@ -121,9 +131,28 @@ def summary_table(rows: Sequence[RunRow]) -> str:
     return "\n".join(lines)
 
 
+def runs_label(n: int) -> str:
+    """``1 run``, ``5 runs``."""
+    return f"{n} run" if n == 1 else f"{n} runs"
+
+
 def plot_experiment(rows: Sequence[RunRow], path: Path, title: str = "") -> None:
     """Task time per configuration (right axis) and interaction, synchronization and allocation
     time (left axis), in the spirit of the paper's Fig. 3 (needs matplotlib)."""
+    import matplotlib.pyplot as plt
+
+    fig = experiment_figure(rows, title)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def experiment_figure(rows: Sequence[RunRow], title: str = "") -> Any:
+    """The matplotlib figure of :func:`plot_experiment` (the caller closes it).
+
+    Configurations are categories, not a scale: each series is markers with mean ± standard
+    deviation error bars, offset a little per series so they do not hide each other, and nothing
+    joins one configuration to the next.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -133,27 +162,47 @@ def plot_experiment(rows: Sequence[RunRow], path: Path, title: str = "") -> None
     names = list(groups)
     x = list(range(len(names)))
     fig, left = plt.subplots(figsize=(9, 4.5))
-    for attr, label, style in (
-        ("interaction_s", "interaction time", "o-"),
-        ("synchronization_s", "synchronization time", "s--"),
-        ("allocation_s", "allocation time", "^:"),
-    ):
-        means = [_mean_sd([getattr(r, attr) for r in groups[n]])[0] for n in names]
-        left.plot(x, means, style, label=label)
+    series = (
+        ("interaction_s", "interaction time", "o", -0.15),
+        ("synchronization_s", "synchronization time", "s", -0.05),
+        ("allocation_s", "allocation time", "^", 0.05),
+    )
+    for attr, label, marker, dx in series:
+        stats = [_mean_sd([getattr(r, attr) for r in groups[n]]) for n in names]
+        left.errorbar(
+            [i + dx for i in x],
+            [m for m, _ in stats],
+            yerr=[sd for _, sd in stats],
+            fmt=marker,
+            linestyle="none",
+            capsize=3,
+            label=label,
+        )
     left.set_ylabel("time in interactions (s, robot time, mean per robot)")
     left.set_xlabel("configuration")
     left.set_xticks(x, names)
+    left.set_xlim(-0.5, len(names) - 0.5)
     right = left.twinx()
     task = [_mean_sd([r.task_s for r in groups[n]]) for n in names]
     right.errorbar(
-        x, [m for m, _ in task], yerr=[sd for _, sd in task], fmt="D-", color="black", capsize=4, label="task time"
+        [i + 0.15 for i in x],
+        [m for m, _ in task],
+        yerr=[sd for _, sd in task],
+        fmt="D",
+        linestyle="none",
+        color="black",
+        capsize=4,
+        label="task time",
     )
     right.set_ylabel("task time (s)")
     handles = left.get_legend_handles_labels()[0] + right.get_legend_handles_labels()[0]
     labels = left.get_legend_handles_labels()[1] + right.get_legend_handles_labels()[1]
-    left.legend(handles, labels, loc="upper left", fontsize=8)
-    left.set_title(title or "task time and interaction time per configuration")
-    left.grid(True, alpha=0.3)
+    left.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=4, fontsize=8, frameon=False)
+    left.set_ylim(bottom=0)
+    right.set_ylim(bottom=0)
+    counts = sorted({len(rs) for rs in groups.values()})
+    runs = runs_label(counts[0]) if len(counts) == 1 else f"{counts[0]}-{counts[-1]} runs"
+    left.set_title(title or f"task time and interaction time per configuration ({runs} each, mean ± sd)")
+    left.grid(True, axis="y", alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    return fig

@@ -297,7 +297,7 @@ def experiment(
 
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from bite.experiment import plot_experiment, run_experiment, summary_table, write_csv
+    from bite.experiment import plot_experiment, run_experiment, runs_label, summary_table, write_csv
 
     configure_logging("error")
     team = team_or_exit(spec, None)
@@ -315,7 +315,8 @@ def experiment(
     columns = [TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn()]
     try:
         with Progress(*columns, transient=False) as bar:
-            task = bar.add_task(f"{len(names)} configurations x {runs} runs", total=len(names) * runs)
+            what = f"{len(names)} configuration{'s' if len(names) != 1 else ''} x {runs_label(runs)}"
+            task = bar.add_task(what, total=len(names) * runs)
 
             def advance(config: str, run: int) -> None:
                 bar.update(task, advance=1, description=f"configuration {config}, run {run}/{runs}")
@@ -330,7 +331,7 @@ def experiment(
     write_csv(rows, folder / "experiment.csv")
     print(summary_table(rows))
     try:
-        plot_experiment(rows, folder / "experiment.png", f"{team.spec.mission}: {runs} runs per configuration")
+        plot_experiment(rows, folder / "experiment.png", f"{team.spec.mission}: {runs_label(runs)} per configuration")
         print(f"\nwrote {folder / 'experiment.csv'} and {folder / 'experiment.png'}")
     except ImportError:
         print(f"\nwrote {folder / 'experiment.csv'} (the PNG needs matplotlib)")
