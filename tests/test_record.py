@@ -14,10 +14,11 @@ import pytest
 from mcap.reader import make_reader
 from typer.testing import CliRunner
 
-from bite.bus import DecisionRecord, Event, Inform, RobotState
+from bite.bus import DecisionRecord, Event, Inform, RobotState, registered
 from bite.errors import RecordError
 from bite.interactions.s1 import Ballot
 from bite.record import FACT, POSE, Recorder, Recording, inspect_recording, read_events, replay_events
+from bite.record.channels import fact_schema, membership_schema, message_schema, pose_schema
 from bite.record.live import record_team
 from bite.spec import load_team
 from bite.team import TeamReport
@@ -109,7 +110,7 @@ def test_channels_carry_json_schemas_and_the_mcap_reader_reads_every_message(rec
             schema = summary.schemas[ch.schema_id]
             assert (ch.message_encoding, schema.encoding) == ("json", "jsonschema")
             doc = json.loads(schema.data)
-            assert doc["type"] == "object" and "$ref" not in json.dumps(doc)
+            assert doc["type"] == "object" and "$ref" not in json.dumps(doc) and _untyped(doc) == []
         pose = json.loads(summary.schemas[topics["/pose"].schema_id].data)
         assert {k: v["type"] for k, v in pose["properties"].items() if k != "robot"} == dict.fromkeys(
             ("x", "y", "heading"), "number"
@@ -152,16 +153,53 @@ def test_fact_changes_are_recorded_on_their_own_channel(tmp_path: Path) -> None:
     with Recorder(path, mission="m") as rec:
         rec.fact("a", "progress", 12.5, t=1_700_000_000.0)
         rec.fact("b", "ready", True, t=1_700_000_001.0)
+        rec.fact("b", "laps", 3, t=1_700_000_001.5)
+        rec.fact("c", "color", "pink", t=1_700_000_001.7)
         rec.write(Event(1_700_000_002.0, "bite/m/alive/a", "left", "a"))
     with Recording(path) as r:
-        facts = [(f.robot, f.name, f.value) for f in r.facts()]
+        facts = [(f.robot, f.name, f.value, type(f.value)) for f in r.facts()]
         assert [e.kind for e in r.events()] == ["left"]
-    assert facts == [("a", "progress", 12.5), ("b", "ready", True)]
+    assert facts == [
+        ("a", "progress", 12.5, float),
+        ("b", "ready", True, bool),
+        ("b", "laps", 3, int),
+        ("c", "color", "pink", str),
+    ]
     with path.open("rb") as f:
-        topics = [ch.topic for _, ch, _ in make_reader(f).iter_messages()]
-    assert topics == ["/fact", "/fact", "/membership"]
+        read = [(ch.topic, json.loads(m.data)) for _, ch, m in make_reader(f).iter_messages()]
+    assert [t for t, _ in read] == ["/fact"] * 4 + ["/membership"]
+    assert [body["value"] for _, body in read[:4]] == [12.5, 1.0, 3.0, 0.0]  # plottable as numbers
     rec.fact("a", "late", 1)  # after close: counted, not written
     assert rec.late == 1
+
+
+def _untyped(node: object, where: str = "") -> list[str]:
+    """Paths of schema fields that have no single ``type`` string."""
+    if not isinstance(node, dict):
+        return []
+    bad = [] if isinstance(node.get("type"), str) else [where or "(root)"]
+    for name, sub in node.get("properties", {}).items():
+        bad += _untyped(sub, f"{where}.{name}")
+    if isinstance(node.get("items"), dict):
+        bad += _untyped(node["items"], f"{where}[]")
+    if isinstance(node.get("additionalProperties"), dict):
+        bad += _untyped(node["additionalProperties"], f"{where}{{}}")
+    return bad
+
+
+def test_every_schema_field_has_one_type() -> None:
+    """Each channel's schema types every field once (no $ref, no unions), as viewers need to list fields."""
+    import bite.interactions  # noqa: F401  (registers the protocols' messages)
+
+    schemas = {t.__name__: message_schema(t) for t in registered()}
+    schemas.update(membership=membership_schema(), pose=pose_schema(), fact=fact_schema())
+    assert {"RobotState", "DecisionRecord", "Inform", "Ballot", "Bid", "Done"} <= set(schemas)
+    bad = {name: _untyped(s) for name, s in schemas.items() if _untyped(s)}
+    assert bad == {}
+    state = schemas["RobotState"]["properties"]
+    assert state["stats"]["type"] == "object" and state["stats"]["properties"]["decisions"]["type"] == "integer"
+    assert state["t"] == {"enum": ["state"], "type": "string"}
+    assert {"key", "robot"} <= set(schemas["Ballot"]["required"])
 
 
 async def test_replay_paces_by_the_recorded_times(tmp_path: Path) -> None:

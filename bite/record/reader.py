@@ -25,7 +25,7 @@ from mcap.stream_reader import StreamReader
 from ..bus import Event, registered
 from ..bus import Message as WireMessage
 from ..errors import RecordError
-from .channels import FACT, MEMBERSHIP, POSE, Envelope
+from .channels import FACT, MEMBERSHIP, POSE, Envelope, fact_value
 from .recorder import PROFILE
 
 __all__ = ["FactChange", "Recording", "read_events", "replay_events"]
@@ -46,7 +46,9 @@ class FactChange:
 class _Fact(msgspec.Struct, frozen=True):
     robot: str
     name: str
-    value: FactValue
+    value: float = 0.0
+    text: str = ""
+    kind: str = "string"
 
 
 class Recording:
@@ -147,7 +149,12 @@ class Recording:
             except msgspec.DecodeError:
                 self.skipped += 1
                 continue
-            yield FactChange(rec.log_time / 1e9, f.robot, f.name, f.value)
+            try:
+                value = fact_value(f.kind, f.value, f.text)
+            except ValueError:
+                self.skipped += 1
+                continue
+            yield FactChange(rec.log_time / 1e9, f.robot, f.name, value)
 
 
 def read_events(path: str | Path) -> Iterator[Event]:

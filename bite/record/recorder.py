@@ -34,6 +34,7 @@ from .channels import (
     MEMBERSHIP,
     POSE,
     event_topic,
+    fact_body,
     fact_schema,
     membership_schema,
     message_schema,
@@ -147,7 +148,7 @@ class Recorder:
 
     def fact(self, robot: str, name: str, value: FactValue, t: float | None = None) -> None:
         """Record that fact ``name`` of ``robot``'s world model is now ``value`` (at ``t``, default now)."""
-        body = {"robot": robot, "name": name, "value": value}
+        body = fact_body(robot, name, value)
         self._put(FACT, "bite.Fact", fact_schema, self._encoder.encode(body), _ns(time.time() if t is None else t))
 
     def _put(self, topic: str, schema: str, make_schema: Callable[[], dict[str, Any]], data: bytes, ns: int) -> None:
