@@ -7,6 +7,8 @@ import itertools
 import json
 import math
 import shutil
+import subprocess
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -16,6 +18,7 @@ from typer.testing import CliRunner
 
 from bite.bus import DecisionRecord, Event, Inform, RobotState, registered
 from bite.errors import RecordError
+from bite.interactions import load_builtins
 from bite.interactions.s1 import Ballot
 from bite.record import FACT, POSE, Recorder, Recording, inspect_recording, read_events, replay_events
 from bite.record.channels import fact_schema, membership_schema, message_schema, pose_schema
@@ -139,6 +142,20 @@ def test_bite_inspect_prints_decisions_and_counts_and_json(recorded: Recorded) -
     assert [r["decisions"] for r in data["robots"]] == [7, 7, 7]
 
 
+@pytest.mark.slow
+def test_bite_inspect_in_a_fresh_process_decodes_every_protocol_message(recorded: Recorded) -> None:
+    """A process that ran no team (no protocol imported yet) still decodes every recorded message."""
+    done = subprocess.run(
+        [sys.executable, "-m", "bite_cli.main", "inspect", str(recorded.path), "--json"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 0, done.stderr
+    data = json.loads(done.stdout)
+    assert data["skipped"] == 0 and data["messages"] == recorded.report.kinds()
+
+
 def _events(n: int, step: float) -> list[Event]:
     t0 = 1_700_000_000.0
     return [
@@ -189,8 +206,7 @@ def _untyped(node: object, where: str = "") -> list[str]:
 
 def test_every_schema_field_has_one_type() -> None:
     """Each channel's schema types every field once (no $ref, no unions), as viewers need to list fields."""
-    import bite.interactions  # noqa: F401  (registers the protocols' messages)
-
+    load_builtins()
     schemas = {t.__name__: message_schema(t) for t in registered()}
     schemas.update(membership=membership_schema(), pose=pose_schema(), fact=fact_schema())
     assert {"RobotState", "DecisionRecord", "Inform", "Ballot", "Bid", "Done"} <= set(schemas)

@@ -35,8 +35,8 @@ async def test_the_tap_sees_states_decisions_membership_and_counts_garbage(route
         async with asyncio.timeout(10):
             await collect(5)
     kinds = [(e.kind, e.robot) for e in seen]
-    assert kinds[0] == ("joined", "a")
-    assert ("left", "a") in kinds
+    # liveliness and data come through separate subscribers: "joined" may trail the first message
+    assert kinds.index(("joined", "a")) < kinds.index(("left", "a"))
     msgs = [e.message for e in seen if e.message is not None]
     assert [type(m).__name__ for m in msgs] == ["RobotState", "DecisionRecord", "RobotState"]
     assert isinstance(msgs[1], DecisionRecord) and msgs[1].protocol == "SF1"

@@ -75,7 +75,9 @@ class Tap:
 
     async def start(self) -> None:
         """Open the session and subscribe; :class:`~bite.errors.PeerLostError` if it cannot open."""
-        import bite.interactions  # noqa: F401  (registers every protocol's message types)
+        from ..interactions import load_builtins
+
+        load_builtins()  # registers every built-in protocol's message types
 
         loop = asyncio.get_running_loop()
         self._session = await asyncio.to_thread(open_session, self.config)

@@ -13,7 +13,7 @@ from dataclasses import replace
 
 from ..kernel import Interaction
 
-__all__ = ["BUILTIN", "Library", "load"]
+__all__ = ["BUILTIN", "Library", "load", "load_builtins"]
 
 BUILTIN: dict[str, str] = {
     "SF1": "bite.interactions.sf1",
@@ -47,6 +47,16 @@ def load(name: str) -> Interaction:
     if not isinstance(obj, Interaction):
         raise LookupError(f"{name!r} is a {type(obj).__name__}, not an Interaction")
     return obj
+
+
+def load_builtins() -> None:
+    """Import every built-in protocol, so that all their message types are registered.
+
+    (Importing this package alone loads none of them: a process that only watches or reads a
+    mission, a tap or a recording, calls this to decode every built-in message.)
+    """
+    for module in BUILTIN.values():
+        importlib.import_module(module)
 
 
 class Library:

@@ -61,7 +61,9 @@ class Recording:
         self.skipped = 0
         self.truncated = False
         self._stream: IO[bytes] | None = None
-        import bite.interactions  # noqa: F401  (registers every protocol's message types)
+        from ..interactions import load_builtins
+
+        load_builtins()  # registers every built-in protocol's message types
 
         types = registered()
         union: Any = types[0]
