@@ -199,7 +199,6 @@ def experiment_figure(rows: Sequence[RunRow], title: str = "") -> Any:
     labels = left.get_legend_handles_labels()[1] + right.get_legend_handles_labels()[1]
     left.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=4, fontsize=8, frameon=False)
     left.set_ylim(bottom=0)
-    right.set_ylim(bottom=0)
     counts = sorted({len(rs) for rs in groups.values()})
     runs = runs_label(counts[0]) if len(counts) == 1 else f"{counts[0]}-{counts[-1]} runs"
     left.set_title(title or f"task time and interaction time per configuration ({runs} each, mean ± sd)")
