@@ -9,6 +9,7 @@ import math
 import shutil
 import subprocess
 import sys
+from collections.abc import AsyncIterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -16,11 +17,11 @@ import pytest
 from mcap.reader import make_reader
 from typer.testing import CliRunner
 
-from bite.bus import DecisionRecord, Event, Inform, RobotState, registered
+from bite.bus import DecisionRecord, Event, Inform, Message, RobotState, registered
 from bite.errors import RecordError
 from bite.interactions import load_builtins
 from bite.interactions.s1 import Ballot
-from bite.record import FACT, POSE, Recorder, Recording, inspect_recording, read_events, replay_events
+from bite.record import FACT, POSE, Recorder, Recording, inspect_recording, read_events, record, replay_events
 from bite.record.channels import fact_schema, membership_schema, message_schema, pose_schema
 from bite.record.live import record_team
 from bite.spec import load_team
@@ -233,6 +234,49 @@ async def test_replay_paces_by_the_recorded_times(tmp_path: Path) -> None:
     assert len([ev async for ev in replay_events(path, speed=math.inf)]) == 5
     with pytest.raises(ValueError, match="positive"):
         _ = [ev async for ev in replay_events(path, speed=0)]
+
+
+async def test_cancelling_record_closes_the_file_with_its_summary(tmp_path: Path) -> None:
+    """Ctrl-C (cancellation) in the middle of record() still leaves a complete, seekable file."""
+    path = tmp_path / "cancelled.mcap"
+    written = asyncio.Event()
+    forever = asyncio.Event()
+
+    async def stream() -> AsyncIterator[Event]:
+        for ev in _events(3, 0.1):
+            yield ev
+        written.set()
+        await forever.wait()  # the stream never ends by itself, like a tap's
+        yield _events(1, 0.1)[0]
+
+    async with asyncio.TaskGroup() as tg:
+        task = tg.create_task(record(stream(), path, mission="m"))
+        async with asyncio.timeout(10):
+            await written.wait()
+        task.cancel()
+    with path.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and summary.statistics is not None
+    assert summary.statistics.message_count == 3  # every event the recorder had taken
+    with Recording(path) as r:
+        assert r.mission == "m" and len(list(r.events())) == 3 and not r.truncated
+
+
+class Clash(Message, frozen=True, kw_only=True, tag="test.clash"):
+    """A message type with a field the recording reserves."""
+
+    key: str
+
+
+def test_a_message_type_that_clashes_is_refused_and_the_rest_recorded(tmp_path: Path) -> None:
+    """A message with its own ``key`` field is counted as refused; the recording goes on."""
+    path = tmp_path / "clash.mcap"
+    with Recorder(path) as rec:
+        rec.write(Event(1_700_000_000.0, "bite/m/team/t/i/s/a", "message", "a", Clash(sender="a", key="k")))
+        rec.write(_events(1, 0.1)[0])
+    assert rec.refused == 1 and rec.counts == {"/state": 1}
+    with pytest.raises(RecordError, match="reserve"):
+        message_schema(Clash)
 
 
 def test_a_recording_whose_writer_died_reads_up_to_its_last_chunk(tmp_path: Path) -> None:

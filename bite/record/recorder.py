@@ -49,6 +49,7 @@ PROFILE = "bite"  # the MCAP header's profile; metadata "bite" holds the mission
 FactValue = float | int | bool | str
 
 _log = structlog.get_logger("bite.record")
+_REFUSED = -1  # the channel id of a topic that is not recorded
 
 
 def _version() -> str:
@@ -69,6 +70,7 @@ class Recorder:
         self.flush_s = flush_s
         self.counts: dict[str, int] = {}  # messages written, by topic
         self.late = 0  # writes refused because the recorder was closed
+        self.refused = 0  # messages of a type whose fields clash with the recording's own
         self._stream: IO[bytes] | None = None
         self._writer: Writer | None = None
         self._channels: dict[str, int] = {}
@@ -158,9 +160,17 @@ class Recorder:
             return
         channel = self._channels.get(topic)
         if channel is None:
-            schema_id = writer.register_schema(schema, "jsonschema", json.dumps(make_schema()).encode())
-            channel = writer.register_channel(topic, "json", schema_id)
-            self._channels[topic] = channel
+            try:
+                doc = make_schema()
+            except RecordError as exc:  # a message type that cannot be recorded: say so once, go on
+                _log.warning("recording_refused_type", topic=topic, reason=str(exc))
+                channel = self._channels[topic] = _REFUSED
+            else:
+                schema_id = writer.register_schema(schema, "jsonschema", json.dumps(doc).encode())
+                channel = self._channels[topic] = writer.register_channel(topic, "json", schema_id)
+        if channel == _REFUSED:
+            self.refused += 1
+            return
         n = self.counts.get(topic, 0)
         writer.add_message(channel, log_time=ns, data=data, publish_time=ns, sequence=n)
         self.counts[topic] = n + 1
