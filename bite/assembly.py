@@ -10,13 +10,18 @@ through here.
 A kinematic robot runs in the team's shared world when one is given (an in-process team);
 otherwise the agent simulates a world of its own, places its teammates at their start poses and
 then where their published states say, and ticks that world as one of its services.
+
+With ``record`` in the config the agent records what it sees of the mission (every message,
+state, decision and membership change, through its own read-only tap) and the facts its taskwork
+sets, into an MCAP file (:mod:`bite.record`); a team run passes one shared ``recorder`` instead.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import AsyncIterator, Mapping
-from contextlib import asynccontextmanager
+from contextlib import AsyncExitStack, asynccontextmanager
+from typing import TYPE_CHECKING, Protocol
 
 import structlog
 
@@ -33,9 +38,19 @@ from .teamwatch import TeamWatch
 from .telemetry import Telemetry
 from .worldmodel import FactDecl, FactStore, WorldModel
 
-__all__ = ["make_driver", "open_agent", "start_pose"]
+if TYPE_CHECKING:
+    from .record import Recorder
+
+__all__ = ["FactSink", "make_driver", "open_agent", "start_pose"]
 
 _log = structlog.get_logger("bite.agent")
+
+
+class FactSink(Protocol):
+    """Where fact changes are recorded (a :class:`bite.record.Recorder`)."""
+
+    def fact(self, robot: str, name: str, value: Value, t: float | None = None) -> None:
+        """Note that ``robot`` set fact ``name`` to ``value``."""
 
 
 def start_pose(team: Team, robot: str) -> tuple[float, float, float]:
@@ -77,19 +92,56 @@ def make_driver(
 
 @asynccontextmanager
 async def open_agent(
-    cfg: AgentConfig, team: Team | None = None, *, world: KinematicWorld | None = None
+    cfg: AgentConfig,
+    team: Team | None = None,
+    *,
+    world: KinematicWorld | None = None,
+    recorder: FactSink | None = None,
 ) -> AsyncIterator[Agent]:
     """Build the agent of ``cfg`` (loading its spec unless ``team`` is given) and close it after.
 
     Raises :class:`~bite.errors.SpecError` for a bad spec and :class:`ConfigError` for a config
-    that does not fit it, before anything is started.
+    that does not fit it (or a recording that cannot be written), before anything is started.
     """
     team = team or load_team(cfg.spec, cfg.configuration)
     problems = cfg.problems(team.robots)
     if problems:
         raise ConfigError("; ".join(problems))
+    async with AsyncExitStack() as stack:
+        services: list[Service] = []
+        if cfg.record and recorder is None:
+            recorder = stack.enter_context(_recorder(cfg, team))
+            rec = recorder
+
+            async def record() -> None:
+                await rec.record_tap(cfg.bus.bus_config())
+
+            services.append(record)
+        yield await stack.enter_async_context(_assemble(cfg, team, world, recorder, services))
+
+
+def _recorder(cfg: AgentConfig, team: Team) -> Recorder:
+    from .errors import RecordError
+    from .record import Recorder
+
+    assert cfg.record is not None
+    try:
+        return Recorder(cfg.record, mission=team.spec.mission).open()
+    except RecordError as exc:
+        raise ConfigError(str(exc)) from None
+
+
+@asynccontextmanager
+async def _assemble(
+    cfg: AgentConfig,
+    team: Team,
+    world: KinematicWorld | None,
+    recorder: FactSink | None,
+    extra: list[Service],
+) -> AsyncIterator[Agent]:
     robot = cfg.robot
     driver, own_world, services = make_driver(cfg, team, world)
+    services += extra
     bus = Bus(team.spec.mission, robot, cfg.bus.bus_config())
     hierarchy = team.hierarchy()
     store = FactStore({n: FactDecl(f.type, f.initial, f.merge) for n, f in team.spec.facts.items()})
@@ -120,6 +172,9 @@ async def open_agent(
 
     def set_facts(facts: Mapping[str, Value]) -> None:
         telemetry.sample(facts)
+        if recorder is not None:
+            for name, value in facts.items():
+                recorder.fact(robot, name, value)
         if not wm.offer(facts):
             _log.warning("facts_dropped", facts=sorted(facts), dropped=wm.dropped)
 

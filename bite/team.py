@@ -24,7 +24,7 @@ import os
 import signal
 import sys
 import tempfile
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -32,7 +32,7 @@ from typing import Any
 import msgspec
 import structlog
 
-from .assembly import open_agent, start_pose
+from .assembly import FactSink, open_agent, start_pose
 from .bus import Bus, BusConfig, RobotState, Router
 from .config import AgentConfig, AgentReport, AiboDrive, agent_config, read_report
 from .robots import KinematicWorld
@@ -120,12 +120,16 @@ async def run_team(
     listen: tuple[str, ...] = (),
     fleet: FleetConfig | None = None,
     on_state: Callable[[RobotState], None] | None = None,
+    on_router: Callable[[tuple[str, ...]], Awaitable[None]] | None = None,
+    recorder: FactSink | None = None,
 ) -> TeamReport:
     """Run every robot of ``team`` to the end of its mission; cancellation stops them all.
 
     ``template`` configures every agent (default: :func:`team_config` with no options); ``fleet``
     sets the simulated AIBOs' noise, seed and ports (model, flavor and speed come from the
-    template).
+    template). ``on_router`` is awaited with the router's endpoints once it listens, before any
+    robot starts (attach a recorder or a monitor there, so it misses nothing); ``recorder`` also
+    gets the facts in-process agents' taskwork sets.
     """
     template = template or team_config(team)
     speed = template.speed
@@ -145,6 +149,8 @@ async def run_team(
             on_state(state)
 
     async with Router(listen) as router:
+        if on_router is not None:
+            await on_router(router.endpoints)
         lease = template.bus.lease_ms
         monitor = Bus(team.spec.mission, "monitor", BusConfig(connect=router.endpoints, lease_ms=lease))
         await monitor.start(monitor_states=True, token=False)
@@ -175,7 +181,7 @@ async def run_team(
             if processes:
                 reports = await _run_processes(team, configs, sims)
             else:
-                reports = await _run_in_process(team, configs, world)
+                reports = await _run_in_process(team, configs, world, recorder)
         finally:
             if sims is not None:
                 await sims.close()
@@ -184,9 +190,14 @@ async def run_team(
     return TeamReport(team.configuration, reports, loop.time() - t0, speed, shown, switches)
 
 
-async def _run_in_process(team: Team, configs: dict[str, AgentConfig], world: KinematicWorld) -> list[AgentReport]:
+async def _run_in_process(
+    team: Team, configs: dict[str, AgentConfig], world: KinematicWorld, recorder: FactSink | None
+) -> list[AgentReport]:
     async with contextlib.AsyncExitStack() as stack:
-        agents = [await stack.enter_async_context(open_agent(configs[r], team, world=world)) for r in team.robots]
+        agents = [
+            await stack.enter_async_context(open_agent(configs[r], team, world=world, recorder=recorder))
+            for r in team.robots
+        ]
         async with asyncio.TaskGroup() as tg:
             ticker = tg.create_task(world.run(), name="world")
             try:

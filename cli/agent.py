@@ -21,12 +21,14 @@ from .common import (
     EXIT_FAILED,
     EXIT_INTERRUPTED,
     EXIT_TERMINATED,
+    HELP_OPTIONS,
     Terminated,
+    VersionOpt,
     print_spec_error,
     run_async,
 )
 
-app = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
+app = typer.Typer(add_completion=False, pretty_exceptions_enable=False, context_settings=HELP_OPTIONS)
 
 Opt = typer.Option
 
@@ -86,10 +88,14 @@ def agent(
         str, Opt("--inform", help="focused (Algorithms 2 and 3) or broadcast (the baseline).")
     ] = "focused",
     report: Annotated[str | None, Opt("--report", help="Write this agent's final report as JSON here.")] = None,
+    record: Annotated[
+        str | None, Opt("--record", help="Record what this agent sees of the mission into this MCAP file.")
+    ] = None,
     log_level: Annotated[str, Opt("--log-level", help="debug, info, warning or error.")] = "info",
     config_json: Annotated[
         str | None, Opt("--config-json", help="The whole agent configuration as JSON (instead of the flags).")
     ] = None,
+    version: VersionOpt = False,
 ) -> None:
     """Exit 0 when the mission is done, 1 when it failed, 2 for bad input, 130 on Ctrl-C."""
     try:
@@ -120,6 +126,7 @@ def agent(
                 speed=speed,
                 inform=inform,
                 health_file=health_file,
+                record=record,
                 log_level=log_level,
             )
     except ConfigError as exc:

@@ -16,6 +16,7 @@ from bite.bus import Router
 from bite.display import TeamDisplay, summary
 from bite.errors import BiteError, ConfigError
 from bite.logs import configure_logging
+from bite.record.live import record_team
 from bite.robots.aibo import FLAVORS, MODELS, PORTS, FleetConfig, SimFleet
 from bite.spec import json_schema
 from bite.team import run_team, team_config
@@ -26,7 +27,9 @@ from .common import (
     EXIT_FAILED,
     EXIT_INTERRUPTED,
     EXIT_TERMINATED,
+    HELP_OPTIONS,
     Terminated,
+    VersionOpt,
     run_async,
     team_or_exit,
 )
@@ -38,7 +41,14 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    context_settings=HELP_OPTIONS,
 )
+
+
+@app.callback()
+def _bite(version: VersionOpt = False) -> None:
+    """bite: a robot team runs a team task written as data, while bite does the coordination."""
+
 
 SpecArg = Annotated[str, typer.Argument(help="The team spec (YAML), e.g. examples/formation/formation.yaml.")]
 ConfigOpt = Annotated[
@@ -96,6 +106,9 @@ def run(
     noise: Annotated[str, Opt("--noise", help="Perception noise: relative distance, bearing (rad).")] = "0,0",
     seed: Annotated[int, Opt("--seed", help="Seed of the perception noise.")] = 0,
     plot: Annotated[str | None, Opt("--plot", help="Write a picture of the robots' paths to this PNG.")] = None,
+    record: Annotated[
+        str | None, Opt("--record", help="Record the mission (messages, states, decisions, poses) into this MCAP file.")
+    ] = None,
 ) -> None:
     """Run the whole team on this machine: an embedded Zenoh router and one agent per robot.
 
@@ -105,7 +118,8 @@ def run(
     configure_logging(log_level)
     team = team_or_exit(spec, config)
     fleet, problems = _fleet(driver, model, flavor, noise, seed)
-    problems += [p for p in (_output_problem(json_out, "--json"), _output_problem(plot, "--plot")) if p]
+    outputs = ((json_out, "--json"), (plot, "--plot"), (record, "--record"))
+    problems += [p for p in (_output_problem(path, flag) for path, flag in outputs) if p]
     drive: dict[str, object] = {"kind": driver}
     if driver == "aibo":
         drive.update(model=model, flavor=flavor)
@@ -121,16 +135,11 @@ def run(
     display = TeamDisplay(team.robots)
     try:
         with display:
-            report = run_async(
-                run_team(
-                    team,
-                    template,
-                    processes=processes,
-                    listen=tuple(listen or ()),
-                    fleet=fleet,
-                    on_state=display.update,
-                )
-            )
+            options = {"processes": processes, "listen": tuple(listen or ()), "fleet": fleet}
+            if record:
+                report, _ = run_async(record_team(team, record, template=template, on_state=display.update, **options))
+            else:
+                report = run_async(run_team(team, template, on_state=display.update, **options))
     except (KeyboardInterrupt, Terminated) as exc:
         print("\nstopped: every robot was stopped and every session closed", file=sys.stderr)
         raise typer.Exit(EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED) from None
@@ -147,6 +156,8 @@ def run(
     if json_out:
         with open(json_out, "w") as f:
             json.dump(_report_json(report), f, indent=2)
+    if record:
+        print(f"recording written to {record} (bite inspect {record})")
     raise typer.Exit(0 if report.ok else EXIT_FAILED)
 
 
@@ -325,7 +336,7 @@ def experiment(
 
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from bite.experiment import plot_experiment, run_experiment, summary_table, write_csv
+    from bite.experiment import plot_experiment, run_experiment, runs_label, summary_table, write_csv
 
     configure_logging("error")
     team = team_or_exit(spec, None)
@@ -343,7 +354,8 @@ def experiment(
     columns = [TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn()]
     try:
         with Progress(*columns, transient=False) as bar:
-            task = bar.add_task(f"{len(names)} configurations x {runs} runs", total=len(names) * runs)
+            what = f"{len(names)} configuration{'s' if len(names) != 1 else ''} x {runs_label(runs)}"
+            task = bar.add_task(what, total=len(names) * runs)
 
             def advance(config: str, run: int) -> None:
                 bar.update(task, advance=1, description=f"configuration {config}, run {run}/{runs}")
@@ -358,14 +370,33 @@ def experiment(
     write_csv(rows, folder / "experiment.csv")
     print(summary_table(rows))
     try:
-        plot_experiment(rows, folder / "experiment.png", f"{team.spec.mission}: {runs} runs per configuration")
+        plot_experiment(rows, folder / "experiment.png", f"{team.spec.mission}: {runs_label(runs)} per configuration")
         print(f"\nwrote {folder / 'experiment.csv'} and {folder / 'experiment.png'}")
     except ImportError:
         print(f"\nwrote {folder / 'experiment.csv'} (the PNG needs matplotlib)")
     raise typer.Exit(0 if all(r.success for r in rows) else EXIT_FAILED)
 
 
-deploy = typer.Typer(help="Deployment files: lint a router config, make lab certificates, generate configs.")
+@app.command("inspect")
+def inspect_cmd(
+    recording: Annotated[str, typer.Argument(help="A recording made with --record (an MCAP file).")],
+    json_out: Annotated[bool, Opt("--json", help="Print the inspection as JSON instead.")] = False,
+) -> None:
+    """Summarize a recording: each decision (who committed what, agreement), message counts, timing."""
+    from bite.record import format_inspection, inspect_recording
+
+    try:
+        ins = inspect_recording(recording)
+    except BiteError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        raise typer.Exit(EXIT_BAD_INPUT) from None
+    print(json.dumps(ins.to_json(), indent=2) if json_out else format_inspection(ins))
+
+
+deploy = typer.Typer(
+    help="Deployment files: lint a router config, make lab certificates, generate configs.",
+    context_settings=HELP_OPTIONS,
+)
 app.add_typer(deploy, name="deploy")
 
 

@@ -75,10 +75,9 @@ class Tap:
 
     async def start(self) -> None:
         """Open the session and subscribe; :class:`~bite.errors.PeerLostError` if it cannot open."""
-        from bite.interactions import BUILTIN, load
+        from ..interactions import load_builtins
 
-        for name in BUILTIN:  # importing a protocol declares its message types
-            load(name)
+        load_builtins()  # registers every built-in protocol's message types
 
         loop = asyncio.get_running_loop()
         self._session = await asyncio.to_thread(open_session, self.config)
@@ -134,6 +133,12 @@ class Tap:
         for key, _payload, is_delete in batch:
             robot = self.keys.robot_of(key) or ""
             self._push(Event(now, key, "left" if is_delete else "joined", robot))
+
+    def drain(self) -> list[Event]:
+        """Take the events received but not yielded yet (after :meth:`close`: all that arrived)."""
+        out = list(self._events)
+        self._events.clear()
+        return out
 
     async def events(self) -> AsyncIterator[Event]:
         """Every event from now on, in arrival order, until cancelled."""

@@ -39,6 +39,7 @@ __all__ = [
     "chain",
     "exchange",
     "load",
+    "load_builtins",
     "node",
     "receive_from",
     "receive_one",
@@ -94,6 +95,16 @@ def _origin(exc: BaseException) -> str:
     """``file:line: `` of the innermost frame that raised ``exc``."""
     frames = traceback.extract_tb(exc.__traceback__)
     return f"{frames[-1].filename}:{frames[-1].lineno}: " if frames else ""
+
+
+def load_builtins() -> None:
+    """Import every built-in protocol, so that all their message types are registered.
+
+    (Importing this package alone loads none of them: a process that only watches or reads a
+    mission, a tap or a recording, calls this to decode every built-in message.)
+    """
+    for module in BUILTIN.values():
+        importlib.import_module(module)
 
 
 class Library:
