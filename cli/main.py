@@ -66,6 +66,80 @@ def check(spec: SpecArg, config: ConfigOpt = None) -> None:
 
 
 @app.command()
+def graph(
+    spec: SpecArg,
+    config: ConfigOpt = None,
+    out: Annotated[str, Opt("--out", "-o", help="The picture: FILE.svg, FILE.png or FILE.mmd (Mermaid text).")] = (
+        "graph.svg"
+    ),
+) -> None:
+    """Draw the behavior graph: nested behaviors, sequential edges, each point's protocol, the hierarchy."""
+    from bite.graphview import FORMATS, GraphFormatError, write_graph
+
+    team = team_or_exit(spec, config)
+    try:
+        path = write_graph(team, out)
+    except GraphFormatError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        raise typer.Exit(EXIT_BAD_INPUT) from None
+    except ImportError:
+        print(f"error: a PNG needs matplotlib (pip install matplotlib); {', '.join(FORMATS)} work", file=sys.stderr)
+        raise typer.Exit(EXIT_BAD_INPUT) from None
+    except OSError as exc:
+        print(f"error: cannot write {out}: {exc.strerror or exc}", file=sys.stderr)
+        raise typer.Exit(EXIT_BAD_INPUT) from None
+    print(f"wrote {path} (configuration {team.configuration or 'as written'})")
+
+
+@app.command()
+def monitor(
+    connect: Annotated[
+        list[str] | None, Opt("--connect", help="The team's router, e.g. tcp/127.0.0.1:7447 (repeatable).")
+    ] = None,
+    spec: Annotated[str | None, Opt("--spec", help="The team spec: names the mission and draws its graph.")] = None,
+    config: ConfigOpt = None,
+    mission: Annotated[str | None, Opt("--mission", help="The mission to watch (without --spec).")] = None,
+    port: Annotated[int, Opt("--port", min=0, max=65535, help="The page's port (0: any free one).")] = 8765,
+    host: Annotated[str, Opt("--host", help="The page's address (keep it local).")] = "127.0.0.1",
+    zenoh_config: Annotated[
+        str | None, Opt("--zenoh-config", help="A zenoh client config, e.g. the lab's operator.json5.")
+    ] = None,
+    log_level: Annotated[str, Opt("--log-level", help="debug, info, warning or error.")] = "warning",
+) -> None:
+    """Serve a live web page of a running team: graph with stacks, decisions, world, timeline.
+
+    A read-only client of the team's router: it subscribes and never publishes. Ctrl-C stops it.
+    """
+    from bite.bus import BusConfig
+    from bite.monitor import MonitorError, serve_monitor, tap_events
+
+    configure_logging(log_level)
+    team = team_or_exit(spec, config) if spec else None
+    name = team.spec.mission if team else mission
+    if not name:
+        print("error: give --spec SPEC (graph and mission) or --mission NAME", file=sys.stderr)
+        raise typer.Exit(EXIT_BAD_INPUT)
+    if not connect and not zenoh_config:
+        print("error: give --connect ENDPOINT (the team's router) or --zenoh-config FILE", file=sys.stderr)
+        raise typer.Exit(EXIT_BAD_INPUT)
+    bus = BusConfig(connect=tuple(connect or ()), config_file=zenoh_config)
+
+    def ready(url: str) -> None:
+        print(f"monitor of mission {name} on {url} (Ctrl-C stops it)", flush=True)
+
+    try:
+        run_async(serve_monitor(team, tap_events(name, bus), host, port, ready, mission=name))
+    except (KeyboardInterrupt, Terminated) as exc:
+        raise typer.Exit(EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED) from None
+    except MonitorError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        raise typer.Exit(EXIT_BAD_INPUT) from None
+    except BiteError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        raise typer.Exit(EXIT_FAILED) from None
+
+
+@app.command()
 def schema() -> None:
     """Print the JSON Schema of spec files (for editors)."""
     print(json.dumps(json_schema(), indent=2))
