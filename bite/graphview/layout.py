@@ -226,7 +226,7 @@ class _Builder:
                 if t is None:
                     continue
                 if target == name:
-                    x0, y0 = box.x + box.w - 30, box.y
+                    x0, y0 = min(box.x + 2 * PAD + len(name) * TITLE_W + 8, box.x + box.w - 30), box.y
                     pts = ((x0, y0), (x0 - 8, y0 - 28), (x0 + 30, y0 - 28), (x0 + 22, y0))
                     self.edges.append(Edge(name, target, "self", pts))
                 elif t.layer > box.layer + 1:  # skips a layer: up, over its region, and down

@@ -21,7 +21,7 @@ import structlog
 from aiohttp import WSMsgType, web
 
 from ..bus import BusConfig, Event, Tap
-from ..errors import BiteError
+from ..errors import BiteError, PeerLostError
 from ..spec import Team
 from .state import MonitorState
 
@@ -140,11 +140,30 @@ class MonitorServer:
             await asyncio.sleep(self.interval)  # a rate limit, not a synchronisation
 
 
-async def tap_events(mission: str, config: BusConfig) -> AsyncIterator[Event]:
-    """Every event of ``mission`` seen by a read-only :class:`~bite.bus.Tap` (until cancelled)."""
-    async with Tap(mission, config) as tap:
+async def tap_events(mission: str, config: BusConfig, wait: float = 15.0) -> AsyncIterator[Event]:
+    """Every event of ``mission`` seen by a read-only :class:`~bite.bus.Tap` (until cancelled).
+
+    The router may come up after the monitor (``bite run --monitor`` starts both): opening is
+    retried for ``wait`` seconds, then the last :class:`~bite.errors.PeerLostError` is raised.
+    """
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + wait
+    while True:
+        tap = Tap(mission, config)
+        try:
+            await tap.start()
+            break
+        except PeerLostError as exc:
+            await tap.close()
+            if loop.time() >= deadline:
+                raise
+            _log.info("monitor_waiting_for_router", error=str(exc))
+            await asyncio.sleep(0.5)  # a bounded retry interval, not a synchronisation
+    try:
         async for ev in tap.events():
             yield ev
+    finally:
+        await tap.close()
 
 
 async def serve_monitor(

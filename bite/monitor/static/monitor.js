@@ -26,7 +26,7 @@ function colorOf(robot, index) {
 
 function rel(t) {
   if (!last || last.t0 == null || t == null) return "";
-  return "+" + (t - last.t0).toFixed(2) + " s";
+  return "+" + (t - last.t0).toFixed(3) + " s";
 }
 
 async function loadGraph() {
@@ -128,7 +128,7 @@ function drawGraph(s) {
       c.setAttribute("fill", colorOf(r, i)); c.setAttribute("stroke", "#1d2733");
       const t = document.createElementNS(SVG_NS, "text");
       t.setAttribute("x", x); t.setAttribute("y", y + 4); t.setAttribute("text-anchor", "middle");
-      t.setAttribute("style", "font-size:11px;font-weight:bold");
+      t.setAttribute("style", "font-size:11px;font-weight:bold;fill:#fff;stroke:#1d2733;stroke-width:2.5px;paint-order:stroke");
       t.textContent = r.id;
       badge.append(c, t);
       g.append(badge);
