@@ -6,7 +6,8 @@ The spec names the robots, so it is the one place a deployment's robots are set:
   (common name = the id, so the router's ACL can tell robots apart);
 - :func:`router_config` is a zenoh router config (for ``zenohd`` and ``bite router --config``):
   mutual TLS listeners, multicast scouting off, a bounded message size, and a deny-by-default ACL in
-  which each robot may publish only under keys ending in its own id and subscribe to its team's;
+  which each robot may publish only under keys ending in its own id and subscribe to its team's,
+  and an operator (``bite monitor``, recorders) may subscribe to the whole mission and publish nothing;
 - :func:`client_config` is the matching config of one robot's agent;
 - :func:`compose` is a docker-compose file: a zenoh router, the simulated AIBO world and one agent
   container per robot.
@@ -105,6 +106,15 @@ def _acl(mission: str, robots: Sequence[str], operators: Sequence[str], trunk: S
                 "key_exprs": [f"bite/{m}/team/*/*/*/{r}", f"bite/{m}/team/*/inform/{r}", f"bite/{m}/robot/{r}/state"],
             }
         )
+        rules.append(  # what the robot committed per decision instance, for monitors and recorders
+            {
+                "id": f"{r}-reports-decisions",
+                "permission": "allow",
+                "flows": ["ingress"],
+                "messages": ["put"],
+                "key_exprs": [f"bite/{m}/robot/{r}/decision"],
+            }
+        )
         rules.append(
             {
                 "id": f"{r}-alive",
@@ -117,7 +127,13 @@ def _acl(mission: str, robots: Sequence[str], operators: Sequence[str], trunk: S
         subjects.append({"id": f"robot-{r}", "cert_common_names": [r]})
         policies.append(
             {
-                "rules": [f"{r}-speaks-for-itself", f"{r}-alive", "listen-to-team", "hear-team"],
+                "rules": [
+                    f"{r}-speaks-for-itself",
+                    f"{r}-reports-decisions",
+                    f"{r}-alive",
+                    "listen-to-team",
+                    "hear-team",
+                ],
                 "subjects": [f"robot-{r}"],
             }
         )
@@ -140,8 +156,17 @@ def _acl(mission: str, robots: Sequence[str], operators: Sequence[str], trunk: S
         }
     )
     if operators:
+        rules.append(  # monitors and recorders: subscribe to the whole mission, publish nothing
+            {
+                "id": "operators-watch",
+                "permission": "allow",
+                "flows": ["ingress"],
+                "messages": ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"],
+                "key_exprs": [f"bite/{m}/**"],
+            }
+        )
         subjects.append({"id": "operators", "cert_common_names": list(operators)})
-        policies.append({"rules": ["listen-to-team", "hear-team"], "subjects": ["operators"]})
+        policies.append({"rules": ["listen-to-team", "operators-watch", "hear-team"], "subjects": ["operators"]})
     if trunk:
         rules.append(
             {

@@ -470,7 +470,12 @@ def deploy_lab_config(
     router_file.write_text(json.dumps(config, indent=2) + "\n")
     for r in team.robots:
         (folder / f"agent-{r}.json5").write_text(json.dumps(client_config(r, certs, [connect]), indent=2) + "\n")
-    print(f"wrote {router_file} and {len(team.robots)} agent configs; check with: bite deploy check {router_file}")
+    # the operator's (bite monitor --zenoh-config): the router lets it subscribe, never publish
+    (folder / "operator.json5").write_text(json.dumps(client_config("operator", certs, [connect]), indent=2) + "\n")
+    print(
+        f"wrote {router_file}, {len(team.robots)} agent configs and operator.json5; "
+        f"check with: bite deploy check {router_file}"
+    )
 
 
 @deploy.command("compose")
