@@ -3,11 +3,13 @@
 :class:`MonitorState` folds the mission's events into the page's view; :class:`MonitorServer`
 serves it (aiohttp, websocket updates, every asset from the package); :func:`serve_monitor` ties
 them to any async iterator of :class:`~bite.bus.Event`, and :func:`tap_events` is the live one,
-from a read-only :class:`~bite.bus.Tap`.
+from a read-only :class:`~bite.bus.Tap`. :func:`monitored` runs a team with its monitor beside
+it (``bite run --monitor``).
 """
 
 from __future__ import annotations
 
+from .live import monitored
 from .server import MAX_CLIENTS, MonitorError, MonitorServer, serve_monitor, tap_events
 from .state import DecisionView, MonitorState, RobotView
 
@@ -18,6 +20,7 @@ __all__ = [
     "MonitorServer",
     "MonitorState",
     "RobotView",
+    "monitored",
     "serve_monitor",
     "tap_events",
 ]

@@ -175,16 +175,18 @@ async def serve_monitor(
     *,
     mission: str | None = None,
     interval: float = 0.25,
+    state: MonitorState | None = None,
 ) -> None:
     """Serve the live page for ``events`` on ``host:port`` until cancelled.
 
     ``team`` (or, without a spec, ``mission``) names the mission and gives the graph; ``ready``
     is called with the page's URL once it listens. When ``events`` ends (a replay finished) the
-    page stays up, marked ended. :class:`MonitorError` if the port cannot be bound.
+    page stays up, marked ended. ``state`` lets the caller keep the view (a fresh one by
+    default). :class:`MonitorError` if the port cannot be bound.
     """
     from ..graphview import graph_svg
 
-    state = MonitorState(team, mission)
+    state = state if state is not None else MonitorState(team, mission)
     server = MonitorServer(state, graph_svg(team) if team is not None else None, host, port, interval)
     await server.start()
     try:

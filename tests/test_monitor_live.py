@@ -1,0 +1,95 @@
+"""A team run with its monitor beside it (bite run --monitor), and the bite monitor command."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import signal
+import socket
+import sys
+import urllib.request
+from collections.abc import Coroutine
+from typing import Any
+
+import pytest
+from typer.testing import CliRunner
+
+from bite.bus import free_port
+from bite.monitor import MonitorError, MonitorState, monitored
+from bite.spec import load_team
+from bite.team import TeamReport, run_team
+from bite_cli.main import app
+
+from conftest import FORMATION
+
+GUARD = 60.0  # hang guard, not a performance bound
+
+
+@pytest.mark.slow
+async def test_monitored_run_shows_every_decision_agreed() -> None:
+    """A whole kinematic run under monitored(): the report is returned and the view holds all seven decisions."""
+    team = load_team(FORMATION)
+    endpoints = (f"tcp/127.0.0.1:{free_port()}",)
+    state = MonitorState(team)
+    urls: list[str] = []
+
+    def run() -> Coroutine[Any, Any, TeamReport]:
+        return run_team(team, speed=20.0, listen=endpoints, driver="kinematic")
+
+    async with asyncio.timeout(GUARD):
+        report = await monitored(team, run, endpoints, port=0, ready=urls.append, state=state)
+    assert report.ok and urls[0].startswith("http://127.0.0.1:")
+    decisions = state.snapshot()["decisions"]
+    assert len(decisions) == 7 and all(d["agreed"] for d in decisions), [d["instance"] for d in decisions]
+    assert {d["protocol"] for d in decisions} == {"SF1", "SF2", "S3"}
+    assert {r.id: r.status for r in state.robots.values()} == {"a": "done", "b": "done", "c": "done"}
+
+
+async def test_a_taken_port_stops_everything_before_the_run() -> None:
+    """monitored() raises MonitorError naming the port, and never starts the run."""
+    team = load_team(FORMATION)
+    started: list[bool] = []
+
+    async def run() -> None:
+        started.append(True)
+
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        with pytest.raises(MonitorError, match=f"cannot listen on 127.0.0.1:{port}"):
+            await monitored(team, run, ("tcp/127.0.0.1:1",), port=port)
+    assert started == []
+
+
+def test_bite_monitor_refuses_missing_arguments() -> None:
+    """Without a mission (no --spec, no --mission) or without a router to connect to: exit 2, saying which."""
+    runner = CliRunner()
+    r = runner.invoke(app, ["monitor", "--connect", "tcp/127.0.0.1:7447"])
+    assert r.exit_code == 2 and "--spec SPEC" in r.output
+    r = runner.invoke(app, ["monitor", "--spec", str(FORMATION)])
+    assert r.exit_code == 2 and "--connect ENDPOINT" in r.output
+
+
+async def test_bite_monitor_serves_the_mission_until_ctrl_c(router: tuple[str, ...]) -> None:
+    """bite monitor connects to a router, prints its URL, serves /state.json, and exits 130 on SIGINT."""
+    port = free_port()
+    cmd = [sys.executable, "-m", "bite_cli.main", "monitor", "--connect", router[0], "--spec", str(FORMATION)]
+    proc = await asyncio.create_subprocess_exec(
+        *cmd, "--port", str(port), stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE
+    )
+    try:
+        assert proc.stdout is not None
+        line = (await asyncio.wait_for(proc.stdout.readline(), 30)).decode()
+        assert f"monitor of mission formation on http://127.0.0.1:{port}/" in line
+        body = await asyncio.to_thread(
+            lambda: urllib.request.urlopen(f"http://127.0.0.1:{port}/state.json", timeout=10).read()
+        )
+        snap = json.loads(body)
+        assert snap["mission"] == "formation" and [r["id"] for r in snap["robots"]] == ["a", "b", "c"]
+        proc.send_signal(signal.SIGINT)
+        assert await asyncio.wait_for(proc.wait(), 30) == 130
+    finally:
+        if proc.returncode is None:
+            proc.kill()
+            await proc.wait()
