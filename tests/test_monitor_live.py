@@ -93,3 +93,21 @@ async def test_bite_monitor_serves_the_mission_until_ctrl_c(router: tuple[str, .
         if proc.returncode is None:
             proc.kill()
             await proc.wait()
+
+
+async def test_no_router_is_reported_with_its_endpoint() -> None:
+    """With no router at the endpoint, the tap gives up after its wait and names the endpoint."""
+    from bite.bus import BusConfig
+    from bite.errors import PeerLostError
+    from bite.monitor import tap_events
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+
+    async def drain() -> None:
+        async with asyncio.timeout(GUARD):
+            async for _ in tap_events("formation", BusConfig(connect=(endpoint,)), wait=0.5):
+                pass
+
+    with pytest.raises(PeerLostError, match=f"reached no router at {endpoint} within 0.5 s") as info:
+        await drain()
+    assert ".rs:" not in str(info.value)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import re
 import weakref
 from collections.abc import AsyncIterable, AsyncIterator, Callable
 from pathlib import Path
@@ -156,7 +157,12 @@ async def tap_events(mission: str, config: BusConfig, wait: float = 15.0) -> Asy
         except PeerLostError as exc:
             await tap.close()
             if loop.time() >= deadline:
-                raise
+                where = ", ".join(config.connect) or config.config_file or "(no endpoint)"
+                why = re.sub(r"\s+at /\S+\.rs:\d+\.?$", "", str(exc))  # zenoh's source path helps no user
+                raise PeerLostError(
+                    f"the monitor reached no router at {where} within {wait:g} s: is the team's router running "
+                    f"there? ({why})"
+                ) from None
             _log.info("monitor_waiting_for_router", error=str(exc))
             await asyncio.sleep(0.5)  # a bounded retry interval, not a synchronisation
     try:

@@ -141,7 +141,8 @@ function drawRobots(s) {
   body.replaceChildren(...s.robots.map((r, i) => {
     const pose = r.pose.length === 3
       ? `${r.pose[0].toFixed(0)}, ${r.pose[1].toFixed(0)}, ${(r.pose[2] * 180 / Math.PI).toFixed(0)}°` : "";
-    const member = r.alive === null ? "?" : r.alive ? "joined" : "lost";
+    // a token that goes away after the mission ended is a robot leaving; before, a robot lost
+    const member = r.alive === null ? "?" : r.alive ? "joined" : (r.status === "done" ? "left" : "lost");
     return el("tr", { "data-robot": r.id },
       el("td", {}, el("span", { class: "swatch", style: `background:${colorOf(r, i)}` }), r.id),
       el("td", { class: "member", text: member }),
