@@ -75,3 +75,13 @@ def test_public_surface_is_declared() -> None:
         assert mod.__all__, pkg
         for name in mod.__all__:
             assert hasattr(mod, name), f"{pkg}.{name}"
+
+
+def test_graph_pictures_and_the_monitor_declare_their_surface_and_layer() -> None:
+    """bite.graphview draws from the spec and kernel only (no bus); both packages declare __all__."""
+    import importlib
+
+    assert offenders(BITE / "graphview", ("bite.graphview", "bite.kernel", "bite.spec", "bite.errors")) == []
+    for pkg in ("bite.graphview", "bite.monitor"):
+        mod = importlib.import_module(pkg)
+        assert mod.__all__ and all(hasattr(mod, name) for name in mod.__all__), pkg
