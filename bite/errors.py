@@ -21,6 +21,7 @@ __all__ = [
     "InteractionFailed",
     "InteractionTimeout",
     "MissionTimeout",
+    "MonitorError",
     "PeerLostError",
     "Problem",
     "ProtocolError",
@@ -50,6 +51,10 @@ class SpecError(BiteError):
     def __init__(self, problems: list[Problem]) -> None:
         self.problems = problems
         super().__init__("\n".join(str(p) for p in problems))
+
+
+class MonitorError(BiteError):
+    """The monitor could not start (the port is taken, the address is not local)."""
 
 
 class ConfigError(BiteError):

@@ -12,14 +12,14 @@ from typing import Annotated
 
 import typer
 
-from bite.bus import Router
+from bite.bus import Router, free_port
 from bite.display import TeamDisplay, summary
-from bite.errors import BiteError, ConfigError
+from bite.errors import BiteError, ConfigError, MonitorError
 from bite.logs import configure_logging
 from bite.record.live import record_team
 from bite.robots.aibo import FLAVORS, MODELS, PORTS, FleetConfig, SimFleet
 from bite.spec import json_schema
-from bite.team import run_team, team_config
+from bite.team import TeamReport, run_team, team_config
 
 from .agent import flag_error
 from .common import (
@@ -153,6 +153,44 @@ def monitor(
 
 
 @app.command()
+def replay(
+    recording: Annotated[str, typer.Argument(help="A recording made with --record (MCAP).")],
+    speed: Annotated[float, Opt("--speed", help="Replay this many times faster than recorded (0 < X).")] = 1.0,
+    spec: Annotated[str | None, Opt("--spec", help="The team spec, to draw the graph.")] = None,
+    config: ConfigOpt = None,
+    port: Annotated[int, Opt("--port", min=0, max=65535, help="The page's port (0: any free one).")] = 8765,
+    host: Annotated[str, Opt("--host", help="The page's address (keep it local).")] = "127.0.0.1",
+) -> None:
+    """Feed the monitor's web page from a recording, paced as recorded (Ctrl-C stops it)."""
+    from bite.errors import RecordError
+    from bite.monitor import MonitorError, serve_monitor
+    from bite.record import Recording, replay_events
+
+    configure_logging("warning")
+    if not speed > 0:
+        print(f"error: --speed must be above 0, not {speed:g}", file=sys.stderr)
+        raise typer.Exit(EXIT_BAD_INPUT)
+    team = team_or_exit(spec, config) if spec else None
+    try:
+        with Recording(recording) as r:
+            mission = r.mission
+    except RecordError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        raise typer.Exit(EXIT_BAD_INPUT) from None
+
+    def ready(url: str) -> None:
+        print(f"replay of {recording} (mission {mission}, x{speed:g}) on {url}; Ctrl-C stops it", flush=True)
+
+    try:
+        run_async(serve_monitor(team, replay_events(recording, speed), host, port, ready, mission=mission))
+    except (KeyboardInterrupt, Terminated) as exc:
+        raise typer.Exit(EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED) from None
+    except MonitorError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        raise typer.Exit(EXIT_BAD_INPUT) from None
+
+
+@app.command()
 def schema() -> None:
     """Print the JSON Schema of spec files (for editors)."""
     print(json.dumps(json_schema(), indent=2))
@@ -183,6 +221,13 @@ def run(
     record: Annotated[
         str | None, Opt("--record", help="Record the mission (messages, states, decisions, poses) into this MCAP file.")
     ] = None,
+    monitor: Annotated[bool, Opt("--monitor", help="Show the team live on a local web page while it runs.")] = False,
+    monitor_port: Annotated[
+        int, Opt("--monitor-port", min=0, max=65535, help="The monitor page's port (0: any free one).")
+    ] = 8765,
+    monitor_keep: Annotated[
+        bool, Opt("--monitor-keep", help="Keep the monitor page up after the mission, until Ctrl-C.")
+    ] = False,
 ) -> None:
     """Run the whole team on this machine: an embedded Zenoh router and one agent per robot.
 
@@ -209,17 +254,32 @@ def run(
     display = TeamDisplay(team.robots)
     try:
         with display:
-            options = {"processes": processes, "listen": tuple(listen or ()), "fleet": fleet}
-            if record:
-                report, _ = run_async(record_team(team, record, template=template, on_state=display.update, **options))
+            endpoints = tuple(listen or ()) or ((f"tcp/127.0.0.1:{free_port()}",) if monitor else ())
+            options = {"processes": processes, "listen": endpoints, "fleet": fleet}
+
+            async def mission() -> TeamReport:
+                if record:
+                    rep, _ = await record_team(team, record, template=template, on_state=display.update, **options)
+                    return rep
+                return await run_team(team, template, on_state=display.update, **options)
+
+            if monitor:
+                from bite.monitor import monitored
+
+                def ready(url: str) -> None:
+                    print(f"monitor on {url}", file=sys.stderr, flush=True)
+
+                report = run_async(
+                    monitored(team, mission, endpoints, port=monitor_port, ready=ready, keep=monitor_keep)
+                )
             else:
-                report = run_async(run_team(team, template, on_state=display.update, **options))
+                report = run_async(mission())
     except (KeyboardInterrupt, Terminated) as exc:
         print("\nstopped: every robot was stopped and every session closed", file=sys.stderr)
         raise typer.Exit(EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED) from None
     except BiteError as exc:
         print(f"error: {exc}", file=sys.stderr)
-        raise typer.Exit(EXIT_FAILED) from None
+        raise typer.Exit(EXIT_BAD_INPUT if isinstance(exc, MonitorError) else EXIT_FAILED) from None
     print()
     print(summary(report, debug=log_level == "debug"))
     if plot:

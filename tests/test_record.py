@@ -307,3 +307,29 @@ def test_what_is_not_a_recording_is_refused(tmp_path: Path) -> None:
     assert result.exit_code == 2 and "junk.mcap" in result.output
     with pytest.raises(RecordError, match="cannot write"):
         Recorder(tmp_path / "no" / "such" / "dir.mcap").open()
+
+
+async def test_a_recording_replays_into_the_monitor(tmp_path: Path) -> None:
+    """bite replay's pipeline: a recorded mission fed to the monitor shows its robots and agreed decisions."""
+    import json
+
+    import aiohttp
+
+    from bite.monitor import serve_monitor
+
+    team = load_team(FORMATION)
+    path = tmp_path / "run.mcap"
+    async with asyncio.timeout(GUARD):
+        report, _ = await record_team(team, path, template=team_config(team, speed=20.0, driver={"kind": "kinematic"}))
+    assert report.ok
+    url: asyncio.Future[str] = asyncio.get_running_loop().create_future()
+    async with asyncio.TaskGroup() as tg:
+        task = tg.create_task(serve_monitor(team, replay_events(path, 50.0), "127.0.0.1", 0, url.set_result))
+        async with aiohttp.ClientSession() as http, http.ws_connect(await url + "ws") as ws:
+            async with asyncio.timeout(GUARD):
+                while not (snap := json.loads((await ws.receive()).data))["ended"]:
+                    pass
+        task.cancel()
+    assert sorted(r["id"] for r in snap["robots"]) == ["a", "b", "c"]
+    decisions = snap["decisions"]
+    assert len(decisions) == 7 and all(d["agreed"] for d in decisions)

@@ -10,6 +10,8 @@ Hierarchy (the rest live in :mod:`bite.errors`, which re-exports these)::
     ├── RobotUnavailable           the robot driver cannot act (bite.errors)
     ├── WireError                  bad data from the network (bite.errors; counted, dropped)
     ├── MissionTimeout             the mission did not end within its bound (bite.errors)
+    ├── MonitorError               the monitor page could not start (bite.errors)
+    ├── RecordError                a recording that cannot be written or read (bite.errors)
     ├── ConditionSyntaxError       a condition that does not parse (bite.kernel.conditions)
     ├── TaskworkError              user taskwork raised (construction, setup, run or stop)
     ├── ProtocolError              a protocol or message class declared wrongly (raised at import)

@@ -22,7 +22,7 @@ import structlog
 from aiohttp import WSMsgType, web
 
 from ..bus import BusConfig, Event, Tap
-from ..errors import BiteError, PeerLostError
+from ..errors import MonitorError, PeerLostError
 from ..spec import Team
 from .state import MonitorState
 
@@ -31,10 +31,6 @@ __all__ = ["MAX_CLIENTS", "MonitorError", "MonitorServer", "serve_monitor", "tap
 STATIC = Path(__file__).resolve().parent / "static"
 MAX_CLIENTS = 32
 _log = structlog.get_logger("bite.monitor")
-
-
-class MonitorError(BiteError):
-    """The monitor could not start (the port is taken, the address is not local)."""
 
 
 class MonitorServer:
