@@ -111,6 +111,12 @@ def summary(report: TeamReport, *, debug: bool = False) -> str:
             f"AIBO adapter        per robot, wall clock: {walk_hz:.0f} walk records/s, {head_hz:.0f} head records/s,"
             f" {ws_hz:.0f} WorldState packets/s; {reconnects} reconnects"
         )
+    rejected: dict[str, int] = {}
+    for r in report.reports:
+        for why, n in r.stats.rejected.items():
+            rejected[why] = rejected.get(why, 0) + n
+    if rejected:
+        lines.append("messages rejected   " + ", ".join(f"{why} ({n})" for why, n in sorted(rejected.items())))
     dropped = int(report.total("dropped"))
     if dropped:
         lines.append(f"messages dropped    {dropped} (malformed, spoofed or overflow)")

@@ -22,6 +22,12 @@ def _decision(logger: Any, method: str, event: MutableMapping[str, Any]) -> Muta
     return event
 
 
+def _stderr_logger(*args: Any) -> structlog.PrintLogger:
+    # whatever sys.stderr is when a line is written (not when logging was configured): a
+    # replaced and closed stream (a test harness's capture) must not break later lines
+    return structlog.PrintLogger(file=sys.stderr)
+
+
 def configure_logging(level: str = "warning", *, json: bool | None = None) -> None:
     """Configure structlog (and stdlib logging) once, for a CLI entry point, on stderr."""
     lvl = getattr(logging, level.upper(), logging.WARNING)
@@ -38,7 +44,7 @@ def configure_logging(level: str = "warning", *, json: bool | None = None) -> No
     structlog.configure(
         processors=[*processors, structlog.processors.format_exc_info, renderer],
         wrapper_class=structlog.make_filtering_bound_logger(lvl),
-        logger_factory=structlog.PrintLoggerFactory(file=sys.stderr),
+        logger_factory=_stderr_logger,
         cache_logger_on_first_use=False,
     )
     logging.basicConfig(level=lvl, stream=sys.stderr, format="%(levelname)s %(name)s: %(message)s")

@@ -73,6 +73,7 @@ class Telemetry(Observer):
         self.spent = {"decide": 0.0, "allocate": 0.0, "terminate": 0.0}
         self.decisions = 0
         self.fallbacks = 0
+        self.rejected: dict[str, int] = {}
         self.task_s = 0.0
         self._seq = 0
         self._samples: dict[str, tuple[int, float, float]] = {}  # name -> count, sum, max
@@ -91,6 +92,9 @@ class Telemetry(Observer):
             self.publish("running")
 
     def interaction_ended(self, run: GraphRun, ctx: InteractionContext, seconds: float, outcome: str) -> None:
+        for why, n in ctx.rejected.items():  # at every depth: a nested protocol drops messages too
+            self.rejected[why] = self.rejected.get(why, 0) + n
+            _log.warning("messages_rejected", protocol=ctx.protocol, why=why, count=n)
         if run.depth != 0:
             return
         self.spent[ctx.kind] += seconds
@@ -178,6 +182,7 @@ class Telemetry(Observer):
             bytes=c.sent_bytes,
             dropped=c.malformed + c.spoofed + c.overflow + c.evicted,
             by_kind=dict(c.by_tag),
+            rejected=dict(self.rejected),
             extras=self._extras(),
         )
 

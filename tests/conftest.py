@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import sys
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator, Callable, Iterator
 from pathlib import Path
 
 import pytest
@@ -24,6 +24,15 @@ def write_spec(tmp_path: Path) -> Callable[[str], Path]:
         return p
 
     return write
+
+
+@pytest.fixture(autouse=True)
+def _fresh_logging() -> Iterator[None]:
+    """Each test starts with structlog's defaults, whatever an in-process CLI call configured."""
+    import structlog
+
+    yield
+    structlog.reset_defaults()
 
 
 @pytest.fixture

@@ -102,6 +102,7 @@ class Stats(msgspec.Struct, frozen=True, kw_only=True):
     bytes: int = 0
     dropped: int = 0
     by_kind: dict[str, int] = {}
+    rejected: dict[str, int] = {}  # protocol messages dropped by a decision, by "tag: why"
     extras: dict[str, float] = {}  # reported facts (name.mean, name.max) and robot adapter figures
 
 

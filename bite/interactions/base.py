@@ -33,6 +33,8 @@ __all__ = [
     "chain",
     "exchange",
     "node",
+    "offer_problem",
+    "one_of",
     "ordered_assignment",
     "receive_from",
     "receive_one",
@@ -79,14 +81,24 @@ def single_step(
     )
 
 
-async def receive_from(ctx: InteractionContext[Any], kind: type[M], senders: set[str]) -> dict[str, M]:
+Check = Callable[[M], str]
+
+
+async def receive_from(
+    ctx: InteractionContext[Any], kind: type[M], senders: set[str], *, valid: Check[M] | None = None
+) -> dict[str, M]:
     """Collect one ``kind`` message from each of ``senders`` still alive, by sender.
 
     The wait set shrinks when members leave (liveliness), so this ends when every live sender has
     spoken; the interaction's timeout bounds it otherwise. Raises InteractionFailed if every
     sender is gone before anything arrived from them.
+
+    A ``kind`` message from a robot not in ``senders`` (not entitled to send it in this instance),
+    or one for which ``valid`` returns a reason, is dropped and counted (:meth:`~bite.kernel.
+    InteractionContext.reject`); the wait goes on, so a forged or stale message never decides.
     """
     got: dict[str, M] = {}
+    tag = str(kind.__struct_config__.tag)
     waiting = set(senders) & ctx.channel.alive()
     if senders and not waiting:
         raise InteractionFailed(ctx.protocol, ctx.instance, f"{', '.join(sorted(senders))} not alive")
@@ -97,14 +109,38 @@ async def receive_from(ctx: InteractionContext[Any], kind: type[M], senders: set
             if not waiting and not got:
                 raise InteractionFailed(ctx.protocol, ctx.instance, f"{', '.join(sorted(senders))} left")
             continue
-        if isinstance(item, kind) and item.sender in senders and item.sender not in got:
-            got[item.sender] = item
+        if not isinstance(item, kind) or item.sender in got:
+            continue
+        if item.sender not in senders:
+            ctx.reject(tag, "sender not entitled")
+            continue
+        why = valid(item) if valid is not None else ""
+        if why:
+            ctx.reject(tag, why)
+            continue
+        got[item.sender] = item
     return got
 
 
-async def receive_one(ctx: InteractionContext[Any], kind: type[M], sender: str) -> M:
+async def receive_one(ctx: InteractionContext[Any], kind: type[M], sender: str, *, valid: Check[M] | None = None) -> M:
     """The ``kind`` message from ``sender`` (InteractionFailed if it dies first; see receive_from)."""
-    return (await receive_from(ctx, kind, {sender}))[sender]
+    return (await receive_from(ctx, kind, {sender}, valid=valid))[sender]
+
+
+def offer_problem(candidates: Sequence[str], nexts: Sequence[str]) -> str:
+    """Why a caller's candidates cannot be voted on ("" when they can): none, or not next behaviors."""
+    if not candidates:
+        return "no candidates"
+    return "" if set(candidates) <= set(nexts) else "candidates not next behaviors"
+
+
+def one_of(options: Sequence[str], what: str) -> Callable[[str], str]:
+    """A check that a value is one of ``options`` (the reason when it is not)."""
+
+    def check(value: str) -> str:
+        return "" if value in options else f"{what} not one of the options"
+
+    return check
 
 
 async def exchange(ctx: InteractionContext[Any], mine: M, kind: type[M]) -> dict[str, M]:

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 from ..bus.messages import Message
 from ..kernel import BehaviorGraph, DecideResult, InteractionContext, Step, first_enabled
 from ..kernel.interaction import Interaction, Result
-from .base import receive_from, receive_one, role_holder, roles
+from .base import offer_problem, one_of, receive_from, receive_one, role_holder, roles
 
 
 class VoteCall(Message, frozen=True, kw_only=True, tag="s1.call"):
@@ -80,10 +80,10 @@ class Collect(Step[Vote]):
     async def run(self) -> None:
         ctx, vote = self.ctx, self.state
         others = set(ctx.members) - {ctx.me}
-        got = await receive_from(ctx, Ballot, others) if others else {}
+        check = one_of(vote.offered, "ballot")
+        got = await receive_from(ctx, Ballot, others, valid=lambda m: check(m.choice)) if others else {}
         for sender, msg in got.items():
-            if msg.choice in vote.offered:
-                vote.ballots[sender] = msg.choice
+            vote.ballots[sender] = msg.choice
 
 
 class Announce(Step[Vote]):
@@ -102,7 +102,10 @@ class AwaitCall(Step[Vote]):
     """Wait for the caller's call."""
 
     async def run(self) -> None:
-        msg = await receive_one(self.ctx, VoteCall, role_holder(self.ctx, "caller"))
+        nexts = self.ctx.behavior.next
+        msg = await receive_one(
+            self.ctx, VoteCall, role_holder(self.ctx, "caller"), valid=lambda m: offer_problem(m.candidates, nexts)
+        )
         self.state.offered = list(msg.candidates)
 
 
@@ -118,7 +121,8 @@ class AwaitResult(Step[Vote]):
     """Wait for the announcement and adopt it."""
 
     async def run(self) -> None:
-        msg = await receive_one(self.ctx, VoteResult, role_holder(self.ctx, "caller"))
+        check = one_of(self.state.offered, "winner")
+        msg = await receive_one(self.ctx, VoteResult, role_holder(self.ctx, "caller"), valid=lambda m: check(m.winner))
         self.ctx.result = DecideResult(msg.winner)
 
 

@@ -133,8 +133,20 @@ class AwaitAward(Step[Auction]):
     """Adopt the auctioneer's award."""
 
     async def run(self) -> None:
-        msg = await receive_one(self.ctx, Award, role_holder(self.ctx, "auctioneer"))
-        self.ctx.result = AllocateResult(dict(msg.assignment))
+        ctx = self.ctx
+        msg = await receive_one(ctx, Award, role_holder(ctx, "auctioneer"), valid=lambda m: _award_problem(ctx, m))
+        ctx.result = AllocateResult(dict(msg.assignment))
+
+
+def _award_problem(ctx: InteractionContext[Auction], award: Award) -> str:
+    """Why an award cannot be adopted ("" when it can): unknown children or robots, caps exceeded."""
+    caps = {c.name: c.members for c in ctx.children}
+    if not set(award.assignment.values()) <= set(caps):
+        return "names a child that is not one"
+    for child, cap in caps.items():
+        if cap is not None and sum(1 for c in award.assignment.values() if c == child) > cap:
+            return "exceeds a members cap"
+    return ""
 
 
 def _fallback(ctx: InteractionContext[Auction]) -> Result | None:

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from ..bus.messages import Message
 from ..kernel import BehaviorGraph, DecideResult, InteractionContext, Step
 from ..kernel.interaction import Interaction, Result
-from .base import receive_one, role_holder, roles
+from .base import one_of, receive_one, role_holder, roles
 
 
 class Decision(Message, frozen=True, kw_only=True, tag="sf4.decision"):
@@ -62,7 +62,8 @@ class AwaitDecision(Step[Lead]):
     """Members adopt the leader's choice."""
 
     async def run(self) -> None:
-        msg = await receive_one(self.ctx, Decision, role_holder(self.ctx, "leader"))
+        check = one_of(self.ctx.behavior.next, "choice")
+        msg = await receive_one(self.ctx, Decision, role_holder(self.ctx, "leader"), valid=lambda m: check(m.choice))
         self.ctx.result = DecideResult(msg.choice)
 
 

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 from ..bus.messages import Message
 from ..kernel import BehaviorGraph, DecideResult, InteractionContext, Step, first_enabled
 from ..kernel.interaction import Interaction, Result
-from .base import chain, exchange, receive_one
+from .base import chain, exchange, one_of, receive_one
 
 
 class Candidacy(Message, frozen=True, kw_only=True, tag="sf5.candidacy"):
@@ -85,7 +85,8 @@ class AwaitPick(Step[Election]):
     async def run(self) -> None:
         ctx = self.ctx
         if ctx.result is None:
-            msg = await receive_one(ctx, Pick, self.state.leader)
+            check = one_of(ctx.behavior.next, "pick")
+            msg = await receive_one(ctx, Pick, self.state.leader, valid=lambda m: check(m.choice))
             ctx.result = DecideResult(msg.choice)
 
 

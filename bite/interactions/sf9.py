@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 from ..bus.messages import Message
 from ..kernel import BehaviorGraph, DecideResult, InteractionContext, Step, first_enabled
 from ..kernel.interaction import Interaction, Result
-from .base import receive_from, receive_one, role_holder, roles
+from .base import offer_problem, one_of, receive_from, receive_one, role_holder, roles
 
 
 class Call(Message, frozen=True, kw_only=True, tag="sf9.call"):
@@ -122,7 +122,13 @@ class AwaitCall(Step[RankedVote]):
     """Wait for the caller's call."""
 
     async def run(self) -> None:
-        msg = await receive_one(self.ctx, Call, role_holder(self.ctx, "caller"))
+        nexts = self.ctx.behavior.next
+        msg = await receive_one(
+            self.ctx,
+            Call,
+            role_holder(self.ctx, "caller"),
+            valid=lambda m: offer_problem(m.candidates, nexts),
+        )
         self.state.offered = list(msg.candidates)
 
 
@@ -138,7 +144,8 @@ class AwaitWinner(Step[RankedVote]):
     """Wait for the announced winner."""
 
     async def run(self) -> None:
-        msg = await receive_one(self.ctx, Winner, role_holder(self.ctx, "caller"))
+        check = one_of(self.state.offered, "winner")
+        msg = await receive_one(self.ctx, Winner, role_holder(self.ctx, "caller"), valid=lambda m: check(m.winner))
         self.state.winner = msg.winner
 
 
@@ -153,7 +160,8 @@ class AwaitCommit(Step[RankedVote]):
     """Adopt the winner on the caller's commit."""
 
     async def run(self) -> None:
-        msg = await receive_one(self.ctx, Commit, role_holder(self.ctx, "caller"))
+        check = one_of([self.state.winner], "commit")
+        msg = await receive_one(self.ctx, Commit, role_holder(self.ctx, "caller"), valid=lambda m: check(m.winner))
         self.ctx.result = DecideResult(msg.winner)
 
 

@@ -136,6 +136,12 @@ class InteractionContext(Generic[S]):
     facts: Mapping[str, Value] = field(default_factory=dict)  # this robot's world model, read-only
     team: TeamHierarchy | None = None  # the interaction's own hierarchy: who has which role
     result: Result | None = None
+    rejected: dict[str, int] = field(default_factory=dict)  # messages dropped, by "tag: why"
+
+    def reject(self, tag: str, why: str) -> None:
+        """Count a message of this instance that was dropped (wrong sender, invalid content)."""
+        key = f"{tag}: {why}"
+        self.rejected[key] = self.rejected.get(key, 0) + 1
 
 
 class Step(Generic[S]):

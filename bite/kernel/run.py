@@ -57,7 +57,7 @@ from .stack import BehaviorStack, Frame
 if TYPE_CHECKING:
     from .links import Atomic
 
-__all__ = ["GraphRun", "InteractionRun"]
+__all__ = ["GraphRun", "InteractionRun", "invalid"]
 
 _log = structlog.get_logger("bite.kernel")
 
@@ -67,6 +67,39 @@ class _Preempted(Exception):
 
     def __init__(self, frame: Frame) -> None:
         self.frame = frame
+
+
+def invalid(result: Result | None, ctx: InteractionContext, graph: BehaviorGraph, team: frozenset[str]) -> str:
+    """Why ``result`` cannot be committed at ``ctx``'s point ("" when it can).
+
+    A decision names one of the point's next behaviors; an allocation gives robots of the point's
+    subteam (``team``, alive or not: members' views of who is alive may differ) only children of
+    the point, each child within its ``members`` cap; a termination names a behavior of the graph,
+    or none.
+    """
+    b = ctx.behavior
+    if ctx.kind == "decide":
+        if not isinstance(result, DecideResult):
+            return f"{result!r} is not a decision"
+        return "" if result.choice in b.next else f"{result.choice!r} is not a next behavior of {b.name!r}"
+    if ctx.kind == "allocate":
+        if not isinstance(result, AllocateResult):
+            return f"{result!r} is not an allocation"
+        kids = {k.name: k for k in ctx.children}
+        unknown = sorted(c for c in result.assignment.values() if c not in kids)
+        if unknown:
+            return f"{', '.join(unknown)} not children of {b.name!r}"
+        strangers = sorted(set(result.assignment) - team)
+        if strangers:
+            return f"{', '.join(strangers)} not members of {ctx.subteam}"
+        for name, kid in kids.items():
+            n = sum(1 for c in result.assignment.values() if c == name)
+            if kid.members is not None and n > kid.members:
+                return f"{n} robots for {name!r}, whose cap is {kid.members}"
+        return ""
+    if not isinstance(result, TerminateResult):
+        return f"{result!r} is not a termination"
+    return "" if result.next is None or result.next in graph else f"unknown behavior {result.next!r}"
 
 
 class GraphRun:
@@ -211,8 +244,7 @@ class GraphRun:
         if point is None:
             return first_enabled(enabled)
         result = await self._interact(point, b, candidates=enabled)
-        if not isinstance(result, DecideResult) or result.choice not in b.behavior.next:
-            raise InteractionFailed(point.protocol, "-", f"invalid decision {result!r}")
+        assert isinstance(result, DecideResult)  # checked by _interact
         return result.choice
 
     async def _allocate(self, top: Frame) -> tuple[Behavior, str, frozenset[str]] | None:
@@ -222,13 +254,8 @@ class GraphRun:
             assignment: Mapping[str, str] = allocate_by_ids(self._members(top), kids)
         else:
             result = await self._interact(point, top, children=kids)
-            if not isinstance(result, AllocateResult):
-                raise InteractionFailed(point.protocol, "-", f"invalid allocation {result!r}")
+            assert isinstance(result, AllocateResult)  # checked by _interact
             assignment = result.assignment
-        names = {k.name for k in kids}
-        bad = {r: c for r, c in assignment.items() if c not in names}
-        if bad:
-            raise InteractionFailed(point.protocol if point else "default", "-", f"unknown children {bad}")
         for kid in kids:  # update the links both ways, for every child
             group = frozenset(r for r, c in assignment.items() if c == kid.name)
             if group:
@@ -246,10 +273,7 @@ class GraphRun:
         if point is None:
             return None
         result = await self._interact(point, b)
-        if not isinstance(result, TerminateResult):
-            raise InteractionFailed(point.protocol, "-", f"invalid termination {result!r}")
-        if result.next is not None and result.next not in self.graph:
-            raise InteractionFailed(point.protocol, "-", f"unknown behavior {result.next!r}")
+        assert isinstance(result, TerminateResult)  # checked by _interact
         return result.next
 
     async def _interact(
@@ -292,8 +316,13 @@ class GraphRun:
         token = DECISION.set(instance)
         try:
             result = await InteractionRun(interaction, ctx, svc, depth=self.depth + 1).run()
+            wrong = invalid(result, ctx, self.graph, frame.members)
+            if wrong:  # a bug, or a forged or stale message the protocol adopted
+                raise InteractionFailed(interaction.name, instance, f"invalid result: {wrong}")
         except InteractionError as exc:
             fallback = interaction.fallback(ctx) if interaction.fallback else None
+            if fallback is not None and invalid(fallback, ctx, self.graph, frame.members):
+                fallback = None
             if fallback is None:
                 svc.observer.interaction_ended(self, ctx, loop.time() - t0, f"failed: {exc.reason}")
                 raise
