@@ -24,6 +24,7 @@ import traceback
 from collections.abc import Callable, Coroutine, Sequence
 from typing import Any
 
+import msgspec
 import structlog
 
 from .bus import Bus
@@ -112,7 +113,12 @@ class Agent:
         finally:
             if t0 is not None:
                 self.telemetry.task_s = loop.time() - t0
-            report.stats = self.telemetry.stats()
+            splits = self.watch.split_list()
+            report.stats = msgspec.structs.replace(self.telemetry.stats(), splits=splits)
+            if splits and report.status == "done" and settings.on_split == "fail":
+                report.status = "failed"
+                report.error = f"split: members committed different results ({'; '.join(splits)})"
+                _log.error("mission_failed", error=report.error)
             await self._shutdown(report)
         return report
 

@@ -162,12 +162,20 @@ async def _assemble(
         team_of=hierarchy.members,
     )
     reported = frozenset(n for n, f in team.spec.facts.items() if f.report and f.type == "number")
-    telemetry = Telemetry(robot, bus, driver, reported=reported, state_rate=cfg.state_rate, health_file=cfg.health_file)
 
     def where() -> str:
         return " > ".join(telemetry.stack_names) or "-"
 
     watch = TeamWatch(robot, team.robots, bus, policy=team.spec.settings.on_member_lost, where=where)
+    telemetry = Telemetry(
+        robot,
+        bus,
+        driver,
+        reported=reported,
+        state_rate=cfg.state_rate,
+        health_file=cfg.health_file,
+        on_commit=watch.committed,
+    )
     attributes = team.attributes()
 
     def set_facts(facts: Mapping[str, Value]) -> None:

@@ -120,6 +120,11 @@ def summary(report: TeamReport, *, debug: bool = False) -> str:
     dropped = int(report.total("dropped"))
     if dropped:
         lines.append(f"messages dropped    {dropped} (malformed, spoofed or overflow)")
+    splits = report.splits
+    if splits:
+        verdict = "the mission failed" if report.on_split == "fail" else "on_split: warn"
+        lines.append(f"SPLITS              {len(splits)} decision(s) committed differently ({verdict}):")
+        lines += [f"  {s}" for s in splits]
     for r in report.reports:
         if r.status != "done":
             lines.append(f"robot {r.robot}: {r.status}: {r.error}")

@@ -38,6 +38,7 @@ from .config import AgentConfig, AgentReport, AiboDrive, agent_config, read_repo
 from .robots import KinematicWorld
 from .robots.aibo import FleetConfig, SimFleet, free_block
 from .spec import Team
+from .teamwatch import find_splits
 
 __all__ = ["TeamReport", "agent_command", "run_team", "team_config"]
 
@@ -70,10 +71,18 @@ class TeamReport:
             return None
         return max(vals) if how == "max" else sum(vals) / len(vals)
 
+    on_split: str = "fail"  # the spec's settings.on_split
+
+    @property
+    def splits(self) -> list[str]:
+        """Decision instances whose members committed different results, with the results."""
+        return find_splits({r.robot: r.stats.commits for r in self.reports})
+
     @property
     def ok(self) -> bool:
-        """True when every robot finished its mission."""
-        return bool(self.reports) and all(r.status == "done" for r in self.reports)
+        """True when every robot finished its mission (and, unless the spec allows it, no split)."""
+        done = bool(self.reports) and all(r.status == "done" for r in self.reports)
+        return done and (self.on_split == "warn" or not self.splits)
 
     @property
     def task_s(self) -> float:
@@ -187,7 +196,9 @@ async def run_team(
                 await sims.close()
             await monitor.close()
     shown = world if sims is not None or not processes else None
-    return TeamReport(team.configuration, reports, loop.time() - t0, speed, shown, switches)
+    return TeamReport(
+        team.configuration, reports, loop.time() - t0, speed, shown, switches, team.spec.settings.on_split
+    )
 
 
 async def _run_in_process(

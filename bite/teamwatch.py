@@ -1,25 +1,48 @@
-"""Watching the teammates: who finished, who vanished, and what the spec says to do about it.
+"""Watching the teammates: who finished, who vanished, whether they committed what we did.
 
 A teammate that vanishes without saying it is done is noticed by liveliness at once when its
 process dies, or after the lease (``BusConfig.lease_ms``, 2 s by default) when it freezes or is
 cut off. After a grace of ``LOSS_GRACE`` (its final "done" state may still be on the way) the
 mission aborts with :class:`~bite.errors.PeerLostError`, or goes on with a warning when the spec
 says ``on_member_lost: continue``.
+
+Splits: every state message a teammate publishes carries its latest commits (decision instance ->
+result). Whenever this robot and a teammate have both committed an instance, the results are
+compared; a difference is a split, logged (``split_detected``, naming the instance and both
+results) and kept for the report, whose mission then fails unless the spec says
+``on_split: warn``.
 """
 
 from __future__ import annotations
 
 import asyncio
 from collections.abc import Callable, Sequence
+from typing import Any
 
 import structlog
 
 from .bus import Bus, RobotState
 from .errors import PeerLostError
 
-__all__ = ["LOSS_GRACE", "TeamWatch"]
+__all__ = ["LOSS_GRACE", "TeamWatch", "describe_split", "find_splits"]
+
+
+def describe_split(instance: str, seen: dict[str, str]) -> str:
+    """``instance: a=x, b=y`` (robots in order)."""
+    return f"{instance}: " + ", ".join(f"{r}={v}" for r, v in sorted(seen.items()))
+
+
+def find_splits(commits: dict[str, dict[str, str]]) -> list[str]:
+    """The splits among robots' commits (robot -> instance -> result), described."""
+    by_instance: dict[str, dict[str, str]] = {}
+    for robot, mine in commits.items():
+        for instance, result in mine.items():
+            by_instance.setdefault(instance, {})[robot] = result
+    return [describe_split(i, seen) for i, seen in by_instance.items() if len(set(seen.values())) > 1]
+
 
 LOSS_GRACE = 0.5
+MAX_KEPT = 4096  # instances remembered for comparison
 FINAL = ("done", "failed", "stopped")
 
 _log = structlog.get_logger("bite.agent")
@@ -44,11 +67,47 @@ class TeamWatch:
         self.where = where
         self.finished: dict[str, str] = {}  # robot -> "done" or "failed: why"
         self._lost: asyncio.Queue[str] = asyncio.Queue(maxsize=64)
+        self.mine: dict[str, str] = {}  # instance -> what this robot committed
+        self.theirs: dict[str, dict[str, str]] = {}  # instance -> robot -> what it committed
+        self.splits: dict[str, dict[str, str]] = {}  # instance -> robot -> result, where they differ
+
+    def committed(self, instance: str, result: str) -> None:
+        """This robot committed ``result`` for ``instance`` (a telemetry hook)."""
+        self.mine[instance] = result
+        self._bound(self.mine)
+        self._compare(instance)
+
+    def _compare(self, instance: str) -> None:
+        mine = self.mine.get(instance)
+        others = self.theirs.get(instance, {})
+        if mine is None or all(r == mine for r in others.values()) or instance in self.splits:
+            return
+        seen = {self.robot: mine, **others}
+        self.splits[instance] = seen
+        _log.error("split_detected", instance=instance, results=seen)
+
+    @staticmethod
+    def _bound(d: dict[str, Any]) -> None:
+        while len(d) > MAX_KEPT:
+            del d[next(iter(d))]
+
+    def split_list(self) -> list[str]:
+        """Each split as text: ``instance: a=x, b=y``."""
+        return [describe_split(i, seen) for i, seen in self.splits.items()]
 
     def on_state(self, state: RobotState) -> None:
-        """Note a teammate's final state."""
-        if state.sender != self.robot and state.status in FINAL:
+        """Note a teammate's final state, and compare its commits with ours."""
+        if state.sender == self.robot:
+            return
+        if state.status in FINAL:
             self.finished[state.sender] = state.status if not state.error else f"{state.status}: {state.error}"
+        commits = dict(state.recent)
+        if state.stats is not None:
+            commits.update(state.stats.commits)
+        for instance, result in commits.items():
+            self.theirs.setdefault(instance, {})[state.sender] = result
+            self._compare(instance)
+        self._bound(self.theirs)
 
     def on_member(self, robot: str, joined: bool) -> None:
         """Liveliness changed (a bus membership listener)."""

@@ -13,7 +13,7 @@ import asyncio
 import contextlib
 import math
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 
 import structlog
@@ -35,6 +35,9 @@ from .robots import Driver
 __all__ = ["Telemetry", "describe_result"]
 
 _log = structlog.get_logger("bite.agent")
+
+RECENT = 8  # commits carried by every state message, so teammates can compare
+MAX_COMMITS = 4096  # commits kept for the final report
 
 
 def describe_result(result: object) -> str:
@@ -60,7 +63,9 @@ class Telemetry(Observer):
         reported: frozenset[str] = frozenset(),
         state_rate: float = 20.0,
         health_file: str | None = None,
+        on_commit: Callable[[str, str], None] | None = None,
     ) -> None:
+        self.on_commit = on_commit
         self.robot = robot
         self.bus = bus
         self.driver = driver
@@ -74,6 +79,7 @@ class Telemetry(Observer):
         self.decisions = 0
         self.fallbacks = 0
         self.rejected: dict[str, int] = {}
+        self.commits: dict[str, str] = {}  # instance -> committed result (depth 0), in order
         self.task_s = 0.0
         self._seq = 0
         self._samples: dict[str, tuple[int, float, float]] = {}  # name -> count, sum, max
@@ -106,6 +112,12 @@ class Telemetry(Observer):
             _log.warning("interaction_fallback", protocol=ctx.protocol, outcome=outcome, chose=result)
         _log.info("decision", protocol=ctx.protocol, point=ctx.behavior.name, result=result, ms=round(seconds * 1e3, 2))
         self.interaction = ""
+        if not outcome.startswith("failed"):
+            self.commits[ctx.instance] = result
+            while len(self.commits) > MAX_COMMITS:
+                del self.commits[next(iter(self.commits))]
+            if self.on_commit is not None:
+                self.on_commit(ctx.instance, result)
         with contextlib.suppress(BiteError):
             self.bus.publish_decision(
                 DecisionRecord(
@@ -139,6 +151,7 @@ class Telemetry(Observer):
             error=error,
             stats=stats,
             seq=self._seq,
+            recent=dict(list(self.commits.items())[-RECENT:]),
         )
         self.bus.publish_state(state, final=status in ("done", "failed", "stopped"))
 
@@ -183,6 +196,7 @@ class Telemetry(Observer):
             dropped=c.malformed + c.spoofed + c.overflow + c.evicted,
             by_kind=dict(c.by_tag),
             rejected=dict(self.rejected),
+            commits=dict(self.commits),
             extras=self._extras(),
         )
 

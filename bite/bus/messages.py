@@ -103,6 +103,8 @@ class Stats(msgspec.Struct, frozen=True, kw_only=True):
     dropped: int = 0
     by_kind: dict[str, int] = {}
     rejected: dict[str, int] = {}  # protocol messages dropped by a decision, by "tag: why"
+    commits: dict[str, str] = {}  # what this robot committed, by decision instance
+    splits: list[str] = []  # instances where a teammate committed otherwise, as this robot saw
     extras: dict[str, float] = {}  # reported facts (name.mean, name.max) and robot adapter figures
 
 
@@ -116,6 +118,7 @@ class RobotState(Message, frozen=True, kw_only=True, tag="state"):
     error: str = ""
     stats: Stats | None = None
     seq: int = 0
+    recent: dict[str, str] = {}  # the robot's latest commits (instance -> result), for split detection
 
 
 class DecisionRecord(Message, frozen=True, kw_only=True, tag="decision"):

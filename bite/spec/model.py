@@ -89,6 +89,7 @@ class Settings(_Strict, frozen=True):
     join_timeout: float = 30.0
     mission_timeout: float = 600.0
     on_member_lost: Literal["abort", "continue"] = "abort"
+    on_split: Literal["fail", "warn"] = "fail"  # members committed different results for one instance
 
 
 class TeamSpec(_Strict, frozen=True):

@@ -1,0 +1,57 @@
+"""Splits (members committing different results for one decision) are detected, named and fail the run."""
+
+from __future__ import annotations
+
+import asyncio
+from pathlib import Path
+
+import pytest
+
+from bite.display import summary
+from bite.spec import load_team
+from bite.team import run_team, team_config
+
+SPEC = """\
+mission: split
+robots: [{{id: a}}, {{id: b}}, {{id: c}}]
+facts:
+  lucky: {{type: number, merge: local}}
+settings: {{on_split: {policy}}}
+start: s
+behaviors:
+  s: {{team: true, taskwork: "tasks:Mark", next: [x, y], decide: SF1}}
+  x: {{taskwork: "tasks:Done", when: "lucky == 1"}}
+  y: {{taskwork: "tasks:Done", when: "lucky == 0"}}
+"""
+
+TASKS = """\
+from bite import Taskwork
+
+
+class Mark(Taskwork):
+    async def run(self):
+        self.ctx.set_fact("lucky", 1 if self.ctx.me == "a" else 0)  # a sees another world
+
+
+class Done(Taskwork):
+    async def run(self):
+        return
+"""
+
+
+@pytest.mark.parametrize("policy", ["fail", "warn"])
+async def test_members_that_commit_differently_are_reported_as_a_split(tmp_path: Path, policy: str) -> None:
+    """SF1 on different local facts splits a from b and c: the summary names the instance and each result."""
+    (tmp_path / "spec.yaml").write_text(SPEC.format(policy=policy))
+    (tmp_path / "tasks.py").write_text(TASKS)
+    team = load_team(tmp_path / "spec.yaml")
+    async with asyncio.timeout(60):
+        report = await run_team(team, team_config(team, driver={"kind": "kinematic"}, speed=10))
+    assert report.splits == ["s~decide~1: a=x, b=y, c=y"]
+    text = summary(report)
+    assert "SPLITS              1 decision(s) committed differently" in text and "s~decide~1: a=x, b=y, c=y" in text
+    if policy == "fail":
+        assert not report.ok
+        assert all(r.status == "failed" and "split" in r.error for r in report.reports)  # each saw it live
+    else:
+        assert report.ok and all(r.status == "done" for r in report.reports)
