@@ -20,6 +20,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from .robots.aibo.protocol import PORTS
 from .spec import Team
 
 __all__ = ["MAX_MESSAGE_SIZE", "ZENOH_VERSION", "client_config", "compose", "make_certs", "router_config"]
@@ -221,11 +222,17 @@ def client_config(robot: str, certs: str, connect: Sequence[str] = ("tls/localho
 
 
 def compose(team: Team, spec_in_image: str, *, stride: int = 100, speed: float = 1.0) -> dict[str, Any]:
-    """A docker-compose file: router, simulated AIBO world, one agent per robot of ``team``."""
+    """A docker-compose file: router, simulated AIBO world, one agent per robot of ``team``.
 
-    def image() -> dict[str, Any]:  # a fresh copy per service: no YAML anchors in the output
-        return {"build": {"context": "../..", "dockerfile": "deployments/Dockerfile"}, "image": "bite:latest"}
-
+    It runs on Compose v1 (1.29, Debian bookworm's ``docker-compose``) and v2 alike: no top-level
+    ``name:`` (v1 rejects it; give the project name with ``-p``). The image is built once, by the
+    simulator's service; the agents run that image and never pull it. The simulator's health check
+    probes every robot's console port, which no agent uses (an agent holds its robot's Controller
+    port for the whole mission, and a simulated robot serves one client per port).
+    """
+    image = {"image": "bite:latest"}
+    consoles = [PORTS.console + i * stride for i in range(len(team.robots))]
+    probe = f"import socket; [socket.create_connection(('127.0.0.1', p), 2).close() for p in {consoles}]"
     services: dict[str, Any] = {
         "zenohd": {
             "image": f"eclipse/zenoh:{ZENOH_VERSION}",
@@ -234,7 +241,8 @@ def compose(team: Team, spec_in_image: str, *, stride: int = 100, speed: float =
             "environment": ["RUST_LOG=info"],
         },
         "aibo-sim": {
-            **image(),
+            "build": {"context": "../..", "dockerfile": "deployments/Dockerfile"},
+            **image,
             "entrypoint": ["bite"],
             "command": [
                 "aibo-sim",
@@ -248,8 +256,8 @@ def compose(team: Team, spec_in_image: str, *, stride: int = 100, speed: float =
                 str(speed),
             ],
             "healthcheck": {
-                "test": ["CMD", "python", "-c", "import socket; socket.create_connection(('127.0.0.1', 10020), 2)"],
-                "interval": "5s",
+                "test": ["CMD", "python", "-c", probe],
+                "interval": "2s",
                 "timeout": "3s",
                 "retries": 5,
             },
@@ -257,7 +265,8 @@ def compose(team: Team, spec_in_image: str, *, stride: int = 100, speed: float =
     }
     for i, robot in enumerate(team.robots):
         services[f"agent-{robot}"] = {
-            **image(),
+            **image,
+            "pull_policy": "never",
             "command": [
                 "--spec",
                 spec_in_image,
@@ -278,4 +287,4 @@ def compose(team: Team, spec_in_image: str, *, stride: int = 100, speed: float =
             ],
             "depends_on": {"zenohd": {"condition": "service_started"}, "aibo-sim": {"condition": "service_healthy"}},
         }
-    return {"name": f"bite-{team.spec.mission}", "services": services}
+    return {"services": services}

@@ -1,16 +1,21 @@
 # The bite agent image: small, non-root, with a health check; its entrypoint is bite-agent.
 # Build from the repository root:  docker build -f deployments/Dockerfile -t bite:latest .
+# The build stage installs bite into a virtual environment that the final stage copies whole, so
+# no wheel, build tool or pip cache reaches the final image (a file deleted by a later layer would
+# still be in the image).
 FROM python:3.11-slim AS build
+RUN python -m venv /opt/bite
 WORKDIR /src
 COPY pyproject.toml README.md ./
 COPY bite ./bite
 COPY cli ./cli
-RUN pip wheel --no-cache-dir --wheel-dir /wheels .
+RUN /opt/bite/bin/pip install --no-cache-dir --disable-pip-version-check . \
+ && /opt/bite/bin/pip uninstall --yes pip setuptools
 
 FROM python:3.11-slim
 RUN useradd --create-home --uid 10001 bite
-COPY --from=build /wheels /wheels
-RUN pip install --no-cache-dir /wheels/*.whl && rm -rf /wheels
+COPY --from=build /opt/bite /opt/bite
+ENV PATH=/opt/bite/bin:$PATH
 COPY examples /app/examples
 WORKDIR /app
 USER bite

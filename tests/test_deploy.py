@@ -320,10 +320,10 @@ def test_deploy_check_command_exit_codes(tmp_path: Path) -> None:
 
 COMPOSE = ROOT / "deployments" / "compose" / "docker-compose.yml"
 DOCKERFILE = ROOT / "deployments" / "Dockerfile"
-COMPOSE_KEYS = {"version", "name", "services", "networks", "volumes", "configs", "secrets", "include"}
+COMPOSE_KEYS = {"services", "networks", "volumes", "configs", "secrets", "include"}
 SERVICE_KEYS = {
     "image", "build", "command", "entrypoint", "environment", "depends_on", "healthcheck", "restart",
-    "ports", "volumes", "networks", "user", "working_dir", "env_file", "labels", "expose",
+    "ports", "volumes", "networks", "user", "working_dir", "env_file", "labels", "expose", "pull_policy",
 }  # fmt: skip
 
 
@@ -343,6 +343,36 @@ def test_compose_file_is_well_formed_and_current() -> None:
             assert dep in services
     assert services["zenohd"]["image"] == f"eclipse/zenoh:{ZENOH_VERSION}"
     assert {n for n in services if n.startswith("agent-")} == {f"agent-{r}" for r in TEAM.robots}
+
+
+def test_compose_file_runs_on_compose_v1_and_builds_the_image_once() -> None:
+    """No top-level key Compose v1 (1.29) rejects; one service builds bite:latest, the others never pull it."""
+    data = yaml.safe_load(COMPOSE.read_text())
+    assert set(data) == {"services"}  # v1 refuses `name:`; `version:` is obsolete in v2
+    services = data["services"]
+    builders = [n for n, svc in services.items() if "build" in svc]
+    assert builders == ["aibo-sim"]
+    for name, svc in services.items():
+        if svc["image"] == "bite:latest" and name not in builders:
+            assert svc["pull_policy"] == "never", name
+            assert svc["depends_on"]["aibo-sim"]["condition"] == "service_healthy"
+
+
+def test_compose_simulator_health_check_probes_no_port_an_agent_holds() -> None:
+    """The simulator is probed on its robots. console ports, which no agent connects to."""
+    import ast
+
+    from bite.robots.aibo import PORTS
+
+    sim = yaml.safe_load(COMPOSE.read_text())["services"]["aibo-sim"]
+    test = sim["healthcheck"]["test"]
+    assert test[:3] == ["CMD", "python", "-c"]
+    probed = ast.literal_eval(test[3].split(" for p in ")[1].removesuffix("]"))
+    stride = int(sim["command"][sim["command"].index("--port-stride") + 1])
+    assert probed == [PORTS.console + i * stride for i in range(len(TEAM.robots))]
+    held = {PORTS.controller, PORTS.walk, PORTS.head, PORTS.estop, PORTS.worldstate, PORTS.pids, PORTS.perception}
+    agent_ports = {p + i * stride for p in held for i in range(len(TEAM.robots))}
+    assert not set(probed) & agent_ports
 
 
 def test_compose_agent_commands_parse_as_bite_agent_arguments() -> None:
@@ -383,3 +413,12 @@ def test_dockerfile_structure() -> None:
         "LABEL",
     }
     assert all(shlex.split(s)[0] in known for s in steps)
+
+
+def test_dockerfile_final_stage_copies_an_installed_environment_not_wheels() -> None:
+    """The final stage copies the build stage's virtual environment; no wheel or pip install happens there."""
+    steps = [ln.strip() for ln in DOCKERFILE.read_text().replace("\\\n", " ").splitlines()]
+    steps = [s for s in steps if s and not s.startswith("#")]
+    final = steps[max(i for i, s in enumerate(steps) if s.startswith("FROM ")) :]
+    assert "COPY --from=build /opt/bite /opt/bite" in final
+    assert not [s for s in final if "whl" in s or "pip " in s]

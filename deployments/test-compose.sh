@@ -1,0 +1,57 @@
+#!/bin/sh
+# Run the compose team on a real Docker engine to the end of its mission, then tear it down.
+#
+# Builds the image once, starts the router, the simulated AIBO world and one agent per robot, waits
+# (bounded) for every agent container to exit, prints each agent's exit code and last log line, and
+# removes the containers and the network whatever happened. Exit 0 only when every agent exited 0.
+# Not part of CI: it needs a Docker engine (with no image registry, see deployments/offline-images.sh).
+#
+# Usage, from the repository root:  sh deployments/test-compose.sh [COMPOSE_FILE]
+# Environment: COMPOSE ("docker compose" or "docker-compose"; default: v2 if present, else v1),
+#              PROJECT (default bite-test), TIMEOUT (seconds for the mission, default 300).
+set -eu
+file=${1:-deployments/compose/docker-compose.yml}
+project=${PROJECT:-bite-test}
+timeout_s=${TIMEOUT:-300}
+if [ -z "${COMPOSE:-}" ]; then
+  if docker compose version >/dev/null 2>&1; then COMPOSE="docker compose"
+  elif command -v docker-compose >/dev/null 2>&1; then COMPOSE=docker-compose
+  else echo "test-compose: neither 'docker compose' (v2) nor 'docker-compose' (v1) is installed" >&2; exit 2
+  fi
+fi
+dc() { $COMPOSE -p "$project" -f "$file" "$@"; }
+cleanup() { dc down --remove-orphans --timeout 5 >/dev/null 2>&1 || true; }
+trap cleanup EXIT
+trap 'exit 130' INT
+trap 'exit 143' TERM
+
+echo "== $($COMPOSE version | head -n 1); $(docker version --format 'engine {{.Server.Version}}')"
+agents=$(dc config --services | grep '^agent-' | sort | tr '\n' ' ')
+echo "== agents: $agents"
+dangling_before=$(docker images -q -f dangling=true | wc -l)
+start=$(date +%s)
+dc build --quiet
+echo "== built in $(( $(date +%s) - start )) s; new dangling images: $(( $(docker images -q -f dangling=true | wc -l) - dangling_before ))"
+dc up -d
+ids=""
+for a in $agents; do ids="$ids $(dc ps -q "$a")"; done
+echo "== started; waiting (at most ${timeout_s} s) for the mission"
+# shellcheck disable=SC2086  # ids is a list of container ids
+if ! codes=$(timeout "$timeout_s" docker wait $ids); then
+  echo "test-compose: the agents did not all exit within ${timeout_s} s" >&2
+  dc ps >&2
+  exit 1
+fi
+echo "== mission over after $(( $(date +%s) - start )) s (build included)"
+echo "== aibo-sim health at the end: $(docker inspect -f '{{.State.Health.Status}}' "$(dc ps -q aibo-sim)")"
+failed=0
+set -- $codes
+for a in $agents; do
+  code=$1; shift
+  echo "$a: exit $code; last log line: $(docker logs --tail 1 "$(dc ps -q "$a")" 2>&1)"
+  [ "$code" = 0 ] || failed=1
+done
+dc down --remove-orphans --timeout 5
+trap - EXIT
+if [ "$failed" = 0 ]; then echo "== every agent exited 0"; else echo "== some agent failed" >&2; fi
+exit "$failed"
