@@ -359,7 +359,7 @@ def test_compose_file_runs_on_compose_v1_and_builds_the_image_once() -> None:
 
 
 def test_compose_simulator_health_check_probes_no_port_an_agent_holds() -> None:
-    """The simulator is probed on its robots. console ports, which no agent connects to."""
+    """The simulator is probed on its robots' console ports, which no agent connects to."""
     import ast
 
     from bite.robots.aibo import PORTS
