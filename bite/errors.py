@@ -14,6 +14,7 @@ from .kernel.errors import (
 
 __all__ = [
     "BiteError",
+    "BusSetupError",
     "ClosedError",
     "InteractionError",
     "InteractionFailed",
@@ -21,6 +22,7 @@ __all__ = [
     "PeerLostError",
     "Problem",
     "RobotUnavailable",
+    "RouterUnreachable",
     "SpecError",
     "TaskworkError",
     "WireError",
@@ -53,6 +55,14 @@ class ClosedError(BiteError):
 
 class PeerLostError(BiteError):
     """A teammate or the link to the team was lost."""
+
+
+class RouterUnreachable(PeerLostError):
+    """Nothing answers at the router's endpoint yet (an agent may start before its router: retried)."""
+
+
+class BusSetupError(BiteError):
+    """The bus cannot be set up as asked: a malformed endpoint, a missing file, a port in use (bad input)."""
 
 
 class RobotUnavailable(BiteError):

@@ -13,12 +13,22 @@ import typer
 
 from bite.agent import Agent, AgentReport, start_pose
 from bite.bus import Bus, BusConfig
+from bite.bus.session import zenoh_config as bus_zenoh_config
 from bite.errors import BiteError
 from bite.logs import configure_logging
 from bite.robots import KinematicWorld
 from bite.robots.aibo import FLAVORS, MODELS, PORTS, AiboDriver
 
-from .common import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_TERMINATED, Terminated, run_async, team_or_exit
+from .common import (
+    EXIT_BAD_INPUT,
+    EXIT_FAILED,
+    EXIT_INTERRUPTED,
+    EXIT_TERMINATED,
+    LogLevelOpt,
+    Terminated,
+    run_async,
+    team_or_exit,
+)
 
 app = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
 
@@ -56,7 +66,7 @@ def agent(
     speed: Annotated[float, Opt("--speed", min=0.1, max=100.0, help="Robot time runs this many times faster.")] = 1.0,
     lease_ms: Annotated[int, Opt("--lease-ms", min=200, help="A frozen teammate is noticed after this.")] = 2000,
     report: Annotated[str | None, Opt("--report", help="Write this agent's final report as JSON here.")] = None,
-    log_level: Annotated[str, Opt("--log-level", help="debug, info, warning or error.")] = "info",
+    log_level: LogLevelOpt = "info",
 ) -> None:
     """Exit 0 when the mission is done, 1 when it failed, 2 for bad input, 130 on Ctrl-C."""
     configure_logging(log_level)
@@ -78,6 +88,7 @@ def agent(
         endpoints = tuple(connect or ()) or (() if zenoh_config else ("tcp/127.0.0.1:7447",))
         extra = BusConfig.tls(tls_ca, tls_cert, tls_key) if tls_ca else {}
         bus_config = BusConfig(mode=mode, connect=endpoints, lease_ms=lease_ms, config_file=zenoh_config, extra=extra)
+        bus_zenoh_config(bus_config)  # a bad config or a missing certificate is named now, not after 30 s
     except BiteError as exc:
         problems.append(str(exc))
     if problems:

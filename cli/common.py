@@ -1,4 +1,4 @@
-"""What both commands share: loading a spec with a clear refusal, exit codes."""
+"""What both commands share: loading a spec with a clear refusal, the log-level option, exit codes."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import asyncio
 import signal
 import sys
 from collections.abc import Coroutine
-from typing import Any, TypeVar
+from typing import Annotated, Any, TypeVar
 
 import typer
 
@@ -20,6 +20,20 @@ EXIT_INTERRUPTED = 130
 EXIT_TERMINATED = 143
 
 T = TypeVar("T")
+
+LOG_LEVELS = ("debug", "info", "warning", "error")
+
+
+def _log_level(value: str) -> str:
+    if value.lower() not in LOG_LEVELS:
+        raise typer.BadParameter(f"{value!r} is not a log level; use one of {', '.join(LOG_LEVELS)}")
+    return value.lower()
+
+
+LogLevelOpt = Annotated[
+    str, typer.Option("--log-level", callback=_log_level, help="debug, info, warning or error (logs go to stderr).")
+]
+"""The ``--log-level`` option of every command that logs: an unknown level is bad input (exit 2)."""
 
 
 class Terminated(Exception):

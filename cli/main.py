@@ -12,7 +12,7 @@ import typer
 
 from bite.bus import Router
 from bite.display import TeamDisplay, summary
-from bite.errors import BiteError
+from bite.errors import BiteError, BusSetupError
 from bite.logs import configure_logging
 from bite.robots.aibo import FLAVORS, MODELS, PORTS, FleetConfig, SimFleet
 from bite.spec import json_schema
@@ -23,6 +23,7 @@ from .common import (
     EXIT_FAILED,
     EXIT_INTERRUPTED,
     EXIT_TERMINATED,
+    LogLevelOpt,
     Terminated,
     run_async,
     team_or_exit,
@@ -83,9 +84,7 @@ def run(
     listen: Annotated[
         list[str] | None, typer.Option("--listen", help="Router endpoint (default: a free loopback port).")
     ] = None,
-    log_level: Annotated[
-        str, typer.Option("--log-level", help="debug, info, warning or error (logs go to stderr).")
-    ] = "warning",
+    log_level: LogLevelOpt = "warning",
     json_out: Annotated[str | None, typer.Option("--json", help="Also write the summary as JSON to this file.")] = None,
     driver: Annotated[str, Opt("--driver", help="aibo: simulated AIBOs via the Tekkotsu adapter; kinematic.")] = "aibo",
     model: Annotated[str, Opt("--model", help="Simulated AIBO model: ERS-7, ERS-210 or ERS-220.")] = "ERS-7",
@@ -120,6 +119,9 @@ def run(
     except (KeyboardInterrupt, Terminated) as exc:
         print("\nstopped: every robot was stopped and every session closed", file=sys.stderr)
         raise typer.Exit(EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED) from None
+    except BusSetupError as exc:  # a bad --listen, a port in use: bad input, as under `bite router`
+        print(f"error: {exc}", file=sys.stderr)
+        raise typer.Exit(EXIT_BAD_INPUT) from None
     except BiteError as exc:
         print(f"error: {exc}", file=sys.stderr)
         raise typer.Exit(EXIT_FAILED) from None
@@ -201,9 +203,12 @@ def router(
                 pass
     except KeyboardInterrupt:
         raise typer.Exit(EXIT_INTERRUPTED) from None
-    except BiteError as exc:
+    except BusSetupError as exc:  # a malformed endpoint, a missing certificate, a port in use
         print(f"error: {exc}", file=sys.stderr)
         raise typer.Exit(EXIT_BAD_INPUT) from None
+    except BiteError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        raise typer.Exit(EXIT_FAILED) from None
 
 
 @app.command("aibo-sim")
@@ -365,7 +370,11 @@ def deploy_certs(
         team = team_or_exit(spec, None)
         files = make_certs(Path(out), team.robots, routers=routers.split(","), hosts=hosts.split(","), days=days)
     except ImportError:
-        print("error: certificates need the cryptography package (pip install 'bite[lab]')", file=sys.stderr)
+        print(
+            "error: certificates need the cryptography package: in a clone, pip install -e '.[lab]' "
+            "(or pip install 'bite[lab]')",
+            file=sys.stderr,
+        )
         raise typer.Exit(EXIT_BAD_INPUT) from None
     print(f"wrote {len(files)} files to {out}/ (keep ca.key offline; each robot gets ca.pem and its own pair)")
 

@@ -23,7 +23,7 @@ import msgspec
 import structlog
 import zenoh
 
-from ..errors import BiteError, ClosedError, PeerLostError, WireError
+from ..errors import BiteError, ClosedError, RouterUnreachable, WireError
 from ..kernel.interaction import MembersChanged
 from .bridge import Bridge, Received
 from .keyexpr import Keys
@@ -133,8 +133,9 @@ class Bus:
     async def start(self, *, monitor_states: bool = False, token: bool = True, connect_within: float = 30.0) -> None:
         """Open the session, subscribe, and declare this robot alive.
 
-        A router that is not up yet is retried with backoff for ``connect_within`` seconds (an
-        agent may start before its router); then PeerLostError names the endpoints tried.
+        A router that is not up yet (nothing answers) is retried with backoff for ``connect_within``
+        seconds (an agent may start before its router); then RouterUnreachable names the endpoints
+        tried. A router that answers but refuses, or a bad setup, fails at once.
         """
         loop = asyncio.get_running_loop()
         deadline = loop.time() + connect_within
@@ -143,10 +144,11 @@ class Bus:
             try:
                 self._session = await asyncio.to_thread(open_session, self.config)
                 break
-            except PeerLostError as exc:
+            except RouterUnreachable as exc:  # nothing answers yet; a refusal or a bad setup is not retried
                 if self.config.mode != "client" or loop.time() + backoff > deadline:
                     raise
-                _log.info("router_unreachable_retrying", error=str(exc), retry_in_s=backoff)
+                log = _log.warning if backoff == 0.2 else _log.debug  # say it once, not at every retry
+                log("router_unreachable_retrying", error=str(exc), retry_for_s=connect_within)
                 await asyncio.sleep(backoff)
                 backoff = min(2.0, backoff * 2)
         s = self._session

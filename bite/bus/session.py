@@ -1,13 +1,18 @@
 """Zenoh session setup: modes, endpoints, multicast scouting (off unless asked), lease.
 
-Zenoh exceptions never leave this package: a session that cannot open raises
-:class:`~bite.errors.PeerLostError` naming the endpoints it tried.
+Zenoh exceptions never leave this package, and what they say is made usable
+(:mod:`bite.bus.diagnose`): a malformed endpoint, a file the config names that is missing, or a
+port that cannot be listened on raises :class:`~bite.errors.BusSetupError` before anything runs;
+a session that cannot connect raises :class:`~bite.errors.RouterUnreachable` when nothing answers
+at the endpoint (worth retrying) and :class:`~bite.errors.PeerLostError` when something answered
+but refused, each naming the endpoint, the reason and what to check.
 """
 
 from __future__ import annotations
 
 import atexit
 import json
+import os
 import socket
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -15,7 +20,8 @@ from typing import Any
 
 import zenoh
 
-from ..errors import BiteError, PeerLostError
+from ..errors import BiteError, BusSetupError, PeerLostError, RouterUnreachable
+from .diagnose import TLS_FILES, check_endpoint, clean, explain_connect, explain_listen, missing_files
 
 __all__ = ["BusConfig", "close_session", "free_port", "live_sessions", "open_session", "zenoh_config"]
 
@@ -81,10 +87,19 @@ class BusConfig:
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise BiteError(f"mode must be one of {', '.join(MODES)}, not {self.mode!r}")
+        bad = [p for p in (check_endpoint(e) for e in (*self.connect, *self.listen)) if p]
+        if bad:
+            raise BusSetupError("; ".join(bad))
 
 
 def zenoh_config(cfg: BusConfig) -> zenoh.Config:
-    """The zenoh Config for ``cfg`` (a config file, if given, is the base)."""
+    """The zenoh Config for ``cfg`` (a config file, if given, is the base).
+
+    Raises BusSetupError for a config zenoh refuses and for every file it names that is missing.
+    """
+    where = f" in {cfg.config_file}" if cfg.config_file else ""
+    if cfg.config_file and not os.path.isfile(cfg.config_file):
+        raise BusSetupError(f"the zenoh config file {cfg.config_file} does not exist")
     try:
         z = zenoh.Config.from_file(cfg.config_file) if cfg.config_file else zenoh.Config()
         z.insert_json5("mode", json.dumps(cfg.mode))
@@ -98,7 +113,10 @@ def zenoh_config(cfg: BusConfig) -> zenoh.Config:
         for key, value in cfg.extra.items():
             z.insert_json5(key, json.dumps(value))
     except zenoh.ZError as exc:
-        raise BiteError(f"bad zenoh configuration: {exc}") from None
+        raise BusSetupError(f"bad zenoh configuration{where}: {clean(exc)}") from None
+    problem = missing_files(_tls_files(z), cfg.config_file)
+    if problem:
+        raise BusSetupError(problem)
     return z
 
 
@@ -108,22 +126,47 @@ def open_session(cfg: BusConfig) -> zenoh.Session:
     try:
         session = zenoh.open(z)
     except zenoh.ZError as exc:
-        where = ", ".join(cfg.connect or cfg.listen) or ", ".join(_endpoints(z)) or "(no endpoint)"
-        raise PeerLostError(f"cannot open a zenoh {cfg.mode} session on {where}: {exc}") from None
+        raise _open_error(cfg, z, str(exc)) from None
     _live.add(session)
     return session
 
 
-def _endpoints(z: zenoh.Config) -> list[str]:
-    out = []
-    for key in ("connect/endpoints", "listen/endpoints"):
+def _open_error(cfg: BusConfig, z: zenoh.Config, text: str) -> BiteError:
+    """The error to raise for zenoh's refusal ``text`` to open ``cfg``'s session."""
+    head = f"cannot open a zenoh {cfg.mode} session"
+    listen = list(cfg.listen) or _endpoints(z, "listen")
+    connect = list(cfg.connect) or _endpoints(z, "connect")
+    if listen and ("listener" in text.lower() or cfg.mode == "router" or not connect):
+        where = next((e for e in listen if e in text), listen[0])
+        return BusSetupError(f"{head}: cannot listen on {explain_listen(where, text)}")
+    if not connect:
+        return PeerLostError(f"{head} (no endpoint): {clean(text)}")
+    reasons = [explain_connect(e) for e in connect]
+    message = f"{head}: " + "; ".join(why for why, _ in reasons)
+    return RouterUnreachable(message) if all(silent for _, silent in reasons) else PeerLostError(message)
+
+
+def _tls_files(z: zenoh.Config) -> dict[str, str]:
+    out = {}
+    for name in TLS_FILES:
+        key = f"transport/link/tls/{name}"
         try:
             value = json.loads(z.get_json(key))
         except (zenoh.ZError, ValueError):
             continue
-        if isinstance(value, list):
-            out += [str(v) for v in value]
+        if isinstance(value, str) and value:
+            out[key] = value
     return out
+
+
+def _endpoints(z: zenoh.Config, which: str) -> list[str]:
+    try:
+        value = json.loads(z.get_json(f"{which}/endpoints"))
+    except (zenoh.ZError, ValueError):
+        return []
+    if isinstance(value, dict):  # per-mode endpoints: {"router": [...], "peer": [...]}
+        value = [e for v in value.values() if isinstance(v, list) for e in v]
+    return [str(v) for v in value] if isinstance(value, list) else []
 
 
 def free_port(host: str = "127.0.0.1") -> int:

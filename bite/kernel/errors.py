@@ -6,6 +6,8 @@ Hierarchy (the rest live in :mod:`bite.errors`, which re-exports these)::
     ├── SpecError                  a bad team spec (bite.errors; carries every problem)
     ├── ClosedError                a resource used after it was closed (bite.errors)
     ├── PeerLostError              a teammate or link broke (bite.errors)
+    │   └── RouterUnreachable      nothing answers at the router's endpoint yet (retried)
+    ├── BusSetupError              a malformed endpoint, a missing file, a port in use (bite.errors)
     ├── RobotUnavailable           the robot driver cannot act (bite.errors)
     ├── WireError                  bad data from the network (bite.errors; counted, dropped)
     ├── TaskworkError              a taskwork class raised while running a behavior
