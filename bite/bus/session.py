@@ -123,10 +123,15 @@ def zenoh_config(cfg: BusConfig) -> zenoh.Config:
 def open_session(cfg: BusConfig) -> zenoh.Session:
     """Open a session (blocking: call it from a thread when a loop is running)."""
     z = zenoh_config(cfg)
-    try:
-        session = zenoh.open(z)
-    except zenoh.ZError as exc:
-        raise _open_error(cfg, z, str(exc)) from None
+    for attempt in (1, 2):
+        try:
+            session = zenoh.open(z)
+            break
+        except zenoh.ZError as exc:
+            error = _open_error(cfg, z, str(exc))
+            # something answered just after zenoh failed: a router coming up as we tried; once more
+            if attempt == 2 or isinstance(error, (RouterUnreachable, BusSetupError)):
+                raise error from None
     _live.add(session)
     return session
 
