@@ -36,14 +36,25 @@ dc up -d
 ids=""
 for a in $agents; do ids="$ids $(dc ps -q "$a")"; done
 echo "== started; waiting (at most ${timeout_s} s) for the mission"
+sim=$(dc ps -q aibo-sim)
+health=$(mktemp)
+# the simulator's health, sampled every 2 s while the agents run (bounded by the timeout)
+( n=0; while [ "$n" -lt "$timeout_s" ]; do
+    docker inspect -f '{{.State.Health.Status}}' "$sim" >>"$health" 2>/dev/null || true
+    sleep 2; n=$((n + 2))
+  done ) &
+sampler=$!
 # shellcheck disable=SC2086  # ids is a list of container ids
 if ! codes=$(timeout "$timeout_s" docker wait $ids); then
+  kill "$sampler" 2>/dev/null || true
   echo "test-compose: the agents did not all exit within ${timeout_s} s" >&2
   dc ps >&2
   exit 1
 fi
+kill "$sampler" 2>/dev/null || true
 echo "== mission over after $(( $(date +%s) - start )) s (build included)"
-echo "== aibo-sim health at the end: $(docker inspect -f '{{.State.Health.Status}}' "$(dc ps -q aibo-sim)")"
+echo "== aibo-sim health while the agents ran: $(sort "$health" | uniq -c | awk '{printf "%s %s; ", $2, $1}')samples every 2 s"
+rm -f "$health"
 failed=0
 set -- $codes
 for a in $agents; do
