@@ -28,10 +28,14 @@ trap 'exit 143' TERM
 echo "== $($COMPOSE version | head -n 1); $(docker version --format 'engine {{.Server.Version}}')"
 agents=$(dc config --services | grep '^agent-' | sort | tr '\n' ' ')
 echo "== agents: $agents"
-dangling_before=$(docker images -q -f dangling=true | wc -l)
+builders=$(dc config | awk '/^services:/ {s = 1; next} s && /^[^ ]/ {s = 0}
+  s && /^  [^ ]/ {svc = $1} s && /^    build:/ {sub(":", "", svc); print svc}' | tr '\n' ' ')
+before=$(docker image inspect -f '{{.Id}}' bite:latest 2>/dev/null || echo none)
 start=$(date +%s)
 dc build --quiet
-echo "== built in $(( $(date +%s) - start )) s; new dangling images: $(( $(docker images -q -f dangling=true | wc -l) - dangling_before ))"
+after=$(docker image inspect -f '{{.Id}}' bite:latest)
+[ "$before" = "$after" ] && what="unchanged" || what="rebuilt"
+echo "== built in $(( $(date +%s) - start )) s by: $builders(bite:latest $(echo "${after#sha256:}" | cut -c1-12), $what)"
 dc up -d
 ids=""
 for a in $agents; do ids="$ids $(dc ps -q "$a")"; done
@@ -56,10 +60,12 @@ echo "== mission over after $(( $(date +%s) - start )) s (build included)"
 echo "== aibo-sim health while the agents ran: $(sort "$health" | uniq -c | awk '{printf "%s %s; ", $2, $1}')samples every 2 s"
 rm -f "$health"
 failed=0
-set -- $codes
-for a in $agents; do
-  code=$1; shift
-  echo "$a: exit $code; last log line: $(docker logs --tail 1 "$(dc ps -q "$a")" 2>&1)"
+i=0
+for a in $agents; do  # docker wait printed the codes in the order of $ids, which follows $agents
+  i=$((i + 1))
+  code=$(echo "$codes" | sed -n "${i}p")
+  id=$(echo "$ids" | tr ' ' '\n' | grep . | sed -n "${i}p")
+  echo "$a: exit $code; last log line: $(docker logs --tail 1 "$id" 2>&1)"
   [ "$code" = 0 ] || failed=1
 done
 dc down --remove-orphans --timeout 5
