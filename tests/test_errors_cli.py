@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import json
 import os
+import queue
 import re
+import signal
 import socket
 import subprocess
 import sys
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -19,7 +22,7 @@ from bite.bus.diagnose import clean
 from bite.errors import BusSetupError, PeerLostError, RouterUnreachable
 from bite.spec import load_team
 
-from conftest import FORMATION
+from conftest import FORMATION, ROOT
 
 TEAM = load_team(FORMATION)
 RUST_PATH = ".rs:"
@@ -183,3 +186,84 @@ def test_zenoh_messages_lose_rust_paths_and_json5_wrappers(tmp_path: Path) -> No
     config.write_text('{mode: "router", bogus: 1}')
     with pytest.raises(BusSetupError, match=r"unknown field `bogus`.*\(line 1, column \d+\)"):
         open_session(BusConfig(mode="router", config_file=str(config)))
+
+
+def readme_recipe(port: int) -> str:
+    """The README's first "started by hand" recipe, on ``port`` instead of 7447, with this venv's commands."""
+    text = (ROOT / "README.md").read_text()
+    section = text[text.index("### A team started by hand") :]
+    block = section[section.index("```sh\n") + 6 : section.index("\n```", section.index("```sh\n"))]
+    assert block.startswith("(") and "wait $a" in block  # the recipe this test is about
+    return block.replace("7447", str(port))
+
+
+def start_recipe(script: Path) -> tuple[subprocess.Popen[str], queue.Queue[str]]:
+    """Run a shell recipe as a terminal would (own process group, SIGINT not ignored); its output lines queue up."""
+    bindir = str(Path(sys.executable).parent)
+    proc = subprocess.Popen(
+        ["bash", str(script)],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+        env={**os.environ, "PATH": f"{bindir}:{os.environ['PATH']}", "PYTHONUNBUFFERED": "1"},
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
+    lines: queue.Queue[str] = queue.Queue()
+    assert proc.stdout is not None
+    out = proc.stdout
+
+    def read() -> None:
+        try:
+            for line in out:
+                lines.put(line)
+        except ValueError:  # the pipe was closed by stop()
+            pass
+
+    threading.Thread(target=read, daemon=True).start()
+    return proc, lines
+
+
+def stop(proc: subprocess.Popen[str]) -> None:
+    """Stop a recipe still running (a failed test) and close its pipe."""
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGTERM)
+        proc.wait(timeout=30)
+    assert proc.stdout is not None
+    proc.stdout.close()
+
+
+def group_left(pgid: int) -> list[str]:
+    """The processes still in process group ``pgid``."""
+    ps = subprocess.run(["ps", "-o", "pid=,args=", "-g", str(pgid)], capture_output=True, text=True, timeout=10)
+    return [ln for ln in ps.stdout.splitlines() if ln.strip()]
+
+
+def test_the_by_hand_recipe_stops_router_and_agents_on_ctrl_c(tmp_path: Path) -> None:
+    """README recipe: Ctrl-C once all three agents run ends it with 130 and leaves no agent or router behind."""
+    script = tmp_path / "recipe.sh"
+    script.write_text(readme_recipe(free_port()))
+    proc, lines = start_recipe(script)
+    try:
+        said = ""  # the three processes' lines interleave on one pipe: count in the whole text
+        while said.count('"event": "mission_started"') < 3:  # bounded: each get waits at most 60 s
+            said += lines.get(timeout=60)
+        os.killpg(proc.pid, signal.SIGINT)
+        assert proc.wait(timeout=60) == 130
+        assert group_left(proc.pid) == []
+    finally:
+        stop(proc)
+
+
+@pytest.mark.slow
+def test_the_by_hand_recipe_ends_with_the_mission(tmp_path: Path) -> None:
+    """README recipe (agents at --speed 4): it returns 0 when the mission is done, and stops its router."""
+    script = tmp_path / "recipe.sh"
+    script.write_text(readme_recipe(free_port()).replace("--robot $r", "--robot $r --speed 4"))
+    proc, _ = start_recipe(script)
+    try:
+        assert proc.wait(timeout=180) == 0
+        assert group_left(proc.pid) == []
+    finally:
+        stop(proc)

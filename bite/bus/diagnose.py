@@ -100,8 +100,8 @@ def explain_connect(endpoint: str, timeout: float = 1.0) -> tuple[str, bool]:
     proto, host, port = parsed
     try:
         socket.create_connection((host, port), timeout).close()
-    except socket.gaierror:
-        return f"{endpoint}: the name {host!r} does not resolve (check the router's host name)", False
+    except socket.gaierror:  # a network still coming up resolves later: as good as silent
+        return f"{endpoint}: the name {host!r} does not resolve (check the router's host name)", True
     except ConnectionRefusedError:
         return (
             f"{endpoint}: nothing listens on {host}:{port} (connection refused); "
