@@ -12,6 +12,7 @@ from typing import Annotated, Any
 import typer
 
 from bite.assembly import open_agent
+from bite.bus.session import zenoh_config as bus_zenoh_config
 from bite.config import AgentConfig, AgentReport, agent_config, write_report
 from bite.errors import BiteError, ConfigError, SpecError
 from bite.logs import configure_logging
@@ -22,6 +23,7 @@ from .common import (
     EXIT_INTERRUPTED,
     EXIT_TERMINATED,
     HELP_OPTIONS,
+    LogLevelOpt,
     Terminated,
     VersionOpt,
     print_spec_error,
@@ -91,7 +93,7 @@ def agent(
     record: Annotated[
         str | None, Opt("--record", help="Record what this agent sees of the mission into this MCAP file.")
     ] = None,
-    log_level: Annotated[str, Opt("--log-level", help="debug, info, warning or error.")] = "info",
+    log_level: LogLevelOpt = "info",
     config_json: Annotated[
         str | None, Opt("--config-json", help="The whole agent configuration as JSON (instead of the flags).")
     ] = None,
@@ -129,8 +131,12 @@ def agent(
                 record=record,
                 log_level=log_level,
             )
+        bus_zenoh_config(cfg.bus.bus_config())  # a bad config or a missing certificate is named now
     except ConfigError as exc:
         print(f"error: {flag_error(str(exc))}", file=sys.stderr)
+        raise typer.Exit(EXIT_BAD_INPUT) from None
+    except BiteError as exc:
+        print(f"error: {exc}", file=sys.stderr)
         raise typer.Exit(EXIT_BAD_INPUT) from None
     configure_logging(cfg.log_level)
 

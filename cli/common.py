@@ -1,4 +1,5 @@
-"""What both commands share: loading a spec with a clear refusal, exit codes, --version and -h."""
+"""What both commands share: loading a spec with a clear refusal, the log-level option, exit codes,
+--version and -h."""
 
 from __future__ import annotations
 
@@ -36,6 +37,21 @@ VersionOpt = Annotated[
     bool,
     typer.Option("--version", callback=_print_version, is_eager=True, help="Print the version and exit."),
 ]
+
+
+LOG_LEVELS = ("debug", "info", "warning", "error")
+
+
+def _log_level(value: str) -> str:
+    if value.lower() not in LOG_LEVELS:
+        raise typer.BadParameter(f"{value!r} is not a log level; use one of {', '.join(LOG_LEVELS)}")
+    return value.lower()
+
+
+LogLevelOpt = Annotated[
+    str, typer.Option("--log-level", callback=_log_level, help="debug, info, warning or error (logs go to stderr).")
+]
+"""The ``--log-level`` option of every command that logs: an unknown level is bad input (exit 2)."""
 
 
 class Terminated(Exception):

@@ -7,6 +7,8 @@ Hierarchy (the rest live in :mod:`bite.errors`, which re-exports these)::
     ├── ConfigError                a bad option or agent configuration (bite.errors)
     ├── ClosedError                a resource used after it was closed (bite.errors)
     ├── PeerLostError              a teammate or link broke (bite.errors)
+    │   └── RouterUnreachable      nothing answers at the router's endpoint yet (retried)
+    ├── BusSetupError              a malformed endpoint, a missing file, a port in use (bite.errors)
     ├── RobotUnavailable           the robot driver cannot act (bite.errors)
     ├── WireError                  bad data from the network (bite.errors; counted, dropped)
     ├── MissionTimeout             the mission did not end within its bound (bite.errors)
