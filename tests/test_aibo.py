@@ -11,7 +11,7 @@ import sys
 import pytest
 
 from bite.errors import RobotUnavailable
-from bite.robots.aibo import MODELS, PORTS, AiboDriver, WorldState, decode_worldstate, encode_worldstate
+from bite.robots.aibo import MODELS, PORTS, SPEEDS, AiboDriver, WorldState, decode_worldstate, encode_worldstate
 
 from aibo_helpers import connect, connect_retry, driving, read_until, rec, select, sim_world, until, world_time_passes
 
@@ -26,13 +26,13 @@ async def test_servers_are_off_until_selected_and_toggle() -> None:
             await connect(host, PORTS.walk)
         r, w = await select(host, "NoSuchServer")  # unknown names are ignored
         w.write(b'!select "WalkController"\n')
-        got = await read_until(r, b"10050\n")
-        assert b"load\norg.tekkotsu.mon.WalkGUI\nWalkController\n10050\n" in got
+        load = b"load\norg.tekkotsu.mon.WalkGUI\nWalkGUI\n10050\n\n"  # the window's name, not the item's
+        assert load in await read_until(r, load)
         assert not sims["a"].counters.refused
         _, ww = await connect(host, PORTS.walk)
         ww.close()
         w.write(b'!select "#WalkController"\n')
-        assert b"close\nWalkController\n" in await read_until(r, b"close\nWalkController\n")
+        assert b"close\nWalkGUI\n" in await read_until(r, b"close\nWalkGUI\n")
         with pytest.raises(ConnectionRefusedError):
             await connect(host, PORTS.walk)
 
@@ -76,18 +76,18 @@ async def test_walk_deadman_zeroes_velocity_but_keeps_components() -> None:
     async with sim_world("a", flavor="4.x") as (world, sims):
         sim = sims["a"]
         cr, _ = await select(sim.host, "Walk Remote Control")
-        await read_until(cr, b"10050\n")
+        await read_until(cr, b"WalkGUI\n10050\n")
         _, w = await connect(sim.host, PORTS.walk)
         sim.estopped = False
         w.write(rec(b"f", 1.0))
         await world_time_passes(world, 0.5)
-        assert sim.velocity[0] == pytest.approx(180.0)
+        assert sim.velocity[0] == pytest.approx(SPEEDS.forward)
         await world_time_passes(world, 3.2)
         assert sim.velocity == (0.0, 0.0, 0.0) and sim.counters.deadman_fired == 1
         assert sim.components[0] == 1.0
         w.write(rec(b"r", 0.2))
         await world_time_passes(world, 0.2)
-        assert sim.velocity == pytest.approx((180.0, 0.0, 0.2 * 1.8))
+        assert sim.velocity == pytest.approx((SPEEDS.forward, 0.0, 0.2 * SPEEDS.turn))
 
 
 async def test_reassembly_buffer_is_shared_and_never_resyncs() -> None:
@@ -95,7 +95,7 @@ async def test_reassembly_buffer_is_shared_and_never_resyncs() -> None:
     async with sim_world("a", flavor="4.x") as (world, sims):
         sim = sims["a"]
         cr, _ = await select(sim.host, "Walk Remote Control")
-        await read_until(cr, b"10050\n")
+        await read_until(cr, b"WalkGUI\n10050\n")
         _, w = await connect(sim.host, PORTS.walk)
         w.write(rec(b"f", 0.5)[:2])  # two stray bytes, then the link drops
         await w.drain()
@@ -260,16 +260,15 @@ async def test_garbled_worldstate_is_logged_and_resynchronised() -> None:
 
 
 async def test_wrong_model_is_refused() -> None:
-    """An adapter told ERS-7 that meets an ERS-210 reports the robot unavailable, naming both."""
+    """An adapter told ERS-7 that meets an ERS-210 fails start() at once, naming both, and never reconnects."""
     async with sim_world("a", model="ERS-210") as (world, sims):
-        async with driving(world, sims["a"], model="ERS-7") as d:
-            with pytest.raises(RobotUnavailable, match=r"ERS-210.*expected 'ERS-7'"):
-                await read_many(d, 50)
-
-
-async def read_many(d: AiboDriver, n: int) -> None:
-    for _ in range(n):
-        await d.next_reading()
+        sim = sims["a"]
+        d = AiboDriver("a", sim.host, speed=world.speed, model="ERS-7")
+        with pytest.raises(RobotUnavailable, match=r"ERS-210.*expected 'ERS-7'"):
+            await d.start()
+        await world_time_passes(world, 2.0)  # nothing keeps knocking on the robot's ports
+        assert d.stats.reconnects == 0
+        assert sim.connections("worldstate") == 1 and sim.connections("controller") == 1
 
 
 @pytest.mark.parametrize(("flavor", "stops_at_once"), [("5.x", True), ("4.x", False)])

@@ -6,22 +6,39 @@
 
 from .adapter import AiboDriver, AiboStats, ScaledClock
 from .fleet import FleetConfig, SimFleet, free_block
-from .protocol import FLAVORS, MODELS, PORTS, Model, Ports, WorldState, decode_worldstate, encode_worldstate
+from .menu import Control, Menu, Server
+from .protocol import (
+    FLAVORS,
+    MODELS,
+    PORTS,
+    SPEEDS,
+    Model,
+    Ports,
+    Speeds,
+    WorldState,
+    decode_worldstate,
+    encode_worldstate,
+)
 from .simulator import SimAibo, SimCounters, loopback_host
 
 __all__ = [
     "FLAVORS",
     "MODELS",
     "PORTS",
+    "SPEEDS",
     "AiboDriver",
     "AiboStats",
+    "Control",
     "FleetConfig",
+    "Menu",
     "Model",
     "Ports",
     "ScaledClock",
+    "Server",
     "SimAibo",
     "SimCounters",
     "SimFleet",
+    "Speeds",
     "WorldState",
     "decode_worldstate",
     "encode_worldstate",

@@ -1,23 +1,27 @@
 """The AIBO driver: Tekkotsu's remote-control servers behind bite's robot driver interface.
 
-What it does, as the robot's quirks require (shared/reference/aibo-tekkotsu.md §8):
+What it does, as the robot's quirks require (docs/tekkotsu.md):
 
-- switches the walk, head and WorldState servers on through the Controller (10020) with
-  ``!select``, waits for their ``load`` announcements, and connects (retrying while they start);
+- reads the Controller's (10020) TekkotsuMon menu to learn the Tekkotsu flavor (5.x or 4.x item
+  names) and which servers already run, switches the others on with ``!select``, and connects as
+  soon as their ``load`` announcement comes (it knows the real window names, ``WalkGUI``…, and the
+  menu names older simulators announced); nothing on this path waits out a timeout;
 - sends ``f``, ``s`` and ``r`` together as whole 5-byte records, resent at a steady rate (10 Hz of
   robot time, far under the 3 s dead-man); skips a resend rather than queue behind a stalled link,
   so a record is never split across a connection that breaks;
 - clamps every value to -1…1 (ERS-7 tilt to -1…0); ``\\n``-only lines on the e-stop;
 - sends ``start`` once connected (the robot boots in e-stop) and ``stop`` on shutdown and on any
   error; zeroes the walk first;
-- reconnects with backoff when a link drops, re-selecting the walk server (5.x stops it when its
-  client goes); while the robot stays out of reach longer than ``unavailable_after``,
-  :meth:`next_reading` raises :class:`~bite.errors.RobotUnavailable`;
+- reconnects with backoff when a link drops; the 5.x walk server stops itself 0.5 s after its
+  client goes, so the walk is reconnected at once when it still runs and re-selected when its
+  ``close`` (or the menu) says it stopped; while the robot stays out of reach longer than
+  ``unavailable_after``, :meth:`next_reading` raises :class:`~bite.errors.RobotUnavailable`;
+- a robot of another model than configured fails :meth:`start` at once, with one error naming both;
 - decodes WorldState (format A by its in-band counts, model name checked; format B for 2.4),
   resynchronising on the next packet after a garbled one, and turns it into readings: head angles,
-  IR distances, accelerations, buttons. The pose is dead-reckoned from the commanded velocities
-  (an AIBO reports no odometry); teammates come from the simulator's perception feed when there is
-  one (a real AIBO would need vision for that).
+  IR distances, accelerations, buttons. The pose is dead-reckoned from the commanded velocities,
+  scaled by the model's speed table (an AIBO reports no odometry); teammates come from the
+  simulator's perception feed when there is one.
 
 Its timers follow the robot's clock (``speed`` times real time), so a simulated world running
 faster stays faithful.
@@ -43,8 +47,10 @@ from .protocol import (
     PORTS,
     IncompleteError,
     Ports,
+    WorldState,
     WorldStateError,
     decode_worldstate,
+    load_names,
     menu_names,
     record,
 )
@@ -82,6 +88,8 @@ class AiboStats:
     reconnects: int = 0
     skipped_resends: int = 0
     perception_lines: int = 0
+    selects: int = 0  # !select lines sent for servers
+    last_reconnect: float = 0.0  # seconds (real time) the last reconnection took
     estop: list[str] = field(default_factory=list)
 
 
@@ -145,8 +153,11 @@ class AiboDriver:
         self._seen: tuple[Sighting, ...] = ()
         self._latest = Reading(0.0, self._x, self._y, self._heading)
         self._fresh = asyncio.Event()
-        self._loaded: dict[str, asyncio.Event] = {}
+        self._changed = {n: asyncio.Event() for n in SERVERS}  # a load, close or menu about the server
+        self._running = dict.fromkeys(SERVERS, False)  # as the robot last announced
+        self._pending = dict.fromkeys(SERVERS, False)  # a !select sent, its answer not yet seen
         self._load_ports: dict[str, int] = {}
+        self._menu_seen = asyncio.Event()
         self._estopped = True
         self._estop_changed = asyncio.Event()
         self._down_since: float | None = None
@@ -169,6 +180,7 @@ class AiboDriver:
         except (OSError, TimeoutError) as exc:
             await self._teardown()
             raise RobotUnavailable(f"AIBO {self.robot} at {self.host}: cannot connect ({exc})") from None
+        await self._first_reading()
         for job in (self._resend, self._supervise):
             self._tasks.append(self._tg.create_task(job(), name=f"aibo:{self.robot}:{job.__name__}"))
         await self._send_estop("start")
@@ -180,6 +192,21 @@ class AiboDriver:
         except TimeoutError:
             await self.close()
             raise RobotUnavailable(f"AIBO {self.robot} at {self.host}: the e-stop did not release") from None
+
+    async def _first_reading(self) -> None:
+        """Wait for the first WorldState packet (32 ms on a live robot); a wrong model fails here, once."""
+        try:
+            async with asyncio.timeout(self.connect_timeout):
+                while self._fatal is None and self.stats.worldstate_packets == 0:
+                    self._fresh.clear()
+                    await self._fresh.wait()
+        except TimeoutError:
+            await self._teardown()
+            raise RobotUnavailable(f"AIBO {self.robot} at {self.host}: no WorldState packet") from None
+        if self._fatal is not None:
+            await self._teardown()
+            _log.error("aibo_refused", robot=self.robot, host=self.host, error=str(self._fatal))
+            raise self._fatal
 
     async def close(self) -> None:
         """Zero the walk, engage the e-stop, close every link (bounded)."""
@@ -208,8 +235,7 @@ class AiboDriver:
     # -- the driver interface -------------------------------------------------------------------
 
     def walk(self, forward: float, strafe: float, turn: float) -> None:
-        lim = _MAX
-        self._components = [_unit(forward / lim[0]), _unit(strafe / lim[1]), _unit(turn / lim[2])]
+        self._components = [_unit(v) for v in self.model.speeds.normalise(forward, strafe, turn)]
 
     def head(self, pan: float, tilt: float = 0.0) -> None:
         m = self.model
@@ -262,9 +288,12 @@ class AiboDriver:
         await self._open("controller", self.ports.controller, self._read_controller)
         await self._open("estop", self.ports.estop, self._read_estop)
         self._links["estop"].writer.write(b"refresh\n")  # type: ignore[union-attr]
-        await self._select(SERVERS)
+        await self._discover()
         for name in SERVERS:
-            await self._open_server(name)
+            if not self._running[name]:
+                self._request(name)  # all at once: their start-ups overlap
+        for name in SERVERS:
+            await self._reach(name)
         if self.use_perception:
             try:
                 await self._open("perception", self.ports.perception, self._read_perception, attempts=1)
@@ -272,29 +301,44 @@ class AiboDriver:
                 _log.info("no_perception_feed", robot=self.robot, host=self.host)
                 self.use_perception = False
 
-    async def _select(self, servers: tuple[str, ...]) -> None:
-        """``!select`` each server by its menu name, trying the 5.x names first unless told."""
-        flavors = [self.flavor] if self.flavor else ["5.x", "4.x"]
-        for flavor in flavors:
-            names = menu_names(flavor)
-            waits = []
-            for s in servers:
-                ev = self._loaded[names[s]] = asyncio.Event()
-                waits.append(ev.wait())
-                self._write("controller", f'!select "{names[s]}"\n'.encode())
-            try:
-                async with asyncio.timeout(self.connect_timeout / len(flavors)):
-                    await asyncio.gather(*waits)
-                self.flavor = self.flavor or flavor
-                return
-            except TimeoutError:
-                continue
-        # no load announcement: the servers may already run (autostart); connecting will tell
+    async def _discover(self) -> None:
+        """Enter TekkotsuMon: its refresh names the flavor and shows which servers run (``#``)."""
+        if self.flavor == "2.4":
+            return  # Tekkotsu 2.4's menu is not known from its sources: select blindly
+        self._menu_seen.clear()
+        self._write("controller", b'!select "TekkotsuMon"\n')
+        try:
+            async with asyncio.timeout(self.connect_timeout / 2):
+                await self._menu_seen.wait()
+        except TimeoutError:  # not a Tekkotsu menu we know: fall back to selecting every flavor's names
+            _log.warning("aibo_menu_unknown", robot=self.robot, host=self.host)
 
-    async def _open_server(self, name: str) -> None:
-        port = self._load_ports.get(menu_names(self.flavor or "5.x")[name], getattr(self.ports, name))
+    def _request(self, name: str) -> None:
+        """``!select`` a server by its menu name (every flavor's name while the flavor is unknown)."""
+        flavors = [self.flavor] if self.flavor else ["5.x", "4.x"]
+        for item in dict.fromkeys(menu_names(f)[name] for f in flavors):
+            self._write("controller", f'!select "{item}"\n'.encode())
+            self.stats.selects += 1
+        self._pending[name] = True
+
+    async def _reach(self, name: str) -> None:
+        """Connect to a server as soon as it listens, switching it on again if it stopped (bounded)."""
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + self.connect_timeout
         reader = {"walk": self._hold, "head": self._hold, "worldstate": self._read_worldstate}[name]
-        await self._open(name, port, reader)
+        changed = self._changed[name]
+        while True:
+            if not self._running[name] and not self._pending[name]:
+                self._request(name)
+            changed.clear()
+            try:
+                await self._open(name, self._load_ports.get(name, getattr(self.ports, name)), reader, attempts=1)
+                break
+            except OSError:
+                if loop.time() > deadline:
+                    raise
+            with contextlib.suppress(TimeoutError):  # woken at once by its load (or close)
+                await asyncio.wait_for(changed.wait(), 0.05)
         if name == "walk":
             self._write_walk(force=True)
 
@@ -341,7 +385,7 @@ class AiboDriver:
             _log.warning("aibo_link_lost", robot=self.robot, link=name)
 
     async def _supervise(self) -> None:
-        """Reconnect lost links with backoff; re-select the walk server when it was lost."""
+        """Reconnect lost links with backoff; a server that stopped meanwhile is selected again."""
         loop = asyncio.get_running_loop()
         backoff = 0.1
         while True:
@@ -353,19 +397,23 @@ class AiboDriver:
                 continue
             if self._down_since is None:
                 self._down_since = loop.time()
+            if self._fatal is not None:
+                return  # a robot that cannot be driven is not reconnected
+            t0 = loop.time()
             try:
                 if "controller" in needed:
                     await self._open("controller", self.ports.controller, self._read_controller, attempts=1)
+                    self._write("controller", b'!select "TekkotsuMon"\n')  # what ran while we were away
                 if "estop" in needed:
                     await self._open("estop", self.ports.estop, self._read_estop, attempts=1)
                     await self._send_estop("start")
-                lost = tuple(s for s in SERVERS if s in needed)
-                if "walk" in lost:
-                    await self._select(("walk",))
-                for name in lost:
-                    await self._open_server(name)
+                for name in SERVERS:
+                    if name in needed:
+                        await self._reach(name)
                 self.stats.reconnects += 1
-                _log.info("aibo_reconnected", robot=self.robot, links=needed)
+                self.stats.last_reconnect = loop.time() - t0
+                took = round(self.stats.last_reconnect, 3)
+                _log.info("aibo_reconnected", robot=self.robot, links=needed, seconds=took)
             except (OSError, TimeoutError):
                 await asyncio.sleep(backoff)
                 backoff = min(2.0, backoff * 2)
@@ -416,15 +464,67 @@ class AiboDriver:
             pass  # walk and head never answer; reading only notices the disconnect
 
     async def _read_controller(self, reader: asyncio.StreamReader) -> None:
-        while line := await reader.readline():
-            if line.strip() == b"load":
-                fields = [(await reader.readline()).decode("latin-1").rstrip("\n") for _ in range(4)]
-                _cls, name, port = fields[0], fields[1], fields[2]
-                with contextlib.suppress(ValueError):
-                    self._load_ports[name] = int(port)
-                ev = self._loaded.get(name)
-                if ev is not None:
-                    ev.set()
+        """The Controller's messages, framed as ControllerListener reads them."""
+
+        async def line() -> str:
+            raw = await reader.readline()
+            if not raw:
+                raise ConnectionError("controller closed")
+            return raw.decode("latin-1").rstrip("\n")
+
+        while True:
+            kind = await line()
+            try:
+                if kind == "load":
+                    _cls, name, port, _args = [await line() for _ in range(4)]
+                    self._on_load(name, int(port))
+                elif kind == "close":
+                    self._on_close(await line())
+                elif kind == "refresh":
+                    title, items = await line(), []
+                    for _ in range(int(await line())):
+                        _subs, _hilit, item = await line(), await line(), await line()
+                        for _ in range(int(await line()) + 1):
+                            await line()  # the description and its extra lines
+                        items.append(item)
+                    self._on_menu(title, items)
+                elif kind in ("hello", "stack_dump", "status"):
+                    n = int(await line())
+                    for _ in range(0 if kind == "hello" else n + (kind == "status")):
+                        await line()
+                # push, pop, reset, goodbye, refreshsketch*: nothing follows
+            except ValueError:
+                _log.warning("aibo_controller_unparsed", robot=self.robot, message=kind)
+
+    def _server_named(self, name: str) -> str | None:
+        return next((s for s in SERVERS if name in load_names(s)), None)
+
+    def _on_load(self, name: str, port: int) -> None:
+        server = self._server_named(name)
+        if server is not None:
+            self._load_ports[server] = port
+            self._running[server], self._pending[server] = True, False
+            self._changed[server].set()
+
+    def _on_close(self, name: str) -> None:
+        server = self._server_named(name)
+        if server is not None:
+            self._running[server], self._pending[server] = False, False
+            self._changed[server].set()
+
+    def _on_menu(self, title: str, items: list[str]) -> None:
+        """A TekkotsuMon refresh: the item names tell the flavor, their ``#`` what runs."""
+        if title != "TekkotsuMon":
+            return
+        shown = {(i[1:] if i[:1] in "#-" else i): i.startswith("#") for i in items}
+        if self.flavor is None:
+            self.flavor = next((f for f in ("5.x", "4.x") if menu_names(f)["walk"] in shown), None)
+        for f in [self.flavor] if self.flavor else ["5.x", "4.x"]:
+            for server, item in menu_names(f).items():
+                if server in self._running and item in shown and shown[item] != self._running[server]:
+                    self._running[server], self._pending[server] = shown[item], False
+                    self._changed[server].set()
+        self._menu_seen.set()
 
     async def _read_estop(self, reader: asyncio.StreamReader) -> None:
         while line := await reader.readline():
@@ -457,7 +557,10 @@ class AiboDriver:
                 except WorldStateError as exc:
                     self.stats.garbled += 1
                     if "model" in str(exc) and not bytes(buf).startswith(name.encode()):
-                        raise RobotUnavailable(f"AIBO {self.robot}: {exc}") from None
+                        raise RobotUnavailable(
+                            f"AIBO {self.robot} at {self.host}: the robot reports {exc}; "
+                            "configure the model it is (--aibo-model)"
+                        ) from None
                     _log.warning("worldstate_garbled", robot=self.robot, error=str(exc))
                     nxt = bytes(buf).find(name.encode() + b"\0", 1)
                     del buf[: nxt if nxt > 0 else len(buf)]  # resynchronise on the next packet
@@ -467,11 +570,13 @@ class AiboDriver:
                 self.stats.worldstate_bytes += used
                 self._on_worldstate(ws)
 
-    def _on_worldstate(self, ws) -> None:  # type: ignore[no-untyped-def]
+    def _on_worldstate(self, ws: WorldState) -> None:
         t = ws.timestamp / 1000.0
+        if not ws.model and self.flavor == "4.x":
+            self.flavor = "2.4"  # format B: the 4.x menu names, but Tekkotsu 2.4's WorldState
         if self._last_ts is not None and not self._estopped:
             dt = max(0.0, (ws.timestamp - self._last_ts) / 1000.0)
-            f, s, r = (c * m for c, m in zip(self._components, _MAX, strict=True))
+            f, s, r = self.model.speeds.walk(*self._components)
             c, sn = math.cos(self._heading), math.sin(self._heading)
             self._x += (f * c - s * sn) * dt
             self._y += (f * sn + s * c) * dt
@@ -482,9 +587,6 @@ class AiboDriver:
         sensors.update({f"button_{n}": v for n, v in zip(self.model.button_names, ws.buttons, strict=False)})
         self._latest = Reading(t, self._x, self._y, self._heading, pan, tilt, self._seen, sensors)
         self._fresh.set()
-
-
-_MAX = (180.0, 140.0, 1.8)  # mm/s, mm/s, rad/s: Tekkotsu's default walk limits
 
 
 def _unit(v: float) -> float:

@@ -7,8 +7,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from ..kinematic import KinematicWorld
+from .daemon import loopback_host, port_free
 from .protocol import PORTS, Ports
-from .simulator import SimAibo, loopback_host, port_free
+from .simulator import SimAibo
 
 __all__ = ["FleetConfig", "SimFleet", "free_block"]
 

@@ -1,11 +1,13 @@
-"""The Tekkotsu remote-control protocol, byte by byte (see shared/reference/aibo-tekkotsu.md §2).
+"""The Tekkotsu remote-control protocol, byte by byte (see docs/tekkotsu.md).
 
 Little-endian everywhere, IEEE float32, uint32 counts. Walk (10050) and head (10052) take 5-byte
 records: one command byte and a float32 in -1…1, never answered. E-stop (10053) takes lines ending
 in ``\\n`` only. The Controller (10020) takes ``!select "<name>"`` lines and announces a server it
-started with ``load\\n<class>\\n<name>\\n<port>\\n\\n``. WorldState (10031) pushes, about every 32 ms,
-format A (Tekkotsu >= 4.0: model name, timestamp, frame, then four counted float arrays) or
-format B (Tekkotsu 2.4: no name, no frame, positions of the PID joints only).
+started with ``load\\n<class>\\n<instance>\\n<port>\\n<args>\\n``, where the instance is the window's
+name (``WalkGUI``, ``HeadPointGUI``, ``org.tekkotsu.mon.WorldStateRecordGUI``), not the menu item's.
+WorldState (10031) pushes one packet per 32 ms sensor frame, format A (Tekkotsu >= 4.0: model
+name, timestamp, frame, then four counted float arrays) or format B (Tekkotsu 2.4: no name, no
+frame, positions of the PID joints only); the PID gains go out on 10032 with each of them.
 """
 
 from __future__ import annotations
@@ -17,13 +19,19 @@ from typing import Any
 
 __all__ = [
     "FLAVORS",
+    "GUIS",
     "MODELS",
     "PORTS",
+    "SERVER_CLASSES",
+    "SPEEDS",
     "Model",
     "Ports",
+    "Speeds",
     "WorldState",
     "decode_worldstate",
+    "encode_pids",
     "encode_worldstate",
+    "load_names",
     "menu_names",
     "record",
 ]
@@ -54,6 +62,36 @@ PORTS = Ports()
 
 
 @dataclass(frozen=True)
+class Speeds:
+    """How fast a robot walks and turns its head under Tekkotsu's default configuration.
+
+    Walk: ``max_vel`` of the walk file Tekkotsu loads by default (``motion.walk`` = walk.prm in
+    tekkotsu.xml, decoded by CMPackWalkMC), not CMPackWalkMC's constructor defaults (180/140 mm/s,
+    1.8 rad/s), which apply only when no file loads. Reverse has its own limit (WalkController
+    scales ``dx`` by ``forward`` when positive, else by ``reverse``). Head: ``motion.max_head_*_speed``.
+    """
+
+    forward: float = 160.0  # mm/s at f=+1
+    reverse: float = 156.0  # mm/s at f=-1
+    strafe: float = 103.0  # mm/s at s=±1
+    turn: float = 2.03  # rad/s at r=±1
+    tilt: float = 3.18523  # rad/s
+    pan: float = 5.7814
+    roll: float = 5.7814  # the ERS-7's nod
+
+    def walk(self, f: float, s: float, r: float) -> tuple[float, float, float]:
+        """Body velocity (mm/s, mm/s, rad/s) for normalised walk components, as WalkController scales them."""
+        return (f * (self.forward if f > 0 else self.reverse), s * self.strafe, r * self.turn)
+
+    def normalise(self, forward: float, strafe: float, turn: float) -> tuple[float, float, float]:
+        """The normalised components that ask for a body velocity (the inverse of :meth:`walk`)."""
+        return (forward / (self.forward if forward > 0 else self.reverse), strafe / self.strafe, turn / self.turn)
+
+
+SPEEDS = Speeds()  # one walk.prm (data/motion/aibo, every ERS model) and one tekkotsu.xml for all models
+
+
+@dataclass(frozen=True)
 class Model:
     """What a model sends and how its head moves (§2.5, §2.7)."""
 
@@ -68,6 +106,7 @@ class Model:
     roll: tuple[float, float]
     sensor_names: tuple[str, ...] = ()
     button_names: tuple[str, ...] = ()
+    speeds: Speeds = SPEEDS
 
     @property
     def packet_bytes(self) -> int:
@@ -105,21 +144,46 @@ MODELS: dict[str, Model] = {
 }  # fmt: skip
 
 
-def menu_names(flavor: str) -> dict[str, str]:
-    """The Controller menu item of each server, by Tekkotsu version (§2.3)."""
-    if flavor == "5.x":
-        return {"walk": "WalkController", "head": "HeadController", "estop": "EStopController",
-                "worldstate": "World State Serializer"}  # fmt: skip
-    return {"walk": "Walk Remote Control", "head": "Head Remote Control", "estop": "EStop Remote Control",
-            "worldstate": "World State Serializer"}  # fmt: skip
+SERVER_NAMES: dict[str, dict[str, str]] = {
+    # 5.x: REGISTER_BEHAVIOR_MENU_OPT(<class>,"TekkotsuMon",...) names the item after the class
+    "5.x": {"walk": "WalkController", "head": "HeadController", "estop": "EStopController",
+            "worldstate": "World State Serializer"},
+    # 4.x: StartupBehavior_SetupTekkotsuMon.cc; the e-stop item is named after its behavior
+    "4.x": {"walk": "Walk Remote Control", "head": "Head Remote Control", "estop": "EStopControllerBehavior",
+            "worldstate": "World State Serializer"},
+    # 2.4: the names Pyro selects (the 2.4 server source is not public)
+    "2.4": {"walk": "Walk Remote Control", "head": "Head Remote Control", "estop": "EStop Remote Control",
+            "worldstate": "World State Serializer"},
+}  # fmt: skip
 
+SERVER_CLASSES: dict[str, dict[str, str]] = {
+    "5.x": {"walk": "WalkController", "head": "HeadController", "estop": "EStopController",
+            "worldstate": "WorldStateSerializerBehavior"},
+    "4.x": {"walk": "WalkControllerBehavior", "head": "HeadPointControllerBehavior",
+            "estop": "EStopControllerBehavior", "worldstate": "WorldStateSerializerBehavior"},
+}  # fmt: skip
+SERVER_CLASSES["2.4"] = SERVER_CLASSES["4.x"]
 
-GUI_CLASSES = {
-    "walk": "org.tekkotsu.mon.WalkGUI",
-    "head": "org.tekkotsu.mon.HeadPointGUI",
-    "estop": "org.tekkotsu.mon.EStopGUI",
-    "worldstate": "org.tekkotsu.mon.WorldStateJointsListener",
+# the (Java class, instance name) each server announces with load/close; the same in 4.x and 5.x
+GUIS: dict[str, tuple[str, str]] = {
+    "walk": ("org.tekkotsu.mon.WalkGUI", "WalkGUI"),
+    "head": ("org.tekkotsu.mon.HeadPointGUI", "HeadPointGUI"),
+    "worldstate": ("org.tekkotsu.mon.WorldStateRecordGUI", "org.tekkotsu.mon.WorldStateRecordGUI"),
 }
+
+
+def menu_names(flavor: str) -> dict[str, str]:
+    """The Controller menu item of each server (what ``!select`` takes), by Tekkotsu version."""
+    return dict(SERVER_NAMES[flavor])
+
+
+def load_names(server: str) -> frozenset[str]:
+    """Every instance name a ``load``/``close`` of ``server`` may carry.
+
+    Real Tekkotsu announces the window's name (``WalkGUI``…); simulators written before this one
+    announced the menu item's name, so both are recognised.
+    """
+    return frozenset({GUIS[server][1], *(names[server] for names in SERVER_NAMES.values())})
 
 
 def record(command: bytes, value: float) -> bytes:
@@ -156,6 +220,12 @@ class WorldState:
         if len(self.outputs) < i + 3:
             return (0.0, 0.0, 0.0)
         return (self.outputs[i], self.outputs[i + 1], self.outputs[i + 2])
+
+
+def encode_pids(timestamp: int, pids: list[tuple[float, float, float]]) -> bytes:
+    """One packet of the PID stream (10032): timestamp, NumPIDJoints, then P, I, D of each joint."""
+    flat = [v for pid in pids for v in pid]
+    return struct.pack(f"<II{len(flat)}f", timestamp, len(pids), *flat)
 
 
 def encode_worldstate(ws: WorldState, flavor: str = "5.x") -> bytes:

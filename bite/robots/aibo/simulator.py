@@ -2,50 +2,89 @@
 
 Each :class:`SimAibo` listens on its own loopback address (127.0.1.1, 127.0.1.2, …) on Tekkotsu's
 ports and drives one body of a shared :class:`~bite.robots.kinematic.KinematicWorld`. What it
-reproduces on purpose (shared/reference/aibo-tekkotsu.md §9):
+reproduces on purpose (docs/tekkotsu.md has the Tekkotsu sources behind each point):
 
-- only the Controller (10020), the e-stop (10053) and the console (10001) listen at boot; walk,
-  head and WorldState listen after ``!select "<name>"`` (toggle, ``#`` when running, exact match,
-  unknown names ignored) and a start-up delay, announced with ``load``; ``close`` when stopped;
-- one client per port: while one is connected the port does not listen (a second connect is
-  refused); it listens again when the client goes. The 5.x walk server instead stops itself when
-  its client disconnects after having sent a command;
+- the Controller (10020) serves Tekkotsu's menu tree (:mod:`.menu`): ``Root Control`` with its
+  submenus, TekkotsuMon holding the servers under the flavor's names; navigation, ``!root``,
+  ``!dump_stack``, a ``!hello`` count that grows, and ``load``/``close`` with the windows' names;
+- only the Controller, the e-stop (10053) and the console (10001) listen at boot; walk, head and
+  WorldState (with the PID stream, 10032) listen once switched on in the menu; stopping the e-stop
+  item closes 10053;
+- one client per port (:mod:`.daemon`). The 5.x walk server checks its client every 500 ms once it
+  has had a command, and stops itself when the client is gone;
 - walk and head take 5-byte records reassembled in a buffer shared across connections and never
-  cleared: no resynchronisation; nothing is ever written back;
-- every walk record re-arms a 3 s dead-man (world time) that zeroes the velocity but keeps the
-  stored components; ``f``/``s``/``r`` recompute all three velocities; no clamping on input;
-- the robot boots in e-stop; e-stop lines split on ``\\n`` only (``\\r`` is kept, so ``stop\\r`` is
-  refused), the line buffer persists across connections, ``on``/``off`` are pushed on every change;
-  while stopped, body and joints freeze but commands are still taken;
-- WorldState is pushed about every 32 ms of world time from connect, format A (4.x, 5.x) or B
-  (2.4), and dropped, never queued, when the client does not keep up;
+  cleared; every walk record re-arms a 3 s dead-man (world time) that zeroes the velocity but keeps
+  the stored components; walk speeds and head slew rates are the model's :class:`~.protocol.Speeds`;
+- the robot boots in e-stop; e-stop lines split on ``\\n`` only, the line buffer persists across
+  connections, ``on``/``off`` are pushed on every change; while stopped, the body and every head
+  joint freeze, but commands are still taken;
+- WorldState: one packet per 32 ms sensor frame of world time since boot, strictly increasing
+  timestamps and frame numbers (+4 per packet), ``main.worldState_interval`` skipping frames as
+  Tekkotsu does; dropped, never queued, when the client does not keep up;
 - NaN and garbage never crash it: they are counted.
 
 Beside Tekkotsu it serves a *perception feed* (port 10090), standing in for the camera: one JSON
-line per WorldState tick with the bearing and distance of each teammate in the head's view.
+line per world step with the bearing and distance of each teammate in the head's view.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import math
-import shlex
 import socket
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 
 import structlog
 
 from ..kinematic import KinematicWorld
-from .protocol import GUI_CLASSES, MODELS, PORTS, Ports, WorldState, encode_worldstate, menu_names, parse_records
+from .daemon import DaemonPort, loopback_host, port_free
+from .menu import Control, Menu, Server
+from .protocol import (
+    GUIS,
+    MODELS,
+    PORTS,
+    SERVER_CLASSES,
+    Ports,
+    WorldState,
+    encode_pids,
+    encode_worldstate,
+    menu_names,
+    parse_records,
+)
 
-__all__ = ["SimAibo", "SimCounters"]
+__all__ = ["VISION_NAMES", "SimAibo", "SimCounters", "loopback_host", "port_free"]
 
 _log = structlog.get_logger("bite.aibo.sim")
 DEADMAN = 3.0
-PUSH_PERIOD = 0.032
+COMM_CHECK = 0.5  # 5.x WalkController: TIMER_COMM_CHECK
+FRAME = 0.032  # one sensor frame: 4 OPEN-R frames of 8 ms
+FRAMES_PER_PACKET = 4
 BUFFERED_PACKETS = 4
+PID_GAINS = (0.0, 0.0, 0.0)
+ROOT_MENUS = (
+    ("User Behaviors", "Behaviors written by YOU!"),
+    ("Framework Demos", "Behaviors provided with the framework to demonstrate various features"),
+    ("Background Behaviors", "Background daemons and monitors"),
+    ("TekkotsuMon", "Servers for GUIs"),
+    ("Status Reports", "Displays information about the runtime environment on the console"),
+    ("File Access", "Access/load files on the memory stick"),
+    ("Vision Pipeline", "Start/Stop stages of the vision pipeline"),
+)
+# Where the camera servers sit in TekkotsuMon, by flavor (filled by :meth:`SimAibo.attach_server`)
+VISION_NAMES = {
+    "5.x": {"rawcam": "RawCam", "segcam": "SegCam"},
+    "4.x": {"rawcam": "Raw Cam Server", "segcam": "Seg Cam Server"},
+    "2.4": {"rawcam": "Raw Cam Server", "segcam": "Seg Cam Server"},
+}
+# TekkotsuMon's order: 5.x sorts the registered names (a std::map); 4.x lists them by hand
+MON_ORDER = {
+    "5.x": ("estop", "head", "rawcam", "segcam", "walk", "worldstate"),
+    "4.x": ("head", "walk", "estop", "worldstate", "rawcam", "segcam"),
+}
+MON_ORDER["2.4"] = MON_ORDER["4.x"]
 
 
 @dataclass
@@ -61,99 +100,10 @@ class SimCounters:
     refused: dict[str, int] = field(default_factory=dict)
     pushed: int = 0
     dropped: int = 0
+    pids_pushed: int = 0
+    skipped_frames: int = 0  # sensor frames lost because a world step came late
     deadman_fired: int = 0
-
-
-class _Port:
-    """One server port: listens, takes one client, stops listening until it goes (daemon)."""
-
-    def __init__(
-        self,
-        sim: SimAibo,
-        name: str,
-        port: int,
-        handler: Callable[[asyncio.StreamReader, asyncio.StreamWriter], object],
-    ) -> None:
-        self.sim = sim
-        self.name = name
-        self.port = port
-        self.handler = handler
-        self.server: asyncio.Server | None = None
-        self.writer: asyncio.StreamWriter | None = None
-        self.running = False
-        self._handlers = 0
-        self._tasks: set[asyncio.Task[object] | None] = set()
-        self._idle = asyncio.Event()
-        self._idle.set()
-
-    async def listen(self) -> None:
-        self.running = True
-        await self._open()
-
-    async def _open(self) -> None:
-        if self.server is None and self.running:
-            server = await asyncio.start_server(self._accept, self.sim.host, self.port, reuse_address=True)
-            if self.running and self.server is None:
-                self.server = server
-            else:  # stopped (or reopened) while we were binding
-                server.close()
-
-    async def stop(self) -> None:
-        """Stop listening, cut the client, and wait (bounded) until its handler has ended."""
-        self.running = False
-        if self.server is not None:
-            self.server.close()
-            self.server = None
-        self.drop()
-        if asyncio.current_task() in self._tasks:
-            return  # the server stops itself from its own handler (5.x walk): nothing to wait for
-        try:
-            async with asyncio.timeout(2.0):
-                await self._idle.wait()
-        except TimeoutError:
-            _log.warning("sim_port_handler_stuck", robot=self.sim.robot, port=self.name)
-
-    def drop(self) -> None:
-        """Cut the current client, as a wireless drop would."""
-        if self.writer is not None:
-            _abort(self.writer)
-            self.writer = None
-
-    async def _accept(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
-        if self.writer is not None or not self.running:
-            self.sim.counters.refused[self.name] = self.sim.counters.refused.get(self.name, 0) + 1
-            _abort(writer)
-            return
-        self.writer = writer
-        self._handlers += 1
-        me = asyncio.current_task()
-        self._tasks.add(me)
-        self._idle.clear()
-        if self.server is not None:  # one client per port: stop listening while it is here
-            self.server.close()
-            self.server = None
-        try:
-            await self.handler(reader, writer)  # type: ignore[misc]
-        except (ConnectionError, asyncio.IncompleteReadError):
-            pass
-        finally:
-            if self.writer is writer:
-                self.writer = None
-            _abort(writer)
-            try:
-                await self.sim._client_gone(self)
-                await self._open()
-            finally:
-                self._tasks.discard(me)
-                self._handlers -= 1
-                if not self._handlers:
-                    self._idle.set()
-
-
-def _abort(writer: asyncio.StreamWriter) -> None:
-    transport = writer.transport
-    if not transport.is_closing():
-        transport.abort()
+    comm_checks: int = 0
 
 
 class SimAibo:
@@ -174,6 +124,8 @@ class SimAibo:
     ) -> None:
         if model not in MODELS:
             raise ValueError(f"unknown model {model!r} (models: {', '.join(MODELS)})")
+        if flavor not in MON_ORDER:
+            raise ValueError(f"unknown Tekkotsu flavor {flavor!r} (flavors: {', '.join(MON_ORDER)})")
         self.world = world
         self.robot = robot
         self.host = host
@@ -187,46 +139,150 @@ class SimAibo:
         self.estopped = True
         self.components = [0.0, 0.0, 0.0]  # f, s, r as last received
         self.velocity = (0.0, 0.0, 0.0)
-        self.head_target = (0.0, 0.0, 0.0)  # tilt, pan, roll
+        self.head_target = (0.0, 0.0, 0.0)  # tilt, pan, roll/nod
+        self.joints = [self.body.tilt, self.body.pan, 0.0]  # where the head joints are
         self.settings: dict[str, str] = {}
         self._walk_buf = bytearray()  # shared across connections, never cleared
         self._head_buf = bytearray()
         self._estop_buf = ""  # persists across connections
         self._walk_commands = 0
         self._last_record = -math.inf
-        self._last_push = -math.inf
+        self._comm_check: float | None = None
         self._boot = world.t
-        self._frame = 0
+        self._last_t = world.t
+        self._frame = -1  # the last sensor frame handled (frames count from boot)
+        self._last_sent = 0  # ms; WorldStateSerializer's lastProcessedTime
         self._garble = 0
-        self._names = menu_names(flavor)
+        self._tg: asyncio.TaskGroup | None = None
         p = ports
         self._ports = {
-            "controller": _Port(self, "controller", p.controller, self._controller),
-            "estop": _Port(self, "estop", p.estop, self._estop),
-            "console": _Port(self, "console", p.console, self._hold),
-            "walk": _Port(self, "walk", p.walk, self._walk),
-            "head": _Port(self, "head", p.head, self._head),
-            "worldstate": _Port(self, "worldstate", p.worldstate, self._worldstate),
-            "perception": _Port(self, "perception", p.perception, self._hold),
+            name: DaemonPort(host, name, port, handler, refused=self._refused, gone=self._client_gone)
+            for name, port, handler in (
+                ("controller", p.controller, self._controller),
+                ("estop", p.estop, self._estop),
+                ("console", p.console, self._hold),
+                ("walk", p.walk, self._walk),
+                ("head", p.head, self._head),
+                ("worldstate", p.worldstate, self._worldstate),
+                ("pids", p.pids, self._hold),
+                ("perception", p.perception, self._hold),
+            )
         }
-        self._starting: set[str] = set()
+        self.servers: dict[str, Server] = {}
+        self._mon = Control("TekkotsuMon", "Servers for GUIs")
+        self.menu = Menu(self._build_root(), self._announce, self._configure)
+        for name in ("walk", "head", "worldstate", "estop"):
+            self.servers[name] = self._server(name)
+        self._layout()
         world.on_step(self._step)
+
+    # -- the menu -------------------------------------------------------------------------------
+
+    def _build_root(self) -> Control:
+        root = Control("Root Control")
+        for name, desc in ROOT_MENUS:
+            root.slots.append(self._mon if name == "TekkotsuMon" else Control(name, desc))
+        return root
+
+    def _server(self, name: str) -> Server:
+        names, classes = menu_names(self.flavor), SERVER_CLASSES[self.flavor]
+        port = getattr(self.ports, name)
+        ports = [self._ports[name]] + ([self._ports["pids"]] if name == "worldstate" else [])
+
+        async def start() -> None:
+            if name != "estop":
+                await asyncio.sleep(self.startup_delay / self.world.speed)
+            for p in ports:
+                await p.listen()
+            if name == "walk":
+                self._walk_commands = 0
+                self._comm_check = None
+
+        async def stop() -> None:
+            for p in ports:
+                await p.stop()
+            if name == "walk":
+                self.components = [0.0, 0.0, 0.0]
+                self.velocity = (0.0, 0.0, 0.0)
+                self._comm_check = None
+
+        desc = f"Listens to {name} commands coming in from port {port}"
+        if name == "worldstate":
+            desc = f"Sends sensor information to port {port} and current pid values to port {self.ports.pids}"
+        return Server(
+            names[name],
+            desc,
+            start,
+            stop,
+            port=port,
+            gui=GUIS.get(name),
+            klass=classes[name],
+            retained=name == "estop" and self.flavor == "4.x",  # 4.x builds its e-stop item around a live behavior
+        )
+
+    def attach_server(
+        self,
+        kind: str,
+        start: Callable[[], Awaitable[None]],
+        stop: Callable[[], Awaitable[None]],
+        *,
+        port: int,
+        gui: tuple[str, str],
+        description: str = "",
+        args: tuple[str, ...] = (),
+    ) -> Server:
+        """Put a vision server (``rawcam``/``segcam``) in its TekkotsuMon slot, under the flavor's name.
+
+        This is the place kept for the camera servers: ``start`` and ``stop`` are awaited when the
+        item toggles, and the menu announces ``load``/``close`` of ``gui`` (class, instance) itself.
+        """
+        name = VISION_NAMES[self.flavor][kind]
+        item = Server(name, description or f"Streams camera images to port {port}", start, stop, port=port, gui=gui,
+                      args=args)  # fmt: skip
+        self.servers[kind] = item
+        self._layout()
+        return item
+
+    def _layout(self) -> None:
+        self._mon.slots = [self.servers[k] for k in MON_ORDER[self.flavor] if k in self.servers]
+        for item in self.servers.values():
+            item.announce = self._announce
+
+    def _configure(self, key: str, value: str) -> None:
+        self.settings[key] = value
+
+    def _announce(self, text: str) -> None:
+        w = self._ports["controller"].writer
+        if w is not None:
+            self._send(w, text)
+
+    @staticmethod
+    def _send(writer: asyncio.StreamWriter, text: str) -> None:
+        if not writer.transport.is_closing():
+            writer.write(text.encode("latin-1"))
 
     # -- lifecycle ------------------------------------------------------------------------------
 
     async def start(self) -> None:
         """Boot: the servers that listen from the start do so (raises OSError if taken)."""
-        for name in ("controller", "estop", "console", "perception"):
+        self._tg = asyncio.TaskGroup()
+        await self._tg.__aenter__()  # exited in close(): the 5.x walk's self-stop runs in it
+        for name in ("controller", "console", "perception"):
             await self._ports[name].listen()
+        await self.servers["estop"].turn_on()  # BEH_START: running from boot
         if self.autostart:
             for name in ("walk", "head", "worldstate"):
-                await self._ports[name].listen()
+                await self.servers[name].turn_on()
 
     async def close(self) -> None:
         """Power off: every port closes."""
         for port in self._ports.values():
             await port.stop()
         self.body.cmd = (0.0, 0.0, 0.0)
+        if self._tg is not None:
+            tg, self._tg = self._tg, None
+            with contextlib.suppress(BaseExceptionGroup):
+                await tg.__aexit__(None, None, None)
 
     def drop_connections(self) -> None:
         """Cut every client at once (a wireless drop); servers keep their state."""
@@ -242,88 +298,30 @@ class SimAibo:
         self._garble = packets
 
     def running(self, server: str) -> bool:
-        """True when ``server`` (walk, head, worldstate) is started."""
-        return self._ports[server].running
+        """True when ``server`` (walk, head, worldstate, estop, or an attached one) is started."""
+        return self.servers[server].running
+
+    def connections(self, port: str) -> int:
+        """How many clients ``port`` (walk, worldstate, …) has accepted so far."""
+        return self._ports[port].clients
+
+    def _refused(self, name: str) -> None:
+        self.counters.refused[name] = self.counters.refused.get(name, 0) + 1
 
     # -- Controller 10020 -------------------------------------------------------------------------
 
     async def _controller(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         while line := await reader.readline():
             text = line.decode("latin-1").rstrip("\n").removesuffix("\r")
+            if not text:
+                continue
             try:
-                args = shlex.split(text)
+                await self.menu.take_line(text)
             except ValueError:
                 self.counters.controller_malformed += 1
-                _log.info("controller_malformed", robot=self.robot, line=text)
-                continue
-            await self._command(args, writer)
 
-    async def _command(self, args: list[str], writer: asyncio.StreamWriter) -> None:
-        if not args:
-            return
-        cmd, rest = args[0], args[1:]
-        if cmd == "!select" and rest:
-            await self._select(rest[0])
-            self._send(writer, self._refresh_block())
-        elif cmd == "!refresh":
-            self._send(writer, self._refresh_block())
-        elif cmd == "!hello":
-            self._send(writer, "hello\n1\n")
-        elif cmd == "!set" and rest and "=" in rest[0]:
-            key, _, value = rest[0].partition("=")
-            self.settings[key] = value
-        # !reset and anything else: no reply, as on the robot
-
-    def _items(self) -> list[tuple[str, str]]:
-        return [(k, ("#" if self._ports[k].running else "") + v) for k, v in self._names.items()]
-
-    def _refresh_block(self) -> str:
-        items = self._items()
-        lines = ["refresh", "TekkotsuMon", str(len(items))]
-        for _, title in items:
-            lines += ["0", "0", title, ""]
-        return "\n".join(lines) + "\n"
-
-    async def _select(self, name: str) -> None:
-        for server, title in self._items():
-            if name != title:
-                continue
-            if server == "estop":
-                self._set_estop(self.estopped)  # running from boot: toggling it only re-announces
-                return
-            if title.startswith("#"):
-                await self._stop_server(server)
-            elif server not in self._starting:
-                self._starting.add(server)
-                await asyncio.sleep(self.startup_delay / self.world.speed)
-                self._starting.discard(server)
-                await self._ports[server].listen()
-                if server == "walk":
-                    self._walk_commands = 0
-                port = self._ports[server].port
-                self._announce(f"load\n{GUI_CLASSES[server]}\n{self._names[server]}\n{port}\n\n")
-            return
-
-    async def _stop_server(self, server: str) -> None:
-        await self._ports[server].stop()
-        if server == "walk":
-            self.components = [0.0, 0.0, 0.0]
-            self.velocity = (0.0, 0.0, 0.0)
-        self._announce(f"close\n{self._names[server]}\n")
-
-    def _announce(self, text: str) -> None:
-        w = self._ports["controller"].writer
-        if w is not None:
-            self._send(w, text)
-
-    @staticmethod
-    def _send(writer: asyncio.StreamWriter, text: str) -> None:
-        if not writer.transport.is_closing():
-            writer.write(text.encode("latin-1"))
-
-    async def _client_gone(self, port: _Port) -> None:
-        if port.name == "walk" and self.flavor == "5.x" and self._walk_commands > 0 and port.running:
-            await self._stop_server("walk")  # 5.x: the walk server stops itself on disconnect
+    async def _client_gone(self, port: DaemonPort) -> None:
+        """A client left; the daemon listens again (the 5.x walk's check may stop it later)."""
 
     # -- e-stop 10053 ---------------------------------------------------------------------------
 
@@ -366,6 +364,8 @@ class SimAibo:
         self.counters.records += 1
         self._walk_commands += 1
         self._last_record = self.world.t  # every record re-arms the dead-man
+        if self.flavor == "5.x":
+            self._comm_check = self.world.t + COMM_CHECK  # and the 500 ms connection check
         if math.isnan(value) or math.isinf(value):
             self.counters.nan += 1
         index = {b"f": 0, b"s": 1, b"r": 2}.get(cmd)
@@ -374,9 +374,7 @@ class SimAibo:
                 self.counters.unknown += 1
             return
         self.components[index] = value
-        lim = self.world.limits
-        f, s, r = self.components
-        self.velocity = (f * lim.forward, s * lim.strafe, r * lim.turn)
+        self.velocity = self.model.speeds.walk(*self.components)
 
     async def _head(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         while data := await reader.read(4096):
@@ -407,40 +405,59 @@ class SimAibo:
         sock = writer.get_extra_info("socket")
         if sock is not None:  # the AIBO's send buffer holds about 4 packets: model it
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, BUFFERED_PACKETS * self.model.packet_bytes)
-        self._last_push = -math.inf
         await self._hold(reader, writer)
 
     # -- every world step -----------------------------------------------------------------------
 
     def _step(self, t: float) -> None:
+        dt, self._last_t = max(0.0, t - self._last_t), t
         if self.velocity != (0.0, 0.0, 0.0) and t - self._last_record > DEADMAN:
             self.velocity = (0.0, 0.0, 0.0)  # the stored components stay
             self.counters.deadman_fired += 1
-        if self.estopped:
+        if self._comm_check is not None and t >= self._comm_check:
+            self._check_walk_client(t)
+        if self.estopped:  # EmergencyStopMC holds every joint where it is
             self.body.cmd = (0.0, 0.0, 0.0)
-            self.body.pan_cmd = self.body.pan
         else:
             self.body.cmd = tuple(0.0 if not math.isfinite(v) else v for v in self.velocity)  # type: ignore[assignment]
-            self.body.pan_cmd = self.head_target[1]
-            self.body.tilt = self.head_target[0]
-        interval = max(PUSH_PERIOD, float(self.settings.get("main.worldState_interval", 0) or 0) / 1000.0)
-        if t - self._last_push > 10 * interval:
-            self._last_push = t - interval  # first push, or after a stall: do not replay history
-        pushes = 0
-        while t - self._last_push >= interval and pushes < 4:
-            # keep the 32 ms cadence of world time (about 31 Hz) whatever the world's step
-            self._last_push += interval
-            pushes += 1
-            self._push(t, perception=pushes == 1)
+            sp = self.model.speeds
+            for i, rate in enumerate((sp.tilt, sp.pan, sp.roll)):
+                delta = self.head_target[i] - self.joints[i]
+                self.joints[i] += max(-rate * dt, min(rate * dt, delta))
+        self.body.tilt, self.body.pan = self.joints[0], self.joints[1]
+        self.body.pan_cmd = self.body.pan  # the head moves at Tekkotsu's speeds, not the world's
+        frame = int((t - self._boot) / FRAME + 1e-9)
+        if frame > self._frame:
+            first = max(self._frame + 1, frame - BUFFERED_PACKETS + 1)  # a stall loses the older frames
+            self.counters.skipped_frames += first - self._frame - 1
+            for k in range(first, frame + 1):
+                self._sensor_frame(k, t)
+            self._frame = frame
+        self._perceive(t)
 
-    def _push(self, t: float, *, perception: bool = True) -> None:
-        ws = self._ports["worldstate"].writer
-        pe = self._ports["perception"].writer if perception else None
-        if ws is None and pe is None:
+    def _check_walk_client(self, t: float) -> None:
+        """5.x WalkController's TIMER_COMM_CHECK: stop when the client is gone, else check again later."""
+        self.counters.comm_checks += 1
+        walk = self.servers["walk"]
+        if self._ports["walk"].writer is None and walk.running and self._tg is not None:
+            self._comm_check = None
+            self._tg.create_task(walk.turn_off(), name=f"sim:{self.robot}:walk-stop")
+        else:
+            self._comm_check = t + COMM_CHECK
+
+    def _sensor_frame(self, k: int, t: float) -> None:
+        """One sensor frame: WorldState and PIDs go out unless the interval throttle skips it."""
+        ts = round(k * FRAME * 1000)
+        interval = float(self.settings.get("main.worldState_interval", 0) or 0)
+        if ts - self._last_sent < interval:
             return
-        self._frame += 4
+        ws = self._ports["worldstate"].writer
+        pids = self._ports["pids"].writer
+        if ws is None and pids is None:
+            return
+        self._last_sent = ts
         if ws is not None:
-            packet = self._packet(t)
+            packet = self._packet(k, t)
             if self._garble:
                 self._garble -= 1
                 at = 4 if self.flavor == "2.4" else len(self.model.name) + 1 + 8  # the first count
@@ -450,20 +467,27 @@ class SimAibo:
             else:
                 ws.write(packet)
                 self.counters.pushed += 1
+        if pids is not None:
+            packet = encode_pids(ts, [PID_GAINS] * self.model.pid_joints)
+            if pids.transport.get_write_buffer_size() <= (BUFFERED_PACKETS - 1) * len(packet):
+                pids.write(packet)
+                self.counters.pids_pushed += 1
+
+    def _perceive(self, t: float) -> None:
+        pe = self._ports["perception"].writer
         if pe is not None and pe.transport.get_write_buffer_size() < 4096:
             seen = [[s.robot, round(s.distance, 1), round(s.bearing, 4)] for s in self.world.sightings(self.robot)]
             pe.write((json.dumps({"t": int((t - self._boot) * 1000), "seen": seen}) + "\n").encode())
 
-    def _packet(self, t: float) -> bytes:
+    def _packet(self, k: int, t: float) -> bytes:
         m = self.model
         outputs = [0.0] * m.outputs
         f, s, r = self.body.cmd
-        gait = math.sin(t * 2 * math.pi * 2.0) * min(1.0, math.hypot(f, s) / 180.0 + abs(r) / 1.8) * 0.3
+        sp = m.speeds
+        gait = math.sin(t * 2 * math.pi * 2.0) * min(1.0, math.hypot(f, s) / sp.forward + abs(r) / sp.turn) * 0.3
         for leg in range(4):
             outputs[3 * leg] = gait if leg % 2 == 0 else -gait
-        outputs[m.head_offset] = self.body.tilt
-        outputs[m.head_offset + 1] = self.body.pan
-        outputs[m.head_offset + 2] = self.head_target[2]
+        outputs[m.head_offset : m.head_offset + 3] = self.joints
         sensors = [0.0] * m.sensors
         ahead = self._ir_distance()
         if m.name == "ERS-7":
@@ -474,9 +498,9 @@ class SimAibo:
             sensors[0] = min(900.0, ahead)
             sensors[3] = 9.81
             sensors[5:10] = [0.8, 30.0, 2000.0, 8.2, -500.0]
-        ws = WorldState(
-            m.name, int((t - self._boot) * 1000), self._frame, outputs, sensors, [0.0] * m.buttons, [0.0] * m.pid_joints
-        )
+        ts = round(k * FRAME * 1000)
+        frame = k * FRAMES_PER_PACKET
+        ws = WorldState(m.name, ts, frame, outputs, sensors, [0.0] * m.buttons, [0.0] * m.pid_joints)
         if self.flavor == "2.4":
             ws.outputs = outputs[: m.pid_joints]
         return encode_worldstate(ws, self.flavor)
@@ -494,18 +518,3 @@ class SimAibo:
             if abs(rel) < math.radians(15):
                 best = min(best, d)
         return best
-
-
-def loopback_host(index: int, block: str = "127.0.1") -> str:
-    """The address of the ``index``-th (1-based) simulated robot."""
-    return f"{block}.{index}"
-
-
-def port_free(host: str, port: int) -> bool:
-    """True when ``host:port`` can be bound now."""
-    with socket.socket() as s:
-        try:
-            s.bind((host, port))
-        except OSError:
-            return False
-    return True
