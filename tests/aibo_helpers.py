@@ -118,3 +118,85 @@ async def driving(world: KinematicWorld, sim: SimAibo, **kw: object) -> AsyncIte
         yield d
     finally:
         await d.close()
+
+
+class GuiListener:
+    """Reads the Controller's stream as Tekkotsu's ControllerListener.connected() does (Java logic).
+
+    Written from the Java source, independently of bite's simulator and adapter: one message type
+    per line; ``refresh`` has a title, a count, then per item the submenu count, the hilight flag,
+    the title, a description line count and that many lines after the first; ``Integer.parseInt``
+    on a line that is not a number raises, as the Java client does (it then drops the connection).
+    """
+
+    def __init__(self, reader: asyncio.StreamReader) -> None:
+        self.reader = reader
+        self.titles: list[str] = ["Loading..."]
+        self.menus: list[list[tuple[bool, bool, str, str]]] = [[]]
+        self.hello = 0
+        self.loaded: dict[str, tuple[str, int]] = {}
+        self.closed: list[str] = []
+
+    async def _line(self) -> str:
+        raw = await asyncio.wait_for(self.reader.readline(), 5)
+        if not raw:
+            raise ConnectionError("the Controller closed the connection")
+        return raw.decode("latin-1").removesuffix("\n")
+
+    async def message(self) -> str:
+        """Read one message, update the listener's state, return its type."""
+        kind = await self._line()
+        if kind == "push":
+            self.menus.append([])
+            self.titles.append("Loading...")
+        elif kind == "pop":
+            if len(self.menus) > 1:
+                self.menus.pop()
+                self.titles.pop()
+        elif kind == "refresh":
+            self.titles[-1] = await self._line()
+            menu = self.menus[-1]
+            menu.clear()
+            for _ in range(int(await self._line())):
+                subs = int(await self._line())
+                sel = int(await self._line())
+                title = await self._line()
+                nlines = int(await self._line())
+                desc = await self._line()
+                for _ in range(nlines):
+                    desc += "\n" + await self._line()
+                menu.append((subs > 0, sel > 0, title, desc))
+        elif kind == "hello":
+            self.hello = int(await self._line())
+        elif kind == "stack_dump":
+            depth = int(await self._line())
+            if len(self.menus) > depth:
+                raise AssertionError("Bad stack_dump - more menus than titles!")
+            self.titles = []
+            while len(self.menus) < depth:
+                self.menus.insert(0, [])
+            for _ in range(depth):
+                self.titles.append(await self._line())
+        elif kind == "load":
+            cls, name, port, _args = [await self._line() for _ in range(4)]
+            self.loaded[name] = (cls, int(port))
+        elif kind == "close":
+            name = await self._line()
+            self.closed.append(name)
+            self.loaded.pop(name, None)
+        elif kind == "status":
+            for _ in range(int(await self._line()) + 1):
+                await self._line()
+        elif kind not in ("goodbye", "reset"):
+            raise AssertionError(f"ControllerListener - Invalid message type:{kind}")
+        return kind
+
+    async def until(self, kind: str, pred: Callable[[], bool] = lambda: True) -> None:
+        """Read messages until one of type ``kind`` after which ``pred()`` holds (bounded)."""
+        async with asyncio.timeout(5):
+            while not (await self.message() == kind and pred()):
+                pass
+
+    def items(self) -> list[str]:
+        """The titles of the menu on top."""
+        return [title for _, _, title, _ in self.menus[-1]]

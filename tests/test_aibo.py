@@ -206,11 +206,13 @@ async def test_adapter_drives_the_robot_and_reads_it() -> None:
             d.walk(150.0, 0.0, 0.0)
             d.head(1.4)  # look left, where b stands
             saw_b = False
-            for _ in range(40):
+            for i in range(40):
                 r = await d.next_reading()
                 saw_b = saw_b or any(s.robot == "b" for s in r.seen)
+                if i == 10:  # the walk command has reached the robot by now
+                    r0, x0 = r, world.pose("a")[0]
             x, _, _ = world.pose("a")
-            assert x > 100 and r.x == pytest.approx(x, rel=0.1)  # dead reckoning follows the robot
+            assert x > 100 and r.x - r0.x == pytest.approx(x - x0, rel=0.1)  # dead reckoning follows the robot
             assert r.head_pan == pytest.approx(1.4, abs=0.05)
             assert saw_b  # b stands to the left, where the head looks
             assert "sensor_NearIRDist" in r.sensors

@@ -89,6 +89,7 @@ class AiboStats:
     skipped_resends: int = 0
     perception_lines: int = 0
     selects: int = 0  # !select lines sent for servers
+    started_in: float = 0.0  # seconds (real time) start() took to reach a released e-stop
     last_reconnect: float = 0.0  # seconds (real time) the last reconnection took
     estop: list[str] = field(default_factory=list)
 
@@ -192,6 +193,7 @@ class AiboDriver:
         except TimeoutError:
             await self.close()
             raise RobotUnavailable(f"AIBO {self.robot} at {self.host}: the e-stop did not release") from None
+        self.stats.started_in = loop.time() - self._started_at
 
     async def _first_reading(self) -> None:
         """Wait for the first WorldState packet (32 ms on a live robot); a wrong model fails here, once."""

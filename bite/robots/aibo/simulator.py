@@ -301,6 +301,11 @@ class SimAibo:
         """True when ``server`` (walk, head, worldstate, estop, or an attached one) is started."""
         return self.servers[server].running
 
+    @property
+    def last_command_at(self) -> float:
+        """World time of the last walk record (what re-arms the dead-man and the 5.x check)."""
+        return self._last_record
+
     def connections(self, port: str) -> int:
         """How many clients ``port`` (walk, worldstate, …) has accepted so far."""
         return self._ports[port].clients
