@@ -247,6 +247,8 @@ async def test_adapter_reconnects_and_reselects_after_a_drop() -> None:
             assert world.pose("a")[0] > x0 + 50  # walking again
             assert sim.running("walk") and not sim.estopped
             assert all(n % 5 == 0 for n in sim.counters.walk_bytes)  # no partial record, ever
+            lines = d.stats.perception_lines
+            await until(lambda: d.stats.perception_lines > lines + 5)  # the perception feed is back too
 
 
 async def test_garbled_worldstate_is_logged_and_resynchronised() -> None:

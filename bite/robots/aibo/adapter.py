@@ -207,7 +207,6 @@ class AiboDriver:
             raise RobotUnavailable(f"AIBO {self.robot} at {self.host}: no WorldState packet") from None
         if self._fatal is not None:
             await self._teardown()
-            _log.error("aibo_refused", robot=self.robot, host=self.host, error=str(self._fatal))
             raise self._fatal
 
     async def close(self) -> None:
@@ -384,7 +383,8 @@ class AiboDriver:
         link = self._links[name]
         if link.reader is not None and not self._closing:
             link.close()
-            _log.warning("aibo_link_lost", robot=self.robot, link=name)
+            if self._fatal is None:  # a fatal error is reported once, by whoever drives the robot
+                _log.warning("aibo_link_lost", robot=self.robot, link=name)
 
     async def _supervise(self) -> None:
         """Reconnect lost links with backoff; a server that stopped meanwhile is selected again."""
@@ -392,7 +392,8 @@ class AiboDriver:
         backoff = 0.1
         while True:
             await self.clock.sleep(self.resend_period)
-            needed = [n for n in ("controller", "estop", *SERVERS) if not self._links[n].up]
+            links = ("controller", "estop", *SERVERS, *(("perception",) if self.use_perception else ()))
+            needed = [n for n in links if not self._links[n].up]
             if not needed:
                 self._down_since = None
                 backoff = 0.1
@@ -412,6 +413,8 @@ class AiboDriver:
                 for name in SERVERS:
                     if name in needed:
                         await self._reach(name)
+                if "perception" in needed:
+                    await self._open("perception", self.ports.perception, self._read_perception, attempts=1)
                 self.stats.reconnects += 1
                 self.stats.last_reconnect = loop.time() - t0
                 took = round(self.stats.last_reconnect, 3)
