@@ -179,6 +179,10 @@ class GuiListener:
                 self.titles.append(await self._line())
         elif kind == "load":
             cls, name, port, _args = [await self._line() for _ in range(4)]
+            if len(self.menus) > 1 and not any(sel for _, sel, _, _ in self.menus[-2]):
+                # the Java client looks up the hilighted item of the menu below to remember who
+                # launched the window; with none it indexes -1 and drops the connection
+                raise AssertionError("load with no hilighted item in the launching menu")
             self.loaded[name] = (cls, int(port))
         elif kind == "close":
             name = await self._line()

@@ -189,8 +189,8 @@ async def test_head_joints_slew_at_tekkotsus_speeds() -> None:
             (2, m.roll[1], SPEEDS.roll),
         ):
             mid = [(t, abs(h[joint])) for t, h in samples if 0.15 * abs(target) < abs(h[joint]) < 0.85 * abs(target)]
-            assert len(mid) >= 3, (joint, mid)
-            assert slope(mid) == pytest.approx(speed, rel=0.15)
+            assert len(mid) >= 2, (joint, mid)  # each packet shows the joints at its own timestamp
+            assert slope(mid) == pytest.approx(speed, rel=0.05)
 
 
 def slope(points: list[tuple[float, float]]) -> float:
@@ -334,12 +334,15 @@ async def test_adapter_dead_reckons_with_the_same_speed_table(forward: float) ->
         sim = sims["a"]
         async with driving(world, sim) as d:
             d.walk(forward, 0.0, 0.3)
-            await world_time_passes(world, 0.5)
+            await until(lambda: sim.body.cmd != (0.0, 0.0, 0.0))  # from here the robot walks as asked
+            r0, p0 = d.latest, world.pose("a")
             limit = SPEEDS.forward if forward > 0 else SPEEDS.reverse
             assert sim.components == pytest.approx([forward / limit, 0.0, 0.3 / SPEEDS.turn])
-            r0, p0 = d.latest, world.pose("a")  # from here on the robot walks as commanded
-            await world_time_passes(world, 2.0)
+            await world_time_passes(world, 3.0)
+            d.stop()  # sent at once; compared at rest, so no reading lags the robot
+            await until(lambda: sim.body.cmd == (0.0, 0.0, 0.0))
+            await world_time_passes(world, 0.3)
             r1, p1 = d.latest, world.pose("a")
-            moved, reckoned = math.dist(p0[:2], p1[:2]), math.dist((r0.x, r0.y), (r1.x, r1.y))
-            assert reckoned == pytest.approx(moved, rel=0.05)
+            moved = math.dist(p0[:2], p1[:2])
+            assert math.dist((r1.x - r0.x, r1.y - r0.y), (p1[0] - p0[0], p1[1] - p0[1])) < 0.05 * moved
             assert r1.heading - r0.heading == pytest.approx(p1[2] - p0[2], rel=0.05)

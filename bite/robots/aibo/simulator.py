@@ -149,7 +149,7 @@ class SimAibo:
         self._last_record = -math.inf
         self._comm_check: float | None = None
         self._boot = world.t
-        self._last_t = world.t
+        self._joints_t = world.t  # the head joints have moved up to this world time
         self._frame = -1  # the last sensor frame handled (frames count from boot)
         self._last_sent = 0  # ms; WorldStateSerializer's lastProcessedTime
         self._garble = 0
@@ -415,7 +415,6 @@ class SimAibo:
     # -- every world step -----------------------------------------------------------------------
 
     def _step(self, t: float) -> None:
-        dt, self._last_t = max(0.0, t - self._last_t), t
         if self.velocity != (0.0, 0.0, 0.0) and t - self._last_record > DEADMAN:
             self.velocity = (0.0, 0.0, 0.0)  # the stored components stay
             self.counters.deadman_fired += 1
@@ -425,20 +424,27 @@ class SimAibo:
             self.body.cmd = (0.0, 0.0, 0.0)
         else:
             self.body.cmd = tuple(0.0 if not math.isfinite(v) else v for v in self.velocity)  # type: ignore[assignment]
+        frame = int((t - self._boot) / FRAME + 1e-9)
+        if frame > self._frame:
+            first = max(self._frame + 1, frame - BUFFERED_PACKETS + 1)  # a stall loses the older frames
+            self.counters.skipped_frames += first - self._frame - 1
+            for k in range(first, frame + 1):
+                self._move_head(self._boot + k * FRAME)  # each packet shows the joints at its own time
+                self._sensor_frame(k, t)
+            self._frame = frame
+        self._move_head(t)
+        self._perceive(t)
+
+    def _move_head(self, until: float) -> None:
+        """Slew the head joints toward their targets at the model's speeds, up to world time ``until``."""
+        dt, self._joints_t = until - self._joints_t, max(self._joints_t, until)
+        if dt > 0 and not self.estopped:
             sp = self.model.speeds
             for i, rate in enumerate((sp.tilt, sp.pan, sp.roll)):
                 delta = self.head_target[i] - self.joints[i]
                 self.joints[i] += max(-rate * dt, min(rate * dt, delta))
         self.body.tilt, self.body.pan = self.joints[0], self.joints[1]
         self.body.pan_cmd = self.body.pan  # the head moves at Tekkotsu's speeds, not the world's
-        frame = int((t - self._boot) / FRAME + 1e-9)
-        if frame > self._frame:
-            first = max(self._frame + 1, frame - BUFFERED_PACKETS + 1)  # a stall loses the older frames
-            self.counters.skipped_frames += first - self._frame - 1
-            for k in range(first, frame + 1):
-                self._sensor_frame(k, t)
-            self._frame = frame
-        self._perceive(t)
 
     def _check_walk_client(self, t: float) -> None:
         """5.x WalkController's TIMER_COMM_CHECK: stop when the client is gone, else check again later."""
