@@ -365,12 +365,14 @@ class AiboDriver:
         link = self._links[name]
         link.reader, link.writer = r, w
         assert self._tg is not None
-        self._tasks.append(self._tg.create_task(self._guard(name, reader(r)), name=f"aibo:{self.robot}:{name}"))
+        self._tasks.append(self._tg.create_task(self._guard(name, reader, r), name=f"aibo:{self.robot}:{name}"))
 
-    async def _guard(self, name: str, job: Awaitable[None]) -> None:
+    async def _guard(
+        self, name: str, reader: Callable[[asyncio.StreamReader], Awaitable[None]], stream: asyncio.StreamReader
+    ) -> None:
         """Run a link's reader; a broken link is for the supervisor, a fatal error for the agent."""
         try:
-            await job
+            await reader(stream)  # made here, so a task cancelled before it starts leaves no coroutine behind
         except (ConnectionError, asyncio.IncompleteReadError, OSError):
             pass
         except BiteError as exc:
