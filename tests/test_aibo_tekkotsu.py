@@ -12,7 +12,17 @@ import pytest
 from bite.robots.aibo import MODELS, PORTS, SPEEDS, AiboDriver, decode_worldstate
 from bite.robots.aibo.protocol import load_names
 
-from aibo_helpers import GuiListener, connect, connect_retry, driving, rec, sim_world, until, world_time_passes
+from aibo_helpers import (
+    GuiListener,
+    connect,
+    connect_retry,
+    driving,
+    read_until,
+    rec,
+    sim_world,
+    until,
+    world_time_passes,
+)
 
 
 async def gui(host: str) -> tuple[GuiListener, asyncio.StreamWriter]:
@@ -141,6 +151,22 @@ async def test_vision_slot_takes_a_server_with_callables() -> None:
         w.write(b'!select "RawCam"\n!select "#RawCam"\n')
         await g.until("close")
         assert calls == ["start", "stop"] and g.closed == ["RawVisionGUI"]
+
+
+async def test_console_takes_controller_commands_and_prints_menus() -> None:
+    """On 10001, with no GUI connected, commands work and menus print as Tekkotsu's console shows them."""
+    async with sim_world("a") as (_, sims):
+        sim = sims["a"]
+        r, w = await connect(sim.host, PORTS.console)
+        w.write(b"!refresh\n")
+        text = (await read_until(r, b"Vision Pipeline\n")).decode()
+        assert text.startswith("Root Control:\n**0. User Behaviors\n  1. Framework Demos\n")  # empty here: '.'
+        assert "  3> TekkotsuMon\n" in text  # a submenu: '>'
+        w.write(b'!select "TekkotsuMon"\n')
+        text = (await read_until(r, b"World State Serializer\n")).decode()
+        assert "TekkotsuMon:\n**0. #EStopController\n  1. HeadController\n" in text
+        w.write(b'!select "WalkController"\n')
+        await until(lambda: sim.running("walk"))
 
 
 # -- the simulated robot's body --------------------------------------------------------------------

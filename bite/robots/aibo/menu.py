@@ -51,6 +51,20 @@ class Control:
             out.append(f"{len(slot.slots)}\n{hilit}\n{slot.title()}\n{desc.count(chr(10))}\n{desc}\n")
         return "".join(out)
 
+    def console_text(self) -> str:
+        """The menu as the console (10001) prints it when no GUI is connected (ControlBase::refresh)."""
+        digits = len(str(len(self.slots) - 1)) if len(self.slots) > 1 else 0
+        out = [f"{self.title()}:\n"]
+        for i, slot in enumerate(self.slots):
+            if slot is None:
+                out.append(" " * (2 + digits + 2) + "----------\n")
+                continue
+            mark = "**" if i in self.hilights else "  "
+            out.append(f"{mark}{i:>{digits}}{'>' if slot.slots else '.'} {slot.title()}\n")
+        if not self.slots:
+            out.append("  Empty menu\n")
+        return "".join(out)
+
     async def activate(self, menu: Menu) -> Control | None:
         """Entered: hilight the first slot and show the menu; stays on the stack."""
         self.hilight_first()
@@ -202,10 +216,20 @@ class Server(Control):
 class Menu:
     """The Controller: the control stack and the commands of port 10020 (Controller::takeLine)."""
 
-    def __init__(self, root: Control, send: Callable[[str], None], configure: Callable[[str, str], None]) -> None:
+    def __init__(
+        self,
+        root: Control,
+        send: Callable[[str], None],
+        configure: Callable[[str, str], None],
+        *,
+        console: Callable[[str], None] = lambda text: None,
+        gui_connected: Callable[[], bool] = lambda: True,
+    ) -> None:
         self.root = root
         self.send = send
         self.configure = configure
+        self.console = console
+        self.gui_connected = gui_connected
         self.stack: list[Control] = []
         self.hellos = 0  # a static counter on the robot: it grows for the whole boot
         self.stack.append(root)  # the root is entered at boot, before any GUI connects
@@ -283,8 +307,11 @@ class Menu:
         return False
 
     def show(self, control: Control) -> None:
-        """Send ``control``'s refresh block."""
-        self.send(control.block())
+        """Send ``control``'s refresh block to the GUI, or print the menu on the console when none is connected."""
+        if self.gui_connected():
+            self.send(control.block())
+        else:
+            self.console(control.console_text())
 
     async def refresh(self) -> None:
         """Show the control on top of the stack."""

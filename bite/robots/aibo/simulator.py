@@ -7,6 +7,8 @@ reproduces on purpose (docs/tekkotsu.md has the Tekkotsu sources behind each poi
 - the Controller (10020) serves Tekkotsu's menu tree (:mod:`.menu`): ``Root Control`` with its
   submenus, TekkotsuMon holding the servers under the flavor's names; navigation, ``!root``,
   ``!dump_stack``, a ``!hello`` count that grows, and ``load``/``close`` with the windows' names;
+- the console (10001) takes the same commands and prints the menus as text while no GUI is
+  connected (``consoleMode`` controller);
 - only the Controller, the e-stop (10053) and the console (10001) listen at boot; walk, head and
   WorldState (with the PID stream, 10032) listen once switched on in the menu; stopping the e-stop
   item closes 10053;
@@ -160,7 +162,7 @@ class SimAibo:
             for name, port, handler in (
                 ("controller", p.controller, self._controller),
                 ("estop", p.estop, self._estop),
-                ("console", p.console, self._hold),
+                ("console", p.console, self._console),
                 ("walk", p.walk, self._walk),
                 ("head", p.head, self._head),
                 ("worldstate", p.worldstate, self._worldstate),
@@ -170,7 +172,13 @@ class SimAibo:
         }
         self.servers: dict[str, Server] = {}
         self._mon = Control("TekkotsuMon", "Servers for GUIs")
-        self.menu = Menu(self._build_root(), self._announce, self._configure)
+        self.menu = Menu(
+            self._build_root(),
+            self._announce,
+            self._configure,
+            console=self._print,
+            gui_connected=lambda: self._ports["controller"].writer is not None,
+        )
         for name in ("walk", "head", "worldstate", "estop"):
             self.servers[name] = self._server(name)
         self._layout()
@@ -324,6 +332,15 @@ class SimAibo:
                 await self.menu.take_line(text)
             except ValueError:
                 self.counters.controller_malformed += 1
+
+    async def _console(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        """Port 10001 in ``consoleMode`` controller: lines are Controller commands, menus print as text."""
+        await self._controller(reader, writer)
+
+    def _print(self, text: str) -> None:
+        w = self._ports["console"].writer
+        if w is not None:
+            self._send(w, text)
 
     async def _client_gone(self, port: DaemonPort) -> None:
         """A client left; the daemon listens again (the 5.x walk's check may stop it later)."""
