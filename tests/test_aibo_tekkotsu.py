@@ -311,6 +311,14 @@ async def test_adapter_detects_the_flavor_without_waiting(flavor: str) -> None:
             assert d.stats.started_in / d.connect_timeout < 0.3
 
 
+async def test_adapter_told_the_wrong_flavor_follows_the_menu() -> None:
+    """Configured for 5.x but meeting a 4.x robot, the adapter selects the 4.x names its menu shows."""
+    async with sim_world("a", flavor="4.x") as (world, sims):
+        async with driving(world, sims["a"], flavor="5.x") as d:
+            assert d.flavor == "4.x" and d.stats.selects == 3
+            assert d.stats.started_in / d.connect_timeout < 0.3
+
+
 async def test_adapter_leaves_running_servers_running() -> None:
     """Servers already on (shown with '#') are connected to, not toggled off by a !select."""
     async with sim_world("a") as (world, sims):

@@ -524,8 +524,11 @@ class AiboDriver:
         if title != "TekkotsuMon":
             return
         shown = {(i[1:] if i[:1] in "#-" else i): i.startswith("#") for i in items}
-        if self.flavor is None:
-            self.flavor = next((f for f in ("5.x", "4.x") if menu_names(f)["walk"] in shown), None)
+        seen = next((f for f in ("5.x", "4.x") if menu_names(f)["walk"] in shown), None)
+        if seen is not None and self.flavor not in (seen, None) and (self.flavor, seen) != ("2.4", "4.x"):
+            _log.warning("aibo_flavor_mismatch", robot=self.robot, configured=self.flavor, menu=seen)
+            self.flavor = seen  # the robot's own menu is the better witness
+        self.flavor = self.flavor or seen
         for f in [self.flavor] if self.flavor else ["5.x", "4.x"]:
             for server, item in menu_names(f).items():
                 if server in self._running and item in shown and shown[item] != self._running[server]:
