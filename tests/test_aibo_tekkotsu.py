@@ -9,7 +9,8 @@ import struct
 
 import pytest
 
-from bite.robots.aibo import MODELS, PORTS, SPEEDS, AiboDriver, decode_worldstate
+from bite.robots.aibo import MODELS, PORTS, SPEEDS, decode_worldstate
+from bite.robots.aibo.controller import ControllerClient
 from bite.robots.aibo.protocol import load_names
 
 from aibo_helpers import (
@@ -337,10 +338,11 @@ def test_old_announcement_names_are_still_recognised() -> None:
     """A load carrying the menu item's name (as simulators before this one sent) counts like the window's name."""
     assert {"WalkGUI", "WalkController", "Walk Remote Control"} <= load_names("walk")
     assert {"org.tekkotsu.mon.WorldStateRecordGUI", "World State Serializer"} <= load_names("worldstate")
-    d = AiboDriver("a", "127.0.0.1")
-    d._on_load("WalkController", 10150)
-    d._on_load("Head Remote Control", 10152)
-    assert d._running["walk"] and d._running["head"] and d._load_ports == {"walk": 10150, "head": 10152}
+    ctl = ControllerClient("a", None, ("walk", "head", "worldstate"))
+    ctl.on_load("WalkController", 10150)
+    ctl.on_load("Head Remote Control", 10152)
+    assert ctl.running == {"walk": True, "head": True, "worldstate": False}
+    assert ctl.ports == {"walk": 10150, "head": 10152}
 
 
 async def test_adapter_5x_walk_reconnect_does_not_wait_out_a_timeout() -> None:

@@ -41,6 +41,7 @@ import structlog
 
 from ...errors import BiteError, RobotUnavailable
 from ..driver import Reading, Sighting
+from .controller import ControllerClient
 from .protocol import (
     FLAVORS,
     MODELS,
@@ -50,8 +51,6 @@ from .protocol import (
     WorldState,
     WorldStateError,
     decode_worldstate,
-    load_names,
-    menu_names,
     record,
 )
 
@@ -137,7 +136,6 @@ class AiboDriver:
         self.robot = robot
         self.host = host
         self.model = MODELS[model]
-        self.flavor = flavor
         self.ports = ports
         self.clock = ScaledClock(speed)
         self.resend_period = 1.0 / resend_hz
@@ -154,11 +152,7 @@ class AiboDriver:
         self._seen: tuple[Sighting, ...] = ()
         self._latest = Reading(0.0, self._x, self._y, self._heading)
         self._fresh = asyncio.Event()
-        self._changed = {n: asyncio.Event() for n in SERVERS}  # a load, close or menu about the server
-        self._running = dict.fromkeys(SERVERS, False)  # as the robot last announced
-        self._pending = dict.fromkeys(SERVERS, False)  # a !select sent, its answer not yet seen
-        self._load_ports: dict[str, int] = {}
-        self._menu_seen = asyncio.Event()
+        self._ctl = ControllerClient(robot, flavor, SERVERS)  # what the Controller told us
         self._estopped = True
         self._estop_changed = asyncio.Event()
         self._down_since: float | None = None
@@ -167,6 +161,11 @@ class AiboDriver:
         self._tg: asyncio.TaskGroup | None = None
         self._tasks: list[asyncio.Task[None]] = []
         self._started_at = 0.0
+
+    @property
+    def flavor(self) -> str | None:
+        """The Tekkotsu version: as configured, else as the robot's menu (and WorldState) showed it."""
+        return self._ctl.flavor
 
     # -- lifecycle ------------------------------------------------------------------------------
 
@@ -286,12 +285,12 @@ class AiboDriver:
     # -- connecting -----------------------------------------------------------------------------
 
     async def _connect_all(self) -> None:
-        await self._open("controller", self.ports.controller, self._read_controller)
+        await self._open("controller", self.ports.controller, self._ctl.read)
         await self._open("estop", self.ports.estop, self._read_estop)
         self._links["estop"].writer.write(b"refresh\n")  # type: ignore[union-attr]
         await self._discover()
         for name in SERVERS:
-            if not self._running[name]:
+            if not self._ctl.running[name]:
                 self._request(name)  # all at once: their start-ups overlap
         for name in SERVERS:
             await self._reach(name)
@@ -306,34 +305,33 @@ class AiboDriver:
         """Enter TekkotsuMon: its refresh names the flavor and shows which servers run (``#``)."""
         if self.flavor == "2.4":
             return  # Tekkotsu 2.4's menu is not known from its sources: select blindly
-        self._menu_seen.clear()
+        self._ctl.menu_seen.clear()
         self._write("controller", b'!select "TekkotsuMon"\n')
         try:
             async with asyncio.timeout(self.connect_timeout / 2):
-                await self._menu_seen.wait()
+                await self._ctl.menu_seen.wait()
         except TimeoutError:  # not a Tekkotsu menu we know: fall back to selecting every flavor's names
             _log.warning("aibo_menu_unknown", robot=self.robot, host=self.host)
 
     def _request(self, name: str) -> None:
         """``!select`` a server by its menu name (every flavor's name while the flavor is unknown)."""
-        flavors = [self.flavor] if self.flavor else ["5.x", "4.x"]
-        for item in dict.fromkeys(menu_names(f)[name] for f in flavors):
-            self._write("controller", f'!select "{item}"\n'.encode())
+        for line in self._ctl.selects(name):
+            self._write("controller", line)
             self.stats.selects += 1
-        self._pending[name] = True
 
     async def _reach(self, name: str) -> None:
         """Connect to a server as soon as it listens, switching it on again if it stopped (bounded)."""
         loop = asyncio.get_running_loop()
         deadline = loop.time() + self.connect_timeout
         reader = {"walk": self._hold, "head": self._hold, "worldstate": self._read_worldstate}[name]
-        changed = self._changed[name]
+        ctl = self._ctl
+        changed = ctl.changed[name]
         while True:
-            if not self._running[name] and not self._pending[name]:
+            if not ctl.running[name] and not ctl.pending[name]:
                 self._request(name)
             changed.clear()
             try:
-                await self._open(name, self._load_ports.get(name, getattr(self.ports, name)), reader, attempts=1)
+                await self._open(name, ctl.ports.get(name, getattr(self.ports, name)), reader, attempts=1)
                 break
             except OSError:
                 if loop.time() > deadline:
@@ -407,7 +405,7 @@ class AiboDriver:
             t0 = loop.time()
             try:
                 if "controller" in needed:
-                    await self._open("controller", self.ports.controller, self._read_controller, attempts=1)
+                    await self._open("controller", self.ports.controller, self._ctl.read, attempts=1)
                     self._write("controller", b'!select "TekkotsuMon"\n')  # what ran while we were away
                 if "estop" in needed:
                     await self._open("estop", self.ports.estop, self._read_estop, attempts=1)
@@ -470,72 +468,6 @@ class AiboDriver:
         while await reader.read(1024):
             pass  # walk and head never answer; reading only notices the disconnect
 
-    async def _read_controller(self, reader: asyncio.StreamReader) -> None:
-        """The Controller's messages, framed as ControllerListener reads them."""
-
-        async def line() -> str:
-            raw = await reader.readline()
-            if not raw:
-                raise ConnectionError("controller closed")
-            return raw.decode("latin-1").rstrip("\n")
-
-        while True:
-            kind = await line()
-            try:
-                if kind == "load":
-                    _cls, name, port, _args = [await line() for _ in range(4)]
-                    self._on_load(name, int(port))
-                elif kind == "close":
-                    self._on_close(await line())
-                elif kind == "refresh":
-                    title, items = await line(), []
-                    for _ in range(int(await line())):
-                        _subs, _hilit, item = await line(), await line(), await line()
-                        for _ in range(int(await line()) + 1):
-                            await line()  # the description and its extra lines
-                        items.append(item)
-                    self._on_menu(title, items)
-                elif kind in ("hello", "stack_dump", "status"):
-                    n = int(await line())
-                    for _ in range(0 if kind == "hello" else n + (kind == "status")):
-                        await line()
-                # push, pop, reset, goodbye, refreshsketch*: nothing follows
-            except ValueError:
-                _log.warning("aibo_controller_unparsed", robot=self.robot, message=kind)
-
-    def _server_named(self, name: str) -> str | None:
-        return next((s for s in SERVERS if name in load_names(s)), None)
-
-    def _on_load(self, name: str, port: int) -> None:
-        server = self._server_named(name)
-        if server is not None:
-            self._load_ports[server] = port
-            self._running[server], self._pending[server] = True, False
-            self._changed[server].set()
-
-    def _on_close(self, name: str) -> None:
-        server = self._server_named(name)
-        if server is not None:
-            self._running[server], self._pending[server] = False, False
-            self._changed[server].set()
-
-    def _on_menu(self, title: str, items: list[str]) -> None:
-        """A TekkotsuMon refresh: the item names tell the flavor, their ``#`` what runs."""
-        if title != "TekkotsuMon":
-            return
-        shown = {(i[1:] if i[:1] in "#-" else i): i.startswith("#") for i in items}
-        seen = next((f for f in ("5.x", "4.x") if menu_names(f)["walk"] in shown), None)
-        if seen is not None and self.flavor not in (seen, None) and (self.flavor, seen) != ("2.4", "4.x"):
-            _log.warning("aibo_flavor_mismatch", robot=self.robot, configured=self.flavor, menu=seen)
-            self.flavor = seen  # the robot's own menu is the better witness
-        self.flavor = self.flavor or seen
-        for f in [self.flavor] if self.flavor else ["5.x", "4.x"]:
-            for server, item in menu_names(f).items():
-                if server in self._running and item in shown and shown[item] != self._running[server]:
-                    self._running[server], self._pending[server] = shown[item], False
-                    self._changed[server].set()
-        self._menu_seen.set()
-
     async def _read_estop(self, reader: asyncio.StreamReader) -> None:
         while line := await reader.readline():
             state = line.decode("latin-1").strip()
@@ -582,8 +514,8 @@ class AiboDriver:
 
     def _on_worldstate(self, ws: WorldState) -> None:
         t = ws.timestamp / 1000.0
-        if not ws.model and self.flavor == "4.x":
-            self.flavor = "2.4"  # format B: the 4.x menu names, but Tekkotsu 2.4's WorldState
+        if not ws.model and self._ctl.flavor == "4.x":
+            self._ctl.flavor = "2.4"  # format B: the 4.x menu names, but Tekkotsu 2.4's WorldState
         if self._last_ts is not None and not self._estopped:
             dt = max(0.0, (ws.timestamp - self._last_ts) / 1000.0)
             f, s, r = self.model.speeds.walk(*self._components)
