@@ -12,9 +12,9 @@ What it does, as the robot's quirks require (docs/tekkotsu.md):
 - clamps every value to -1…1 (ERS-7 tilt to -1…0); ``\\n``-only lines on the e-stop;
 - sends ``start`` once connected (the robot boots in e-stop) and ``stop`` on shutdown and on any
   error; zeroes the walk first;
-- reconnects with backoff when a link drops; the 5.x walk server stops itself 0.5 s after its
-  client goes, so the walk is reconnected at once when it still runs and re-selected when its
-  ``close`` (or the menu) says it stopped; while the robot stays out of reach longer than
+- reconnects with backoff when a link drops; the 5.x walk server stops itself at its next 500 ms
+  check once its client is gone, so the walk is reconnected at once when it still runs and
+  re-selected when its ``close`` (or the menu) says it stopped; while the robot stays out of reach longer than
   ``unavailable_after``, :meth:`next_reading` raises :class:`~bite.errors.RobotUnavailable`;
 - a robot of another model than configured fails :meth:`start` at once, with one error naming both;
 - decodes WorldState (format A by its in-band counts, model name checked; format B for 2.4),
