@@ -11,7 +11,7 @@ import sys
 import pytest
 
 from bite.errors import RobotUnavailable
-from bite.robots.aibo import MODELS, PORTS, AiboDriver, WorldState, decode_worldstate, encode_worldstate
+from bite.robots.aibo import MODELS, PORTS, SPEEDS, AiboDriver, WorldState, decode_worldstate, encode_worldstate
 
 from aibo_helpers import connect, connect_retry, driving, read_until, rec, select, sim_world, until, world_time_passes
 
@@ -26,13 +26,13 @@ async def test_servers_are_off_until_selected_and_toggle() -> None:
             await connect(host, PORTS.walk)
         r, w = await select(host, "NoSuchServer")  # unknown names are ignored
         w.write(b'!select "WalkController"\n')
-        got = await read_until(r, b"10050\n")
-        assert b"load\norg.tekkotsu.mon.WalkGUI\nWalkController\n10050\n" in got
+        load = b"load\norg.tekkotsu.mon.WalkGUI\nWalkGUI\n10050\n\n"  # the window's name, not the item's
+        assert load in await read_until(r, load)
         assert not sims["a"].counters.refused
         _, ww = await connect(host, PORTS.walk)
         ww.close()
         w.write(b'!select "#WalkController"\n')
-        assert b"close\nWalkController\n" in await read_until(r, b"close\nWalkController\n")
+        assert b"close\nWalkGUI\n" in await read_until(r, b"close\nWalkGUI\n")
         with pytest.raises(ConnectionRefusedError):
             await connect(host, PORTS.walk)
 
@@ -76,18 +76,18 @@ async def test_walk_deadman_zeroes_velocity_but_keeps_components() -> None:
     async with sim_world("a", flavor="4.x") as (world, sims):
         sim = sims["a"]
         cr, _ = await select(sim.host, "Walk Remote Control")
-        await read_until(cr, b"10050\n")
+        await read_until(cr, b"WalkGUI\n10050\n")
         _, w = await connect(sim.host, PORTS.walk)
         sim.estopped = False
         w.write(rec(b"f", 1.0))
         await world_time_passes(world, 0.5)
-        assert sim.velocity[0] == pytest.approx(180.0)
+        assert sim.velocity[0] == pytest.approx(SPEEDS.forward)
         await world_time_passes(world, 3.2)
         assert sim.velocity == (0.0, 0.0, 0.0) and sim.counters.deadman_fired == 1
         assert sim.components[0] == 1.0
         w.write(rec(b"r", 0.2))
         await world_time_passes(world, 0.2)
-        assert sim.velocity == pytest.approx((180.0, 0.0, 0.2 * 1.8))
+        assert sim.velocity == pytest.approx((SPEEDS.forward, 0.0, 0.2 * SPEEDS.turn))
 
 
 async def test_reassembly_buffer_is_shared_and_never_resyncs() -> None:
@@ -95,7 +95,7 @@ async def test_reassembly_buffer_is_shared_and_never_resyncs() -> None:
     async with sim_world("a", flavor="4.x") as (world, sims):
         sim = sims["a"]
         cr, _ = await select(sim.host, "Walk Remote Control")
-        await read_until(cr, b"10050\n")
+        await read_until(cr, b"WalkGUI\n10050\n")
         _, w = await connect(sim.host, PORTS.walk)
         w.write(rec(b"f", 0.5)[:2])  # two stray bytes, then the link drops
         await w.drain()
@@ -206,11 +206,13 @@ async def test_adapter_drives_the_robot_and_reads_it() -> None:
             d.walk(150.0, 0.0, 0.0)
             d.head(1.4)  # look left, where b stands
             saw_b = False
-            for _ in range(40):
+            for i in range(40):
                 r = await d.next_reading()
                 saw_b = saw_b or any(s.robot == "b" for s in r.seen)
+                if i == 10:  # the walk command has reached the robot by now
+                    r0, x0 = r, world.pose("a")[0]
             x, _, _ = world.pose("a")
-            assert x > 100 and r.x == pytest.approx(x, rel=0.1)  # dead reckoning follows the robot
+            assert x > 100 and r.x - r0.x == pytest.approx(x - x0, rel=0.1)  # dead reckoning follows the robot
             assert r.head_pan == pytest.approx(1.4, abs=0.05)
             assert saw_b  # b stands to the left, where the head looks
             assert "sensor_NearIRDist" in r.sensors
@@ -245,6 +247,8 @@ async def test_adapter_reconnects_and_reselects_after_a_drop() -> None:
             assert world.pose("a")[0] > x0 + 50  # walking again
             assert sim.running("walk") and not sim.estopped
             assert all(n % 5 == 0 for n in sim.counters.walk_bytes)  # no partial record, ever
+            lines = d.stats.perception_lines
+            await until(lambda: d.stats.perception_lines > lines + 5)  # the perception feed is back too
 
 
 async def test_garbled_worldstate_is_logged_and_resynchronised() -> None:
@@ -260,16 +264,15 @@ async def test_garbled_worldstate_is_logged_and_resynchronised() -> None:
 
 
 async def test_wrong_model_is_refused() -> None:
-    """An adapter told ERS-7 that meets an ERS-210 reports the robot unavailable, naming both."""
+    """An adapter told ERS-7 that meets an ERS-210 fails start() at once, naming both, and never reconnects."""
     async with sim_world("a", model="ERS-210") as (world, sims):
-        async with driving(world, sims["a"], model="ERS-7") as d:
-            with pytest.raises(RobotUnavailable, match=r"ERS-210.*expected 'ERS-7'"):
-                await read_many(d, 50)
-
-
-async def read_many(d: AiboDriver, n: int) -> None:
-    for _ in range(n):
-        await d.next_reading()
+        sim = sims["a"]
+        d = AiboDriver("a", sim.host, speed=world.speed, model="ERS-7")
+        with pytest.raises(RobotUnavailable, match=r"ERS-210.*expected 'ERS-7'"):
+            await d.start()
+        await world_time_passes(world, 2.0)  # nothing keeps knocking on the robot's ports
+        assert d.stats.reconnects == 0
+        assert sim.connections("worldstate") == 1 and sim.connections("controller") == 1
 
 
 @pytest.mark.parametrize(("flavor", "stops_at_once"), [("5.x", True), ("4.x", False)])
