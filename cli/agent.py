@@ -78,7 +78,7 @@ def agent(
     aibo_host: Annotated[str, Opt("--aibo-host", help="The AIBO's address (with --driver aibo).")] = "127.0.1.1",
     aibo_model: Annotated[str, Opt("--aibo-model", help="ERS-7, ERS-210 or ERS-220; must match the robot.")] = "ERS-7",
     aibo_flavor: Annotated[
-        str | None, Opt("--aibo-flavor", help="Tekkotsu 2.4, 4.x or 5.x (default: 5.x, else 4.x).")
+        str | None, Opt("--aibo-flavor", help="Tekkotsu 2.4, 4.x or 5.x (default: detected from the robot's menu).")
     ] = None,
     port_offset: Annotated[int, Opt("--port-offset", help="Add this to every Tekkotsu port.")] = 0,
     perception: Annotated[
