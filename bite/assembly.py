@@ -166,7 +166,11 @@ async def _assemble(
     def where() -> str:
         return " > ".join(telemetry.stack_names) or "-"
 
-    watch = TeamWatch(robot, team.robots, bus, policy=team.spec.settings.on_member_lost, where=where)
+    def lost(teammate: str) -> None:
+        if not control.reallocate(teammate):
+            _log.warning("reallocation_dropped", lost=teammate)
+
+    watch = TeamWatch(robot, team.robots, bus, policy=team.spec.settings.on_member_lost, where=where, on_lost=lost)
     telemetry = Telemetry(
         robot,
         bus,

@@ -3,8 +3,9 @@
 A teammate that vanishes without saying it is done is noticed by liveliness at once when its
 process dies, or after the lease (``BusConfig.lease_ms``, 2 s by default) when it freezes or is
 cut off. After a grace of ``LOSS_GRACE`` (its final "done" state may still be on the way) the
-mission aborts with :class:`~bite.errors.PeerLostError`, or goes on with a warning when the spec
-says ``on_member_lost: continue``.
+mission aborts with :class:`~bite.errors.PeerLostError`, goes on with a warning when the spec
+says ``on_member_lost: continue``, or also has the kernel re-run the nearest allocation among the
+survivors with ``on_member_lost: reallocate``.
 
 Splits: every state message a teammate publishes carries its latest commits (decision instance ->
 result). Whenever this robot and a teammate have both committed an instance, the results are
@@ -59,7 +60,9 @@ class TeamWatch:
         *,
         policy: str = "abort",
         where: Callable[[], str] = lambda: "-",
+        on_lost: Callable[[str], object] | None = None,
     ) -> None:
+        self.on_lost = on_lost
         self.robot = robot
         self.team = team
         self.bus = bus
@@ -126,7 +129,11 @@ class TeamWatch:
             if ended == "done" or robot in self.bus.alive():
                 continue
             why = f"robot {robot!r} left ({ended})" if ended else f"robot {robot!r} was lost (liveliness)"
-            if self.policy == "continue":
+            if self.policy == "reallocate" and self.on_lost is not None:
+                _log.warning("member_lost_reallocating", lost=robot, stack=self.where())
+                self.on_lost(robot)
+                continue
+            if self.policy in ("continue", "reallocate"):
                 _log.warning("member_lost", lost=robot, stack=self.where())
                 continue
             raise PeerLostError(f"{why} while running {self.where()}")

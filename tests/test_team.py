@@ -252,3 +252,41 @@ async def test_sigterm_stops_an_agent_in_order(spec_copy: Path, tmp_path: Path) 
         await stop(router)
     assert code == 143
     assert json.loads((tmp_path / "a.json").read_text())["status"] == "stopped"
+
+
+async def test_with_reallocate_the_team_loses_its_leader_and_finishes_with_a_new_one(
+    spec_copy: Path, tmp_path: Path
+) -> None:
+    """on_member_lost: reallocate: the column's leader is killed; the survivors re-allocate and finish."""
+    text = spec_copy.read_text().replace("settings:\n", "settings:\n  on_member_lost: reallocate\n", 1)
+    spec_copy.write_text(text)
+    router, endpoint = await start_router()
+    monitor = Bus("formation", "monitor", BusConfig(connect=(endpoint,)))
+    in_column = asyncio.Event()
+    stacks: list[tuple[str, tuple[str, ...]]] = []
+
+    def seen(s: RobotState) -> None:
+        stacks.append((s.sender, tuple(s.stack)))
+        if s.sender == "a" and "lead_c" in s.stack:
+            in_column.set()
+
+    await monitor.start(monitor_states=True, token=False)
+    monitor.on_state = seen
+    agents = {r: await start_agent(spec_copy, r, endpoint, tmp_path / f"{r}.json") for r in "abc"}
+    try:
+        async with asyncio.timeout(GUARD):
+            await in_column.wait()
+            killed_at = len(stacks)
+            agents["a"].kill()  # the column's leader
+            codes = {r: await agents[r].wait() for r in "bc"}
+    finally:
+        for p in agents.values():
+            await stop(p)
+        await monitor.close()
+        await stop(router)
+    assert codes == {"b": 0, "c": 0}, [json.loads((tmp_path / f"{r}.json").read_text())["error"] for r in "bc"]
+    after = {r: {st[-1] for who, st in stacks[killed_at:] if who == r and st} for r in "bc"}
+    assert "lead_c" in after["b"] | after["c"]  # a survivor took the lead
+    for r in "bc":
+        rep = json.loads((tmp_path / f"{r}.json").read_text())
+        assert rep["status"] == "done" and any("line_walk~allocate~2" in i for i in rep["stats"]["commits"])

@@ -15,6 +15,11 @@ adds is how line 4 executes when a world model watches conditions:
 Without a condition link (``conditions=None``, as in small tests and benchmarks) no condition
 ever holds and preconditions count as met: behaviors end only when their code returns.
 
+Re-allocation: :meth:`Control.reallocate` (the team watch calls it when a teammate is lost and the
+spec says ``on_member_lost: reallocate``) makes the loop pop back to the innermost behavior on the
+stack that allocated children among a subteam including the lost robot, and run that allocation
+again among the survivors (a new decision instance, numbered alike by every survivor).
+
 Errors: taskwork that raises (built, set up, run) ends the run with :class:`TaskworkError`
 naming the behavior, the phase and the line; a failing ``stop`` is logged, not raised.
 Cancellation stops the running behavior (its ``stop`` awaited, bounded) and propagates.
@@ -33,7 +38,7 @@ from .errors import TaskworkError
 from .graph import Behavior, BehaviorGraph
 from .hierarchy import WHOLE_TEAM, TeamHierarchy
 from .interaction import ChannelFactory
-from .links import Atomic, ConditionLink, Finished, Inbox, Observer, Ready, Resolver, Services, Truths, Wake
+from .links import Atomic, ConditionLink, Finished, Inbox, Lost, Observer, Ready, Resolver, Services, Truths, Wake
 from .run import GraphRun
 from .stack import Frame
 
@@ -51,6 +56,13 @@ class _Leaf:
     atomic: Atomic
     task: asyncio.Task[None]
     ready: bool
+
+
+class _Reallocate(Exception):
+    """Re-run the allocation of ``frame`` (a teammate under it was lost)."""
+
+    def __init__(self, frame: Frame) -> None:
+        self.frame = frame
 
 
 class _NoConditions:
@@ -101,11 +113,33 @@ class Control(GraphRun):
         self._truths = Truths(-1, frozenset())
         self._finished: dict[int, BaseException | None] = {}
         self._leaf: _Leaf | None = None
+        self._lost: set[str] = set()
         self._tg: asyncio.TaskGroup | None = None
 
     async def post(self, truths: Truths) -> None:
         """Deliver fresh condition truths; never waits (see :class:`~bite.kernel.links.Inbox`)."""
         await self.inbox.post(truths)
+
+    def reallocate(self, robot: str) -> bool:
+        """Ask the loop to re-run the nearest allocation ``robot`` took part in; False if the inbox is full."""
+        try:
+            self.inbox.queue.put_nowait(Lost(robot))
+        except asyncio.QueueFull:
+            return False
+        return True
+
+    async def _loop(self) -> None:
+        root = self.hierarchy.members(self.root_subteam)
+        self._push(self.graph[self.graph.start], self.root_subteam, root)  # lines 1-2
+        while self.stack:
+            await self._expand()  # line 3
+            try:
+                frame = await self._execute()  # line 4
+            except _Reallocate as r:
+                await self._pop_to(r.frame)  # its children's execution ends; line 3 allocates again
+                _log.warning("reallocating", behavior=r.frame.name, among=sorted(self._members(r.frame)))
+                continue
+            await self._terminate_from(frame)  # lines 5-9
 
     async def run(self) -> None:
         """Run the graph from b0 until the stack is empty."""
@@ -128,6 +162,7 @@ class Control(GraphRun):
         """Wait until a behavior on the stack terminates; the outermost one wins."""
         await self._sync(None)
         while True:
+            self._check_lost()
             top = self.stack.top
             started = self._started(top)
             for f in self.stack:
@@ -143,6 +178,14 @@ class Control(GraphRun):
             await self._next_event()
             if not started and self._started(top):
                 await self._sync(None)  # its setup's facts are in the world model now
+
+    def _check_lost(self) -> None:
+        """Raise :class:`_Reallocate` for the innermost allocation a lost teammate was part of."""
+        while self._lost:
+            robot = self._lost.pop()
+            for f in reversed(self.stack.frames[:-1]):
+                if len(f.behavior.children) > 1 and robot in f.members:
+                    raise _Reallocate(f)
 
     def _started(self, frame: Frame) -> bool:
         """True once ``frame``'s behavior runs: its setup (if any) is done."""
@@ -214,6 +257,8 @@ class Control(GraphRun):
         if isinstance(event, Wake):
             if self.inbox.posted.version >= self._truths.version:
                 self._truths = self.inbox.posted
+        elif isinstance(event, Lost):
+            self._lost.add(event.robot)  # acted on by line 4, where the stack is executing
         elif not any(f.id == event.frame_id for f in self.stack):
             return  # an event of a behavior already popped
         elif isinstance(event, Ready):

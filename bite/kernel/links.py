@@ -61,6 +61,13 @@ class Finished:
     error: BaseException | None
 
 
+@dataclass(frozen=True, slots=True)
+class Lost:
+    """Teammate ``robot`` is gone: re-run the nearest allocation it took part in."""
+
+    robot: str
+
+
 class Wake:
     """Fresh truths wait in the inbox's truths slot."""
 
@@ -75,7 +82,7 @@ class Inbox:
     """
 
     def __init__(self, size: int = 256) -> None:
-        self.queue: asyncio.Queue[Wake | Ready | Finished] = asyncio.Queue(maxsize=size)
+        self.queue: asyncio.Queue[Wake | Ready | Finished | Lost] = asyncio.Queue(maxsize=size)
         self.posted = Truths(-1, frozenset())
         self._wake_queued = False
 
@@ -87,7 +94,7 @@ class Inbox:
             self._wake_queued = True
             self.queue.put_nowait(WAKE)
 
-    async def get(self) -> Wake | Ready | Finished:
+    async def get(self) -> Wake | Ready | Finished | Lost:
         """The next event; a :class:`Wake` means ``posted`` may be newer."""
         event = await self.queue.get()
         if isinstance(event, Wake):

@@ -88,7 +88,7 @@ class Settings(_Strict, frozen=True):
     timeouts: Annotated[dict[str, float], msgspec.Meta(description="interaction name -> seconds")] = {}
     join_timeout: float = 30.0
     mission_timeout: float = 600.0
-    on_member_lost: Literal["abort", "continue"] = "abort"
+    on_member_lost: Literal["abort", "continue", "reallocate"] = "abort"
     on_split: Literal["fail", "warn"] = "fail"  # members committed different results for one instance
 
 
