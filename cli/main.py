@@ -77,6 +77,8 @@ def check(spec: SpecArg, config: ConfigOpt = None) -> None:
     for b, p in g.points():
         label = f" [{p.label}]" if p.label else ""
         print(f"    {b.name:<14} {p.kind:<9} {p.protocol}{label}")
+    for w in team.warnings():
+        print(f"warning: {w}", file=sys.stderr)
 
 
 @app.command()

@@ -193,3 +193,28 @@ def test_schema_command_prints_the_json_schema() -> None:
     schema = json.loads(result.output)
     assert schema == json_schema()
     assert {"BehaviorSpec", "RobotSpec", "TeamSpec"} <= set(schema["$defs"])
+
+
+def test_a_precondition_on_a_chain_head_that_nothing_chooses_is_refused(write_spec: Write) -> None:
+    """Algorithm 1 starts b0 and chain heads without a choice: a `when` there is refused, with its line."""
+    from bite.errors import SpecError
+
+    path = write_spec(
+        "mission: m\nrobots: [{id: a}]\nfacts: {go: {type: bool}}\nstart: s\nbehaviors:\n"
+        "  s: {when: go, children: [x]}\n  x: {when: go, next: [y]}\n  y: {when: go}\n"
+    )
+    with pytest.raises(SpecError) as err:
+        load_team(path)
+    paths = [p.path for p in err.value.problems]
+    assert paths == ["behaviors.s.when (line 6)", "behaviors.x.when (line 7)"]  # y is chosen by x's edge: fine
+    assert "never be checked" in err.value.problems[0].message
+
+
+def test_children_that_can_never_be_staffed_are_warned_about(write_spec: Write) -> None:
+    """Three children for two robots: the spec runs, and bite check warns that one child never will."""
+    path = write_spec(
+        "mission: m\nrobots: [{id: a}, {id: b}]\nstart: s\nbehaviors:\n"
+        "  s: {team: true, children: [x, y, z], allocate: SF2}\n  x: {}\n  y: {}\n  z: {}\n"
+    )
+    (w,) = load_team(path).warnings()
+    assert "behaviors.s.children: 3 children for 2 robots: z can never be staffed" in w

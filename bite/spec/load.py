@@ -38,6 +38,19 @@ class Team:
     configuration: str | None
     library: Library
 
+    def warnings(self) -> list[str]:
+        """What can run but will not do what it says: children that can never be staffed."""
+        out = []
+        n = len(self.spec.robots)
+        for b in self.graph.behaviors.values():
+            if len(b.children) > n:
+                spare = ", ".join(b.children[n:])
+                out.append(
+                    f"{self.file}: behaviors.{b.name}.children: {len(b.children)} children for {n} robots: "
+                    f"{spare} can never be staffed"
+                )
+        return out
+
     @property
     def robots(self) -> list[str]:
         """Robot ids in spec order."""

@@ -9,7 +9,9 @@ What is checked, each with the path of the offending entry:
   behavior at a real choice/allocation point, and that "interaction X uses Y" has no cycle;
 - taskwork: ``module:Class`` imports (the spec's folder is on the import path), and only on
   atomic behaviors;
-- conditions: parse, and name only declared facts;
+- conditions: parse, and name only declared facts; no precondition (``when``) on a chain head
+  that nothing chooses (the start, or a child no sequential edge leads to: Algorithm 1 pushes
+  those without a choice, so the condition would be silently ignored);
 - configurations: name existing labels with interactions of the right kind;
 - facts: initial values of the declared type; settings: timeouts for known interactions.
 """
@@ -40,6 +42,7 @@ def validate(spec: TeamSpec, file: str, lines: dict[str, int], configuration: st
     _structure(spec, c)
     _facts(spec, c)
     _conditions(spec, c)
+    _heads(spec, c)
     _taskwork(spec, c)
     _interactions(spec, c)
     _configurations(spec, c, configuration)
@@ -131,6 +134,23 @@ def _structure(spec: TeamSpec, c: _Collector) -> None:
     for n in spec.behaviors:
         if n not in state:
             visit(n, [n])
+
+
+def _heads(spec: TeamSpec, c: _Collector) -> None:
+    """A ``when`` is only ever judged where a sequential edge chooses the behavior (Algorithm 1, line 8)."""
+    chosen = {n for b in spec.behaviors.values() for n in b.next}
+    heads = {spec.start: "the start behavior"}
+    for name, b in spec.behaviors.items():
+        for h in b.children:
+            heads.setdefault(h, f"the first behavior of a chain of {name!r}")
+    for head, what in heads.items():
+        spec_b = spec.behaviors.get(head)
+        if spec_b is not None and spec_b.when is not None and head not in chosen:
+            c.add(
+                f"behaviors.{head}.when",
+                f"{head!r} is {what}: it is started without a choice (Algorithm 1, lines 1-3), so this "
+                "precondition would never be checked; move it to a sequential edge's target, or remove it",
+            )
 
 
 def _facts(spec: TeamSpec, c: _Collector) -> None:
