@@ -254,12 +254,19 @@ async def test_sigterm_stops_an_agent_in_order(spec_copy: Path, tmp_path: Path) 
     assert json.loads((tmp_path / "a.json").read_text())["status"] == "stopped"
 
 
-async def test_with_reallocate_the_team_loses_its_leader_and_finishes_with_a_new_one(
-    spec_copy: Path, tmp_path: Path
-) -> None:
-    """on_member_lost: reallocate: the column's leader is killed; the survivors re-allocate and finish."""
+@pytest.fixture
+def reallocating(spec_copy: Path) -> Path:
+    """The formation example with ``on_member_lost: reallocate``."""
     text = spec_copy.read_text().replace("settings:\n", "settings:\n  on_member_lost: reallocate\n", 1)
     spec_copy.write_text(text)
+    return spec_copy
+
+
+async def test_with_reallocate_the_team_loses_its_leader_and_finishes_with_a_new_one(
+    reallocating: Path, tmp_path: Path
+) -> None:
+    """on_member_lost: reallocate: the column's leader is killed; the survivors re-allocate and finish."""
+    spec_copy = reallocating
     router, endpoint = await start_router()
     monitor = Bus("formation", "monitor", BusConfig(connect=(endpoint,)))
     in_column = asyncio.Event()
