@@ -7,8 +7,9 @@ import os
 import signal
 import sys
 import threading
+from collections.abc import Coroutine
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -127,7 +128,7 @@ def monitor(
     A read-only client of the team's router: it subscribes and never publishes. Ctrl-C stops it.
     """
     from bite.bus import BusConfig
-    from bite.monitor import MonitorError, serve_monitor, tap_events
+    from bite.monitor import serve_monitor, tap_events
 
     configure_logging(log_level)
     team = team_or_exit(spec, config) if spec else None
@@ -143,8 +144,13 @@ def monitor(
     def ready(url: str) -> None:
         print(f"monitor of mission {name} on {url} (Ctrl-C stops it)", flush=True)
 
+    _serve_page(serve_monitor(team, tap_events(name, bus), host, port, ready, mission=name))
+
+
+def _serve_page(page: Coroutine[Any, Any, None]) -> None:
+    """Run a monitor page until Ctrl-C; a page that cannot start is bad input (exit 2)."""
     try:
-        run_async(serve_monitor(team, tap_events(name, bus), host, port, ready, mission=name))
+        run_async(page)
     except (KeyboardInterrupt, Terminated) as exc:
         raise typer.Exit(EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED) from None
     except MonitorError as exc:
@@ -166,7 +172,7 @@ def replay(
 ) -> None:
     """Feed the monitor's web page from a recording, paced as recorded (Ctrl-C stops it)."""
     from bite.errors import RecordError
-    from bite.monitor import MonitorError, serve_monitor
+    from bite.monitor import serve_monitor
     from bite.record import Recording, replay_events
 
     configure_logging("warning")
@@ -184,13 +190,7 @@ def replay(
     def ready(url: str) -> None:
         print(f"replay of {recording} (mission {mission}, x{speed:g}) on {url}; Ctrl-C stops it", flush=True)
 
-    try:
-        run_async(serve_monitor(team, replay_events(recording, speed), host, port, ready, mission=mission))
-    except (KeyboardInterrupt, Terminated) as exc:
-        raise typer.Exit(EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED) from None
-    except MonitorError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        raise typer.Exit(EXIT_BAD_INPUT) from None
+    _serve_page(serve_monitor(team, replay_events(recording, speed), host, port, ready, mission=mission))
 
 
 @app.command()

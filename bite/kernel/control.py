@@ -39,7 +39,7 @@ from .graph import Behavior, BehaviorGraph
 from .hierarchy import WHOLE_TEAM, TeamHierarchy
 from .interaction import ChannelFactory
 from .links import Atomic, ConditionLink, Finished, Inbox, Lost, Observer, Ready, Resolver, Services, Truths, Wake
-from .run import GraphRun
+from .run import GraphRun, Reexpand
 from .stack import Frame
 
 __all__ = ["Control"]
@@ -56,13 +56,6 @@ class _Leaf:
     atomic: Atomic
     task: asyncio.Task[None]
     ready: bool
-
-
-class _Reallocate(Exception):
-    """Re-run the allocation of ``frame`` (a teammate under it was lost)."""
-
-    def __init__(self, frame: Frame) -> None:
-        self.frame = frame
 
 
 class _NoConditions:
@@ -128,19 +121,6 @@ class Control(GraphRun):
             return False
         return True
 
-    async def _loop(self) -> None:
-        root = self.hierarchy.members(self.root_subteam)
-        self._push(self.graph[self.graph.start], self.root_subteam, root)  # lines 1-2
-        while self.stack:
-            await self._expand()  # line 3
-            try:
-                frame = await self._execute()  # line 4
-            except _Reallocate as r:
-                await self._pop_to(r.frame)  # its children's execution ends; line 3 allocates again
-                _log.warning("reallocating", behavior=r.frame.name, among=sorted(self._members(r.frame)))
-                continue
-            await self._terminate_from(frame)  # lines 5-9
-
     async def run(self) -> None:
         """Run the graph from b0 until the stack is empty."""
         try:
@@ -180,12 +160,12 @@ class Control(GraphRun):
                 await self._sync(None)  # its setup's facts are in the world model now
 
     def _check_lost(self) -> None:
-        """Raise :class:`_Reallocate` for the innermost allocation a lost teammate was part of."""
+        """Raise :class:`Reexpand` for the innermost allocation a lost teammate was part of."""
         while self._lost:
             robot = self._lost.pop()
             for f in reversed(self.stack.frames[:-1]):
                 if len(f.behavior.children) > 1 and robot in f.members:
-                    raise _Reallocate(f)
+                    raise Reexpand(f)
 
     def _started(self, frame: Frame) -> bool:
         """True once ``frame``'s behavior runs: its setup (if any) is done."""

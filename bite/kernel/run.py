@@ -62,6 +62,13 @@ __all__ = ["GraphRun", "InteractionRun", "invalid"]
 _log = structlog.get_logger("bite.kernel")
 
 
+class Reexpand(Exception):
+    """Raised by line 4 to pop back to ``frame`` and expand it again (its allocation re-runs)."""
+
+    def __init__(self, frame: Frame) -> None:
+        self.frame = frame
+
+
 class _Preempted(Exception):
     """A behavior further up the stack terminated while a successor was being chosen."""
 
@@ -155,7 +162,12 @@ class GraphRun:
         self._push(self.graph[self.graph.start], self.root_subteam, root)  # lines 1-2
         while self.stack:
             await self._expand()  # line 3
-            frame = await self._execute()  # line 4
+            try:
+                frame = await self._execute()  # line 4
+            except Reexpand as r:  # a teammate under r.frame was lost: its children are allocated anew
+                await self._pop_to(r.frame)
+                _log.warning("reallocating", behavior=r.frame.name, among=sorted(self._members(r.frame)))
+                continue
             await self._terminate_from(frame)  # lines 5-9
 
     # -- what subclasses decide -----------------------------------------------------------------
