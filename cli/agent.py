@@ -44,6 +44,7 @@ FLAGS = {
     "$.bus.lease_ms": "--lease-ms",
     "$.speed": "--speed",
     "$.inform": "--inform",
+    "$.state_rate": "--state-rate",
     "$.log_level": "--log-level",
 }
 
@@ -86,6 +87,7 @@ def agent(
     ] = True,
     speed: Annotated[float, Opt("--speed", help="Robot time runs this many times faster (0.1 to 100).")] = 1.0,
     lease_ms: Annotated[int, Opt("--lease-ms", help="A frozen teammate is noticed after this (>= 200).")] = 2000,
+    state_rate: Annotated[float, Opt("--state-rate", help="State messages per second while moving.")] = 20.0,
     inform: Annotated[
         str, Opt("--inform", help="focused (Algorithms 2 and 3) or broadcast (the baseline).")
     ] = "focused",
@@ -127,6 +129,7 @@ def agent(
                 driver=drive,
                 speed=speed,
                 inform=inform,
+                state_rate=state_rate,
                 health_file=health_file,
                 record=record,
                 log_level=log_level,
