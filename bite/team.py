@@ -134,7 +134,8 @@ async def run_team(
                 config = FleetConfig(
                     **{**base.__dict__, "speed": speed, "block": free_block(base.ports, len(team.robots), base.block)}
                 )
-                sims = SimFleet([(r, start_pose(team, r)) for r in team.robots], config)
+                colors = {r: a.get("color") for r, a in team.attributes().items()}  # camera markers
+                sims = SimFleet([(r, start_pose(team, r)) for r in team.robots], config, colors)
                 await sims.start()
             elif driver != "kinematic":
                 raise ValueError(f"unknown driver {driver!r} (aibo or kinematic)")
@@ -159,8 +160,9 @@ async def _run_in_process(
         if sims is not None:
             c = sims.config
             driver: Driver = AiboDriver(
-                robot, sims.host(robot), model=c.model, flavor=c.flavor, ports=c.ports, speed=speed, pose=pose
-            )
+                robot, sims.host(robot), model=c.model, flavor=c.flavor, ports=c.ports, speed=speed, pose=pose,
+                perception=c.perception, markers=sims.markers,
+            )  # fmt: skip
         else:
             driver = world.add(robot, *pose)
         bus = Bus(team.spec.mission, robot, BusConfig(connect=endpoints, lease_ms=lease_ms))

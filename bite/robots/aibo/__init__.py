@@ -5,7 +5,7 @@
 """
 
 from .adapter import AiboDriver, AiboStats, ScaledClock
-from .fleet import FleetConfig, SimFleet, free_block
+from .fleet import FleetConfig, SimFleet, free_block, marker_colors
 from .protocol import FLAVORS, MODELS, PORTS, Model, Ports, WorldState, decode_worldstate, encode_worldstate
 from .simulator import SimAibo, SimCounters, loopback_host
 
@@ -27,4 +27,5 @@ __all__ = [
     "encode_worldstate",
     "free_block",
     "loopback_host",
+    "marker_colors",
 ]

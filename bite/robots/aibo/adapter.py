@@ -16,8 +16,9 @@ What it does, as the robot's quirks require (shared/reference/aibo-tekkotsu.md Â
 - decodes WorldState (format A by its in-band counts, model name checked; format B for 2.4),
   resynchronising on the next packet after a garbled one, and turns it into readings: head angles,
   IR distances, accelerations, buttons. The pose is dead-reckoned from the commanded velocities
-  (an AIBO reports no odometry); teammates come from the simulator's perception feed when there is
-  one (a real AIBO would need vision for that).
+  (an AIBO reports no odometry); teammates are seen through the camera (``perception="camera"``:
+  the SegCam stream, :mod:`.camclient`, :mod:`.vision`), or, for tests and for measuring that,
+  taken from the simulator's ground-truth feed (``perception="truth"``, port 10090).
 
 Its timers follow the robot's clock (``speed`` times real time), so a simulated world running
 faster stays faithful.
@@ -29,14 +30,16 @@ import asyncio
 import contextlib
 import json
 import math
+import shlex
 import socket
-from collections.abc import Awaitable, Callable
+from collections.abc import Awaitable, Callable, Mapping
 from dataclasses import dataclass, field
 
 import structlog
 
 from ...errors import BiteError, RobotUnavailable
 from ..driver import Reading, Sighting
+from .camclient import CameraPerception
 from .protocol import (
     FLAVORS,
     MODELS,
@@ -116,7 +119,9 @@ class AiboDriver:
         ports: Ports = PORTS,
         speed: float = 1.0,
         resend_hz: float = 10.0,
-        perception: bool = True,
+        perception: str | bool = "camera",
+        markers: Mapping[str, str] | None = None,
+        camera: str = "seg",
         pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
         connect_timeout: float = 5.0,
         unavailable_after: float = 5.0,
@@ -132,7 +137,16 @@ class AiboDriver:
         self.ports = ports
         self.clock = ScaledClock(speed)
         self.resend_period = 1.0 / resend_hz
-        self.use_perception = perception
+        # "camera" (the default: what a real robot sees), "truth" (the simulator's feed), "none";
+        # True and False are the old spellings of "truth" and "none"
+        mode = ("truth" if perception else "none") if isinstance(perception, bool) else perception
+        if mode not in ("camera", "truth", "none"):
+            raise BiteError(f"unknown perception {perception!r} (camera, truth or none)")
+        self.perception = mode
+        self.use_perception = mode == "truth"
+        self.camera = camera  # "seg" (SegCam, segmented on board) or "raw" (RawCam JPEG)
+        self.vision = CameraPerception(robot, model, markers or {}) if mode == "camera" else None
+        self._camera_on = False
         self.connect_timeout = connect_timeout
         self.unavailable_after = unavailable_after
         self.stats = AiboStats()
@@ -147,6 +161,8 @@ class AiboDriver:
         self._fresh = asyncio.Event()
         self._loaded: dict[str, asyncio.Event] = {}
         self._load_ports: dict[str, int] = {}
+        self._load_args: dict[str, str] = {}
+        self._announced: dict[str, str] = {}  # GUI name -> "load" or "close", as last announced
         self._estopped = True
         self._estop_changed = asyncio.Event()
         self._down_since: float | None = None
@@ -187,6 +203,8 @@ class AiboDriver:
         self._components = [0.0, 0.0, 0.0]
         with contextlib.suppress(OSError, ConnectionError):
             self._write_walk(force=True)
+            if self._camera_on:  # leave the camera server as it was found
+                self._write("controller", f'!root "TekkotsuMon" "{self._camera_item()}"\n'.encode())
             await self._send_estop("stop")
             for link in self._links.values():
                 if link.writer is not None:
@@ -265,12 +283,39 @@ class AiboDriver:
         await self._select(SERVERS)
         for name in SERVERS:
             await self._open_server(name)
+        if self.vision is not None:
+            await self._start_camera()
         if self.use_perception:
             try:
                 await self._open("perception", self.ports.perception, self._read_perception, attempts=1)
             except OSError:
                 _log.info("no_perception_feed", robot=self.robot, host=self.host)
                 self.use_perception = False
+
+    def _camera_item(self) -> str:
+        names = {"seg": ("SegCam", "Seg Cam Server"), "raw": ("RawCam", "Raw Cam Server")}[self.camera]
+        return names[0] if (self.flavor or "5.x") == "5.x" else names[1]
+
+    async def _start_camera(self) -> None:
+        """Start the camera server from the TekkotsuMon menu (a toggle) and read its stream."""
+        gui = "SegVisionGUI" if self.camera == "seg" else "RawVisionGUI"
+        for _ in range(2):  # a server left running by someone else is stopped by the first toggle
+            announced = self._loaded[gui] = self._loaded["close:" + gui] = asyncio.Event()
+            self._announced.pop(gui, None)
+            self._write("controller", f'!root "TekkotsuMon" "{self._camera_item()}"\n'.encode())
+            async with asyncio.timeout(self.connect_timeout):
+                await announced.wait()
+            if self._announced.get(gui) == "load":
+                break
+        else:
+            raise TimeoutError("the camera server did not start")
+        self._camera_on = True
+        args = shlex.split(self._load_args.get(gui, ""))
+        transport = args[2] if len(args) > 2 else "udp"
+        port = self._load_ports.get(gui, 10011 if self.camera == "raw" else 10012)
+        assert self._tg is not None and self.vision is not None
+        job = self.vision.run(self.host, port, transport)
+        self._tasks.append(self._tg.create_task(job, name=f"aibo:{self.robot}:camera"))
 
     async def _select(self, servers: tuple[str, ...]) -> None:
         """``!select`` each server by its menu name, trying the 5.x names first unless told."""
@@ -422,7 +467,15 @@ class AiboDriver:
                 _cls, name, port = fields[0], fields[1], fields[2]
                 with contextlib.suppress(ValueError):
                     self._load_ports[name] = int(port)
+                self._load_args[name] = fields[3]
+                self._announced[name] = "load"
                 ev = self._loaded.get(name)
+                if ev is not None:
+                    ev.set()
+            elif line.strip() == b"close":
+                gone = (await reader.readline()).decode("latin-1").rstrip("\n")
+                self._announced[gone] = "close"
+                ev = self._loaded.get("close:" + gone)
                 if ev is not None:
                     ev.set()
 
@@ -477,7 +530,10 @@ class AiboDriver:
             self._y += (f * sn + s * c) * dt
             self._heading = math.atan2(math.sin(self._heading + r * dt), math.cos(self._heading + r * dt))
         self._last_ts = ws.timestamp
-        tilt, pan, _ = ws.head(self.model)
+        tilt, pan, third = ws.head(self.model)
+        if self.vision is not None:
+            self.vision.head_sample(ws.timestamp, tilt, pan, third)
+            self._seen = self.vision.current(ws.timestamp)
         sensors = {f"sensor_{n}": v for n, v in zip(self.model.sensor_names, ws.sensors, strict=False)}
         sensors.update({f"button_{n}": v for n, v in zip(self.model.button_names, ws.buttons, strict=False)})
         self._latest = Reading(t, self._x, self._y, self._heading, pan, tilt, self._seen, sensors)

@@ -3,14 +3,27 @@
 from __future__ import annotations
 
 import random
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 from ..kinematic import KinematicWorld
+from .camgeom import COLORS
 from .protocol import PORTS, Ports
 from .simulator import SimAibo, loopback_host, port_free
 
-__all__ = ["FleetConfig", "SimFleet", "free_block"]
+__all__ = ["FleetConfig", "SimFleet", "free_block", "marker_colors"]
+
+_SPARE = ("pink", "blue", "orange", "yellow", "green")
+
+
+def marker_colors(robots: Sequence[str], wanted: Mapping[str, str | None]) -> dict[str, str]:
+    """Each robot's marker colour: its own (a spec's ``color``) when the camera knows it, else a spare one."""
+    out = {r: str(c) for r, c in wanted.items() if r in robots and c in COLORS}
+    spare = [c for c in _SPARE if c not in out.values()]
+    for r in robots:
+        if r not in out and spare:
+            out[r] = spare.pop(0)
+    return out
 
 
 @dataclass(frozen=True)
@@ -27,6 +40,7 @@ class FleetConfig:
     startup_delay: float = 0.2
     bind: str | None = None  # every robot on this address (robot i's ports shifted by i * stride)
     stride: int = 100
+    perception: str = "camera"  # how the adapters see teammates: camera, truth (the 10090 feed) or none
 
 
 def free_block(ports: Ports, count: int, preferred: str = "127.0.1") -> str:
@@ -44,8 +58,14 @@ def free_block(ports: Ports, count: int, preferred: str = "127.0.1") -> str:
 class SimFleet:
     """Simulated AIBOs named after the spec's robots, at their start poses."""
 
-    def __init__(self, robots: Sequence[tuple[str, tuple[float, float, float]]], config: FleetConfig) -> None:
+    def __init__(
+        self,
+        robots: Sequence[tuple[str, tuple[float, float, float]]],
+        config: FleetConfig,
+        markers: Mapping[str, str | None] | None = None,
+    ) -> None:
         self.config = config
+        self.markers = marker_colors([r for r, _ in robots], markers or {})
         self.world = KinematicWorld(speed=config.speed, noise=config.noise, seed=config.seed)
         self.sims: dict[str, SimAibo] = {}
         for i, (robot, pose) in enumerate(robots):
@@ -60,6 +80,7 @@ class SimFleet:
                 ports=ports,
                 startup_delay=config.startup_delay,
                 pose=pose,
+                markers=self.markers,
             )
 
     def host(self, robot: str) -> str:

@@ -32,12 +32,13 @@ import json
 import math
 import shlex
 import socket
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 import structlog
 
 from ..kinematic import KinematicWorld
+from .camera import SimCamera
 from .protocol import GUI_CLASSES, MODELS, PORTS, Ports, WorldState, encode_worldstate, menu_names, parse_records
 
 __all__ = ["SimAibo", "SimCounters"]
@@ -171,6 +172,7 @@ class SimAibo:
         startup_delay: float = 0.2,
         autostart: bool = False,
         pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        markers: Mapping[str, str] | None = None,
     ) -> None:
         if model not in MODELS:
             raise ValueError(f"unknown model {model!r} (models: {', '.join(MODELS)})")
@@ -211,6 +213,11 @@ class SimAibo:
         }
         self._starting: set[str] = set()
         world.on_step(self._step)
+        self.camera = SimCamera(  # RawCam and SegCam (camera.py); markers: robot -> colour name
+            world, robot, host, model=model, flavor=flavor, markers=markers or {}, settings=self.settings,
+            head=lambda: (self.body.tilt, self.body.pan, self.head_target[2]), announce=self._announce,
+            port_offset=ports.controller - PORTS.controller,
+        )  # fmt: skip
 
     # -- lifecycle ------------------------------------------------------------------------------
 
@@ -226,6 +233,7 @@ class SimAibo:
         """Power off: every port closes."""
         for port in self._ports.values():
             await port.stop()
+        await self.camera.close()
         self.body.cmd = (0.0, 0.0, 0.0)
 
     def drop_connections(self) -> None:
@@ -260,6 +268,8 @@ class SimAibo:
 
     async def _command(self, args: list[str], writer: asyncio.StreamWriter) -> None:
         if not args:
+            return
+        if await self.camera.command(args):
             return
         cmd, rest = args[0], args[1:]
         if cmd == "!select" and rest:

@@ -1,0 +1,234 @@
+"""Teammates in a camera frame: colour blobs, then bearing and distance from the camera's geometry.
+
+The pipeline (docs/camera.md §4):
+
+1. :func:`find_blobs`: per colour index, the largest 4-connected region (runs merged row to row,
+   as CMVision does), at least ``min_area`` pixels, with its bounding box and which of its sides
+   touch the image border (*clipped*) or another colour (*occluded*: a nearer teammate in front);
+2. :func:`estimate`: the blob's centre column gives the horizontal direction from the camera
+   (head pan, tilt and nod through :func:`~.camgeom.camera_pose`); along that direction the range
+   to the marker's axis is solved so that the marker's predicted image extent (a band of known
+   radius and height) matches the blob's: its width when neither side is cut, its height when
+   neither top nor bottom is, both weighted by their pixel counts; failing both, its top edge.
+
+Distances are from the body origin to the teammate's axis (mm), bearings relative to the body's
+heading (rad, positive to the left), as :class:`~bite.robots.driver.Sighting` has them.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from .camgeom import COLORS, MARKER, CameraSpec, Marker, Pose, camera_pose
+
+__all__ = ["Blob", "Estimate", "estimate", "find_blobs", "match_colors", "segment_yuv"]
+
+
+@dataclass(frozen=True)
+class Blob:
+    """A colour region: pixel count, inclusive bounding box, centroid, and which sides are cut."""
+
+    index: int
+    area: int
+    x1: int
+    y1: int
+    x2: int
+    y2: int
+    cx: float
+    cy: float
+    cut: frozenset[str]  # of "left", "right", "top", "bottom": clipped by the border or occluded
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """Where a blob's teammate is: distance (mm), bearing (rad), and what the range came from."""
+
+    distance: float
+    bearing: float
+    method: str  # "width", "height", "width+height" or "top"
+
+
+def _runs(image: np.ndarray, index: int) -> list[tuple[int, int, int]]:
+    """(row, first column, last column) of each run of ``index``."""
+    mask = np.zeros((image.shape[0], image.shape[1] + 2), np.int8)
+    mask[:, 1:-1] = image == index
+    d = np.diff(mask, axis=1)
+    rs, starts = np.nonzero(d == 1)
+    _, ends = np.nonzero(d == -1)
+    return list(zip(rs.tolist(), starts.tolist(), (ends - 1).tolist(), strict=True))
+
+
+def _largest(runs: list[tuple[int, int, int]]) -> list[tuple[int, int, int]]:
+    parent = list(range(len(runs)))
+
+    def root(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    by_row: dict[int, list[int]] = {}
+    for i, (r, _, _) in enumerate(runs):
+        by_row.setdefault(r, []).append(i)
+    for i, (r, a, b) in enumerate(runs):
+        for j in by_row.get(r - 1, ()):
+            _, c, d = runs[j]
+            if a <= d and c <= b:
+                parent[root(i)] = root(j)
+    groups: dict[int, list[tuple[int, int, int]]] = {}
+    for i, run in enumerate(runs):
+        groups.setdefault(root(i), []).append(run)
+    return max(groups.values(), key=lambda g: sum(b - a + 1 for _, a, b in g))
+
+
+def find_blobs(image: np.ndarray, indices: Iterable[int], min_area: int = 8) -> dict[int, Blob]:
+    """The largest region of each colour index in ``image`` (rows x columns), if big enough."""
+    h, w = image.shape
+    out: dict[int, Blob] = {}
+    for index in indices:
+        runs = _runs(image, index)
+        if not runs:
+            continue
+        group = _largest(runs)
+        area = sum(b - a + 1 for _, a, b in group)
+        if area < min_area:
+            continue
+        x1, x2 = min(a for _, a, _ in group), max(b for _, _, b in group)
+        y1, y2 = min(r for r, _, _ in group), max(r for r, _, _ in group)
+        cx = sum((a + b) / 2 * (b - a + 1) for _, a, b in group) / area
+        cy = sum(r * (b - a + 1) for r, a, b in group) / area
+        cut = set()
+        sides = {
+            "left": (x1 == 0, image[y1 : y2 + 1, max(0, x1 - 1)]),
+            "right": (x2 == w - 1, image[y1 : y2 + 1, min(w - 1, x2 + 1)]),
+            "top": (y1 == 0, image[max(0, y1 - 1), x1 : x2 + 1]),
+            "bottom": (y2 == h - 1, image[min(h - 1, y2 + 1), x1 : x2 + 1]),
+        }
+        for side, (border, beyond) in sides.items():
+            if border or bool(np.any((beyond != 0) & (beyond != index))):
+                cut.add(side)
+        out[index] = Blob(index, area, x1, y1, x2, y2, cx, cy, frozenset(cut))
+    return out
+
+
+def match_colors(table: Sequence[tuple[int, int, int]], names: Iterable[str]) -> dict[str, int]:
+    """The index of each named default.col colour in a frame's colour table (matched by RGB)."""
+    out = {}
+    for name in names:
+        if name not in COLORS:
+            continue
+        want = COLORS[name][1]
+        best = min(range(len(table)), key=lambda i: sum((a - b) ** 2 for a, b in zip(table[i], want, strict=True)))
+        if table and sum((a - b) ** 2 for a, b in zip(table[best], want, strict=True)) <= 30**2 and best != 0:
+            out[name] = best
+    return out
+
+
+def segment_yuv(yuv: np.ndarray, table: Sequence[tuple[int, int, int]], chroma: float = 24.0) -> np.ndarray:
+    """Classify Y/U/V pixels to the nearest table colour by chroma (0 when none is within ``chroma``)."""
+    from .camgeom import rgb_to_yuv
+
+    ref = np.array([rgb_to_yuv(*c) for c in table], np.float32)
+    uv = yuv[..., 1:].astype(np.float32)
+    dist = np.linalg.norm(uv[..., None, :] - ref[None, None, :, 1:], axis=-1)
+    best = np.argmin(dist, axis=-1)
+    ok = np.take_along_axis(dist, best[..., None], axis=-1)[..., 0] <= chroma
+    return np.where(ok & (best > 1), best, 0).astype(np.uint8)
+
+
+def _extent(
+    pose: Pose, cx: float, cy: float, s: float, u: tuple[float, float], marker: Marker, w: int
+) -> tuple[float, ...]:
+    """Predicted left, right, top, bottom (pixel-index units) of a band whose axis is ``s`` along ``u``."""
+    r = marker.radius
+    ax, ay = cx + s * u[0], cy + s * u[1]
+    phi = math.acos(min(1.0, r / s))
+    bx, by = -u[0], -u[1]  # from the axis back to the camera
+    tangents = []
+    for sign in (1.0, -1.0):
+        c, sn = math.cos(sign * phi), math.sin(sign * phi)
+        tangents.append((ax + r * (c * bx - sn * by), ay + r * (sn * bx + c * by)))
+    front = (ax + r * bx, ay + r * by)
+    floor = pose.spec.floor
+    zt, zb, zm = marker.top - floor, marker.bottom - floor, (marker.top + marker.bottom) / 2 - floor
+    cols: list[float] = []
+    tops: list[float] = []
+    bottoms: list[float] = []
+    for x, y in tangents:
+        for z, sink in ((zm, cols), (zt, tops), (zb, bottoms)):
+            q = pose.project((x, y, z), w)
+            if q is None:
+                return ()
+            sink.append(q[0] if sink is cols else q[1])
+    for z, sink in ((zt, tops), (zb, bottoms)):
+        q = pose.project((front[0], front[1], z), w)
+        if q is None:
+            return ()
+        sink.append(q[1])
+    return (min(cols), max(cols), min(tops), max(bottoms))
+
+
+def _solve(f: Callable[[float], float | None], lo: float, hi: float) -> float:
+    """The range in [lo, hi] where the decreasing ``f`` crosses zero (bisection in log space)."""
+    a, b = math.log(lo), math.log(hi)
+    for _ in range(20):
+        m = (a + b) / 2
+        v = f(math.exp(m))
+        if v is None or v > 0:
+            a = m
+        else:
+            b = m
+    return math.exp((a + b) / 2)
+
+
+def estimate(
+    blob: Blob, spec: CameraSpec, head: tuple[float, float, float], w: int, marker: Marker = MARKER
+) -> Estimate | None:
+    """Distance and bearing of the teammate whose marker makes ``blob`` in a ``w``-wide layer."""
+    pose = camera_pose(spec, *head)
+    d = pose.to_body(pose.pixel_ray((blob.x1 + blob.x2) / 2, (blob.y1 + blob.y2) / 2, w))
+    norm = math.hypot(d[0], d[1])
+    if norm < 1e-6:
+        return None
+    u = (d[0] / norm, d[1] / norm)
+    px, py = pose.p[0], pose.p[1]
+    lo, hi = marker.radius + 20.0, 20000.0
+    width_px, height_px = blob.x2 - blob.x1 + 1, blob.y2 - blob.y1 + 1
+    sides = {"left", "right"} & blob.cut
+    ends = {"top", "bottom"} & blob.cut
+    if sides and ends and "top" in blob.cut:
+        return None
+    method = "+".join(n for n, cut in (("width", sides), ("height", ends)) if not cut) or "top"
+
+    def solve(u: tuple[float, float]) -> float:
+        def ext(s: float) -> tuple[float, ...]:
+            return _extent(pose, px, py, s, u, marker, w)
+
+        parts: list[tuple[float, float]] = []
+        if not sides:
+            parts.append((_solve(lambda s: (e[1] - e[0] - width_px) if (e := ext(s)) else None, lo, hi), width_px))
+        if not ends:
+            parts.append((_solve(lambda s: (e[3] - e[2] - height_px) if (e := ext(s)) else None, lo, hi), height_px))
+        if parts:
+            return sum(s * wt for s, wt in parts) / sum(wt for _, wt in parts)
+        # the top edge rises in the image as the band goes farther (the camera is above it)
+        return _solve(lambda s: (e[2] - (blob.y1 - 0.5)) if (e := ext(s)) else None, lo, hi)
+
+    s = solve(u)
+    if len(sides) == 1:
+        # one side cut by the border or a nearer teammate: aim so that the other edge falls where it is seen
+        fx = (w / 2) / math.tan(spec.hfov / 2)
+        for _ in range(4):
+            e = _extent(pose, px, py, s, u, marker, w)
+            if not e:
+                break
+            delta = e[1] - (blob.x2 + 0.5) if "left" in sides else e[0] - (blob.x1 - 0.5)
+            a = delta / fx  # predicted edge too far right: the teammate is more to the left
+            u = (u[0] * math.cos(a) - u[1] * math.sin(a), u[0] * math.sin(a) + u[1] * math.cos(a))
+            s = solve(u)
+    x, y = px + s * u[0], py + s * u[1]
+    return Estimate(math.hypot(x, y), math.atan2(y, x), method)
