@@ -3,7 +3,8 @@
 The pipeline (docs/camera.md §4):
 
 1. :func:`find_blobs`: per colour index, the largest 4-connected region (runs merged row to row,
-   as CMVision does), at least ``min_area`` pixels, with its bounding box and which of its sides
+   as CMVision does) together with any other at least a quarter its size (a marker split by the
+   border or by a nearer teammate), at least ``min_area`` pixels, with its bounding box and which of its sides
    touch the image border (*clipped*) or another colour (*occluded*: a nearer teammate in front);
 2. :func:`estimate`: the blob's centre column gives the horizontal direction from the camera
    (head pan, tilt and nod through :func:`~.camgeom.camera_pose`); along that direction the range
@@ -62,7 +63,8 @@ def _runs(image: np.ndarray, index: int) -> list[tuple[int, int, int]]:
     return list(zip(rs.tolist(), starts.tolist(), (ends - 1).tolist(), strict=True))
 
 
-def _largest(runs: list[tuple[int, int, int]]) -> list[tuple[int, int, int]]:
+def _merged(runs: list[tuple[int, int, int]]) -> list[tuple[int, int, int]]:
+    """The largest region with every other at least a quarter its size (one marker cut in two)."""
     parent = list(range(len(runs)))
 
     def root(i: int) -> int:
@@ -82,7 +84,8 @@ def _largest(runs: list[tuple[int, int, int]]) -> list[tuple[int, int, int]]:
     groups: dict[int, list[tuple[int, int, int]]] = {}
     for i, run in enumerate(runs):
         groups.setdefault(root(i), []).append(run)
-    return max(groups.values(), key=lambda g: sum(b - a + 1 for _, a, b in g))
+    sized = sorted(((sum(b - a + 1 for _, a, b in g), g) for g in groups.values()), key=lambda x: -x[0])
+    return [run for size, g in sized if size * 4 >= sized[0][0] for run in g]
 
 
 def find_blobs(image: np.ndarray, indices: Iterable[int], min_area: int = 8) -> dict[int, Blob]:
@@ -93,7 +96,7 @@ def find_blobs(image: np.ndarray, indices: Iterable[int], min_area: int = 8) -> 
         runs = _runs(image, index)
         if not runs:
             continue
-        group = _largest(runs)
+        group = _merged(runs)
         area = sum(b - a + 1 for _, a, b in group)
         if area < min_area:
             continue
@@ -159,11 +162,13 @@ def _extent(
     tops: list[float] = []
     bottoms: list[float] = []
     for x, y in tangents:
-        for z, sink in ((zm, cols), (zt, tops), (zb, bottoms)):
+        for z, sink in ((zm, None), (zt, tops), (zb, bottoms)):
             q = pose.project((x, y, z), w)
             if q is None:
                 return ()
-            sink.append(q[0] if sink is cols else q[1])
+            cols.append(q[0])  # a rolled image (pan with tilt or nod) widens the band's box
+            if sink is not None:
+                sink.append(q[1])
     for z, sink in ((zt, tops), (zb, bottoms)):
         q = pose.project((front[0], front[1], z), w)
         if q is None:
@@ -219,6 +224,19 @@ def estimate(
         return _solve(lambda s: (e[2] - (blob.y1 - 0.5)) if (e := ext(s)) else None, lo, hi)
 
     s = solve(u)
+    if method != "top" and "top" not in blob.cut:
+        # the band's top edge must fall where the range says: a sliver of the band (its middle below
+        # the image, say) has a misleading width or height, but its top edge is still right
+        e = _extent(pose, px, py, s, u, marker, w)
+        if not e or abs(e[2] - (blob.y1 - 0.5)) > 3.0:
+            method = "top"
+            s = _solve(
+                lambda s: (e[2] - (blob.y1 - 0.5)) if (e := _extent(pose, px, py, s, u, marker, w)) else None, lo, hi
+            )
+    if sides:
+        e = _extent(pose, px, py, s, u, marker, w)
+        if not e or width_px < 0.4 * (e[1] - e[0]):
+            return None  # a sliver at the border or beside a nearer teammate: its direction is unknown
     if len(sides) == 1:
         # one side cut by the border or a nearer teammate: aim so that the other edge falls where it is seen
         fx = (w / 2) / math.tan(spec.hfov / 2)

@@ -1,0 +1,192 @@
+"""``python -m bench.camera [--runs N] [--speed S] [--samples N]``: what camera perception costs.
+
+Two measurements, nothing asserted:
+
+1. *The estimate's error*: teammates placed at random (range 300-3000 mm, anywhere in view) and
+   rendered, SegCam-encoded, decoded and estimated exactly as the adapter does, for a level head
+   (the formation's) and for a pitched head (tilt and nod); error against the true bearing and
+   distance, by range band.
+2. *The formation*: ``examples/formation/formation.yaml`` (configuration 1) run in one process with
+   simulated AIBOs, camera perception against the simulator's ground-truth feed: task time, the
+   followers' own view of their slot error, and the true slot error sampled from the world at
+   every step.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import math
+import random
+import statistics
+import sys
+from pathlib import Path
+from typing import Any
+
+from bite import team as team_mod
+from bite.logs import configure_logging
+from bite.robots.aibo import FleetConfig, SimFleet
+from bite.robots.aibo.camframe import decode_frame, encode_segcam
+from bite.robots.aibo.camgeom import CAMERAS
+from bite.robots.aibo.camrender import Target, palette, render
+from bite.robots.aibo.vision import estimate, find_blobs
+from bite.spec import load_team
+
+from .common import table
+
+FORMATION = Path(__file__).resolve().parent.parent / "examples" / "formation" / "formation.yaml"
+BANDS = ((300, 700), (700, 1500), (1500, 3000))
+
+
+def perception_error(samples: int, seed: int = 1) -> dict[str, Any]:
+    """Bearing and distance error of rendered, encoded, decoded and estimated teammates, by band."""
+    spec = CAMERAS["ERS-7"]
+    w, h = spec.layer_size(1)
+    rng = random.Random(seed)
+    rows: dict[str, list[tuple[float, float, float] | None]] = {}
+    for k in range(samples):
+        level = k % 2 == 0
+        d = rng.uniform(300, 3000)
+        pan = rng.uniform(-1.5, 1.5)
+        b = pan + rng.uniform(-0.45, 0.45)  # within the field of view (half of 56.9 degrees)
+        head = (0.0, pan, 0.0) if level else (rng.uniform(-0.3, 0.0), pan, rng.uniform(-0.2, 0.3))
+        img = render(spec, head, [Target(d * math.cos(b), d * math.sin(b), 5)], w, h)
+        frame, _ = decode_frame(encode_segcam(img, palette(), layer=4, ts=0, frame=k))
+        assert frame.indices is not None
+        blob = find_blobs(frame.indices, [5]).get(5)
+        est = estimate(blob, spec, head, w) if blob is not None else None
+        band = next(f"{lo}-{hi}" for lo, hi in BANDS if lo <= d < hi or hi == 3000)
+        key = f"{'level' if level else 'pitched'} {band}"
+        if img.any():  # something of it is in the image at all
+            rows.setdefault(key, []).append(
+                None if est is None else (d, (est.distance - d) / d * 100, math.degrees(est.bearing - b))
+            )
+    out = {}
+    for key, vals in sorted(rows.items()):
+        got = [v for v in vals if v is not None]
+        de, be = [v[1] for v in got], [v[2] for v in got]
+        out[key] = {
+            "n": len(vals),
+            "detected": len(got),
+            "distance_bias_pct": round(statistics.fmean(de), 2) if de else None,
+            "distance_rms_pct": round(math.sqrt(statistics.fmean(x * x for x in de)), 2) if de else None,
+            "distance_p95_abs_pct": round(sorted(abs(x) for x in de)[int(0.95 * (len(de) - 1))], 2) if de else None,
+            "bearing_rms_deg": round(math.sqrt(statistics.fmean(x * x for x in be)), 3) if be else None,
+            "bearing_max_abs_deg": round(max(abs(x) for x in be), 3) if be else None,
+        }
+    return out
+
+
+class _Sampler:
+    """True slot error of each follower, from the world's poses at every step (set as SimFleet)."""
+
+    slots: dict[str, tuple[str, float, float]] = {}  # follow behavior -> (target behavior, behind, left)
+    stacks: dict[str, list[str]] = {}
+    errors: list[float] = []
+
+    @classmethod
+    def fleet(cls, *args: Any, **kw: Any) -> SimFleet:
+        fleet = SimFleet(*args, **kw)
+        fleet.world.on_step(lambda t: cls.sample(fleet))
+        return fleet
+
+    @classmethod
+    def sample(cls, fleet: SimFleet) -> None:
+        running = {s[-1]: r for r, s in cls.stacks.items() if s}
+        bodies = fleet.world.bodies
+        for robot, stack in cls.stacks.items():
+            slot = cls.slots.get(stack[-1]) if stack else None
+            target = running.get(slot[0]) if slot else None
+            if slot is None or target is None or robot not in bodies or target not in bodies:
+                continue
+            me, it = bodies[robot], bodies[target]
+            c, s = math.cos(me.heading), math.sin(me.heading)
+            dx, dy = it.x - me.x, it.y - me.y
+            rel = (c * dx + s * dy, -s * dx + c * dy)
+            cls.errors.append(math.hypot(rel[0] - slot[1], rel[1] + slot[2]))
+
+
+async def formation(perception: str, speed: float) -> dict[str, Any]:
+    """One run of the formation with ``perception`` (camera or truth)."""
+    team = load_team(str(FORMATION), "1")
+    _Sampler.slots = {
+        name: (str(b.params["target"]), float(b.params.get("behind", 500)), float(b.params.get("left", 0)))
+        for name, b in team.spec.behaviors.items()
+        if "target" in b.params
+    }
+    _Sampler.stacks, _Sampler.errors = {}, []
+
+    def on_state(state: Any) -> None:
+        _Sampler.stacks[state.sender] = list(state.stack)
+
+    team_mod.SimFleet = _Sampler.fleet  # type: ignore[assignment,misc]
+    try:
+        report = await team_mod.run_team(
+            team, speed=speed, on_state=on_state, fleet=FleetConfig(perception=perception)
+        )
+    finally:
+        team_mod.SimFleet = SimFleet  # type: ignore[misc]
+    errs = sorted(_Sampler.errors)
+    return {
+        "ok": report.ok,
+        "task_s": round(report.robot_task_s, 2),
+        "seen_error_mean_mm": round(report.extra("formation_error.mean") or float("nan"), 1),
+        "true_error_mean_mm": round(statistics.fmean(errs), 1) if errs else None,
+        "true_error_p95_mm": round(errs[int(0.95 * (len(errs) - 1))], 1) if errs else None,
+        "collisions": report.world.collisions if report.world else None,
+    }
+
+
+async def main_async(runs: int, speed: float, samples: int) -> dict[str, Any]:
+    results: dict[str, Any] = {"perception_error": perception_error(samples), "formation": {}}
+    for perception in ("camera", "truth"):
+        results["formation"][perception] = [await formation(perception, speed) for _ in range(runs)]
+    return results
+
+
+def report(results: dict[str, Any]) -> str:
+    err = results["perception_error"]
+    out = [
+        table(
+            "Camera estimate against ground truth (ERS-7 SegCam 208x160; distance error in %, bearing in degrees)",
+            ["head, range mm", "n", "detected", "dist bias", "dist rms", "dist p95", "bearing rms", "bearing max"],
+            [
+                [k, v["n"], v["detected"], v["distance_bias_pct"], v["distance_rms_pct"], v["distance_p95_abs_pct"],
+                 v["bearing_rms_deg"], v["bearing_max_abs_deg"]]
+                for k, v in err.items()
+            ],  # fmt: skip
+        )
+    ]
+    rows = []
+    for perception, runs in results["formation"].items():
+        for i, r in enumerate(runs):
+            rows.append([perception, i + 1, r["ok"], r["task_s"], r["seen_error_mean_mm"], r["true_error_mean_mm"],
+                         r["true_error_p95_mm"], r["collisions"]])  # fmt: skip
+    out.append(
+        table(
+            "Formation (configuration 1): camera perception against the ground-truth feed",
+            ["perception", "run", "ok", "task s (robot)", "seen err mean", "true err mean", "true err p95", "collisions"],
+            rows,
+        )
+    )
+    return "\n".join(out)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--runs", type=int, default=3, help="formation runs per perception")
+    parser.add_argument("--speed", type=float, default=2.0, help="simulated time runs this many times faster")
+    parser.add_argument("--samples", type=int, default=2000, help="placements for the estimate's error")
+    parser.add_argument("--json", help="also write the results here")
+    args = parser.parse_args()
+    configure_logging("error")
+    results = asyncio.run(main_async(args.runs, args.speed, args.samples))
+    print(report(results))
+    if args.json:
+        Path(args.json).write_text(json.dumps(results, indent=2))
+    sys.exit(0)
+
+
+if __name__ == "__main__":
+    main()
