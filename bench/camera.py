@@ -22,7 +22,7 @@ import random
 import statistics
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 from bite import team as team_mod
 from bite.logs import configure_logging
@@ -81,9 +81,9 @@ def perception_error(samples: int, seed: int = 1) -> dict[str, Any]:
 class _Sampler:
     """True slot error of each follower, from the world's poses at every step (set as SimFleet)."""
 
-    slots: dict[str, tuple[str, float, float]] = {}  # follow behavior -> (target behavior, behind, left)
-    stacks: dict[str, list[str]] = {}
-    errors: list[float] = []
+    slots: ClassVar[dict[str, tuple[str, float, float]]] = {}  # follow behavior -> (target, behind, left)
+    stacks: ClassVar[dict[str, list[str]]] = {}
+    errors: ClassVar[list[float]] = []
 
     @classmethod
     def fleet(cls, *args: Any, **kw: Any) -> SimFleet:
@@ -122,9 +122,7 @@ async def formation(perception: str, speed: float) -> dict[str, Any]:
 
     team_mod.SimFleet = _Sampler.fleet  # type: ignore[assignment,misc]
     try:
-        report = await team_mod.run_team(
-            team, speed=speed, on_state=on_state, fleet=FleetConfig(perception=perception)
-        )
+        report = await team_mod.run_team(team, speed=speed, on_state=on_state, fleet=FleetConfig(perception=perception))
     finally:
         team_mod.SimFleet = SimFleet  # type: ignore[misc]
     errs = sorted(_Sampler.errors)
@@ -147,15 +145,13 @@ async def main_async(runs: int, speed: float, samples: int) -> dict[str, Any]:
 
 def report(results: dict[str, Any]) -> str:
     err = results["perception_error"]
+    cols = ("n", "detected", "distance_bias_pct", "distance_rms_pct", "distance_p95_abs_pct")
+    cols += ("bearing_rms_deg", "bearing_max_abs_deg")
     out = [
         table(
             "Camera estimate against ground truth (ERS-7 SegCam 208x160; distance error in %, bearing in degrees)",
             ["head, range mm", "n", "detected", "dist bias", "dist rms", "dist p95", "bearing rms", "bearing max"],
-            [
-                [k, v["n"], v["detected"], v["distance_bias_pct"], v["distance_rms_pct"], v["distance_p95_abs_pct"],
-                 v["bearing_rms_deg"], v["bearing_max_abs_deg"]]
-                for k, v in err.items()
-            ],  # fmt: skip
+            [[k, *(v[c] for c in cols)] for k, v in err.items()],
         )
     ]
     rows = []
@@ -166,7 +162,7 @@ def report(results: dict[str, Any]) -> str:
     out.append(
         table(
             "Formation (configuration 1): camera perception against the ground-truth feed",
-            ["perception", "run", "ok", "task s (robot)", "seen err mean", "true err mean", "true err p95", "collisions"],
+            ["perception", "run", "ok", "task s (robot)", "seen err", "true err mean", "true err p95", "collisions"],
             rows,
         )
     )
