@@ -13,6 +13,7 @@ from __future__ import annotations
 import asyncio
 import bisect
 import contextlib
+import socket
 from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -179,7 +180,15 @@ class CameraPerception:
         backoff = 0.1
         while True:
             try:
-                reader, writer = await asyncio.wait_for(asyncio.open_connection(host, port), 5.0)
+                sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 16384)  # never a backlog of old frames
+                sock.setblocking(False)
+                try:
+                    await asyncio.wait_for(asyncio.get_running_loop().sock_connect(sock, (host, port)), 5.0)
+                except BaseException:
+                    sock.close()
+                    raise
+                reader, writer = await asyncio.open_connection(sock=sock)
             except (OSError, TimeoutError):
                 await asyncio.sleep(backoff)
                 backoff = min(2.0, backoff * 2)

@@ -21,7 +21,9 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import socket
+import fcntl
+import struct
+import termios
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
@@ -114,9 +116,6 @@ class _Stream:
             self.cam.counters.refused += 1
             writer.transport.abort()
             return
-        sock = writer.get_extra_info("socket")
-        if sock is not None:  # about one frame in the kernel: the rest is dropped, not queued
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 32768)
         self.writer = writer
         if self.server is not None:
             self.server.close()  # one client: not listening while it is here
@@ -160,11 +159,23 @@ class _Stream:
             return True
         w = self.writer
         if w is not None and not w.transport.is_closing():
-            if not force and w.transport.get_write_buffer_size() > 0:
-                return False
+            if not force and w.transport.get_write_buffer_size() + _unsent(w) > len(data):
+                return False  # more than one frame still waiting: drop this one
             w.write(data)
             return True
         return False
+
+
+def _unsent(writer: asyncio.StreamWriter) -> int:
+    """Bytes still in the kernel's send queue (Linux SIOCOUTQ; 0 where it cannot be asked)."""
+    sock = writer.get_extra_info("socket")
+    if sock is None or not hasattr(termios, "TIOCOUTQ"):
+        return 0
+    try:
+        buf = fcntl.ioctl(sock.fileno(), termios.TIOCOUTQ, b"\0\0\0\0")
+    except OSError:
+        return 0
+    return int(struct.unpack("<i", buf)[0])
 
 
 class SimCamera:
