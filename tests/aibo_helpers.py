@@ -9,7 +9,7 @@ import struct
 from collections.abc import AsyncIterator, Callable
 
 from bite.robots import KinematicWorld
-from bite.robots.aibo import PORTS, AiboDriver, SimAibo
+from bite.robots.aibo import PORTS, AiboDriver, SimAibo, marker_colors
 
 _opened: list[asyncio.StreamWriter] = []
 
@@ -35,6 +35,7 @@ async def sim_world(
             model=model,
             startup_delay=startup_delay,
             pose=(0.0, 600.0 * i, 0.0),
+            markers=marker_colors(robots, {}),
         )
         for i, r in enumerate(robots)
     }
@@ -112,6 +113,7 @@ async def connect_retry(host: str, port: int, within: float = 5.0) -> tuple[asyn
 @contextlib.asynccontextmanager
 async def driving(world: KinematicWorld, sim: SimAibo, **kw: object) -> AsyncIterator[AiboDriver]:
     """An adapter started against ``sim`` (at the world's speed), closed afterwards."""
+    kw.setdefault("markers", sim.camera.colors)  # the adapter sees teammates through the camera
     d = AiboDriver(sim.robot, sim.host, speed=world.speed, **kw)  # type: ignore[arg-type]
     await d.start()
     try:

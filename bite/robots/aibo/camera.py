@@ -200,7 +200,8 @@ class SimCamera:
         self.host = host
         self.spec = CAMERAS[model]
         self.names = _NAMES["5.x" if flavor == "5.x" else "4.x"]
-        self.markers = {r: COLORS[c][0] for r, c in markers.items() if c in COLORS}
+        self.colors = {r: c for r, c in markers.items() if c in COLORS}  # robot -> colour name
+        self.markers = {r: COLORS[c][0] for r, c in self.colors.items()}  # robot -> colour index
         self.head = head
         self.announce = announce
         self.settings = settings
