@@ -26,8 +26,10 @@ from typing import Any, ClassVar
 
 from bite import team as team_mod
 from bite.logs import configure_logging
-from bite.robots.aibo import FleetConfig, SimFleet
-from bite.robots.aibo.camframe import decode_frame, encode_segcam
+from bite.robots import KinematicWorld
+from bite.robots.aibo import FleetConfig, SimFleet, adapter
+from bite.robots.aibo.camclient import CameraPerception
+from bite.robots.aibo.camframe import Frame, decode_frame, encode_segcam
 from bite.robots.aibo.camgeom import CAMERAS
 from bite.robots.aibo.camrender import Target, palette, render
 from bite.robots.aibo.vision import estimate, find_blobs
@@ -78,6 +80,27 @@ def perception_error(samples: int, seed: int = 1) -> dict[str, Any]:
     return out
 
 
+class _Live(CameraPerception):
+    """The adapter's camera client, checking each frame's sightings against the world's poses."""
+
+    world: ClassVar[KinematicWorld | None] = None
+    errors: ClassVar[list[tuple[float, float, float]]] = []  # true range, distance error %, bearing error deg
+
+    def on_frame(self, frame: Frame) -> None:
+        super().on_frame(frame)
+        world = _Live.world
+        if world is None or frame.text is not None or self.robot not in world.bodies:
+            return
+        me = world.bodies[self.robot]
+        for s in self.seen:
+            it = world.bodies[s.robot]
+            dx, dy = it.x - me.x, it.y - me.y
+            d = math.hypot(dx, dy)
+            b = math.atan2(dy, dx) - me.heading
+            db = math.degrees(math.atan2(math.sin(s.bearing - b), math.cos(s.bearing - b)))
+            _Live.errors.append((d, (s.distance - d) / d * 100, db))
+
+
 class _Sampler:
     """True slot error of each follower, from the world's poses at every step (set as SimFleet)."""
 
@@ -88,6 +111,7 @@ class _Sampler:
     @classmethod
     def fleet(cls, *args: Any, **kw: Any) -> SimFleet:
         fleet = SimFleet(*args, **kw)
+        _Live.world = fleet.world
         fleet.world.on_step(lambda t: cls.sample(fleet))
         return fleet
 
@@ -116,15 +140,18 @@ async def formation(perception: str, speed: float) -> dict[str, Any]:
         if "target" in b.params
     }
     _Sampler.stacks, _Sampler.errors = {}, []
+    _Live.errors = []
 
     def on_state(state: Any) -> None:
         _Sampler.stacks[state.sender] = list(state.stack)
 
     team_mod.SimFleet = _Sampler.fleet  # type: ignore[assignment,misc]
+    adapter.CameraPerception = _Live  # type: ignore[misc]
     try:
         report = await team_mod.run_team(team, speed=speed, on_state=on_state, fleet=FleetConfig(perception=perception))
     finally:
         team_mod.SimFleet = SimFleet  # type: ignore[misc]
+        adapter.CameraPerception = CameraPerception  # type: ignore[misc]
     errs = sorted(_Sampler.errors)
     return {
         "ok": report.ok,
@@ -133,6 +160,7 @@ async def formation(perception: str, speed: float) -> dict[str, Any]:
         "true_error_mean_mm": round(statistics.fmean(errs), 1) if errs else None,
         "true_error_p95_mm": round(errs[int(0.95 * (len(errs) - 1))], 1) if errs else None,
         "collisions": report.world.collisions if report.world else None,
+        "live": list(_Live.errors),
     }
 
 
@@ -140,7 +168,28 @@ async def main_async(runs: int, speed: float, samples: int) -> dict[str, Any]:
     results: dict[str, Any] = {"perception_error": perception_error(samples), "formation": {}}
     for perception in ("camera", "truth"):
         results["formation"][perception] = [await formation(perception, speed) for _ in range(runs)]
+    results["live"] = live_table(results["formation"]["camera"])
+    for r in results["formation"]["truth"]:
+        r.pop("live", None)
     return results
+
+
+def live_table(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """The sightings of camera runs against the world's poses at the frame, by range band."""
+    rows = [e for r in runs for e in r.pop("live", [])]
+    out = {}
+    for lo, hi in ((0, 700), (700, 1500), (1500, 10000)):
+        sel = [e for e in rows if lo <= e[0] < hi]
+        if sel:
+            de, be = [e[1] for e in sel], [e[2] for e in sel]
+            out[f"{lo}-{hi}"] = {
+                "n": len(sel),
+                "distance_bias_pct": round(statistics.fmean(de), 2),
+                "distance_rms_pct": round(math.sqrt(statistics.fmean(x * x for x in de)), 2),
+                "bearing_bias_deg": round(statistics.fmean(be), 3),
+                "bearing_rms_deg": round(math.sqrt(statistics.fmean(x * x for x in be)), 3),
+            }
+    return out
 
 
 def report(results: dict[str, Any]) -> str:
@@ -164,6 +213,17 @@ def report(results: dict[str, Any]) -> str:
             "Formation (configuration 1): camera perception against the ground-truth feed",
             ["perception", "run", "ok", "task s (robot)", "seen err", "true err mean", "true err p95", "collisions"],
             rows,
+        )
+    )
+    live = results["live"]
+    out.append(
+        table(
+            "Camera sightings during the formation runs against the world at the frame (%, degrees)",
+            ["range mm", "n", "dist bias", "dist rms", "bearing bias", "bearing rms"],
+            [
+                [k, v["n"], v["distance_bias_pct"], v["distance_rms_pct"], v["bearing_bias_deg"], v["bearing_rms_deg"]]
+                for k, v in live.items()
+            ],
         )
     )
     return "\n".join(out)

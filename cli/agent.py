@@ -16,7 +16,7 @@ from bite.bus import Bus, BusConfig
 from bite.errors import BiteError
 from bite.logs import configure_logging
 from bite.robots import KinematicWorld
-from bite.robots.aibo import FLAVORS, MODELS, PORTS, AiboDriver
+from bite.robots.aibo import FLAVORS, MODELS, PORTS, AiboDriver, marker_colors
 
 from .common import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_TERMINATED, Terminated, run_async, team_or_exit
 
@@ -51,8 +51,8 @@ def agent(
     ] = None,
     port_offset: Annotated[int, Opt("--port-offset", help="Add this to every Tekkotsu port.")] = 0,
     perception: Annotated[
-        bool, Opt("--perception/--no-perception", help="Use the simulator's perception feed.")
-    ] = True,
+        str, Opt("--perception", help="camera (the robot's SegCam), truth (the simulator's feed) or none.")
+    ] = "camera",
     speed: Annotated[float, Opt("--speed", min=0.1, max=100.0, help="Robot time runs this many times faster.")] = 1.0,
     lease_ms: Annotated[int, Opt("--lease-ms", min=200, help="A frozen teammate is noticed after this.")] = 2000,
     report: Annotated[str | None, Opt("--report", help="Write this agent's final report as JSON here.")] = None,
@@ -66,6 +66,8 @@ def agent(
         problems.append(f"robot {robot!r} is not in {spec} (robots: {', '.join(team.robots)})")
     if driver not in ("kinematic", "aibo"):
         problems.append(f"--driver must be kinematic or aibo, not {driver!r}")
+    if perception not in ("camera", "truth", "none"):
+        problems.append(f"--perception must be camera, truth or none, not {perception!r}")
     if aibo_model not in MODELS:
         problems.append(f"--aibo-model must be one of {', '.join(MODELS)}, not {aibo_model!r}")
     if aibo_flavor is not None and aibo_flavor not in FLAVORS:
@@ -97,6 +99,7 @@ def agent(
                 ports=PORTS.shifted(port_offset),
                 speed=speed,
                 perception=perception,
+                markers=marker_colors(team.robots, {r: a.get("color") for r, a in team.attributes().items()}),
                 pose=pose,
             )
             return await Agent(team, robot, bus, aibo, health_file=health_file).run()

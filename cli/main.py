@@ -230,9 +230,11 @@ def aibo_sim(
     if len(parts) != 3 or parts[0] != "127" or not all(p.isdigit() and int(p) < 256 for p in parts):
         print(f"error: --block must be a 127.x.y loopback block, not {block!r}", file=sys.stderr)
         raise typer.Exit(EXIT_BAD_INPUT)
+    colors: dict[str, str | None] = {}  # camera markers: the spec's colours, else spare ones
     if spec is not None:
         team = team_or_exit(spec, None)
         placed = [(r, start_pose(team, r)) for r in team.robots]
+        colors = {r: a.get("color") for r, a in team.attributes().items()}
     else:
         names = [chr(ord("a") + i) if i < 26 else f"r{i + 1}" for i in range(robots)]
         placed = [(n, (0.0, 600.0 * i, 0.0)) for i, n in enumerate(names)]
@@ -247,7 +249,7 @@ def aibo_sim(
         bind=bind,
         stride=port_stride,
     )
-    fleet = SimFleet(placed, config)
+    fleet = SimFleet(placed, config, colors)
 
     async def serve() -> None:
         try:

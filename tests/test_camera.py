@@ -208,11 +208,12 @@ def test_blobs_on_rendered_frames_give_bearing_and_distance(
 def test_a_teammate_behind_another_is_still_found_and_ranged() -> None:
     """The band of a teammate straight behind a nearer one shows above it; it is ranged by its uncut width."""
     w, h = ERS7.layer_size(1)
-    img = render(ERS7, (0.0, 0.0, 0.0), [Target(600, 0, 5), Target(1200, 0, 6)], w, h)
+    img = render(ERS7, (0.0, 0.0, 0.0), [Target(600, 0, 5), Target(1000, 0, 6)], w, h)
     blobs = find_blobs(img, [5, 6])
     near, far = estimate(blobs[5], ERS7, (0, 0, 0), w), estimate(blobs[6], ERS7, (0, 0, 0), w)
-    assert "bottom" in blobs[6].cut and near is not None and far is not None
-    assert far.method == "width" and abs(far.distance - 1200) < 60 and abs(near.distance - 600) < 30
+    assert blobs[6].cut == {"bottom"} and blobs[5].cut == {"bottom"}  # by the near band; by the border
+    assert near is not None and far is not None
+    assert far.method == "width" and abs(far.distance - 1000) < 50 and abs(near.distance - 600) < 30
     assert abs(far.bearing) < 0.01 and abs(near.bearing) < 0.01
 
 

@@ -4,8 +4,8 @@ The pipeline (docs/camera.md §4):
 
 1. :func:`find_blobs`: per colour index, the largest 4-connected region (runs merged row to row,
    as CMVision does) together with any other at least a quarter its size (a marker split by the
-   border or by a nearer teammate), at least ``min_area`` pixels, with its bounding box and which of its sides
-   touch the image border (*clipped*) or another colour (*occluded*: a nearer teammate in front);
+   border or by a nearer teammate), at least ``min_area`` pixels, with its bounding box and which
+   of its sides are cut: touching the image border, or a nearer teammate in front of it;
 2. :func:`estimate`: the blob's centre column gives the horizontal direction from the camera
    (head pan, tilt and nod through :func:`~.camgeom.camera_pose`); along that direction the range
    to the marker's axis is solved so that the marker's predicted image extent (a band of known
@@ -89,31 +89,49 @@ def _merged(runs: list[tuple[int, int, int]]) -> list[tuple[int, int, int]]:
 
 
 def find_blobs(image: np.ndarray, indices: Iterable[int], min_area: int = 8) -> dict[int, Blob]:
-    """The largest region of each colour index in ``image`` (rows x columns), if big enough."""
+    """The region of each colour index in ``image`` (rows x columns), if big enough, with its cut sides.
+
+    A side is cut where the region touches the border, or where a pixel just beyond the region's
+    own edge belongs to a nearer teammate: one whose band's top is lower in the image (bands sit
+    below the camera, so the nearer the lower), or to a colour nobody was looking for.
+    """
     h, w = image.shape
-    out: dict[int, Blob] = {}
+    groups: dict[int, list[tuple[int, int, int]]] = {}
     for index in indices:
         runs = _runs(image, index)
-        if not runs:
-            continue
-        group = _merged(runs)
+        if runs:
+            group = _merged(runs)
+            if sum(b - a + 1 for _, a, b in group) >= min_area:
+                groups[index] = group
+    tops = {i: min(r for r, _, _ in g) for i, g in groups.items()}
+    out: dict[int, Blob] = {}
+    for index, group in groups.items():
         area = sum(b - a + 1 for _, a, b in group)
-        if area < min_area:
-            continue
         x1, x2 = min(a for _, a, _ in group), max(b for _, _, b in group)
-        y1, y2 = min(r for r, _, _ in group), max(r for r, _, _ in group)
+        y1, y2 = tops[index], max(r for r, _, _ in group)
         cx = sum((a + b) / 2 * (b - a + 1) for _, a, b in group) / area
         cy = sum(r * (b - a + 1) for r, a, b in group) / area
-        cut = set()
-        sides = {
-            "left": (x1 == 0, image[y1 : y2 + 1, max(0, x1 - 1)]),
-            "right": (x2 == w - 1, image[y1 : y2 + 1, min(w - 1, x2 + 1)]),
-            "top": (y1 == 0, image[max(0, y1 - 1), x1 : x2 + 1]),
-            "bottom": (y2 == h - 1, image[min(h - 1, y2 + 1), x1 : x2 + 1]),
+        nearer = {c for c, t in tops.items() if c != index and t > y1}
+        occluders = np.array([c in nearer or (c != 0 and c != index and c not in tops) for c in range(256)])
+        mask = np.zeros((y2 - y1 + 1, x2 - x1 + 1), bool)
+        for r, a, b in group:
+            mask[r - y1, a - x1 : b - x1 + 1] = True
+        rows, cols = np.arange(y1, y2 + 1), np.arange(x1, x2 + 1)
+        has_row, has_col = mask.any(axis=1), mask.any(axis=0)
+        left = x1 + np.argmax(mask, axis=1)
+        right = x2 - np.argmax(mask[:, ::-1], axis=1)
+        top = y1 + np.argmax(mask, axis=0)
+        bottom = y2 - np.argmax(mask[::-1, :], axis=0)
+        # only where the region reaches its box: those rows and columns make its width and height
+        at_l, at_r = has_row & (left <= x1 + 1), has_row & (right >= x2 - 1)
+        at_t, at_b = has_col & (top <= y1 + 1), has_col & (bottom >= y2 - 1)
+        beyond = {
+            "left": (x1 == 0, image[rows[at_l], np.maximum(left[at_l] - 1, 0)]),
+            "right": (x2 == w - 1, image[rows[at_r], np.minimum(right[at_r] + 1, w - 1)]),
+            "top": (y1 == 0, image[np.maximum(top[at_t] - 1, 0), cols[at_t]]),
+            "bottom": (y2 == h - 1, image[np.minimum(bottom[at_b] + 1, h - 1), cols[at_b]]),
         }
-        for side, (border, beyond) in sides.items():
-            if border or bool(np.any((beyond != 0) & (beyond != index))):
-                cut.add(side)
+        cut = {side for side, (border, px) in beyond.items() if border or bool(occluders[px].any())}
         out[index] = Blob(index, area, x1, y1, x2, y2, cx, cy, frozenset(cut))
     return out
 
