@@ -38,7 +38,7 @@ from bite.spec import load_team
 from .common import table
 
 FORMATION = Path(__file__).resolve().parent.parent / "examples" / "formation" / "formation.yaml"
-BANDS = ((300, 700), (700, 1500), (1500, 3000))
+BANDS = ((300, 450), (450, 700), (700, 1500), (1500, 3000))
 
 
 def perception_error(samples: int, seed: int = 1) -> dict[str, Any]:
@@ -75,6 +75,7 @@ def perception_error(samples: int, seed: int = 1) -> dict[str, Any]:
             "distance_rms_pct": round(math.sqrt(statistics.fmean(x * x for x in de)), 2) if de else None,
             "distance_p95_abs_pct": round(sorted(abs(x) for x in de)[int(0.95 * (len(de) - 1))], 2) if de else None,
             "bearing_rms_deg": round(math.sqrt(statistics.fmean(x * x for x in be)), 3) if be else None,
+            "bearing_p95_abs_deg": round(sorted(abs(x) for x in be)[int(0.95 * (len(be) - 1))], 3) if be else None,
             "bearing_max_abs_deg": round(max(abs(x) for x in be), 3) if be else None,
         }
     return out
@@ -178,7 +179,7 @@ def live_table(runs: list[dict[str, Any]]) -> dict[str, Any]:
     """The sightings of camera runs against the world's poses at the frame, by range band."""
     rows = [e for r in runs for e in r.pop("live", [])]
     out = {}
-    for lo, hi in ((0, 700), (700, 1500), (1500, 10000)):
+    for lo, hi in ((0, 450), (450, 700), (700, 1500), (1500, 10000)):
         sel = [e for e in rows if lo <= e[0] < hi]
         if sel:
             de, be = [e[1] for e in sel], [e[2] for e in sel]
@@ -195,11 +196,11 @@ def live_table(runs: list[dict[str, Any]]) -> dict[str, Any]:
 def report(results: dict[str, Any]) -> str:
     err = results["perception_error"]
     cols = ("n", "detected", "distance_bias_pct", "distance_rms_pct", "distance_p95_abs_pct")
-    cols += ("bearing_rms_deg", "bearing_max_abs_deg")
+    cols += ("bearing_rms_deg", "bearing_p95_abs_deg", "bearing_max_abs_deg")
     out = [
         table(
             "Camera estimate against ground truth (ERS-7 SegCam 208x160; distance error in %, bearing in degrees)",
-            ["head, range mm", "n", "detected", "dist bias", "dist rms", "dist p95", "bearing rms", "bearing max"],
+            ["head, range mm", "n", "detected", "dist bias", "dist rms", "dist p95", "brg rms", "brg p95", "brg max"],
             [[k, *(v[c] for c in cols)] for k, v in err.items()],
         )
     ]

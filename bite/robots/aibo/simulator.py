@@ -21,8 +21,10 @@ reproduces on purpose (shared/reference/aibo-tekkotsu.md §9):
   (2.4), and dropped, never queued, when the client does not keep up;
 - NaN and garbage never crash it: they are counted.
 
-Beside Tekkotsu it serves a *perception feed* (port 10090), standing in for the camera: one JSON
-line per WorldState tick with the bearing and distance of each teammate in the head's view.
+Its camera serves Tekkotsu's RawCam and SegCam streams, rendered from the world (camera.py).
+Beside Tekkotsu it serves a ground-truth *perception feed* (port 10090), for tests and for
+measuring the camera's error: one JSON line per WorldState tick with the bearing and distance of
+each teammate in the head's view.
 """
 
 from __future__ import annotations

@@ -251,10 +251,11 @@ def estimate(
             s = _solve(
                 lambda s: (e[2] - (blob.y1 - 0.5)) if (e := _extent(pose, px, py, s, u, marker, w)) else None, lo, hi
             )
-    if sides:
-        e = _extent(pose, px, py, s, u, marker, w)
-        if not e or width_px < 0.4 * (e[1] - e[0]):
-            return None  # a sliver at the border or beside a nearer teammate: its direction is unknown
+    e = _extent(pose, px, py, s, u, marker, w)
+    if not e or width_px < (0.4 if sides else 0.6) * (e[1] - e[0]):
+        # a sliver (at the border, beside a nearer teammate, or one end of a band whose middle is
+        # below the image): its direction is unknown
+        return None
     if len(sides) == 1:
         # one side cut by the border or a nearer teammate: aim so that the other edge falls where it is seen
         fx = (w / 2) / math.tan(spec.hfov / 2)
