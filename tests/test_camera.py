@@ -350,3 +350,22 @@ async def test_the_formation_completes_on_camera_perception(monkeypatch: pytest.
         assert sim.camera.counters.sent["seg"] > 100 and sim.camera.running("seg") is False
     assert truth_clients == []  # nobody connected to the ground-truth feed
     assert report.extra("formation_error.mean") is not None
+
+
+async def test_the_adapter_restarts_a_camera_stream_that_went_silent() -> None:
+    """When the SegCam server stops under it, the adapter notices the silence and starts it again."""
+    async with camera_world({"a": (0.0, 0.0, 0.0), "b": (800.0, 0.0, 0.0)}) as (world, sims):
+        d = AiboDriver("a", sims["a"].host, speed=world.speed, markers=MARKERS)
+        await d.start()
+        try:
+            assert d.vision is not None
+            await until(lambda: d.vision is not None and d.vision.stats.frames > 5)
+            await sims["a"].camera.toggle("seg")  # someone stops the server
+            assert not sims["a"].camera.running("seg")
+            await until(lambda: d.stats.camera_restarts >= 1 and sims["a"].camera.running("seg"))
+            before = d.vision.stats.frames
+            await until(lambda: d.vision is not None and d.vision.stats.frames > before + 5)
+            r = await d.next_reading()
+            assert [s.robot for s in r.seen] == ["b"]
+        finally:
+            await d.close()

@@ -85,6 +85,7 @@ class AiboStats:
     reconnects: int = 0
     skipped_resends: int = 0
     perception_lines: int = 0
+    camera_restarts: int = 0
     estop: list[str] = field(default_factory=list)
 
 
@@ -147,6 +148,7 @@ class AiboDriver:
         self.camera = camera  # "seg" (SegCam, segmented on board) or "raw" (RawCam JPEG)
         self.vision = CameraPerception(robot, model, markers or {}) if mode == "camera" else None
         self._camera_on = False
+        self._camera_task: asyncio.Task[None] | None = None
         self.connect_timeout = connect_timeout
         self.unavailable_after = unavailable_after
         self.stats = AiboStats()
@@ -187,6 +189,8 @@ class AiboDriver:
             raise RobotUnavailable(f"AIBO {self.robot} at {self.host}: cannot connect ({exc})") from None
         for job in (self._resend, self._supervise):
             self._tasks.append(self._tg.create_task(job(), name=f"aibo:{self.robot}:{job.__name__}"))
+        if self.vision is not None:
+            self._tasks.append(self._tg.create_task(self._watch_camera(), name=f"aibo:{self.robot}:watch_camera"))
         await self._send_estop("start")
         try:
             async with asyncio.timeout(self.connect_timeout):
@@ -315,7 +319,28 @@ class AiboDriver:
         port = self._load_ports.get(gui, 10011 if self.camera == "raw" else 10012)
         assert self._tg is not None and self.vision is not None
         job = self.vision.run(self.host, port, transport)
-        self._tasks.append(self._tg.create_task(job, name=f"aibo:{self.robot}:camera"))
+        self._camera_task = self._tg.create_task(job, name=f"aibo:{self.robot}:camera")
+        self._tasks.append(self._camera_task)
+
+    async def _watch_camera(self) -> None:
+        """Restart the camera stream after 2 s of robot time without a frame (stopped, moved, or lost us)."""
+        assert self.vision is not None
+        frames, quiet_since = -1, self.clock.now()
+        while True:
+            await self.clock.sleep(0.5)
+            if self.vision.stats.frames != frames:
+                frames, quiet_since = self.vision.stats.frames, self.clock.now()
+                continue
+            if self.clock.now() - quiet_since < 2.0 or not self._links["controller"].up or self._closing:
+                continue
+            if self._camera_task is not None:
+                self._camera_task.cancel()
+            self._camera_on = False
+            _log.warning("aibo_camera_silent", robot=self.robot, restarts=self.stats.camera_restarts)
+            with contextlib.suppress(OSError, TimeoutError):
+                await self._start_camera()
+            self.stats.camera_restarts += 1
+            quiet_since = self.clock.now()
 
     async def _select(self, servers: tuple[str, ...]) -> None:
         """``!select`` each server by its menu name, trying the 5.x names first unless told."""
