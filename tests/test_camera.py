@@ -22,7 +22,7 @@ from bite.robots.aibo.camgeom import CAMERAS, COLORS, MARKER, camera_pose, rgb_t
 from bite.robots.aibo.camrender import Target, palette, render
 from bite.robots.aibo.vision import estimate, find_blobs
 
-from aibo_helpers import block, connect, read_until, until, world_time_passes
+from aibo_helpers import _opened, block, connect, read_until, until, world_time_passes
 
 MARKERS = {"a": "pink", "b": "blue", "c": "orange"}
 ERS7 = CAMERAS["ERS-7"]
@@ -47,6 +47,11 @@ async def camera_world(
             yield world, sims
         finally:
             ticker.cancel()
+            while _opened:  # the raw links connect() opened, closed in this test's loop
+                w = _opened.pop()
+                w.close()
+                with contextlib.suppress(ConnectionError, OSError):
+                    await w.wait_closed()
             for s in sims.values():
                 await s.close()
 

@@ -98,18 +98,26 @@ class _Stream:
         self.transport = "tcp" if self.setting("transport", "udp") == "tcp" else "udp"
         self.interval = float(self.setting("interval", "0")) / 1000.0
         host = self.cam.host
-        if self.transport == "udp":
-            loop = asyncio.get_running_loop()
-            self.udp, _ = await loop.create_datagram_endpoint(lambda: _Udp(self), local_addr=(host, self.port))
-        else:
-            await self._listen()
         self.running = True
+        try:
+            if self.transport == "udp":
+                loop = asyncio.get_running_loop()
+                self.udp, _ = await loop.create_datagram_endpoint(lambda: _Udp(self), local_addr=(host, self.port))
+            else:
+                await self._listen()
+        except OSError:
+            self.running = False
+            raise
         self.last_sent = -1e9
         args = f'"{arg}" "{self.port}" "{self.transport}" '
         self.cam.announce(f"load\norg.tekkotsu.mon.VisionGUI\n{gui}\n{self.port}\n{args}\n")
 
     async def _listen(self) -> None:
-        self.server = await asyncio.start_server(self._accept, self.cam.host, self.port, reuse_address=True)
+        server = await asyncio.start_server(self._accept, self.cam.host, self.port, reuse_address=True)
+        if self.running and self.server is None:
+            self.server = server
+        else:  # stopped (or listening again) while this one was binding
+            server.close()
 
     async def _accept(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         if self.writer is not None or not self.running:
@@ -145,7 +153,8 @@ class _Stream:
             self.server.close()
             self.server = None
         if self.writer is not None:
-            self.writer.transport.close()
+            t = self.writer.transport
+            t.close() if t.get_write_buffer_size() == 0 else t.abort()  # a slow client may lose the goodbye
             self.writer = None
         self.cam.announce(f"close\n{_GUI[self.kind][0]}\n")
 
