@@ -87,10 +87,10 @@ class _Live(CameraPerception):
     world: ClassVar[KinematicWorld | None] = None
     errors: ClassVar[list[tuple[float, float, float]]] = []  # true range, distance error %, bearing error deg
 
-    def on_frame(self, frame: Frame) -> None:
-        super().on_frame(frame)
+    def _perceive(self, frame: Frame) -> None:
+        super()._perceive(frame)
         world = _Live.world
-        if world is None or frame.text is not None or self.robot not in world.bodies:
+        if world is None or self.robot not in world.bodies:
             return
         me = world.bodies[self.robot]
         for s in self.seen:

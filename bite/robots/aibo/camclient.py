@@ -4,8 +4,10 @@ It speaks to the stream as Tekkotsu's own ``TCPVisionListener``/``UDPVisionListe
 UDP it sends ``connection request`` every 500 ms until a datagram comes back (again after 2 s of
 silence), over TCP it reads concatenated frames and reconnects after a frame that does not parse.
 Head angles come from WorldState (:meth:`CameraPerception.head_sample`, robot-boot milliseconds,
-the same clock as the frames' timestamps), interpolated at each frame's time. Sightings older than
-``stale`` seconds of robot time are not reported.
+the same clock as the frames' timestamps), interpolated at each frame's time; a frame that arrives
+before the head angles of its moment waits for them (only the newest such frame is kept). Without
+any head sample at all the head is taken to be at zero. Sightings older than ``stale`` seconds of
+robot time are not reported.
 """
 
 from __future__ import annotations
@@ -41,6 +43,8 @@ class CameraStats:
     garbled: int = 0
     closed: int = 0
     sightings: int = 0
+    superseded: int = 0  # frames replaced by a newer one while waiting for their head angles
+    skipped: int = 0  # frames received but left unprocessed because a newer one was there
 
 
 class CameraPerception:
@@ -63,6 +67,7 @@ class CameraPerception:
         self._table: list[tuple[int, int, int]] = []
         self._indices: dict[str, int] = {}
         self._got = asyncio.Event()
+        self._pending: Frame | None = None  # the newest frame still ahead of every head sample
 
     # -- what the adapter calls -----------------------------------------------------------------
 
@@ -71,6 +76,10 @@ class CameraPerception:
         if self._heads and ts < self._heads[-1][0]:
             self._heads.clear()  # the robot rebooted
         self._heads.append((ts, tilt, pan, third))
+        waiting = self._pending
+        if waiting is not None and waiting.timestamp <= ts:
+            self._pending = None
+            self._perceive(waiting)
 
     def current(self, ts: int) -> tuple[Sighting, ...]:
         """The teammates of the latest frame, unless it is older than ``stale`` at robot time ``ts``."""
@@ -114,6 +123,17 @@ class CameraPerception:
                 self._indices = match_colors(_default_table(), set(self.markers.values()))
         if image is None:
             return
+        frame.indices = image
+        if self._heads and frame.timestamp > self._heads[-1][0]:
+            if self._pending is not None:
+                self.stats.superseded += 1
+            self._pending = frame  # perceived when the head angles of its moment have arrived
+            return
+        self._perceive(frame)
+
+    def _perceive(self, frame: Frame) -> None:
+        image = frame.indices
+        assert image is not None
         wanted = {self._indices[c]: r for r, c in self.markers.items() if c in self._indices}
         blobs = find_blobs(image, wanted)
         head = self.head_at(frame.timestamp)
@@ -165,6 +185,9 @@ class CameraPerception:
                     flowing = False
                     continue
                 flowing = True
+                while not queue.empty():  # behind: only the newest frame is worth the work
+                    data = queue.get_nowait()
+                    self.stats.skipped += 1
                 self.stats.bytes += len(data)
                 try:
                     frame, _ = decode_frame(data)
@@ -209,6 +232,7 @@ class CameraPerception:
         while data := await reader.read(65536):
             buf += data
             self.stats.bytes += len(data)
+            newest: Frame | None = None
             while buf:
                 try:
                     frame, used = decode_frame(bytes(buf))
@@ -219,7 +243,13 @@ class CameraPerception:
                     _log.warning("camera_frame_garbled", robot=self.robot, error=str(exc))
                     return  # the stream is out of step: reconnect
                 del buf[:used]
-                self.on_frame(frame)
+                if frame.text is not None:
+                    self.on_frame(frame)
+                else:
+                    self.stats.skipped += newest is not None
+                    newest = frame  # behind: only the newest frame is worth the work
+            if newest is not None:
+                self.on_frame(newest)
 
 
 def _default_table() -> list[tuple[int, int, int]]:

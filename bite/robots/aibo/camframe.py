@@ -69,17 +69,18 @@ def _table(colors: Sequence[tuple[int, int, int]]) -> bytes:
 
 def rle_runs(image: np.ndarray) -> list[tuple[int, int, int]]:
     """CMVision's runs of an index image: colour-0 runs left out unless they end their row."""
-    runs: list[tuple[int, int, int]] = []
-    w = image.shape[1]
-    for row in image:
-        edges = np.flatnonzero(np.diff(row)) + 1
-        starts = [0, *edges.tolist()]
-        ends = [*edges.tolist(), w]
-        for i, (x0, x1) in enumerate(zip(starts, ends, strict=True)):
-            c = int(row[x0])
-            if c or i == len(starts) - 1:
-                runs.append((c, x0, x1 - x0))
-    return runs
+    h, w = image.shape
+    change = np.ones((h, w), bool)
+    change[:, 1:] = image[:, 1:] != image[:, :-1]  # a run starts at column 0 and wherever the colour changes
+    rows, starts = np.nonzero(change)
+    ends = np.empty_like(starts)
+    ends[:-1] = starts[1:]
+    last = np.ones(len(starts), bool)
+    last[:-1] = rows[1:] != rows[:-1]
+    ends[last] = w
+    colors = image[rows, starts]
+    keep = (colors != 0) | last
+    return list(zip(colors[keep].tolist(), starts[keep].tolist(), (ends[keep] - starts[keep]).tolist(), strict=True))
 
 
 def encode_segcam(

@@ -111,8 +111,10 @@ def find_blobs(image: np.ndarray, indices: Iterable[int], min_area: int = 8) -> 
         y1, y2 = tops[index], max(r for r, _, _ in group)
         cx = sum((a + b) / 2 * (b - a + 1) for _, a, b in group) / area
         cy = sum(r * (b - a + 1) for r, a, b in group) / area
-        nearer = {c for c, t in tops.items() if c != index and t > y1}
-        occluders = np.array([c in nearer or (c != 0 and c != index and c not in tops) for c in range(256)])
+        occluders = np.ones(256, bool)  # a colour nobody looks for, or a nearer teammate's
+        occluders[0] = occluders[index] = False
+        for c, t in tops.items():
+            occluders[c] = c != index and t > y1
         mask = np.zeros((y2 - y1 + 1, x2 - x1 + 1), bool)
         for r, a, b in group:
             mask[r - y1, a - x1 : b - x1 + 1] = True
@@ -196,15 +198,34 @@ def _extent(
 
 
 def _solve(f: Callable[[float], float | None], lo: float, hi: float) -> float:
-    """The range in [lo, hi] where the decreasing ``f`` crosses zero (bisection in log space)."""
+    """The range in [lo, hi] where the decreasing ``f`` crosses zero (Illinois regula falsi in log space).
+
+    ``f`` is None where the band would be behind the camera: the root is farther.
+    """
     a, b = math.log(lo), math.log(hi)
-    for _ in range(20):
-        m = (a + b) / 2
-        v = f(math.exp(m))
-        if v is None or v > 0:
-            a = m
+    fa, fb = f(lo), f(hi)
+    if fb is None or fb > 0:
+        return hi
+    side = 0
+    for _ in range(40):
+        if fa is None or fa - fb <= 0:
+            m = (a + b) / 2
         else:
-            b = m
+            m = b - fb * (b - a) / (fb - fa)
+            m = min(max(m, a + 1e-9), b - 1e-9)
+        fm = f(math.exp(m))
+        if fm is None or fm > 0:
+            a, fa = m, fm
+            if side == -1 and fb is not None:
+                fb /= 2
+            side = -1
+        else:
+            b, fb = m, fm
+            if side == 1 and fa is not None:
+                fa /= 2
+            side = 1
+        if b - a < 1e-5 or (fm is not None and abs(fm) < 1e-4):
+            return math.exp(m)
     return math.exp((a + b) / 2)
 
 
