@@ -193,7 +193,7 @@ def agent_command(
         c = sims.config
         offset = c.ports.controller - 10020
         cmd += ["--driver", "aibo", "--aibo-host", sims.host(robot), "--aibo-model", c.model, "--aibo-flavor", c.flavor]
-        cmd += ["--port-offset", str(offset)]
+        cmd += ["--port-offset", str(offset), "--perception", c.perception]
     for ep in endpoints:
         cmd += ["--connect", ep]
     if team.configuration:
