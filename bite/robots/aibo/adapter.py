@@ -307,12 +307,15 @@ class AiboDriver:
             announced = self._loaded[gui] = self._loaded["close:" + gui] = asyncio.Event()
             self._announced.pop(gui, None)
             self._write("controller", f'!root "TekkotsuMon" "{self._camera_item()}"\n'.encode())
-            async with asyncio.timeout(self.connect_timeout):
-                await announced.wait()
+            try:
+                async with asyncio.timeout(self.connect_timeout):
+                    await announced.wait()
+            except TimeoutError:
+                raise TimeoutError(f"the camera server {self._camera_item()!r} did not announce itself") from None
             if self._announced.get(gui) == "load":
                 break
         else:
-            raise TimeoutError("the camera server did not start")
+            raise TimeoutError(f"the camera server {self._camera_item()!r} did not start")
         self._camera_on = True
         args = shlex.split(self._load_args.get(gui, ""))
         transport = args[2] if len(args) > 2 else "udp"
