@@ -374,3 +374,14 @@ async def test_the_adapter_restarts_a_camera_stream_that_went_silent() -> None:
             assert [s.robot for s in r.seen] == ["b"]
         finally:
             await d.close()
+
+
+def test_marker_colors_keep_known_spec_colours_and_give_spares() -> None:
+    """Robots keep a spec colour the camera knows; the others get unused default.col colours in order."""
+    from bite.errors import BiteError
+    from bite.robots.aibo import marker_colors
+
+    got = marker_colors(["a", "b", "c", "d"], {"a": "blue", "b": None, "c": "purple", "d": "pink"})
+    assert got == {"a": "blue", "d": "pink", "b": "orange", "c": "yellow"}
+    with pytest.raises(BiteError, match="perception"):
+        AiboDriver("a", "127.0.0.1", perception="radar")
