@@ -31,7 +31,7 @@ from .config import AgentConfig, AiboDrive
 from .errors import ConfigError
 from .kernel import Control, Frame, Inbox, Value
 from .robots import Driver, KinematicWorld
-from .robots.aibo import PORTS, AiboDriver
+from .robots.aibo import PORTS, AiboDriver, marker_colors
 from .spec import Team, load_team
 from .taskwork import TaskContext, TaskworkFactory
 from .teamwatch import TeamWatch
@@ -79,6 +79,7 @@ def make_driver(
             ports=PORTS.shifted(d.port_offset),
             speed=cfg.speed,
             perception=d.perception,
+            markers=marker_colors(team.robots, {r: a.get("color") for r, a in team.attributes().items()}),
             pose=pose,
         )
         return aibo, None, []

@@ -60,7 +60,7 @@ class AiboDrive(msgspec.Struct, frozen=True, kw_only=True, tag="aibo", tag_field
     model: Model = "ERS-7"
     flavor: Flavor | None = None  # None: detected (5.x, else 4.x)
     port_offset: Annotated[int, msgspec.Meta(ge=0, le=50000)] = 0
-    perception: bool = True  # read the simulator's teammate feed
+    perception: Literal["camera", "truth", "none"] = "camera"  # teammates: the robot's camera, or the sim's feed
 
 
 Drive = KinematicDrive | AiboDrive

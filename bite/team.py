@@ -171,6 +171,7 @@ async def run_team(
             drive = template.driver
             if isinstance(drive, AiboDrive):
                 base = fleet or FleetConfig()
+                colors = {r: a.get("color") for r, a in team.attributes().items()}  # their camera markers
                 sims = SimFleet(
                     [(r, start_pose(team, r)) for r in team.robots],
                     replace(
@@ -180,6 +181,7 @@ async def run_team(
                         speed=speed,
                         block=free_block(base.ports, len(team.robots), base.block),
                     ),
+                    colors,
                 )
                 await sims.start()
                 offset = sims.config.ports.controller - 10020

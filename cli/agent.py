@@ -38,6 +38,7 @@ Opt = typer.Option
 FLAGS = {
     "$.driver.model": "--aibo-model",
     "$.driver.flavor": "--aibo-flavor",
+    "$.driver.perception": "--perception",
     "$.driver.port_offset": "--port-offset",
     "$.driver": "--driver",
     "$.bus.mode": "--mode",
@@ -83,8 +84,8 @@ def agent(
     ] = None,
     port_offset: Annotated[int, Opt("--port-offset", help="Add this to every Tekkotsu port.")] = 0,
     perception: Annotated[
-        bool, Opt("--perception/--no-perception", help="Use the simulator's perception feed.")
-    ] = True,
+        str, Opt("--perception", help="camera (the robot's SegCam), truth (the simulator's feed) or none.")
+    ] = "camera",
     speed: Annotated[float, Opt("--speed", help="Robot time runs this many times faster (0.1 to 100).")] = 1.0,
     lease_ms: Annotated[int, Opt("--lease-ms", help="A frozen teammate is noticed after this (>= 200).")] = 2000,
     state_rate: Annotated[float, Opt("--state-rate", help="State messages per second while moving.")] = 20.0,

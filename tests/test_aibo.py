@@ -236,7 +236,7 @@ async def test_adapter_reconnects_and_reselects_after_a_drop() -> None:
     """When the link drops mid-walk, the adapter reconnects, re-selects walk (5.x stopped it) and resumes."""
     async with sim_world("a") as (world, sims):
         sim = sims["a"]
-        async with driving(world, sim) as d:
+        async with driving(world, sim, perception="truth") as d:
             d.walk(150.0, 0.0, 0.0)
             await world_time_passes(world, 1.0)
             sim.drop_connections()

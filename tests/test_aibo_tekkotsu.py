@@ -49,12 +49,19 @@ async def test_refresh_blocks_parse_as_controllergui_parses_them() -> None:
         w.write(b"!hilight 3\n!select\n")  # what a double-click sends
         await g.until("refresh", lambda: g.titles[-1] == "TekkotsuMon")
         assert len(g.menus) == 2
-        assert g.items() == ["#EStopController", "HeadController", "WalkController", "World State Serializer"]
-        assert g.menus[-1][2][3] == f"Listens to walk commands coming in from port {PORTS.walk}"
-        w.write(b"!hilight 2\n!select\n")
+        assert g.items() == [
+            "#EStopController",
+            "HeadController",
+            "RawCam",  # the camera's servers, in 5.x's sorted order
+            "SegCam",
+            "WalkController",
+            "World State Serializer",
+        ]
+        assert g.menus[-1][4][3] == f"Listens to walk commands coming in from port {PORTS.walk}"
+        w.write(b"!hilight 4\n!select\n")
         await g.until("refresh", lambda: "#WalkController" in g.items())
         assert g.loaded["WalkGUI"] == ("org.tekkotsu.mon.WalkGUI", PORTS.walk) and len(g.menus) == 2
-        desc = g.menus[-1][2][3]
+        desc = g.menus[-1][4][3]
         assert desc.startswith("Class WalkController: ")
         w.write(b"!select\n")  # the hilight stayed on the item: select it again to stop it
         await g.until("refresh", lambda: "WalkController" in g.items())

@@ -5,7 +5,7 @@
 """
 
 from .adapter import AiboDriver, AiboStats, ScaledClock
-from .fleet import FleetConfig, SimFleet, free_block
+from .fleet import FleetConfig, SimFleet, free_block, marker_colors
 from .menu import Control, Menu, Server
 from .protocol import (
     FLAVORS,
@@ -44,4 +44,5 @@ __all__ = [
     "encode_worldstate",
     "free_block",
     "loopback_host",
+    "marker_colors",
 ]

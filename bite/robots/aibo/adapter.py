@@ -20,8 +20,10 @@ What it does, as the robot's quirks require (docs/tekkotsu.md):
 - decodes WorldState (format A by its in-band counts, model name checked; format B for 2.4),
   resynchronising on the next packet after a garbled one, and turns it into readings: head angles,
   IR distances, accelerations, buttons. The pose is dead-reckoned from the commanded velocities,
-  scaled by the model's speed table (an AIBO reports no odometry); teammates come from the
-  simulator's perception feed when there is one.
+  scaled by the model's speed table (an AIBO reports no odometry); teammates are seen through the
+  camera (``perception="camera"``: the SegCam stream, :mod:`.camclient`, :mod:`.vision`), or, for
+  tests and for measuring that, taken from the simulator's ground-truth feed
+  (``perception="truth"``, port 10090).
 
 Its timers follow the robot's clock (``speed`` times real time), so a simulated world running
 faster stays faithful.
@@ -33,14 +35,16 @@ import asyncio
 import contextlib
 import json
 import math
+import shlex
 import socket
-from collections.abc import Awaitable, Callable
+from collections.abc import Awaitable, Callable, Mapping
 from dataclasses import dataclass, field
 
 import structlog
 
 from ...errors import BiteError, RobotUnavailable
 from ..driver import Reading, Sighting
+from .camclient import CameraPerception
 from .controller import ControllerClient
 from .protocol import (
     FLAVORS,
@@ -90,6 +94,7 @@ class AiboStats:
     selects: int = 0  # !select lines sent for servers
     started_in: float = 0.0  # seconds (real time) start() took to reach a released e-stop
     last_reconnect: float = 0.0  # seconds (real time) the last reconnection took
+    camera_restarts: int = 0
     estop: list[str] = field(default_factory=list)
 
 
@@ -124,7 +129,9 @@ class AiboDriver:
         ports: Ports = PORTS,
         speed: float = 1.0,
         resend_hz: float = 10.0,
-        perception: bool = True,
+        perception: str | bool = "camera",
+        markers: Mapping[str, str] | None = None,
+        camera: str = "seg",
         pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
         connect_timeout: float = 5.0,
         unavailable_after: float = 5.0,
@@ -139,7 +146,17 @@ class AiboDriver:
         self.ports = ports
         self.clock = ScaledClock(speed)
         self.resend_period = 1.0 / resend_hz
-        self.use_perception = perception
+        # "camera" (the default: what a real robot sees), "truth" (the simulator's feed), "none";
+        # True and False are the old spellings of "truth" and "none"
+        mode = ("truth" if perception else "none") if isinstance(perception, bool) else perception
+        if mode not in ("camera", "truth", "none"):
+            raise BiteError(f"unknown perception {perception!r} (camera, truth or none)")
+        self.perception = mode
+        self.use_perception = mode == "truth"
+        self.camera = camera  # "seg" (SegCam, segmented on board) or "raw" (RawCam JPEG)
+        self.vision = CameraPerception(robot, model, markers or {}) if mode == "camera" else None
+        self._camera_on = False
+        self._camera_task: asyncio.Task[None] | None = None
         self.connect_timeout = connect_timeout
         self.unavailable_after = unavailable_after
         self.stats = AiboStats()
@@ -180,9 +197,17 @@ class AiboDriver:
         except (OSError, TimeoutError) as exc:
             await self._teardown()
             raise RobotUnavailable(f"AIBO {self.robot} at {self.host}: cannot connect ({exc})") from None
-        await self._first_reading()
+        await self._first_reading()  # the right model, before anything else is switched on
+        if self.vision is not None:
+            try:
+                await self._start_camera()
+            except (OSError, TimeoutError) as exc:
+                await self._teardown()
+                raise RobotUnavailable(f"AIBO {self.robot} at {self.host}: the camera did not start ({exc})") from None
         for job in (self._resend, self._supervise):
             self._tasks.append(self._tg.create_task(job(), name=f"aibo:{self.robot}:{job.__name__}"))
+        if self.vision is not None:
+            self._tasks.append(self._tg.create_task(self._watch_camera(), name=f"aibo:{self.robot}:watch_camera"))
         await self._send_estop("start")
         try:
             async with asyncio.timeout(self.connect_timeout):
@@ -214,6 +239,8 @@ class AiboDriver:
         self._components = [0.0, 0.0, 0.0]
         with contextlib.suppress(OSError, ConnectionError):
             self._write_walk(force=True)
+            if self._camera_on:  # leave the camera server as it was found
+                self._write("controller", f'!root "TekkotsuMon" "{self._camera_item()}"\n'.encode())
             await self._send_estop("stop")
             for link in self._links.values():
                 if link.writer is not None:
@@ -323,6 +350,55 @@ class AiboDriver:
                 await self._ctl.menu_seen.wait()
         except TimeoutError:  # not a Tekkotsu menu we know: fall back to selecting every flavor's names
             _log.warning("aibo_menu_unknown", robot=self.robot, host=self.host)
+
+    def _camera_item(self) -> str:
+        names = {"seg": ("SegCam", "Seg Cam Server"), "raw": ("RawCam", "Raw Cam Server")}[self.camera]
+        return names[0] if (self.flavor or "5.x") == "5.x" else names[1]
+
+    async def _start_camera(self) -> None:
+        """Start the camera server from the TekkotsuMon menu (a toggle) and read its stream."""
+        gui = "SegVisionGUI" if self.camera == "seg" else "RawVisionGUI"
+        for _ in range(2):  # a server left running by someone else is stopped by the first toggle
+            announced = self._ctl.window_changed(gui)
+            self._write("controller", f'!root "TekkotsuMon" "{self._camera_item()}"\n'.encode())
+            try:
+                async with asyncio.timeout(self.connect_timeout):
+                    await announced.wait()
+            except TimeoutError:
+                raise TimeoutError(f"the camera server {self._camera_item()!r} did not announce itself") from None
+            if self._ctl.windows.get(gui) is not None:
+                break
+        else:
+            raise TimeoutError(f"the camera server {self._camera_item()!r} did not start")
+        self._camera_on = True
+        default = 10011 if self.camera == "raw" else 10012
+        port, raw_args = self._ctl.windows.get(gui) or (default, "")
+        args = shlex.split(raw_args)
+        transport = args[2] if len(args) > 2 else "udp"
+        assert self._tg is not None and self.vision is not None
+        job = self.vision.run(self.host, port, transport)
+        self._camera_task = self._tg.create_task(job, name=f"aibo:{self.robot}:camera")
+        self._tasks.append(self._camera_task)
+
+    async def _watch_camera(self) -> None:
+        """Restart the camera stream after 2 s of robot time without a frame (stopped, moved, or lost us)."""
+        assert self.vision is not None
+        frames, quiet_since = -1, self.clock.now()
+        while True:
+            await self.clock.sleep(0.5)
+            if self.vision.stats.frames != frames:
+                frames, quiet_since = self.vision.stats.frames, self.clock.now()
+                continue
+            if self.clock.now() - quiet_since < 2.0 or not self._links["controller"].up or self._closing:
+                continue
+            if self._camera_task is not None:
+                self._camera_task.cancel()
+            self._camera_on = False
+            _log.warning("aibo_camera_silent", robot=self.robot, restarts=self.stats.camera_restarts)
+            with contextlib.suppress(OSError, TimeoutError):
+                await self._start_camera()
+            self.stats.camera_restarts += 1
+            quiet_since = self.clock.now()
 
     def _request(self, name: str) -> None:
         """``!select`` a server by its menu name (every flavor's name while the flavor is unknown)."""
@@ -535,7 +611,10 @@ class AiboDriver:
             self._y += (f * sn + s * c) * dt
             self._heading = math.atan2(math.sin(self._heading + r * dt), math.cos(self._heading + r * dt))
         self._last_ts = ws.timestamp
-        tilt, pan, _ = ws.head(self.model)
+        tilt, pan, third = ws.head(self.model)
+        if self.vision is not None:
+            self.vision.head_sample(ws.timestamp, tilt, pan, third)
+            self._seen = self.vision.current(ws.timestamp)
         sensors = {f"sensor_{n}": v for n, v in zip(self.model.sensor_names, ws.sensors, strict=False)}
         sensors.update({f"button_{n}": v for n, v in zip(self.model.button_names, ws.buttons, strict=False)})
         self._latest = Reading(t, self._x, self._y, self._heading, pan, tilt, self._seen, sensors)

@@ -32,6 +32,19 @@ class ControllerClient:
         self.changed = {s: asyncio.Event() for s in servers}  # a load, close or menu about the server
         self.ports: dict[str, int] = {}  # as the servers' load announcements gave them
         self.menu_seen = asyncio.Event()
+        self.windows: dict[str, tuple[int, str] | None] = {}  # any window: (port, args) while loaded
+        self._window_events: dict[str, asyncio.Event] = {}
+
+    def window_changed(self, name: str) -> asyncio.Event:
+        """An event set at the next ``load`` or ``close`` of window ``name`` (e.g. ``SegVisionGUI``)."""
+        ev = self._window_events[name] = asyncio.Event()
+        return ev
+
+    def _window(self, name: str, value: tuple[int, str] | None) -> None:
+        self.windows[name] = value
+        ev = self._window_events.pop(name, None)
+        if ev is not None:
+            ev.set()
 
     def selects(self, server: str) -> list[bytes]:
         """The ``!select`` lines that switch ``server`` on (every flavor's name while the flavor is unknown)."""
@@ -52,10 +65,13 @@ class ControllerClient:
             kind = await line()
             try:
                 if kind == "load":
-                    _cls, name, port, _args = [await line() for _ in range(4)]
+                    _cls, name, port, args = [await line() for _ in range(4)]
+                    self._window(name, (int(port), args))
                     self.on_load(name, int(port))
                 elif kind == "close":
-                    self.on_close(await line())
+                    name = await line()
+                    self._window(name, None)
+                    self.on_close(name)
                 elif kind == "refresh":
                     title, items = await line(), []
                     for _ in range(int(await line())):

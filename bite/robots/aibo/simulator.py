@@ -25,8 +25,10 @@ reproduces on purpose (docs/tekkotsu.md has the Tekkotsu sources behind each poi
   Tekkotsu does; dropped, never queued, when the client does not keep up;
 - NaN and garbage never crash it: they are counted.
 
-Beside Tekkotsu it serves a *perception feed* (port 10090), standing in for the camera: one JSON
-line per world step with the bearing and distance of each teammate in the head's view.
+Its camera serves Tekkotsu's RawCam and SegCam streams, rendered from the world (camera.py).
+Beside Tekkotsu it serves a ground-truth *perception feed* (port 10090), for tests and for
+measuring the camera's error: one JSON line per WorldState tick with the bearing and distance of
+each teammate in the head's view.
 """
 
 from __future__ import annotations
@@ -36,12 +38,14 @@ import contextlib
 import json
 import math
 import socket
-from collections.abc import Awaitable, Callable
+from collections.abc import Awaitable, Callable, Mapping
 from dataclasses import dataclass, field
+from functools import partial
 
 import structlog
 
 from ..kinematic import KinematicWorld
+from .camera import SimCamera
 from .daemon import DaemonPort, loopback_host, port_free
 from .menu import Control, Menu, Server
 from .protocol import (
@@ -123,6 +127,7 @@ class SimAibo:
         startup_delay: float = 0.2,
         autostart: bool = False,
         pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        markers: Mapping[str, str] | None = None,
     ) -> None:
         if model not in MODELS:
             raise ValueError(f"unknown model {model!r} (models: {', '.join(MODELS)})")
@@ -183,6 +188,19 @@ class SimAibo:
             self.servers[name] = self._server(name)
         self._layout()
         world.on_step(self._step)
+        self.camera = SimCamera(  # RawCam and SegCam (camera.py); markers: robot -> colour name
+            world, robot, host, model=model, flavor=flavor, markers=markers or {}, settings=self.settings,
+            head=lambda: (self.joints[0], self.joints[1], self.joints[2]), announce=self._announce,
+            port_offset=ports.controller - PORTS.controller,
+        )  # fmt: skip
+        for kind, stream in (("rawcam", "raw"), ("segcam", "seg")):  # the menu's vision slots
+            self.attach_server(
+                kind,
+                partial(self.camera.start, stream),
+                partial(self.camera.stop, stream),
+                port=self.camera.default_port(stream),
+                gui=None,  # the camera announces its own window: its port and transport come from !set
+            )
 
     # -- the menu -------------------------------------------------------------------------------
 
@@ -235,7 +253,7 @@ class SimAibo:
         stop: Callable[[], Awaitable[None]],
         *,
         port: int,
-        gui: tuple[str, str],
+        gui: tuple[str, str] | None,
         description: str = "",
         args: tuple[str, ...] = (),
     ) -> Server:
@@ -286,6 +304,7 @@ class SimAibo:
         """Power off: every port closes."""
         for port in self._ports.values():
             await port.stop()
+        await self.camera.close()
         self.body.cmd = (0.0, 0.0, 0.0)
         if self._tg is not None:
             tg, self._tg = self._tg, None
