@@ -1,0 +1,34 @@
+"""``bite chaos``: run a team under injected faults, record its history, check its invariants.
+
+Jepsen's method on one machine: a nemesis (:mod:`.nemesis`) injects one seeded fault per run into a
+team of ``bite-agent`` processes behind their own router and link proxies (:mod:`.proxy`,
+:mod:`.links`), a tap records the history (:mod:`.history`), and the checker (:mod:`.checker`)
+judges it against each protocol's stated guarantee. :mod:`.runner` ties them together.
+"""
+
+from .checker import AGREES_UNDER, INVARIANTS, Violation, check
+from .history import History
+from .links import PROFILES, LinkProfile, link_profile
+from .nemesis import FAULTS, QUICK, FaultPlan, plan
+from .proxy import LinkProxy
+from .runner import ChaosResult, RunResult, run_chaos, run_once
+
+__all__ = [
+    "AGREES_UNDER",
+    "FAULTS",
+    "INVARIANTS",
+    "PROFILES",
+    "QUICK",
+    "ChaosResult",
+    "FaultPlan",
+    "History",
+    "LinkProfile",
+    "LinkProxy",
+    "RunResult",
+    "Violation",
+    "check",
+    "link_profile",
+    "plan",
+    "run_chaos",
+    "run_once",
+]

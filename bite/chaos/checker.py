@@ -1,0 +1,205 @@
+"""The checker: a run's history against the invariants each protocol states.
+
+Four invariants, checked offline over a :class:`~bite.chaos.history.History`:
+
+- **agreement**: members that commit one decision instance commit the same result. A divergence
+  is a violation when the protocol's documented guarantee (docs/interactions.md) includes
+  agreement under the run's fault (:data:`AGREES_UNDER`); otherwise it is still a violation when
+  the team reported the run as a success (a split must be reported, whatever the protocol), and
+  is listed as ``unclaimed`` in the run's notes. One robot id committing two different results
+  for one instance (a duplicate id that ran) is a violation.
+- **validity**: a decide result is one of the point's candidates (its ``next``); an allocation
+  names only the point's children, each robot once, respects ``members`` caps and leaves no child
+  unstaffed while another child has more than one robot; a terminate result is ``-`` or a
+  behavior; no committed result is empty (what a fallback chose must be recorded).
+- **termination**: every instance ends within its protocol's timeout + lease + grace; every
+  agent process ends by the run's cap (a hang otherwise), either done or failed with an error.
+- **integrity**: no agent crashes (exit code 0, 1 or 2, no traceback, unless the nemesis killed
+  it); under ``forge`` and ``flood``, forged input takes no agent down (all end done); under
+  ``duplicate``, exactly one agent per robot id runs the mission and the other exits 2.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+from ..bus.messages import DecisionRecord
+from ..spec import Team
+from .history import History
+
+__all__ = ["AGREES_UNDER", "INVARIANTS", "Violation", "check", "fault_class"]
+
+INVARIANTS = ("agreement", "validity", "termination", "integrity")
+
+_CRASH_SAFE = {"SF1", "SF4", "SF7", "SF9", "S1", "S2", "S3"}  # agreement claimed under a crash
+_ALL = {"SF1", "SF2", "SF3", "SF4", "SF5", "SF6", "SF7", "SF8", "SF9", "S1", "S2", "S3"}
+
+AGREES_UNDER: dict[str, set[str]] = {
+    "none": _ALL,
+    "kill": _CRASH_SAFE,  # SF2's views may split for one lease; SF3/5/6/8 promise only termination
+    "pause-short": _ALL,  # a pause shorter than the lease is only a slow member
+    "pause-long": _CRASH_SAFE,  # crash-recover: the resumed member must learn it was dropped
+    "partition": set(),  # no protocol keeps a quorum: both sides progress
+    "delay": _ALL,
+    "loss": _ALL,
+    "router-restart": _ALL,  # an outage within settings.router_outage is to be ridden through
+    "forge": _ALL,
+    "flood": _ALL,
+    "duplicate": _ALL,
+}
+
+
+@dataclass(frozen=True)
+class Violation:
+    """One broken invariant in one run."""
+
+    invariant: str
+    detail: str
+
+
+def fault_class(history: History) -> str:
+    """The fault as the guarantee table names it (``pause`` splits by its length vs the lease)."""
+    if history.fault != "pause":
+        return history.fault
+    for n in history.noted("plan"):
+        return "pause-long" if n.detail.get("vs_lease") == "longer" else "pause-short"
+    return "pause-long"
+
+
+def _protocol(record: DecisionRecord) -> str:
+    return record.protocol.split(":")[0].split("(")[0].strip().upper()
+
+
+def check(history: History, team: Team, lease_s: float, grace_s: float = 2.0) -> list[Violation]:
+    """Every violation in ``history``; notes on unclaimed divergences go into ``history.notes``."""
+    out: list[Violation] = []
+    out += _agreement(history)
+    out += _validity(history, team)
+    out += _termination(history, team, lease_s, grace_s)
+    out += _integrity(history)
+    return out
+
+
+def _team_succeeded(history: History) -> bool:
+    return bool(history.ends) and all(e.status == "done" for e in history.ends if not e.process.endswith("#dup"))
+
+
+def _agreement(history: History) -> list[Violation]:
+    out = []
+    claimed_under = AGREES_UNDER.get(fault_class(history), set())
+    for instance, records in history.by_instance().items():
+        per_robot: dict[str, set[str]] = {}
+        for r in records:
+            per_robot.setdefault(r.sender, set()).add(r.result)
+        for robot, results in per_robot.items():
+            if len(results) > 1:
+                out.append(Violation("agreement", f"{instance}: robot {robot} committed {sorted(results)}"))
+        results = {res for rs in per_robot.values() for res in rs}
+        if len(results) <= 1:
+            continue
+        protocol = _protocol(records[0])
+        who = "; ".join(f"{rb}: {'|'.join(sorted(rs))}" for rb, rs in sorted(per_robot.items()))
+        if protocol in claimed_under:
+            out.append(Violation("agreement", f"{instance} ({protocol}) split: {who}"))
+        elif _team_succeeded(history):
+            out.append(Violation("agreement", f"{instance} ({protocol}) split reported as success: {who}"))
+        else:
+            history.note(0.0, "unclaimed_split", instance=instance, protocol=protocol, results=who)
+    return out
+
+
+def _validity(history: History, team: Team) -> list[Violation]:
+    out = []
+    behaviors = team.graph.behaviors
+    for r in history.decisions:
+        b = behaviors.get(r.point)
+        where = f"{r.instance} by {r.sender} ({r.protocol}, {r.outcome})"
+        if b is None:
+            out.append(Violation("validity", f"{where}: point {r.point!r} is not a behavior"))
+            continue
+        if not r.result:
+            out.append(Violation("validity", f"{where}: no result recorded"))
+            continue
+        if r.kind == "decide" and r.result not in b.next:
+            out.append(Violation("validity", f"{where}: {r.result!r} is not a candidate of {r.point}"))
+        elif r.kind == "allocate":
+            out += [Violation("validity", f"{where}: {p}") for p in _allocation_problems(r, team)]
+        elif r.kind == "terminate" and r.result != "-" and r.result not in behaviors:
+            out.append(Violation("validity", f"{where}: {r.result!r} is not a behavior"))
+    return out
+
+
+def _allocation_problems(r: DecisionRecord, team: Team) -> Iterable[str]:
+    behaviors = team.graph.behaviors
+    children = behaviors[r.point].children
+    staff: dict[str, list[str]] = {c: [] for c in children}
+    seen: set[str] = set()
+    for pair in r.result.split(","):
+        robot, _, child = pair.partition("=")
+        if robot in seen:
+            yield f"robot {robot} allocated twice"
+        seen.add(robot)
+        if child not in staff:
+            yield f"{child!r} is not a child of {r.point}"
+            continue
+        staff[child].append(robot)
+    if r.members and not seen <= set(r.members):
+        yield f"allocates non-members {sorted(seen - set(r.members))}"
+    for child, robots in staff.items():
+        cap = behaviors[child].members
+        if cap is not None and len(robots) > cap:
+            yield f"{child} has {len(robots)} robots, its cap is {cap}"
+    crowded = [c for c, rs in staff.items() if len(rs) > 1]
+    empty = [c for c, rs in staff.items() if not rs]
+    if crowded and empty:
+        yield f"{', '.join(empty)} unstaffed while {', '.join(crowded)} has more than one robot"
+
+
+def _termination(history: History, team: Team, lease_s: float, grace_s: float) -> list[Violation]:
+    out = []
+    for r in history.decisions:
+        try:
+            timeout = team.library(r.protocol).timeout
+        except Exception:  # an unknown protocol name in a record: bound it by the default
+            timeout = 5.0
+        bound = timeout + lease_s + grace_s
+        if r.ms > bound * 1e3:
+            out.append(Violation("termination", f"{r.instance} by {r.sender}: {r.ms / 1e3:.1f} s > {bound:.1f} s"))
+    killed = _killed(history)
+    for e in history.ends:
+        if e.hung:
+            out.append(Violation("termination", f"{e.process} still running at the run's cap (killed)"))
+        elif e.process not in killed and e.status == "failed" and not e.error:
+            out.append(Violation("termination", f"{e.process} failed without an error message"))
+    return out
+
+
+def _killed(history: History) -> set[str]:
+    return {str(n.detail.get("process")) for n in history.noted("killed")}
+
+
+def _integrity(history: History) -> list[Violation]:
+    out = []
+    killed = _killed(history)
+    for e in history.ends:
+        if e.process in killed or e.hung:
+            continue
+        if e.traceback:
+            out.append(Violation("integrity", f"{e.process} crashed: {e.traceback.strip().splitlines()[-1]}"))
+        elif e.exit_code not in (0, 1, 2):
+            out.append(Violation("integrity", f"{e.process} exited with code {e.exit_code}"))
+    fault = history.fault
+    if fault in ("forge", "flood"):
+        for e in history.ends:
+            if e.status != "done":
+                out.append(Violation("integrity", f"{fault}: {e.process} ended {e.status}: {e.error[:160]}"))
+    if fault == "duplicate":
+        robot = next((e.robot for e in history.ends if e.process.endswith("#dup")), None)
+        pair = [e for e in history.ends if e.robot == robot]
+        ran = [e for e in pair if e.status == "done" or e.exit_code not in (2, None)]
+        refused = [e for e in pair if e.exit_code == 2]
+        if len(ran) > 1 or not refused:
+            desc = ", ".join(f"{e.process}: exit {e.exit_code} {e.status}" for e in pair)
+            out.append(Violation("integrity", f"duplicate id {robot} not refused ({desc})"))
+    return out

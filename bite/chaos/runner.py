@@ -1,0 +1,365 @@
+"""Running a team under one fault: router process, link proxies, agents, tap, nemesis, checker.
+
+One :func:`run_once` is one run of Jepsen's loop on this machine: a ``bite router`` OS process of
+its own (so the nemesis can kill and restart it), one :class:`~bite.chaos.proxy.LinkProxy` per
+agent between it and the router, every robot a ``bite-agent`` OS process (kinematic driver by
+default), a :class:`~bite.bus.tap.Tap` straight on the router recording the
+:class:`~bite.chaos.history.History`, and the nemesis injecting the run's
+:class:`~bite.chaos.nemesis.FaultPlan` once the mission runs. The run ends when every agent has
+exited, or at the cap (then what is left is killed and reported as hung); the history is written
+to ``out`` and checked. :func:`run_chaos` does that for every fault and run and builds the table.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import os
+import signal
+import socket
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import msgspec
+import structlog
+
+from ..bus import BusConfig
+from ..bus.session import free_port
+from ..bus.tap import Tap
+from ..config import AgentConfig, read_report
+from ..spec import Team
+from ..team import agent_command
+from .checker import INVARIANTS, Violation, check
+from .forge import Forger
+from .history import AgentEnd, History
+from .links import LinkProfile
+from .nemesis import FaultPlan, inject, plan
+from .proxy import LinkProxy
+
+__all__ = ["ChaosResult", "RunResult", "run_chaos", "run_once"]
+
+_log = structlog.get_logger("bite.chaos")
+STOP_GRACE = 3.0
+READY_TRIES = 100  # router readiness probes, 50 ms apart
+
+
+@dataclass
+class RunResult:
+    """One run: its plan, what the checker found, and a few measured figures."""
+
+    plan: FaultPlan
+    violations: list[Violation]
+    wall_s: float
+    outcome: str  # e.g. "a:done b:failed c:done"
+    detect_s: float | None = None  # from the fault to the first unfaulted agent giving up
+    folder: str = ""
+
+
+@dataclass
+class ChaosResult:
+    """Every run of a ``bite chaos`` invocation."""
+
+    runs: list[RunResult] = field(default_factory=list)
+
+    def table(self) -> str:
+        """fault x invariant x runs x violations, with the seeds of failing runs."""
+        lines = [f"{'fault':<15} {'invariant':<12} {'runs':>4} {'violations':>10}  failing seeds"]
+        faults = list(dict.fromkeys(r.plan.fault for r in self.runs))
+        for f in faults:
+            runs = [r for r in self.runs if r.plan.fault == f]
+            for inv in INVARIANTS:
+                bad = [r for r in runs if any(v.invariant == inv for v in r.violations)]
+                n = sum(1 for r in runs for v in r.violations if v.invariant == inv)
+                seeds = ",".join(str(r.plan.seed) for r in bad) or "-"
+                lines.append(f"{f:<15} {inv:<12} {len(runs):>4} {n:>10}  {seeds}")
+        return "\n".join(lines)
+
+    @property
+    def ok(self) -> bool:
+        """True when no run broke an invariant."""
+        return not any(r.violations for r in self.runs)
+
+
+class _RouterProcess:
+    """A ``bite router`` OS process on a fixed loopback port (killed and restarted at will)."""
+
+    def __init__(self, port: int, log: Path) -> None:
+        self.port = port
+        self.endpoint = f"tcp/127.0.0.1:{port}"
+        self.log = log
+        self.proc: asyncio.subprocess.Process | None = None
+
+    async def start(self) -> None:
+        cmd = [sys.executable, "-m", "bite_cli.main", "router", "--listen", self.endpoint]
+        with self.log.open("ab") as f:
+            self.proc = await asyncio.create_subprocess_exec(*cmd, stdout=f, stderr=f, start_new_session=True)
+        for _ in range(READY_TRIES):
+            if await asyncio.to_thread(_port_open, self.port):
+                return
+            await asyncio.sleep(0.05)
+        raise RuntimeError(f"the router on {self.endpoint} did not start")
+
+    async def kill(self) -> None:
+        if self.proc is not None and self.proc.returncode is None:
+            self.proc.kill()
+            await self.proc.wait()
+        self.proc = None
+
+
+def _port_open(port: int) -> bool:
+    with socket.socket() as s:
+        s.settimeout(0.2)
+        return s.connect_ex(("127.0.0.1", port)) == 0
+
+
+class _Run:
+    """The running team of one run; the nemesis acts on it through the Cluster methods."""
+
+    def __init__(self, team: Team, template: AgentConfig, p: FaultPlan, folder: Path) -> None:
+        self.team = team
+        self.template = template
+        self.plan = p
+        self.folder = folder
+        self.history = History(p.fault, p.seed, list(team.robots))
+        self.router = _RouterProcess(free_port(), folder / "router.log")
+        self.upstream = ("127.0.0.1", self.router.port)
+        self.proxies: dict[str, LinkProxy] = {}
+        self.procs: dict[str, asyncio.subprocess.Process] = {}
+        self.ended: dict[str, float] = {}
+        self.forger: Forger | None = None
+        self.started = asyncio.Event()
+        self.lease_ms = template.bus.lease_ms
+        self._all_ended = asyncio.Event()
+        self._relays: list[asyncio.Task[None]] = []
+        self._tg = asyncio.TaskGroup()
+
+    # -- the Cluster protocol ---------------------------------------------------------------------
+
+    def note(self, event: str, **detail: object) -> None:
+        self.history.note(time.time(), event, **detail)
+
+    def _signal(self, process: str, sig: signal.Signals) -> None:
+        p = self.procs.get(process)
+        if p is not None and p.returncode is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(p.pid, sig)
+
+    def kill(self, robot: str) -> None:
+        self._signal(robot, signal.SIGKILL)
+        self.note("killed", process=robot)
+
+    def pause(self, robot: str) -> None:
+        self._signal(robot, signal.SIGSTOP)
+        self.note("paused", process=robot)
+
+    def resume(self, robot: str) -> None:
+        self._signal(robot, signal.SIGCONT)
+        self.note("resumed", process=robot)
+
+    def blackhole(self, robot: str, on: bool) -> None:
+        self.proxies[robot].blackhole(on)
+
+    def shape(self, robot: str, profile: LinkProfile | None) -> None:
+        proxy = self.proxies[robot]
+        proxy.shape(profile or proxy.base)
+
+    async def stop_router(self) -> None:
+        await self.router.kill()
+        self.note("router_killed")
+
+    async def start_router(self) -> None:
+        await self.router.start()
+        self.note("router_started")
+
+    async def start_duplicate(self, robot: str) -> None:
+        await self._start_agent(robot, f"{robot}#dup")
+
+    async def forge(self, victim: str) -> None:
+        if self.forger is not None:
+            await self.forger.forge(victim)
+
+    def withdraw_forged_tokens(self) -> None:
+        if self.forger is not None:
+            self.forger.withdraw_tokens()
+
+    async def flood(self, count: int) -> None:
+        if self.forger is not None:
+            await self.forger.flood(count)
+
+    # -- the run --------------------------------------------------------------------------------
+
+    async def _start_agent(self, robot: str, process: str) -> None:
+        proxy = LinkProxy(process, self.upstream, seed=hash((self.plan.seed, process)) & 0xFFFF)
+        self.proxies[process] = proxy
+        self._relays.append(self._tg.create_task(proxy.serve(), name=f"proxy:{process}"))
+        bus = msgspec.structs.replace(self.template.bus, connect=(proxy.endpoint,), zenoh_config=None)
+        cfg = msgspec.structs.replace(self.template, robot=robot, bus=bus)
+        safe = process.replace("#", "-")
+        cmd = agent_command(cfg, self.folder / f"{safe}.report.json")
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        with (self.folder / f"{safe}.log").open("wb") as log:
+            proc = await asyncio.create_subprocess_exec(*cmd, env=env, stdout=log, stderr=log, start_new_session=True)
+        self.procs[process] = proc
+        self.note("started", process=process, pid=proc.pid)
+        self._tg.create_task(self._reap(process, proc), name=f"reap:{process}")
+
+    async def _reap(self, process: str, proc: asyncio.subprocess.Process) -> None:
+        await proc.wait()
+        self.ended[process] = time.time()
+        if len(self.ended) == len(self.procs):
+            self._all_ended.set()
+
+    async def _record(self, tap: Tap) -> None:
+        async for event in tap.events():
+            self.history.record(event)
+            if self.history.started and not self.started.is_set():
+                self.started.set()
+
+    async def _nemesis(self, join_s: float) -> None:
+        p = self.plan
+        if p.fault == "duplicate" and p.at == 0.0:
+            return  # started with the team
+        try:
+            async with asyncio.timeout(join_s):
+                await self.started.wait()
+        except TimeoutError:
+            self.note("never_started")
+            return
+        await asyncio.sleep(p.at)
+        await inject(p, self)
+
+    async def run(self, cap_s: float) -> None:
+        """Run the team under the plan until every agent exited, or ``cap_s``."""
+        self.note("plan", **{"fault": self.plan.fault, "at": self.plan.at, **self.plan.detail})
+        await self.router.start()
+        tap = Tap(self.team.spec.mission, BusConfig(connect=(self.router.endpoint,), lease_ms=self.lease_ms))
+        forger = Forger(self.team.spec.mission, (self.router.endpoint,), self.team.robots, self.lease_ms)
+        try:
+            await tap.start()
+            if self.plan.fault in ("forge", "flood"):
+                self.forger = await forger.__aenter__()
+            async with asyncio.TaskGroup() as tg:
+                self._tg = tg
+                recorder = tg.create_task(self._record(tap), name="chaos:tap")
+                for r in self.team.robots:
+                    await self._start_agent(r, r)
+                if self.plan.fault == "duplicate" and self.plan.at == 0.0:
+                    await self.start_duplicate(self.plan.targets[0])
+                nemesis = tg.create_task(self._nemesis(self.team.spec.settings.join_timeout), name="chaos:nemesis")
+                try:
+                    async with asyncio.timeout(cap_s):
+                        await self._all_ended.wait()
+                        await nemesis  # a fault still healing (a pause's SIGCONT) completes first
+                except TimeoutError:
+                    self.note("cap_reached", cap_s=cap_s)
+                finally:
+                    nemesis.cancel()
+                    for name in self.procs:
+                        self._signal(name, signal.SIGCONT)  # never leave a stopped process behind
+                    await self._stop_agents()
+                    await asyncio.sleep(0.3)  # let the tap take the last records before it stops
+                    recorder.cancel()
+                    for t in self._relays:
+                        t.cancel()
+        finally:
+            self.history.tap_malformed, self.history.tap_overflow = tap.malformed, tap.overflow
+            self.history.forged = dict(forger.sent)
+            await tap.close()
+            if self.forger is not None:
+                await forger.__aexit__(None, None, None)
+            await self.router.kill()
+        self._collect()
+
+    async def _stop_agents(self) -> None:
+        alive = {n: p for n, p in self.procs.items() if p.returncode is None}
+        for n in alive:
+            self.history.note(time.time(), "hung", process=n)
+            self._signal(n, signal.SIGINT)
+        if not alive:
+            return
+        try:
+            async with asyncio.timeout(STOP_GRACE):
+                await asyncio.gather(*(p.wait() for p in alive.values()))
+        except TimeoutError:
+            for n in alive:
+                self._signal(n, signal.SIGKILL)
+            await asyncio.gather(*(p.wait() for p in alive.values()))
+
+    def _collect(self) -> None:
+        hung = {str(n.detail["process"]) for n in self.history.noted("hung")}
+        for process, proc in self.procs.items():
+            robot = process.split("#")[0]
+            safe = process.replace("#", "-")
+            rep = read_report(self.folder / f"{safe}.report.json", robot, proc.returncode)
+            log = (self.folder / f"{safe}.log").read_text(errors="replace")
+            tb = log[log.rfind("Traceback (most recent call last)") :] if "Traceback (most recent" in log else ""
+            error = rep.error
+            if not error and rep.status != "done":
+                error = " ".join(log.strip().splitlines()[-1:])[:300]
+            if "no report" in error:
+                tail = [ln for ln in log.strip().splitlines() if "error" in ln.lower()]
+                error += f" ({tail[-1][:240]})" if tail else ""
+            self.history.ends.append(
+                AgentEnd(
+                    robot=robot,
+                    process=process,
+                    exit_code=proc.returncode,
+                    status=rep.status,
+                    error=error,
+                    traceback=tb or rep.traceback,
+                    ended=self.ended.get(process, 0.0),
+                    hung=process in hung,
+                    dropped=rep.stats.dropped,
+                )
+            )
+
+
+async def run_once(
+    team: Team, template: AgentConfig, p: FaultPlan, folder: Path, *, cap_s: float = 60.0, grace_s: float = 2.0
+) -> RunResult:
+    """One run of ``team`` under ``p``; its history goes to ``folder``."""
+    folder.mkdir(parents=True, exist_ok=True)
+    run = _Run(team, template, p, folder)
+    t0 = time.time()
+    await run.run(cap_s)
+    h = run.history
+    violations = check(h, team, template.bus.lease_ms / 1e3, grace_s)
+    h.write(folder / "history.json")
+    (folder / "violations.txt").write_text("".join(f"{v.invariant}: {v.detail}\n" for v in violations))
+    detect = None  # from the fault to the first agent, not itself faulted, that gave up
+    start = h.noted("fault_start")
+    if start:
+        faulted = set(p.targets) if p.fault in ("kill", "pause", "partition") else set()
+        reactions = [e.ended for e in h.ends if e.process not in faulted and e.ended and e.status != "done"]
+        if reactions:
+            detect = round(min(reactions) - start[0].t, 3)
+    outcome = " ".join(f"{e.process}:{e.status}({e.exit_code})" for e in h.ends)
+    return RunResult(p, violations, round(time.time() - t0, 2), outcome, detect, str(folder))
+
+
+async def run_chaos(
+    team: Team,
+    template: AgentConfig,
+    faults: Sequence[str],
+    runs: int,
+    seed: int,
+    out: Path,
+    *,
+    cap_s: float = 60.0,
+    grace_s: float = 2.0,
+    progress: Callable[[RunResult], None] | None = None,
+) -> ChaosResult:
+    """Every fault ``runs`` times (seeds ``seed``, ``seed + 1``, ...); histories under ``out``."""
+    result = ChaosResult()
+    lease_s = template.bus.lease_ms / 1e3
+    for fault in faults:
+        for k in range(runs):
+            p = plan(fault, seed + k, team.robots, lease_s)
+            r = await run_once(team, template, p, out / f"{fault}-{seed + k}", cap_s=cap_s, grace_s=grace_s)
+            result.runs.append(r)
+            if progress is not None:
+                progress(r)
+    return result
