@@ -365,6 +365,82 @@ def experiment(
     raise typer.Exit(0 if all(r.success for r in rows) else EXIT_FAILED)
 
 
+@app.command()
+def chaos(
+    spec: SpecArg,
+    config: ConfigOpt = None,
+    faults: Annotated[
+        str | None,
+        Opt(
+            "--faults",
+            help="Comma separated, from: kill, pause, partition, delay, loss, router-restart, "
+            "forge, flood, duplicate (default: all; with --quick: kill, pause, forge).",
+        ),
+    ] = None,
+    runs: Annotated[int, Opt("--runs", min=1, max=100, help="Runs per fault (seeds --seed, --seed + 1, ...).")] = 5,
+    seed: Annotated[int, Opt("--seed", help="Seed of the first run; a failing run replays with its own seed.")] = 0,
+    out: Annotated[str, Opt("--out", help="Folder for each run's history, logs and violations.")] = "chaos-out",
+    quick: Annotated[bool, Opt("--quick", help="A few faults, one run each (a minute or two).")] = False,
+    driver: Annotated[str, Opt("--driver", help="kinematic, or aibo (simulated AIBOs via the adapter).")] = "kinematic",
+    speed: Annotated[float, Opt("--speed", min=0.5, max=100.0, help="Simulated time scale.")] = 5.0,
+    link: Annotated[str, Opt("--link", help="Every agent's link: loopback, wifi-80211b or lossy.")] = "loopback",
+    cap: Annotated[float, Opt("--cap", min=5.0, help="Seconds a run may take before its agents count as hung.")] = 60.0,
+    grace: Annotated[float, Opt("--grace", min=0.0, help="Seconds added to timeout + lease in the bounds.")] = 2.0,
+) -> None:
+    """Run the team under injected faults, record every robot's history, check the invariants.
+
+    Prints fault x invariant x runs x violations and the seed of every failing run. Exit 0 when
+    no run broke an invariant, 1 when one did, 2 for bad options.
+    """
+    from pathlib import Path
+
+    from bite.chaos import FAULTS, QUICK, RunResult, link_profile, run_chaos
+
+    configure_logging("error")
+    team = team_or_exit(spec, config)
+    names = [f for f in faults.split(",") if f] if faults else list(QUICK if quick else FAULTS)
+    problems = [f"unknown fault {f!r} (known: {', '.join(FAULTS)})" for f in names if f not in FAULTS]
+    if driver not in ("aibo", "kinematic"):
+        problems.append(f"--driver must be aibo or kinematic, not {driver!r}")
+    try:
+        profile = link_profile(link)
+    except ConfigError as exc:
+        problems.append(str(exc))
+    if problems:
+        for p in problems:
+            print(f"error: {p}", file=sys.stderr)
+        raise typer.Exit(EXIT_BAD_INPUT)
+    template = team_config(team, driver={"kind": driver}, speed=speed, log_level="warning")
+    n = 1 if quick else runs
+    folder = Path(out)
+    print(f"bite chaos {spec}: {len(names)} fault(s) x {n} run(s), seeds from {seed}, link {profile.name}", flush=True)
+
+    def progress(r: RunResult) -> None:
+        mark = "ok" if not r.violations else f"{len(r.violations)} violation(s)"
+        detect = f", reaction {r.detect_s:.2f} s" if r.detect_s is not None else ""
+        refused = ", ".join(f"{k} {n}" for k, n in sorted(r.rejected.items()))
+        refused = f", refused: {refused}" if refused else ""
+        print(f"  {r.plan.describe()}: {r.outcome}, {r.wall_s:.1f} s{detect}{refused}: {mark}", flush=True)
+        for v in r.violations[:5]:
+            print(f"      {v.invariant}: {v.detail}", flush=True)
+
+    try:
+        result = run_async(
+            run_chaos(team, template, names, n, seed, folder, cap_s=cap, grace_s=grace, link=profile, progress=progress)
+        )
+    except (KeyboardInterrupt, Terminated):
+        print("\nstopped: the chaos run was interrupted; finished runs are in the output folder", file=sys.stderr)
+        raise typer.Exit(EXIT_INTERRUPTED) from None
+    table = result.table()
+    (folder / "table.txt").write_text(table + "\n")
+    print()
+    print(table)
+    failing = [r for r in result.runs if r.violations]
+    for r in failing:
+        print(f"replay: bite chaos {spec} --faults {r.plan.fault} --runs 1 --seed {r.plan.seed}  ({r.folder})")
+    raise typer.Exit(0 if result.ok else EXIT_FAILED)
+
+
 deploy = typer.Typer(help="Deployment files: lint a router config, make lab certificates, generate configs.")
 app.add_typer(deploy, name="deploy")
 

@@ -13,7 +13,10 @@ Four invariants, checked offline over a :class:`~bite.chaos.history.History`:
   unstaffed while another child has more than one robot; a terminate result is ``-`` or a
   behavior; no committed result is empty (what a fallback chose must be recorded).
 - **termination**: every instance ends within its protocol's timeout + lease + grace; every
-  agent process ends by the run's cap (a hang otherwise), either done or failed with an error.
+  agent process ends by the run's cap (a hang otherwise), either done or failed with an error;
+  under a fault the team is meant to ride through (:data:`RIDE_THROUGH`: a pause shorter than
+  the lease, delay, loss, a router outage shorter than ``settings.router_outage``, 10 s by
+  default) every agent ends done.
 - **integrity**: no agent crashes (exit code 0, 1 or 2, no traceback, unless the nemesis killed
   it); under ``forge`` and ``flood``, forged input takes no agent down (all end done); under
   ``duplicate``, exactly one agent per robot id runs the mission and the other exits 2.
@@ -28,7 +31,7 @@ from ..bus.messages import DecisionRecord
 from ..spec import Team
 from .history import History
 
-__all__ = ["AGREES_UNDER", "INVARIANTS", "Violation", "check", "fault_class"]
+__all__ = ["AGREES_UNDER", "INVARIANTS", "RIDE_THROUGH", "Violation", "check", "fault_class"]
 
 INVARIANTS = ("agreement", "validity", "termination", "integrity")
 
@@ -48,6 +51,9 @@ AGREES_UNDER: dict[str, set[str]] = {
     "flood": _ALL,
     "duplicate": _ALL,
 }
+
+RIDE_THROUGH = ("pause-short", "delay", "loss", "router-restart")
+ROUTER_OUTAGE_S = 10.0  # the stated default for settings.router_outage
 
 
 @dataclass(frozen=True)
@@ -167,6 +173,20 @@ def _termination(history: History, team: Team, lease_s: float, grace_s: float) -
         if r.ms > bound * 1e3:
             out.append(Violation("termination", f"{r.instance} by {r.sender}: {r.ms / 1e3:.1f} s > {bound:.1f} s"))
     killed = _killed(history)
+    fault = fault_class(history)
+    outage = float(getattr(team.spec.settings, "router_outage", ROUTER_OUTAGE_S))
+    if fault in RIDE_THROUGH:
+        healed = [n.t for n in history.noted("fault_end")]
+        began = [n.t for n in history.noted("fault_start")]
+        lasted = healed[0] - began[0] if healed and began else 0.0
+        if fault != "router-restart" or lasted < outage:
+            for e in history.ends:
+                if not e.hung and e.status != "done":
+                    out.append(
+                        Violation(
+                            "termination", f"{fault} ({lasted:.1f} s): {e.process} ended {e.status}: {e.error[:160]}"
+                        )
+                    )
     for e in history.ends:
         if e.hung:
             out.append(Violation("termination", f"{e.process} still running at the run's cap (killed)"))

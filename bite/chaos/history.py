@@ -41,6 +41,7 @@ class AgentEnd(msgspec.Struct, frozen=True, kw_only=True):
     ended: float = 0.0  # wall-clock time the harness saw it exit
     hung: bool = False
     dropped: int = 0  # messages it dropped as invalid (its Stats.dropped)
+    rejected: dict[str, int] = {}  # messages it refused, by class (from its log's message_dropped)
 
 
 class Liveness(msgspec.Struct, frozen=True, kw_only=True):

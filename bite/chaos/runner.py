@@ -19,17 +19,20 @@ import signal
 import socket
 import sys
 import time
+import zlib
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import msgspec
 import structlog
 
+from ..assembly import start_pose
 from ..bus import BusConfig
 from ..bus.session import free_port
 from ..bus.tap import Tap
-from ..config import AgentConfig, read_report
+from ..config import AgentConfig, AiboDrive, read_report
+from ..robots.aibo import FleetConfig, SimFleet, free_block
 from ..spec import Team
 from ..team import agent_command
 from .checker import INVARIANTS, Violation, check
@@ -39,7 +42,7 @@ from .links import LinkProfile
 from .nemesis import FaultPlan, inject, plan
 from .proxy import LinkProxy
 
-__all__ = ["ChaosResult", "RunResult", "run_chaos", "run_once"]
+__all__ = ["ChaosResult", "RunResult", "rejections", "run_chaos", "run_once"]
 
 _log = structlog.get_logger("bite.chaos")
 STOP_GRACE = 3.0
@@ -56,6 +59,7 @@ class RunResult:
     outcome: str  # e.g. "a:done b:failed c:done"
     detect_s: float | None = None  # from the fault to the first unfaulted agent giving up
     folder: str = ""
+    rejected: dict[str, int] = field(default_factory=dict)  # by class, summed over the agents
 
 
 @dataclass
@@ -109,6 +113,28 @@ class _RouterProcess:
         self.proc = None
 
 
+def rejections(log: str) -> dict[str, int]:
+    """Messages an agent refused, by class, from the ``message_dropped`` events in its log."""
+    out: dict[str, int] = {}
+    for line in log.splitlines():
+        if '"message_dropped"' not in line:
+            continue
+        try:
+            reason = str(msgspec.json.decode(line).get("reason", ""))
+        except msgspec.DecodeError:
+            continue
+        if "exceeds the cap" in reason:
+            kind = "oversized"
+        elif reason.startswith("malformed"):
+            kind = "malformed"
+        elif "does not match key" in reason:
+            kind = "impersonation"
+        else:
+            kind = "other"
+        out[kind] = out.get(kind, 0) + 1
+    return out
+
+
 def _port_open(port: int) -> bool:
     with socket.socket() as s:
         s.settimeout(0.2)
@@ -118,7 +144,10 @@ def _port_open(port: int) -> bool:
 class _Run:
     """The running team of one run; the nemesis acts on it through the Cluster methods."""
 
-    def __init__(self, team: Team, template: AgentConfig, p: FaultPlan, folder: Path) -> None:
+    def __init__(
+        self, team: Team, template: AgentConfig, p: FaultPlan, folder: Path, link: LinkProfile | None = None
+    ) -> None:
+        self.link = link
         self.team = team
         self.template = template
         self.plan = p
@@ -130,6 +159,7 @@ class _Run:
         self.procs: dict[str, asyncio.subprocess.Process] = {}
         self.ended: dict[str, float] = {}
         self.forger: Forger | None = None
+        self.sims: SimFleet | None = None
         self.started = asyncio.Event()
         self.lease_ms = template.bus.lease_ms
         self._all_ended = asyncio.Event()
@@ -192,11 +222,15 @@ class _Run:
     # -- the run --------------------------------------------------------------------------------
 
     async def _start_agent(self, robot: str, process: str) -> None:
-        proxy = LinkProxy(process, self.upstream, seed=hash((self.plan.seed, process)) & 0xFFFF)
+        proxy = LinkProxy(process, self.upstream, self.link, seed=zlib.crc32(f"{self.plan.seed}:{process}".encode()))
         self.proxies[process] = proxy
         self._relays.append(self._tg.create_task(proxy.serve(), name=f"proxy:{process}"))
         bus = msgspec.structs.replace(self.template.bus, connect=(proxy.endpoint,), zenoh_config=None)
         cfg = msgspec.structs.replace(self.template, robot=robot, bus=bus)
+        if self.sims is not None and isinstance(cfg.driver, AiboDrive):
+            offset = self.sims.config.ports.controller - 10020
+            aibo = msgspec.structs.replace(cfg.driver, host=self.sims.host(robot), port_offset=offset)
+            cfg = msgspec.structs.replace(cfg, driver=aibo)
         safe = process.replace("#", "-")
         cmd = agent_command(cfg, self.folder / f"{safe}.report.json")
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
@@ -241,8 +275,24 @@ class _Run:
             await tap.start()
             if self.plan.fault in ("forge", "flood"):
                 self.forger = await forger.__aenter__()
+            drive = self.template.driver
+            if isinstance(drive, AiboDrive):
+                base = FleetConfig(seed=self.plan.seed)
+                self.sims = SimFleet(
+                    [(r, start_pose(self.team, r)) for r in self.team.robots],
+                    replace(
+                        base,
+                        model=drive.model,
+                        flavor=drive.flavor or "5.x",
+                        speed=self.template.speed,
+                        block=free_block(base.ports, len(self.team.robots), base.block),
+                    ),
+                )
+                await self.sims.start()
             async with asyncio.TaskGroup() as tg:
                 self._tg = tg
+                if self.sims is not None:
+                    self._relays.append(tg.create_task(self.sims.world.run(), name="chaos:world"))
                 recorder = tg.create_task(self._record(tap), name="chaos:tap")
                 for r in self.team.robots:
                     await self._start_agent(r, r)
@@ -270,6 +320,8 @@ class _Run:
             await tap.close()
             if self.forger is not None:
                 await forger.__aexit__(None, None, None)
+            if self.sims is not None:
+                await self.sims.close()
             await self.router.kill()
         self._collect()
 
@@ -313,16 +365,24 @@ class _Run:
                     ended=self.ended.get(process, 0.0),
                     hung=process in hung,
                     dropped=rep.stats.dropped,
+                    rejected=rejections(log),
                 )
             )
 
 
 async def run_once(
-    team: Team, template: AgentConfig, p: FaultPlan, folder: Path, *, cap_s: float = 60.0, grace_s: float = 2.0
+    team: Team,
+    template: AgentConfig,
+    p: FaultPlan,
+    folder: Path,
+    *,
+    cap_s: float = 60.0,
+    grace_s: float = 2.0,
+    link: LinkProfile | None = None,
 ) -> RunResult:
-    """One run of ``team`` under ``p``; its history goes to ``folder``."""
-    folder.mkdir(parents=True, exist_ok=True)
-    run = _Run(team, template, p, folder)
+    """One run of ``team`` under ``p`` (every agent's link shaped by ``link``); history to ``folder``."""
+    await asyncio.to_thread(folder.mkdir, parents=True, exist_ok=True)
+    run = _Run(team, template, p, folder, link)
     t0 = time.time()
     await run.run(cap_s)
     h = run.history
@@ -333,11 +393,15 @@ async def run_once(
     start = h.noted("fault_start")
     if start:
         faulted = set(p.targets) if p.fault in ("kill", "pause", "partition") else set()
-        reactions = [e.ended for e in h.ends if e.process not in faulted and e.ended and e.status != "done"]
+        reactions = [e.ended for e in h.ends if e.process not in faulted and e.status == "failed" and not e.hung]
         if reactions:
             detect = round(min(reactions) - start[0].t, 3)
     outcome = " ".join(f"{e.process}:{e.status}({e.exit_code})" for e in h.ends)
-    return RunResult(p, violations, round(time.time() - t0, 2), outcome, detect, str(folder))
+    rejected: dict[str, int] = {}
+    for e in h.ends:
+        for k, n in e.rejected.items():
+            rejected[k] = rejected.get(k, 0) + n
+    return RunResult(p, violations, round(time.time() - t0, 2), outcome, detect, str(folder), rejected)
 
 
 async def run_chaos(
@@ -350,6 +414,7 @@ async def run_chaos(
     *,
     cap_s: float = 60.0,
     grace_s: float = 2.0,
+    link: LinkProfile | None = None,
     progress: Callable[[RunResult], None] | None = None,
 ) -> ChaosResult:
     """Every fault ``runs`` times (seeds ``seed``, ``seed + 1``, ...); histories under ``out``."""
@@ -358,7 +423,7 @@ async def run_chaos(
     for fault in faults:
         for k in range(runs):
             p = plan(fault, seed + k, team.robots, lease_s)
-            r = await run_once(team, template, p, out / f"{fault}-{seed + k}", cap_s=cap_s, grace_s=grace_s)
+            r = await run_once(team, template, p, out / f"{fault}-{seed + k}", cap_s=cap_s, grace_s=grace_s, link=link)
             result.runs.append(r)
             if progress is not None:
                 progress(r)
