@@ -79,10 +79,13 @@ class LinkProxy:
         self._shape_changed.set()
 
     def reset(self) -> None:
-        """Abort every open connection through this link."""
+        """Abort every open connection through this link (counted in :attr:`resets`)."""
+        self._abort_all()
+        self.resets += 1
+
+    def _abort_all(self) -> None:
         for w in list(self._writers):
             w.transport.abort()
-        self.resets += 1
 
     def _gate(self) -> None:
         if self._holes or self._stalled:
@@ -105,7 +108,7 @@ class LinkProxy:
                 await asyncio.Future()  # until cancelled
             finally:
                 server.close()
-                self.reset()
+                self._abort_all()
 
     async def _connection(self, c_reader: asyncio.StreamReader, c_writer: asyncio.StreamWriter) -> None:
         self._writers.add(c_writer)

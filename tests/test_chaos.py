@@ -1,0 +1,223 @@
+"""bite chaos: the link proxy, the nemesis's plans, the checker's invariants, and a quick real run."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from bite.bus.messages import DecisionRecord
+from bite.chaos import FAULTS, History, LinkProxy, check, link_profile, plan
+from bite.chaos.checker import fault_class
+from bite.chaos.history import AgentEnd
+from bite.chaos.links import LinkProfile
+from bite.chaos.runner import rejections
+from bite.errors import ConfigError
+from bite.spec import load_team
+
+from conftest import FORMATION, ROOT
+
+# -- the proxy -------------------------------------------------------------------------------------
+
+
+async def _echo_server() -> tuple[asyncio.Server, int]:
+    async def echo(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        while data := await reader.read(65536):
+            writer.write(data)
+            await writer.drain()
+        writer.close()
+
+    server = await asyncio.start_server(echo, "127.0.0.1", 0)
+    return server, server.sockets[0].getsockname()[1]
+
+
+async def test_the_proxy_relays_in_order_under_delay_and_jitter() -> None:
+    """Bytes sent through a delaying, jittering proxy come back complete and in order."""
+    server, port = await _echo_server()
+    proxy = LinkProxy("t", ("127.0.0.1", port), LinkProfile("j", delay_ms=2.0, jitter_ms=10.0), seed=1)
+    async with server, asyncio.TaskGroup() as tg:
+        relay = tg.create_task(proxy.serve())
+        reader, writer = await asyncio.open_connection("127.0.0.1", proxy.port)
+        sent = b"".join(i.to_bytes(4, "big") for i in range(2000))
+        for k in range(0, len(sent), 1000):
+            writer.write(sent[k : k + 1000])
+            await writer.drain()
+        async with asyncio.timeout(20):
+            got = await reader.readexactly(len(sent))
+        writer.close()
+        relay.cancel()
+    assert got == sent
+    assert proxy.connections == 1
+
+
+async def test_a_blackholed_link_holds_bytes_until_healed_and_reset_aborts() -> None:
+    """During a blackhole nothing passes; after healing the held bytes arrive; reset closes the link."""
+    server, port = await _echo_server()
+    proxy = LinkProxy("t", ("127.0.0.1", port))
+    async with server, asyncio.TaskGroup() as tg:
+        relay = tg.create_task(proxy.serve())
+        reader, writer = await asyncio.open_connection("127.0.0.1", proxy.port)
+        writer.write(b"before")
+        async with asyncio.timeout(10):
+            assert await reader.readexactly(6) == b"before"
+        proxy.blackhole(True)
+        writer.write(b"held")
+        await writer.drain()
+        with pytest.raises(TimeoutError):
+            async with asyncio.timeout(0.5):
+                await reader.readexactly(4)
+        proxy.blackhole(False)
+        async with asyncio.timeout(10):
+            assert await reader.readexactly(4) == b"held"
+        proxy.reset()
+        async with asyncio.timeout(10):
+            assert await reader.read(10) == b""  # the agent's side sees its connection end
+        writer.close()
+        relay.cancel()
+    assert proxy.resets == 1
+
+
+def test_link_profiles_are_named_and_unknown_ones_refused() -> None:
+    """The three profiles exist, wifi shapes the link, and an unknown name lists the known ones."""
+    assert not link_profile("loopback").shaped
+    wifi = link_profile("wifi-80211b")
+    assert wifi.shaped and wifi.bandwidth_bps > 1e6 and wifi.stall_rate > 0
+    assert "Mb/s" in wifi.describe()
+    with pytest.raises(ConfigError, match="wifi-80211b"):
+        link_profile("carrier-pigeon")
+
+
+# -- the nemesis -----------------------------------------------------------------------------------
+
+
+def test_plans_are_replayable_from_their_seed_and_pauses_straddle_the_lease() -> None:
+    """The same seed gives the same plan; even seeds pause shorter than the lease, odd ones longer."""
+    robots = ["a", "b", "c"]
+    for f in FAULTS:
+        assert plan(f, 7, robots, 2.0) == plan(f, 7, robots, 2.0)
+    assert plan("pause", 4, robots, 2.0).duration < 2.0 < plan("pause", 5, robots, 2.0).duration
+    side = plan("partition", 3, robots, 2.0).targets
+    assert 1 <= len(side) < len(robots)
+    with pytest.raises(ValueError, match="unknown fault"):
+        plan("meteor", 0, robots, 2.0)
+
+
+# -- the checker -----------------------------------------------------------------------------------
+
+
+def _rec(sender: str, instance: str, point: str, kind: str, result: str, protocol: str = "SF1", ms: float = 1.0):  # type: ignore[no-untyped-def]
+    return DecisionRecord(
+        sender=sender,
+        instance=instance,
+        point=point,
+        kind=kind,
+        protocol=protocol,
+        subteam="team",
+        members=["a", "b", "c"],
+        result=result,
+        ms=ms,
+    )
+
+
+def _history(fault: str, records: list[DecisionRecord], statuses: dict[str, str] | None = None) -> History:
+    h = History(fault, 0, ["a", "b", "c"])
+    h.decisions = records
+    for r, st in (statuses or {"a": "done", "b": "done", "c": "done"}).items():
+        h.ends.append(AgentEnd(robot=r, process=r, exit_code=0 if st == "done" else 1, status=st, error="x"))
+    return h
+
+
+def test_the_checker_passes_a_clean_history() -> None:
+    """Agreeing, valid, quick decisions and a completed mission break no invariant."""
+    team = load_team(str(FORMATION), "1")
+    recs = [_rec(r, "get_ready~decide~1", "get_ready", "decide", "triangle") for r in "abc"]
+    recs += [_rec(r, "w~allocate~1", "walk_t", "allocate", "a=lead_t,b=follow_left,c=follow_right") for r in "abc"]
+    assert check(_history("delay", recs), team, 2.0) == []
+
+
+def test_a_split_is_a_violation_when_claimed_and_when_reported_as_success() -> None:
+    """SF1 promises agreement under delay; under a partition it does not, but a split run called ok is flagged."""
+    team = load_team(str(FORMATION), "1")
+    recs = [_rec("a", "i", "get_ready", "decide", "triangle"), _rec("b", "i", "get_ready", "decide", "column")]
+    claimed = check(_history("delay", recs), team, 2.0)
+    assert [v.invariant for v in claimed] == ["agreement"] and "split" in claimed[0].detail
+    hidden = check(_history("partition", recs), team, 2.0)
+    assert [v.invariant for v in hidden] == ["agreement"] and "reported as success" in hidden[0].detail
+    reported = _history("partition", recs, {"a": "failed", "b": "done", "c": "done"})
+    assert check(reported, team, 2.0) == []
+    assert reported.noted("unclaimed_split")
+
+
+def test_invalid_choices_and_allocations_break_validity() -> None:
+    """A non-candidate, a bogus child, a robot placed twice, an empty fallback and an unstaffed child are found."""
+    team = load_team(str(FORMATION), "1")
+    recs = [
+        _rec("a", "i1", "get_ready", "decide", "no_such_behavior"),
+        _rec("a", "i2", "walk_t", "allocate", "a=lead_t,b=nowhere"),
+        _rec("a", "i3", "walk_t", "allocate", "a=lead_t,b=lead_t,c=follow_left"),
+        _rec("a", "i4", "get_ready", "decide", ""),
+    ]
+    found = [v.detail for v in check(_history("forge", recs), team, 2.0)]
+    assert any("not a candidate" in d for d in found)
+    assert any("'nowhere' is not a child" in d for d in found)
+    assert any("follow_right unstaffed" in d for d in found)
+    assert any("no result recorded" in d for d in found)
+
+
+def test_termination_bounds_come_from_the_protocol_timeout_and_the_lease() -> None:
+    """An S3 instance may take its 30 s timeout plus lease plus grace, an SF1 one may not."""
+    team = load_team(str(FORMATION), "1")
+    ok = [_rec("a", "t", "triangle", "terminate", "-", protocol="S3", ms=33_000.0)]
+    assert check(_history("delay", ok), team, 2.0, grace_s=2.0) == []
+    late = [_rec("a", "d", "get_ready", "decide", "triangle", ms=6_000.0)]
+    assert [v.invariant for v in check(_history("delay", late), team, 2.0)] == ["termination"]
+
+
+def test_integrity_flags_crashes_forged_failures_and_an_unrefused_duplicate() -> None:
+    """A traceback, a mission downed by forgery and two agents of one id that both ran are violations."""
+    team = load_team(str(FORMATION), "1")
+    h = _history("forge", [], {"a": "done", "b": "failed", "c": "done"})
+    h.ends[0] = AgentEnd(robot="a", process="a", exit_code=1, status="failed", traceback="Traceback\nKeyError: 'x'")
+    found = [v.detail for v in check(h, team, 2.0) if v.invariant == "integrity"]
+    assert any("KeyError" in d for d in found) and any("b ended failed" in d for d in found)
+    dup = _history("duplicate", [])
+    dup.ends.append(AgentEnd(robot="a", process="a#dup", exit_code=0, status="done"))
+    assert any("not refused" in v.detail for v in check(dup, team, 2.0))
+    dup.ends[-1] = AgentEnd(robot="a", process="a#dup", exit_code=2, status="failed", error="already running")
+    assert check(dup, team, 2.0) == []
+
+
+def test_pause_faults_are_judged_by_their_length_and_rejections_are_classed() -> None:
+    """A pause's guarantee depends on shorter/longer than the lease; dropped messages are counted by class."""
+    h = History("pause", 0, ["a"])
+    h.note(0.0, "plan", vs_lease="shorter")
+    assert fault_class(h) == "pause-short"
+    log = "\n".join(
+        json.dumps({"event": "message_dropped", "reason": r})
+        for r in ("malformed message: x", "message of 9 bytes exceeds the cap of 1", "sender 'b' does not match key")
+    )
+    assert rejections(log + "\nnot json") == {"malformed": 1, "oversized": 1, "impersonation": 1}
+
+
+# -- a real run ------------------------------------------------------------------------------------
+
+
+@pytest.mark.timeout(300)
+def test_bite_chaos_quick_runs_real_processes_and_prints_the_table(tmp_path: Path) -> None:
+    """`bite chaos --quick` runs kill, pause and forge against real agents and prints every invariant's row."""
+    out = tmp_path / "chaos"
+    cmd = [sys.executable, "-m", "bite_cli.main", "chaos", str(FORMATION), "--quick", "--out", str(out), "--cap", "40"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=280, cwd=ROOT)
+    assert proc.returncode in (0, 1), proc.stderr  # 1 means it found violations: findings, not errors
+    for fault in ("kill", "pause", "forge"):
+        for inv in ("agreement", "validity", "termination", "integrity"):
+            assert any(line.split()[:2] == [fault, inv] for line in proc.stdout.splitlines()), proc.stdout
+        history = json.loads(next(out.glob(f"{fault}-*/history.json")).read_text())
+        assert history["decisions"], f"{fault}: the tap recorded no decision"
+        assert any(n["event"] == "fault_start" for n in history["notes"])
+    assert (proc.returncode == 1) == ("replay: bite chaos" in proc.stdout)
+    assert (out / "table.txt").read_text().startswith("fault")
