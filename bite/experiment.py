@@ -4,19 +4,27 @@ Each run is a whole team through :func:`bite.team.run_team`: simulated AIBOs thr
 Tekkotsu adapter, real Zenoh through an embedded router, with perception noise seeded by the run
 number so runs differ. Times are in robot seconds (the world runs ``speed`` times faster); the
 interaction split is the team's mean per robot.
+
+With a :class:`~bite.chaos.links.LinkProfile` (``bite experiment --link wifi-80211b``) every
+robot reaches the router through its own :class:`~bite.chaos.proxy.LinkProxy` shaped by that
+profile, standing in for the paper's wireless network.
 """
 
 from __future__ import annotations
 
+import asyncio
 import csv
 import statistics
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
+from .bus.session import free_port
+from .chaos.links import LinkProfile
+from .chaos.proxy import LinkProxy
 from .robots.aibo import FleetConfig
-from .spec import load_team
-from .team import run_team, team_config
+from .spec import Team, load_team
+from .team import TeamReport, run_team, team_config
 
 __all__ = ["COLUMNS", "RunRow", "plot_experiment", "run_experiment", "summary_table", "write_csv"]
 
@@ -50,13 +58,18 @@ async def run_experiment(
     speed: float = 5.0,
     noise: tuple[float, float] = (0.03, 0.01),
     progress: Callable[[str, int], None] | None = None,
+    link: LinkProfile | None = None,
 ) -> list[RunRow]:
-    """Run every configuration ``runs`` times; ``progress(configuration, run)`` after each."""
+    """Run every configuration ``runs`` times; ``progress(configuration, run)`` after each.
+
+    ``link`` shapes every robot's link to the router (None: agents connect to it directly).
+    """
     rows = []
     for name in configurations:
         team = load_team(spec, name)
         for k in range(runs):
-            report = await run_team(team, team_config(team, speed=speed), fleet=FleetConfig(noise=noise, seed=k))
+            fleet = FleetConfig(noise=noise, seed=k)
+            report = await _run_linked(team, speed, fleet, link, k) if link else await _run_team(team, speed, fleet)
             s = speed  # interaction times are wall clock inside the run: express them in robot time
             decide, alloc, term = (report.mean(f) * s for f in ("decide_s", "allocate_s", "terminate_s"))
             fe = report.extra("formation_error.mean")
@@ -79,6 +92,30 @@ async def run_experiment(
             if progress is not None:
                 progress(name, k + 1)
     return rows
+
+
+async def _run_team(team: Team, speed: float, fleet: FleetConfig) -> TeamReport:
+    return await run_team(team, team_config(team, speed=speed), fleet=fleet)
+
+
+async def _run_linked(team: Team, speed: float, fleet: FleetConfig, link: LinkProfile, seed: int) -> TeamReport:
+    """One run with every robot behind its own proxy shaped by ``link``, in front of the router."""
+    port = free_port()
+    proxies = {r: LinkProxy(r, ("127.0.0.1", port), link, seed=seed * 100 + i) for i, r in enumerate(team.robots)}
+    async with asyncio.TaskGroup() as tg:
+        relays = [tg.create_task(p.serve(), name=f"link:{r}") for r, p in proxies.items()]
+        try:
+            return await run_team(
+                team,
+                team_config(team, speed=speed),
+                listen=(f"tcp/127.0.0.1:{port}",),
+                fleet=fleet,
+                connect={r: (p.endpoint,) for r, p in proxies.items()},
+            )
+        finally:
+            for t in relays:
+                t.cancel()
+    raise AssertionError("unreachable")  # pragma: no cover
 
 
 def write_csv(rows: Sequence[RunRow], path: Path) -> None:

@@ -24,7 +24,7 @@ import os
 import signal
 import sys
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -120,12 +120,14 @@ async def run_team(
     listen: tuple[str, ...] = (),
     fleet: FleetConfig | None = None,
     on_state: Callable[[RobotState], None] | None = None,
+    connect: Mapping[str, tuple[str, ...]] | None = None,
 ) -> TeamReport:
     """Run every robot of ``team`` to the end of its mission; cancellation stops them all.
 
-    ``template`` configures every agent (default: :func:`team_config` with no options); ``fleet``
-    sets the simulated AIBOs' noise, seed and ports (model, flavor and speed come from the
-    template).
+    ``template`` configures every agent (default: :func:`team_config` with no options); ``connect``
+    gives a robot other endpoints than the router's (a link proxy in front of it, as ``bite
+    experiment --link`` does); ``fleet`` sets the simulated AIBOs' noise, seed and ports (model,
+    flavor and speed come from the template).
     """
     template = template or team_config(team)
     speed = template.speed
@@ -152,7 +154,13 @@ async def run_team(
         sims: SimFleet | None = None
         try:
             bus = msgspec.structs.replace(template.bus, connect=router.endpoints, zenoh_config=None)
-            configs = {r: msgspec.structs.replace(template, robot=r, bus=bus) for r in team.robots}
+            via = connect or {}
+            configs = {
+                r: msgspec.structs.replace(
+                    template, robot=r, bus=msgspec.structs.replace(bus, connect=via.get(r, router.endpoints))
+                )
+                for r in team.robots
+            }
             drive = template.driver
             if isinstance(drive, AiboDrive):
                 base = fleet or FleetConfig()

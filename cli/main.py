@@ -319,16 +319,28 @@ def experiment(
     configs: Annotated[str | None, Opt("--configs", help="Configurations, comma separated (default: all).")] = None,
     speed: Annotated[float, Opt("--speed", min=0.5, max=100.0, help="Simulated time scale.")] = 5.0,
     out: Annotated[str, Opt("--out", help="Folder for experiment.csv and experiment.png.")] = "experiment-out",
+    link: Annotated[
+        str | None,
+        Opt("--link", help="Put each robot behind a link proxy: loopback, wifi-80211b or lossy (default: none)."),
+    ] = None,
 ) -> None:
     """Run every configuration N times with simulated AIBOs; write a CSV, a PNG and a table of means."""
     from pathlib import Path
 
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
+    from bite.chaos.links import LinkProfile, link_profile
     from bite.experiment import plot_experiment, run_experiment, summary_table, write_csv
 
     configure_logging("error")
     team = team_or_exit(spec, None)
+    profile: LinkProfile | None = None
+    if link:
+        try:
+            profile = link_profile(link)
+        except ConfigError as exc:
+            print(f"error: --link: {exc}", file=sys.stderr)
+            raise typer.Exit(EXIT_BAD_INPUT) from None
     names = [c for c in (configs.split(",") if configs else team.spec.configurations) if c]
     unknown = [c for c in names if c not in team.spec.configurations]
     if unknown or not names:
@@ -351,11 +363,13 @@ def experiment(
                     done = int(bar.tasks[0].completed)
                     print(f"run {done}/{len(names) * runs} done: configuration {config}, run {run}", flush=True)
 
-            rows = run_async(run_experiment(spec, names, runs, speed=speed, progress=advance))
+            rows = run_async(run_experiment(spec, names, runs, speed=speed, progress=advance, link=profile))
     except (KeyboardInterrupt, Terminated):
         print("\nstopped: the experiment was interrupted; nothing was written", file=sys.stderr)
         raise typer.Exit(EXIT_INTERRUPTED) from None
     write_csv(rows, folder / "experiment.csv")
+    if profile is not None:
+        print(f"link {profile.describe()}")
     print(summary_table(rows))
     try:
         plot_experiment(rows, folder / "experiment.png", f"{team.spec.mission}: {runs} runs per configuration")

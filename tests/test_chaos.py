@@ -221,3 +221,36 @@ def test_bite_chaos_quick_runs_real_processes_and_prints_the_table(tmp_path: Pat
         assert any(n["event"] == "fault_start" for n in history["notes"])
     assert (proc.returncode == 1) == ("replay: bite chaos" in proc.stdout)
     assert (out / "table.txt").read_text().startswith("fault")
+
+
+# -- bite experiment --link -------------------------------------------------------------------------
+
+
+@pytest.mark.slow
+async def test_an_experiment_under_a_link_profile_goes_through_one_proxy_per_robot(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """With --link every robot's traffic passes its own shaped proxy, and the run still succeeds."""
+    import bite.experiment as experiment
+
+    made: list[LinkProxy] = []
+
+    class Counted(LinkProxy):
+        def __init__(self, *args: object, **kwargs: object) -> None:
+            super().__init__(*args, **kwargs)  # type: ignore[arg-type]
+            made.append(self)
+
+    monkeypatch.setattr(experiment, "LinkProxy", Counted)
+    rows = await experiment.run_experiment(str(FORMATION), ["4"], 1, speed=20.0, link=link_profile("wifi-80211b"))
+    assert [r.success for r in rows] == [True]
+    assert len(made) == 3 and all(p.profile.name == "wifi-80211b" and p.relayed > 0 for p in made)
+
+
+def test_an_unknown_link_profile_is_refused_before_running(tmp_path: Path) -> None:
+    """`bite experiment --link nowhere` exits 2 and names the known profiles."""
+    from typer.testing import CliRunner
+
+    from bite_cli.main import app
+
+    result = CliRunner().invoke(app, ["experiment", str(FORMATION), "--link", "nowhere", "--out", str(tmp_path)])
+    assert result.exit_code == 2 and "wifi-80211b" in result.output

@@ -24,12 +24,10 @@ import threading
 from collections.abc import Sequence
 from typing import Any
 
-import zenoh
-
 from ..bus import BusConfig
 from ..bus.keyexpr import Keys
 from ..bus.messages import Codec, Inform, Message
-from ..bus.session import close_session, open_session
+from ..bus.rogue import RogueClient
 
 __all__ = ["BOGUS", "Forger"]
 
@@ -60,44 +58,27 @@ class Forger:
     def __init__(self, mission: str, connect: tuple[str, ...], robots: Sequence[str], lease_ms: int = 2000) -> None:
         self.keys = Keys(mission)
         self.robots = list(robots)
-        self.config = BusConfig(connect=connect, lease_ms=lease_ms)
+        self.client = RogueClient(BusConfig(connect=connect, lease_ms=lease_ms))
         self.codec = Codec()
         self.sent: dict[str, int] = {}
         self.seen: dict[tuple[str, str], str] = {}  # (subteam, instance) -> a step tag seen on it
         self.subteams: set[str] = set()
         self._lock = threading.Lock()
-        self._session: zenoh.Session | None = None
-        self._sub: Any = None
-        self._tokens: list[Any] = []
 
     async def __aenter__(self) -> Forger:
         from bite.interactions import BUILTIN, load
 
         for name in BUILTIN:
             load(name)
-        self._session = await asyncio.to_thread(open_session, self.config)
-        self._sub = self._session.declare_subscriber(self.keys.team_all(), self._on_sample)
+        await self.client.__aenter__()
+        self.client.watch(self.keys.team_all(), self._on_key)
         return self
 
     async def __aexit__(self, *exc: object) -> None:
-        for t in self._tokens:
-            try:
-                t.undeclare()
-            except zenoh.ZError:
-                pass
-        self._tokens = []
-        if self._sub is not None:
-            try:
-                self._sub.undeclare()
-            except zenoh.ZError:
-                pass
-            self._sub = None
-        if self._session is not None:
-            session, self._session = self._session, None
-            await asyncio.to_thread(close_session, session)
+        await self.client.__aexit__(*exc)
 
-    def _on_sample(self, sample: zenoh.Sample) -> None:  # zenoh's thread
-        parsed = self.keys.parse_team(str(sample.key_expr))
+    def _on_key(self, key: str) -> None:  # zenoh's thread
+        parsed = self.keys.parse_team(key)
         if parsed is None:
             return
         with self._lock:
@@ -106,58 +87,39 @@ class Forger:
                 self.seen.setdefault((parsed.subteam, parsed.instance), parsed.step)
 
     def _put(self, key: str, data: bytes, what: str) -> None:
-        if self._session is None:
-            return
-        try:
-            self._session.put(key, data)
-        except zenoh.ZError:
-            return
-        self.sent[what] = self.sent.get(what, 0) + 1
+        if self.client.put(key, data):
+            self.sent[what] = self.sent.get(what, 0) + 1
 
     def _send(self, key: str, msg: Message, what: str) -> None:
         self._put(key, self.codec.encode(msg), what)
 
     async def forge(self, victim: str) -> None:
         """One round of forgery against what has been seen so far; ``victim``'s token is faked."""
+        from bite.interactions.s3 import Done
+
         with self._lock:
             seen = dict(self.seen)
             subteams = set(self.subteams) or {"team"}
         for (subteam, instance), _step in seen.items():
             for r in self.robots:
-                from bite.interactions.s3 import Done
-
                 self._send(self.keys.step(subteam, instance, "s3.done", r), Done(sender=r, instance=instance), "done")
             for msg in _forged_results(self.robots[0], instance, self.robots):
                 tag = str(type(msg).__struct_config__.tag)
                 self._send(self.keys.step(subteam, instance, tag, self.robots[0]), msg, "invalid_result")
         for subteam in subteams:
             r = self.robots[-1]
-            self._send(self.keys.inform(subteam, r), Inform(sender=r, facts={"progress": 1e12}), "inform")
             key = self.keys.inform(subteam, r)
+            self._send(key, Inform(sender=r, facts={"progress": 1e12}), "inform")
             self._put(key, b"\xff\x00garbage", "garbage")
             self._put(key, self.codec.encode(Inform(sender=r, facts={"x": 1.0}))[:-3], "truncated")
             self._put(key, b"\x00" * (1 << 20), "oversized")
-        await self.fake_token("zz-stranger")
-        await self.fake_token(victim)
-
-    async def fake_token(self, robot: str) -> None:
-        """Declare a liveliness token for ``robot`` (held until :meth:`withdraw_tokens`)."""
-        if self._session is None:
-            return
-        try:
-            self._tokens.append(self._session.liveliness().declare_token(self.keys.alive(robot)))
-        except zenoh.ZError:
-            return
-        self.sent["token"] = self.sent.get("token", 0) + 1
+        for robot in ("zz-stranger", victim):
+            if self.client.token(self.keys.alive(robot)):
+                self.sent["token"] = self.sent.get("token", 0) + 1
 
     def withdraw_tokens(self) -> None:
         """Undeclare every faked token (the team sees those robots leave)."""
-        for t in self._tokens:
-            try:
-                t.undeclare()
-            except zenoh.ZError:
-                pass
-        self._tokens = []
+        self.client.withdraw_tokens()
 
     async def flood(self, count: int, subteam: str = "") -> None:
         """``count`` messages for instances that do not exist, yielding to the loop as it goes."""
