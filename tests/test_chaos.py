@@ -254,3 +254,17 @@ def test_an_unknown_link_profile_is_refused_before_running(tmp_path: Path) -> No
 
     result = CliRunner().invoke(app, ["experiment", str(FORMATION), "--link", "nowhere", "--out", str(tmp_path)])
     assert result.exit_code == 2 and "wifi-80211b" in result.output
+
+
+def test_a_resumed_member_that_blames_a_teammate_breaks_termination() -> None:
+    """After a pause longer than the lease the resumed robot's error must name itself, not a teammate."""
+    team = load_team(str(FORMATION), "1")
+    h = _history("pause", [], {"a": "failed", "b": "failed", "c": "failed"})
+    h.note(0.0, "plan", vs_lease="longer")
+    h.note(1.0, "paused", process="c")
+    h.ends[2] = AgentEnd(robot="c", process="c", exit_code=1, status="failed", error="robot 'b' was lost (liveliness)")
+    assert [v.invariant for v in check(h, team, 2.0)] == ["termination"]
+    h.ends[2] = AgentEnd(
+        robot="c", process="c", exit_code=1, status="failed", error="robot 'c' was dropped by its team"
+    )
+    assert check(h, team, 2.0) == []

@@ -16,7 +16,8 @@ Four invariants, checked offline over a :class:`~bite.chaos.history.History`:
   agent process ends by the run's cap (a hang otherwise), either done or failed with an error;
   under a fault the team is meant to ride through (:data:`RIDE_THROUGH`: a pause shorter than
   the lease, delay, loss, a router outage shorter than ``settings.router_outage``, 10 s by
-  default) every agent ends done.
+  default) every agent ends done; a member resumed after a pause longer than the lease does not
+  blame a teammate for its own absence.
 - **integrity**: no agent crashes (exit code 0, 1 or 2, no traceback, unless the nemesis killed
   it); under ``forge`` and ``flood``, forged input takes no agent down (all end done); under
   ``duplicate``, exactly one agent per robot id runs the mission and the other exits 2.
@@ -187,6 +188,13 @@ def _termination(history: History, team: Team, lease_s: float, grace_s: float) -
                             "termination", f"{fault} ({lasted:.1f} s): {e.process} ended {e.status}: {e.error[:160]}"
                         )
                     )
+    if fault == "pause-long":
+        paused = {str(n.detail.get("process")) for n in history.noted("paused")}
+        for e in history.ends:
+            if e.process in paused and "was lost" in e.error and f"'{e.robot}'" not in e.error:
+                out.append(
+                    Violation("termination", f"{e.process} resumed after being dropped and blames: {e.error[:160]}")
+                )
     for e in history.ends:
         if e.hung:
             out.append(Violation("termination", f"{e.process} still running at the run's cap (killed)"))
