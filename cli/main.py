@@ -446,9 +446,12 @@ def chaos(
         print("\nstopped: the chaos run was interrupted; finished runs are in the output folder", file=sys.stderr)
         raise typer.Exit(EXIT_INTERRUPTED) from None
     table = result.table()
-    (folder / "table.txt").write_text(table + "\n")
+    (folder / "table.txt").write_text(table + "\n\n" + result.figures() + "\n")
+    (folder / "summary.json").write_bytes(result.to_json())
     print()
     print(table)
+    print()
+    print(result.figures())
     failing = [r for r in result.runs if r.violations]
     for r in failing:
         print(f"replay: bite chaos {spec} --faults {r.plan.fault} --runs 1 --seed {r.plan.seed}  ({r.folder})")

@@ -81,6 +81,26 @@ class ChaosResult:
                 lines.append(f"{f:<15} {inv:<12} {len(runs):>4} {n:>10}  {seeds}")
         return "\n".join(lines)
 
+    def figures(self) -> str:
+        """Per fault: runs, median wall time, reaction times (first agent to give up), refusals."""
+        lines = [f"{'fault':<15} {'runs':>4} {'median wall (s)':>15} {'reaction (s), min-max':>22}  refused"]
+        for f in dict.fromkeys(r.plan.fault for r in self.runs):
+            runs = [r for r in self.runs if r.plan.fault == f]
+            walls = sorted(r.wall_s for r in runs)
+            react = sorted(r.detect_s for r in runs if r.detect_s is not None)
+            span = f"{react[0]:.2f}-{react[-1]:.2f} ({len(react)} runs)" if react else "-"
+            refused: dict[str, int] = {}
+            for r in runs:
+                for k, n in r.rejected.items():
+                    refused[k] = refused.get(k, 0) + n
+            ref = ", ".join(f"{k} {n}" for k, n in sorted(refused.items())) or "-"
+            lines.append(f"{f:<15} {len(runs):>4} {walls[len(walls) // 2]:>15.1f} {span:>22}  {ref}")
+        return "\n".join(lines)
+
+    def to_json(self) -> bytes:
+        """Every run's plan, outcome, figures and violations, as JSON."""
+        return msgspec.json.format(msgspec.json.encode(self.runs), indent=1)
+
     @property
     def ok(self) -> bool:
         """True when no run broke an invariant."""
