@@ -186,9 +186,23 @@ def test_integrity_flags_crashes_forged_failures_and_an_unrefused_duplicate() ->
     assert any("KeyError" in d for d in found) and any("b ended failed" in d for d in found)
     dup = _history("duplicate", [])
     dup.ends.append(AgentEnd(robot="a", process="a#dup", exit_code=0, status="done"))
-    assert any("not refused" in v.detail for v in check(dup, team, 2.0))
-    dup.ends[-1] = AgentEnd(robot="a", process="a#dup", exit_code=2, status="failed", error="already running")
+    assert any("both agents ran" in v.detail for v in check(dup, team, 2.0))
+    dup.ends[-1] = AgentEnd(robot="a", process="a#dup", exit_code=1, status="failed", error="a is already running")
+    assert any("refused with exit 1, not 2" in v.detail for v in check(dup, team, 2.0))
+    dup.ends[-1] = AgentEnd(robot="a", process="a#dup", exit_code=2, status="failed", error="a is already running")
     assert check(dup, team, 2.0) == []
+
+
+def test_a_written_history_reads_back_and_checks_the_same(tmp_path: Path) -> None:
+    """History.write then History.read gives the same records, notes and ends, so a run can be re-checked."""
+    team = load_team(str(FORMATION), "1")
+    recs = [_rec("a", "i", "get_ready", "decide", "triangle"), _rec("b", "i", "get_ready", "decide", "column")]
+    h = _history("delay", recs)
+    h.note(1.0, "fault_start", fault="delay")
+    h.write(tmp_path / "history.json")
+    back = History.read(tmp_path / "history.json")
+    assert back.decisions == h.decisions and back.ends == h.ends and back.notes == h.notes
+    assert check(back, team, 2.0) == check(h, team, 2.0) != []
 
 
 def test_pause_faults_are_judged_by_their_length_and_rejections_are_classed() -> None:

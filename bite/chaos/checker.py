@@ -225,9 +225,14 @@ def _integrity(history: History) -> list[Violation]:
     if fault == "duplicate":
         robot = next((e.robot for e in history.ends if e.process.endswith("#dup")), None)
         pair = [e for e in history.ends if e.robot == robot]
-        ran = [e for e in pair if e.status == "done" or e.exit_code not in (2, None)]
-        refused = [e for e in pair if e.exit_code == 2]
-        if len(ran) > 1 or not refused:
-            desc = ", ".join(f"{e.process}: exit {e.exit_code} {e.status}" for e in pair)
+        desc = ", ".join(f"{e.process}: exit {e.exit_code} {e.status}" for e in pair)
+        ran = [e for e in pair if e.status == "done"]
+        refused = [e for e in pair if e.status != "done" and ("already running" in e.error or e.exit_code == 2)]
+        if len(ran) > 1:
+            out.append(Violation("integrity", f"duplicate id {robot}: both agents ran the mission ({desc})"))
+        elif not refused:
             out.append(Violation("integrity", f"duplicate id {robot} not refused ({desc})"))
+        elif any(e.exit_code != 2 for e in refused):
+            code = refused[0].exit_code
+            out.append(Violation("integrity", f"duplicate id {robot} refused with exit {code}, not 2 ({desc})"))
     return out

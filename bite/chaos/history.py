@@ -121,3 +121,27 @@ class History:
     def write(self, path: Path) -> None:
         """Write :meth:`to_json` to ``path``."""
         path.write_bytes(self.to_json())
+
+    @classmethod
+    def read(cls, path: Path) -> History:
+        """A history written by :meth:`write` (to check a past run again)."""
+        raw = msgspec.json.decode(path.read_bytes(), type=_Stored)
+        return cls(**{f: getattr(raw, f) for f in raw.__struct_fields__})
+
+
+class _Stored(msgspec.Struct):
+    """The file form of a :class:`History`."""
+
+    fault: str
+    seed: int
+    robots: list[str]
+    started: float
+    decisions: list[DecisionRecord]
+    decision_times: list[float]
+    liveness: list[Liveness]
+    finals: dict[str, RobotState]
+    notes: list[Note]
+    ends: list[AgentEnd]
+    tap_malformed: int
+    tap_overflow: int
+    forged: dict[str, int]
