@@ -427,7 +427,12 @@ def chaos(
     template = team_config(team, driver={"kind": driver}, speed=speed, log_level="warning")
     n = 1 if quick else runs
     folder = Path(out)
-    print(f"bite chaos {spec}: {len(names)} fault(s) x {n} run(s), seeds from {seed}, link {profile.name}", flush=True)
+    cfg = f" --config {config}" if config else ""
+    print(
+        f"bite chaos {spec}{cfg}: configuration {team.configuration}, {len(names)} fault(s) x {n} run(s), "
+        f"seeds from {seed}, link {profile.name}",
+        flush=True,
+    )
 
     def progress(r: RunResult) -> None:
         mark = "ok" if not r.violations else f"{len(r.violations)} violation(s)"
@@ -454,7 +459,7 @@ def chaos(
     print(result.figures())
     failing = [r for r in result.runs if r.violations]
     for r in failing:
-        print(f"replay: bite chaos {spec} --faults {r.plan.fault} --runs 1 --seed {r.plan.seed}  ({r.folder})")
+        print(f"replay: bite chaos {spec}{cfg} --faults {r.plan.fault} --runs 1 --seed {r.plan.seed}  ({r.folder})")
     raise typer.Exit(0 if result.ok else EXIT_FAILED)
 
 
