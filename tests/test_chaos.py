@@ -15,7 +15,7 @@ from bite.chaos import FAULTS, History, LinkProxy, check, link_profile, plan
 from bite.chaos.checker import fault_class
 from bite.chaos.history import AgentEnd
 from bite.chaos.links import LinkProfile
-from bite.chaos.runner import rejections
+from bite.chaos.procs import rejections
 from bite.errors import ConfigError
 from bite.spec import load_team
 

@@ -1,9 +1,11 @@
 """``bite chaos``: run a team under injected faults, record its history, check its invariants.
 
-Jepsen's method on one machine: a nemesis (:mod:`.nemesis`) injects one seeded fault per run into a
-team of ``bite-agent`` processes behind their own router and link proxies (:mod:`.proxy`,
-:mod:`.links`), a tap records the history (:mod:`.history`), and the checker (:mod:`.checker`)
-judges it against each protocol's stated guarantee. :mod:`.runner` ties them together.
+Jepsen's method on one machine: a nemesis (:mod:`.nemesis`) injects one seeded fault per run into
+a team of ``bite-agent`` processes behind their own router (:mod:`.procs`) and link proxies
+(:mod:`.proxy`, :mod:`.links`), a forger (:mod:`.forge`) plays the stranger on the network, a
+tap records the history (:mod:`.history`), and the checker (:mod:`.checker`) judges it against
+each protocol's stated guarantee. :mod:`.runner` ties them together; :mod:`.report` makes the
+table.
 """
 
 from .checker import AGREES_UNDER, INVARIANTS, Violation, check
@@ -11,7 +13,8 @@ from .history import History
 from .links import PROFILES, LinkProfile, link_profile
 from .nemesis import FAULTS, QUICK, FaultPlan, plan
 from .proxy import LinkProxy
-from .runner import ChaosResult, RunResult, run_chaos, run_once
+from .report import ChaosResult, RunResult
+from .runner import run_chaos, run_once
 
 __all__ = [
     "AGREES_UNDER",

@@ -72,16 +72,19 @@ class LinkProxy:
         """Start (``True``) or end a partition of this link; nested requests count."""
         self._holes = max(0, self._holes + (1 if on else -1))
         self._gate()
+        _log.info("link_blackhole", link=self.name, on=on, holes=self._holes)
 
     def shape(self, profile: LinkProfile) -> None:
         """Shape the link with ``profile`` from now on (delay, bandwidth, stalls)."""
         self.profile = profile
         self._shape_changed.set()
+        _log.info("link_shaped", link=self.name, profile=profile.name)
 
     def reset(self) -> None:
         """Abort every open connection through this link (counted in :attr:`resets`)."""
         self._abort_all()
         self.resets += 1
+        _log.info("link_reset", link=self.name, resets=self.resets)
 
     def _abort_all(self) -> None:
         for w in list(self._writers):

@@ -7,7 +7,8 @@ default), a :class:`~bite.bus.tap.Tap` straight on the router recording the
 :class:`~bite.chaos.history.History`, and the nemesis injecting the run's
 :class:`~bite.chaos.nemesis.FaultPlan` once the mission runs. The run ends when every agent has
 exited, or at the cap (then what is left is killed and reported as hung); the history is written
-to ``out`` and checked. :func:`run_chaos` does that for every fault and run and builds the table.
+to ``out`` and checked. :func:`run_chaos` does that for every fault and run and gathers the
+:class:`~bite.chaos.report.ChaosResult`.
 """
 
 from __future__ import annotations
@@ -16,12 +17,10 @@ import asyncio
 import contextlib
 import os
 import signal
-import socket
-import sys
 import time
 import zlib
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from pathlib import Path
 
 import msgspec
@@ -35,130 +34,19 @@ from ..config import AgentConfig, AiboDrive, read_report
 from ..robots.aibo import FleetConfig, SimFleet, free_block
 from ..spec import Team
 from ..team import agent_command
-from .checker import INVARIANTS, Violation, check
+from .checker import check
 from .forge import Forger
 from .history import AgentEnd, History
 from .links import LinkProfile
 from .nemesis import FaultPlan, inject, plan
+from .procs import RouterProcess, rejections
 from .proxy import LinkProxy
+from .report import ChaosResult, RunResult
 
-__all__ = ["ChaosResult", "RunResult", "rejections", "run_chaos", "run_once"]
+__all__ = ["run_chaos", "run_once"]
 
 _log = structlog.get_logger("bite.chaos")
 STOP_GRACE = 3.0
-READY_TRIES = 100  # router readiness probes, 50 ms apart
-
-
-@dataclass
-class RunResult:
-    """One run: its plan, what the checker found, and a few measured figures."""
-
-    plan: FaultPlan
-    violations: list[Violation]
-    wall_s: float
-    outcome: str  # e.g. "a:done b:failed c:done"
-    detect_s: float | None = None  # from the fault to the first unfaulted agent giving up
-    folder: str = ""
-    rejected: dict[str, int] = field(default_factory=dict)  # by class, summed over the agents
-
-
-@dataclass
-class ChaosResult:
-    """Every run of a ``bite chaos`` invocation."""
-
-    runs: list[RunResult] = field(default_factory=list)
-
-    def table(self) -> str:
-        """fault x invariant x runs x violations, with the seeds of failing runs."""
-        lines = [f"{'fault':<15} {'invariant':<12} {'runs':>4} {'violations':>10}  failing seeds"]
-        faults = list(dict.fromkeys(r.plan.fault for r in self.runs))
-        for f in faults:
-            runs = [r for r in self.runs if r.plan.fault == f]
-            for inv in INVARIANTS:
-                bad = [r for r in runs if any(v.invariant == inv for v in r.violations)]
-                n = sum(1 for r in runs for v in r.violations if v.invariant == inv)
-                seeds = ",".join(str(r.plan.seed) for r in bad) or "-"
-                lines.append(f"{f:<15} {inv:<12} {len(runs):>4} {n:>10}  {seeds}")
-        return "\n".join(lines)
-
-    def figures(self) -> str:
-        """Per fault: runs, median wall time, reaction times (first agent to give up), refusals."""
-        lines = [f"{'fault':<15} {'runs':>4} {'median wall (s)':>15} {'reaction (s), min-max':>22}  refused"]
-        for f in dict.fromkeys(r.plan.fault for r in self.runs):
-            runs = [r for r in self.runs if r.plan.fault == f]
-            walls = sorted(r.wall_s for r in runs)
-            react = sorted(r.detect_s for r in runs if r.detect_s is not None)
-            span = f"{react[0]:.2f}-{react[-1]:.2f} ({len(react)} runs)" if react else "-"
-            refused: dict[str, int] = {}
-            for r in runs:
-                for k, n in r.rejected.items():
-                    refused[k] = refused.get(k, 0) + n
-            ref = ", ".join(f"{k} {n}" for k, n in sorted(refused.items())) or "-"
-            lines.append(f"{f:<15} {len(runs):>4} {walls[len(walls) // 2]:>15.1f} {span:>22}  {ref}")
-        return "\n".join(lines)
-
-    def to_json(self) -> bytes:
-        """Every run's plan, outcome, figures and violations, as JSON."""
-        return msgspec.json.format(msgspec.json.encode(self.runs), indent=1)
-
-    @property
-    def ok(self) -> bool:
-        """True when no run broke an invariant."""
-        return not any(r.violations for r in self.runs)
-
-
-class _RouterProcess:
-    """A ``bite router`` OS process on a fixed loopback port (killed and restarted at will)."""
-
-    def __init__(self, port: int, log: Path) -> None:
-        self.port = port
-        self.endpoint = f"tcp/127.0.0.1:{port}"
-        self.log = log
-        self.proc: asyncio.subprocess.Process | None = None
-
-    async def start(self) -> None:
-        cmd = [sys.executable, "-m", "bite_cli.main", "router", "--listen", self.endpoint]
-        with self.log.open("ab") as f:
-            self.proc = await asyncio.create_subprocess_exec(*cmd, stdout=f, stderr=f, start_new_session=True)
-        for _ in range(READY_TRIES):
-            if await asyncio.to_thread(_port_open, self.port):
-                return
-            await asyncio.sleep(0.05)
-        raise RuntimeError(f"the router on {self.endpoint} did not start")
-
-    async def kill(self) -> None:
-        if self.proc is not None and self.proc.returncode is None:
-            self.proc.kill()
-            await self.proc.wait()
-        self.proc = None
-
-
-def rejections(log: str) -> dict[str, int]:
-    """Messages an agent refused, by class, from the ``message_dropped`` events in its log."""
-    out: dict[str, int] = {}
-    for line in log.splitlines():
-        if '"message_dropped"' not in line:
-            continue
-        try:
-            reason = str(msgspec.json.decode(line).get("reason", ""))
-        except msgspec.DecodeError:
-            continue
-        if "exceeds the cap" in reason:
-            kind = "oversized"
-        elif reason.startswith("malformed"):
-            kind = "malformed"
-        elif "does not match key" in reason:
-            kind = "impersonation"
-        else:
-            kind = "other"
-        out[kind] = out.get(kind, 0) + 1
-    return out
-
-
-def _port_open(port: int) -> bool:
-    with socket.socket() as s:
-        s.settimeout(0.2)
-        return s.connect_ex(("127.0.0.1", port)) == 0
 
 
 class _Run:
@@ -173,7 +61,7 @@ class _Run:
         self.plan = p
         self.folder = folder
         self.history = History(p.fault, p.seed, list(team.robots))
-        self.router = _RouterProcess(free_port(), folder / "router.log")
+        self.router = RouterProcess(free_port(), folder / "router.log")
         self.upstream = ("127.0.0.1", self.router.port)
         self.proxies: dict[str, LinkProxy] = {}
         self.procs: dict[str, asyncio.subprocess.Process] = {}
@@ -190,6 +78,7 @@ class _Run:
 
     def note(self, event: str, **detail: object) -> None:
         self.history.note(time.time(), event, **detail)
+        _log.info(event, run=f"{self.plan.fault}-{self.plan.seed}", **detail)
 
     def _signal(self, process: str, sig: signal.Signals) -> None:
         p = self.procs.get(process)

@@ -1,0 +1,68 @@
+"""The harness's own processes: a ``bite router`` it can kill and restart, and reading agents' logs."""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+import sys
+from pathlib import Path
+
+import msgspec
+
+__all__ = ["RouterProcess", "rejections"]
+
+READY_TRIES = 100  # router readiness probes, 50 ms apart
+
+
+class RouterProcess:
+    """A ``bite router`` OS process on a fixed loopback port (killed and restarted at will)."""
+
+    def __init__(self, port: int, log: Path) -> None:
+        self.port = port
+        self.endpoint = f"tcp/127.0.0.1:{port}"
+        self.log = log
+        self.proc: asyncio.subprocess.Process | None = None
+
+    async def start(self) -> None:
+        cmd = [sys.executable, "-m", "bite_cli.main", "router", "--listen", self.endpoint]
+        with self.log.open("ab") as f:
+            self.proc = await asyncio.create_subprocess_exec(*cmd, stdout=f, stderr=f, start_new_session=True)
+        for _ in range(READY_TRIES):
+            if await asyncio.to_thread(_port_open, self.port):
+                return
+            await asyncio.sleep(0.05)
+        raise RuntimeError(f"the router on {self.endpoint} did not start")
+
+    async def kill(self) -> None:
+        if self.proc is not None and self.proc.returncode is None:
+            self.proc.kill()
+            await self.proc.wait()
+        self.proc = None
+
+
+def rejections(log: str) -> dict[str, int]:
+    """Messages an agent refused, by class, from the ``message_dropped`` events in its log."""
+    out: dict[str, int] = {}
+    for line in log.splitlines():
+        if '"message_dropped"' not in line:
+            continue
+        try:
+            reason = str(msgspec.json.decode(line).get("reason", ""))
+        except msgspec.DecodeError:
+            continue
+        if "exceeds the cap" in reason:
+            kind = "oversized"
+        elif reason.startswith("malformed"):
+            kind = "malformed"
+        elif "does not match key" in reason:
+            kind = "impersonation"
+        else:
+            kind = "other"
+        out[kind] = out.get(kind, 0) + 1
+    return out
+
+
+def _port_open(port: int) -> bool:
+    with socket.socket() as s:
+        s.settimeout(0.2)
+        return s.connect_ex(("127.0.0.1", port)) == 0

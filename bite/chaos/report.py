@@ -1,0 +1,75 @@
+"""What a ``bite chaos`` invocation found: one :class:`RunResult` per run, and the table.
+
+:meth:`ChaosResult.table` is fault x invariant x runs x violations with the seeds of the failing
+runs (each replays with ``--runs 1 --seed S``); :meth:`ChaosResult.figures` adds, per fault, the
+median wall time, how fast the team reacted, and what the agents refused, by class.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import msgspec
+
+from .checker import INVARIANTS, Violation
+from .nemesis import FaultPlan
+
+__all__ = ["ChaosResult", "RunResult"]
+
+
+@dataclass
+class RunResult:
+    """One run: its plan, what the checker found, and a few measured figures."""
+
+    plan: FaultPlan
+    violations: list[Violation]
+    wall_s: float
+    outcome: str  # e.g. "a:done b:failed c:done"
+    detect_s: float | None = None  # from the fault to the first unfaulted agent giving up
+    folder: str = ""
+    rejected: dict[str, int] = field(default_factory=dict)  # by class, summed over the agents
+
+
+@dataclass
+class ChaosResult:
+    """Every run of a ``bite chaos`` invocation."""
+
+    runs: list[RunResult] = field(default_factory=list)
+
+    def table(self) -> str:
+        """fault x invariant x runs x violations, with the seeds of failing runs."""
+        lines = [f"{'fault':<15} {'invariant':<12} {'runs':>4} {'violations':>10}  failing seeds"]
+        faults = list(dict.fromkeys(r.plan.fault for r in self.runs))
+        for f in faults:
+            runs = [r for r in self.runs if r.plan.fault == f]
+            for inv in INVARIANTS:
+                bad = [r for r in runs if any(v.invariant == inv for v in r.violations)]
+                n = sum(1 for r in runs for v in r.violations if v.invariant == inv)
+                seeds = ",".join(str(r.plan.seed) for r in bad) or "-"
+                lines.append(f"{f:<15} {inv:<12} {len(runs):>4} {n:>10}  {seeds}")
+        return "\n".join(lines)
+
+    def figures(self) -> str:
+        """Per fault: runs, median wall time, reaction times (first agent to give up), refusals."""
+        lines = [f"{'fault':<15} {'runs':>4} {'median wall (s)':>15} {'reaction (s), min-max':>22}  refused"]
+        for f in dict.fromkeys(r.plan.fault for r in self.runs):
+            runs = [r for r in self.runs if r.plan.fault == f]
+            walls = sorted(r.wall_s for r in runs)
+            react = sorted(r.detect_s for r in runs if r.detect_s is not None)
+            span = f"{react[0]:.2f}-{react[-1]:.2f} ({len(react)} runs)" if react else "-"
+            refused: dict[str, int] = {}
+            for r in runs:
+                for k, n in r.rejected.items():
+                    refused[k] = refused.get(k, 0) + n
+            ref = ", ".join(f"{k} {n}" for k, n in sorted(refused.items())) or "-"
+            lines.append(f"{f:<15} {len(runs):>4} {walls[len(walls) // 2]:>15.1f} {span:>22}  {ref}")
+        return "\n".join(lines)
+
+    def to_json(self) -> bytes:
+        """Every run's plan, outcome, figures and violations, as JSON."""
+        return msgspec.json.format(msgspec.json.encode(self.runs), indent=1)
+
+    @property
+    def ok(self) -> bool:
+        """True when no run broke an invariant."""
+        return not any(r.violations for r in self.runs)
