@@ -24,7 +24,7 @@ import os
 import signal
 import sys
 import tempfile
-from collections.abc import Awaitable, Callable
+from collections.abc import Awaitable, Callable, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -131,6 +131,7 @@ async def run_team(
     on_state: Callable[[RobotState], None] | None = None,
     on_router: Callable[[tuple[str, ...]], Awaitable[None]] | None = None,
     recorder: FactSink | None = None,
+    connect: Mapping[str, tuple[str, ...]] | None = None,
 ) -> TeamReport:
     """Run every robot of ``team`` to the end of its mission; cancellation stops them all.
 
@@ -138,7 +139,8 @@ async def run_team(
     sets the simulated AIBOs' noise, seed and ports (model, flavor and speed come from the
     template). ``on_router`` is awaited with the router's endpoints once it listens, before any
     robot starts (attach a recorder or a monitor there, so it misses nothing); ``recorder`` also
-    gets the facts in-process agents' taskwork sets.
+    gets the facts in-process agents' taskwork sets; ``connect`` gives a robot other endpoints
+    than the router's (a link proxy in front of it, as ``bite experiment --link`` does).
     """
     template = template or team_config(team)
     speed = template.speed
@@ -167,7 +169,13 @@ async def run_team(
         sims: SimFleet | None = None
         try:
             bus = msgspec.structs.replace(template.bus, connect=router.endpoints, zenoh_config=None)
-            configs = {r: msgspec.structs.replace(template, robot=r, bus=bus) for r in team.robots}
+            via = connect or {}
+            configs = {
+                r: msgspec.structs.replace(
+                    template, robot=r, bus=msgspec.structs.replace(bus, connect=via.get(r, router.endpoints))
+                )
+                for r in team.robots
+            }
             drive = template.driver
             if isinstance(drive, AiboDrive):
                 base = fleet or FleetConfig()

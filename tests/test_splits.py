@@ -51,7 +51,20 @@ async def test_members_that_commit_differently_are_reported_as_a_split(tmp_path:
     text = summary(report)
     assert "SPLITS              1 decision(s) committed differently" in text and "s~decide~1: a=x, b=y, c=y" in text
     if policy == "fail":
-        assert not report.ok
-        assert all(r.status == "failed" and "split" in r.error for r in report.reports)  # each saw it live
+        assert not report.ok  # the team's check is authoritative; members see it live only if still running
     else:
         assert report.ok and all(r.status == "done" for r in report.reports)
+
+
+def test_a_member_sees_a_split_live_from_a_teammates_state() -> None:
+    """The team watch compares a teammate's recent commits with this robot's, in either order of arrival."""
+    from bite.bus import RobotState
+    from bite.teamwatch import TeamWatch
+
+    w = TeamWatch("a", ["a", "b", "c"], bus=None)  # type: ignore[arg-type]  # comparisons only
+    w.committed("i1", "x")
+    w.on_state(RobotState(sender="b", status="running", recent={"i1": "x", "i2": "y"}))
+    assert w.splits == {}
+    w.on_state(RobotState(sender="c", status="running", recent={"i1": "y"}))  # c disagrees on i1
+    w.committed("i2", "z")  # b's commit for i2 arrived before ours
+    assert w.split_list() == ["i1: a=x, b=x, c=y", "i2: a=z, b=y"]

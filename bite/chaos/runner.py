@@ -1,0 +1,339 @@
+"""Running a team under one fault: router process, link proxies, agents, tap, nemesis, checker.
+
+One :func:`run_once` is one run of Jepsen's loop on this machine: a ``bite router`` OS process of
+its own (so the nemesis can kill and restart it), one :class:`~bite.chaos.proxy.LinkProxy` per
+agent between it and the router, every robot a ``bite-agent`` OS process (kinematic driver by
+default), a :class:`~bite.bus.tap.Tap` straight on the router recording the
+:class:`~bite.chaos.history.History`, and the nemesis injecting the run's
+:class:`~bite.chaos.nemesis.FaultPlan` once the mission runs. The run ends when every agent has
+exited, or at the cap (then what is left is killed and reported as hung); the history is written
+to ``out`` and checked. :func:`run_chaos` does that for every fault and run and gathers the
+:class:`~bite.chaos.report.ChaosResult`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import os
+import signal
+import time
+import zlib
+from collections.abc import Callable, Sequence
+from dataclasses import replace
+from pathlib import Path
+
+import msgspec
+import structlog
+
+from ..assembly import start_pose
+from ..bus import BusConfig
+from ..bus.session import free_port
+from ..bus.tap import Tap
+from ..config import AgentConfig, AiboDrive, read_report
+from ..robots.aibo import FleetConfig, SimFleet, free_block
+from ..spec import Team
+from ..team import agent_command
+from .checker import check
+from .forge import Forger
+from .history import AgentEnd, History
+from .links import LinkProfile
+from .nemesis import FaultPlan, inject, plan
+from .procs import RouterProcess, rejections
+from .proxy import LinkProxy
+from .report import ChaosResult, RunResult
+
+__all__ = ["run_chaos", "run_once"]
+
+_log = structlog.get_logger("bite.chaos")
+STOP_GRACE = 3.0
+
+
+class _Run:
+    """The running team of one run; the nemesis acts on it through the Cluster methods."""
+
+    def __init__(
+        self, team: Team, template: AgentConfig, p: FaultPlan, folder: Path, link: LinkProfile | None = None
+    ) -> None:
+        self.link = link
+        self.team = team
+        self.template = template
+        self.plan = p
+        self.folder = folder
+        self.history = History(p.fault, p.seed, list(team.robots))
+        self.router = RouterProcess(free_port(), folder / "router.log")
+        self.upstream = ("127.0.0.1", self.router.port)
+        self.proxies: dict[str, LinkProxy] = {}
+        self.procs: dict[str, asyncio.subprocess.Process] = {}
+        self.ended: dict[str, float] = {}
+        self.forger: Forger | None = None
+        self.sims: SimFleet | None = None
+        self.started = asyncio.Event()
+        self.lease_ms = template.bus.lease_ms
+        self._all_ended = asyncio.Event()
+        self._relays: list[asyncio.Task[None]] = []
+        self._tg = asyncio.TaskGroup()
+
+    # -- the Cluster protocol ---------------------------------------------------------------------
+
+    def note(self, event: str, **detail: object) -> None:
+        self.history.note(time.time(), event, **detail)
+        _log.info(event, run=f"{self.plan.fault}-{self.plan.seed}", **detail)
+
+    def _signal(self, process: str, sig: signal.Signals) -> None:
+        p = self.procs.get(process)
+        if p is not None and p.returncode is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(p.pid, sig)
+
+    def kill(self, robot: str) -> None:
+        self._signal(robot, signal.SIGKILL)
+        self.note("killed", process=robot)
+
+    def pause(self, robot: str) -> None:
+        self._signal(robot, signal.SIGSTOP)
+        self.note("paused", process=robot)
+
+    def resume(self, robot: str) -> None:
+        self._signal(robot, signal.SIGCONT)
+        self.note("resumed", process=robot)
+
+    def blackhole(self, robot: str, on: bool) -> None:
+        self.proxies[robot].blackhole(on)
+
+    def shape(self, robot: str, profile: LinkProfile | None) -> None:
+        proxy = self.proxies[robot]
+        proxy.shape(profile or proxy.base)
+
+    async def stop_router(self) -> None:
+        await self.router.kill()
+        self.note("router_killed")
+
+    async def start_router(self) -> None:
+        await self.router.start()
+        self.note("router_started")
+
+    async def start_duplicate(self, robot: str) -> None:
+        await self._start_agent(robot, f"{robot}#dup")
+
+    async def forge(self, victim: str) -> None:
+        if self.forger is not None:
+            await self.forger.forge(victim)
+
+    def withdraw_forged_tokens(self) -> None:
+        if self.forger is not None:
+            self.forger.withdraw_tokens()
+
+    async def flood(self, count: int) -> None:
+        if self.forger is not None:
+            await self.forger.flood(count)
+
+    # -- the run --------------------------------------------------------------------------------
+
+    async def _start_agent(self, robot: str, process: str) -> None:
+        proxy = LinkProxy(process, self.upstream, self.link, seed=zlib.crc32(f"{self.plan.seed}:{process}".encode()))
+        self.proxies[process] = proxy
+        self._relays.append(self._tg.create_task(proxy.serve(), name=f"proxy:{process}"))
+        bus = msgspec.structs.replace(self.template.bus, connect=(proxy.endpoint,), zenoh_config=None)
+        cfg = msgspec.structs.replace(self.template, robot=robot, bus=bus)
+        if self.sims is not None and isinstance(cfg.driver, AiboDrive):
+            offset = self.sims.config.ports.controller - 10020
+            aibo = msgspec.structs.replace(cfg.driver, host=self.sims.host(robot), port_offset=offset)
+            cfg = msgspec.structs.replace(cfg, driver=aibo)
+        safe = process.replace("#", "-")
+        cmd = agent_command(cfg, self.folder / f"{safe}.report.json")
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        with (self.folder / f"{safe}.log").open("wb") as log:
+            proc = await asyncio.create_subprocess_exec(*cmd, env=env, stdout=log, stderr=log, start_new_session=True)
+        self.procs[process] = proc
+        self.note("started", process=process, pid=proc.pid)
+        self._tg.create_task(self._reap(process, proc), name=f"reap:{process}")
+
+    async def _reap(self, process: str, proc: asyncio.subprocess.Process) -> None:
+        await proc.wait()
+        self.ended[process] = time.time()
+        if len(self.ended) == len(self.procs):
+            self._all_ended.set()
+
+    async def _record(self, tap: Tap) -> None:
+        async for event in tap.events():
+            self.history.record(event)
+            if self.history.started and not self.started.is_set():
+                self.started.set()
+
+    async def _nemesis(self, join_s: float) -> None:
+        p = self.plan
+        if p.fault == "duplicate" and p.at == 0.0:
+            return  # started with the team
+        try:
+            async with asyncio.timeout(join_s):
+                await self.started.wait()
+        except TimeoutError:
+            self.note("never_started")
+            return
+        await asyncio.sleep(p.at)
+        await inject(p, self)
+
+    async def run(self, cap_s: float) -> None:
+        """Run the team under the plan until every agent exited, or ``cap_s``."""
+        self.note("plan", **{"fault": self.plan.fault, "at": self.plan.at, **self.plan.detail})
+        await self.router.start()
+        tap = Tap(self.team.spec.mission, BusConfig(connect=(self.router.endpoint,), lease_ms=self.lease_ms))
+        forger = Forger(self.team.spec.mission, (self.router.endpoint,), self.team.robots, self.lease_ms)
+        try:
+            await tap.start()
+            if self.plan.fault in ("forge", "flood"):
+                self.forger = await forger.__aenter__()
+            drive = self.template.driver
+            if isinstance(drive, AiboDrive):
+                base = FleetConfig(seed=self.plan.seed)
+                self.sims = SimFleet(
+                    [(r, start_pose(self.team, r)) for r in self.team.robots],
+                    replace(
+                        base,
+                        model=drive.model,
+                        flavor=drive.flavor or "5.x",
+                        speed=self.template.speed,
+                        block=free_block(base.ports, len(self.team.robots), base.block),
+                    ),
+                )
+                await self.sims.start()
+            async with asyncio.TaskGroup() as tg:
+                self._tg = tg
+                if self.sims is not None:
+                    self._relays.append(tg.create_task(self.sims.world.run(), name="chaos:world"))
+                recorder = tg.create_task(self._record(tap), name="chaos:tap")
+                for r in self.team.robots:
+                    await self._start_agent(r, r)
+                if self.plan.fault == "duplicate" and self.plan.at == 0.0:
+                    await self.start_duplicate(self.plan.targets[0])
+                nemesis = tg.create_task(self._nemesis(self.team.spec.settings.join_timeout), name="chaos:nemesis")
+                try:
+                    async with asyncio.timeout(cap_s):
+                        await self._all_ended.wait()
+                        await nemesis  # a fault still healing (a pause's SIGCONT) completes first
+                except TimeoutError:
+                    self.note("cap_reached", cap_s=cap_s)
+                finally:
+                    nemesis.cancel()
+                    for name in self.procs:
+                        self._signal(name, signal.SIGCONT)  # never leave a stopped process behind
+                    await self._stop_agents()
+                    await asyncio.sleep(0.3)  # let the tap take the last records before it stops
+                    recorder.cancel()
+                    for t in self._relays:
+                        t.cancel()
+        finally:
+            self.history.tap_malformed, self.history.tap_overflow = tap.malformed, tap.overflow
+            self.history.forged = dict(forger.sent)
+            await tap.close()
+            if self.forger is not None:
+                await forger.__aexit__(None, None, None)
+            if self.sims is not None:
+                await self.sims.close()
+            await self.router.kill()
+        self._collect()
+
+    async def _stop_agents(self) -> None:
+        alive = {n: p for n, p in self.procs.items() if p.returncode is None}
+        for n in alive:
+            self.history.note(time.time(), "hung", process=n)
+            self._signal(n, signal.SIGINT)
+        if not alive:
+            return
+        try:
+            async with asyncio.timeout(STOP_GRACE):
+                await asyncio.gather(*(p.wait() for p in alive.values()))
+        except TimeoutError:
+            for n in alive:
+                self._signal(n, signal.SIGKILL)
+            await asyncio.gather(*(p.wait() for p in alive.values()))
+
+    def _collect(self) -> None:
+        hung = {str(n.detail["process"]) for n in self.history.noted("hung")}
+        for process, proc in self.procs.items():
+            robot = process.split("#")[0]
+            safe = process.replace("#", "-")
+            rep = read_report(self.folder / f"{safe}.report.json", robot, proc.returncode)
+            log = (self.folder / f"{safe}.log").read_text(errors="replace")
+            tb = log[log.rfind("Traceback (most recent call last)") :] if "Traceback (most recent" in log else ""
+            error = rep.error
+            if not error and rep.status != "done":
+                error = " ".join(log.strip().splitlines()[-1:])[:300]
+            if "no report" in error:
+                tail = [ln for ln in log.strip().splitlines() if "error" in ln.lower()]
+                error += f" ({tail[-1][:240]})" if tail else ""
+            self.history.ends.append(
+                AgentEnd(
+                    robot=robot,
+                    process=process,
+                    exit_code=proc.returncode,
+                    status=rep.status,
+                    error=error,
+                    traceback=tb or rep.traceback,
+                    ended=self.ended.get(process, 0.0),
+                    hung=process in hung,
+                    dropped=rep.stats.dropped,
+                    rejected=rejections(log),
+                )
+            )
+
+
+async def run_once(
+    team: Team,
+    template: AgentConfig,
+    p: FaultPlan,
+    folder: Path,
+    *,
+    cap_s: float = 60.0,
+    grace_s: float = 2.0,
+    link: LinkProfile | None = None,
+) -> RunResult:
+    """One run of ``team`` under ``p`` (every agent's link shaped by ``link``); history to ``folder``."""
+    await asyncio.to_thread(folder.mkdir, parents=True, exist_ok=True)
+    run = _Run(team, template, p, folder, link)
+    t0 = time.time()
+    await run.run(cap_s)
+    h = run.history
+    violations = check(h, team, template.bus.lease_ms / 1e3, grace_s)
+    h.write(folder / "history.json")
+    (folder / "violations.txt").write_text("".join(f"{v.invariant}: {v.detail}\n" for v in violations))
+    detect = None  # from the fault to the first agent, not itself faulted, that gave up
+    start = h.noted("fault_start")
+    if start:
+        faulted = set(p.targets) if p.fault in ("kill", "pause", "partition") else set()
+        reactions = [e.ended for e in h.ends if e.process not in faulted and e.status == "failed" and not e.hung]
+        if reactions:
+            detect = round(min(reactions) - start[0].t, 3)
+    outcome = " ".join(f"{e.process}:{e.status}({e.exit_code})" for e in h.ends)
+    rejected: dict[str, int] = {}
+    for e in h.ends:
+        for k, n in e.rejected.items():
+            rejected[k] = rejected.get(k, 0) + n
+    return RunResult(p, violations, round(time.time() - t0, 2), outcome, detect, str(folder), rejected)
+
+
+async def run_chaos(
+    team: Team,
+    template: AgentConfig,
+    faults: Sequence[str],
+    runs: int,
+    seed: int,
+    out: Path,
+    *,
+    cap_s: float = 60.0,
+    grace_s: float = 2.0,
+    link: LinkProfile | None = None,
+    progress: Callable[[RunResult], None] | None = None,
+) -> ChaosResult:
+    """Every fault ``runs`` times (seeds ``seed``, ``seed + 1``, ...); histories under ``out``."""
+    result = ChaosResult()
+    lease_s = template.bus.lease_ms / 1e3
+    for fault in faults:
+        for k in range(runs):
+            p = plan(fault, seed + k, team.robots, lease_s)
+            r = await run_once(team, template, p, out / f"{fault}-{seed + k}", cap_s=cap_s, grace_s=grace_s, link=link)
+            result.runs.append(r)
+            if progress is not None:
+                progress(r)
+    return result
