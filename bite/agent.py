@@ -29,7 +29,7 @@ import structlog
 
 from .bus import Bus
 from .config import AgentConfig, AgentReport
-from .errors import BiteError, MissionTimeout, PeerLostError, TaskworkError
+from .errors import BiteError, DuplicateRobotError, MissionTimeout, PeerLostError, TaskworkError
 from .kernel import Control, Value
 from .robots import Driver
 from .spec import Team
@@ -102,6 +102,9 @@ class Agent:
         except asyncio.CancelledError:
             report.status, report.error = "stopped", "stopped by the user"
             raise
+        except DuplicateRobotError:
+            report.error = "duplicate robot id"
+            raise  # bad input, not a failed mission: the caller exits 2
         except TaskworkError as exc:
             report.error = str(exc)
             report.traceback = "".join(traceback.format_exception(exc.error))

@@ -171,7 +171,16 @@ async def _assemble(
         if not control.reallocate(teammate):
             _log.warning("reallocation_dropped", lost=teammate)
 
-    watch = TeamWatch(robot, team.robots, bus, policy=team.spec.settings.on_member_lost, where=where, on_lost=lost)
+    settings = team.spec.settings
+    watch = TeamWatch(
+        robot,
+        team.robots,
+        bus,
+        policy=settings.on_member_lost,
+        where=where,
+        on_lost=lost,
+        outage=settings.router_outage,
+    )
     telemetry = Telemetry(
         robot,
         bus,

@@ -18,6 +18,7 @@ __all__ = [
     "BusSetupError",
     "ClosedError",
     "ConfigError",
+    "DuplicateRobotError",
     "InteractionError",
     "InteractionFailed",
     "InteractionTimeout",
@@ -61,6 +62,10 @@ class MonitorError(BiteError):
 
 class ConfigError(BiteError):
     """A bad option or agent configuration; the message names the field (``$.driver.model``)."""
+
+
+class DuplicateRobotError(ConfigError):
+    """Another agent already runs this robot in this mission (bad input: exit 2)."""
 
 
 class MissionTimeout(BiteError):

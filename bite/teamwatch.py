@@ -7,6 +7,12 @@ mission aborts with :class:`~bite.errors.PeerLostError`, goes on with a warning 
 says ``on_member_lost: continue``, or also has the kernel re-run the nearest allocation among the
 survivors with ``on_member_lost: reallocate``.
 
+Losing every teammate at once is told apart: it is this robot that is cut off (the router went
+down, its own link broke, or it was paused past the lease), so no teammate is blamed. The watch
+waits up to ``router_outage`` seconds for the team to come back (zenoh reconnects the session and
+the tokens reappear) and goes on if it does; otherwise the mission fails with an error that names
+this robot and the router.
+
 Splits: every state message a teammate publishes carries its latest commits (decision instance ->
 result). Whenever this robot and a teammate have both committed an instance, the results are
 compared; a difference is a split, logged (``split_detected``, naming the instance and both
@@ -61,8 +67,12 @@ class TeamWatch:
         policy: str = "abort",
         where: Callable[[], str] = lambda: "-",
         on_lost: Callable[[str], object] | None = None,
+        outage: float = 10.0,
     ) -> None:
         self.on_lost = on_lost
+        self.outage = outage
+        self.outages = 0  # times this robot lost the whole team and got it back
+        self._joined = asyncio.Event()  # a teammate's token (re)appeared
         self.robot = robot
         self.team = team
         self.bus = bus
@@ -73,6 +83,29 @@ class TeamWatch:
         self.mine: dict[str, str] = {}  # instance -> what this robot committed
         self.theirs: dict[str, dict[str, str]] = {}  # instance -> robot -> what it committed
         self.splits: dict[str, dict[str, str]] = {}  # instance -> robot -> result, where they differ
+
+    def _cut_off(self) -> bool:
+        """True when no teammate that has not finished is alive: this robot is the one cut off."""
+        waiting = [r for r in self.team if r != self.robot and self.finished.get(r) != "done"]
+        return len(waiting) > 1 and not (set(waiting) & self.bus.alive())
+
+    async def _ride_through(self) -> None:
+        """Wait up to ``outage`` s for the team; PeerLostError naming this robot if it does not return."""
+        _log.warning("team_unreachable", outage_s=self.outage, stack=self.where())
+        try:
+            async with asyncio.timeout(self.outage):
+                while self._cut_off():
+                    self._joined.clear()
+                    await self._joined.wait()
+        except TimeoutError:
+            raise PeerLostError(
+                f"robot {self.robot!r} (this one) lost contact with every teammate for over {self.outage:g} s: "
+                f"the router or this robot's link is down, or it was paused; while running {self.where()}"
+            ) from None
+        self.outages += 1
+        while not self._lost.empty():  # the losses the outage caused are over
+            self._lost.get_nowait()
+        _log.warning("team_reachable_again", stack=self.where())
 
     def committed(self, instance: str, result: str) -> None:
         """This robot committed ``result`` for ``instance`` (a telemetry hook)."""
@@ -114,7 +147,9 @@ class TeamWatch:
 
     def on_member(self, robot: str, joined: bool) -> None:
         """Liveliness changed (a bus membership listener)."""
-        if not joined and robot in self.team and robot != self.robot:
+        if joined:
+            self._joined.set()
+        elif robot in self.team and robot != self.robot:
             try:
                 self._lost.put_nowait(robot)
             except asyncio.QueueFull:
@@ -127,6 +162,9 @@ class TeamWatch:
             await asyncio.sleep(LOSS_GRACE)
             ended = self.finished.get(robot)
             if ended == "done" or robot in self.bus.alive():
+                continue
+            if self._cut_off():
+                await self._ride_through()
                 continue
             why = f"robot {robot!r} left ({ended})" if ended else f"robot {robot!r} was lost (liveliness)"
             if self.policy == "reallocate" and self.on_lost is not None:

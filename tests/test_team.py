@@ -297,3 +297,28 @@ async def test_with_reallocate_the_team_loses_its_leader_and_finishes_with_a_new
     for r in "bc":
         rep = json.loads((tmp_path / f"{r}.json").read_text())
         assert rep["status"] == "done" and any("line_walk~allocate~2" in i for i in rep["stats"]["commits"])
+
+
+async def test_a_duplicate_robot_id_is_refused_with_exit_2(spec_copy: Path, tmp_path: Path) -> None:
+    """A second `bite-agent --robot a` while a's agent runs exits 2 saying so; the first goes on."""
+    router, endpoint = await start_router()
+    monitor = Bus("formation", "monitor", BusConfig(connect=(endpoint,)))
+    joined = asyncio.Event()
+    await monitor.start(monitor_states=True, token=False)
+    monitor.on_state = lambda s: joined.set() if s.sender == "a" else None
+    first = await start_agent(spec_copy, "a", endpoint, tmp_path / "a.json")
+    try:
+        async with asyncio.timeout(GUARD):
+            await joined.wait()
+            second = await start(
+                sys.executable, "-m", "bite_cli.agent", "--spec", str(spec_copy), "--robot", "a",
+                "--connect", endpoint, stderr=asyncio.subprocess.PIPE,
+            )  # fmt: skip
+            _, err = await second.communicate()
+        assert second.returncode == 2
+        assert b"already running" in err
+        assert first.returncode is None  # the real a still waits for its team
+    finally:
+        await stop(first)
+        await monitor.close()
+        await stop(router)

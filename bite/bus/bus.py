@@ -23,7 +23,7 @@ import msgspec
 import structlog
 import zenoh
 
-from ..errors import BiteError, ClosedError, RouterUnreachable, WireError
+from ..errors import ClosedError, DuplicateRobotError, RouterUnreachable, WireError
 from ..kernel.interaction import MembersChanged
 from .bridge import Bridge, Received
 from .keyexpr import Keys
@@ -169,7 +169,10 @@ class Bus:
             key = self.keys.alive(self.robot)
             if await asyncio.to_thread(self._present, key):
                 await self.close()
-                raise BiteError(f"robot {self.robot!r} is already running in mission {self.mission!r}")
+                raise DuplicateRobotError(
+                    f"robot {self.robot!r} is already running in mission {self.mission!r}: "
+                    "another agent holds its liveliness token (give this one another --robot)"
+                )
             self._token = s.liveliness().declare_token(key)
         self._started = True
 

@@ -90,6 +90,7 @@ class Settings(_Strict, frozen=True):
     mission_timeout: float = 600.0
     on_member_lost: Literal["abort", "continue", "reallocate"] = "abort"
     on_split: Literal["fail", "warn"] = "fail"  # members committed different results for one instance
+    router_outage: float = 10.0  # seconds to wait for the team when this robot loses every teammate at once
 
 
 class TeamSpec(_Strict, frozen=True):
