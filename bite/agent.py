@@ -132,6 +132,7 @@ class Agent:
         while True:
             step = min(JOIN_PROGRESS_S, deadline - loop.time())
             missing = await self.bus.membership.wait_for(self.team.robots, max(step, 0.0))
+            self.watch.check_duplicate()
             if not missing:
                 return
             if loop.time() >= deadline:

@@ -237,6 +237,7 @@ async def _assemble(
         wm.offer(msg.facts, msg.sender)
 
     bus.on_state = on_state
+    bus.on_duplicate = watch.duplicate
     bus.on_inform = heard
     agent = Agent(
         cfg,

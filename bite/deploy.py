@@ -114,7 +114,7 @@ def _acl(mission: str, robots: Sequence[str], operators: Sequence[str], trunk: S
                 "permission": "allow",
                 "flows": ["ingress"],
                 "messages": ["liveliness_token"],
-                "key_exprs": [keys.alive(r)],
+                "key_exprs": [keys.alive(r), keys.claims(r)],
             }
         )
         subjects.append({"id": f"robot-{r}", "cert_common_names": [r]})

@@ -23,13 +23,14 @@ results) and kept for the report, whose mission then fails unless the spec says
 from __future__ import annotations
 
 import asyncio
+import contextlib
 from collections.abc import Callable, Sequence
 from typing import Any
 
 import structlog
 
 from .bus import Bus, RobotState
-from .errors import PeerLostError
+from .errors import DuplicateRobotError, PeerLostError
 
 __all__ = ["LOSS_GRACE", "TeamWatch", "describe_split", "find_splits"]
 
@@ -49,6 +50,7 @@ def find_splits(commits: dict[str, dict[str, str]]) -> list[str]:
 
 
 LOSS_GRACE = 0.5
+_DUPLICATE = "\0duplicate"  # queued to wake the watch
 MAX_KEPT = 4096  # instances remembered for comparison
 FINAL = ("done", "failed", "stopped")
 
@@ -73,6 +75,7 @@ class TeamWatch:
         self.outage = outage
         self.outages = 0  # times this robot lost the whole team and got it back
         self._joined = asyncio.Event()  # a teammate's token (re)appeared
+        self.duplicate_of: str | None = None  # an earlier agent's claim on this robot id
         self.robot = robot
         self.team = team
         self.bus = bus
@@ -145,6 +148,20 @@ class TeamWatch:
             self._compare(instance)
         self._bound(self.theirs)
 
+    def duplicate(self, earlier: str) -> None:
+        """Another agent claimed this robot id earlier (a bus hook): this one must stop."""
+        self.duplicate_of = earlier
+        with contextlib.suppress(asyncio.QueueFull):
+            self._lost.put_nowait(_DUPLICATE)
+
+    def check_duplicate(self) -> None:
+        """Raise :class:`DuplicateRobotError` if another agent holds this robot id."""
+        if self.duplicate_of is not None:
+            raise DuplicateRobotError(
+                f"robot {self.robot!r} is already running (an agent that joined earlier claims it): "
+                "this agent stops; give it another --robot"
+            )
+
     def on_member(self, robot: str, joined: bool) -> None:
         """Liveliness changed (a bus membership listener)."""
         if joined:
@@ -159,6 +176,7 @@ class TeamWatch:
         """Until cancelled: raise :class:`PeerLostError` for a teammate lost before it was done."""
         while True:
             robot = await self._lost.get()
+            self.check_duplicate()
             await asyncio.sleep(LOSS_GRACE)
             ended = self.finished.get(robot)
             if ended == "done" or robot in self.bus.alive():

@@ -8,6 +8,7 @@ import os
 import shutil
 import signal
 import sys
+from collections.abc import Awaitable
 from pathlib import Path
 
 import pytest
@@ -300,25 +301,32 @@ async def test_with_reallocate_the_team_loses_its_leader_and_finishes_with_a_new
 
 
 async def test_a_duplicate_robot_id_is_refused_with_exit_2(spec_copy: Path, tmp_path: Path) -> None:
-    """A second `bite-agent --robot a` while a's agent runs exits 2 saying so; the first goes on."""
+    """A second `bite-agent --robot a` exits 2 saying so; of two b's started together, exactly one does."""
     router, endpoint = await start_router()
     monitor = Bus("formation", "monitor", BusConfig(connect=(endpoint,)))
     joined = asyncio.Event()
     await monitor.start(monitor_states=True, token=False)
     monitor.on_state = lambda s: joined.set() if s.sender == "a" else None
+
+    def agent(robot: str) -> Awaitable[asyncio.subprocess.Process]:
+        args = ["--spec", str(spec_copy), "--robot", robot, "--connect", endpoint]
+        return start(sys.executable, "-m", "bite_cli.agent", *args, stderr=asyncio.subprocess.PIPE)
+
     first = await start_agent(spec_copy, "a", endpoint, tmp_path / "a.json")
+    twins: list[asyncio.subprocess.Process] = []
     try:
         async with asyncio.timeout(GUARD):
             await joined.wait()
-            second = await start(
-                sys.executable, "-m", "bite_cli.agent", "--spec", str(spec_copy), "--robot", "a",
-                "--connect", endpoint, stderr=asyncio.subprocess.PIPE,
-            )  # fmt: skip
+            second = await agent("a")
             _, err = await second.communicate()
-        assert second.returncode == 2
-        assert b"already running" in err
-        assert first.returncode is None  # the real a still waits for its team
+            assert second.returncode == 2 and b"already running" in err
+            assert first.returncode is None  # the real a still waits for its team
+            twins = list(await asyncio.gather(agent("b"), agent("b")))  # the later claim loses, either order
+            waits = [asyncio.ensure_future(t.wait()) for t in twins]
+            await asyncio.wait(waits, return_when=asyncio.FIRST_COMPLETED)
+        assert sorted(t.returncode for t in twins if t.returncode is not None) == [2]  # one stopped, one runs
     finally:
-        await stop(first)
+        for p in [*twins, first]:
+            await stop(p)
         await monitor.close()
         await stop(router)

@@ -26,6 +26,7 @@ import zenoh
 from ..errors import ClosedError, DuplicateRobotError, RouterUnreachable, WireError
 from ..kernel.interaction import MembersChanged
 from .bridge import Bridge, Received
+from .claim import Claim
 from .keyexpr import Keys
 from .membership import Membership
 from .messages import Codec, DecisionRecord, Inform, Message, RobotState
@@ -111,6 +112,9 @@ class Bus:
         self.membership = Membership()
         self.on_inform: Callable[[str, Inform], None] | None = None
         self.on_state: Callable[[RobotState], None] | None = None
+        self.on_duplicate: Callable[[str], None] | None = None  # another agent claimed this robot earlier
+        self.duplicate_of: str | None = None
+        self._claim: Claim | None = None
         self._pending_limit = pending_limit
         self._capacity = channel_capacity
         self._channels: dict[str, _Channel] = {}
@@ -174,7 +178,14 @@ class Bus:
                     "another agent holds its liveliness token (give this one another --robot)"
                 )
             self._token = s.liveliness().declare_token(key)
+            self._claim = Claim(s, self.keys, self.robot, loop, self._duplicate)
         self._started = True
+
+    def _duplicate(self, earlier: str) -> None:
+        self.duplicate_of = earlier
+        _log.error("duplicate_robot", robot=self.robot, earlier_claim=earlier)
+        if self.on_duplicate is not None:
+            self.on_duplicate(earlier)
 
     def _present(self, key: str) -> bool:
         """True when some session already holds liveliness token ``key`` (blocking, bounded)."""
@@ -187,6 +198,8 @@ class Bus:
         if self._session is None:
             return
         session, self._session = self._session, None
+        if self._claim is not None:
+            self._claim.close()
         for ch in list(self._channels.values()):
             ch.closed = True
         try:

@@ -71,6 +71,14 @@ class Keys:
         """The liveliness token of ``robot``."""
         return _ALIVE.format(root=self.root, robot=chunk(robot))
 
+    def claim(self, robot: str, mark: str) -> str:
+        """The claim of one session to be ``robot`` (see :mod:`bite.bus.claim`)."""
+        return _ALIVE.format(root=self.root, robot=chunk(robot)) + f"/{chunk(mark)}"
+
+    def claims(self, robot: str) -> str:
+        """Every session's claim to be ``robot``."""
+        return _ALIVE.format(root=self.root, robot=chunk(robot)) + "/*"
+
     def alive_all(self) -> str:
         """Every robot's liveliness token."""
         return _ALIVE.format(root=self.root, robot="*")
@@ -117,7 +125,7 @@ class Keys:
 
     def subscriptions(self) -> tuple[str, ...]:
         """What an agent subscribes to: its team's traffic, every robot's state, liveliness."""
-        return (self.team_all(), self.state_all(), self.alive_all())
+        return (self.team_all(), self.state_all(), self.alive_all(), self.alive_all() + "/*")
 
     def parse_team(self, key: str) -> TeamKey | None:
         """Split a ``team/`` key; None if it does not have the scheme's shape."""
