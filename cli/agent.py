@@ -153,7 +153,9 @@ def agent(
     except SpecError as exc:
         print_spec_error(cfg.spec, exc)
         raise typer.Exit(EXIT_BAD_INPUT) from None
-    except ConfigError as exc:
+    except ConfigError as exc:  # a duplicate robot id, a recording that cannot be written
+        if report:
+            write_report(report, AgentReport(robot=cfg.robot, status="failed", error=str(exc), config=cfg))
         print(f"error: {exc}", file=sys.stderr)
         raise typer.Exit(EXIT_BAD_INPUT) from None
     except (KeyboardInterrupt, Terminated) as exc:

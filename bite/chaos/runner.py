@@ -141,6 +141,7 @@ class _Run:
             aibo = msgspec.structs.replace(cfg.driver, host=self.sims.host(robot), port_offset=offset)
             cfg = msgspec.structs.replace(cfg, driver=aibo)
         safe = process.replace("#", "-")
+        (self.folder / f"{safe}.report.json").unlink(missing_ok=True)  # a report left by an earlier run lies
         cmd = agent_command(cfg, self.folder / f"{safe}.report.json")
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         with (self.folder / f"{safe}.log").open("wb") as log:
