@@ -6,7 +6,8 @@ The spec names the robots, so it is the one place a deployment's robots are set:
   (common name = the id, so the router's ACL can tell robots apart);
 - :func:`router_config` is a zenoh router config (for ``zenohd`` and ``bite router --config``):
   mutual TLS listeners, multicast scouting off, a bounded message size, and a deny-by-default ACL in
-  which each robot may publish only under keys ending in its own id and subscribe to its team's;
+  which each robot may publish only under keys ending in its own id and hear its team's traffic,
+  of which a message sent to one robot's inbox reaches that robot alone;
 - :func:`client_config` is the matching config of one robot's agent;
 - :func:`compose` is a docker-compose file: a zenoh router, the simulated AIBO world and one agent
   container per robot.
@@ -115,10 +116,19 @@ def _acl(mission: str, robots: Sequence[str], operators: Sequence[str], trunk: S
                 "key_exprs": [keys.alive(r)],
             }
         )
+        rules.append(
+            {  # the inbox rule: what is meant for one member reaches that member alone
+                "id": f"{r}-hears-team",
+                "permission": "allow",
+                "flows": ["egress"],
+                "messages": ["put", "delete"],
+                "key_exprs": list(keys.subscriptions(r)),
+            }
+        )
         subjects.append({"id": f"robot-{r}", "cert_common_names": [r]})
         policies.append(
             {
-                "rules": [f"{r}-speaks-for-itself", f"{r}-alive", "listen-to-team", "hear-team"],
+                "rules": [f"{r}-speaks-for-itself", f"{r}-alive", f"{r}-hears-team", "listen-to-team", "hear-alive"],
                 "subjects": [f"robot-{r}"],
             }
         )
@@ -133,6 +143,15 @@ def _acl(mission: str, robots: Sequence[str], operators: Sequence[str], trunk: S
     )
     rules.append(
         {
+            "id": "hear-alive",
+            "permission": "allow",
+            "flows": ["egress"],
+            "messages": ["liveliness_token", "reply"],
+            "key_exprs": [keys.mission_all()],
+        }
+    )
+    rules.append(
+        {  # operators' monitors hear everything, inboxes included
             "id": "hear-team",
             "permission": "allow",
             "flows": ["egress"],

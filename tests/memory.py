@@ -35,9 +35,9 @@ class MemoryNet:
         for ch in self.channels.values():
             ch.queue.put_nowait(MembersChanged(frozenset(self.alive_set)))
 
-    def deliver(self, instance: str, msg: Any) -> None:
+    def deliver(self, instance: str, msg: Any, to: str | None = None) -> None:
         self.sent.append(msg)
-        for robot in sorted(self.alive_set):
+        for robot in sorted(self.alive_set if to is None else self.alive_set & {to}):
             ch = self.channels.get((robot, instance))
             if ch is not None:
                 ch.queue.put_nowait(msg)
@@ -70,6 +70,14 @@ class MemoryChannel:
         if self.me in self.net.alive_set:
             msg = msgspec.structs.replace(message, sender=self.me, instance=self.instance)
             self.net.deliver(self.instance, msg)
+
+    async def send_to(self, member: str, message: Any) -> None:
+        if self.me in self.net.alive_set:
+            msg = msgspec.structs.replace(message, sender=self.me, instance=self.instance)
+            self.net.deliver(self.instance, msg, to=member)
+
+    def expect(self, kind: type[Any], senders: set[str]) -> None:
+        pass  # delivers at once anyway
 
     async def receive(self) -> Any:
         return await self.queue.get()

@@ -10,7 +10,7 @@ import pytest
 import zenoh
 
 from bite.assembly import open_agent
-from bite.bus import BusConfig, Router, Tap
+from bite.bus import BusConfig, Keys, Router, Tap
 from bite.config import agent_config
 from bite.deploy import router_config
 from bite.robots import KinematicWorld
@@ -83,7 +83,10 @@ async def test_every_key_of_a_real_mission_is_allowed_to_exactly_its_robot(confi
     for key, robot in tokens:
         assert covers(allowed(acl, robot, "liveliness_token"), key)
         assert all(not covers(allowed(acl, o, "liveliness_token"), key) for o in team.robots if o != robot)
-    for robot in team.robots:  # and nothing more: every key expression a robot may put on is used
-        mine = [k for k, r in published if r == robot]
-        for expr in allowed(acl, robot, "put"):
-            assert any(covers([expr], k) for k in mine), f"{robot} may put on {expr}, which nothing uses"
+    # and nothing more: a robot may put on its own shapes of the scheme, each of which some robot
+    # uses (the caller of a vote sends no ballot, so not every robot uses its inbox shape)
+    keys = Keys(team.spec.mission)
+    for robot in team.robots:
+        assert sorted(allowed(acl, robot, "put")) == sorted(keys.published_by(robot))
+    for i, expr in enumerate(keys.published_by(team.robots[0])):
+        assert any(covers([keys.published_by(r)[i]], k) for k, r in published), f"nothing uses {expr}'s shape"

@@ -197,6 +197,22 @@ def test_team_traffic_reaches_subscribers_and_operators(secured: str, raw: Raw) 
     assert f"bite/{M}/robot/b/state" not in got_c_state
 
 
+def test_an_inbox_reaches_its_robot_alone(secured: str, raw: Raw) -> None:
+    """Rule <robot>-hears-team allows b's ballot to a's inbox to a and operators, and denies it to c."""
+    a, b, c = raw.client(secured, "a"), raw.client(secured, "b"), raw.client(secured, "c")
+    op = raw.client(secured, "operator")
+    got_a, got_c, got_op = (raw.heard(s, f"bite/{M}/team/**") for s in (a, c, op))  # c listens to everything
+    ballot = f"bite/{M}/team/team/to/a/x~decide~1/s1.ballot/b"
+    arrives(got_a, ballot, b.put)  # allowed: to its recipient...
+    arrives(got_op, ballot, b.put)  # ...and to the operators' monitors
+    b.put(f"bite/{M}/team/team/to/a/x~decide~1/s1.ballot/c", b"forged")  # b speaking for c: denied
+    marker = f"bite/{M}/team/team/x~decide~1/s1.call/b"  # sent to all, after the ballots
+    arrives(got_c, marker, b.put)
+    arrives(got_a, marker)
+    assert ballot not in got_c  # denied: c hears what is sent to all, not a's inbox
+    assert f"bite/{M}/team/team/to/a/x~decide~1/s1.ballot/c" not in got_a
+
+
 def test_default_deny_for_a_certificate_no_policy_names(secured: str, raw: Raw) -> None:
     """A lab certificate that no subject names ("intruder") may connect but neither speaks nor hears."""
     a, b, intruder = raw.client(secured, "a"), raw.client(secured, "b"), raw.client(secured, "intruder")

@@ -2,8 +2,11 @@
 
 One reader thread per handler blocks in ``recv()`` (the GIL is released), drains what else is
 queued with ``try_recv()`` up to ``max_batch``, and hands the batch to the loop with a single
-``call_soon_threadsafe``: one hand-off per batch, not per sample. The thread ends when the
-subscriber is undeclared (its channel closes) or the loop is gone.
+``call_soon_threadsafe``: one hand-off per batch, not per sample. An optional ``sort`` runs on the
+reader thread first and may hold samples back (the bus collects a round's messages there and hands
+them over when the round is complete, so the loop wakes once per round, not once per message); an
+empty batch wakes nobody. The thread ends when the subscriber is undeclared (its channel closes) or
+the loop is gone.
 """
 
 from __future__ import annotations
@@ -34,11 +37,13 @@ class Bridge:
         on_batch: Callable[[list[Received]], None],
         name: str,
         max_batch: int = 512,
+        sort: Callable[[list[Received]], list[Received]] | None = None,
     ) -> None:
         self._loop = loop
         self._handler = handler
         self._on_batch = on_batch
         self._max = max_batch
+        self._sort = sort
         self.batches = 0
         self.samples = 0
         self._thread = threading.Thread(target=self._read, name=f"bite-bridge:{name}", daemon=True)
@@ -66,8 +71,12 @@ class Bridge:
                 if more is None:
                     break
                 batch.append(_convert(more))
-            self.batches += 1
             self.samples += len(batch)
+            if self._sort is not None:
+                batch = self._sort(batch)
+                if not batch:
+                    continue
+            self.batches += 1
             try:
                 self._loop.call_soon_threadsafe(self._on_batch, batch)
             except RuntimeError:

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import asyncio
 import collections
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -26,7 +27,7 @@ import zenoh
 from ..errors import BiteError, ClosedError, PeerLostError, WireError
 from ..kernel.interaction import MembersChanged
 from .bridge import Bridge, Received
-from .keyexpr import Keys
+from .keyexpr import Keys, chunk
 from .membership import Membership
 from .messages import Codec, DecisionRecord, Inform, Message, RobotState
 from .session import BusConfig, close_session, open_session
@@ -53,29 +54,74 @@ class BusCounters:
     by_tag: dict[str, int] = field(default_factory=dict)  # coordination messages sent, by type
 
 
+class _Round:
+    """One round being collected on zenoh's side: ``step`` messages from each of ``waiting``."""
+
+    __slots__ = ("held", "step", "waiting")
+
+    def __init__(self, step: str, waiting: set[str]) -> None:
+        self.step = step
+        self.waiting = waiting
+        self.held: list[Received] = []
+
+
 class _Channel:
-    """The messages of one decision instance (implements the kernel's Channel)."""
+    """The messages of one decision instance (implements the kernel's Channel).
+
+    Keys are made once per message type and recipient (from the scheme's templates), not per send.
+    """
 
     def __init__(self, bus: Bus, subteam: str, instance: str, capacity: int) -> None:
         self._bus = bus
         self.subteam = subteam
         self.instance = instance
         self.me = bus.robot
+        self.ichunk = chunk(instance)
         self._queue: asyncio.Queue[Any] = asyncio.Queue(maxsize=capacity)
+        self._keys: dict[tuple[str, str], str] = {}  # (recipient or "", tag) -> key
+        self.seen: set[tuple[str, str]] = set()  # (tag, sender) delivered so far
         self.closed = False
 
     def deliver(self, item: Any) -> None:
+        if isinstance(item, Message):
+            self.seen.add((str(type(item).__struct_config__.tag), item.sender))
         try:
             self._queue.put_nowait(item)
         except asyncio.QueueFull:
             self._bus.counters.overflow += 1
 
+    def _key(self, to: str, tag: str) -> str:
+        key = self._keys.get((to, tag))
+        if key is None:
+            keys = self._bus.keys
+            if to:
+                key = keys.inbox(self.subteam, to, self.instance, tag, self.me)
+            else:
+                key = keys.step(self.subteam, self.instance, tag, self.me)
+            self._keys[(to, tag)] = key
+        return key
+
     async def send(self, message: Message) -> None:
+        self._send("", message)
+
+    async def send_to(self, member: str, message: Message) -> None:
+        self._send(member, message)
+
+    def _send(self, to: str, message: Message) -> None:
         if self.closed:
             raise ClosedError(f"channel {self.instance} is closed")
-        msg = msgspec.structs.replace(message, sender=self.me, instance=self.instance)
-        tag = type(message).__struct_config__.tag
-        self._bus.publish(self._bus.keys.step(self.subteam, self.instance, str(tag), self.me), msg)
+        if message.sender != self.me or message.instance != self.instance:
+            message = msgspec.structs.replace(message, sender=self.me, instance=self.instance)
+        tag = str(type(message).__struct_config__.tag)
+        self._bus.publish(self._key(to, tag), message)
+
+    def expect(self, kind: type[Message], senders: set[str]) -> None:
+        """The next receives wait for one ``kind`` message from each of ``senders``: collect them
+        on zenoh's side and wake the loop once, when all are in (or membership changes)."""
+        tag = str(kind.__struct_config__.tag)
+        waiting = {s for s in senders if (tag, s) not in self.seen}
+        if len(waiting) > 1 and not self.closed:
+            self._bus._expect(self.ichunk, _Round(chunk(tag), {chunk(s) for s in waiting}))
 
     async def receive(self) -> Any:
         return await self._queue.get()
@@ -116,6 +162,9 @@ class Bus:
         self._channels: dict[str, _Channel] = {}
         self._pending: collections.OrderedDict[str, list[Message]] = collections.OrderedDict()
         self._pending_count = 0
+        self._rounds: dict[str, _Round] = {}  # instance chunk -> the round collected for it
+        self._rounds_lock = threading.Lock()
+        self.wakes_saved = 0  # messages handed to the loop with their round rather than one by one
         self._closed_ids: collections.OrderedDict[str, None] = collections.OrderedDict()
         self._session: zenoh.Session | None = None
         self._entities: list[Any] = []
@@ -150,13 +199,14 @@ class Bus:
                 await asyncio.sleep(backoff)
                 backoff = min(2.0, backoff * 2)
         s = self._session
-        team = s.declare_subscriber(self.keys.team_all(), zenoh.handlers.FifoChannel(4096))
+        # what is sent to all and this robot's own inbox: ballots meant for another member never come here
+        for i, expr in enumerate(self.keys.heard_by(self.robot)):
+            team = s.declare_subscriber(expr, zenoh.handlers.FifoChannel(4096))
+            self._entities.append(team)
+            self._bridges.append(Bridge(loop, team.handler, self._on_team, f"team{i}", sort=self._sort))
         alive = s.liveliness().declare_subscriber(self.keys.alive_all(), zenoh.handlers.FifoChannel(256), history=True)
-        self._entities += [team, alive]
-        self._bridges += [
-            Bridge(loop, team.handler, self._on_team, "team"),
-            Bridge(loop, alive.handler, self._on_alive, "alive"),
-        ]
+        self._entities.append(alive)
+        self._bridges.append(Bridge(loop, alive.handler, self._on_alive, "alive"))
         if monitor_states:
             states = s.declare_subscriber(self.keys.state_all(), zenoh.handlers.RingChannel(256))
             self._entities.append(states)
@@ -249,10 +299,56 @@ class Bus:
         return self.membership.alive()
 
     def _close_channel(self, instance: str) -> None:
-        self._channels.pop(instance, None)
+        ch = self._channels.pop(instance, None)
+        if ch is not None and self._rounds:
+            with self._rounds_lock:
+                self._rounds.pop(ch.ichunk, None)
         self._closed_ids[instance] = None
         while len(self._closed_ids) > 16384:
             self._closed_ids.popitem(last=False)
+
+    # -- rounds: collected on zenoh's side, handed to the loop whole ----------------------------
+
+    def _expect(self, instance: str, rnd: _Round) -> None:
+        with self._rounds_lock:
+            self._rounds[instance] = rnd
+
+    def _sort(self, batch: list[Received]) -> list[Received]:
+        """On a reader thread: hold the messages of an open round; return what goes to the loop now."""
+        if not self._rounds:
+            return batch
+        out: list[Received] = []
+        with self._rounds_lock:
+            for item in batch:
+                parts = item[0].rsplit("/", 3)  # .../<instance>/<step>/<robot>
+                rnd = self._rounds.get(parts[1]) if len(parts) == 4 else None
+                if rnd is None or parts[2] != rnd.step or parts[3] not in rnd.waiting:
+                    out.append(item)
+                    continue
+                rnd.waiting.discard(parts[3])
+                rnd.held.append(item)
+                if not rnd.waiting:
+                    del self._rounds[parts[1]]
+                    out += rnd.held
+                    self.wakes_saved += len(rnd.held) - 1
+        return out
+
+    def _passed(self, ch: _Channel, msg: Message) -> list[Received]:
+        """``msg`` reached ``ch`` past its round (it was on its way when the round opened)."""
+        with self._rounds_lock:
+            rnd = self._rounds.get(ch.ichunk)
+            if rnd is None or rnd.step != chunk(str(type(msg).__struct_config__.tag)):
+                return []
+            rnd.waiting.discard(chunk(msg.sender))
+            if rnd.waiting:
+                return []
+            del self._rounds[ch.ichunk]
+            return rnd.held
+
+    def _release(self, instance: str) -> list[Received]:
+        with self._rounds_lock:
+            rnd = self._rounds.pop(instance, None)
+        return rnd.held if rnd is not None else []
 
     # -- receiving (on the loop, one call per batch) ------------------------------------------
 
@@ -273,7 +369,7 @@ class Bus:
     def _on_team(self, batch: list[Received]) -> None:
         for key, payload, _ in batch:
             parsed = self.keys.parse_team(key)
-            if parsed is None:
+            if parsed is None or (parsed.to and parsed.to != chunk(self.robot)):
                 self.counters.malformed += 1
                 continue
             msg = self._decode(key, payload, parsed.robot)
@@ -286,6 +382,10 @@ class Bus:
             ch = self._channels.get(msg.instance)
             if ch is not None:
                 ch.deliver(msg)
+                if self._rounds:
+                    held = self._passed(ch, msg)
+                    if held:
+                        self._on_team(held)
             elif msg.instance in self._closed_ids:
                 self.counters.late += 1
             else:
@@ -304,6 +404,9 @@ class Bus:
                 self.membership.update(robot, not deleted)
         alive = self.membership.alive()
         for ch in list(self._channels.values()):
+            held = self._release(ch.ichunk) if self._rounds else []
+            if held:  # a round cut short: what it holds goes first, then the news
+                self._on_team(held)
             ch.deliver(MembersChanged(alive))
 
     def _on_states(self, batch: list[Received]) -> None:

@@ -4,13 +4,18 @@
 
     bite/<mission>/alive/<robot>                                liveliness token per agent
     bite/<mission>/team/<subteam>/<instance>/<step>/<robot>     traffic of one decision instance
+    bite/<mission>/team/<subteam>/to/<to>/<instance>/<step>/<robot>
+                                                                the same, meant for member <to> only
     bite/<mission>/team/<subteam>/inform/<robot>                world-model facts for a subteam
     bite/<mission>/robot/<robot>/state                          stack and status, for monitors
     bite/<mission>/robot/<robot>/decision                       what the robot committed, per instance
 
 A robot only publishes under keys whose robot chunk is its own id, so a router ACL can keep robot
 ``a`` from speaking for robot ``b``; receivers also drop messages whose sender field disagrees with
-the key. Each key shape is written once, as a template below: the keys the bus uses and the key
+the key. A message meant for one member (a ballot to its caller, a bid to the auctioneer, an
+acknowledgement) goes to that member's *inbox* under the point's subteam: only ``<to>`` subscribes
+to it (and the lab ACL forwards it to ``<to>`` alone), so the other members never receive or decode
+it. Each key shape is written once, as a template below: the keys the bus uses and the key
 expressions a lab ACL allows (:meth:`Keys.published_by`, :meth:`Keys.subscriptions`) are both
 made from them, so changing the scheme cannot silently break a deployment's ACL. Chunks are made
 canonical: characters zenoh reserves (``* $ ? #``) and ``/`` inside a chunk are replaced, so every
@@ -41,11 +46,13 @@ class TeamKey:
     instance: str  # "inform" for world-model traffic
     step: str
     robot: str
+    to: str = ""  # the recipient of an inbox message ("" when sent to the whole subteam)
 
 
 # the scheme, once: every key and every ACL key expression is made from these
 _ALIVE = "{root}/alive/{robot}"
 _STEP = "{root}/team/{subteam}/{instance}/{step}/{robot}"
+_INBOX = "{root}/team/{subteam}/to/{to}/{instance}/{step}/{robot}"
 _INFORM = "{root}/team/{subteam}/inform/{robot}"
 _STATE = "{root}/robot/{robot}/state"
 _DECISION = "{root}/robot/{robot}/decision"
@@ -81,13 +88,32 @@ class Keys:
             root=self.root, subteam=chunk(subteam), instance=chunk(instance), step=chunk(step), robot=chunk(robot)
         )
 
+    def inbox(self, subteam: str, to: str, instance: str, step: str, robot: str) -> str:
+        """A protocol message of ``instance`` sent by ``robot`` to member ``to`` only."""
+        return _INBOX.format(
+            root=self.root,
+            subteam=chunk(subteam),
+            to=chunk(to),
+            instance=chunk(instance),
+            step=chunk(step),
+            robot=chunk(robot),
+        )
+
     def inform(self, subteam: str, robot: str) -> str:
         """World-model facts sent by ``robot`` to ``subteam``."""
         return _INFORM.format(root=self.root, subteam=chunk(subteam), robot=chunk(robot))
 
     def team_all(self) -> str:
-        """Everything under ``team/`` (one subscription per agent, dispatched in-process)."""
+        """Everything under ``team/`` (what a monitor hears; an agent hears less: see :meth:`heard_by`)."""
         return _TEAM_ALL.format(root=self.root)
+
+    def heard_by(self, robot: str) -> tuple[str, ...]:
+        """The team traffic ``robot`` subscribes to: what is sent to all, and its own inbox."""
+        return (
+            _STEP.format(root=self.root, subteam="*", instance="*", step="*", robot="*"),
+            _INFORM.format(root=self.root, subteam="*", robot="*"),
+            _INBOX.format(root=self.root, subteam="*", to=chunk(robot), instance="*", step="*", robot="*"),
+        )
 
     def state(self, robot: str) -> str:
         """The state of ``robot`` for monitors."""
@@ -110,14 +136,20 @@ class Keys:
         r = chunk(robot)
         return (
             _STEP.format(root=self.root, subteam="*", instance="*", step="*", robot=r),
+            _INBOX.format(root=self.root, subteam="*", to="*", instance="*", step="*", robot=r),
             _INFORM.format(root=self.root, subteam="*", robot=r),
             _STATE.format(root=self.root, robot=r),
             _DECISION.format(root=self.root, robot=r),
         )
 
-    def subscriptions(self) -> tuple[str, ...]:
-        """What an agent subscribes to: its team's traffic, every robot's state, liveliness."""
-        return (self.team_all(), self.state_all(), self.alive_all())
+    def subscriptions(self, robot: str | None = None) -> tuple[str, ...]:
+        """What an agent subscribes to: its team's traffic, every robot's state, liveliness.
+
+        With ``robot``, exactly what that robot's bus declares (team traffic sent to all and its
+        own inbox: :meth:`heard_by`); without, what a monitor declares (all team traffic).
+        """
+        team = self.heard_by(robot) if robot is not None else (self.team_all(),)
+        return (*team, self.state_all(), self.alive_all())
 
     def parse_team(self, key: str) -> TeamKey | None:
         """Split a ``team/`` key; None if it does not have the scheme's shape."""
@@ -129,6 +161,8 @@ class Keys:
             return TeamKey(parts[0], "inform", "inform", parts[2])
         if len(parts) == 4:
             return TeamKey(parts[0], parts[1], parts[2], parts[3])
+        if len(parts) == 6 and parts[1] == "to":
+            return TeamKey(parts[0], parts[3], parts[4], parts[5], parts[2])
         return None
 
     def robot_of(self, key: str) -> str | None:

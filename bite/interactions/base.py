@@ -90,6 +90,7 @@ async def receive_from(ctx: InteractionContext[Any], kind: type[M], senders: set
     waiting = set(senders) & ctx.channel.alive()
     if senders and not waiting:
         raise InteractionFailed(ctx.protocol, ctx.instance, f"{', '.join(sorted(senders))} not alive")
+    ctx.channel.expect(kind, waiting)  # a round: the bus may wake us once, when all are in
     while waiting - got.keys():
         item = await ctx.channel.receive()
         if isinstance(item, MembersChanged):

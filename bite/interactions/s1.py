@@ -8,7 +8,7 @@ Its graph (a recursive social interaction: who calls is an allocation bound to S
                            └── voter:             await_call → cast → await_result
 
 - Messages: 1 call + (N-1) ballots + 1 result = N+1 for N members (the caller's own ballot is
-  not sent). Rounds: 3.
+  not sent); ballots go to the caller's inbox, so a decision costs 3N-1 receptions. Rounds: 3.
 - Ballot: each voter votes for its first enabled candidate that the call lists (else the call's
   first). Tally: most votes; ties go to the earlier candidate in graph order.
 - Agreement: every member that commits takes the caller's announced winner. Validity: the winner
@@ -111,7 +111,8 @@ class Cast(Step[Vote]):
 
     async def run(self) -> None:
         ctx = self.ctx
-        await ctx.channel.send(Ballot(sender=ctx.me, choice=_preference(ctx, self.state.offered)))
+        ballot = Ballot(sender=ctx.me, choice=_preference(ctx, self.state.offered))
+        await ctx.channel.send_to(role_holder(ctx, "caller"), ballot)  # to the caller alone
 
 
 class AwaitResult(Step[Vote]):

@@ -10,7 +10,8 @@ declares one (say, a robot's distance to a role's slot), else a neutral cost (it
 members' ids against the child's position). The auctioneer awards greedily, cheapest bid first,
 one robot per child while robots last; robots left over go where SF2 would put them.
 
-- Messages: 1 call + (N-1) bids + 1 award = N+1. Rounds: 3. No fixed bid window: the auctioneer
+- Messages: 1 call + (N-1) bids + 1 award = N+1; bids go to the auctioneer's inbox (3N-1
+  receptions). Rounds: 3. No fixed bid window: the auctioneer
   closes as soon as every live member has bid.
 - Agreement: everyone adopts the award. Validity: every member gets at most one child; the
   children are covered while robots last.
@@ -122,7 +123,8 @@ class BidStep(Step[Auction]):
 
     async def run(self) -> None:
         ctx = self.ctx
-        await ctx.channel.send(Bid(sender=ctx.me, costs=_costs(ctx, self.state.children)))
+        bid = Bid(sender=ctx.me, costs=_costs(ctx, self.state.children))
+        await ctx.channel.send_to(role_holder(ctx, "auctioneer"), bid)  # to the auctioneer alone
 
 
 class AwaitAward(Step[Auction]):

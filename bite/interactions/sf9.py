@@ -131,7 +131,8 @@ class Rank(Step[RankedVote]):
 
     async def run(self) -> None:
         ctx = self.ctx
-        await ctx.channel.send(Ranking(sender=ctx.me, ranking=_rank(ctx, self.state.offered)))
+        ranking = Ranking(sender=ctx.me, ranking=_rank(ctx, self.state.offered))
+        await ctx.channel.send_to(role_holder(ctx, "caller"), ranking)  # to the caller alone
 
 
 class AwaitWinner(Step[RankedVote]):
@@ -146,7 +147,8 @@ class Acknowledge(Step[RankedVote]):
     """Acknowledge the winner this voter holds."""
 
     async def run(self) -> None:
-        await self.ctx.channel.send(Ack(sender=self.ctx.me, winner=self.state.winner))
+        ack = Ack(sender=self.ctx.me, winner=self.state.winner)
+        await self.ctx.channel.send_to(role_holder(self.ctx, "caller"), ack)  # to the caller alone
 
 
 class AwaitCommit(Step[RankedVote]):

@@ -99,6 +99,13 @@ class Channel(Protocol):
     async def send(self, message: Any) -> None:
         """Publish ``message`` (a wire struct of the protocol) to the subteam, self included."""
 
+    async def send_to(self, member: str, message: Any) -> None:
+        """Publish ``message`` to ``member`` alone (a ballot to its caller, an acknowledgement)."""
+
+    def expect(self, kind: type[Any], senders: set[str]) -> None:
+        """A hint: the next receives wait for one ``kind`` message from each of ``senders``, so a
+        channel may collect them and deliver them together; one that cannot do better ignores it."""
+
     async def receive(self) -> Any:
         """The next message of this instance, or :class:`MembersChanged`."""
 
