@@ -45,7 +45,8 @@ class BusCounters:
     sent_bytes: int = 0
     state_sent: int = 0  # monitoring traffic: robot states
     state_bytes: int = 0
-    received: int = 0
+    received: int = 0  # every message decoded (team traffic and states)
+    state_received: int = 0  # of which robot states
     malformed: int = 0
     spoofed: int = 0
     late: int = 0
@@ -220,6 +221,13 @@ class Bus:
                 raise BiteError(f"robot {self.robot!r} is already running in mission {self.mission!r}")
             self._token = s.liveliness().declare_token(key)
         self._started = True
+
+    @property
+    def session(self) -> zenoh.Session:
+        """The open zenoh session (for tools that measure the transport beside the bus)."""
+        if self._session is None:
+            raise ClosedError("the bus is closed")
+        return self._session
 
     def _present(self, key: str) -> bool:
         """True when some session already holds liveliness token ``key`` (blocking, bounded)."""
@@ -413,6 +421,7 @@ class Bus:
         for key, payload, deleted in batch:
             if deleted:
                 continue
+            self.counters.state_received += 1
             msg = self._decode(key, payload, self.keys.robot_of(key))
             if isinstance(msg, RobotState) and self.on_state is not None:
                 self.on_state(msg)

@@ -1,0 +1,169 @@
+"""One agent process of the separate-process benchmark (``python -m bench.agentproc``).
+
+It joins mission ``bench`` as its own zenoh client of the router, with what a real agent runs
+beside its kernel: the bus subscribed to the states of every robot, the telemetry that publishes
+this robot's state on stack changes (and its heartbeat), a decision record per decision, and its
+own kinematic world. It then runs what the controller says, one *slot* at a time: one iteration of
+one pattern, which is ``null`` (nothing: the cost of being told and of answering), a floor
+pattern (:mod:`bench.floor`, raw zenoh on the bus's session) or a protocol decided through the
+kernel (a ``Control`` reaching a point bound to it, exactly as in the in-process benchmark).
+
+For every slot it answers on ``<root>/ctl/done/<robot>`` with when it started and finished
+(``time.perf_counter``, one clock for every process of the machine) and its counters as they
+were when the slot *started*: the controller charges each slot with the difference to the next
+slot's, so the work that trails a slot (a late own message) is counted with it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import time
+from typing import Any
+
+from bite.bus import Bus, BusConfig
+from bite.interactions import Library
+from bite.kernel import Control, GraphRun, InteractionContext, Observer, TeamHierarchy
+from bite.kernel.stack import Frame
+from bite.logs import configure_logging
+from bite.robots import KinematicWorld
+from bite.telemetry import Telemetry
+
+from .decisions import Instant, point_graph
+from .floor import PATTERNS, Floor
+
+ROOT = "bite/bench"
+
+
+class _Observe(Observer):
+    """The real agent's telemetry, plus when this robot committed (depth 0)."""
+
+    def __init__(self, telemetry: Telemetry) -> None:
+        self.t = telemetry
+        self.end = 0.0
+
+    def stack(self, run: GraphRun, frames: tuple[Frame, ...]) -> None:
+        self.t.stack(run, frames)
+
+    def interaction_started(self, run: GraphRun, ctx: InteractionContext) -> None:
+        self.t.interaction_started(run, ctx)
+
+    def interaction_ended(self, run: GraphRun, ctx: InteractionContext, seconds: float, outcome: str) -> None:
+        if run.depth == 0:
+            self.end = time.perf_counter()
+        self.t.interaction_ended(run, ctx, seconds, outcome)
+
+
+class AgentProc:
+    """The bus, the telemetry and the floor of one robot, and the slot loop."""
+
+    def __init__(self, robot: str, team: list[str], connect: str) -> None:
+        self.robot = robot
+        self.team = team
+        self.bus = Bus("bench", robot, BusConfig(connect=(connect,)))
+        world = KinematicWorld()
+        for i, r in enumerate(team):
+            world.place(r, 0.0, 600.0 * i, 0.0)
+        self.world = world
+        self.driver = world.add(robot, 0.0, 600.0 * team.index(robot), 0.0)
+        self.telemetry = Telemetry(robot, self.bus, self.driver)
+        self.observe = _Observe(self.telemetry)
+        self.library = Library()
+        self.graphs: dict[str, Any] = {}
+        self._finished: dict[tuple[str, int], float] = {}
+        self._waiting: dict[tuple[str, int], asyncio.Future[float]] = {}
+
+    def _floor_done(self, pattern: str, k: int, t: float) -> None:
+        fut = self._waiting.pop((pattern, k), None)
+        if fut is not None and not fut.done():
+            fut.set_result(t)
+        else:
+            self._finished[(pattern, k)] = t
+
+    async def _slot(self, floor: Floor, pattern: str, k: int) -> float:
+        """Run one slot; the time this robot finished it."""
+        if pattern == "null":
+            return time.perf_counter()
+        if pattern in PATTERNS:
+            fut = asyncio.get_running_loop().create_future()
+            self._waiting[(pattern, k)] = fut
+            floor.start(pattern, k)
+            t = self._finished.pop((pattern, k), None)
+            if t is not None:
+                self._waiting.pop((pattern, k), None)
+                return t
+            async with asyncio.timeout(10):
+                return await fut
+        graph = self.graphs.get(pattern) or self.graphs.setdefault(pattern, point_graph(pattern))
+        control = Control(
+            graph,
+            TeamHierarchy(self.team),
+            self.robot,
+            resolve=self.library,
+            atomic=Instant,
+            channels=self.bus,
+            observer=self.observe,
+            alive=self.bus.alive,
+            instance_prefix=f"{pattern}{k}.",  # an instance id is never reused: late ones are dropped
+        )
+        async with asyncio.timeout(10):
+            await control.run()
+        return self.observe.end
+
+    async def run(self) -> None:
+        """Join, announce readiness, then run slots until told to stop."""
+        loop = asyncio.get_running_loop()
+        await self.bus.start(monitor_states=True)
+        missing = await self.bus.membership.wait_for(self.team, 120)
+        if missing:
+            raise SystemExit(f"{self.robot}: {sorted(missing)} never came alive")
+        s = self.bus.session
+        floor = Floor(
+            s, ROOT, self.robot, self.team, self.team[0], lambda p, k, t: loop.call_soon_threadsafe(self._floor_done, p, k, t)
+        )
+        cmds: asyncio.Queue[bytes] = asyncio.Queue(maxsize=64)
+        go = s.declare_subscriber(
+            f"{ROOT}/ctl/go", lambda smp: loop.call_soon_threadsafe(cmds.put_nowait, smp.payload.to_bytes())
+        )
+        self.telemetry.running = True
+        c = self.bus.counters
+        try:
+            async with asyncio.TaskGroup() as tg:
+                helpers = [tg.create_task(self.telemetry.run()), tg.create_task(self.world.run())]
+                ready = tg.create_task(self._ready(s))
+                while True:
+                    cmd = json.loads(await cmds.get())
+                    ready.cancel()
+                    if cmd["p"] == "stop":
+                        break
+                    snap = (time.process_time(), c.received - c.state_received, c.state_received)
+                    t0 = time.perf_counter()
+                    t1 = await self._slot(floor, cmd["p"], cmd["k"])
+                    report = {"j": cmd["j"], "t0": t0, "t1": t1, "cpu": snap[0], "team": snap[1], "state": snap[2]}
+                    s.put(f"{ROOT}/ctl/done/{self.robot}", json.dumps(report).encode())
+                for t in helpers:
+                    t.cancel()
+        finally:
+            go.undeclare()
+            floor.close()
+            await self.bus.close()
+
+    async def _ready(self, s: Any) -> None:
+        while True:  # until the first go: the controller may have missed an earlier one
+            s.put(f"{ROOT}/ctl/ready/{self.robot}", b"")
+            await asyncio.sleep(0.5)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(prog="python -m bench.agentproc", description=__doc__.splitlines()[0] if __doc__ else None)
+    p.add_argument("--robot", required=True)
+    p.add_argument("--team", required=True, help="every robot's id, comma separated; the first calls")
+    p.add_argument("--connect", required=True, help="the router's endpoint")
+    args = p.parse_args()
+    configure_logging("error")
+    asyncio.run(AgentProc(args.robot, args.team.split(","), args.connect).run())
+
+
+if __name__ == "__main__":
+    main()

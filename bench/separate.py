@@ -1,0 +1,197 @@
+"""Benchmark 1 (headline): decisions among agents that are separate processes, against their floors.
+
+One ``bite router`` process; N :mod:`bench.agentproc` processes, each its own zenoh client of it,
+each with a real agent's state traffic on. This process is the controller: it says "go" for one
+slot (one iteration of one pattern) and waits until every agent has answered, so slots never
+overlap. Each iteration runs every pattern once, in a shuffled order (a seeded generator), so a
+protocol and its floor are measured interleaved, in the same processes, under the same load:
+
+- ``null``: nothing but the go and the answer, the harness's own cost (subtracted from CPU);
+- ``a2a`` and ``call``: the floors (:mod:`bench.floor`); SF8 is divided by ``a2a``, S1 and S2
+  by ``call``, the pattern each protocol has;
+- ``SF8``, ``S1``, ``S2``: the protocol through the kernel, as in a real agent.
+
+Per slot: latency from the first member starting to the last member finishing; CPU of each agent
+process (every thread, zenoh's included) from this slot's start to the next's, minus the mean of
+the ``null`` slots; team messages received (decoded) by all agents, and state messages.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import statistics
+import subprocess
+import sys
+import threading
+import time
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from bite.bus import free_port
+
+from .agentproc import ROOT
+from .common import summary_ms
+
+__all__ = ["PROTOCOLS", "run", "run_team"]
+
+PROTOCOLS = {"SF8": "a2a", "S1": "call", "S2": "call"}  # protocol -> the floor of its own pattern
+HERE = Path(__file__).resolve().parent.parent
+
+
+def _zcfg(endpoint: str) -> zenoh.Config:
+    c = zenoh.Config()
+    c.insert_json5("mode", '"client"')
+    c.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    c.insert_json5("scouting/multicast/enabled", "false")
+    return c
+
+
+class _Controller:
+    """Says go, collects every agent's answer (callbacks on zenoh threads)."""
+
+    def __init__(self, session: zenoh.Session, team: list[str]) -> None:
+        self.s = session
+        self.team = team
+        self.cond = threading.Condition()
+        self.ready: set[str] = set()
+        self.done: dict[int, dict[str, dict[str, float]]] = defaultdict(dict)
+        self.subs = [
+            session.declare_subscriber(f"{ROOT}/ctl/ready/*", self._on_ready),
+            session.declare_subscriber(f"{ROOT}/ctl/done/*", self._on_done),
+        ]
+
+    def _on_ready(self, sample: zenoh.Sample) -> None:
+        with self.cond:
+            self.ready.add(str(sample.key_expr).rsplit("/", 1)[1])
+            self.cond.notify_all()
+
+    def _on_done(self, sample: zenoh.Sample) -> None:
+        robot = str(sample.key_expr).rsplit("/", 1)[1]
+        report = json.loads(sample.payload.to_bytes())
+        with self.cond:
+            self.done[report["j"]][robot] = report
+            self.cond.notify_all()
+
+    def wait_ready(self, within: float, procs: list[subprocess.Popen[bytes]]) -> None:
+        deadline = time.monotonic() + within
+        with self.cond:
+            while len(self.ready) < len(self.team):
+                if time.monotonic() > deadline or any(p.poll() is not None for p in procs):
+                    raise RuntimeError(f"agents not ready: {sorted(set(self.team) - self.ready)}")
+                self.cond.wait(0.5)
+
+    def slot(self, j: int, pattern: str, k: int) -> dict[str, dict[str, float]]:
+        self.s.put(f"{ROOT}/ctl/go", json.dumps({"j": j, "p": pattern, "k": k}).encode())
+        deadline = time.monotonic() + 30
+        with self.cond:
+            while len(self.done[j]) < len(self.team):
+                if time.monotonic() > deadline:
+                    raise RuntimeError(f"slot {j} ({pattern}) incomplete: {sorted(self.done[j])}")
+                self.cond.wait(1.0)
+            return self.done[j]
+
+    def close(self) -> None:
+        for sub in self.subs:
+            sub.undeclare()
+
+
+def run_team(n: int, iterations: int, warm: int = 5, seed: int = 11) -> dict[str, Any]:
+    """One team of ``n`` agent processes: every pattern ``iterations`` times (after ``warm``)."""
+    team = [f"r{i:02d}" for i in range(n)]
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    env = {**os.environ, "PYTHONPATH": str(HERE) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    router = subprocess.Popen(
+        [sys.executable, "-m", "bite_cli.main", "router", "--listen", endpoint], stdout=subprocess.PIPE, env=env
+    )
+    procs: list[subprocess.Popen[bytes]] = []
+    session = None
+    ctl = None
+    try:
+        assert router.stdout is not None
+        router.stdout.readline()
+        session = zenoh.open(_zcfg(endpoint))
+        ctl = _Controller(session, team)
+        for r in team:
+            cmd = [sys.executable, "-m", "bench.agentproc", "--robot", r, "--team", ",".join(team), "--connect", endpoint]
+            procs.append(subprocess.Popen(cmd, cwd=HERE, env=env))
+        ctl.wait_ready(60 + 6 * n, procs)
+        patterns = ["null", *sorted(set(PROTOCOLS.values())), *PROTOCOLS]
+        rng = random.Random(seed)
+        slots: list[tuple[int, str]] = []  # (k, pattern) of slot j
+        reports = []
+        for k in range(warm + iterations):
+            order = patterns[:]
+            rng.shuffle(order)
+            for p in order:
+                reports.append(ctl.slot(len(slots), p, k))
+                slots.append((k, p))
+        reports.append(ctl.slot(len(slots), "null", -1))  # closes the last slot's counters
+        session.put(f"{ROOT}/ctl/go", json.dumps({"j": -1, "p": "stop", "k": -1}).encode())
+        for p in procs:
+            p.wait(20)
+    finally:
+        if ctl is not None:
+            ctl.close()
+        if session is not None:
+            session.close()
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in [*procs, router]:
+            if p is router:
+                p.send_signal(signal.SIGINT)
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    return _summarize(n, team, slots, reports, warm)
+
+
+def _summarize(
+    n: int, team: list[str], slots: list[tuple[int, str]], reports: list[dict[str, dict[str, float]]], warm: int
+) -> dict[str, Any]:
+    lat: dict[str, list[float]] = defaultdict(list)
+    cpu: dict[str, list[float]] = defaultdict(list)  # per slot: mean over agents, seconds
+    team_rx: dict[str, list[float]] = defaultdict(list)
+    state_rx: dict[str, list[float]] = defaultdict(list)
+    for j, (k, p) in enumerate(slots):
+        if k < warm:
+            continue
+        now, nxt = reports[j], reports[j + 1]
+        lat[p].append(max(now[r]["t1"] for r in team) - min(now[r]["t0"] for r in team))
+        cpu[p].append(statistics.fmean(nxt[r]["cpu"] - now[r]["cpu"] for r in team))
+        team_rx[p].append(sum(nxt[r]["team"] - now[r]["team"] for r in team))
+        state_rx[p].append(sum(nxt[r]["state"] - now[r]["state"] for r in team))
+    base = statistics.fmean(cpu["null"])
+    out: dict[str, Any] = {"n": n, "iterations": len(lat["null"]), "null_cpu_ms": round(base * 1e3, 3)}
+    for p in lat:
+        if p == "null":
+            continue
+        out[p] = {
+            **summary_ms(lat[p]),
+            "cpu_ms_per_agent": round(max(0.0, statistics.fmean(cpu[p]) - base) * 1e3, 3),
+            "team_rx": round(statistics.fmean(team_rx[p]), 1),
+            "state_rx": round(statistics.fmean(state_rx[p]), 1),
+        }
+    for proto, fl in PROTOCOLS.items():
+        f, b = out[fl], out[proto]
+        b["over_floor_p50"] = round(b["p50_ms"] / f["p50_ms"], 2)
+        b["over_floor_p99"] = round(b["p99_ms"] / f["p99_ms"], 2)
+        b["cpu_over_floor"] = round(b["cpu_ms_per_agent"] / f["cpu_ms_per_agent"], 2) if f["cpu_ms_per_agent"] else None
+    return out
+
+
+def run(quick: bool) -> list[dict[str, Any]]:
+    """Every team size of the headline benchmark."""
+    plan = [(3, 10)] if quick else [(3, 150), (5, 150), (10, 100), (20, 60)]
+    out = []
+    for n, iterations in plan:
+        out.append(run_team(n, iterations, warm=2 if quick else 5))
+        print(f"  separate processes: N={n} done", flush=True)
+    return out
