@@ -119,9 +119,11 @@ class AgentProc:
         if missing:
             raise SystemExit(f"{self.robot}: {sorted(missing)} never came alive")
         s = self.bus.session
-        floor = Floor(
-            s, ROOT, self.robot, self.team, self.team[0], lambda p, k, t: loop.call_soon_threadsafe(self._floor_done, p, k, t)
-        )
+
+        def done(p: str, k: int, t: float) -> None:
+            loop.call_soon_threadsafe(self._floor_done, p, k, t)
+
+        floor = Floor(s, ROOT, self.robot, self.team, self.team[0], done)
         cmds: asyncio.Queue[bytes] = asyncio.Queue(maxsize=64)
         go = s.declare_subscriber(
             f"{ROOT}/ctl/go", lambda smp: loop.call_soon_threadsafe(cmds.put_nowait, smp.payload.to_bytes())
@@ -156,7 +158,8 @@ class AgentProc:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(prog="python -m bench.agentproc", description=__doc__.splitlines()[0] if __doc__ else None)
+    summary = __doc__.splitlines()[0] if __doc__ else None
+    p = argparse.ArgumentParser(prog="python -m bench.agentproc", description=summary)
     p.add_argument("--robot", required=True)
     p.add_argument("--team", required=True, help="every robot's id, comma separated; the first calls")
     p.add_argument("--connect", required=True, help="the router's endpoint")

@@ -118,7 +118,8 @@ def run_team(n: int, iterations: int, warm: int = 5, seed: int = 11) -> dict[str
         session = zenoh.open(_zcfg(endpoint))
         ctl = _Controller(session, team)
         for r in team:
-            cmd = [sys.executable, "-m", "bench.agentproc", "--robot", r, "--team", ",".join(team), "--connect", endpoint]
+            cmd = [sys.executable, "-m", "bench.agentproc", "--robot", r, "--team", ",".join(team)]
+            cmd += ["--connect", endpoint]
             procs.append(subprocess.Popen(cmd, cwd=HERE, env=env))
         ctl.wait_ready(60 + 6 * n, procs)
         patterns = ["null", *sorted(set(PROTOCOLS.values())), *PROTOCOLS]
