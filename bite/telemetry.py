@@ -1,9 +1,11 @@
 """What an agent tells the world about itself: its state, its decisions, its figures.
 
 :class:`Telemetry` is the kernel's observer at the task's level (depth 0). It keeps the stack and
-the running interaction, times every interaction by kind, publishes a :class:`RobotState` on every
-stack change (and while the robot moves, at most ``state_rate`` times a second; once a second
-otherwise), publishes a :class:`DecisionRecord` for every committed decision (with what a fallback
+the running interaction, times every interaction by kind, publishes a :class:`RobotState` when the
+stack or the pose changes (coalesced: at most ``state_rate`` times a second, the newest state
+always sent within ``1 / state_rate`` s; a final state at once), wakes on the robot's readings
+rather than on a timer, so an idle robot costs one heartbeat state every ``HEARTBEAT`` seconds,
+publishes a :class:`DecisionRecord` for every committed decision (with what a fallback
 chose), samples the facts the spec marks ``report``, and assembles the agent's :class:`Stats`.
 """
 
@@ -32,7 +34,9 @@ from .kernel import (
 )
 from .robots import Driver
 
-__all__ = ["Telemetry", "describe_result"]
+__all__ = ["HEARTBEAT", "Telemetry", "describe_result"]
+
+HEARTBEAT = 1.0  # seconds between states when nothing changes
 
 _log = structlog.get_logger("bite.agent")
 
@@ -75,6 +79,9 @@ class Telemetry(Observer):
         self.fallbacks = 0
         self.task_s = 0.0
         self._seq = 0
+        self._last = -math.inf  # time.monotonic() of the last state published
+        self._flush: asyncio.TimerHandle | None = None  # a coalesced state waiting to go
+        self._recent = ""  # the last interaction started since the last state
         self._samples: dict[str, tuple[int, float, float]] = {}  # name -> count, sum, max
 
     # -- kernel observer ------------------------------------------------------------------------
@@ -83,12 +90,12 @@ class Telemetry(Observer):
         if run.depth == 0:
             self.stack_names = tuple(f.name for f in frames)
             if self.running:
-                self.publish("running")
+                self.changed()
 
     def interaction_started(self, run: GraphRun, ctx: InteractionContext) -> None:
         if run.depth == 0:
-            self.interaction = f"{ctx.protocol} {ctx.kind} @{ctx.behavior.name}"
-            self.publish("running")
+            self.interaction = self._recent = f"{ctx.protocol} {ctx.kind} @{ctx.behavior.name}"
+            self.changed()
 
     def interaction_ended(self, run: GraphRun, ctx: InteractionContext, seconds: float, outcome: str) -> None:
         if run.depth != 0:
@@ -122,15 +129,33 @@ class Telemetry(Observer):
 
     # -- state ----------------------------------------------------------------------------------
 
+    def changed(self) -> None:
+        """The state changed: publish it now, or as soon as the rate allows (changes in between
+        are coalesced into that one state)."""
+        if self._flush is not None:
+            return
+        delay = self._last + 1.0 / self.state_rate - time.monotonic()
+        self._flush = asyncio.get_running_loop().call_later(max(0.0, delay), self._publish_changed)
+
+    def _publish_changed(self) -> None:
+        self._flush = None
+        with contextlib.suppress(BiteError):  # the bus closed meanwhile
+            self.publish("running")
+
     def publish(self, status: str, *, error: str = "", stats: Stats | None = None) -> None:
-        """Publish this robot's state (a final one reliably)."""
+        """Publish this robot's state now (a final one reliably)."""
+        if self._flush is not None:
+            self._flush.cancel()
+            self._flush = None
+        self._last = time.monotonic()
         r = self.driver.latest
+        recent, self._recent = self._recent, ""
         self._seq += 1
         state = RobotState(
             sender=self.robot,
             status=status,
             stack=list(self.stack_names),
-            interaction=self.interaction,
+            interaction=self.interaction or recent,  # one that ran between two states shows too
             pose=[round(r.x, 1), round(r.y, 1), round(r.heading, 4)],
             error=error,
             stats=stats,
@@ -139,16 +164,24 @@ class Telemetry(Observer):
         self.bus.publish_state(state, final=status in ("done", "failed", "stopped"))
 
     async def run(self) -> None:
-        """Publish the state at ``state_rate`` while the robot moves, else once a second."""
+        """Publish the state when the robot moves (at most ``state_rate`` a second), and a
+        heartbeat state every ``HEARTBEAT`` s; between readings this sleeps."""
         last_pose: tuple[float, float, float] | None = None
-        quiet = 0
         while True:
-            await asyncio.sleep(1.0 / self.state_rate)
+            try:
+                async with asyncio.timeout(HEARTBEAT):
+                    await self.driver.next_reading()
+            except TimeoutError:
+                pass
+            except BiteError:  # an unreachable robot: the sensor pump reports it; keep the heartbeat
+                await asyncio.sleep(1.0 / self.state_rate)
             r = self.driver.latest
             pose = (round(r.x), round(r.y), round(r.heading, 2))
-            quiet += 1
-            if pose != last_pose or quiet >= self.state_rate:
-                last_pose, quiet = pose, 0
+            if pose != last_pose:
+                last_pose = pose
+                self.changed()
+                await asyncio.sleep(1.0 / self.state_rate)  # readings in between add nothing
+            elif time.monotonic() - self._last >= HEARTBEAT:
                 self.publish("running")
                 if self.health_file:  # container health checks read its age
                     with contextlib.suppress(OSError):

@@ -16,6 +16,11 @@ deviations) is drawn from a generator seeded with ``seed``, so a run can be repe
 come closer than twice ``Limits.radius`` are counted as collisions (detected, not resolved).
 Code that must act on every step (the simulated AIBO's dead-man timer, its WorldState push)
 registers with :meth:`KinematicWorld.on_step`.
+
+The world steps at ``rate`` Hz only while something changes (a robot of this process moves or
+turns its head, or a step hook is registered); otherwise it sleeps until a command or a ghost's
+new pose wakes it, with a heartbeat step every ``heartbeat`` seconds, so an idle agent stays
+idle. Its clock reads the time elapsed since the last step too, so time never stalls.
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ from __future__ import annotations
 import asyncio
 import math
 import random
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -74,7 +80,7 @@ class _SimClock:
         self._world = world
 
     def now(self) -> float:
-        return self._world.t
+        return self._world.now()
 
     async def sleep(self, seconds: float) -> None:
         await asyncio.sleep(max(0.0, seconds) / self._world.speed)
@@ -91,6 +97,7 @@ class KinematicWorld:
         limits: Limits | None = None,
         noise: tuple[float, float] = (0.0, 0.0),
         seed: int = 0,
+        heartbeat: float = 1.0,
     ) -> None:
         if speed <= 0:
             raise ValueError("speed must be positive")
@@ -105,6 +112,38 @@ class KinematicWorld:
         self.collisions = 0
         self._touching: set[tuple[str, str]] = set()
         self._hooks: list[Callable[[float], None]] = []
+        self.heartbeat = heartbeat
+        self.steps = 0
+        self._wake = asyncio.Event()
+        self._idle = False  # the ticker sleeps until woken
+        self._last_real: float | None = None  # time.monotonic() of the last step, once running
+
+    def now(self) -> float:
+        """World time: the last step's, plus what has elapsed since (scaled by ``speed``)."""
+        if self._last_real is None:
+            return self.t
+        return self.t + (time.monotonic() - self._last_real) * self.speed
+
+    def _active(self) -> bool:
+        if self._hooks:
+            return True
+        for b in self.bodies.values():
+            if not b.ghost and b.driver is not None and (b.cmd != (0.0, 0.0, 0.0) or abs(b.pan_cmd - b.pan) > 1e-9):
+                return True
+        return False
+
+    def poke(self) -> None:
+        """Something is about to change: bring an idle world up to now (so the change is
+        integrated from now on, not since the last step) and wake its ticker."""
+        if self._idle and self._last_real is not None:
+            self._tick()
+        self._wake.set()
+
+    def _tick(self) -> None:
+        now = time.monotonic()
+        assert self._last_real is not None
+        self.step((now - self._last_real) * self.speed)
+        self._last_real = now
 
     def on_step(self, hook: Callable[[float], None]) -> None:
         """Call ``hook(t)`` after every step (t in world seconds)."""
@@ -134,7 +173,8 @@ class KinematicWorld:
         body = self.bodies.get(robot)
         if body is None:
             self.bodies[robot] = _Body(x, y, heading, ghost=True)
-        elif body.ghost:
+        elif body.ghost and (body.x, body.y, body.heading) != (x, y, heading):
+            self.poke()
             body.x, body.y, body.heading = x, y, heading
 
     def pose(self, robot: str) -> tuple[float, float, float]:
@@ -144,6 +184,7 @@ class KinematicWorld:
 
     def step(self, dt: float) -> None:
         """Advance the world by ``dt`` seconds of world time and hand out readings."""
+        self.steps += 1
         self.t += dt
         lim = self.limits
         for body in self.bodies.values():
@@ -194,16 +235,28 @@ class KinematicWorld:
         return Reading(self.t, body.x, body.y, body.heading, body.pan, body.tilt, tuple(seen))
 
     async def run(self) -> None:
-        """Step forever at ``rate`` Hz (cancel to stop); the first step happens at once."""
+        """Step at ``rate`` Hz while something changes, else on a wake-up or the heartbeat
+        (cancel to stop); the first step happens at once."""
         period = 1.0 / self.rate
-        loop = asyncio.get_running_loop()
-        last = loop.time()
+        self._last_real = time.monotonic()
         self.step(0.0)
-        while True:
-            await asyncio.sleep(period)
-            now = loop.time()
-            self.step((now - last) * self.speed)
-            last = now
+        try:
+            while True:
+                if self._active():
+                    await asyncio.sleep(period)
+                else:
+                    self._wake.clear()
+                    self._idle = True
+                    try:
+                        async with asyncio.timeout(self.heartbeat):
+                            await self._wake.wait()
+                    except TimeoutError:
+                        pass
+                    finally:
+                        self._idle = False
+                self._tick()
+        finally:
+            self._last_real = None
 
 
 class KinematicDriver:
@@ -232,11 +285,13 @@ class KinematicDriver:
         self.stop()
 
     def walk(self, forward: float, strafe: float, turn: float) -> None:
+        self._world.poke()
         lim = self._world.limits
         self._body.cmd = (_clamp(forward, lim.forward), _clamp(strafe, lim.strafe), _clamp(turn, lim.turn))
         self.commands += 1
 
     def head(self, pan: float, tilt: float = 0.0) -> None:
+        self._world.poke()
         self._body.pan_cmd = _clamp(pan, self._world.limits.pan)
         self._body.tilt = _clamp(tilt, 1.0)
         self.commands += 1
@@ -246,6 +301,7 @@ class KinematicDriver:
         return {}
 
     def stop(self) -> None:
+        self._world.poke()
         self._body.cmd = (0.0, 0.0, 0.0)
 
     @property
