@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import os
 import time
 from typing import Any
 
@@ -165,7 +166,16 @@ def main() -> None:
     p.add_argument("--connect", required=True, help="the router's endpoint")
     args = p.parse_args()
     configure_logging("error")
-    asyncio.run(AgentProc(args.robot, args.team.split(","), args.connect).run())
+    agent = AgentProc(args.robot, args.team.split(","), args.connect)
+    out = os.environ.get("BENCH_PROFILE")  # a folder: profile the loop thread of every agent
+    if not out:
+        asyncio.run(agent.run())
+        return
+    import cProfile
+
+    prof = cProfile.Profile(time.thread_time)  # CPU of the loop thread, not wall time
+    prof.runcall(asyncio.run, agent.run())
+    prof.dump_stats(os.path.join(out, f"{args.robot}.prof"))
 
 
 if __name__ == "__main__":

@@ -11,6 +11,7 @@ import structlog
 import zenoh
 
 from bite.bus import Bus, BusConfig, Codec, Inform, Keys, chunk
+from bite.bus.keyexpr import TeamKey
 from bite.errors import WireError
 from bite.interactions.s1 import Ballot
 from bite.interactions.s3 import Done
@@ -77,6 +78,47 @@ async def test_channel_messages_cross_sessions_and_early_ones_wait(router: tuple
         own = await asyncio.wait_for(next_message(ch_a), 5)  # the sender hears itself too
         assert isinstance(own, Done)
         assert a.counters.sent == 1 and a.counters.sent_bytes > 0
+
+
+async def test_a_message_for_one_member_reaches_that_member_alone(router: tuple[str, ...]) -> None:
+    """send_to puts a ballot in the caller's inbox: the caller receives it, the other voter never does."""
+    cfg = BusConfig(connect=router)
+    async with Bus("m", "a", cfg) as a, Bus("m", "b", cfg) as b, Bus("m", "c", cfg) as c:
+        for bus in (a, b, c):
+            await bus.membership.wait_for({"a", "b", "c"}, 5)
+        ch = {bus.robot: bus.open("team", "v~decide~1") for bus in (a, b, c)}
+        await ch["b"].send_to("a", Ballot(sender="b", choice="x"))
+        await ch["b"].send(Done(sender="b"))  # to all, after the ballot
+        got_a = [await asyncio.wait_for(next_message(ch["a"]), 5) for _ in range(2)]
+        got_c = await asyncio.wait_for(next_message(ch["c"]), 5)
+        assert {type(m) for m in got_a} == {Ballot, Done}
+        assert isinstance(got_c, Done) and c.counters.received == 1  # c never decoded the ballot
+        assert Keys("m").parse_team("bite/m/team/team/to/a/v~decide~1/s1.ballot/b") == TeamKey(
+            "team", "v~decide~1", "s1.ballot", "b", "a"
+        )
+
+
+async def test_a_round_wakes_the_loop_once_and_a_lost_member_releases_it(router: tuple[str, ...]) -> None:
+    """Expected ballots are held on zenoh's side until all are in; a member leaving hands over what came."""
+    cfg = BusConfig(connect=router)
+    async with Bus("m", "a", cfg) as a, Bus("m", "b", cfg) as b, Bus("m", "c", cfg) as c:
+        for bus in (a, b, c):
+            await bus.membership.wait_for({"a", "b", "c"}, 5)
+        ch_a, ch_b, ch_c = a.open("team", "r~decide~1"), b.open("team", "r~decide~1"), c.open("team", "r~decide~1")
+        ch_a.expect(Ballot, {"b", "c"})
+        await ch_b.send_to("a", Ballot(sender="b", choice="x"))
+        await ch_c.send_to("a", Ballot(sender="c", choice="y"))
+        got = [await asyncio.wait_for(ch_a.receive(), 5) for _ in range(2)]
+        assert {m.sender for m in got} == {"b", "c"} and a.wakes_saved == 1  # both came in one hand-off
+        ch_a2, ch_b2 = a.open("team", "r~decide~2"), b.open("team", "r~decide~2")
+        ch_a2.expect(Ballot, {"b", "c"})
+        await ch_b2.send_to("a", Ballot(sender="b", choice="x"))
+        await until(lambda: bool(a._rounds.get("r~decide~2") and a._rounds["r~decide~2"].held))  # held at a
+        await c.close()  # c leaves without voting: b's held ballot is released, then the news
+        first = await asyncio.wait_for(ch_a2.receive(), 5)
+        second = await asyncio.wait_for(ch_a2.receive(), 5)
+        assert isinstance(first, Ballot) and first.sender == "b"
+        assert isinstance(second, MembersChanged) and "c" not in second.alive
 
 
 async def test_bad_messages_are_counted_and_dropped(router: tuple[str, ...]) -> None:

@@ -18,7 +18,7 @@ from typing import Any
 
 import zenoh
 
-__all__ = ["Bridge", "Received"]
+__all__ = ["Bridge", "Received", "Relay"]
 
 Received = tuple[str, bytes, bool]  # key, payload, is_delete
 
@@ -81,3 +81,63 @@ class Bridge:
                 self._loop.call_soon_threadsafe(self._on_batch, batch)
             except RuntimeError:
                 return  # the loop is closed
+
+
+class Relay:
+    """A zenoh subscriber callback that hands samples to ``on_batch`` on the event loop.
+
+    It runs on zenoh's receiving thread, so a sample reaches the loop without waking a reader
+    thread of ours: ``sort`` (as for :class:`Bridge`) may hold it back, and what goes on joins a
+    pending batch that one ``call_soon_threadsafe`` delivers, however many samples join it before
+    the loop runs. The pending batch is bounded (``max_pending``; beyond it samples are dropped
+    and counted in ``dropped``), since a callback cannot push back on zenoh.
+    """
+
+    def __init__(
+        self,
+        loop: asyncio.AbstractEventLoop,
+        on_batch: Callable[[list[Received]], None],
+        *,
+        sort: Callable[[list[Received]], list[Received]] | None = None,
+        max_pending: int = 4096,
+        on_drop: Callable[[int], None] | None = None,
+    ) -> None:
+        self._loop = loop
+        self._on_drop = on_drop
+        self._on_batch = on_batch
+        self._sort = sort
+        self._max = max_pending
+        self._lock = threading.Lock()
+        self._pending: list[Received] = []
+        self.batches = 0
+        self.samples = 0
+        self.dropped = 0
+
+    def __call__(self, sample: zenoh.Sample) -> None:
+        batch = [_convert(sample)]
+        if self._sort is not None:
+            batch = self._sort(batch)
+            if not batch:
+                return
+        with self._lock:
+            self.samples += 1
+            first = not self._pending
+            room = self._max - len(self._pending)
+            if room < len(batch):
+                self.dropped += len(batch) - room
+                if self._on_drop is not None:
+                    self._on_drop(len(batch) - room)
+                batch = batch[:room]
+            self._pending += batch
+        if first:
+            try:
+                self._loop.call_soon_threadsafe(self._flush)
+            except RuntimeError:
+                pass  # the loop is closed
+
+    def _flush(self) -> None:
+        with self._lock:
+            batch, self._pending = self._pending, []
+        if batch:
+            self.batches += 1
+            self._on_batch(batch)

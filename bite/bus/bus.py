@@ -26,7 +26,7 @@ import zenoh
 
 from ..errors import BiteError, ClosedError, PeerLostError, WireError
 from ..kernel.interaction import MembersChanged
-from .bridge import Bridge, Received
+from .bridge import Bridge, Received, Relay
 from .keyexpr import Keys, chunk
 from .membership import Membership
 from .messages import Codec, DecisionRecord, Inform, Message, RobotState
@@ -170,6 +170,7 @@ class Bus:
         self._session: zenoh.Session | None = None
         self._entities: list[Any] = []
         self._bridges: list[Bridge] = []
+        self._relay: Relay | None = None
         self._token: Any = None
         self._started = False
 
@@ -201,10 +202,10 @@ class Bus:
                 backoff = min(2.0, backoff * 2)
         s = self._session
         # what is sent to all and this robot's own inbox: ballots meant for another member never come here
-        for i, expr in enumerate(self.keys.heard_by(self.robot)):
-            team = s.declare_subscriber(expr, zenoh.handlers.FifoChannel(4096))
-            self._entities.append(team)
-            self._bridges.append(Bridge(loop, team.handler, self._on_team, f"team{i}", sort=self._sort))
+        # (on zenoh's thread: a relay, not a reader thread of ours, so no thread wakes per message)
+        self._relay = Relay(loop, self._on_team, sort=self._sort, on_drop=self._overflowed)
+        for expr in self.keys.heard_by(self.robot):
+            self._entities.append(s.declare_subscriber(expr, self._relay))
         alive = s.liveliness().declare_subscriber(self.keys.alive_all(), zenoh.handlers.FifoChannel(256), history=True)
         self._entities.append(alive)
         self._bridges.append(Bridge(loop, alive.handler, self._on_alive, "alive"))
@@ -316,6 +317,9 @@ class Bus:
             self._closed_ids.popitem(last=False)
 
     # -- rounds: collected on zenoh's side, handed to the loop whole ----------------------------
+
+    def _overflowed(self, n: int) -> None:
+        self.counters.overflow += n
 
     def _expect(self, instance: str, rnd: _Round) -> None:
         with self._rounds_lock:
