@@ -17,48 +17,64 @@ from typing import Any
 
 from bite.logs import configure_logging
 
-from . import decisions, footprint, inform, kernel
+from . import decisions, footprint, inform, kernel, separate
 from .common import machine, table
+
+PY_TREES_SWITCH_US = 17  # the figure for py_trees (not measured here)
+
+
+def _pl(r: dict[str, Any]) -> str:
+    return f"{r['p50_ms']} / {r['p99_ms']}"
 
 
 def report(results: dict[str, Any]) -> str:
     out = []
-    lat = results["decisions"]["latency"]
-    out.append(
-        table(
-            "1. Decision latency, start of the point to the last member committing (ms; p50 / p99)",
-            [
-                "N",
-                "floor (raw zenoh vote)",
-                "SF8 (all vote)",
-                "S1 (called vote)",
-                "SF1 (no messages)",
-                "SF8/floor",
-                "S1/floor",
-            ],
-            [
+    rows = []
+    for r in results["separate"]:
+        for proto, fl in separate.PROTOCOLS.items():
+            b, f = r[proto], r[fl]
+            rows.append(
                 [
                     r["n"],
-                    f"{r['floor']['p50_ms']} / {r['floor']['p99_ms']}",
-                    f"{r['SF8']['p50_ms']} / {r['SF8']['p99_ms']}",
-                    f"{r['S1']['p50_ms']} / {r['S1']['p99_ms']}",
-                    f"{r['SF1']['p50_ms']} / {r['SF1']['p99_ms']}",
-                    r["SF8_over_floor_p50"],
-                    r["S1_over_floor_p50"],
+                    proto,
+                    f"{fl} {_pl(f)}",
+                    _pl(b),
+                    b["over_floor_p50"],
+                    b["over_floor_p99"],
+                    f"{b['cpu_ms_per_agent']} / {f['cpu_ms_per_agent']}",
+                    b["cpu_over_floor"],
+                    b["team_rx"],
+                    b["state_rx"],
                 ]
-                for r in lat
+            )
+    out.append(
+        table(
+            "1. Decisions among separate processes (one per agent, one router process), each against the"
+            " floor of its own pattern, interleaved (ms; p50 / p99)",
+            [
+                *("N", "protocol", "floor", "bite", "p50/floor", "p99/floor"),
+                *("CPU ms/agent bite / floor", "CPU/floor", "team rx", "state rx"),
             ],
+            rows,
         )
     )
-    for a in results["decisions"].get("allocation", []):
-        out.append(
-            f"S2 market allocation of {a['roles']} roles among {a['n']} robots:"
-            f" p50 {a['p50_ms']} ms, p99 {a['p99_ms']} ms"
-            " (Open-RMF's dispatcher waits a fixed 2 s bid window per task)"
+    rows = []
+    for r in results["decisions"]["latency"]:
+        rows.append(
+            [r["n"], _pl(r["a2a"]), _pl(r["call"])]
+            + [f"{_pl(r[p])} ({r[p]['over_floor_p50']})" for p in ("SF8", "S1", "S2")]
+            + [_pl(r["SF1"]), r["S1"]["team_rx"]]
         )
     out.append(
         table(
-            "2. Messages and bytes per decision",
+            "1b. Decisions with every agent in one process, one event loop (ms; p50 / p99, and p50 / floor)",
+            ["N", "floor a2a", "floor call", "SF8", "S1", "S2", "SF1 (no messages)", "S1 team rx"],
+            rows,
+        )
+    )
+    out.append(
+        table(
+            "2. Messages and bytes per decision (sent)",
             ["N", "protocol", "messages", "bytes", "by type"],
             [
                 [
@@ -88,6 +104,8 @@ def report(results: dict[str, Any]) -> str:
     out.append(
         f"4. Kernel reaction (fact change -> next behavior started), {k['switches']} switches:"
         f" p50 {k['p50_ms']} ms, p99 {k['p99_ms']} ms"
+        f" ({round(k['p50_ms'] * 1e3 / PY_TREES_SWITCH_US, 1)}x the ~{PY_TREES_SWITCH_US} us py_trees is said to"
+        " spend on a tick that switches behaviours)"
     )
     fp = results["footprint"]
     rows = [
@@ -123,7 +141,9 @@ async def main_async(quick: bool) -> dict[str, Any]:
         "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
     t0 = time.monotonic()
-    print("running: decisions", flush=True)
+    print("running: decisions among separate processes", flush=True)
+    results["separate"] = await asyncio.to_thread(separate.run, quick)
+    print("running: decisions in one process", flush=True)
     results["decisions"] = await decisions.run(quick)
     print("running: kernel reaction", flush=True)
     results["kernel"] = await kernel.run(quick)

@@ -144,6 +144,8 @@ class AgentProc:
                     t0 = time.perf_counter()
                     t1 = await self._slot(floor, cmd["p"], cmd["k"])
                     report = {"j": cmd["j"], "t0": t0, "t1": t1, "cpu": snap[0], "team": snap[1], "state": snap[2]}
+                    if cmd["k"] < 0:  # the closing slot: what every message type cost in receptions
+                        report["rx_by_tag"] = {**c.received_by_tag, **floor.received}
                     s.put(f"{ROOT}/ctl/done/{self.robot}", json.dumps(report).encode())
                 for t in helpers:
                     t.cancel()

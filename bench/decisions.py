@@ -1,11 +1,13 @@
-"""Benchmarks 1 and 2: decision latency against the transport's floor; messages per decision.
+"""Benchmarks 1b and 2: decisions with every agent in this one process; messages per decision.
 
-Every agent has its own Zenoh session, a client of one router on loopback, all in this process.
-The *floor* is the bare message pattern of one vote written directly on zenoh: the caller puts a
-call, every other member answers from its zenoh callback, the caller puts the result; latency runs
-from the call to the moment the last member has the result. The bite figure runs the same
-decision through the kernel (Control -> interaction graph -> Bus -> asyncio), from the start of
-the point to the last member committing.
+Every agent has its own Zenoh session, a client of one router on loopback, all on this process's
+one event loop, each with its telemetry publishing its state as a real agent does (and every bus
+subscribed to the states). The *floors* are the protocols' message patterns written directly on
+zenoh (:mod:`bench.floor`: ``a2a`` for SF8, ``call`` for S1 and S2), with each member answering
+from zenoh's callback thread, from the first member starting to the last one done. The bite
+figure runs the decision through the kernel (Control -> interaction graph -> Bus -> asyncio),
+from the start of the point to the last member committing. The separate-process benchmark
+(:mod:`bench.separate`) is the headline; this one shows what one shared loop adds, up to N = 50.
 """
 
 from __future__ import annotations
@@ -21,9 +23,22 @@ import zenoh
 
 from bite.bus import Bus, BusConfig, Router
 from bite.interactions import Library, load
-from bite.kernel import Behavior, BehaviorGraph, Control, Observer, Point, TeamHierarchy
+from bite.kernel import (
+    Behavior,
+    BehaviorGraph,
+    Control,
+    Frame,
+    GraphRun,
+    InteractionContext,
+    Observer,
+    Point,
+    TeamHierarchy,
+)
+from bite.robots import KinematicWorld
+from bite.telemetry import Telemetry
 
 from .common import summary_ms
+from .floor import Floor
 
 
 def _zcfg(endpoints: tuple[str, ...]) -> zenoh.Config:
@@ -34,70 +49,64 @@ def _zcfg(endpoints: tuple[str, ...]) -> zenoh.Config:
     return c
 
 
-def floor(endpoints: tuple[str, ...], n: int, iterations: int) -> list[float]:
-    """Latency of one raw-zenoh vote (call, n-1 ballots, result), in seconds, per iteration."""
+def floor(endpoints: tuple[str, ...], n: int, iterations: int, pattern: str = "call") -> list[float]:
+    """Latency (s) of ``pattern`` (:mod:`bench.floor`) on raw zenoh among n sessions of this process,
+    from the first member starting to the last one done, per iteration."""
+    robots = [f"r{i:02d}" for i in range(n)]
     sessions = [zenoh.open(_zcfg(endpoints)) for _ in range(n)]
     lock = threading.Lock()
-    state: dict[str, Any] = {}
+    state = {"done": 0, "end": 0.0}
     done = threading.Event()
-    entities = []
+
+    def on_done(p: str, k: int, t: float) -> None:
+        with lock:
+            state["done"] += 1
+            if state["done"] == n:
+                state["end"] = t
+                done.set()
+
+    floors = [
+        Floor(s, "bite/bench-inproc", r, robots, robots[0], on_done) for s, r in zip(sessions, robots, strict=True)
+    ]
     try:
-        caller = sessions[0]
-
-        def on_ballot(sample: zenoh.Sample) -> None:
-            with lock:
-                state["ballots"] += 1
-                last = state["ballots"] == n - 1
-            if last:
-                caller.put("floor/result", b"x", congestion_control=zenoh.CongestionControl.BLOCK)
-
-        entities.append(caller.declare_subscriber("floor/ballot/*", on_ballot))
-        for i, s in enumerate(sessions):
-            if i:
-
-                def on_call(sample: zenoh.Sample, s: zenoh.Session = s, i: int = i) -> None:
-                    s.put(f"floor/ballot/{i}", b"b", congestion_control=zenoh.CongestionControl.BLOCK)
-
-                entities.append(s.declare_subscriber("floor/call", on_call))
-
-            def on_result(sample: zenoh.Sample) -> None:
-                with lock:
-                    state["results"] += 1
-                    if state["results"] == n:
-                        state["end"] = time.perf_counter()
-                        done.set()
-
-            entities.append(s.declare_subscriber("floor/result", on_result))
         time.sleep(0.5)  # let every declaration reach the router (setup only, never timed)
         out = []
-        for _ in range(iterations + 5):
+        for k in range(iterations + 5):
             with lock:
-                state.update(ballots=0, results=0, end=0.0)
+                state.update(done=0, end=0.0)
             done.clear()
             t0 = time.perf_counter()
-            if n == 1:
-                caller.put("floor/result", b"x")
-            else:
-                caller.put("floor/call", b"c", congestion_control=zenoh.CongestionControl.BLOCK)
+            for f in floors:
+                f.start(pattern, k)
             if not done.wait(5):
-                raise RuntimeError(f"floor vote with {n} members did not complete")
+                raise RuntimeError(f"floor {pattern} with {n} members did not complete")
             out.append(state["end"] - t0)
             time.sleep(0.002)
         return out[5:]  # the first few warm the routes up
     finally:
-        for e in entities:
-            e.undeclare()
+        for f in floors:
+            f.close()
         for s in sessions:
             s.close()
 
 
 class _Ends(Observer):
-    def __init__(self) -> None:
+    """Each agent's telemetry (a real agent's state traffic), and when each member committed."""
+
+    def __init__(self, telemetry: dict[str, Telemetry]) -> None:
+        self.telemetry = telemetry
         self.ends: dict[str, float] = {}
 
-    def interaction_ended(self, control, ctx, seconds, outcome) -> None:  # type: ignore[no-untyped-def]
-        if control.depth == 0:
-            self.ends[control.me] = asyncio.get_running_loop().time()
+    def stack(self, run: GraphRun, frames: tuple[Frame, ...]) -> None:
+        self.telemetry[run.me].stack(run, frames)
+
+    def interaction_started(self, run: GraphRun, ctx: InteractionContext) -> None:
+        self.telemetry[run.me].interaction_started(run, ctx)
+
+    def interaction_ended(self, run: GraphRun, ctx: InteractionContext, seconds: float, outcome: str) -> None:
+        if run.depth == 0:
+            self.ends[run.me] = asyncio.get_running_loop().time()
+        self.telemetry[run.me].interaction_ended(run, ctx, seconds, outcome)
 
 
 class Instant:
@@ -139,11 +148,14 @@ def _message_row(n: int, protocol: str, per: dict[str, float], nbytes: float, **
 
 async def through_bite(
     endpoints: tuple[str, ...], n: int, protocol: str, iterations: int
-) -> tuple[list[float], dict[str, float], float]:
-    """Latencies (s) of ``protocol`` among n agents, messages per decision by type, bytes per decision."""
+) -> tuple[list[float], dict[str, float], float, float]:
+    """Latencies (s) of ``protocol`` among n agents with their state traffic on; messages sent per
+    decision by type, bytes sent, and team messages received (all agents) per decision."""
     robots = [f"r{i:02d}" for i in range(n)]
     buses = [Bus("bench", r, BusConfig(connect=endpoints)) for r in robots]
-    await asyncio.gather(*(b.start() for b in buses))
+    world = KinematicWorld()
+    telemetry = {r: Telemetry(r, b, world.add(r, 0.0, 600.0 * i, 0.0)) for i, (r, b) in enumerate(zip(robots, buses))}  # noqa: B905
+    await asyncio.gather(*(b.start(monitor_states=True) for b in buses))
     try:
         for b in buses:
             missing = await b.membership.wait_for(robots, 20)
@@ -153,68 +165,78 @@ async def through_bite(
         graph = point_graph(protocol)
         loop = asyncio.get_running_loop()
         lat = []
-        before = [dict(b.counters.by_tag) for b in buses]
-        bytes_before = sum(b.counters.sent_bytes for b in buses)
         warm = 3
-        for k in range(iterations + warm):
-            obs = _Ends()
-            controls = [
-                Control(
-                    graph,
-                    TeamHierarchy(robots),
-                    r,
-                    resolve=lib,
-                    atomic=Instant,
-                    channels=b,
-                    observer=obs,
-                    alive=b.alive,
-                    instance_prefix=f"k{k}.",
-                )
-                for r, b in zip(robots, buses, strict=True)
-            ]
-            t0 = loop.time()
-            async with asyncio.timeout(30):
-                await asyncio.gather(*(c.run() for c in controls))
-            if k >= warm:
-                lat.append(max(obs.ends.values()) - t0)
-            if k == warm - 1:
-                before = [dict(b.counters.by_tag) for b in buses]
-                bytes_before = sum(b.counters.sent_bytes for b in buses)
+
+        def counts() -> tuple[list[dict[str, int]], int, int]:
+            team = sum(b.counters.received - b.counters.state_received for b in buses)
+            return [dict(b.counters.by_tag) for b in buses], sum(b.counters.sent_bytes for b in buses), team
+
+        before = counts()
+        async with asyncio.TaskGroup() as tg:
+            helpers = [tg.create_task(world.run()), *(tg.create_task(t.run()) for t in telemetry.values())]
+            for t in telemetry.values():
+                t.running = True
+            for k in range(iterations + warm):
+                obs = _Ends(telemetry)
+                controls = [
+                    Control(
+                        graph,
+                        TeamHierarchy(robots),
+                        r,
+                        resolve=lib,
+                        atomic=Instant,
+                        channels=b,
+                        observer=obs,
+                        alive=b.alive,
+                        instance_prefix=f"k{k}.",
+                    )
+                    for r, b in zip(robots, buses, strict=True)
+                ]
+                t0 = loop.time()
+                async with asyncio.timeout(30):
+                    await asyncio.gather(*(c.run() for c in controls))
+                if k >= warm:
+                    lat.append(max(obs.ends.values()) - t0)
+                if k == warm - 1:
+                    before = counts()
+            await asyncio.sleep(0.05)  # the last decision's own messages come back
+            for h in helpers:
+                h.cancel()
+        after = counts()
         per: dict[str, float] = defaultdict(float)
-        for b, was in zip(buses, before, strict=True):
-            for tag, count in b.counters.by_tag.items():
+        for now, was in zip(after[0], before[0], strict=True):
+            for tag, count in now.items():
                 per[tag] += (count - was.get(tag, 0)) / iterations
-        sent_bytes = (sum(b.counters.sent_bytes for b in buses) - bytes_before) / iterations
-        return lat, dict(per), sent_bytes
+        return lat, dict(per), (after[1] - before[1]) / iterations, (after[2] - before[2]) / iterations
     finally:
         await asyncio.gather(*(b.close() for b in buses))
 
 
 async def run(quick: bool) -> dict[str, Any]:
-    """Benchmarks 1 and 2."""
-    sizes = [3] if quick else [3, 5, 10, 25, 50]
-    iters = {3: 200, 5: 200, 10: 100, 25: 40, 50: 20}
-    out: dict[str, Any] = {"latency": [], "messages": [], "allocation": []}
+    """Benchmarks 1b (in one process, up to N = 50) and 2."""
+    sizes = [3] if quick else [3, 5, 10, 20, 50]
+    iters = {3: 200, 5: 200, 10: 100, 20: 60, 50: 30}
+    floors = {"SF8": "a2a", "S1": "call", "S2": "call"}
+    out: dict[str, Any] = {"latency": [], "messages": []}
     async with Router() as router:
         ep = router.endpoints
         for n in sizes:
             it = 10 if quick else iters[n]
-            fl = await asyncio.to_thread(floor, ep, n, it)
-            row: dict[str, Any] = {"n": n, "floor": summary_ms(fl)}
-            for proto in ("SF8", "S1", "SF1"):
-                lat, per, nbytes = await through_bite(ep, n, proto, it)
-                row[proto] = summary_ms(lat)
+            row: dict[str, Any] = {"n": n}
+            for pattern in sorted(set(floors.values())):
+                row[pattern] = summary_ms(await asyncio.to_thread(floor, ep, n, it, pattern))
+            for proto in ("SF8", "S1", "S2", "SF1"):
+                lat, per, nbytes, team_rx = await through_bite(ep, n, proto, it)
+                row[proto] = {**summary_ms(lat), "team_rx": round(team_rx, 1)}
                 if n <= 10:
                     out["messages"].append(_message_row(n, proto, per, nbytes))
-            for proto in ("SF8", "S1"):
-                row[f"{proto}_over_floor_p50"] = round(row[proto]["p50_ms"] / row["floor"]["p50_ms"], 2)
+            for proto, pattern in floors.items():
+                row[proto]["over_floor_p50"] = round(row[proto]["p50_ms"] / row[pattern]["p50_ms"], 2)
             out["latency"].append(row)
-            print(f"  decisions: N={n} done", flush=True)
-        lat, per, _ = await through_bite(ep, 3, "S2", 20 if quick else 200)
-        out["allocation"].append({**summary_ms(lat), "samples": len(lat), "n": 3, "protocol": "S2", "roles": 3})
-        extra = ["SF4", "SF5", "SF7", "SF9", "SF2", "SF3", "SF6", "S2", "S3"]
+            print(f"  decisions in one process: N={n} done", flush=True)
+        extra = ["SF4", "SF5", "SF7", "SF9", "SF2", "SF3", "SF6", "S3"]
         for n in [3] if quick else [3, 5, 10]:
             for proto in extra:
-                lat, per, nbytes = await through_bite(ep, n, proto, 10 if quick else 30)
+                lat, per, nbytes, _ = await through_bite(ep, n, proto, 10 if quick else 30)
                 out["messages"].append(_message_row(n, proto, per, nbytes, latency=summary_ms(lat)))
     return out

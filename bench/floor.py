@@ -51,6 +51,7 @@ class Floor:
         self._lock = threading.Lock()
         self._votes: dict[int, int] = {}
         self._ballots: dict[int, int] = {}
+        self.received = {"a2a": 0, "call": 0}  # samples received, by pattern
         r = self._root
         self._subs: list[Any] = [
             session.declare_subscriber(f"{r}/a2a/*/*", self._on_vote),
@@ -82,19 +83,26 @@ class Floor:
     def _on_vote(self, sample: zenoh.Sample) -> None:
         k = self._k(sample, 2)
         with self._lock:
+            self.received["a2a"] += 1
             n = self._votes[k] = self._votes.get(k, 0) + 1
             if n == self._n:
                 del self._votes[k]
         if n == self._n:
             self._on_done("a2a", k, time.perf_counter())
 
+    def _count(self, pattern: str) -> None:
+        with self._lock:
+            self.received[pattern] += 1
+
     def _on_call(self, sample: zenoh.Sample) -> None:
+        self._count("call")
         if self._me != self._caller:
             self._put(f"{self._root}/to/{self._caller}/{self._k(sample, 1)}/{self._me}")
 
     def _on_ballot(self, sample: zenoh.Sample) -> None:
         k = self._k(sample, 2)
         with self._lock:
+            self.received["call"] += 1
             n = self._ballots[k] = self._ballots.get(k, 0) + 1
             if n == self._n - 1:
                 del self._ballots[k]
@@ -102,6 +110,7 @@ class Floor:
             self._put(f"{self._root}/result/{k}")
 
     def _on_result(self, sample: zenoh.Sample) -> None:
+        self._count("call")
         self._on_done("call", self._k(sample, 1), time.perf_counter())
 
     def close(self) -> None:

@@ -13,7 +13,9 @@ protocol and its floor are measured interleaved, in the same processes, under th
 
 Per slot: latency from the first member starting to the last member finishing; CPU of each agent
 process (every thread, zenoh's included) from this slot's start to the next's, minus the mean of
-the ``null`` slots; team messages received (decoded) by all agents, and state messages.
+the ``null`` slots; state messages received by all agents in the same window. Team messages
+received (decoded) by all agents per decision come from the bus's counts by message type, so a
+message that arrives before its receiver's slot starts is still charged to its own protocol.
 """
 
 from __future__ import annotations
@@ -60,7 +62,7 @@ class _Controller:
         self.team = team
         self.cond = threading.Condition()
         self.ready: set[str] = set()
-        self.done: dict[int, dict[str, dict[str, float]]] = defaultdict(dict)
+        self.done: dict[int, dict[str, Any]] = defaultdict(dict)
         self.subs = [
             session.declare_subscriber(f"{ROOT}/ctl/ready/*", self._on_ready),
             session.declare_subscriber(f"{ROOT}/ctl/done/*", self._on_done),
@@ -86,7 +88,7 @@ class _Controller:
                     raise RuntimeError(f"agents not ready: {sorted(set(self.team) - self.ready)}")
                 self.cond.wait(0.5)
 
-    def slot(self, j: int, pattern: str, k: int) -> dict[str, dict[str, float]]:
+    def slot(self, j: int, pattern: str, k: int) -> dict[str, Any]:
         self.s.put(f"{ROOT}/ctl/go", json.dumps({"j": j, "p": pattern, "k": k}).encode())
         deadline = time.monotonic() + 30
         with self.cond:
@@ -151,11 +153,16 @@ def run_team(n: int, iterations: int, warm: int = 5, seed: int = 11) -> dict[str
                 p.wait(10)
             except subprocess.TimeoutExpired:
                 p.kill()
-    return _summarize(n, team, slots, reports, warm)
+    return _summarize(n, team, slots, reports, warm, warm + iterations)
 
 
 def _summarize(
-    n: int, team: list[str], slots: list[tuple[int, str]], reports: list[dict[str, dict[str, float]]], warm: int
+    n: int,
+    team: list[str],
+    slots: list[tuple[int, str]],
+    reports: list[dict[str, Any]],
+    warm: int,
+    runs: int,
 ) -> dict[str, Any]:
     lat: dict[str, list[float]] = defaultdict(list)
     cpu: dict[str, list[float]] = defaultdict(list)  # per slot: mean over agents, seconds
@@ -180,8 +187,14 @@ def _summarize(
             "team_rx": round(statistics.fmean(team_rx[p]), 1),
             "state_rx": round(statistics.fmean(state_rx[p]), 1),
         }
+    rx: dict[str, int] = defaultdict(int)  # every run's receptions (warm-ups too), by protocol
+    for r in team:
+        for tag, count in reports[-1][r]["rx_by_tag"].items():
+            rx[tag.split(".")[0]] += count  # "sf8.vote" counts for sf8; a floor's pattern for itself
     for proto, fl in PROTOCOLS.items():
         f, b = out[fl], out[proto]
+        b["team_rx"] = round(rx[proto.lower()] / runs, 1)
+        f["team_rx"] = round(rx[fl] / runs, 1)
         b["over_floor_p50"] = round(b["p50_ms"] / f["p50_ms"], 2)
         b["over_floor_p99"] = round(b["p99_ms"] / f["p99_ms"], 2)
         b["cpu_over_floor"] = round(b["cpu_ms_per_agent"] / f["cpu_ms_per_agent"], 2) if f["cpu_ms_per_agent"] else None

@@ -22,10 +22,14 @@ def test_quick_benchmarks_run_and_write_json(tmp_path: Path) -> None:
     )  # fmt: skip
     assert result.returncode == 0, result.stderr
     data = json.loads((tmp_path / "results.json").read_text())
-    assert {"machine", "decisions", "kernel", "inform", "footprint"} <= set(data)
+    assert {"machine", "separate", "decisions", "kernel", "inform", "footprint"} <= set(data)
     assert data["machine"]["cores"] >= 1
+    sep = data["separate"][0]  # one process per agent: each protocol beside its own pattern's floor
+    assert sep["n"] == 3 and {"a2a", "call", "SF8", "S1", "S2"} <= set(sep)
+    assert sep["S1"]["team_rx"] <= 3 * 3 + 3  # ballots go to the caller alone (receptions by all agents)
+    assert {"over_floor_p50", "cpu_ms_per_agent", "state_rx"} <= set(sep["SF8"])
     row = data["decisions"]["latency"][0]
-    assert row["n"] == 3 and {"floor", "SF8", "S1", "SF1"} <= set(row)
+    assert row["n"] == 3 and {"a2a", "call", "SF8", "S1", "S2", "SF1"} <= set(row)
     called = [m for m in data["decisions"]["messages"] if m["protocol"] == "S1"]
     assert called[0]["by_type"] == {"s1.call": 1.0, "s1.ballot": 2.0, "s1.result": 1.0}
     assert {m["protocol"] for m in data["decisions"]["messages"]} >= {
@@ -38,7 +42,6 @@ def test_quick_benchmarks_run_and_write_json(tmp_path: Path) -> None:
         "S2",
         "S3",
     }
-    assert data["decisions"]["allocation"][0]["protocol"] == "S2"
     assert data["inform"]["focused"]["bytes"] > 0 and data["inform"]["broadcast"]["bytes"] > 0
     assert data["footprint"]["one"]["rss_mb_per_agent"] > 0
-    assert "1. Decision latency" in result.stdout
+    assert "1. Decisions among separate processes" in result.stdout

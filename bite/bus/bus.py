@@ -53,6 +53,7 @@ class BusCounters:
     evicted: int = 0
     overflow: int = 0
     by_tag: dict[str, int] = field(default_factory=dict)  # coordination messages sent, by type
+    received_by_tag: dict[str, int] = field(default_factory=dict)  # decision messages decoded, by type
 
 
 class _Round:
@@ -391,6 +392,8 @@ class Bus:
                 if self.on_inform is not None and msg.sender != self.robot:
                     self.on_inform(parsed.subteam, msg)
                 continue
+            tag = str(type(msg).__struct_config__.tag)
+            self.counters.received_by_tag[tag] = self.counters.received_by_tag.get(tag, 0) + 1
             ch = self._channels.get(msg.instance)
             if ch is not None:
                 ch.deliver(msg)
