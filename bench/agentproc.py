@@ -40,6 +40,8 @@ ROOT = "bite/bench"
 class _Observe(Observer):
     """The real agent's telemetry, plus when this robot committed (depth 0)."""
 
+    nested = False
+
     def __init__(self, telemetry: Telemetry) -> None:
         self.t = telemetry
         self.end = 0.0

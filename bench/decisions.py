@@ -93,6 +93,8 @@ def floor(endpoints: tuple[str, ...], n: int, iterations: int, pattern: str = "c
 class _Ends(Observer):
     """Each agent's telemetry (a real agent's state traffic), and when each member committed."""
 
+    nested = False
+
     def __init__(self, telemetry: dict[str, Telemetry]) -> None:
         self.telemetry = telemetry
         self.ends: dict[str, float] = {}

@@ -55,6 +55,8 @@ def describe_result(result: object) -> str:
 class Telemetry(Observer):
     """Observes one agent's task run and publishes what monitors need."""
 
+    nested = False  # the task's own run only: interactions' inner runs skip these hooks
+
     def __init__(
         self,
         robot: str,

@@ -119,8 +119,13 @@ class ConditionLink(Protocol):
 class Observer:
     """Hooks for monitors and metrics; every method is a no-op by default.
 
-    ``run.depth`` is 0 for the task's own graph and grows by one per nested interaction.
+    ``run.depth`` is 0 for the task's own graph and grows by one per nested interaction. An
+    observer that looks at the task's own run only sets ``nested = False``: the runs nested in
+    interactions then skip its hooks (and the snapshots they would pass), and a run calls only
+    the hooks a subclass overrides.
     """
+
+    nested: bool = True
 
     def stack(self, run: GraphRun, frames: tuple[Frame, ...]) -> None:
         """The stack changed."""

@@ -97,6 +97,13 @@ class GraphRun:
         self.stack = BehaviorStack()
         self.runs: dict[str, int] = {}
         self._counts: dict[tuple[tuple[str, ...], str], int] = {}
+        obs = services.observer
+        watched = depth == 0 or obs.nested  # observer snapshots only when someone listens
+        self._watch_stack = watched and type(obs).stack is not Observer.stack
+        self._watch_interactions = watched and (
+            type(obs).interaction_started is not Observer.interaction_started
+            or type(obs).interaction_ended is not Observer.interaction_ended
+        )
 
     @property
     def observer(self) -> Observer:
@@ -287,7 +294,9 @@ class GraphRun:
         )
         loop = asyncio.get_running_loop()
         t0 = loop.time()
-        svc.observer.interaction_started(self, ctx)
+        watch = self._watch_interactions
+        if watch:
+            svc.observer.interaction_started(self, ctx)
         outcome = "ok"
         token = DECISION.set(instance)
         try:
@@ -295,14 +304,16 @@ class GraphRun:
         except InteractionError as exc:
             fallback = interaction.fallback(ctx) if interaction.fallback else None
             if fallback is None:
-                svc.observer.interaction_ended(self, ctx, loop.time() - t0, f"failed: {exc.reason}")
+                if watch:
+                    svc.observer.interaction_ended(self, ctx, loop.time() - t0, f"failed: {exc.reason}")
                 raise
             result, outcome = fallback, f"fallback: {exc.reason}"
             ctx.result = fallback  # observers record what the fallback chose
         finally:
             DECISION.reset(token)
             channel.close()
-        svc.observer.interaction_ended(self, ctx, loop.time() - t0, outcome)
+        if watch:
+            svc.observer.interaction_ended(self, ctx, loop.time() - t0, outcome)
         return result
 
     # -- the stack ------------------------------------------------------------------------------
@@ -315,12 +326,14 @@ class GraphRun:
         self.stack.push(behavior, subteam, members)
         self.hierarchy.link(behavior.name, subteam)
         self.runs[behavior.name] = self.runs.get(behavior.name, 0) + 1
-        self.services.observer.stack(self, self.stack.frames)
+        if self._watch_stack:
+            self.services.observer.stack(self, self.stack.frames)
 
     async def _pop(self) -> Frame:
         await self._end(self.stack.top)
         frame = self.stack.pop()
-        self.services.observer.stack(self, self.stack.frames)
+        if self._watch_stack:
+            self.services.observer.stack(self, self.stack.frames)
         return frame
 
     async def _pop_to(self, frame: Frame) -> None:
