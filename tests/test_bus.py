@@ -109,11 +109,11 @@ async def test_a_round_wakes_the_loop_once_and_a_lost_member_releases_it(router:
         await ch_b.send_to("a", Ballot(sender="b", choice="x"))
         await ch_c.send_to("a", Ballot(sender="c", choice="y"))
         got = [await asyncio.wait_for(ch_a.receive(), 5) for _ in range(2)]
-        assert {m.sender for m in got} == {"b", "c"} and a.wakes_saved == 1  # both came in one hand-off
+        assert {m.sender for m in got} == {"b", "c"} and a.rounds.saved == 1  # both came in one hand-off
         ch_a2, ch_b2 = a.open("team", "r~decide~2"), b.open("team", "r~decide~2")
         ch_a2.expect(Ballot, {"b", "c"})
         await ch_b2.send_to("a", Ballot(sender="b", choice="x"))
-        await until(lambda: bool(a._rounds.get("r~decide~2") and a._rounds["r~decide~2"].held))  # held at a
+        await until(lambda: bool((r := a.rounds.get("r~decide~2")) and r.held))  # held at a
         await c.close()  # c leaves without voting: b's held ballot is released, then the news
         first = await asyncio.wait_for(ch_a2.receive(), 5)
         second = await asyncio.wait_for(ch_a2.receive(), 5)

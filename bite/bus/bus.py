@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import asyncio
 import collections
-import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -30,6 +29,7 @@ from .bridge import Bridge, Received, Relay
 from .keyexpr import Keys, chunk
 from .membership import Membership
 from .messages import Codec, DecisionRecord, Inform, Message, RobotState
+from .rounds import Round, Rounds
 from .session import BusConfig, close_session, open_session
 
 __all__ = ["Bus", "BusCounters"]
@@ -54,17 +54,6 @@ class BusCounters:
     overflow: int = 0
     by_tag: dict[str, int] = field(default_factory=dict)  # coordination messages sent, by type
     received_by_tag: dict[str, int] = field(default_factory=dict)  # decision messages decoded, by type
-
-
-class _Round:
-    """One round being collected on zenoh's side: ``step`` messages from each of ``waiting``."""
-
-    __slots__ = ("held", "step", "waiting")
-
-    def __init__(self, step: str, waiting: set[str]) -> None:
-        self.step = step
-        self.waiting = waiting
-        self.held: list[Received] = []
 
 
 class _Channel:
@@ -123,7 +112,7 @@ class _Channel:
         tag = str(kind.__struct_config__.tag)
         waiting = {s for s in senders if (tag, s) not in self.seen}
         if len(waiting) > 1 and not self.closed:
-            self._bus._expect(self.ichunk, _Round(chunk(tag), {chunk(s) for s in waiting}))
+            self._bus.rounds.expect(self.ichunk, Round(chunk(tag), {chunk(s) for s in waiting}))
 
     async def receive(self) -> Any:
         return await self._queue.get()
@@ -164,9 +153,7 @@ class Bus:
         self._channels: dict[str, _Channel] = {}
         self._pending: collections.OrderedDict[str, list[Message]] = collections.OrderedDict()
         self._pending_count = 0
-        self._rounds: dict[str, _Round] = {}  # instance chunk -> the round collected for it
-        self._rounds_lock = threading.Lock()
-        self.wakes_saved = 0  # messages handed to the loop with their round rather than one by one
+        self.rounds = Rounds()  # collected on zenoh's side, handed to the loop whole
         self._closed_ids: collections.OrderedDict[str, None] = collections.OrderedDict()
         self._session: zenoh.Session | None = None
         self._entities: list[Any] = []
@@ -204,7 +191,7 @@ class Bus:
         s = self._session
         # what is sent to all and this robot's own inbox: ballots meant for another member never come here
         # (on zenoh's thread: a relay, not a reader thread of ours, so no thread wakes per message)
-        self._relay = Relay(loop, self._on_team, sort=self._sort, on_drop=self._overflowed)
+        self._relay = Relay(loop, self._on_team, sort=self.rounds.sort, on_drop=self._overflowed)
         for expr in self.keys.heard_by(self.robot):
             self._entities.append(s.declare_subscriber(expr, self._relay))
         alive = s.liveliness().declare_subscriber(self.keys.alive_all(), zenoh.handlers.FifoChannel(256), history=True)
@@ -310,58 +297,14 @@ class Bus:
 
     def _close_channel(self, instance: str) -> None:
         ch = self._channels.pop(instance, None)
-        if ch is not None and self._rounds:
-            with self._rounds_lock:
-                self._rounds.pop(ch.ichunk, None)
+        if ch is not None and self.rounds:
+            self.rounds.release(ch.ichunk)
         self._closed_ids[instance] = None
         while len(self._closed_ids) > 16384:
             self._closed_ids.popitem(last=False)
 
-    # -- rounds: collected on zenoh's side, handed to the loop whole ----------------------------
-
     def _overflowed(self, n: int) -> None:
         self.counters.overflow += n
-
-    def _expect(self, instance: str, rnd: _Round) -> None:
-        with self._rounds_lock:
-            self._rounds[instance] = rnd
-
-    def _sort(self, batch: list[Received]) -> list[Received]:
-        """On a reader thread: hold the messages of an open round; return what goes to the loop now."""
-        if not self._rounds:
-            return batch
-        out: list[Received] = []
-        with self._rounds_lock:
-            for item in batch:
-                parts = item[0].rsplit("/", 3)  # .../<instance>/<step>/<robot>
-                rnd = self._rounds.get(parts[1]) if len(parts) == 4 else None
-                if rnd is None or parts[2] != rnd.step or parts[3] not in rnd.waiting:
-                    out.append(item)
-                    continue
-                rnd.waiting.discard(parts[3])
-                rnd.held.append(item)
-                if not rnd.waiting:
-                    del self._rounds[parts[1]]
-                    out += rnd.held
-                    self.wakes_saved += len(rnd.held) - 1
-        return out
-
-    def _passed(self, ch: _Channel, msg: Message) -> list[Received]:
-        """``msg`` reached ``ch`` past its round (it was on its way when the round opened)."""
-        with self._rounds_lock:
-            rnd = self._rounds.get(ch.ichunk)
-            if rnd is None or rnd.step != chunk(str(type(msg).__struct_config__.tag)):
-                return []
-            rnd.waiting.discard(chunk(msg.sender))
-            if rnd.waiting:
-                return []
-            del self._rounds[ch.ichunk]
-            return rnd.held
-
-    def _release(self, instance: str) -> list[Received]:
-        with self._rounds_lock:
-            rnd = self._rounds.pop(instance, None)
-        return rnd.held if rnd is not None else []
 
     # -- receiving (on the loop, one call per batch) ------------------------------------------
 
@@ -397,8 +340,8 @@ class Bus:
             ch = self._channels.get(msg.instance)
             if ch is not None:
                 ch.deliver(msg)
-                if self._rounds:
-                    held = self._passed(ch, msg)
+                if self.rounds:
+                    held = self.rounds.passed(ch.ichunk, chunk(tag), chunk(msg.sender))
                     if held:
                         self._on_team(held)
             elif msg.instance in self._closed_ids:
@@ -419,7 +362,7 @@ class Bus:
                 self.membership.update(robot, not deleted)
         alive = self.membership.alive()
         for ch in list(self._channels.values()):
-            held = self._release(ch.ichunk) if self._rounds else []
+            held = self.rounds.release(ch.ichunk) if self.rounds else []
             if held:  # a round cut short: what it holds goes first, then the news
                 self._on_team(held)
             ch.deliver(MembersChanged(alive))
