@@ -6,10 +6,14 @@ machine's load, and are measured interleaved. Members answer from zenoh's callba
 nothing here touches asyncio but the hand-off "this member is done with iteration k".
 
 - ``a2a``, the pattern of SF8 (and SF3, SF6): every member puts one vote to all, and is done
-  when it holds every member's vote, its own included (as bite counts it): N puts, N² receptions.
+  when it holds every member's vote, its own included (as bite counts it): N puts, N(N - 1)
+  receptions.
 - ``call``, the pattern of S1 and S2: the caller puts a call to all, every other member answers
   to the caller's own key, the caller holding every answer puts the result to all, and a member
-  is done on the result: N + 1 puts, 3N - 1 receptions.
+  is done on the result: N + 1 puts, 3N - 3 receptions.
+
+As in bite, a member's own messages are not delivered back to it through zenoh (it puts them
+for the others only, ``allowed_destination=REMOTE``) but counted on the spot.
 
 Payloads are as long as bite's messages of the same role (about 60-90 bytes), sent reliably at
 high priority, as bite sends its protocol messages.
@@ -62,15 +66,22 @@ class Floor:
             self._subs.append(session.declare_subscriber(f"{r}/to/{me}/*/*", self._on_ballot))
 
     def _put(self, key: str) -> None:
-        self._s.put(key, _PAYLOAD, priority=zenoh.Priority.DATA_HIGH, congestion_control=zenoh.CongestionControl.BLOCK)
+        self._s.put(
+            key,
+            _PAYLOAD,
+            priority=zenoh.Priority.DATA_HIGH,
+            congestion_control=zenoh.CongestionControl.BLOCK,
+            allowed_destination=zenoh.Locality.REMOTE,
+        )
 
     def start(self, pattern: str, k: int) -> None:
         """This member's part of iteration ``k`` of ``pattern`` begins (its go arrived)."""
         if pattern == "a2a":
             self._put(f"{self._root}/a2a/{k}/{self._me}")
+            self._vote(k)  # its own
         elif pattern == "call" and self._me == self._caller:
             if self._n == 1:
-                self._put(f"{self._root}/result/{k}")
+                self._on_done("call", k, time.perf_counter())
             else:
                 self._put(f"{self._root}/call/{k}")
         elif pattern not in PATTERNS:
@@ -81,9 +92,12 @@ class Floor:
         return int(str(sample.key_expr).split("/")[-back])
 
     def _on_vote(self, sample: zenoh.Sample) -> None:
-        k = self._k(sample, 2)
         with self._lock:
             self.received["a2a"] += 1
+        self._vote(self._k(sample, 2))
+
+    def _vote(self, k: int) -> None:
+        with self._lock:
             n = self._votes[k] = self._votes.get(k, 0) + 1
             if n == self._n:
                 del self._votes[k]
@@ -108,6 +122,7 @@ class Floor:
                 del self._ballots[k]
         if n == self._n - 1:
             self._put(f"{self._root}/result/{k}")
+            self._on_done("call", k, time.perf_counter())  # the caller holds the result
 
     def _on_result(self, sample: zenoh.Sample) -> None:
         self._count("call")

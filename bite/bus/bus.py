@@ -104,7 +104,9 @@ class _Channel:
         if message.sender != self.me or message.instance != self.instance:
             message = msgspec.structs.replace(message, sender=self.me, instance=self.instance)
         tag = str(type(message).__struct_config__.tag)
-        self._bus.publish(self._key(to, tag), message)
+        self._bus.publish(self._key(to, tag), message, remote=True)
+        if not to or to == self.me:  # our own copy never goes round zenoh: straight into the queue
+            self._bus._loopback(self, message, tag)
 
     def expect(self, kind: type[Message], senders: set[str]) -> None:
         """The next receives wait for one ``kind`` message from each of ``senders``: collect them
@@ -244,8 +246,11 @@ class Bus:
 
     # -- sending ------------------------------------------------------------------------------
 
-    def publish(self, key: str, message: Message, *, priority: str = "high", monitoring: bool = False) -> None:
-        """Encode and put ``message`` under ``key`` (from the loop thread; never blocks long)."""
+    def publish(
+        self, key: str, message: Message, *, priority: str = "high", monitoring: bool = False, remote: bool = False
+    ) -> None:
+        """Encode and put ``message`` under ``key`` (from the loop thread; never blocks long);
+        ``remote``: not to this session's own subscribers (the caller delivers its own copy)."""
         if self._session is None:
             raise ClosedError("the bus is closed")
         data = self.codec.encode(message)
@@ -255,7 +260,12 @@ class Bus:
         }[priority]
         congestion = zenoh.CongestionControl.BLOCK if priority == "high" else zenoh.CongestionControl.DROP
         try:
-            self._session.put(key, data, priority=prio, congestion_control=congestion)
+            if remote:
+                self._session.put(
+                    key, data, priority=prio, congestion_control=congestion, allowed_destination=zenoh.Locality.REMOTE
+                )
+            else:
+                self._session.put(key, data, priority=prio, congestion_control=congestion)
         except zenoh.ZError as exc:
             raise ClosedError(f"put on {key} failed: {exc}") from None
         if monitoring:
@@ -354,6 +364,14 @@ class Bus:
                     _, dropped = self._pending.popitem(last=False)
                     self._pending_count -= len(dropped)
                     self.counters.evicted += len(dropped)
+
+    def _loopback(self, ch: _Channel, msg: Message, tag: str) -> None:
+        """Deliver this robot's own message of ``ch`` as if it had come back from zenoh."""
+        ch.deliver(msg)
+        if self.rounds:
+            held = self.rounds.passed(ch.ichunk, chunk(tag), chunk(msg.sender))
+            if held:
+                self._on_team(held)
 
     def _on_alive(self, batch: list[Received]) -> None:
         for key, _, deleted in batch:
