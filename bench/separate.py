@@ -203,7 +203,7 @@ def _summarize(
 
 def run(quick: bool) -> list[dict[str, Any]]:
     """Every team size of the headline benchmark."""
-    plan = [(3, 10)] if quick else [(3, 150), (5, 150), (10, 100), (20, 60)]
+    plan = [(3, 10)] if quick else [(3, 300), (5, 300), (10, 200), (20, 100)]
     out = []
     for n, iterations in plan:
         out.append(run_team(n, iterations, warm=2 if quick else 5))

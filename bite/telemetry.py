@@ -2,8 +2,9 @@
 
 :class:`Telemetry` is the kernel's observer at the task's level (depth 0). It keeps the stack and
 the running interaction, times every interaction by kind, publishes a :class:`RobotState` when the
-stack or the pose changes (coalesced: at most ``state_rate`` times a second, the newest state
-always sent within ``1 / state_rate`` s; a final state at once), wakes on the robot's readings
+pose changes (at most ``state_rate`` times a second) or the stack does (at most every
+``STACK_INTERVAL`` s: changes in between are coalesced into the newest state, which always goes
+out, and names the last interaction that ran; a final state goes at once), wakes on the robot's readings
 rather than on a timer, so an idle robot costs one heartbeat state every ``HEARTBEAT`` seconds,
 publishes a :class:`DecisionRecord` for every committed decision (with what a fallback
 chose), samples the facts the spec marks ``report``, and assembles the agent's :class:`Stats`.
@@ -37,6 +38,7 @@ from .robots import Driver
 __all__ = ["HEARTBEAT", "Telemetry", "describe_result"]
 
 HEARTBEAT = 1.0  # seconds between states when nothing changes
+STACK_INTERVAL = 0.5  # at least this long between states that only a stack change triggers
 
 _log = structlog.get_logger("bite.agent")
 
@@ -131,12 +133,16 @@ class Telemetry(Observer):
 
     # -- state ----------------------------------------------------------------------------------
 
-    def changed(self) -> None:
+    def changed(self, *, moving: bool = False) -> None:
         """The state changed: publish it now, or as soon as the rate allows (changes in between
-        are coalesced into that one state)."""
+        are coalesced into that one state); a moving robot's pose goes at ``state_rate``, a
+        stack change at most every ``STACK_INTERVAL`` s (every agent hears every state)."""
+        interval = 1.0 / self.state_rate if moving else max(1.0 / self.state_rate, STACK_INTERVAL)
+        delay = self._last + interval - time.monotonic()
         if self._flush is not None:
-            return
-        delay = self._last + 1.0 / self.state_rate - time.monotonic()
+            if not moving or self._flush.when() <= asyncio.get_running_loop().time() + delay:
+                return
+            self._flush.cancel()  # a moving robot's pose should not wait for the stack's interval
         self._flush = asyncio.get_running_loop().call_later(max(0.0, delay), self._publish_changed)
 
     def _publish_changed(self) -> None:
@@ -181,7 +187,7 @@ class Telemetry(Observer):
             pose = (round(r.x), round(r.y), round(r.heading, 2))
             if pose != last_pose:
                 last_pose = pose
-                self.changed()
+                self.changed(moving=True)
                 await asyncio.sleep(1.0 / self.state_rate)  # readings in between add nothing
             elif time.monotonic() - self._last >= HEARTBEAT:
                 self.publish("running")
