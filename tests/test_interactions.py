@@ -456,3 +456,38 @@ def test_any_import_error_of_a_protocol_module_is_a_lookup_error_with_its_line(u
         load("raising_protocols:X")
     assert "interaction 'raising_protocols:X' does not import:" in str(info.value)
     assert "raising_protocols.py:2: KeyError: 'missing'" in str(info.value)
+
+
+async def test_a_protocol_that_does_not_talk_opens_nothing_on_the_bus() -> None:
+    """SF1 and SF2 (talks=False) run without asking the channel factory for a channel."""
+    from bite.interactions import Library
+    from bite.kernel import Behavior, BehaviorGraph, Control, Point, TeamHierarchy
+
+    class NoChannels:
+        def open(self, subteam: str, instance: str) -> object:
+            raise AssertionError(f"a channel was opened for {instance}")
+
+    class Leaf:
+        def __init__(self, frame: object) -> None:
+            pass
+
+        async def run(self) -> None:
+            return None
+
+        async def stop(self) -> None:
+            return None
+
+    graph = BehaviorGraph(
+        [
+            Behavior("s", team=True, children=("l", "f"), points={"allocate": Point("allocate", "SF2")}),
+            Behavior("l", next=("x", "y"), points={"decide": Point("decide", "SF1")}),
+            Behavior("f"),
+            Behavior("x"),
+            Behavior("y"),
+        ],
+        "s",
+    )
+    control = Control(graph, TeamHierarchy(["a"]), "a", resolve=Library(), atomic=Leaf, channels=NoChannels())
+    async with asyncio.timeout(10):
+        await control.run()
+    assert control.runs.get("x") == 1  # SF2 gave a the first child, SF1 chose x after it

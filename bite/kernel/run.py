@@ -32,7 +32,7 @@ fallback runs. Cancellation stops the running atomic behavior and propagates.
 from __future__ import annotations
 
 import asyncio
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import replace
 from typing import TYPE_CHECKING
 
@@ -43,6 +43,7 @@ from .graph import Behavior, BehaviorGraph, Point
 from .hierarchy import WHOLE_TEAM, TeamHierarchy
 from .interaction import (
     AllocateResult,
+    Channel,
     DecideResult,
     Interaction,
     InteractionContext,
@@ -60,6 +61,39 @@ if TYPE_CHECKING:
 __all__ = ["GraphRun", "InteractionRun"]
 
 _log = structlog.get_logger("bite.kernel")
+
+
+class _Silent:
+    """The channel of an interaction that declares it does not talk (``talks=False``): nothing
+    is opened on the bus for it; sending is that protocol's failure."""
+
+    def __init__(
+        self, protocol: str, me: str, instance: str, alive: Callable[[], frozenset[str]] | None, members: frozenset[str]
+    ) -> None:
+        self.protocol = protocol
+        self.me = me
+        self.instance = instance
+        self._alive = alive
+        self._members = members
+
+    async def send(self, message: object) -> None:
+        raise InteractionFailed(self.protocol, self.instance, "sent a message but declares talks=False")
+
+    async def send_to(self, member: str, message: object) -> None:
+        await self.send(message)
+
+    def expect(self, kind: type[object], senders: set[str]) -> None:
+        pass
+
+    async def receive(self) -> object:
+        await asyncio.Event().wait()  # nothing ever comes; the interaction's timeout ends it
+        raise AssertionError("unreachable")
+
+    def alive(self) -> frozenset[str]:
+        return self._alive() if self._alive is not None else self._members
+
+    def close(self) -> None:
+        pass
 
 
 class _Preempted(Exception):
@@ -273,15 +307,20 @@ class GraphRun:
         key = (frame.path, point.kind)
         n = self._counts[key] = self._counts.get(key, 0) + 1
         instance = f"{self.prefix}{'.'.join(frame.path)}~{point.kind}~{n}"
-        if svc.channels is None:
+        members = self._members(frame)
+        channel: Channel
+        if not interaction.talks:  # cheap: nothing opened on the bus for a protocol that sends nothing
+            channel = _Silent(interaction.name, self.me, instance, svc.alive, members)
+        elif svc.channels is None:
             raise InteractionFailed(point.protocol, instance, "no channel factory")
-        channel = svc.channels.open(frame.subteam, instance)
+        else:
+            channel = svc.channels.open(frame.subteam, instance)
         ctx = InteractionContext(
             protocol=interaction.name,
             kind=point.kind,
             instance=instance,
             me=self.me,
-            members=self._members(frame),
+            members=members,
             subteam=frame.subteam,
             behavior=frame.behavior,
             channel=channel,
