@@ -58,6 +58,19 @@ def report(results: dict[str, Any]) -> str:
             rows,
         )
     )
+    out.append(
+        table(
+            "1a. The same, p50 only (ms), as the issue's table",
+            ["N", "floor all-to-all", "SF8", "SF8/floor", "floor call", "S1", "S1/floor", "S2", "S2/floor"],
+            [
+                [
+                    *(r["n"], r["a2a"]["p50_ms"], r["SF8"]["p50_ms"], r["SF8"]["over_floor_p50"], r["call"]["p50_ms"]),
+                    *(r["S1"]["p50_ms"], r["S1"]["over_floor_p50"], r["S2"]["p50_ms"], r["S2"]["over_floor_p50"]),
+                ]
+                for r in results["separate"]
+            ],
+        )
+    )
     rows = []
     for r in results["decisions"]["latency"]:
         rows.append(
