@@ -130,6 +130,9 @@ def report(results: dict[str, Any]) -> str:
             fp["one"]["cpu_pct_total"],
         ]
     ]
+    if "bare" in fp:
+        b = fp["bare"]
+        rows.append(["a bare zenoh client (floor)", b["rss_mb_per_agent"], b["cpu_pct_per_agent"], "-", "-"])
     if "ten" in fp:
         t = fp["ten"]
         rows.append(["10 agents", t["rss_mb_per_agent"], t["cpu_pct_per_agent"], t["rss_mb_total"], t["cpu_pct_total"]])

@@ -1,8 +1,10 @@
 """Benchmark 5: resident memory and idle CPU of one agent process, and of a 10-agent team.
 
 Agents run as ``bite-agent`` processes (kinematic robots) through a ``bite router`` process; once
-every agent runs, its idle behavior (no taskwork, a termination condition that never holds) keeps
-it busy with nothing but its own loops: the sensor pump, the state publisher, Zenoh keep-alives.
+every agent runs, its idle behavior (no taskwork, a termination condition that never holds) leaves
+it nothing to do but its heartbeats: the world's step and the state once a second, Zenoh's
+keep-alives. Beside them, the floor: a bare Python process holding one zenoh client session with
+bite's lease, doing nothing else.
 """
 
 from __future__ import annotations
@@ -43,7 +45,19 @@ def _cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / TICK
 
 
-def measure(n: int, settle: float, window: float) -> dict[str, Any]:
+_BARE = """
+import json, time, zenoh
+c = zenoh.Config()
+c.insert_json5("mode", '"client"')
+c.insert_json5("connect/endpoints", json.dumps([{endpoint!r}]))
+c.insert_json5("scouting/multicast/enabled", "false")
+c.insert_json5("transport/link/tx/lease", "2000")
+s = zenoh.open(c)
+time.sleep(3600)
+"""
+
+
+def measure(n: int, settle: float, window: float, *, bare: bool = False) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as tmp:
         spec = Path(tmp) / "idle.yaml"
         spec.write_text(_spec(n))
@@ -56,6 +70,9 @@ def measure(n: int, settle: float, window: float) -> dict[str, Any]:
             assert router.stdout is not None
             router.stdout.readline()
             for i in range(n):
+                if bare:
+                    procs.append(subprocess.Popen([sys.executable, "-c", _BARE.format(endpoint=endpoint)]))
+                    continue
                 procs.append(
                     subprocess.Popen(
                         [
@@ -101,7 +118,7 @@ def measure(n: int, settle: float, window: float) -> dict[str, Any]:
 
 def run(quick: bool) -> dict[str, Any]:
     settle, window = (3.0, 2.0) if quick else (6.0, 10.0)
-    out = {"one": measure(1, settle, window)}
+    out = {"one": measure(1, settle, window), "bare": measure(1, settle, window, bare=True)}
     print("  footprint: one agent done", flush=True)
     if not quick:
         out["ten"] = measure(10, settle + 4, window)
