@@ -1,0 +1,71 @@
+"""Idle means idle: the simulated world and the state publisher wake only when something changes."""
+
+from __future__ import annotations
+
+import asyncio
+from typing import Any
+
+from bite.bus import RobotState
+from bite.robots import KinematicWorld
+from bite.telemetry import Telemetry
+
+from aibo_helpers import until
+
+
+async def test_an_idle_world_sleeps_until_a_command_wakes_it_and_its_clock_still_runs() -> None:
+    """No steps while nothing moves (a long heartbeat), steps again on a command, time never stalls."""
+    world = KinematicWorld(heartbeat=30.0)
+    driver = world.add("a", 0.0, 0.0, 0.0)
+    ticker = asyncio.create_task(world.run())
+    try:
+        await until(lambda: world.steps >= 1)  # the first step happens at once
+        t0 = world.now()
+        await until(lambda: world.now() > t0)  # the clock reads elapsed time while the world sleeps
+        assert world.steps == 1
+        driver.walk(100.0, 0.0, 0.0)
+        reading = await asyncio.wait_for(driver.next_reading(), 5)  # the command woke the world
+        await until(lambda: driver.latest.x > 0)
+        assert reading.t >= t0 and world.steps > 1
+        driver.stop()
+        await until(lambda: not world._active())
+        x = driver.latest.x
+        await until(lambda: world.now() > world.t)
+        assert driver.latest.x == x  # stopped: nothing moves
+    finally:
+        ticker.cancel()
+
+
+class _Bus:
+    """Captures the states a telemetry publishes."""
+
+    def __init__(self) -> None:
+        self.states: list[tuple[RobotState, bool]] = []
+        self.published = asyncio.Event()
+
+    def publish_state(self, state: RobotState, *, final: bool = False) -> None:
+        self.states.append((state, final))
+        self.published.set()
+
+
+class _Run:
+    depth = 0
+
+
+async def test_stack_changes_are_coalesced_into_the_newest_state_and_a_final_state_goes_at_once() -> None:
+    """Ten stack changes in a row make one state, with the last stack; a final state is not held back."""
+    world = KinematicWorld()
+    bus = _Bus()
+    t = Telemetry("a", bus, world.add("a", 0.0, 0.0, 0.0))  # type: ignore[arg-type]
+    t.running = True
+    t.publish("running")  # a state just went: the next change waits for the interval
+    bus.published.clear()
+    frames: Any = ()
+    for i in range(10):
+        frames = tuple(type("F", (), {"name": f"b{j}"})() for j in range(i + 1))
+        t.stack(_Run(), frames)  # type: ignore[arg-type]
+    await asyncio.wait_for(bus.published.wait(), 5)
+    assert len(bus.states) == 2 and bus.states[1][0].stack == [f"b{j}" for j in range(10)]
+    t.stack(_Run(), frames[:1])  # type: ignore[arg-type]
+    t.publish("done")  # final: at once, and the pending change is folded into it
+    assert bus.states[-1][1] and bus.states[-1][0].status == "done" and len(bus.states) == 3
+    assert t._flush is None  # nothing else is pending
