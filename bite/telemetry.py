@@ -217,7 +217,7 @@ class Telemetry(Observer):
             fallbacks=self.fallbacks,
             messages=c.sent,
             bytes=c.sent_bytes,
-            dropped=c.malformed + c.spoofed + c.overflow + c.evicted,
+            dropped=c.malformed + c.spoofed + c.overflow + c.evicted + c.errors,
             by_kind=dict(c.by_tag),
             extras=self._extras(),
         )

@@ -121,6 +121,23 @@ async def test_a_round_wakes_the_loop_once_and_a_lost_member_releases_it(router:
         assert isinstance(second, MembersChanged) and "c" not in second.alive
 
 
+async def test_a_message_whose_handling_raises_costs_no_other_message() -> None:
+    """A message whose handling raises is counted and skipped; the rest of its batch is delivered."""
+    bus = Bus("m", "b", BusConfig())
+    ch = bus.open("team", "i")
+
+    def broken_listener(subteam: str, msg: Inform) -> None:
+        raise RuntimeError("a listener with a bug")
+
+    bus.on_inform = broken_listener
+    codec = Codec()
+    inform = codec.encode(Inform(sender="a", facts={"x": 1}))
+    ballot = codec.encode(Ballot(sender="a", instance="i", choice="y"))
+    bus._on_team([("bite/m/team/team/inform/a", inform, False), ("bite/m/team/team/i/s1.ballot/a", ballot, False)])
+    got = await asyncio.wait_for(ch.receive(), 5)
+    assert isinstance(got, Ballot) and got.choice == "y" and bus.counters.errors == 1
+
+
 async def test_bad_messages_are_counted_and_dropped(router: tuple[str, ...]) -> None:
     """Garbage, oversized and spoofed messages are dropped and counted; the bus keeps working."""
     async with Bus("m", "b", BusConfig(connect=router)) as b:

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import asyncio
 import collections
+import contextlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -52,6 +53,7 @@ class BusCounters:
     late: int = 0
     evicted: int = 0
     overflow: int = 0
+    errors: int = 0  # messages whose handling raised (counted, logged, skipped)
     by_tag: dict[str, int] = field(default_factory=dict)  # coordination messages sent, by type
     received_by_tag: dict[str, int] = field(default_factory=dict)  # decision messages decoded, by type
 
@@ -334,36 +336,44 @@ class Bus:
 
     def _on_team(self, batch: list[Received]) -> None:
         for key, payload, _ in batch:
-            parsed = self.keys.parse_team(key)
-            if parsed is None or (parsed.to and parsed.to != chunk(self.robot)):
-                self.counters.malformed += 1
-                continue
-            msg = self._decode(key, payload, parsed.robot)
-            if msg is None:
-                continue
-            if isinstance(msg, Inform):
-                if self.on_inform is not None and msg.sender != self.robot:
-                    self.on_inform(parsed.subteam, msg)
-                continue
-            tag = str(type(msg).__struct_config__.tag)
-            self.counters.received_by_tag[tag] = self.counters.received_by_tag.get(tag, 0) + 1
-            ch = self._channels.get(msg.instance)
-            if ch is not None:
-                ch.deliver(msg)
-                if self.rounds:
-                    held = self.rounds.passed(ch.ichunk, chunk(tag), chunk(msg.sender))
-                    if held:
-                        self._on_team(held)
-            elif msg.instance in self._closed_ids:
-                self.counters.late += 1
-            else:
-                self._pending.setdefault(msg.instance, []).append(msg)
-                self._pending.move_to_end(msg.instance)
-                self._pending_count += 1
-                while self._pending_count > self._pending_limit:
-                    _, dropped = self._pending.popitem(last=False)
-                    self._pending_count -= len(dropped)
-                    self.counters.evicted += len(dropped)
+            try:
+                self._dispatch(key, payload)
+            except Exception as exc:  # one message that cannot be handled never costs the others
+                self.counters.errors += 1
+                with contextlib.suppress(Exception):  # not even when logging itself fails
+                    _log.error("message_failed", key=key, error=repr(exc), errors=self.counters.errors)
+
+    def _dispatch(self, key: str, payload: bytes) -> None:
+        parsed = self.keys.parse_team(key)
+        if parsed is None or (parsed.to and parsed.to != chunk(self.robot)):
+            self.counters.malformed += 1
+            return
+        msg = self._decode(key, payload, parsed.robot)
+        if msg is None:
+            return
+        if isinstance(msg, Inform):
+            if self.on_inform is not None and msg.sender != self.robot:
+                self.on_inform(parsed.subteam, msg)
+            return
+        tag = str(type(msg).__struct_config__.tag)
+        self.counters.received_by_tag[tag] = self.counters.received_by_tag.get(tag, 0) + 1
+        ch = self._channels.get(msg.instance)
+        if ch is not None:
+            ch.deliver(msg)
+            if self.rounds:
+                held = self.rounds.passed(ch.ichunk, chunk(tag), chunk(msg.sender))
+                if held:
+                    self._on_team(held)
+        elif msg.instance in self._closed_ids:
+            self.counters.late += 1
+        else:
+            self._pending.setdefault(msg.instance, []).append(msg)
+            self._pending.move_to_end(msg.instance)
+            self._pending_count += 1
+            while self._pending_count > self._pending_limit:
+                _, dropped = self._pending.popitem(last=False)
+                self._pending_count -= len(dropped)
+                self.counters.evicted += len(dropped)
 
     def _loopback(self, ch: _Channel, msg: Message, tag: str) -> None:
         """Deliver this robot's own message of ``ch`` as if it had come back from zenoh."""
