@@ -22,6 +22,11 @@ def _decision(logger: Any, method: str, event: MutableMapping[str, Any]) -> Muta
     return event
 
 
+def _stderr(*args: Any) -> structlog.PrintLogger:
+    """A logger on whatever ``sys.stderr`` is now (a test harness swaps and closes its streams)."""
+    return structlog.PrintLogger(sys.stderr)
+
+
 def configure_logging(level: str = "warning", *, json: bool | None = None) -> None:
     """Configure structlog (and stdlib logging) once, for a CLI entry point, on stderr."""
     lvl = getattr(logging, level.upper(), logging.WARNING)
@@ -38,7 +43,7 @@ def configure_logging(level: str = "warning", *, json: bool | None = None) -> No
     structlog.configure(
         processors=[*processors, structlog.processors.format_exc_info, renderer],
         wrapper_class=structlog.make_filtering_bound_logger(lvl),
-        logger_factory=structlog.PrintLoggerFactory(file=sys.stderr),
+        logger_factory=_stderr,
         cache_logger_on_first_use=False,
     )
     logging.basicConfig(level=lvl, stream=sys.stderr, format="%(levelname)s %(name)s: %(message)s")
