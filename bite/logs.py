@@ -22,10 +22,9 @@ def _decision(logger: Any, method: str, event: MutableMapping[str, Any]) -> Muta
     return event
 
 
-def _stderr_logger(*args: Any) -> structlog.PrintLogger:
-    # whatever sys.stderr is when a line is written (not when logging was configured): a
-    # replaced and closed stream (a test harness's capture) must not break later lines
-    return structlog.PrintLogger(file=sys.stderr)
+def _stderr(*args: Any) -> structlog.PrintLogger:
+    """A logger on whatever ``sys.stderr`` is now (a test harness swaps and closes its streams)."""
+    return structlog.PrintLogger(sys.stderr)
 
 
 def configure_logging(level: str = "warning", *, json: bool | None = None) -> None:
@@ -44,7 +43,7 @@ def configure_logging(level: str = "warning", *, json: bool | None = None) -> No
     structlog.configure(
         processors=[*processors, structlog.processors.format_exc_info, renderer],
         wrapper_class=structlog.make_filtering_bound_logger(lvl),
-        logger_factory=_stderr_logger,
+        logger_factory=_stderr,
         cache_logger_on_first_use=False,
     )
     logging.basicConfig(level=lvl, stream=sys.stderr, format="%(levelname)s %(name)s: %(message)s")

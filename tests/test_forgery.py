@@ -24,13 +24,13 @@ class Forger(MemoryNet):
         self.forged = forged
         self.done = False
 
-    def deliver(self, instance: str, msg: Any) -> None:
+    def deliver(self, instance: str, msg: Any, to: str | None = None) -> None:
         if isinstance(msg, self.trigger) and not self.done:
             self.done = True
             import msgspec
 
-            super().deliver(instance, msgspec.structs.replace(self.forged, instance=instance))
-        super().deliver(instance, msg)
+            super().deliver(instance, msgspec.structs.replace(self.forged, instance=instance))  # to everyone
+        super().deliver(instance, msg, to)
 
 
 class Outcomes(Observer):

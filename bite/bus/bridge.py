@@ -2,8 +2,11 @@
 
 One reader thread per handler blocks in ``recv()`` (the GIL is released), drains what else is
 queued with ``try_recv()`` up to ``max_batch``, and hands the batch to the loop with a single
-``call_soon_threadsafe``: one hand-off per batch, not per sample. The thread ends when the
-subscriber is undeclared (its channel closes) or the loop is gone.
+``call_soon_threadsafe``: one hand-off per batch, not per sample. An optional ``sort`` runs on the
+reader thread first and may hold samples back (the bus collects a round's messages there and hands
+them over when the round is complete, so the loop wakes once per round, not once per message); an
+empty batch wakes nobody. The thread ends when the subscriber is undeclared (its channel closes) or
+the loop is gone.
 """
 
 from __future__ import annotations
@@ -15,7 +18,7 @@ from typing import Any
 
 import zenoh
 
-__all__ = ["Bridge", "Received"]
+__all__ = ["Bridge", "Received", "Relay"]
 
 Received = tuple[str, bytes, bool]  # key, payload, is_delete
 
@@ -34,11 +37,13 @@ class Bridge:
         on_batch: Callable[[list[Received]], None],
         name: str,
         max_batch: int = 512,
+        sort: Callable[[list[Received]], list[Received]] | None = None,
     ) -> None:
         self._loop = loop
         self._handler = handler
         self._on_batch = on_batch
         self._max = max_batch
+        self._sort = sort
         self.batches = 0
         self.samples = 0
         self._thread = threading.Thread(target=self._read, name=f"bite-bridge:{name}", daemon=True)
@@ -66,9 +71,73 @@ class Bridge:
                 if more is None:
                     break
                 batch.append(_convert(more))
-            self.batches += 1
             self.samples += len(batch)
+            if self._sort is not None:
+                batch = self._sort(batch)
+                if not batch:
+                    continue
+            self.batches += 1
             try:
                 self._loop.call_soon_threadsafe(self._on_batch, batch)
             except RuntimeError:
                 return  # the loop is closed
+
+
+class Relay:
+    """A zenoh subscriber callback that hands samples to ``on_batch`` on the event loop.
+
+    It runs on zenoh's receiving thread, so a sample reaches the loop without waking a reader
+    thread of ours: ``sort`` (as for :class:`Bridge`) may hold it back, and what goes on joins a
+    pending batch that one ``call_soon_threadsafe`` delivers, however many samples join it before
+    the loop runs. The pending batch is bounded (``max_pending``; beyond it samples are dropped
+    and counted in ``dropped``), since a callback cannot push back on zenoh.
+    """
+
+    def __init__(
+        self,
+        loop: asyncio.AbstractEventLoop,
+        on_batch: Callable[[list[Received]], None],
+        *,
+        sort: Callable[[list[Received]], list[Received]] | None = None,
+        max_pending: int = 4096,
+        on_drop: Callable[[int], None] | None = None,
+    ) -> None:
+        self._loop = loop
+        self._on_drop = on_drop
+        self._on_batch = on_batch
+        self._sort = sort
+        self._max = max_pending
+        self._lock = threading.Lock()
+        self._pending: list[Received] = []
+        self.batches = 0
+        self.samples = 0
+        self.dropped = 0
+
+    def __call__(self, sample: zenoh.Sample) -> None:
+        batch = [_convert(sample)]
+        if self._sort is not None:
+            batch = self._sort(batch)
+            if not batch:
+                return
+        with self._lock:
+            self.samples += 1
+            first = not self._pending
+            room = self._max - len(self._pending)
+            if room < len(batch):
+                self.dropped += len(batch) - room
+                if self._on_drop is not None:
+                    self._on_drop(len(batch) - room)
+                batch = batch[:room]
+            self._pending += batch
+        if first:
+            try:
+                self._loop.call_soon_threadsafe(self._flush)
+            except RuntimeError:
+                pass  # the loop is closed
+
+    def _flush(self) -> None:
+        with self._lock:
+            batch, self._pending = self._pending, []
+        if batch:
+            self.batches += 1
+            self._on_batch(batch)

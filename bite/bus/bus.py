@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import asyncio
 import collections
+import contextlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -25,11 +26,12 @@ import zenoh
 
 from ..errors import ClosedError, DuplicateRobotError, RouterUnreachable, WireError
 from ..kernel.interaction import MembersChanged
-from .bridge import Bridge, Received
+from .bridge import Bridge, Received, Relay
 from .claim import Claim
-from .keyexpr import Keys
+from .keyexpr import Keys, chunk
 from .membership import Membership
 from .messages import Codec, DecisionRecord, Inform, Message, RobotState
+from .rounds import Round, Rounds
 from .session import BusConfig, close_session, open_session
 
 __all__ = ["Bus", "BusCounters"]
@@ -45,38 +47,77 @@ class BusCounters:
     sent_bytes: int = 0
     state_sent: int = 0  # monitoring traffic: robot states
     state_bytes: int = 0
-    received: int = 0
+    received: int = 0  # every message decoded (team traffic and states)
+    state_received: int = 0  # of which robot states
     malformed: int = 0
     spoofed: int = 0
     late: int = 0
     evicted: int = 0
     overflow: int = 0
+    errors: int = 0  # messages whose handling raised (counted, logged, skipped)
     by_tag: dict[str, int] = field(default_factory=dict)  # coordination messages sent, by type
+    received_by_tag: dict[str, int] = field(default_factory=dict)  # decision messages decoded, by type
 
 
 class _Channel:
-    """The messages of one decision instance (implements the kernel's Channel)."""
+    """The messages of one decision instance (implements the kernel's Channel).
+
+    Keys are made once per message type and recipient (from the scheme's templates), not per send.
+    """
 
     def __init__(self, bus: Bus, subteam: str, instance: str, capacity: int) -> None:
         self._bus = bus
         self.subteam = subteam
         self.instance = instance
         self.me = bus.robot
+        self.ichunk = chunk(instance)
         self._queue: asyncio.Queue[Any] = asyncio.Queue(maxsize=capacity)
+        self._keys: dict[tuple[str, str], str] = {}  # (recipient or "", tag) -> key
+        self.seen: set[tuple[str, str]] = set()  # (tag, sender) delivered so far
         self.closed = False
 
     def deliver(self, item: Any) -> None:
+        if isinstance(item, Message):
+            self.seen.add((str(type(item).__struct_config__.tag), item.sender))
         try:
             self._queue.put_nowait(item)
         except asyncio.QueueFull:
             self._bus.counters.overflow += 1
 
+    def _key(self, to: str, tag: str) -> str:
+        key = self._keys.get((to, tag))
+        if key is None:
+            keys = self._bus.keys
+            if to:
+                key = keys.inbox(self.subteam, to, self.instance, tag, self.me)
+            else:
+                key = keys.step(self.subteam, self.instance, tag, self.me)
+            self._keys[(to, tag)] = key
+        return key
+
     async def send(self, message: Message) -> None:
+        self._send("", message)
+
+    async def send_to(self, member: str, message: Message) -> None:
+        self._send(member, message)
+
+    def _send(self, to: str, message: Message) -> None:
         if self.closed:
             raise ClosedError(f"channel {self.instance} is closed")
-        msg = msgspec.structs.replace(message, sender=self.me, instance=self.instance)
-        tag = type(message).__struct_config__.tag
-        self._bus.publish(self._bus.keys.step(self.subteam, self.instance, str(tag), self.me), msg)
+        if message.sender != self.me or message.instance != self.instance:
+            message = msgspec.structs.replace(message, sender=self.me, instance=self.instance)
+        tag = str(type(message).__struct_config__.tag)
+        self._bus.publish(self._key(to, tag), message, remote=True)
+        if not to or to == self.me:  # our own copy never goes round zenoh: straight into the queue
+            self._bus._loopback(self, message, tag)
+
+    def expect(self, kind: type[Message], senders: set[str]) -> None:
+        """The next receives wait for one ``kind`` message from each of ``senders``: collect them
+        on zenoh's side and wake the loop once, when all are in (or membership changes)."""
+        tag = str(kind.__struct_config__.tag)
+        waiting = {s for s in senders if (tag, s) not in self.seen}
+        if len(waiting) > 1 and not self.closed:
+            self._bus.rounds.expect(self.ichunk, Round(chunk(tag), {chunk(s) for s in waiting}))
 
     async def receive(self) -> Any:
         return await self._queue.get()
@@ -120,10 +161,12 @@ class Bus:
         self._channels: dict[str, _Channel] = {}
         self._pending: collections.OrderedDict[str, list[Message]] = collections.OrderedDict()
         self._pending_count = 0
+        self.rounds = Rounds()  # collected on zenoh's side, handed to the loop whole
         self._closed_ids: collections.OrderedDict[str, None] = collections.OrderedDict()
         self._session: zenoh.Session | None = None
         self._entities: list[Any] = []
         self._bridges: list[Bridge] = []
+        self._relay: Relay | None = None
         self._token: Any = None
         self._started = False
 
@@ -156,13 +199,14 @@ class Bus:
                 await asyncio.sleep(backoff)
                 backoff = min(2.0, backoff * 2)
         s = self._session
-        team = s.declare_subscriber(self.keys.team_all(), zenoh.handlers.FifoChannel(4096))
+        # what is sent to all and this robot's own inbox: ballots meant for another member never come here
+        # (on zenoh's thread: a relay, not a reader thread of ours, so no thread wakes per message)
+        self._relay = Relay(loop, self._on_team, sort=self.rounds.sort, on_drop=self._overflowed)
+        for expr in self.keys.heard_by(self.robot):
+            self._entities.append(s.declare_subscriber(expr, self._relay))
         alive = s.liveliness().declare_subscriber(self.keys.alive_all(), zenoh.handlers.FifoChannel(256), history=True)
-        self._entities += [team, alive]
-        self._bridges += [
-            Bridge(loop, team.handler, self._on_team, "team"),
-            Bridge(loop, alive.handler, self._on_alive, "alive"),
-        ]
+        self._entities.append(alive)
+        self._bridges.append(Bridge(loop, alive.handler, self._on_alive, "alive"))
         if monitor_states:
             states = s.declare_subscriber(self.keys.state_all(), zenoh.handlers.RingChannel(256))
             self._entities.append(states)
@@ -186,6 +230,13 @@ class Bus:
         _log.error("duplicate_robot", robot=self.robot, earlier_claim=earlier)
         if self.on_duplicate is not None:
             self.on_duplicate(earlier)
+
+    @property
+    def session(self) -> zenoh.Session:
+        """The open zenoh session (for tools that measure the transport beside the bus)."""
+        if self._session is None:
+            raise ClosedError("the bus is closed")
+        return self._session
 
     def _present(self, key: str) -> bool:
         """True when some session already holds liveliness token ``key`` (blocking, bounded)."""
@@ -215,8 +266,11 @@ class Bus:
 
     # -- sending ------------------------------------------------------------------------------
 
-    def publish(self, key: str, message: Message, *, priority: str = "high", monitoring: bool = False) -> None:
-        """Encode and put ``message`` under ``key`` (from the loop thread; never blocks long)."""
+    def publish(
+        self, key: str, message: Message, *, priority: str = "high", monitoring: bool = False, remote: bool = False
+    ) -> None:
+        """Encode and put ``message`` under ``key`` (from the loop thread; never blocks long);
+        ``remote``: not to this session's own subscribers (the caller delivers its own copy)."""
         if self._session is None:
             raise ClosedError("the bus is closed")
         data = self.codec.encode(message)
@@ -226,7 +280,12 @@ class Bus:
         }[priority]
         congestion = zenoh.CongestionControl.BLOCK if priority == "high" else zenoh.CongestionControl.DROP
         try:
-            self._session.put(key, data, priority=prio, congestion_control=congestion)
+            if remote:
+                self._session.put(
+                    key, data, priority=prio, congestion_control=congestion, allowed_destination=zenoh.Locality.REMOTE
+                )
+            else:
+                self._session.put(key, data, priority=prio, congestion_control=congestion)
         except zenoh.ZError as exc:
             raise ClosedError(f"put on {key} failed: {exc}") from None
         if monitoring:
@@ -267,10 +326,15 @@ class Bus:
         return self.membership.alive()
 
     def _close_channel(self, instance: str) -> None:
-        self._channels.pop(instance, None)
+        ch = self._channels.pop(instance, None)
+        if ch is not None and self.rounds:
+            self.rounds.release(ch.ichunk)
         self._closed_ids[instance] = None
         while len(self._closed_ids) > 16384:
             self._closed_ids.popitem(last=False)
+
+    def _overflowed(self, n: int) -> None:
+        self.counters.overflow += n
 
     # -- receiving (on the loop, one call per batch) ------------------------------------------
 
@@ -290,30 +354,52 @@ class Bus:
 
     def _on_team(self, batch: list[Received]) -> None:
         for key, payload, _ in batch:
-            parsed = self.keys.parse_team(key)
-            if parsed is None:
-                self.counters.malformed += 1
-                continue
-            msg = self._decode(key, payload, parsed.robot)
-            if msg is None:
-                continue
-            if isinstance(msg, Inform):
-                if self.on_inform is not None and msg.sender != self.robot:
-                    self.on_inform(parsed.subteam, msg)
-                continue
-            ch = self._channels.get(msg.instance)
-            if ch is not None:
-                ch.deliver(msg)
-            elif msg.instance in self._closed_ids:
-                self.counters.late += 1
-            else:
-                self._pending.setdefault(msg.instance, []).append(msg)
-                self._pending.move_to_end(msg.instance)
-                self._pending_count += 1
-                while self._pending_count > self._pending_limit:
-                    _, dropped = self._pending.popitem(last=False)
-                    self._pending_count -= len(dropped)
-                    self.counters.evicted += len(dropped)
+            try:
+                self._dispatch(key, payload)
+            except Exception as exc:  # one message that cannot be handled never costs the others
+                self.counters.errors += 1
+                with contextlib.suppress(Exception):  # not even when logging itself fails
+                    _log.error("message_failed", key=key, error=repr(exc), errors=self.counters.errors)
+
+    def _dispatch(self, key: str, payload: bytes) -> None:
+        parsed = self.keys.parse_team(key)
+        if parsed is None or (parsed.to and parsed.to != chunk(self.robot)):
+            self.counters.malformed += 1
+            return
+        msg = self._decode(key, payload, parsed.robot)
+        if msg is None:
+            return
+        if isinstance(msg, Inform):
+            if self.on_inform is not None and msg.sender != self.robot:
+                self.on_inform(parsed.subteam, msg)
+            return
+        tag = str(type(msg).__struct_config__.tag)
+        self.counters.received_by_tag[tag] = self.counters.received_by_tag.get(tag, 0) + 1
+        ch = self._channels.get(msg.instance)
+        if ch is not None:
+            ch.deliver(msg)
+            if self.rounds:
+                held = self.rounds.passed(ch.ichunk, chunk(tag), chunk(msg.sender))
+                if held:
+                    self._on_team(held)
+        elif msg.instance in self._closed_ids:
+            self.counters.late += 1
+        else:
+            self._pending.setdefault(msg.instance, []).append(msg)
+            self._pending.move_to_end(msg.instance)
+            self._pending_count += 1
+            while self._pending_count > self._pending_limit:
+                _, dropped = self._pending.popitem(last=False)
+                self._pending_count -= len(dropped)
+                self.counters.evicted += len(dropped)
+
+    def _loopback(self, ch: _Channel, msg: Message, tag: str) -> None:
+        """Deliver this robot's own message of ``ch`` as if it had come back from zenoh."""
+        ch.deliver(msg)
+        if self.rounds:
+            held = self.rounds.passed(ch.ichunk, chunk(tag), chunk(msg.sender))
+            if held:
+                self._on_team(held)
 
     def _on_alive(self, batch: list[Received]) -> None:
         for key, _, deleted in batch:
@@ -322,12 +408,16 @@ class Bus:
                 self.membership.update(robot, not deleted)
         alive = self.membership.alive()
         for ch in list(self._channels.values()):
+            held = self.rounds.release(ch.ichunk) if self.rounds else []
+            if held:  # a round cut short: what it holds goes first, then the news
+                self._on_team(held)
             ch.deliver(MembersChanged(alive))
 
     def _on_states(self, batch: list[Received]) -> None:
         for key, payload, deleted in batch:
             if deleted:
                 continue
+            self.counters.state_received += 1
             msg = self._decode(key, payload, self.keys.robot_of(key))
             if isinstance(msg, RobotState) and self.on_state is not None:
                 self.on_state(msg)

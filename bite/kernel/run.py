@@ -32,7 +32,7 @@ fallback runs. Cancellation stops the running atomic behavior and propagates.
 from __future__ import annotations
 
 import asyncio
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import replace
 from typing import TYPE_CHECKING
 
@@ -43,6 +43,7 @@ from .graph import Behavior, BehaviorGraph, Point
 from .hierarchy import WHOLE_TEAM, TeamHierarchy
 from .interaction import (
     AllocateResult,
+    Channel,
     DecideResult,
     Interaction,
     InteractionContext,
@@ -67,6 +68,39 @@ class Reexpand(Exception):
 
     def __init__(self, frame: Frame) -> None:
         self.frame = frame
+
+
+class _Silent:
+    """The channel of an interaction that declares it does not talk (``talks=False``): nothing
+    is opened on the bus for it; sending is that protocol's failure."""
+
+    def __init__(
+        self, protocol: str, me: str, instance: str, alive: Callable[[], frozenset[str]] | None, members: frozenset[str]
+    ) -> None:
+        self.protocol = protocol
+        self.me = me
+        self.instance = instance
+        self._alive = alive
+        self._members = members
+
+    async def send(self, message: object) -> None:
+        raise InteractionFailed(self.protocol, self.instance, "sent a message but declares talks=False")
+
+    async def send_to(self, member: str, message: object) -> None:
+        await self.send(message)
+
+    def expect(self, kind: type[object], senders: set[str]) -> None:
+        pass
+
+    async def receive(self) -> object:
+        await asyncio.Event().wait()  # nothing ever comes; the interaction's timeout ends it
+        raise AssertionError("unreachable")
+
+    def alive(self) -> frozenset[str]:
+        return self._alive() if self._alive is not None else self._members
+
+    def close(self) -> None:
+        pass
 
 
 class _Preempted(Exception):
@@ -137,6 +171,13 @@ class GraphRun:
         self.stack = BehaviorStack()
         self.runs: dict[str, int] = {}
         self._counts: dict[tuple[tuple[str, ...], str], int] = {}
+        obs = services.observer
+        watched = depth == 0 or obs.nested  # observer snapshots only when someone listens
+        self._watch_stack = watched and type(obs).stack is not Observer.stack
+        self._watch_interactions = watched and (
+            type(obs).interaction_started is not Observer.interaction_started
+            or type(obs).interaction_ended is not Observer.interaction_ended
+        )
 
     @property
     def observer(self) -> Observer:
@@ -302,15 +343,20 @@ class GraphRun:
         key = (frame.path, point.kind)
         n = self._counts[key] = self._counts.get(key, 0) + 1
         instance = f"{self.prefix}{'.'.join(frame.path)}~{point.kind}~{n}"
-        if svc.channels is None:
+        members = self._members(frame)
+        channel: Channel
+        if not interaction.talks:  # cheap: nothing opened on the bus for a protocol that sends nothing
+            channel = _Silent(interaction.name, self.me, instance, svc.alive, members)
+        elif svc.channels is None:
             raise InteractionFailed(point.protocol, instance, "no channel factory")
-        channel = svc.channels.open(frame.subteam, instance)
+        else:
+            channel = svc.channels.open(frame.subteam, instance)
         ctx = InteractionContext(
             protocol=interaction.name,
             kind=point.kind,
             instance=instance,
             me=self.me,
-            members=self._members(frame),
+            members=members,
             subteam=frame.subteam,
             behavior=frame.behavior,
             channel=channel,
@@ -323,7 +369,9 @@ class GraphRun:
         )
         loop = asyncio.get_running_loop()
         t0 = loop.time()
-        svc.observer.interaction_started(self, ctx)
+        watch = self._watch_interactions
+        if watch:
+            svc.observer.interaction_started(self, ctx)
         outcome = "ok"
         token = DECISION.set(instance)
         try:
@@ -336,14 +384,16 @@ class GraphRun:
             if fallback is not None and invalid(fallback, ctx, self.graph, frame.members):
                 fallback = None
             if fallback is None:
-                svc.observer.interaction_ended(self, ctx, loop.time() - t0, f"failed: {exc.reason}")
+                if watch:
+                    svc.observer.interaction_ended(self, ctx, loop.time() - t0, f"failed: {exc.reason}")
                 raise
             result, outcome = fallback, f"fallback: {exc.reason}"
             ctx.result = fallback  # observers record what the fallback chose
         finally:
             DECISION.reset(token)
             channel.close()
-        svc.observer.interaction_ended(self, ctx, loop.time() - t0, outcome)
+        if watch:
+            svc.observer.interaction_ended(self, ctx, loop.time() - t0, outcome)
         return result
 
     # -- the stack ------------------------------------------------------------------------------
@@ -356,12 +406,14 @@ class GraphRun:
         self.stack.push(behavior, subteam, members)
         self.hierarchy.link(behavior.name, subteam)
         self.runs[behavior.name] = self.runs.get(behavior.name, 0) + 1
-        self.services.observer.stack(self, self.stack.frames)
+        if self._watch_stack:
+            self.services.observer.stack(self, self.stack.frames)
 
     async def _pop(self) -> Frame:
         await self._end(self.stack.top)
         frame = self.stack.pop()
-        self.services.observer.stack(self, self.stack.frames)
+        if self._watch_stack:
+            self.services.observer.stack(self, self.stack.frames)
         return frame
 
     async def _pop_to(self, frame: Frame) -> None:
