@@ -109,7 +109,7 @@ class Telemetry(Observer):
             self.changed()
 
     def interaction_ended(self, run: GraphRun, ctx: InteractionContext, seconds: float, outcome: str) -> None:
-        for why, n in ctx.rejected.items():  # at every depth: a nested protocol drops messages too
+        for why, n in ctx.rejected.items():  # nested protocols' rejections are summed into it (GraphRun._absorb)
             self.rejected[why] = self.rejected.get(why, 0) + n
             _log.warning("messages_rejected", protocol=ctx.protocol, why=why, count=n)
         if run.depth != 0:

@@ -392,9 +392,13 @@ class GraphRun:
         finally:
             DECISION.reset(token)
             channel.close()
+            self._absorb(ctx)
         if watch:
             svc.observer.interaction_ended(self, ctx, loop.time() - t0, outcome)
         return result
+
+    def _absorb(self, ctx: InteractionContext) -> None:
+        """An interaction nested in this run ended (an interaction's run passes its rejections up)."""
 
     # -- the stack ------------------------------------------------------------------------------
 
@@ -474,6 +478,10 @@ class InteractionRun(GraphRun):
                 f"step {top.name!r} raised {type(exc).__name__}: {exc} ({origin(exc)})",
             ) from exc
         return top
+
+    def _absorb(self, ctx: InteractionContext) -> None:
+        for why, n in ctx.rejected.items():  # the task's decision counts what its sub-protocols dropped
+            self.ctx.rejected[why] = self.ctx.rejected.get(why, 0) + n
 
     def _make_step(self, frame: Frame) -> Atomic:
         try:
