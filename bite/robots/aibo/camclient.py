@@ -206,11 +206,13 @@ class CameraPerception:
                 sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
                 sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 16384)  # never a backlog of old frames
                 sock.setblocking(False)
+                connected = False
                 try:
                     await asyncio.wait_for(asyncio.get_running_loop().sock_connect(sock, (host, port)), 5.0)
-                except BaseException:
-                    sock.close()
-                    raise
+                    connected = True
+                finally:
+                    if not connected:  # failed or cancelled: the socket is ours to close
+                        sock.close()
                 reader, writer = await asyncio.open_connection(sock=sock)
             except (OSError, TimeoutError):
                 await asyncio.sleep(backoff)
