@@ -185,14 +185,27 @@ async def test_membership_follows_liveliness(router: tuple[str, ...]) -> None:
 
 
 async def test_a_robot_cannot_join_twice(router: tuple[str, ...]) -> None:
-    """A second agent for a robot id already running is refused with a clear error."""
-    from bite.errors import BiteError
+    """A second agent for a robot id already running is refused: at start, or by its later claim."""
+    from bite.errors import DuplicateRobotError
 
     cfg = BusConfig(connect=router)
-    async with Bus("m", "a", cfg):
+    async with Bus("m", "a", cfg) as first:
         twin = Bus("m", "a", cfg)
-        with pytest.raises(BiteError, match="'a' is already running in mission 'm'"):
-            await twin.start()
+        refused = ""
+        try:
+            await twin.start()  # the one-shot check usually refuses here...
+        except DuplicateRobotError as exc:
+            refused = str(exc)
+        if refused:
+            assert "'a' is already running in mission 'm'" in refused
+        else:  # ...and when it misses the token (a loaded machine), the claim watch must not
+            try:
+                async with asyncio.timeout(10):
+                    while twin.duplicate_of is None:  # noqa: ASYNC110 -- set from zenoh's thread
+                        await asyncio.sleep(0.01)
+            finally:
+                await twin.close()
+        assert first.duplicate_of is None  # the earlier agent is never the one refused
 
 
 async def test_an_agent_may_start_before_its_router() -> None:
