@@ -71,7 +71,7 @@ async def test_channel_messages_cross_sessions_and_early_ones_wait(router: tuple
         await b.membership.wait_for({"a", "b"}, 5)
         ch_a = a.open("team", "x~terminate~1")
         await ch_a.send(Done(sender="a"))
-        await until(lambda: b._pending_count == 1)
+        await until(lambda: len(b._pending) == 1)
         ch_b = b.open("team", "x~terminate~1")
         got = await asyncio.wait_for(next_message(ch_b), 5)
         assert isinstance(got, Done) and got.sender == "a" and got.instance == "x~terminate~1"
@@ -133,7 +133,7 @@ async def test_a_message_whose_handling_raises_costs_no_other_message() -> None:
     codec = Codec()
     inform = codec.encode(Inform(sender="a", facts={"x": 1}))
     ballot = codec.encode(Ballot(sender="a", instance="i", choice="y"))
-    bus._on_team([("bite/m/team/team/inform/a", inform, False), ("bite/m/team/team/i/s1.ballot/a", ballot, False)])
+    bus._on_team([("bite/m/team/team/inform/a", inform, False, None), ("bite/m/team/team/i/s1.ballot/a", ballot, False, None)])
     got = await asyncio.wait_for(ch.receive(), 5)
     assert isinstance(got, Ballot) and got.choice == "y" and bus.counters.errors == 1
 

@@ -20,11 +20,17 @@ import zenoh
 
 __all__ = ["Bridge", "Received", "Relay"]
 
-Received = tuple[str, bytes, bool]  # key, payload, is_delete
+Received = tuple[str, bytes, bool, bytes | None]  # key, payload, is_delete, attachment
 
 
 def _convert(sample: zenoh.Sample) -> Received:
-    return (str(sample.key_expr), sample.payload.to_bytes(), sample.kind == zenoh.SampleKind.DELETE)
+    extra = sample.attachment
+    return (
+        str(sample.key_expr),
+        sample.payload.to_bytes(),
+        sample.kind == zenoh.SampleKind.DELETE,
+        None if extra is None else extra.to_bytes(),
+    )
 
 
 class Bridge:

@@ -1,10 +1,12 @@
 """One agent's connection to the team: channels for decisions, informs, state, membership.
 
-The bus holds one subscription over ``team/**`` and dispatches in-process by decision instance,
-so a message that arrives before this robot reaches the point is kept until the instance opens
-(bounded: the oldest pending instance is evicted first, and counted). Messages of closed
-instances are ignored. A message that is too large, malformed, or whose sender disagrees with its
-key is counted, logged and dropped; it never ends a subscription.
+The bus subscribes to what is sent to all and to this robot's own inbox, and dispatches
+in-process by decision instance, so a message that arrives before this robot reaches the point is
+kept until the instance opens (bounded per sender, :class:`~bite.bus.pending.Pending`). Messages of
+closed instances are ignored. What this robot sent lately is kept and sent again to a teammate
+whose liveliness token comes back after vanishing (an outage or a cut link), and copies already
+received are dropped (:mod:`bite.bus.resend`). A message that is too large, malformed, or whose
+sender disagrees with its key is counted, logged and dropped; it never ends a subscription.
 
 Lifecycle: ``await bus.start()`` opens the session (in a thread), declares the subscribers and the
 liveliness token; ``await bus.close()`` undeclares everything and closes the session. Use it as
@@ -16,6 +18,7 @@ from __future__ import annotations
 import asyncio
 import collections
 import contextlib
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -31,6 +34,8 @@ from .claim import Claim
 from .keyexpr import Keys, chunk
 from .membership import Membership
 from .messages import Codec, DecisionRecord, Inform, Message, RobotState
+from .pending import Pending
+from .resend import RESENT, InformOrder, SentLog, seq_bytes, seq_of
 from .rounds import Round, Rounds
 from .session import BusConfig, close_session, open_session
 
@@ -54,6 +59,9 @@ class BusCounters:
     late: int = 0
     evicted: int = 0
     overflow: int = 0
+    resent: int = 0  # copies this robot put again after a teammate came back
+    duplicates: int = 0  # copies received again that were already here (dropped)
+    stale: int = 0  # facts of an inform that came late, under a newer value from the same sender
     errors: int = 0  # messages whose handling raised (counted, logged, skipped)
     by_tag: dict[str, int] = field(default_factory=dict)  # coordination messages sent, by type
     received_by_tag: dict[str, int] = field(default_factory=dict)  # decision messages decoded, by type
@@ -74,6 +82,7 @@ class _Channel:
         self._queue: asyncio.Queue[Any] = asyncio.Queue(maxsize=capacity)
         self._keys: dict[tuple[str, str], str] = {}  # (recipient or "", tag) -> key
         self.seen: set[tuple[str, str]] = set()  # (tag, sender) delivered so far
+        self.digests: set[int] = set()  # payloads delivered so far, to drop a copy sent again
         self.closed = False
 
     def deliver(self, item: Any) -> None:
@@ -141,8 +150,10 @@ class Bus:
         config: BusConfig,
         *,
         pending_limit: int = 4096,
+        pending_per_sender: int = 512,
         channel_capacity: int = 1024,
         codec: Codec | None = None,
+        resend_keep_s: float = 60.0,
     ) -> None:
         self.mission = mission
         self.robot = robot
@@ -156,11 +167,13 @@ class Bus:
         self.on_duplicate: Callable[[str], None] | None = None  # another agent claimed this robot earlier
         self.duplicate_of: str | None = None
         self._claim: Claim | None = None
-        self._pending_limit = pending_limit
         self._capacity = channel_capacity
         self._channels: dict[str, _Channel] = {}
-        self._pending: collections.OrderedDict[str, list[Message]] = collections.OrderedDict()
-        self._pending_count = 0
+        self._pending = Pending(pending_limit, pending_per_sender, known=self.membership.has)
+        self.sent_log = SentLog(resend_keep_s)
+        self._inform_order = InformOrder()
+        self._inform_seq = time.time_ns()  # increasing across restarts of this robot's agent
+        self._gone_at: dict[str, float] = {}  # teammates whose token vanished, since when (monotonic)
         self.rounds = Rounds()  # collected on zenoh's side, handed to the loop whole
         self._closed_ids: collections.OrderedDict[str, None] = collections.OrderedDict()
         self._session: zenoh.Session | None = None
@@ -267,27 +280,26 @@ class Bus:
     # -- sending ------------------------------------------------------------------------------
 
     def publish(
-        self, key: str, message: Message, *, priority: str = "high", monitoring: bool = False, remote: bool = False
+        self,
+        key: str,
+        message: Message,
+        *,
+        priority: str = "high",
+        monitoring: bool = False,
+        remote: bool = False,
+        keep: bool = True,
+        attachment: bytes | None = None,
     ) -> None:
         """Encode and put ``message`` under ``key`` (from the loop thread; never blocks long);
-        ``remote``: not to this session's own subscribers (the caller delivers its own copy)."""
+        ``remote``: not to this session's own subscribers (the caller delivers its own copy);
+        ``keep``: remember it, to send again to a teammate that was out of reach."""
         if self._session is None:
             raise ClosedError("the bus is closed")
         data = self.codec.encode(message)
-        prio = {
-            "high": zenoh.Priority.DATA_HIGH,
-            "low": zenoh.Priority.DATA_LOW,
-        }[priority]
-        congestion = zenoh.CongestionControl.BLOCK if priority == "high" else zenoh.CongestionControl.DROP
-        try:
-            if remote:
-                self._session.put(
-                    key, data, priority=prio, congestion_control=congestion, allowed_destination=zenoh.Locality.REMOTE
-                )
-            else:
-                self._session.put(key, data, priority=prio, congestion_control=congestion)
-        except zenoh.ZError as exc:
-            raise ClosedError(f"put on {key} failed: {exc}") from None
+        high = priority == "high"
+        self._put(key, data, high=high, remote=remote, attachment=attachment)
+        if keep:
+            self.sent_log.add(key, data, high=high, attachment=attachment)
         if monitoring:
             self.counters.state_sent += 1
             self.counters.state_bytes += len(data)
@@ -297,14 +309,52 @@ class Bus:
             tag = str(type(message).__struct_config__.tag)
             self.counters.by_tag[tag] = self.counters.by_tag.get(tag, 0) + 1
 
+    def _put(self, key: str, data: bytes, *, high: bool, remote: bool = False, attachment: bytes | None = None) -> None:
+        assert self._session is not None
+        prio = zenoh.Priority.DATA_HIGH if high else zenoh.Priority.DATA_LOW
+        congestion = zenoh.CongestionControl.BLOCK if high else zenoh.CongestionControl.DROP
+        try:
+            if remote:
+                self._session.put(
+                    key,
+                    data,
+                    priority=prio,
+                    congestion_control=congestion,
+                    allowed_destination=zenoh.Locality.REMOTE,
+                    attachment=attachment,
+                )
+            else:
+                self._session.put(key, data, priority=prio, congestion_control=congestion, attachment=attachment)
+        except zenoh.ZError as exc:
+            raise ClosedError(f"put on {key} failed: {exc}") from None
+
     def inform(self, subteam: str, message: Inform, *, priority: str = "high") -> None:
-        """Send facts to ``subteam`` (Algorithm 2 uses high priority, helpful ones low)."""
-        self.publish(self.keys.inform(subteam, self.robot), message, priority=priority)
+        """Send facts to ``subteam`` (Algorithm 2 uses high priority, helpful ones low), numbered so
+        that a copy sent again after an outage never overrides a newer value."""
+        self._inform_seq += 1
+        key = self.keys.inform(subteam, self.robot)
+        self.publish(key, message, priority=priority, attachment=seq_bytes(self._inform_seq))
 
     def publish_state(self, state: RobotState, *, final: bool = False) -> None:
         """Publish this robot's state for monitors: low priority and droppable, but a final
-        state (done, failed, stopped) goes reliably at high priority."""
-        self.publish(self.keys.state(self.robot), state, priority="high" if final else "low", monitoring=True)
+        state (done, failed, stopped) goes reliably at high priority (and is sent again to a
+        teammate that was out of reach)."""
+        self.publish(
+            self.keys.state(self.robot), state, priority="high" if final else "low", monitoring=True, keep=final
+        )
+
+    def resend(self, since: float) -> int:
+        """Put again what this robot sent since monotonic time ``since``; how many."""
+        if self._session is None:
+            return 0
+        again = self.sent_log.since(since)
+        for s in again:
+            seq, _ = seq_of(s.attachment)
+            mark = RESENT if seq is None else seq_bytes(seq, resent=True)
+            self._put(s.key, s.data, high=s.high, remote=True, attachment=mark)
+        self.counters.resent += len(again)
+        self.sent_log.resent += len(again)
+        return len(again)
 
     def publish_decision(self, record: DecisionRecord) -> None:
         """Publish what this robot committed for one decision instance, reliably."""
@@ -316,8 +366,7 @@ class Bus:
         """A channel for ``instance``; messages that arrived early are delivered first."""
         ch = _Channel(self, subteam, instance, self._capacity)
         self._channels[instance] = ch
-        for msg in self._pending.pop(instance, []):
-            self._pending_count -= 1
+        for msg in self._pending.take(instance):
             ch.deliver(msg)
         return ch
 
@@ -353,15 +402,15 @@ class Bus:
         return msg
 
     def _on_team(self, batch: list[Received]) -> None:
-        for key, payload, _ in batch:
+        for key, payload, _, extra in batch:
             try:
-                self._dispatch(key, payload)
+                self._dispatch(key, payload, extra)
             except Exception as exc:  # one message that cannot be handled never costs the others
                 self.counters.errors += 1
                 with contextlib.suppress(Exception):  # not even when logging itself fails
                     _log.error("message_failed", key=key, error=repr(exc), errors=self.counters.errors)
 
-    def _dispatch(self, key: str, payload: bytes) -> None:
+    def _dispatch(self, key: str, payload: bytes, extra: bytes | None = None) -> None:
         parsed = self.keys.parse_team(key)
         if parsed is None or (parsed.to and parsed.to != chunk(self.robot)):
             self.counters.malformed += 1
@@ -371,12 +420,23 @@ class Bus:
             return
         if isinstance(msg, Inform):
             if self.on_inform is not None and msg.sender != self.robot:
-                self.on_inform(parsed.subteam, msg)
+                seq, resent = seq_of(extra)
+                facts = self._inform_order.fresh(msg.sender, seq, msg.facts, resent=resent)
+                self.counters.stale = self._inform_order.stale
+                if len(facts) == len(msg.facts):
+                    self.on_inform(parsed.subteam, msg)
+                elif facts:
+                    self.on_inform(parsed.subteam, msgspec.structs.replace(msg, facts=facts))
             return
         tag = str(type(msg).__struct_config__.tag)
         self.counters.received_by_tag[tag] = self.counters.received_by_tag.get(tag, 0) + 1
         ch = self._channels.get(msg.instance)
         if ch is not None:
+            digest = hash(payload)
+            if digest in ch.digests and extra == RESENT:
+                self.counters.duplicates += 1
+                return
+            ch.digests.add(digest)
             ch.deliver(msg)
             if self.rounds:
                 held = self.rounds.passed(ch.ichunk, chunk(tag), chunk(msg.sender))
@@ -384,14 +444,11 @@ class Bus:
                     self._on_team(held)
         elif msg.instance in self._closed_ids:
             self.counters.late += 1
+        elif extra == RESENT and self._pending.has(msg):
+            self.counters.duplicates += 1
         else:
-            self._pending.setdefault(msg.instance, []).append(msg)
-            self._pending.move_to_end(msg.instance)
-            self._pending_count += 1
-            while self._pending_count > self._pending_limit:
-                _, dropped = self._pending.popitem(last=False)
-                self._pending_count -= len(dropped)
-                self.counters.evicted += len(dropped)
+            self._pending.add(msg)
+            self.counters.evicted = self._pending.evicted
 
     def _loopback(self, ch: _Channel, msg: Message, tag: str) -> None:
         """Deliver this robot's own message of ``ch`` as if it had come back from zenoh."""
@@ -402,10 +459,25 @@ class Bus:
                 self._on_team(held)
 
     def _on_alive(self, batch: list[Received]) -> None:
-        for key, _, deleted in batch:
+        back: float | None = None  # the earliest a teammate that came back had vanished
+        now = time.monotonic()
+        for key, _, deleted, _ in batch:
             robot = self.keys.robot_of(key)
-            if robot is not None:
-                self.membership.update(robot, not deleted)
+            if robot is None:
+                continue
+            if robot != self.robot:
+                if deleted:
+                    self._gone_at.setdefault(robot, now)
+                    while len(self._gone_at) > 1024:  # forged tokens under made-up names stay bounded
+                        del self._gone_at[next(iter(self._gone_at))]
+                elif robot in self._gone_at:
+                    gone = self._gone_at.pop(robot)
+                    back = gone if back is None else min(back, gone)
+            self.membership.update(robot, not deleted)
+        if back is not None and self._session is not None:
+            margin = self.config.lease_ms / 1000 + 1.0  # a cut link is noticed only after the lease
+            n = self.resend(back - margin)
+            _log.info("resent_after_reconnect", messages=n, gone_s=round(now - back, 3))
         alive = self.membership.alive()
         for ch in list(self._channels.values()):
             held = self.rounds.release(ch.ichunk) if self.rounds else []
@@ -414,7 +486,7 @@ class Bus:
             ch.deliver(MembersChanged(alive))
 
     def _on_states(self, batch: list[Received]) -> None:
-        for key, payload, deleted in batch:
+        for key, payload, deleted, _ in batch:
             if deleted:
                 continue
             self.counters.state_received += 1

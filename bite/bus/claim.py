@@ -47,7 +47,7 @@ class Claim:
         self._token: Any = session.liveliness().declare_token(keys.claim(robot, self.mark))
 
     def _on_claims(self, batch: list[Received]) -> None:
-        for key, _payload, deleted in batch:
+        for key, _payload, deleted, _ in batch:
             mark = key.rsplit("/", 1)[-1]
             if mark == self.mark:
                 continue

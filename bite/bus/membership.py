@@ -26,6 +26,10 @@ class Membership:
         """Robots alive now."""
         return frozenset(self._alive)
 
+    def has(self, robot: str) -> bool:
+        """True when ``robot``'s token is present."""
+        return robot in self._alive
+
     def subscribe(self, listener: Listener) -> None:
         """Call ``listener(robot, joined)`` on every change."""
         self._listeners.append(listener)

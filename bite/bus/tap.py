@@ -117,7 +117,7 @@ class Tap:
 
     def _on_data(self, batch: list[Received]) -> None:
         now = time.time()
-        for key, payload, is_delete in batch:
+        for key, payload, is_delete, _ in batch:
             if is_delete:
                 continue
             self.received += 1
@@ -130,7 +130,7 @@ class Tap:
 
     def _on_alive(self, batch: list[Received]) -> None:
         now = time.time()
-        for key, _payload, is_delete in batch:
+        for key, _payload, is_delete, _ in batch:
             robot = self.keys.robot_of(key) or ""
             self._push(Event(now, key, "left" if is_delete else "joined", robot))
 

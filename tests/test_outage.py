@@ -1,0 +1,109 @@
+"""Nothing sent during a router outage is lost: real router process, killed and restarted."""
+
+from __future__ import annotations
+
+import asyncio
+from pathlib import Path
+
+from bite.bus import Bus, BusConfig, Inform
+from bite.bus.pending import Pending
+from bite.bus.resend import InformOrder, SentLog
+from bite.bus.session import free_port
+from bite.chaos.procs import RouterProcess
+from bite.interactions.s3 import Done
+from bite.kernel import MembersChanged
+
+from aibo_helpers import until
+
+
+async def _messages(ch, n: int, within: float = 20.0) -> list[object]:  # type: ignore[no-untyped-def]
+    """The next ``n`` protocol messages of a channel (membership changes skipped)."""
+    out: list[object] = []
+    async with asyncio.timeout(within):
+        while len(out) < n:
+            item = await ch.receive()
+            if not isinstance(item, MembersChanged):
+                out.append(item)
+    return out
+
+
+async def test_a_done_sent_while_the_router_is_down_arrives_once_after_it_returns(tmp_path: Path) -> None:
+    """b's ``done`` put during the outage reaches a after the restart; the one a had is not doubled."""
+    router = RouterProcess(free_port(), tmp_path / "router.log")
+    await router.start()
+    cfg = BusConfig(connect=(router.endpoint,), lease_ms=1000)
+    a, b = Bus("outage", "a", cfg), Bus("outage", "b", cfg)
+    try:
+        await a.start()
+        await b.start()
+        await until(lambda: {"a", "b"} <= a.alive() and {"a", "b"} <= b.alive(), within=10)
+        ch_a, ch_b = a.open("team", "go~terminate~1"), b.open("team", "go~terminate~1")
+        await ch_b.send(Done(sender="b", instance="go~terminate~1"))
+        (first,) = await _messages(ch_a, 1)
+        assert isinstance(first, Done) and first.sender == "b"
+
+        await router.kill()
+        await until(lambda: "b" not in a.alive() and "a" not in b.alive(), within=10)
+        b.inform("team", Inform(sender="b", facts={"at_goal": True}))
+        ch_b2, ch_a2 = b.open("team", "go~terminate~2"), a.open("team", "go~terminate~2")
+        await ch_b2.send(Done(sender="b", instance="go~terminate~2"))  # nobody hears it now
+        heard: list[dict[str, object]] = []
+        a.on_inform = lambda subteam, msg: heard.append(dict(msg.facts))
+        await router.start()
+
+        (again,) = await _messages(ch_a2, 1)
+        assert isinstance(again, Done) and again.instance == "go~terminate~2"
+        await until(lambda: heard == [{"at_goal": True}], within=10)
+        assert b.counters.resent >= 3  # the done of instance 1, the inform, the done of instance 2
+        await until(lambda: a.counters.duplicates >= 1, within=10)  # instance 1's done came again: dropped
+        assert ch_a._queue.empty() or all(isinstance(x, MembersChanged) for x in ch_a._queue._queue)  # type: ignore[attr-defined]
+        assert ch_a2.seen == {("s3.done", "b")}
+    finally:
+        await a.close()
+        await b.close()
+        await router.kill()
+
+
+def test_a_copy_of_an_older_inform_never_overrides_a_newer_value() -> None:
+    """Facts of an inform sent again are taken only where no newer one from that sender was."""
+    order = InformOrder()
+    assert order.fresh("b", 2, {"x": 2}) == {"x": 2}
+    assert order.fresh("b", 1, {"x": 1, "y": 1}, resent=True) == {"y": 1}  # x: 2 is newer
+    assert order.fresh("b", 2, {"x": 2}, resent=True) == {}  # already taken
+    assert order.fresh("b", 1, {"x": 1}) == {"x": 1}  # an original is always taken
+    assert order.stale == 2
+
+
+def test_the_sent_log_forgets_by_age_and_size() -> None:
+    """Only what was put within ``keep_s``, at most ``limit`` entries, is kept to send again."""
+    now = [0.0]
+    log = SentLog(keep_s=10.0, limit=3, clock=lambda: now[0])
+    for i in range(4):
+        now[0] = float(i)
+        log.add(f"k{i}", b"x")
+    assert [s.key for s in log.since(0.0)] == ["k1", "k2", "k3"]
+    now[0] = 12.5
+    assert [s.key for s in log.since(0.0)] == ["k3"]
+    assert [s.key for s in log.since(3.5)] == []
+
+
+def test_a_flood_evicts_only_the_flooders_pending_messages() -> None:
+    """Per-sender bounds: 5,000 early messages under a member's name, or under 900 made-up names,
+    leave a quiet teammate's pending messages in place."""
+    pending = Pending(limit=1000, per_sender=100, known=lambda s: s in {"b", "c"})
+    legit = [Done(sender="c", instance=f"real~{i}") for i in range(3)]
+    for m in legit:
+        pending.add(m)
+    for i in range(5000):
+        pending.add(Done(sender="b", instance=f"junk~{i}"))
+    assert len(pending) == 103 and pending.evicted == 4900
+    assert [pending.take(f"real~{i}") for i in range(3)] == [[m] for m in legit]
+    pending.add(Done(sender="c", instance="real~9"))
+    for i in range(900):  # strangers share one allowance
+        pending.add(Done(sender=f"x{i}", instance=f"junk2~{i}"))
+    assert len(pending) == 201 and pending.take("real~9") == [Done(sender="c", instance="real~9")]
+    everyone = Pending(limit=50, per_sender=40)  # the total bound: the biggest sender gives way
+    everyone.add(Done(sender="c", instance="real~1"))
+    for i in range(200):
+        everyone.add(Done(sender=f"b{i % 2}", instance=f"junk3~{i}"))
+    assert len(everyone) == 50 and everyone.take("real~1") == [Done(sender="c", instance="real~1")]
