@@ -133,7 +133,9 @@ async def test_a_message_whose_handling_raises_costs_no_other_message() -> None:
     codec = Codec()
     inform = codec.encode(Inform(sender="a", facts={"x": 1}))
     ballot = codec.encode(Ballot(sender="a", instance="i", choice="y"))
-    bus._on_team([("bite/m/team/team/inform/a", inform, False, None), ("bite/m/team/team/i/s1.ballot/a", ballot, False, None)])
+    bus._on_team(
+        [("bite/m/team/team/inform/a", inform, False, None), ("bite/m/team/team/i/s1.ballot/a", ballot, False, None)]
+    )
     got = await asyncio.wait_for(ch.receive(), 5)
     assert isinstance(got, Ballot) and got.choice == "y" and bus.counters.errors == 1
 
