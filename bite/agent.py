@@ -147,6 +147,7 @@ class Agent:
                     tg.create_task(self._pump(), name="sensors"),
                     tg.create_task(self.telemetry.run(), name="state"),
                     tg.create_task(self.watch.run(), name="membership"),
+                    tg.create_task(self.watch.clock(), name="clock"),
                     *(tg.create_task(s(), name="service") for s in self.services),
                 ]
                 try:

@@ -18,6 +18,7 @@ sets, into an MCAP file (:mod:`bite.record`); a team run passes one shared ``rec
 
 from __future__ import annotations
 
+import contextlib
 import math
 from collections.abc import AsyncIterator, Mapping
 from contextlib import AsyncExitStack, asynccontextmanager
@@ -28,7 +29,7 @@ import structlog
 from .agent import Agent, Service
 from .bus import Bus, Inform, RobotState
 from .config import AgentConfig, AiboDrive
-from .errors import ConfigError
+from .errors import BiteError, ConfigError
 from .kernel import Control, Frame, Inbox, Value
 from .robots import Driver, KinematicWorld
 from .robots.aibo import PORTS, AiboDriver, marker_colors
@@ -171,6 +172,11 @@ async def _assemble(
         if not control.reallocate(teammate):
             _log.warning("reallocation_dropped", lost=teammate)
 
+    def rejoined(teammate: str) -> None:  # a robot this one dropped is back: tell it now
+        if telemetry.running:
+            with contextlib.suppress(BiteError):
+                telemetry.publish("running")
+
     settings = team.spec.settings
     watch = TeamWatch(
         robot,
@@ -180,6 +186,8 @@ async def _assemble(
         where=where,
         on_lost=lost,
         outage=settings.router_outage,
+        lease=cfg.bus.lease_ms / 1000,
+        on_rejoin=rejoined,
     )
     telemetry = Telemetry(
         robot,
@@ -189,6 +197,7 @@ async def _assemble(
         state_rate=cfg.state_rate,
         health_file=cfg.health_file,
         on_commit=watch.committed,
+        dropped=lambda: watch.dropped,
     )
     attributes = team.attributes()
 

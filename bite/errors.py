@@ -18,6 +18,7 @@ __all__ = [
     "BusSetupError",
     "ClosedError",
     "ConfigError",
+    "DroppedError",
     "DuplicateRobotError",
     "InteractionError",
     "InteractionFailed",
@@ -78,6 +79,10 @@ class ClosedError(BiteError):
 
 class PeerLostError(BiteError):
     """A teammate or the link to the team was lost."""
+
+
+class DroppedError(PeerLostError):
+    """This robot was out of reach (stopped or cut off) long enough for its team to drop it."""
 
 
 class RouterUnreachable(PeerLostError):

@@ -13,6 +13,19 @@ waits up to ``router_outage`` seconds for the team to come back (zenoh reconnect
 the tokens reappear) and goes on if it does; otherwise the mission fails with an error that names
 this robot and the router.
 
+A robot that was itself out of reach long enough to be dropped must not act on what it knew
+before: its teammates have aborted, or gone on and re-allocated without it. It learns so two
+ways, and stops with :class:`~bite.errors.DroppedError`, whose message names this robot:
+
+- its own clock jumped by more than the lease (the process was stopped, e.g. SIGSTOP, or
+  starved: ``clock()`` ticks once a second and notices the gap), and the team then vanished at
+  once (the router closed its session): it stops at once instead of riding an outage through;
+- a teammate's state lists it among the robots that teammate dropped (``RobotState.dropped``;
+  a teammate publishes its state as soon as a robot it dropped comes back), as after a cut link
+  that healed.
+
+A pause shorter than the lease is invisible to membership and changes nothing.
+
 Splits: every state message a teammate publishes carries its latest commits (decision instance ->
 result). Whenever this robot and a teammate have both committed an instance, the results are
 compared; a difference is a split, logged (``split_detected``, naming the instance and both
@@ -24,13 +37,14 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
 import structlog
 
 from .bus import Bus, RobotState
-from .errors import DuplicateRobotError, PeerLostError
+from .errors import DroppedError, DuplicateRobotError, PeerLostError
 
 __all__ = ["LOSS_GRACE", "TeamWatch", "describe_split", "find_splits"]
 
@@ -51,6 +65,8 @@ def find_splits(commits: dict[str, dict[str, str]]) -> list[str]:
 
 LOSS_GRACE = 0.5
 _DUPLICATE = "\0duplicate"  # queued to wake the watch
+_DROPPED = "\0dropped"  # a teammate says it dropped this robot
+TICK = 1.0  # seconds between the clock's readings
 MAX_KEPT = 4096  # instances remembered for comparison
 FINAL = ("done", "failed", "stopped")
 
@@ -70,8 +86,16 @@ class TeamWatch:
         where: Callable[[], str] = lambda: "-",
         on_lost: Callable[[str], object] | None = None,
         outage: float = 10.0,
+        lease: float = 2.0,
+        on_rejoin: Callable[[str], object] | None = None,
     ) -> None:
         self.on_lost = on_lost
+        self.on_rejoin = on_rejoin  # a robot this one dropped came back (publish the state: it must learn)
+        self.lease = lease
+        self.dropped: set[str] = set()  # teammates given up on (lost before they were done)
+        self.dropped_by: str | None = None  # a teammate that says it dropped this robot
+        self.stopped_s = 0.0  # the longest this robot's own clock jumped (stopped or starved)
+        self._stopped_at = -1e9  # monotonic time it noticed that
         self.outage = outage
         self.outages = 0  # times this robot lost the whole team and got it back
         self._joined = asyncio.Event()  # a teammate's token (re)appeared
@@ -91,6 +115,34 @@ class TeamWatch:
         """True when no teammate that has not finished is alive: this robot is the one cut off."""
         waiting = [r for r in self.team if r != self.robot and self.finished.get(r) != "done"]
         return len(waiting) > 1 and not (set(waiting) & self.bus.alive())
+
+    def _was_stopped(self) -> bool:
+        """True when this robot's clock jumped past the lease within the last few leases."""
+        return self.stopped_s > self.lease and time.monotonic() - self._stopped_at < 3 * self.lease + 2 * TICK
+
+    def _dropped_error(self) -> DroppedError:
+        if self.dropped_by is not None:
+            why = f"teammate {self.dropped_by!r} dropped it after it was out of reach for over the lease"
+        else:
+            why = (
+                f"its process was stopped for {self.stopped_s:.1f} s, longer than the lease ({self.lease:g} s), "
+                "and its teammates have dropped it"
+            )
+        return DroppedError(
+            f"robot {self.robot!r} (this one) was dropped by its team: {why}; it stops rather than act on "
+            f"what it knew before, while running {self.where()}"
+        )
+
+    async def clock(self) -> None:
+        """Until cancelled: notice when this robot's own clock jumps by more than the lease."""
+        last = time.monotonic()
+        while True:
+            await asyncio.sleep(TICK)
+            now = time.monotonic()
+            gap, last = now - last - TICK, now
+            if gap > self.lease:
+                self.stopped_s, self._stopped_at = gap, now
+                _log.warning("this_robot_was_stopped", seconds=round(gap, 2), lease_s=self.lease)
 
     async def _ride_through(self) -> None:
         """Wait up to ``outage`` s for the team; PeerLostError naming this robot if it does not return."""
@@ -138,6 +190,10 @@ class TeamWatch:
         """Note a teammate's final state, and compare its commits with ours."""
         if state.sender == self.robot:
             return
+        if self.robot in state.dropped and state.sender in self.team and self.dropped_by is None:
+            self.dropped_by = state.sender
+            with contextlib.suppress(asyncio.QueueFull):
+                self._lost.put_nowait(_DROPPED)
         if state.status in FINAL:
             self.finished[state.sender] = state.status if not state.error else f"{state.status}: {state.error}"
         commits = dict(state.recent)
@@ -166,6 +222,8 @@ class TeamWatch:
         """Liveliness changed (a bus membership listener)."""
         if joined:
             self._joined.set()
+            if robot in self.dropped and self.on_rejoin is not None:
+                self.on_rejoin(robot)
         elif robot in self.team and robot != self.robot:
             try:
                 self._lost.put_nowait(robot)
@@ -177,19 +235,25 @@ class TeamWatch:
         while True:
             robot = await self._lost.get()
             self.check_duplicate()
+            if robot == _DROPPED:
+                raise self._dropped_error()
             await asyncio.sleep(LOSS_GRACE)
             ended = self.finished.get(robot)
-            if ended == "done" or robot in self.bus.alive():
+            if ended == "done" or robot in self.bus.alive() or robot in self.dropped:
                 continue
             if self._cut_off():
+                if self._was_stopped():
+                    raise self._dropped_error()
                 await self._ride_through()
                 continue
             why = f"robot {robot!r} left ({ended})" if ended else f"robot {robot!r} was lost (liveliness)"
             if self.policy == "reallocate" and self.on_lost is not None:
                 _log.warning("member_lost_reallocating", lost=robot, stack=self.where())
+                self.dropped.add(robot)
                 self.on_lost(robot)
                 continue
             if self.policy in ("continue", "reallocate"):
                 _log.warning("member_lost", lost=robot, stack=self.where())
+                self.dropped.add(robot)
                 continue
             raise PeerLostError(f"{why} while running {self.where()}")

@@ -16,7 +16,7 @@ import asyncio
 import contextlib
 import math
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 
 import structlog
@@ -72,8 +72,10 @@ class Telemetry(Observer):
         state_rate: float = 20.0,
         health_file: str | None = None,
         on_commit: Callable[[str, str], None] | None = None,
+        dropped: Callable[[], Iterable[str]] = tuple,
     ) -> None:
         self.on_commit = on_commit
+        self.dropped = dropped  # the teammates this robot gave up on, for its states
         self.robot = robot
         self.bus = bus
         self.driver = driver
@@ -185,6 +187,7 @@ class Telemetry(Observer):
             stats=stats,
             seq=self._seq,
             recent=dict(list(self.commits.items())[-RECENT:]),
+            dropped=sorted(self.dropped()),
         )
         self.bus.publish_state(state, final=status in ("done", "failed", "stopped"))
 

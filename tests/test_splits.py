@@ -68,3 +68,18 @@ def test_a_member_sees_a_split_live_from_a_teammates_state() -> None:
     w.on_state(RobotState(sender="c", status="running", recent={"i1": "y"}))  # c disagrees on i1
     w.committed("i2", "z")  # b's commit for i2 arrived before ours
     assert w.split_list() == ["i1: a=x, b=x, c=y", "i2: a=z, b=y"]
+
+
+async def test_a_robot_a_teammate_says_it_dropped_stops_naming_itself() -> None:
+    """A teammate's state listing this robot as dropped ends its mission with an error naming it."""
+    from bite.bus import RobotState
+    from bite.errors import DroppedError
+    from bite.teamwatch import TeamWatch
+
+    w = TeamWatch("b", ["a", "b", "c"], bus=None)  # type: ignore[arg-type]  # no membership needed
+    w.on_state(RobotState(sender="a", status="running", dropped=[]))
+    w.on_state(RobotState(sender="zz", status="running", dropped=["b"]))  # not a teammate: ignored
+    assert w.dropped_by is None
+    w.on_state(RobotState(sender="c", status="running", dropped=["b"]))
+    with pytest.raises(DroppedError, match=r"robot 'b' \(this one\) was dropped by its team: teammate 'c'"):
+        await asyncio.wait_for(w.run(), 5)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import os
 import shutil
@@ -298,6 +299,37 @@ async def test_with_reallocate_the_team_loses_its_leader_and_finishes_with_a_new
     for r in "bc":
         rep = json.loads((tmp_path / f"{r}.json").read_text())
         assert rep["status"] == "done" and any("line_walk~allocate~2" in i for i in rep["stats"]["commits"])
+
+
+async def test_a_member_stopped_past_the_lease_learns_it_was_dropped_and_the_rest_finish(
+    reallocating: Path, tmp_path: Path
+) -> None:
+    """SIGSTOP b for 2.5 leases, then SIGCONT: a and c re-allocate and finish; b stops, naming itself."""
+    spec_copy = reallocating
+    router, endpoint = await start_router()
+    monitor = Bus("formation", "monitor", BusConfig(connect=(endpoint,)))
+    in_column = asyncio.Event()
+    await monitor.start(monitor_states=True, token=False)
+    monitor.on_state = lambda s: in_column.set() if s.sender == "a" and "lead_c" in s.stack else None
+    agents = {r: await start_agent(spec_copy, r, endpoint, tmp_path / f"{r}.json") for r in "abc"}
+    try:
+        async with asyncio.timeout(GUARD):
+            await in_column.wait()
+            agents["b"].send_signal(signal.SIGSTOP)
+            await asyncio.sleep(5.0)  # the fault itself: 2.5 x the 2 s lease
+            agents["b"].send_signal(signal.SIGCONT)
+            codes = {r: await agents[r].wait() for r in "abc"}
+    finally:
+        for p in agents.values():
+            with contextlib.suppress(ProcessLookupError):
+                p.send_signal(signal.SIGCONT)
+            await stop(p)
+        await monitor.close()
+        await stop(router)
+    reports = {r: json.loads((tmp_path / f"{r}.json").read_text()) for r in "abc"}
+    assert codes == {"a": 0, "b": 1, "c": 0}, {r: rep["error"] for r, rep in reports.items()}
+    assert "robot 'b' (this one) was dropped by its team" in reports["b"]["error"]
+    assert reports["a"]["status"] == reports["c"]["status"] == "done"
 
 
 async def test_a_duplicate_robot_id_is_refused_with_exit_2(spec_copy: Path, tmp_path: Path) -> None:

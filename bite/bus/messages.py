@@ -119,6 +119,7 @@ class RobotState(Message, frozen=True, kw_only=True, tag="state"):
     stats: Stats | None = None
     seq: int = 0
     recent: dict[str, str] = {}  # the robot's latest commits (instance -> result), for split detection
+    dropped: list[str] = []  # teammates this robot gave up on (lost before done): a resumed one stops
 
 
 class DecisionRecord(Message, frozen=True, kw_only=True, tag="decision"):
