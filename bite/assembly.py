@@ -247,6 +247,7 @@ async def _assemble(
 
     bus.on_state = on_state
     bus.on_duplicate = watch.duplicate
+    bus.on_cut_off = watch.cut
     bus.on_inform = heard
     agent = Agent(
         cfg,

@@ -7,8 +7,10 @@ mission aborts with :class:`~bite.errors.PeerLostError`, goes on with a warning 
 says ``on_member_lost: continue``, or also has the kernel re-run the nearest allocation among the
 survivors with ``on_member_lost: reallocate``.
 
-Losing every teammate at once is told apart: it is this robot that is cut off (the router went
-down, its own link broke, or it was paused past the lease), so no teammate is blamed. The watch
+Losing the router is told apart: the bus says when this client lost its router (``Bus.cut_off``;
+it keeps the membership as it was meanwhile), and losing every teammate at once means the same in
+peer mode: it is this robot that is cut off (the router went down, its own link broke, or it was
+paused past the lease), so no teammate is blamed. The watch
 waits up to ``router_outage`` seconds for the team to come back (zenoh reconnects the session and
 the tokens reappear) and goes on if it does; otherwise the mission fails with an error that names
 this robot and the router.
@@ -66,6 +68,7 @@ def find_splits(commits: dict[str, dict[str, str]]) -> list[str]:
 LOSS_GRACE = 0.5
 _DUPLICATE = "\0duplicate"  # queued to wake the watch
 _DROPPED = "\0dropped"  # a teammate says it dropped this robot
+_CUT = "\0cut"  # the bus lost its router
 TICK = 1.0  # seconds between the clock's readings
 MAX_KEPT = 4096  # instances remembered for comparison
 FINAL = ("done", "failed", "stopped")
@@ -111,8 +114,18 @@ class TeamWatch:
         self.theirs: dict[str, dict[str, str]] = {}  # instance -> robot -> what it committed
         self.splits: dict[str, dict[str, str]] = {}  # instance -> robot -> result, where they differ
 
+    def cut(self, on: bool) -> None:
+        """The bus lost its router (True) or has it back (False): a bus hook."""
+        if on:
+            with contextlib.suppress(asyncio.QueueFull):
+                self._lost.put_nowait(_CUT)
+        else:
+            self._joined.set()
+
     def _cut_off(self) -> bool:
         """True when no teammate that has not finished is alive: this robot is the one cut off."""
+        if self.bus.cut_off:
+            return True
         waiting = [r for r in self.team if r != self.robot and self.finished.get(r) != "done"]
         return len(waiting) > 1 and not (set(waiting) & self.bus.alive())
 
@@ -237,6 +250,13 @@ class TeamWatch:
             self.check_duplicate()
             if robot == _DROPPED:
                 raise self._dropped_error()
+            if robot == _CUT:
+                await asyncio.sleep(LOSS_GRACE)  # the clock reads a stop first, if there was one
+                if self._was_stopped():
+                    raise self._dropped_error()
+                if self._cut_off():
+                    await self._ride_through()
+                continue
             await asyncio.sleep(LOSS_GRACE)
             ended = self.finished.get(robot)
             if ended == "done" or robot in self.bus.alive() or robot in self.dropped:

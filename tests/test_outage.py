@@ -28,22 +28,27 @@ async def _messages(ch, n: int, within: float = 20.0) -> list[object]:  # type: 
 
 
 async def test_a_done_sent_while_the_router_is_down_arrives_once_after_it_returns(tmp_path: Path) -> None:
-    """b's ``done`` put during the outage reaches a after the restart; the one a had is not doubled."""
+    """b's ``done`` put during the outage reaches a after the restart; the one a had is not doubled;
+    membership is held through the outage, and only c, which left meanwhile, is dropped after it."""
     router = RouterProcess(free_port(), tmp_path / "router.log")
     await router.start()
     cfg = BusConfig(connect=(router.endpoint,), lease_ms=1000)
-    a, b = Bus("outage", "a", cfg), Bus("outage", "b", cfg)
+    a, b, c = Bus("outage", "a", cfg), Bus("outage", "b", cfg), Bus("outage", "c", cfg)
+    cuts: list[bool] = []
+    a.on_cut_off = cuts.append
     try:
-        await a.start()
-        await b.start()
-        await until(lambda: {"a", "b"} <= a.alive() and {"a", "b"} <= b.alive(), within=10)
+        for bus in (a, b, c):
+            await bus.start()
+        await until(lambda: {"a", "b", "c"} <= a.alive() and {"a", "b"} <= b.alive(), within=10)
         ch_a, ch_b = a.open("team", "go~terminate~1"), b.open("team", "go~terminate~1")
         await ch_b.send(Done(sender="b", instance="go~terminate~1"))
         (first,) = await _messages(ch_a, 1)
         assert isinstance(first, Done) and first.sender == "b"
 
         await router.kill()
-        await until(lambda: "b" not in a.alive() and "a" not in b.alive(), within=10)
+        await until(lambda: a.cut_off and b.cut_off, within=10)
+        assert {"a", "b", "c"} <= a.alive()  # held as it was: the router is lost, not the teammates
+        await c.close()
         b.inform("team", Inform(sender="b", facts={"at_goal": True}))
         ch_b2, ch_a2 = b.open("team", "go~terminate~2"), a.open("team", "go~terminate~2")
         await ch_b2.send(Done(sender="b", instance="go~terminate~2"))  # nobody hears it now
@@ -58,9 +63,11 @@ async def test_a_done_sent_while_the_router_is_down_arrives_once_after_it_return
         await until(lambda: a.counters.duplicates >= 1, within=10)  # instance 1's done came again: dropped
         assert ch_a._queue.empty() or all(isinstance(x, MembersChanged) for x in ch_a._queue._queue)  # type: ignore[attr-defined]
         assert ch_a2.seen == {("s3.done", "b")}
+        await until(lambda: not a.cut_off and "c" not in a.alive(), within=10)
+        assert cuts == [True, False] and {"a", "b"} <= a.alive()
     finally:
-        await a.close()
-        await b.close()
+        for bus in (a, b, c):
+            await bus.close()
         await router.kill()
 
 

@@ -5,8 +5,12 @@ in-process by decision instance, so a message that arrives before this robot rea
 kept until the instance opens (bounded per sender, :class:`~bite.bus.pending.Pending`). Messages of
 closed instances are ignored. What this robot sent lately is kept and sent again to a teammate
 whose liveliness token comes back after vanishing (an outage or a cut link), and copies already
-received are dropped (:mod:`bite.bus.resend`). A message that is too large, malformed, or whose
-sender disagrees with its key is counted, logged and dropped; it never ends a subscription.
+received are dropped (:mod:`bite.bus.resend`). Losing the router is told apart from losing
+teammates: when tokens vanish while this client has no router, the bus is *cut off*
+(``cut_off``, ``on_cut_off``) and keeps the membership it had, so decisions made meanwhile see the
+team they would have seen; once it reconnects, a liveliness query says who really left. A
+message that is too large, malformed, or whose sender disagrees with its key is counted, logged
+and dropped; it never ends a subscription.
 
 Lifecycle: ``await bus.start()`` opens the session (in a thread), declares the subscribers and the
 liveliness token; ``await bus.close()`` undeclares everything and closes the session. Use it as
@@ -42,6 +46,10 @@ from .session import BusConfig, close_session, open_session
 __all__ = ["Bus", "BusCounters"]
 
 _log = structlog.get_logger("bite.bus")
+
+SETTLE = 0.1  # seconds a vanished token waits before it counts (see Bus._settled)
+CONFIRM_DELAY = 0.3  # seconds after reconnecting before asking who is alive
+CONFIRM_TRIES = 100  # bounded: about 30 s of tries (the outage ride-through gives up sooner)
 
 
 @dataclass
@@ -174,6 +182,12 @@ class Bus:
         self._inform_order = InformOrder()
         self._inform_seq = time.time_ns()  # increasing across restarts of this robot's agent
         self._gone_at: dict[str, float] = {}  # teammates whose token vanished, since when (monotonic)
+        self.cut_off = False  # this client lost its router: membership is held as it was
+        self.on_cut_off: Callable[[bool], None] | None = None
+        self._held: set[str] = set()  # robots whose token vanished while cut off (still counted alive)
+        self._confirm: asyncio.Task[None] | None = None
+        self._leaving: dict[str, None] = {}  # tokens that vanished, applied once zenoh has settled
+        self._settle: asyncio.TimerHandle | None = None
         self.rounds = Rounds()  # collected on zenoh's side, handed to the loop whole
         self._closed_ids: collections.OrderedDict[str, None] = collections.OrderedDict()
         self._session: zenoh.Session | None = None
@@ -264,6 +278,10 @@ class Bus:
         session, self._session = self._session, None
         if self._claim is not None:
             self._claim.close()
+        if self._confirm is not None:
+            self._confirm.cancel()
+        if self._settle is not None:
+            self._settle.cancel()
         for ch in list(self._channels.values()):
             ch.closed = True
         try:
@@ -461,10 +479,25 @@ class Bus:
     def _on_alive(self, batch: list[Received]) -> None:
         back: float | None = None  # the earliest a teammate that came back had vanished
         now = time.monotonic()
+        returned = changed = False
         for key, _, deleted, _ in batch:
             robot = self.keys.robot_of(key)
             if robot is None:
                 continue
+            if deleted and self.membership.has(robot):
+                # applied after SETTLE: zenoh reports a lost router's tokens a few ms before it
+                # drops the router from its list, and a lost router must not look like lost teammates
+                self._leaving[robot] = None
+                if robot != self.robot:
+                    self._gone_at.setdefault(robot, now)
+                if self._settle is None:
+                    self._settle = asyncio.get_running_loop().call_later(SETTLE, self._settled)
+                continue
+            if not deleted:
+                self._leaving.pop(robot, None)
+                if self.cut_off:
+                    self._held.discard(robot)
+                    returned = True
             if robot != self.robot:
                 if deleted:
                     self._gone_at.setdefault(robot, now)
@@ -473,17 +506,86 @@ class Bus:
                 elif robot in self._gone_at:
                     gone = self._gone_at.pop(robot)
                     back = gone if back is None else min(back, gone)
+            changed |= not deleted and not self.membership.has(robot)
             self.membership.update(robot, not deleted)
+        if returned and self._confirm is None:
+            self._confirm = asyncio.get_running_loop().create_task(self._confirm_members())
         if back is not None and self._session is not None:
             margin = self.config.lease_ms / 1000 + 1.0  # a cut link is noticed only after the lease
             n = self.resend(back - margin)
             _log.info("resent_after_reconnect", messages=n, gone_s=round(now - back, 3))
+        if changed:
+            self._notify_channels()
+
+    def _notify_channels(self) -> None:
+        """Every open channel hears the membership as it is now."""
         alive = self.membership.alive()
         for ch in list(self._channels.values()):
             held = self.rounds.release(ch.ichunk) if self.rounds else []
             if held:  # a round cut short: what it holds goes first, then the news
                 self._on_team(held)
             ch.deliver(MembersChanged(alive))
+
+    def _settled(self) -> None:
+        """Apply the tokens that vanished: as lost teammates, or held if this client lost its router."""
+        self._settle = None
+        leaving, self._leaving = list(self._leaving), {}
+        if not leaving:
+            return
+        if self.cut_off or self._disconnected():
+            self._held.update(leaving)  # gone from the router's view, or only from ours: asked later
+            if not self.cut_off:
+                self._set_cut_off(True)
+            return
+        for robot in leaving:
+            self.membership.update(robot, False)
+        self._notify_channels()
+
+    def _disconnected(self) -> bool:
+        """True when this client has no router (zenoh closed the link): its own outage."""
+        if self.config.mode != "client" or self._session is None:
+            return False
+        try:
+            return not self._session.info.routers_zid()
+        except zenoh.ZError:
+            return False
+
+    def _set_cut_off(self, on: bool) -> None:
+        self.cut_off = on
+        _log.warning("router_lost" if on else "router_back", held=sorted(self._held))
+        if self.on_cut_off is not None:
+            self.on_cut_off(on)
+
+    async def _confirm_members(self) -> None:
+        """Back from an outage: ask who is really alive; drop the held robots that are not."""
+        try:
+            for _ in range(CONFIRM_TRIES):
+                await asyncio.sleep(CONFIRM_DELAY)  # tokens still present come back meanwhile
+                if self._session is None or self._disconnected():
+                    continue
+                try:
+                    present = await asyncio.to_thread(self._present_robots)
+                except zenoh.ZError:
+                    continue
+                for robot in sorted(self._held - present):
+                    self.membership.update(robot, False)
+                self._held.clear()
+                self._set_cut_off(False)
+                self._notify_channels()
+                return
+        finally:
+            self._confirm = None
+
+    def _present_robots(self) -> set[str]:
+        assert self._session is not None
+        replies = self._session.liveliness().get(self.keys.alive_all(), timeout=1.0)
+        out: set[str] = set()
+        for r in replies:
+            if r.ok is not None:
+                robot = self.keys.robot_of(str(r.ok.key_expr))
+                if robot is not None:
+                    out.add(robot)
+        return out
 
     def _on_states(self, batch: list[Received]) -> None:
         for key, payload, deleted, _ in batch:

@@ -11,7 +11,7 @@ import msgspec
 
 __all__ = ["RouterProcess", "rejections"]
 
-READY_TRIES = 100  # router readiness probes, 50 ms apart
+READY_TRIES = 400  # router readiness probes, 50 ms apart (a loaded machine takes seconds to import)
 
 
 class RouterProcess:
@@ -30,8 +30,10 @@ class RouterProcess:
         for _ in range(READY_TRIES):
             if await asyncio.to_thread(_port_open, self.port):
                 return
+            if self.proc.returncode is not None:
+                break
             await asyncio.sleep(0.05)
-        raise RuntimeError(f"the router on {self.endpoint} did not start")
+        raise RuntimeError(f"the router on {self.endpoint} did not start (its log: {self.log})")
 
     async def kill(self) -> None:
         if self.proc is not None and self.proc.returncode is None:
