@@ -77,6 +77,8 @@ class History:
             return
         msg = event.message
         if isinstance(msg, DecisionRecord):
+            if msg in self.decisions[-64:]:
+                return  # a copy sent again after an outage (bite/bus/resend.py): already recorded
             self.decisions.append(msg)
             self.decision_times.append(event.t)
         elif isinstance(msg, RobotState):
