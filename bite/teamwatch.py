@@ -138,7 +138,7 @@ class TeamWatch:
             why = f"teammate {self.dropped_by!r} dropped it after it was out of reach for over the lease"
         else:
             why = (
-                f"its process was stopped for {self.stopped_s:.1f} s, longer than the lease ({self.lease:g} s), "
+                f"its process was stopped for at least {self.stopped_s:.1f} s, longer than the lease ({self.lease:g} s), "
                 "and its teammates have dropped it"
             )
         return DroppedError(
