@@ -138,8 +138,8 @@ class TeamWatch:
             why = f"teammate {self.dropped_by!r} dropped it after it was out of reach for over the lease"
         else:
             why = (
-                f"its process was stopped for at least {self.stopped_s:.1f} s, longer than the lease ({self.lease:g} s), "
-                "and its teammates have dropped it"
+                f"its process was stopped for at least {self.stopped_s:.1f} s, longer than the lease "
+                f"({self.lease:g} s), and its teammates have dropped it"
             )
         return DroppedError(
             f"robot {self.robot!r} (this one) was dropped by its team: {why}; it stops rather than act on "
