@@ -577,6 +577,10 @@ def chaos(
     link: Annotated[str, Opt("--link", help="Every agent's link: loopback, wifi-80211b or lossy.")] = "loopback",
     cap: Annotated[float, Opt("--cap", min=5.0, help="Seconds a run may take before its agents count as hung.")] = 60.0,
     grace: Annotated[float, Opt("--grace", min=0.0, help="Seconds added to timeout + lease in the bounds.")] = 2.0,
+    lab: Annotated[
+        bool,
+        Opt("--lab", help="Lab mode: a fresh PKI, a router with mutual TLS and the ACL, agents with certificates."),
+    ] = False,
 ) -> None:
     """Run the team under injected faults, record every robot's history, check the invariants.
 
@@ -607,7 +611,7 @@ def chaos(
     cfg = f" --config {config}" if config else ""
     print(
         f"bite chaos {spec}{cfg}: configuration {team.configuration}, {len(names)} fault(s) x {n} run(s), "
-        f"seeds from {seed}, link {profile.name}",
+        f"seeds from {seed}, link {profile.name}, {'lab mode (mutual TLS + ACL)' if lab else 'plain router'}",
         flush=True,
     )
 
@@ -616,13 +620,27 @@ def chaos(
         detect = f", reaction {r.detect_s:.2f} s" if r.detect_s is not None else ""
         refused = ", ".join(f"{k} {n}" for k, n in sorted(r.rejected.items()))
         refused = f", refused: {refused}" if refused else ""
+        denied = ", ".join(f"{k} {n}" for k, n in sorted(r.denied.items()) if n)
+        refused += f", denied by the router: {denied}" if denied else ""
         print(f"  {r.plan.describe()}: {r.outcome}, {r.wall_s:.1f} s{detect}{refused}: {mark}", flush=True)
         for v in r.violations[:5]:
             print(f"      {v.invariant}: {v.detail}", flush=True)
 
     try:
         result = run_async(
-            run_chaos(team, template, names, n, seed, folder, cap_s=cap, grace_s=grace, link=profile, progress=progress)
+            run_chaos(
+                team,
+                template,
+                names,
+                n,
+                seed,
+                folder,
+                cap_s=cap,
+                grace_s=grace,
+                link=profile,
+                progress=progress,
+                lab=lab,
+            )
         )
     except (KeyboardInterrupt, Terminated):
         print("\nstopped: the chaos run was interrupted; finished runs are in the output folder", file=sys.stderr)
@@ -636,7 +654,8 @@ def chaos(
     print(result.figures())
     failing = [r for r in result.runs if r.violations]
     for r in failing:
-        print(f"replay: bite chaos {spec}{cfg} --faults {r.plan.fault} --runs 1 --seed {r.plan.seed}  ({r.folder})")
+        again = f"bite chaos {spec}{cfg}{' --lab' if lab else ''} --faults {r.plan.fault} --runs 1 --seed {r.plan.seed}"
+        print(f"replay: {again}  ({r.folder})")
     raise typer.Exit(0 if result.ok else EXIT_FAILED)
 
 

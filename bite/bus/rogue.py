@@ -46,6 +46,24 @@ class RogueClient:
         if self._session is not None:
             self._handles.append(self._session.declare_subscriber(key_expr, lambda s: on_key(str(s.key_expr))))
 
+    def watch_samples(self, key_expr: str, on_sample: Callable[[str, bytes], None]) -> None:
+        """Call ``on_sample(key, payload)`` (on zenoh's thread) for every sample under ``key_expr``."""
+        if self._session is not None:
+            self._handles.append(
+                self._session.declare_subscriber(
+                    key_expr, lambda s: on_sample(str(s.key_expr), bytes(s.payload.to_bytes()))
+                )
+            )
+
+    def watch_tokens(self, key_expr: str, on_token: Callable[[str, bool], None]) -> None:
+        """Call ``on_token(key, alive)`` (on zenoh's thread) as liveliness tokens under ``key_expr`` come and go."""
+        if self._session is not None:
+            self._handles.append(
+                self._session.liveliness().declare_subscriber(
+                    key_expr, lambda s: on_token(str(s.key_expr), s.kind == zenoh.SampleKind.PUT)
+                )
+            )
+
     def put(self, key: str, data: bytes) -> bool:
         """Put ``data`` on ``key``; False if zenoh refused it."""
         if self._session is None:

@@ -19,8 +19,20 @@ Four invariants, checked offline over a :class:`~bite.chaos.history.History`:
   default) every agent ends done; a member resumed after a pause longer than the lease does not
   blame a teammate for its own absence.
 - **integrity**: no agent crashes (exit code 0, 1 or 2, no traceback, unless the nemesis killed
-  it); under ``forge`` and ``flood``, forged input takes no agent down (all end done); under
-  ``duplicate``, exactly one agent per robot id runs the mission and the other exits 2.
+  it); under ``duplicate``, exactly one agent per robot id runs the mission and the other exits 2.
+  Under ``forge`` and ``flood`` it depends on the mode (:func:`_forgery`):
+
+  - *lab mode* (mutual TLS + ACL): forged input changes nothing. Every agent ends done, no
+    forged message reaches the team (the witness saw none of them: the router denied them all),
+    no liveliness token of an id outside the team appears.
+  - *plain router*: nothing authenticates a sender, so a forged but valid-looking message under
+    a robot's key (an inform, a ``done``) cannot be told from a real one and may strand that
+    robot or its teammates. What is promised: no agent crashes; every agent ends, done or failed
+    with an error from its own report, within ``settings.mission_timeout`` (an agent still
+    running at the run's cap is *stranded*, noted, and a termination violation only when the cap
+    was at least that bound); every malformed or oversized payload that reached the team is
+    refused and counted (at least one refusal counted when the witness saw one arrive). A
+    ``flood`` on a plain router carries no valid-looking decision: every agent must end done.
 """
 
 from __future__ import annotations
@@ -195,12 +207,23 @@ def _termination(history: History, team: Team, lease_s: float, grace_s: float) -
                 out.append(
                     Violation("termination", f"{e.process} resumed after being dropped and blames: {e.error[:160]}")
                 )
+    stranded = _stranded_allowed(history, team, lease_s, grace_s)
     for e in history.ends:
-        if e.hung:
+        if e.hung and stranded:
+            history.note(0.0, "stranded", process=e.process, bound_s=team.spec.settings.mission_timeout)
+        elif e.hung:
             out.append(Violation("termination", f"{e.process} still running at the run's cap (killed)"))
         elif e.process not in killed and e.status == "failed" and not e.error:
             out.append(Violation("termination", f"{e.process} failed without an error message"))
     return out
+
+
+def _stranded_allowed(history: History, team: Team, lease_s: float, grace_s: float) -> bool:
+    """A plain-router forge run whose cap came before the mission's own bound (see the module doc)."""
+    if history.fault != "forge" or history.lab:
+        return False
+    caps = [float(n.detail.get("cap_s", 0.0)) for n in history.noted("cap_reached")]
+    return bool(caps) and caps[0] < team.spec.settings.mission_timeout + lease_s + grace_s
 
 
 def _killed(history: History) -> set[str]:
@@ -219,9 +242,7 @@ def _integrity(history: History) -> list[Violation]:
             out.append(Violation("integrity", f"{e.process} exited with code {e.exit_code}"))
     fault = history.fault
     if fault in ("forge", "flood"):
-        for e in history.ends:
-            if e.status != "done":
-                out.append(Violation("integrity", f"{fault}: {e.process} ended {e.status}: {e.error[:160]}"))
+        out += _forgery(history)
     if fault == "duplicate":
         robot = next((e.robot for e in history.ends if e.process.endswith("#dup")), None)
         pair = [e for e in history.ends if e.robot == robot]
@@ -235,4 +256,34 @@ def _integrity(history: History) -> list[Violation]:
         elif any(e.exit_code != 2 for e in refused):
             code = refused[0].exit_code
             out.append(Violation("integrity", f"duplicate id {robot} refused with exit {code}, not 2 ({desc})"))
+    return out
+
+
+MALFORMED = ("garbage", "truncated", "oversized")  # forged classes an agent's codec must refuse
+
+
+def _forgery(history: History) -> list[Violation]:
+    """Integrity under ``forge`` and ``flood``, by mode (see the module doc)."""
+    out = []
+    fault, mode = history.fault, "lab" if history.lab else "plain"
+    for e in history.ends:
+        if e.status == "done" or (e.hung and not history.lab and fault == "forge"):
+            continue  # a stranded agent is judged by termination
+        if history.lab or fault == "flood":
+            out.append(Violation("integrity", f"{fault} ({mode}): {e.process} ended {e.status}: {e.error[:160]}"))
+        elif e.status != "failed" or not e.error or "no report" in e.error:
+            out.append(Violation("integrity", f"{fault} ({mode}): {e.process} ended {e.status} without a cause"))
+    if history.lab:
+        for what, n in sorted(history.reached.items()):
+            if n:
+                out.append(Violation("integrity", f"{fault} (lab): {n} forged {what} message(s) got past the ACL"))
+        for robot in history.strangers_joined():
+            out.append(
+                Violation("integrity", f"{fault} (lab): a forged liveliness token for {robot!r} got past the ACL")
+            )
+    else:
+        arrived = sum(n for what, n in history.reached.items() if what.rpartition(":")[2] in MALFORMED)
+        counted = sum(e.rejected.get(k, 0) for e in history.ends for k in ("malformed", "oversized"))
+        if arrived and not counted:
+            out.append(Violation("integrity", f"{fault} (plain): {arrived} malformed payload(s) arrived, none refused"))
     return out

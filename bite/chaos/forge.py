@@ -10,11 +10,21 @@ their ids as sender:
 - S3 ``done`` for every member of every instance seen (premature termination);
 - informs with an absurd fact value;
 - garbage bytes, a truncated message and an oversized payload;
-- liveliness tokens: one for a stranger robot, one for a real robot id (then withdrawn, so the
-  team sees that robot "leave" although it never did).
+- liveliness tokens: one for a stranger robot (``zz-<forger name>``, class ``stranger_token``),
+  one for a real robot id (``victim_token``; then withdrawn, so the team sees that robot "leave"
+  although it never did).
 
 :meth:`Forger.flood` sends many messages for instances that do not exist, from one forged sender.
 Every send is counted in :attr:`Forger.sent` by class.
+
+A forger has a ``name`` (``stranger`` on a plain router; in lab mode ``mallory``, who holds a
+valid lab certificate the ACL names nowhere, or ``insider-<robot>``, who holds a real robot's
+certificate) and an ``identity``: the robot whose certificate it holds, if any. A forger with an
+identity forges only under the *other* robots' keys and ids: what it could send under its own is
+that robot lying with its own credentials (a Byzantine member), outside the fault model. Every
+payload is unique (protocol messages carry a :data:`MARK` field that decoders ignore) and is
+registered with the :class:`~bite.chaos.witness.Witness` before it is sent, so the run can tell
+which forged messages reached the team and which the router refused.
 """
 
 from __future__ import annotations
@@ -24,14 +34,18 @@ import threading
 from collections.abc import Sequence
 from typing import Any
 
+import msgspec
+
 from ..bus import BusConfig
 from ..bus.keyexpr import Keys
 from ..bus.messages import Codec, Inform, Message
 from ..bus.rogue import RogueClient
+from .witness import Witness
 
-__all__ = ["BOGUS", "Forger"]
+__all__ = ["BOGUS", "MARK", "Forger"]
 
 BOGUS = "no_such_behavior"  # what forged results name: a candidate or child no spec has
+MARK = "forged_by"  # the extra field on every forged message: unknown to decoders, so ignored
 
 
 def _forged_results(sender: str, instance: str, robots: Sequence[str]) -> list[Message]:
@@ -53,17 +67,32 @@ def _forged_results(sender: str, instance: str, robots: Sequence[str]) -> list[M
 
 
 class Forger:
-    """A hostile client of the router at ``connect`` for ``mission`` (use ``async with``)."""
+    """A hostile client of the router for ``mission``, connecting with ``config`` (use ``async with``)."""
 
-    def __init__(self, mission: str, connect: tuple[str, ...], robots: Sequence[str], lease_ms: int = 2000) -> None:
+    def __init__(
+        self,
+        mission: str,
+        config: BusConfig,
+        robots: Sequence[str],
+        *,
+        name: str = "stranger",
+        identity: str | None = None,
+        witness: Witness | None = None,
+    ) -> None:
         self.keys = Keys(mission)
         self.robots = list(robots)
-        self.client = RogueClient(BusConfig(connect=connect, lease_ms=lease_ms))
+        self.name = name
+        self.identity = identity
+        self.others = [r for r in self.robots if r != identity] or self.robots  # whom it speaks for
+        self.witness = witness
+        self.client = RogueClient(config)
         self.codec = Codec()
         self.sent: dict[str, int] = {}
         self.seen: dict[tuple[str, str], str] = {}  # (subteam, instance) -> a step tag seen on it
         self.subteams: set[str] = set()
         self._lock = threading.Lock()
+        self._serial = 0
+        self.stranger_id = f"zz-{name}"  # the robot id of its stranger token (the witness watches for it)
 
     async def __aenter__(self) -> Forger:
         from bite.interactions import BUILTIN, load
@@ -71,13 +100,14 @@ class Forger:
         for name in BUILTIN:
             load(name)
         await self.client.__aenter__()
-        self.client.watch(self.keys.team_all(), self._on_key)
+        self.client.watch(self.keys.team_all(), self.learn)  # in lab mode the ACL denies this one
         return self
 
     async def __aexit__(self, *exc: object) -> None:
         await self.client.__aexit__(*exc)
 
-    def _on_key(self, key: str) -> None:  # zenoh's thread
+    def learn(self, key: str) -> None:
+        """Note the subteam and instance of a team key seen (from its own watch, or the runner's tap)."""
         parsed = self.keys.parse_team(key)
         if parsed is None:
             return
@@ -86,12 +116,27 @@ class Forger:
             if parsed.instance != "inform":
                 self.seen.setdefault((parsed.subteam, parsed.instance), parsed.step)
 
+    def learn_instance(self, subteam: str, instance: str) -> None:
+        """Note a decision instance known from a robot's decision record (what the tap saw committed)."""
+        with self._lock:
+            self.subteams.add(subteam)
+            self.seen.setdefault((subteam, instance), "record")
+
     def _put(self, key: str, data: bytes, what: str) -> None:
+        if self.witness is not None:
+            self.witness.register(data, f"{self.name}:{what}")
         if self.client.put(key, data):
             self.sent[what] = self.sent.get(what, 0) + 1
 
+    def _marked(self, msg: Message) -> bytes:
+        """``msg``'s bytes with a unique :data:`MARK` field (ignored by decoders, seen by the witness)."""
+        self._serial += 1
+        body = msgspec.msgpack.decode(self.codec.encode(msg))
+        body[MARK] = f"{self.name}:{self._serial}"
+        return msgspec.msgpack.encode(body)
+
     def _send(self, key: str, msg: Message, what: str) -> None:
-        self._put(key, self.codec.encode(msg), what)
+        self._put(key, self._marked(msg), what)
 
     async def forge(self, victim: str) -> None:
         """One round of forgery against what has been seen so far; ``victim``'s token is faked."""
@@ -100,22 +145,25 @@ class Forger:
         with self._lock:
             seen = dict(self.seen)
             subteams = set(self.subteams) or {"team"}
+        sender = self.others[0]
         for (subteam, instance), _step in seen.items():
-            for r in self.robots:
+            for r in self.others:
                 self._send(self.keys.step(subteam, instance, "s3.done", r), Done(sender=r, instance=instance), "done")
-            for msg in _forged_results(self.robots[0], instance, self.robots):
+            for msg in _forged_results(sender, instance, self.robots):
                 tag = str(type(msg).__struct_config__.tag)
-                self._send(self.keys.step(subteam, instance, tag, self.robots[0]), msg, "invalid_result")
+                self._send(self.keys.step(subteam, instance, tag, sender), msg, "invalid_result")
         for subteam in subteams:
-            r = self.robots[-1]
+            r = self.others[-1]
             key = self.keys.inform(subteam, r)
             self._send(key, Inform(sender=r, facts={"progress": 1e12}), "inform")
-            self._put(key, b"\xff\x00garbage", "garbage")
-            self._put(key, self.codec.encode(Inform(sender=r, facts={"x": 1.0}))[:-3], "truncated")
+            self._serial += 1
+            self._put(key, b"\xff\x00garbage" + str(self._serial).encode(), "garbage")
+            self._put(key, self._marked(Inform(sender=r, facts={"x": 1.0}))[:-3], "truncated")
             self._put(key, b"\x00" * (1 << 20), "oversized")
-        for robot in ("zz-stranger", victim):
+        target = victim if victim != self.identity else self.others[0]
+        for robot, what in ((self.stranger_id, "stranger_token"), (target, "victim_token")):
             if self.client.token(self.keys.alive(robot)):
-                self.sent["token"] = self.sent.get("token", 0) + 1
+                self.sent[what] = self.sent.get(what, 0) + 1
 
     def withdraw_tokens(self) -> None:
         """Undeclare every faked token (the team sees those robots leave)."""
@@ -127,7 +175,7 @@ class Forger:
 
         with self._lock:
             team = subteam or next(iter(self.subteams), "team")
-        sender = self.robots[0]
+        sender = self.others[0]
         for i in range(count):
             inst = f"flood~decide~{i}"
             self._send(self.keys.step(team, inst, "s3.done", sender), Done(sender=sender, instance=inst), "flood")

@@ -68,7 +68,9 @@ class History:
     ends: list[AgentEnd] = field(default_factory=list)
     tap_malformed: int = 0
     tap_overflow: int = 0
-    forged: dict[str, int] = field(default_factory=dict)
+    forged: dict[str, int] = field(default_factory=dict)  # "<forger>:<class>" -> sent
+    reached: dict[str, int] = field(default_factory=dict)  # "<forger>:<class>" -> seen on the router
+    lab: bool = False  # the run's router had mutual TLS and the lab ACL
 
     def record(self, event: Event) -> None:
         """Take one event from the tap."""
@@ -91,6 +93,21 @@ class History:
     def noted(self, event: str) -> list[Note]:
         """The harness notes called ``event``."""
         return [n for n in self.notes if n.event == event]
+
+    def strangers_joined(self) -> list[str]:
+        """Robot ids outside the team whose liveliness token the tap saw (a forged token got through)."""
+        return sorted({lv.robot for lv in self.liveness if lv.kind == "joined" and lv.robot not in self.robots})
+
+    def denied(self) -> dict[str, int]:
+        """Forged messages that never reached the team (sent minus seen by the witness), by forger and class.
+
+        Classes the witness cannot see (a token under a real robot's id) are left out.
+        """
+        from .witness import UNWITNESSED
+
+        return {
+            k: n - self.reached.get(k, 0) for k, n in self.forged.items() if k.rpartition(":")[2] not in UNWITNESSED
+        }
 
     def by_instance(self) -> dict[str, list[DecisionRecord]]:
         """Decision records grouped by instance, in arrival order."""
@@ -115,6 +132,8 @@ class History:
             "tap_malformed": self.tap_malformed,
             "tap_overflow": self.tap_overflow,
             "forged": self.forged,
+            "reached": self.reached,
+            "lab": self.lab,
         }
         return msgspec.json.format(msgspec.json.encode(body), indent=1)
 
@@ -145,3 +164,5 @@ class _Stored(msgspec.Struct):
     tap_malformed: int
     tap_overflow: int
     forged: dict[str, int]
+    reached: dict[str, int] = {}
+    lab: bool = False

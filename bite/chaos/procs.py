@@ -15,16 +15,22 @@ READY_TRIES = 100  # router readiness probes, 50 ms apart
 
 
 class RouterProcess:
-    """A ``bite router`` OS process on a fixed loopback port (killed and restarted at will)."""
+    """A ``bite router`` OS process on a fixed loopback port (killed and restarted at will).
 
-    def __init__(self, port: int, log: Path) -> None:
+    With ``config`` (a zenoh router config, e.g. the lab one listening with TLS on ``port``) the
+    router runs that config; otherwise it listens on plain TCP.
+    """
+
+    def __init__(self, port: int, log: Path, config: Path | None = None) -> None:
         self.port = port
-        self.endpoint = f"tcp/127.0.0.1:{port}"
+        self.config = config
+        self.endpoint = f"{'tls' if config else 'tcp'}/127.0.0.1:{port}"
         self.log = log
         self.proc: asyncio.subprocess.Process | None = None
 
     async def start(self) -> None:
-        cmd = [sys.executable, "-m", "bite_cli.main", "router", "--listen", self.endpoint]
+        where = ["--config", str(self.config)] if self.config else ["--listen", self.endpoint]
+        cmd = [sys.executable, "-m", "bite_cli.main", "router", *where]
         with self.log.open("ab") as f:
             self.proc = await asyncio.create_subprocess_exec(*cmd, stdout=f, stderr=f, start_new_session=True)
         for _ in range(READY_TRIES):

@@ -2,7 +2,9 @@
 
 :meth:`ChaosResult.table` is fault x invariant x runs x violations with the seeds of the failing
 runs (each replays with ``--runs 1 --seed S``); :meth:`ChaosResult.figures` adds, per fault, the
-median wall time, how fast the team reacted, and what the agents refused, by class.
+median wall time, how fast the team reacted, and what the agents refused, by class; and, for
+the runs with a forger, each forged class sent and how many of those the router denied (never
+reached the team, as the witness saw it).
 """
 
 from __future__ import annotations
@@ -28,6 +30,9 @@ class RunResult:
     detect_s: float | None = None  # from the fault to the first unfaulted agent giving up
     folder: str = ""
     rejected: dict[str, int] = field(default_factory=dict)  # by class, summed over the agents
+    denied: dict[str, int] = field(default_factory=dict)  # forged, never reached the team: "<forger>:<class>"
+    sent: dict[str, int] = field(default_factory=dict)  # forged and sent: "<forger>:<class>"
+    lab: bool = False  # the router had mutual TLS and the lab ACL
 
 
 @dataclass
@@ -63,6 +68,21 @@ class ChaosResult:
                     refused[k] = refused.get(k, 0) + n
             ref = ", ".join(f"{k} {n}" for k, n in sorted(refused.items())) or "-"
             lines.append(f"{f:<15} {len(runs):>4} {walls[len(walls) // 2]:>15.1f} {span:>22}  {ref}")
+        forged = [r for r in self.runs if r.denied]
+        if forged:
+            lines += ["", f"{'fault':<15} {'forged message class':<28} {'sent':>6} {'denied by router':>16}"]
+            for f in dict.fromkeys(r.plan.fault for r in forged):
+                sent: dict[str, int] = {}
+                denied: dict[str, int] = {}
+                for r in forged:
+                    if r.plan.fault == f:
+                        for k, n in r.sent.items():
+                            sent[k] = sent.get(k, 0) + n
+                            if k in r.denied:
+                                denied[k] = denied.get(k, 0) + r.denied[k]
+                for k in sorted(sent):
+                    shown = str(denied[k]) if k in denied else "not witnessed"
+                    lines.append(f"{f:<15} {k:<28} {sent[k]:>6} {shown:>16}")
         return "\n".join(lines)
 
     def to_json(self) -> bytes:

@@ -9,6 +9,13 @@ default), a :class:`~bite.bus.tap.Tap` straight on the router recording the
 exited, or at the cap (then what is left is killed and reported as hung); the history is written
 to ``out`` and checked. :func:`run_chaos` does that for every fault and run and gathers the
 :class:`~bite.chaos.report.ChaosResult`.
+
+With ``lab=True`` the run is deployed as a lab (:mod:`.lab`): the router runs the lab config
+(mutual TLS, the ACL), each agent connects through its proxy with its own certificate, the tap
+and the witness as the operator, and the forgery comes from two clients: ``mallory`` (a valid
+certificate no ACL rule names) and ``insider-<robot>`` (a real robot's certificate, forging
+under the other robots' keys). On a plain router one ``stranger`` forges. A
+:class:`~bite.chaos.witness.Witness` counts which forged messages reached the team.
 """
 
 from __future__ import annotations
@@ -28,6 +35,7 @@ import structlog
 
 from ..assembly import start_pose
 from ..bus import BusConfig
+from ..bus.messages import DecisionRecord
 from ..bus.session import free_port
 from ..bus.tap import Tap
 from ..config import AgentConfig, AiboDrive, read_report
@@ -37,11 +45,13 @@ from ..team import agent_command
 from .checker import check
 from .forge import Forger
 from .history import AgentEnd, History
+from .lab import OPERATOR, STRANGER, Lab
 from .links import LinkProfile
 from .nemesis import FaultPlan, inject, plan
 from .procs import RouterProcess, rejections
 from .proxy import LinkProxy
 from .report import ChaosResult, RunResult
+from .witness import Witness
 
 __all__ = ["run_chaos", "run_once"]
 
@@ -53,20 +63,30 @@ class _Run:
     """The running team of one run; the nemesis acts on it through the Cluster methods."""
 
     def __init__(
-        self, team: Team, template: AgentConfig, p: FaultPlan, folder: Path, link: LinkProfile | None = None
+        self,
+        team: Team,
+        template: AgentConfig,
+        p: FaultPlan,
+        folder: Path,
+        link: LinkProfile | None = None,
+        lab: Lab | None = None,
+        port: int = 0,
     ) -> None:
         self.link = link
         self.team = team
         self.template = template
         self.plan = p
         self.folder = folder
-        self.history = History(p.fault, p.seed, list(team.robots))
-        self.router = RouterProcess(free_port(), folder / "router.log")
+        self.lab = lab
+        self.history = History(p.fault, p.seed, list(team.robots), lab=lab is not None)
+        port = lab.port if lab is not None else port or free_port()
+        self.router = RouterProcess(port, folder / "router.log", lab.router_file if lab is not None else None)
         self.upstream = ("127.0.0.1", self.router.port)
         self.proxies: dict[str, LinkProxy] = {}
         self.procs: dict[str, asyncio.subprocess.Process] = {}
         self.ended: dict[str, float] = {}
-        self.forger: Forger | None = None
+        self.forgers: list[Forger] = []
+        self.witness: Witness | None = None
         self.sims: SimFleet | None = None
         self.started = asyncio.Event()
         self.lease_ms = template.bus.lease_ms
@@ -117,16 +137,39 @@ class _Run:
         await self._start_agent(robot, f"{robot}#dup")
 
     async def forge(self, victim: str) -> None:
-        if self.forger is not None:
-            await self.forger.forge(victim)
+        for f in self.forgers:
+            await f.forge(victim)
 
     def withdraw_forged_tokens(self) -> None:
-        if self.forger is not None:
-            self.forger.withdraw_tokens()
+        for f in self.forgers:
+            f.withdraw_tokens()
 
     async def flood(self, count: int) -> None:
-        if self.forger is not None:
-            await self.forger.flood(count)
+        for f in self.forgers:
+            await f.flood(count)
+
+    # -- who connects how ------------------------------------------------------------------------
+
+    def _client(self, name: str) -> BusConfig:
+        """A harness client of the router: with ``name``'s certificate in lab mode, plain otherwise."""
+        if self.lab is not None:
+            return self.lab.client(name, self.lease_ms)
+        return BusConfig(connect=(self.router.endpoint,), lease_ms=self.lease_ms)
+
+    async def _open_forgers(self) -> None:
+        """The witness, then the forging clients (two in lab mode, one otherwise)."""
+        mission, robots = self.team.spec.mission, self.team.robots
+        self.witness = await Witness(mission, self._client(OPERATOR)).__aenter__()
+        who: list[tuple[str, str | None, BusConfig]]
+        if self.lab is None:
+            who = [("stranger", None, self._client("stranger"))]
+        else:  # the insider holds the certificate of a robot that is not the plan's victim
+            insider = next((r for r in robots if r not in self.plan.targets), robots[0])
+            who = [(STRANGER, None, self._client(STRANGER)), (f"insider-{insider}", insider, self._client(insider))]
+        for name, identity, config in who:
+            f = Forger(mission, config, robots, name=name, identity=identity, witness=self.witness)
+            self.forgers.append(await f.__aenter__())
+            self.note("forger", name=name, certificate=identity or (name if self.lab else "none"))
 
     # -- the run --------------------------------------------------------------------------------
 
@@ -134,7 +177,9 @@ class _Run:
         proxy = LinkProxy(process, self.upstream, self.link, seed=zlib.crc32(f"{self.plan.seed}:{process}".encode()))
         self.proxies[process] = proxy
         self._relays.append(self._tg.create_task(proxy.serve(), name=f"proxy:{process}"))
-        bus = msgspec.structs.replace(self.template.bus, connect=(proxy.endpoint,), zenoh_config=None)
+        endpoint = Lab.endpoint(proxy.port) if self.lab is not None else proxy.endpoint
+        tls = self.lab.agent_tls(robot) if self.lab is not None else {}  # a duplicate holds the robot's own
+        bus = msgspec.structs.replace(self.template.bus, connect=(endpoint,), zenoh_config=None, **tls)
         cfg = msgspec.structs.replace(self.template, robot=robot, bus=bus)
         if self.sims is not None and isinstance(cfg.driver, AiboDrive):
             offset = self.sims.config.ports.controller - 10020
@@ -159,6 +204,11 @@ class _Run:
     async def _record(self, tap: Tap) -> None:
         async for event in tap.events():
             self.history.record(event)
+            msg = event.message
+            for f in self.forgers:  # in lab mode a forger cannot subscribe: it learns from the tap
+                f.learn(event.key)
+                if isinstance(msg, DecisionRecord):
+                    f.learn_instance(msg.subteam, msg.instance)
             if self.history.started and not self.started.is_set():
                 self.started.set()
 
@@ -177,14 +227,15 @@ class _Run:
 
     async def run(self, cap_s: float) -> None:
         """Run the team under the plan until every agent exited, or ``cap_s``."""
-        self.note("plan", **{"fault": self.plan.fault, "at": self.plan.at, **self.plan.detail})
+        self.note(
+            "plan", **{"fault": self.plan.fault, "at": self.plan.at, "lab": self.lab is not None, **self.plan.detail}
+        )
         await self.router.start()
-        tap = Tap(self.team.spec.mission, BusConfig(connect=(self.router.endpoint,), lease_ms=self.lease_ms))
-        forger = Forger(self.team.spec.mission, (self.router.endpoint,), self.team.robots, self.lease_ms)
+        tap = Tap(self.team.spec.mission, self._client(OPERATOR))
         try:
             await tap.start()
             if self.plan.fault in ("forge", "flood"):
-                self.forger = await forger.__aenter__()
+                await self._open_forgers()
             drive = self.template.driver
             if isinstance(drive, AiboDrive):
                 base = FleetConfig(seed=self.plan.seed)
@@ -226,10 +277,14 @@ class _Run:
                         t.cancel()
         finally:
             self.history.tap_malformed, self.history.tap_overflow = tap.malformed, tap.overflow
-            self.history.forged = dict(forger.sent)
+            self.history.forged = {f"{f.name}:{k}": n for f in self.forgers for k, n in f.sent.items()}
+            if self.witness is not None:
+                self.history.reached = dict(self.witness.reached)
             await tap.close()
-            if self.forger is not None:
-                await forger.__aexit__(None, None, None)
+            for f in self.forgers:
+                await f.__aexit__(None, None, None)
+            if self.witness is not None:
+                await self.witness.__aexit__(None, None, None)
             if self.sims is not None:
                 await self.sims.close()
             await self.router.kill()
@@ -289,10 +344,15 @@ async def run_once(
     cap_s: float = 60.0,
     grace_s: float = 2.0,
     link: LinkProfile | None = None,
+    lab: bool = False,
 ) -> RunResult:
-    """One run of ``team`` under ``p`` (every agent's link shaped by ``link``); history to ``folder``."""
+    """One run of ``team`` under ``p`` (every agent's link shaped by ``link``); history to ``folder``.
+
+    With ``lab`` the run's router has mutual TLS and the lab ACL (a fresh PKI under ``folder/pki``).
+    """
     await asyncio.to_thread(folder.mkdir, parents=True, exist_ok=True)
-    run = _Run(team, template, p, folder, link)
+    setup = await asyncio.to_thread(Lab.make, team, folder, free_port()) if lab else None
+    run = _Run(team, template, p, folder, link, setup)
     t0 = time.time()
     await run.run(cap_s)
     h = run.history
@@ -311,7 +371,9 @@ async def run_once(
     for e in h.ends:
         for k, n in e.rejected.items():
             rejected[k] = rejected.get(k, 0) + n
-    return RunResult(p, violations, round(time.time() - t0, 2), outcome, detect, str(folder), rejected)
+    return RunResult(
+        p, violations, round(time.time() - t0, 2), outcome, detect, str(folder), rejected, h.denied(), h.forged, h.lab
+    )
 
 
 async def run_chaos(
@@ -326,14 +388,19 @@ async def run_chaos(
     grace_s: float = 2.0,
     link: LinkProfile | None = None,
     progress: Callable[[RunResult], None] | None = None,
+    lab: bool = False,
 ) -> ChaosResult:
-    """Every fault ``runs`` times (seeds ``seed``, ``seed + 1``, ...); histories under ``out``."""
+    """Every fault ``runs`` times (seeds ``seed``, ``seed + 1``, ...); histories under ``out``.
+
+    ``lab``: every run on a lab router (mutual TLS, ACL), see :func:`run_once`.
+    """
     result = ChaosResult()
     lease_s = template.bus.lease_ms / 1e3
     for fault in faults:
         for k in range(runs):
             p = plan(fault, seed + k, team.robots, lease_s)
-            r = await run_once(team, template, p, out / f"{fault}-{seed + k}", cap_s=cap_s, grace_s=grace_s, link=link)
+            folder = out / f"{fault}-{seed + k}"
+            r = await run_once(team, template, p, folder, cap_s=cap_s, grace_s=grace_s, link=link, lab=lab)
             result.runs.append(r)
             if progress is not None:
                 progress(r)
