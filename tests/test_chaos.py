@@ -1,4 +1,4 @@
-"""bite chaos: the link proxy, the nemesis's plans, the checker's invariants, and a quick real run."""
+"""bite chaos: the link proxy, the nemesis's plans, the checker's invariants, lab mode, and quick real runs."""
 
 from __future__ import annotations
 
@@ -10,12 +10,17 @@ from pathlib import Path
 
 import pytest
 
+from bite.bus import Router, free_port
+from bite.bus.keyexpr import Keys
 from bite.bus.messages import DecisionRecord
+from bite.bus.rogue import RogueClient
 from bite.chaos import FAULTS, History, LinkProxy, check, link_profile, plan
 from bite.chaos.checker import fault_class
-from bite.chaos.history import AgentEnd
+from bite.chaos.history import AgentEnd, Liveness
+from bite.chaos.lab import OPERATOR, Lab
 from bite.chaos.links import LinkProfile
 from bite.chaos.procs import rejections
+from bite.chaos.witness import Witness
 from bite.errors import ConfigError
 from bite.spec import load_team
 
@@ -181,6 +186,7 @@ def test_integrity_flags_crashes_forged_failures_and_an_unrefused_duplicate() ->
     """A traceback, a mission downed by forgery and two agents of one id that both ran are violations."""
     team = load_team(str(FORMATION), "1")
     h = _history("forge", [], {"a": "done", "b": "failed", "c": "done"})
+    h.lab = True  # in lab mode forged input must take no agent down
     h.ends[0] = AgentEnd(robot="a", process="a", exit_code=1, status="failed", traceback="Traceback\nKeyError: 'x'")
     found = [v.detail for v in check(h, team, 2.0) if v.invariant == "integrity"]
     assert any("KeyError" in d for d in found) and any("b ended failed" in d for d in found)
@@ -217,6 +223,61 @@ def test_pause_faults_are_judged_by_their_length_and_rejections_are_classed() ->
     assert rejections(log + "\nnot json") == {"malformed": 1, "oversized": 1, "impersonation": 1}
 
 
+def test_lab_forgery_must_change_nothing_and_never_get_past_the_acl() -> None:
+    """In lab mode a forged message the witness saw arrive, or a stranger's token, breaks integrity."""
+    team = load_team(str(FORMATION), "1")
+    h = _history("forge", [])
+    h.lab = True
+    h.forged = {"mallory:done": 6, "insider-a:inform": 2, "mallory:victim_token": 2}
+    h.reached = {"mallory:done": 0}
+    assert check(h, team, 2.0) == []
+    assert h.denied() == {"mallory:done": 6, "insider-a:inform": 2}  # a token under a real id is not witnessed
+    h.reached = {"insider-a:inform": 1}
+    h.liveness.append(Liveness(t=1.0, robot="zz-mallory", kind="joined"))
+    found = [v.detail for v in check(h, team, 2.0) if v.invariant == "integrity"]
+    assert any("1 forged insider-a:inform message(s) got past the ACL" in d for d in found)
+    assert any("'zz-mallory' got past the ACL" in d for d in found)
+
+
+def test_plain_forgery_promises_an_end_with_a_cause_within_the_mission_bound_and_counted_refusals() -> None:
+    """On a plain router a stranded agent is noted, not failed, while the cap is under mission_timeout."""
+    team = load_team(str(FORMATION), "1")
+    h = _history("forge", [], {"a": "done", "b": "failed", "c": "done"})  # b failed with an error: allowed
+    h.ends[2] = AgentEnd(robot="c", process="c", exit_code=130, status="stopped", error="stopped", hung=True)
+    h.note(60.0, "cap_reached", cap_s=60.0)
+    assert check(h, team, 2.0) == []
+    assert [n.detail["process"] for n in h.noted("stranded")] == ["c"]
+    h.notes = [n for n in h.notes if n.event != "cap_reached"]
+    h.note(700.0, "cap_reached", cap_s=700.0)  # past mission_timeout + lease + grace: a real hang
+    assert [v.invariant for v in check(h, team, 2.0)] == ["termination"]
+    h.ends[1] = AgentEnd(robot="b", process="b", exit_code=1, status="failed", error="no report (killed?)")
+    h.forged, h.reached = {"stranger:garbage": 2}, {"stranger:garbage": 2}  # arrived, and nobody refused it
+    found = [v.detail for v in check(h, team, 2.0) if v.invariant == "integrity"]
+    assert any("b ended failed without a cause" in d for d in found)
+    assert any("2 malformed payload(s) arrived, none refused" in d for d in found)
+    flood = _history("flood", [], {"a": "done", "b": "failed", "c": "done"})
+    assert any("b ended failed" in v.detail for v in check(flood, team, 2.0))  # a plain flood must change nothing
+
+
+async def test_the_witness_sees_what_the_acl_lets_through_and_nothing_it_denies(tmp_path: Path) -> None:
+    """On a lab router robot a's put under its own key reaches the witness; its put under b's key does not."""
+    pytest.importorskip("cryptography")
+    team = load_team(str(FORMATION), "1")
+    lab = Lab.make(team, tmp_path, free_port())
+    keys = Keys(team.spec.mission)
+    async with Router(config_file=str(lab.router_file)), Witness(team.spec.mission, lab.client(OPERATOR, 2000)) as w:
+        async with RogueClient(lab.client("a", 2000)) as a:
+            forged, own = b"forged under b's key", b"a's own marker"
+            w.register(forged, "a:forged")
+            w.register(own, "a:own")
+            assert a.put(keys.inform("team", "b"), forged)  # zenoh accepts it locally; the router denies it
+            async with asyncio.timeout(10):
+                while not w.reached.get("a:own"):  # re-sent while the routes settle; order per publisher holds
+                    a.put(keys.inform("team", "a"), own)
+                    await asyncio.sleep(0.05)
+    assert "a:forged" not in w.reached
+
+
 # -- a real run ------------------------------------------------------------------------------------
 
 
@@ -235,6 +296,27 @@ def test_bite_chaos_quick_runs_real_processes_and_prints_the_table(tmp_path: Pat
         assert any(n["event"] == "fault_start" for n in history["notes"])
     assert (proc.returncode == 1) == ("replay: bite chaos" in proc.stdout)
     assert (out / "table.txt").read_text().startswith("fault")
+
+
+@pytest.mark.timeout(120)
+def test_bite_chaos_lab_forge_changes_nothing_and_every_forgery_is_denied(tmp_path: Path) -> None:
+    """`bite chaos --lab --faults forge`: mallory and an insider forge, the ACL denies all, the team ends done."""
+    pytest.importorskip("cryptography")
+    out = tmp_path / "chaos"
+    cmd = [sys.executable, "-m", "bite_cli.main", "chaos", str(FORMATION), "--lab", "--faults", "forge", "--runs", "1"]
+    proc = subprocess.run(
+        [*cmd, "--out", str(out), "--cap", "40"], capture_output=True, text=True, timeout=110, cwd=ROOT
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    history = json.loads((out / "forge-0" / "history.json").read_text())
+    assert history["lab"] and (out / "forge-0" / "pki" / "mallory.pem").exists()
+    assert [e["status"] for e in history["ends"]] == ["done", "done", "done"]
+    forgers = {k.split(":")[0] for k in history["forged"]}
+    assert "mallory" in forgers and any(f.startswith("insider-") for f in forgers)
+    assert history["forged"].get("mallory:inform") and not any(history["reached"].values())
+    rows = [ln.split() for ln in proc.stdout.splitlines() if ln.startswith("forge ") and ":" in ln]
+    assert rows and all(r[2] == r[3] for r in rows if r[3].isdigit())  # every witnessed class: denied == sent
+    assert "denied by the router" in proc.stdout
 
 
 # -- bite experiment --link -------------------------------------------------------------------------
