@@ -33,6 +33,7 @@ class RunResult:
     denied: dict[str, int] = field(default_factory=dict)  # forged, never reached the team: "<forger>:<class>"
     sent: dict[str, int] = field(default_factory=dict)  # forged and sent: "<forger>:<class>"
     lab: bool = False  # the router had mutual TLS and the lab ACL
+    stranded: list[str] = field(default_factory=list)  # still running at the cap, within the mission's bound
 
 
 @dataclass
@@ -55,8 +56,10 @@ class ChaosResult:
         return "\n".join(lines)
 
     def figures(self) -> str:
-        """Per fault: runs, median wall time, reaction times (first agent to give up), refusals."""
-        lines = [f"{'fault':<15} {'runs':>4} {'median wall (s)':>15} {'reaction (s), min-max':>22}  refused"]
+        """Per fault: runs, median wall time, reaction times (first agent to give up), agents stranded, refusals."""
+        lines = [
+            f"{'fault':<15} {'runs':>4} {'median wall (s)':>15} {'reaction (s), min-max':>22} {'stranded':>8}  refused"
+        ]
         for f in dict.fromkeys(r.plan.fault for r in self.runs):
             runs = [r for r in self.runs if r.plan.fault == f]
             walls = sorted(r.wall_s for r in runs)
@@ -67,7 +70,9 @@ class ChaosResult:
                 for k, n in r.rejected.items():
                     refused[k] = refused.get(k, 0) + n
             ref = ", ".join(f"{k} {n}" for k, n in sorted(refused.items())) or "-"
-            lines.append(f"{f:<15} {len(runs):>4} {walls[len(walls) // 2]:>15.1f} {span:>22}  {ref}")
+            stranded = sum(len(r.stranded) for r in runs)
+            wall = walls[len(walls) // 2]
+            lines.append(f"{f:<15} {len(runs):>4} {wall:>15.1f} {span:>22} {stranded:>8}  {ref}")
         forged = [r for r in self.runs if r.denied]
         if forged:
             lines += ["", f"{'fault':<15} {'forged message class':<28} {'sent':>6} {'denied by router':>16}"]

@@ -367,12 +367,23 @@ async def run_once(
         if reactions:
             detect = round(min(reactions) - start[0].t, 3)
     outcome = " ".join(f"{e.process}:{e.status}({e.exit_code})" for e in h.ends)
+    stranded = [str(n.detail["process"]) for n in h.noted("stranded")]
     rejected: dict[str, int] = {}
     for e in h.ends:
         for k, n in e.rejected.items():
             rejected[k] = rejected.get(k, 0) + n
     return RunResult(
-        p, violations, round(time.time() - t0, 2), outcome, detect, str(folder), rejected, h.denied(), h.forged, h.lab
+        p,
+        violations,
+        round(time.time() - t0, 2),
+        outcome,
+        detect,
+        str(folder),
+        rejected,
+        h.denied(),
+        h.forged,
+        h.lab,
+        stranded,
     )
 
 
