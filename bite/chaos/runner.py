@@ -70,7 +70,6 @@ class _Run:
         folder: Path,
         link: LinkProfile | None = None,
         lab: Lab | None = None,
-        port: int = 0,
     ) -> None:
         self.link = link
         self.team = team
@@ -79,7 +78,7 @@ class _Run:
         self.folder = folder
         self.lab = lab
         self.history = History(p.fault, p.seed, list(team.robots), lab=lab is not None)
-        port = lab.port if lab is not None else port or free_port()
+        port = lab.port if lab is not None else free_port()
         self.router = RouterProcess(port, folder / "router.log", lab.router_file if lab is not None else None)
         self.upstream = ("127.0.0.1", self.router.port)
         self.proxies: dict[str, LinkProxy] = {}
