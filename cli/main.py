@@ -601,6 +601,11 @@ def chaos(
         profile = link_profile(link)
     except ConfigError as exc:
         problems.append(str(exc))
+    if lab:
+        try:
+            import cryptography  # noqa: F401  (the lab PKI is made with it)
+        except ImportError:
+            problems.append("--lab makes a PKI per run and needs the cryptography package: pip install 'bite[lab]'")
     if problems:
         for p in problems:
             print(f"error: {p}", file=sys.stderr)
