@@ -285,7 +285,7 @@ async def test_the_witness_sees_what_the_acl_lets_through_and_nothing_it_denies(
 def test_bite_chaos_quick_runs_real_processes_and_prints_the_table(tmp_path: Path) -> None:
     """`bite chaos --quick` runs kill, pause and forge against real agents and prints every invariant's row."""
     out = tmp_path / "chaos"
-    cmd = [sys.executable, "-m", "bite_cli.main", "chaos", str(FORMATION), "--quick", "--out", str(out), "--cap", "40"]
+    cmd = [sys.executable, "-m", "bite_cli.main", "chaos", str(FORMATION), "--quick", "--out", str(out), "--cap", "30"]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=280, cwd=ROOT)
     assert proc.returncode in (0, 1), proc.stderr  # 1 means it found violations: findings, not errors
     for fault in ("kill", "pause", "forge"):
@@ -305,7 +305,7 @@ def test_bite_chaos_lab_forge_changes_nothing_and_every_forgery_is_denied(tmp_pa
     out = tmp_path / "chaos"
     cmd = [sys.executable, "-m", "bite_cli.main", "chaos", str(FORMATION), "--lab", "--faults", "forge", "--runs", "1"]
     proc = subprocess.run(
-        [*cmd, "--out", str(out), "--cap", "40"], capture_output=True, text=True, timeout=110, cwd=ROOT
+        [*cmd, "--out", str(out), "--cap", "30"], capture_output=True, text=True, timeout=110, cwd=ROOT
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     history = json.loads((out / "forge-0" / "history.json").read_text())
