@@ -3,9 +3,9 @@
 A teammate that vanishes without saying it is done is noticed by liveliness at once when its
 process dies, or after the lease (``BusConfig.lease_ms``, 2 s by default) when it freezes or is
 cut off. After a grace of ``LOSS_GRACE`` (its final "done" state may still be on the way) the
-mission aborts with :class:`~bite.errors.PeerLostError`, goes on with a warning when the spec
-says ``on_member_lost: continue``, or also has the kernel re-run the nearest allocation among the
-survivors with ``on_member_lost: reallocate``.
+kernel re-runs the nearest allocation among the survivors (``on_member_lost: reallocate``, the
+default), the mission goes on with a warning (``continue``), or it aborts with
+:class:`~bite.errors.PeerLostError` (``abort``).
 
 Losing the router is told apart: the bus says when this client lost its router (``Bus.cut_off``;
 it keeps the membership as it was meanwhile), and losing every teammate at once means the same in

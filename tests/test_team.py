@@ -115,7 +115,9 @@ async def test_three_agent_processes_through_a_router_process(spec_copy: Path, t
 
 
 async def test_a_killed_agent_is_noticed_and_the_others_stop_cleanly(spec_copy: Path, tmp_path: Path) -> None:
-    """Killing one agent mid-mission ends the others with a clear error instead of a hang."""
+    """With ``on_member_lost: abort``, killing one agent mid-mission ends the others with a clear error."""
+    text = spec_copy.read_text().replace("settings:\n", "settings:\n  on_member_lost: abort\n", 1)
+    spec_copy.write_text(text)
     router, endpoint = await start_router()
     monitor = Bus("formation", "monitor", BusConfig(connect=(endpoint,)))
     walking = asyncio.Event()
@@ -258,9 +260,8 @@ async def test_sigterm_stops_an_agent_in_order(spec_copy: Path, tmp_path: Path) 
 
 @pytest.fixture
 def reallocating(spec_copy: Path) -> Path:
-    """The formation example with ``on_member_lost: reallocate``."""
-    text = spec_copy.read_text().replace("settings:\n", "settings:\n  on_member_lost: reallocate\n", 1)
-    spec_copy.write_text(text)
+    """The formation example, whose ``on_member_lost`` is the default: ``reallocate``."""
+    assert "on_member_lost" not in spec_copy.read_text()
     return spec_copy
 
 

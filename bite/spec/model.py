@@ -88,7 +88,7 @@ class Settings(_Strict, frozen=True):
     timeouts: Annotated[dict[str, float], msgspec.Meta(description="interaction name -> seconds")] = {}
     join_timeout: float = 30.0
     mission_timeout: float = 600.0
-    on_member_lost: Literal["abort", "continue", "reallocate"] = "abort"
+    on_member_lost: Literal["abort", "continue", "reallocate"] = "reallocate"
     on_split: Literal["fail", "warn"] = "fail"  # members committed different results for one instance
     router_outage: float = 10.0  # seconds to wait for the team when this robot loses every teammate at once
 
