@@ -114,10 +114,16 @@ async def test_three_agent_processes_through_a_router_process(spec_copy: Path, t
         assert rep["status"] == "done" and rep["stats"]["decisions"] == 7
 
 
-async def test_a_killed_agent_is_noticed_and_the_others_stop_cleanly(spec_copy: Path, tmp_path: Path) -> None:
+@pytest.fixture
+def aborting(spec_copy: Path) -> Path:
+    """The formation example with ``on_member_lost: abort``."""
+    spec_copy.write_text(spec_copy.read_text().replace("settings:\n", "settings:\n  on_member_lost: abort\n", 1))
+    return spec_copy
+
+
+async def test_a_killed_agent_is_noticed_and_the_others_stop_cleanly(aborting: Path, tmp_path: Path) -> None:
     """With ``on_member_lost: abort``, killing one agent mid-mission ends the others with a clear error."""
-    text = spec_copy.read_text().replace("settings:\n", "settings:\n  on_member_lost: abort\n", 1)
-    spec_copy.write_text(text)
+    spec_copy = aborting
     router, endpoint = await start_router()
     monitor = Bus("formation", "monitor", BusConfig(connect=(endpoint,)))
     walking = asyncio.Event()
