@@ -37,6 +37,7 @@ from .conditions import Value
 from .errors import TaskworkError
 from .graph import Behavior, BehaviorGraph
 from .hierarchy import WHOLE_TEAM, TeamHierarchy
+from .inline import bounded
 from .interaction import ChannelFactory
 from .links import Atomic, ConditionLink, Finished, Inbox, Lost, Observer, Ready, Resolver, Services, Truths, Wake
 from .run import GraphRun, Reexpand
@@ -195,13 +196,20 @@ class Control(GraphRun):
         try:
             if has_setup:
                 await atomic.setup()  # type: ignore[attr-defined]
-                await self.inbox.queue.put(Ready(frame.id))
+                await self._tell(Ready(frame.id))
             await atomic.run()
         except asyncio.CancelledError:
             raise
         except Exception as exc:  # a taskwork bug ends the run, reported by the kernel loop
             error = exc
-        await self.inbox.queue.put(Finished(frame.id, error))
+        await self._tell(Finished(frame.id, error))
+
+    async def _tell(self, event: Ready | Finished) -> None:
+        """Queue a behavior's event for the loop (waiting only while the inbox is full)."""
+        try:
+            self.inbox.queue.put_nowait(event)
+        except asyncio.QueueFull:
+            await self.inbox.queue.put(event)
 
     async def _end(self, frame: Frame) -> None:
         if self._leaf is not None and self._leaf.frame.id == frame.id:
@@ -216,10 +224,8 @@ class Control(GraphRun):
             leaf.task.cancel()
             await asyncio.wait({leaf.task}, timeout=STOP_TIMEOUT)
         try:
-            async with asyncio.timeout(STOP_TIMEOUT):
-                await leaf.atomic.stop()
-        except TimeoutError:
-            _log.warning("behavior_stop_timed_out", behavior=leaf.frame.name, seconds=STOP_TIMEOUT)
+            if not await bounded(leaf.atomic.stop(), STOP_TIMEOUT):  # no timer unless stop waits
+                _log.warning("behavior_stop_timed_out", behavior=leaf.frame.name, seconds=STOP_TIMEOUT)
         except Exception as exc:
             _log.error("behavior_stop_failed", behavior=leaf.frame.name, exc_info=exc)
 
@@ -227,6 +233,8 @@ class Control(GraphRun):
 
     async def _sync(self, deciding: Frame | None) -> None:
         """Tell the world model the stack and wait for truths at least as new as it."""
+        if not self._watched:
+            return  # no world model: nothing can hold, nothing to wait for
         self._version += 1
         await self.conditions.stack_changed(self.stack.frames, self._version, deciding)
         while self._truths.version < self._version:

@@ -196,9 +196,16 @@ class Interaction(Generic[S]):
     talks: bool = True
     fallback: Callable[[InteractionContext[S]], Result | None] | None = None
     doc: str = ""
+    single: str | None = field(default=None, init=False, repr=False, compare=False)
+    """The graph's only node when the graph is one atomic step (no next, no points), else None:
+    the kernel then runs that step where it stands, without a nested run (the same semantics)."""
 
     def __post_init__(self) -> None:
         check_interaction(self.name, self.kind, self.graph, self.steps, self.state, self.timeout, Step)
+        g = self.graph
+        b = g[g.start]
+        alone = len(g.behaviors) == 1 and b.atomic and not b.next and not b.points
+        object.__setattr__(self, "single", g.start if alone else None)
 
     def new_state(self) -> S:
         """The fresh state of one instance of this protocol."""

@@ -41,6 +41,7 @@ import structlog
 from .errors import InteractionError, InteractionFailed, InteractionTimeout, origin
 from .graph import Behavior, BehaviorGraph, Point
 from .hierarchy import WHOLE_TEAM, TeamHierarchy
+from .inline import bounded
 from .interaction import (
     AllocateResult,
     Channel,
@@ -147,8 +148,11 @@ class GraphRun:
     """One robot's run of one behavior graph: the stack, Algorithm 1, and the points.
 
     Subclasses say how line 4 executes (:meth:`_execute`), whether conditions are watched
-    (:meth:`_sync`, :meth:`_holds`, :meth:`_next_event`), and how a leaf starts and stops.
+    (``_watched``; then :meth:`_sync`, :meth:`_holds`, :meth:`_next_event`), and how a leaf starts
+    and stops.
     """
+
+    _watched = False  # no condition link: nothing holds, preconditions count as met, nothing to wait for
 
     def __init__(
         self,
@@ -170,10 +174,11 @@ class GraphRun:
         self.depth = depth
         self.stack = BehaviorStack()
         self.runs: dict[str, int] = {}
-        self._counts: dict[tuple[tuple[str, ...], str], int] = {}
+        self._counts: dict[tuple[tuple[str, ...], str], tuple[int, str]] = {}  # instances opened, key base
         obs = services.observer
         watched = depth == 0 or obs.nested  # observer snapshots only when someone listens
         self._watch_stack = watched and type(obs).stack is not Observer.stack
+        self._watch_nested_stack = obs.nested and type(obs).stack is not Observer.stack
         self._watch_interactions = watched and (
             type(obs).interaction_started is not Observer.interaction_started
             or type(obs).interaction_ended is not Observer.interaction_ended
@@ -277,15 +282,18 @@ class GraphRun:
 
     async def _select(self, b: Frame, q: Sequence[str]) -> str:
         """Lines 8c-8d: wait until some next behavior is enabled, then Decide if there are several."""
-        await self._sync(b)
-        while True:
-            for f in self.stack:
-                if self._holds("until", f.behavior):
-                    raise _Preempted(f)
-            enabled = tuple(s for s in q if self._holds("when", self.graph[s]))
-            if enabled:
-                break
-            await self._next_event()
+        if not self._watched:  # nothing holds, every precondition counts as met: no wait
+            enabled = tuple(q)
+        else:
+            await self._sync(b)
+            while True:
+                for f in self.stack:
+                    if self._holds("until", f.behavior):
+                        raise _Preempted(f)
+                enabled = tuple(s for s in q if self._holds("when", self.graph[s]))
+                if enabled:
+                    break
+                await self._next_event()
         if len(q) == 1:
             return q[0]
         return await self._decide(b, enabled)
@@ -341,8 +349,9 @@ class GraphRun:
         svc = self.services
         interaction = svc.resolve(point.protocol)
         key = (frame.path, point.kind)
-        n = self._counts[key] = self._counts.get(key, 0) + 1
-        instance = f"{self.prefix}{'.'.join(frame.path)}~{point.kind}~{n}"
+        n, base = self._counts.get(key) or (0, f"{self.prefix}{'.'.join(frame.path)}~{point.kind}~")
+        self._counts[key] = (n + 1, base)
+        instance = f"{base}{n + 1}"
         members = self._members(frame)
         channel: Channel
         if not interaction.talks:  # cheap: nothing opened on the bus for a protocol that sends nothing
@@ -367,15 +376,18 @@ class GraphRun:
             runs=dict(self.runs),
             facts=svc.facts,
         )
-        loop = asyncio.get_running_loop()
-        t0 = loop.time()
         watch = self._watch_interactions
+        t0 = 0.0
         if watch:
+            t0 = asyncio.get_running_loop().time()
             svc.observer.interaction_started(self, ctx)
         outcome = "ok"
         token = DECISION.set(instance)
         try:
-            result = await InteractionRun(interaction, ctx, svc, depth=self.depth + 1).run()
+            if interaction.single is not None and not self._watch_nested_stack:
+                result = await _run_single(interaction, ctx)  # a one-step graph: no nested run needed
+            else:
+                result = await InteractionRun(interaction, ctx, svc, depth=self.depth + 1).run()
             wrong = invalid(result, ctx, self.graph, frame.members)
             if wrong:  # a bug, or a forged or stale message the protocol adopted
                 raise InteractionFailed(interaction.name, instance, f"invalid result: {wrong}")
@@ -385,16 +397,19 @@ class GraphRun:
                 fallback = None
             if fallback is None:
                 if watch:
-                    svc.observer.interaction_ended(self, ctx, loop.time() - t0, f"failed: {exc.reason}")
+                    svc.observer.interaction_ended(
+                        self, ctx, asyncio.get_running_loop().time() - t0, f"failed: {exc.reason}"
+                    )
                 raise
             result, outcome = fallback, f"fallback: {exc.reason}"
             ctx.result = fallback  # observers record what the fallback chose
         finally:
             DECISION.reset(token)
             channel.close()
-            self._absorb(ctx)
+            if ctx.rejected:
+                self._absorb(ctx)
         if watch:
-            svc.observer.interaction_ended(self, ctx, loop.time() - t0, outcome)
+            svc.observer.interaction_ended(self, ctx, asyncio.get_running_loop().time() - t0, outcome)
         return result
 
     def _absorb(self, ctx: InteractionContext) -> None:
@@ -464,39 +479,73 @@ class InteractionRun(GraphRun):
         top = self.stack.top
         if not top.behavior.atomic:
             raise InteractionFailed(self.interaction.name, self.ctx.instance, f"nothing to run under {top.name!r}")
-        step = self._make_step(top)
+        step = _make_step(self.interaction, self.ctx, top)
         try:
             await step.run()
         except (asyncio.CancelledError, InteractionError):
-            await self._stop(step)
+            await _stop_step(self.interaction, step)
             raise
         except Exception as exc:  # a bug in a step is the protocol's failure: its fallback runs
-            _log.error("protocol_step_failed", protocol=self.interaction.name, step=top.name, exc_info=exc)
-            raise InteractionFailed(
-                self.interaction.name,
-                self.ctx.instance,
-                f"step {top.name!r} raised {type(exc).__name__}: {exc} ({origin(exc)})",
-            ) from exc
+            raise _step_failed(self.interaction, self.ctx, top, exc) from exc
         return top
 
     def _absorb(self, ctx: InteractionContext) -> None:
         for why, n in ctx.rejected.items():  # the task's decision counts what its sub-protocols dropped
             self.ctx.rejected[why] = self.ctx.rejected.get(why, 0) + n
 
-    def _make_step(self, frame: Frame) -> Atomic:
-        try:
-            return self.interaction.steps[frame.name](self.ctx, frame)
-        except Exception as exc:
-            raise InteractionFailed(
-                self.interaction.name,
-                self.ctx.instance,
-                f"step {frame.name!r} could not be built: {type(exc).__name__}: {exc} ({origin(exc)})",
-            ) from exc
 
-    async def _stop(self, step: Atomic) -> None:
-        if getattr(type(step), "stop", None) is Step.stop:
-            return  # the base step's stop does nothing
-        try:
-            await step.stop()
-        except Exception as exc:
-            _log.warning("protocol_step_stop_failed", protocol=self.interaction.name, exc_info=exc)
+async def _run_single(interaction: Interaction, ctx: InteractionContext) -> Result:
+    """An interaction whose graph is one atomic step, run as :class:`InteractionRun` would run it
+    (its hierarchy, the step's frame, the step bounded by the timeout, the same errors), without
+    the nested run: SF1's and SF2's rules are computed on the spot (S1's caller, say)."""
+    assert interaction.single is not None
+    b = interaction.graph[interaction.single]
+    members = sorted(ctx.members)
+    team = TeamHierarchy(members, {ctx.subteam: members})
+    team.link(b.name, ctx.subteam)
+    ctx.team = team
+    frame = Frame(b, ctx.subteam, ctx.members, (b.name,))
+    step = _make_step(interaction, ctx, frame)
+    try:
+        done = await bounded(step.run(), interaction.timeout)
+    except (asyncio.CancelledError, InteractionError):
+        await _stop_step(interaction, step)
+        raise
+    except Exception as exc:
+        raise _step_failed(interaction, ctx, frame, exc) from exc
+    if not done:
+        await _stop_step(interaction, step)
+        raise InteractionTimeout(interaction.name, ctx.instance, f"no result in {interaction.timeout:g} s")
+    if ctx.result is None:
+        raise InteractionFailed(interaction.name, ctx.instance, "the protocol ended without a result")
+    return ctx.result
+
+
+def _make_step(interaction: Interaction, ctx: InteractionContext, frame: Frame) -> Atomic:
+    try:
+        return interaction.steps[frame.name](ctx, frame)
+    except Exception as exc:
+        raise InteractionFailed(
+            interaction.name,
+            ctx.instance,
+            f"step {frame.name!r} could not be built: {type(exc).__name__}: {exc} ({origin(exc)})",
+        ) from exc
+
+
+def _step_failed(interaction: Interaction, ctx: InteractionContext, frame: Frame, exc: Exception) -> InteractionFailed:
+    """A bug in a step is the protocol's failure (logged with its traceback): its fallback runs."""
+    _log.error("protocol_step_failed", protocol=interaction.name, step=frame.name, exc_info=exc)
+    return InteractionFailed(
+        interaction.name,
+        ctx.instance,
+        f"step {frame.name!r} raised {type(exc).__name__}: {exc} ({origin(exc)})",
+    )
+
+
+async def _stop_step(interaction: Interaction, step: Atomic) -> None:
+    if getattr(type(step), "stop", None) is Step.stop:
+        return  # the base step's stop does nothing
+    try:
+        await step.stop()
+    except Exception as exc:
+        _log.warning("protocol_step_stop_failed", protocol=interaction.name, exc_info=exc)

@@ -1,0 +1,169 @@
+"""Cheap runs: bounded awaits without timers, one-step protocols run without a nested run."""
+
+from __future__ import annotations
+
+import asyncio
+
+import pytest
+
+from bite.interactions import Library
+from bite.interactions.base import single_step
+from bite.kernel import (
+    BehaviorGraph,
+    DecideResult,
+    Frame,
+    GraphRun,
+    InteractionContext,
+    Observer,
+    Step,
+)
+from bite.kernel.inline import bounded
+
+from kernel_helpers import B, Recorder, controls
+from memory import MemoryNet
+
+
+async def test_bounded_returns_at_once_without_arming_a_timer() -> None:
+    """A coroutine that never waits finishes in the call, and no timer is left on the loop."""
+    loop = asyncio.get_running_loop()
+    ran = []
+
+    async def quick() -> None:
+        ran.append(1)
+
+    before = len(loop._scheduled)  # type: ignore[attr-defined]
+    assert await bounded(quick(), 5.0)
+    assert ran == [1] and len(loop._scheduled) == before  # type: ignore[attr-defined]
+
+
+async def test_bounded_resumes_a_coroutine_that_waits() -> None:
+    """A coroutine that suspends gets what it waited for and finishes under the bound."""
+    fut: asyncio.Future[int] = asyncio.get_running_loop().create_future()
+    got = []
+
+    async def waits() -> None:
+        got.append(await fut)
+        await asyncio.sleep(0)
+        got.append(await asyncio.sleep(0, result=7))
+
+    task = asyncio.create_task(bounded(waits(), 5.0))
+    await asyncio.sleep(0)
+    fut.set_result(3)
+    assert await task is True
+    assert got == [3, 7]
+
+
+async def test_bounded_cuts_off_a_slow_coroutine_and_cancels_it() -> None:
+    """Past the bound the coroutine sees CancelledError and bounded says False."""
+    seen = []
+
+    async def slow() -> None:
+        try:
+            await asyncio.Event().wait()
+        except asyncio.CancelledError:
+            seen.append("cancelled")
+            raise
+
+    assert await bounded(slow(), 0.01) is False
+    assert seen == ["cancelled"]
+
+
+async def test_bounded_passes_a_cancellation_and_errors_through() -> None:
+    """Cancelling the caller cancels the coroutine; its own errors, TimeoutError too, propagate."""
+    seen = []
+    started = asyncio.Event()
+
+    async def slow() -> None:
+        started.set()
+        try:
+            await asyncio.Event().wait()
+        finally:
+            seen.append("finally")
+
+    task = asyncio.create_task(bounded(slow(), 5.0))
+    await started.wait()
+    task.cancel()
+    try:
+        await task
+    except asyncio.CancelledError:
+        seen.append("caller cancelled")
+    assert seen == ["finally", "caller cancelled"]
+
+    async def fails() -> None:
+        await asyncio.sleep(0)
+        raise TimeoutError("its own")
+
+    with pytest.raises(TimeoutError, match="its own"):
+        await bounded(fails(), 5.0)
+
+
+class _Waits(Step):
+    """A one-step rule that waits forever (so only the timeout ends it)."""
+
+    async def run(self) -> None:
+        await asyncio.Event().wait()
+
+
+def _first(ctx: InteractionContext) -> DecideResult:
+    return DecideResult(ctx.candidates[0])
+
+
+WAITS = single_step("waits", "decide", _Waits, talks=False, timeout=0.05, fallback=_first, doc="waits")
+
+
+async def test_a_one_step_protocol_that_waits_is_still_bounded_by_its_timeout() -> None:
+    """Run inline, a one-step protocol past its timeout fails over to its fallback, as a nested run did."""
+    g = BehaviorGraph([B("s", team=True, next=["x", "y"], points={"decide": "w"}), B("x"), B("y")], "s")
+    lib = Library()
+    outcomes: list[str] = []
+
+    class Watch(Observer):
+        nested = False
+
+        def interaction_ended(self, run: GraphRun, ctx: InteractionContext, seconds: float, outcome: str) -> None:
+            outcomes.append(outcome)
+
+    (c,) = controls(g, ["a"], Recorder(), observer=Watch())
+    c.resolve = lambda name: WAITS if name == "w" else lib(name)
+    await asyncio.wait_for(c.run(), 5)
+    assert WAITS.single == "rule"
+    assert outcomes == ["fallback: no result in 0.05 s"]
+
+
+async def test_a_listener_to_nested_stacks_still_sees_the_one_step_run() -> None:
+    """An observer of nested stacks gets the one-step protocol's own stack (it then runs nested)."""
+    g = BehaviorGraph(
+        [B("p", team=True, children=["l", "f"], points={"allocate": "SF2"}), B("l"), B("f")],
+        "p",
+    )
+    stacks: list[tuple[int, tuple[str, ...]]] = []
+
+    class Nested(Observer):
+        def stack(self, run: GraphRun, frames: tuple[Frame, ...]) -> None:
+            stacks.append((run.depth, tuple(f.name for f in frames)))
+
+    net = MemoryNet(["a", "b"])
+    rec = Recorder()
+    await asyncio.gather(*(c.run() for c in controls(g, ["a", "b"], rec, net, observer=Nested())))
+    assert (1, ("rule",)) in stacks
+    assert [rec.ran(r) for r in ("a", "b")] == [["l"], ["f"]]
+
+
+async def test_s1_picks_its_caller_without_a_nested_run(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """S1's caller comes from SF2's rule computed on the spot: one interaction run per member, not two."""
+    from bite.kernel import run as run_module
+
+    built: list[str] = []
+    real = run_module.InteractionRun.__init__
+
+    def counting(self, interaction, ctx, services, *, depth):  # type: ignore[no-untyped-def]
+        built.append(interaction.name)
+        real(self, interaction, ctx, services, depth=depth)
+
+    monkeypatch.setattr(run_module.InteractionRun, "__init__", counting)
+    g = BehaviorGraph([B("s", team=True, next=["x", "y"], points={"decide": "S1"}), B("x"), B("y")], "s")
+    robots = ["a", "b", "c"]
+    rec = Recorder()
+    await asyncio.gather(*(c.run() for c in controls(g, robots, rec, MemoryNet(robots))))
+    assert built == ["S1", "S1", "S1"]
+    assert {tuple(rec.ran(r)) for r in robots} == {("s", "x")}
