@@ -167,3 +167,39 @@ async def test_s1_picks_its_caller_without_a_nested_run(monkeypatch) -> None:  #
     await asyncio.gather(*(c.run() for c in controls(g, robots, rec, MemoryNet(robots))))
     assert built == ["S1", "S1", "S1"]
     assert {tuple(rec.ran(r)) for r in robots} == {("s", "x")}
+
+
+async def test_a_behavior_that_returns_at_once_runs_without_a_task_of_its_own() -> None:
+    """An atomic behavior that never waits runs in the kernel's task; one that waits gets its own."""
+    import contextvars
+
+    mark: contextvars.ContextVar[str] = contextvars.ContextVar("mark", default="")
+    tasks: dict[str, asyncio.Task[object] | None] = {}
+
+    async def waits(frame: Frame, rec: Recorder) -> None:
+        await asyncio.sleep(0)
+        tasks["waits-after"] = asyncio.current_task()
+
+    class Marks(Recorder):
+        def atomic(self, robot: str):  # type: ignore[no-untyped-def]
+            inner = super().atomic(robot)
+
+            class _A(inner):  # type: ignore[valid-type, misc]
+                async def run(self) -> None:
+                    tasks[self.frame.name] = asyncio.current_task()
+                    mark.set(self.frame.name)  # in the behavior's own context, never the kernel's
+                    await super().run()
+
+            return _A
+
+    g = BehaviorGraph([B("quick", next=["waits"]), B("waits")], "quick")
+    rec = Marks({"waits": waits})
+    (c,) = controls(g, ["a"], rec)
+    async with asyncio.timeout(5):
+        await c.run()  # in this task (wait_for would make another)
+    me = asyncio.current_task()
+    assert rec.ran("a") == ["quick", "waits"]
+    assert tasks["quick"] is me and tasks["waits"] is me  # both start where they stand
+    assert tasks["waits-after"] is not me  # the one that waited went on in its own task
+    assert mark.get() == ""  # what a behavior set in its context did not leak into the kernel's
+    assert [e for _, e, b in rec.events if b == "waits"] == ["run", "stop"]

@@ -6,7 +6,9 @@ adds is how line 4 executes when a world model watches conditions:
 
 - every atomic behavior runs as a task of the run's TaskGroup; its ``setup`` (if any) first, and
   its own termination condition counts only after that setup, so facts a behavior resets when it
-  starts are never judged stale;
+  starts are never judged stale. It starts where it stands, in its task's own context, until it
+  first waits (:func:`~bite.kernel.inline.drive`): one that returns at once needs no task, so it
+  costs no turns of the event loop;
 - the loop is event driven: it sleeps on its :class:`~bite.kernel.links.Inbox`, woken by
   condition truths from the world model, by an atomic behavior finishing, and by interaction
   results (awaited as sub-runs);
@@ -28,6 +30,7 @@ Cancellation stops the running behavior (its ``stop`` awaited, bounded) and prop
 from __future__ import annotations
 
 import asyncio
+import contextvars
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
@@ -37,7 +40,7 @@ from .conditions import Value
 from .errors import TaskworkError
 from .graph import Behavior, BehaviorGraph
 from .hierarchy import WHOLE_TEAM, TeamHierarchy
-from .inline import bounded
+from .inline import bounded, drive
 from .interaction import ChannelFactory
 from .links import Atomic, ConditionLink, Finished, Inbox, Lost, Observer, Ready, Resolver, Services, Truths, Wake
 from .run import GraphRun, Reexpand
@@ -51,11 +54,12 @@ _log = structlog.get_logger("bite.kernel")
 
 @dataclass
 class _Leaf:
-    """The atomic behavior running as a task, and whether its setup is done."""
+    """The atomic behavior on top of the stack, its task (None if it ended before it ever
+    waited), and whether its setup is done."""
 
     frame: Frame
     atomic: Atomic
-    task: asyncio.Task[None]
+    task: asyncio.Task[None] | None
     ready: bool
 
 
@@ -188,7 +192,13 @@ class Control(GraphRun):
             self._finished[top.id] = failure
             return
         has_setup = getattr(atomic, "setup", None) is not None
-        task = self._tg.create_task(self._run_leaf(top, atomic, has_setup), name=f"behavior:{top.name}")
+        # run it where it stands until it first waits (in the context its task would have): a
+        # behavior that returns at once needs no task; one that waits goes on in its task from there
+        context = contextvars.copy_context()
+        rest = context.run(drive, self._run_leaf(top, atomic, has_setup))
+        task: asyncio.Task[None] | None = None
+        if rest is not None:
+            task = self._tg.create_task(rest, name=f"behavior:{top.name}", context=context)
         self._leaf = _Leaf(top, atomic, task, ready=not has_setup)
 
     async def _run_leaf(self, frame: Frame, atomic: Atomic, has_setup: bool) -> None:
@@ -220,7 +230,7 @@ class Control(GraphRun):
         leaf, self._leaf = self._leaf, None
         if leaf is None:
             return
-        if not leaf.task.done():
+        if leaf.task is not None and not leaf.task.done():
             leaf.task.cancel()
             await asyncio.wait({leaf.task}, timeout=STOP_TIMEOUT)
         try:

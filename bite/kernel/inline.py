@@ -1,12 +1,16 @@
-"""Awaiting code under a time bound, without arming a timer when the code never waits.
+"""Running code where it stands until it first waits: no timer, no task for code that never waits.
 
-Most of what the kernel awaits at a decision returns without suspending even once: a one-step
+Much of what the kernel awaits at a decision returns without suspending even once: a one-step
 protocol that sends nothing (SF1, SF2, SF7: the rule is computed on the spot), the ``stop`` of a
-behavior that holds nothing. Arming ``asyncio.timeout`` for each (a timer handle scheduled and
-cancelled on the loop) is then pure cost. :func:`bounded` first drives the coroutine by hand,
-exactly as ``await`` would: if it finishes at once, no timer was needed; if it suspends, the rest
-of it is awaited under the bound as usual (:class:`_Resume` hands the coroutine back to the
-running task where it stopped), so a slow one is still cut off and cancelled in time.
+behavior that holds nothing, an atomic behavior that only sets something and returns. Arming
+``asyncio.timeout`` for each (a timer scheduled and cancelled) or creating a task for each (two
+turns of the event loop: the task's first step, then the kernel's wake-up) is then pure cost.
+
+:func:`drive` runs a coroutine by hand exactly as ``await`` would, up to its first suspension.
+If it finished, nothing else is needed. If it suspended, what is left of it (:class:`Started`)
+goes on where it stopped: awaited (under a time bound, :func:`bounded`) or handed to a task
+(``create_task`` accepts it), so slow code is still bounded, cancelled and run concurrently as
+before. The caller chooses the context the first part runs in (a task's copied context, say).
 """
 
 from __future__ import annotations
@@ -15,55 +19,75 @@ import asyncio
 from collections.abc import Coroutine, Generator
 from typing import Any
 
-__all__ = ["bounded"]
+__all__ = ["Started", "bounded", "drive"]
 
 
-class _Resume:
-    """The rest of a coroutine that suspended once, awaitable by the task that started it.
+class Started(Coroutine[Any, Any, None]):
+    """A coroutine already run to its first suspension, to be awaited or run by a task.
 
-    It passes what the coroutine yields (the future it waits on) up to the task, and what the task
-    sends or throws in (a result, a cancellation) down to the coroutine: what ``await`` does.
+    Its first step hands over what the coroutine yielded then (the future it waits on); every
+    later step passes what the awaiting task sends or throws in (a result, a cancellation) on to
+    the coroutine, which is what ``await`` does. A cancellation thrown in before that first step
+    still reaches the coroutine, so its clean-up runs.
     """
 
-    __slots__ = ("_coro", "_signal")
+    __slots__ = ("_coro", "_first", "_signal")
 
     def __init__(self, coro: Coroutine[Any, Any, Any], signal: Any) -> None:
         self._coro = coro
         self._signal = signal
+        self._first = True
 
-    def __await__(self) -> Generator[Any, Any, Any]:
-        coro, signal = self._coro, self._signal
-        while True:
-            try:
-                sent = yield signal
-            except GeneratorExit:
-                coro.close()
-                raise
-            except BaseException as exc:  # thrown in by the task: a cancellation, say
-                try:
-                    signal = coro.throw(exc)
-                except StopIteration as stop:
-                    return stop.value
-            else:
-                try:
-                    signal = coro.send(sent)
-                except StopIteration as stop:
-                    return stop.value
+    def send(self, value: Any) -> Any:
+        if self._first:
+            self._first = False
+            signal, self._signal = self._signal, None
+            return signal
+        return self._coro.send(value)
+
+    def throw(self, typ: Any, val: Any = None, tb: Any = None) -> Any:
+        self._first = False
+        self._signal = None
+        if val is None and tb is None:
+            return self._coro.throw(typ)
+        return self._coro.throw(typ, val, tb)
+
+    def close(self) -> None:
+        self._coro.close()
+
+    def __next__(self) -> Any:
+        return self.send(None)
+
+    def __iter__(self) -> Started:
+        return self
+
+    def __await__(self) -> Generator[Any, Any, None]:
+        return self  # a generator-like iterator, as await needs
+
+
+def drive(coro: Coroutine[Any, Any, Any]) -> Started | None:
+    """Run ``coro`` up to its first suspension: None if it finished there (its return value is
+    dropped), else what is left of it. An exception it raises first propagates from here."""
+    try:
+        signal = coro.send(None)
+    except StopIteration:
+        return None
+    return Started(coro, signal)
 
 
 async def bounded(coro: Coroutine[Any, Any, Any], seconds: float) -> bool:
     """Await ``coro``; False if ``seconds`` passed first (it was cancelled then).
 
-    An exception ``coro`` raises (its own ``TimeoutError`` included) propagates as from ``await``.
+    No timer is armed when ``coro`` never waits. An exception ``coro`` raises (its own
+    ``TimeoutError`` included) propagates as from ``await``.
     """
-    try:
-        signal = coro.send(None)
-    except StopIteration:
-        return True  # it never waited: no timer was armed
+    rest = drive(coro)
+    if rest is None:
+        return True
     bound = asyncio.timeout(seconds)
     try:
         async with bound:
-            await _Resume(coro, signal)
+            await rest
     except TimeoutError:
         if bound.expired():
             return False
