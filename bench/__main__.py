@@ -27,11 +27,18 @@ def _pl(r: dict[str, Any]) -> str:
     return f"{r['p50_ms']} / {r['p99_ms']}"
 
 
+def _p50s(r: dict[str, Any], protocols: list[str]) -> list[object]:
+    """Each protocol's p50 and p50 / floor ("-" for one a run did not measure)."""
+    return [c for p in protocols for c in ((r[p]["p50_ms"], r[p]["over_floor_p50"]) if p in r else ("-", "-"))]
+
+
 def report(results: dict[str, Any]) -> str:
     out = []
     rows = []
     for r in results["separate"]:
         for proto, fl in separate.PROTOCOLS.items():
+            if proto not in r:
+                continue  # a run from before this protocol was measured
             b, f = r[proto], r[fl]
             rows.append(
                 [
@@ -58,14 +65,19 @@ def report(results: dict[str, Any]) -> str:
             rows,
         )
     )
+    a2a = [p for p, fl in separate.PROTOCOLS.items() if fl == "a2a"]  # SF8 first, then SF3 and SF6
+    call = [p for p, fl in separate.PROTOCOLS.items() if fl == "call"]
     out.append(
         table(
-            "1a. The same, p50 only (ms), as the issue's table",
-            ["N", "floor all-to-all", "SF8", "SF8/floor", "floor call", "S1", "S1/floor", "S2", "S2/floor"],
+            "1a. The same, p50 only (ms), as the issue's table (SF3 and SF6 beside SF8, on the same floor)",
+            [
+                *("N", "floor all-to-all", *(c for p in a2a for c in (p, f"{p}/floor")), "floor call"),
+                *(c for p in call for c in (p, f"{p}/floor")),
+            ],
             [
                 [
-                    *(r["n"], r["a2a"]["p50_ms"], r["SF8"]["p50_ms"], r["SF8"]["over_floor_p50"], r["call"]["p50_ms"]),
-                    *(r["S1"]["p50_ms"], r["S1"]["over_floor_p50"], r["S2"]["p50_ms"], r["S2"]["over_floor_p50"]),
+                    *(r["n"], r["a2a"]["p50_ms"], *_p50s(r, a2a)),
+                    *(r["call"]["p50_ms"], *_p50s(r, call)),
                 ]
                 for r in results["separate"]
             ],

@@ -7,9 +7,10 @@ overlap. Each iteration runs every pattern once, in a shuffled order (a seeded g
 protocol and its floor are measured interleaved, in the same processes, under the same load:
 
 - ``null``: nothing but the go and the answer, the harness's own cost (subtracted from CPU);
-- ``a2a`` and ``call``: the floors (:mod:`bench.floor`); SF8 is divided by ``a2a``, S1 and S2
-  by ``call``, the pattern each protocol has;
-- ``SF8``, ``S1``, ``S2``: the protocol through the kernel, as in a real agent.
+- ``a2a`` and ``call``: the floors (:mod:`bench.floor`); SF8, SF3 and SF6 are divided by
+  ``a2a``, S1 and S2 by ``call``, the pattern each protocol has;
+- ``SF8``, ``SF3``, ``SF6``, ``S1``, ``S2``: the protocol through the kernel, as in a real agent
+  (SF3 and SF6 allocate three children by the head angles or colors every member sends to all).
 
 Per slot: latency from the first member starting to the last member finishing; CPU of each agent
 process (every thread, zenoh's included) from this slot's start to the next's, minus the mean of
@@ -20,6 +21,7 @@ message that arrives before its receiver's slot starts is still charged to its o
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import random
@@ -38,11 +40,13 @@ import zenoh
 from bite.bus import free_port
 
 from .agentproc import ROOT
-from .common import summary_ms
+from .common import summary_ms, table
 
-__all__ = ["PROTOCOLS", "run", "run_team"]
+__all__ = ["PROTOCOLS", "main", "run", "run_team"]
 
-PROTOCOLS = {"SF8": "a2a", "S1": "call", "S2": "call"}  # protocol -> the floor of its own pattern
+# protocol -> the floor of its own pattern: SF8 (a vote), SF3 and SF6 (allocations by an exchanged
+# value) are one all-to-all round; S1 and S2 are a call, answers to the caller, an announcement
+PROTOCOLS = {"SF8": "a2a", "SF3": "a2a", "SF6": "a2a", "S1": "call", "S2": "call"}
 HERE = Path(__file__).resolve().parent.parent
 
 
@@ -209,3 +213,26 @@ def run(quick: bool) -> list[dict[str, Any]]:
         out.append(run_team(n, iterations, warm=2 if quick else 5))
         print(f"  separate processes: N={n} done", flush=True)
     return out
+
+
+def main(argv: list[str] | None = None) -> None:
+    """``python -m bench.separate [--n N] [--iterations K]``: one team size, printed per pattern."""
+    summary = __doc__.splitlines()[0] if __doc__ else None
+    p = argparse.ArgumentParser(prog="python -m bench.separate", description=summary)
+    p.add_argument("--n", type=int, default=5, help="agents (processes), default 5")
+    p.add_argument("--iterations", type=int, default=100, help="iterations of every pattern, default 100")
+    p.add_argument("--seed", type=int, default=11, help="of the shuffled slot order")
+    args = p.parse_args(argv)
+    r = run_team(args.n, args.iterations, seed=args.seed)
+    rows = []
+    for name in ("a2a", "call", *PROTOCOLS):
+        v = r[name]
+        ratios = (v["over_floor_p50"], v["over_floor_p99"], v["cpu_over_floor"]) if name in PROTOCOLS else ("",) * 3
+        fl = PROTOCOLS.get(name, "-")
+        rows.append([name, fl, v["p50_ms"], v["p99_ms"], v["cpu_ms_per_agent"], *ratios, v["team_rx"]])
+    head = ["pattern", "floor", "p50 ms", "p99 ms", "CPU ms/agent", "p50/floor", "p99/floor", "CPU/floor", "team rx"]
+    print(table(f"N={args.n}, {r['iterations']} iterations, interleaved", head, rows))
+
+
+if __name__ == "__main__":
+    main()

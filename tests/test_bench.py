@@ -25,7 +25,8 @@ def test_quick_benchmarks_run_and_write_json(tmp_path: Path) -> None:
     assert {"machine", "separate", "decisions", "kernel", "inform", "footprint"} <= set(data)
     assert data["machine"]["cores"] >= 1
     sep = data["separate"][0]  # one process per agent: each protocol beside its own pattern's floor
-    assert sep["n"] == 3 and {"a2a", "call", "SF8", "S1", "S2"} <= set(sep)
+    assert sep["n"] == 3 and {"a2a", "call", "SF8", "SF3", "SF6", "S1", "S2"} <= set(sep)
+    assert sep["SF3"]["team_rx"] <= sep["a2a"]["team_rx"] and sep["SF6"]["team_rx"] <= sep["a2a"]["team_rx"]
     assert sep["S1"]["team_rx"] <= 3 * 3 + 3  # ballots go to the caller alone (receptions by all agents)
     assert {"over_floor_p50", "cpu_ms_per_agent", "state_rx"} <= set(sep["SF8"])
     row = data["decisions"]["latency"][0]
