@@ -103,10 +103,13 @@ async def receive_from(
     if senders and not waiting:
         raise InteractionFailed(ctx.protocol, ctx.instance, f"{', '.join(sorted(senders))} not alive")
     ctx.channel.expect(kind, waiting)  # a round: the bus may wake us once, when all are in
-    while waiting - got.keys():
-        item = await ctx.channel.receive()
+    missing = set(waiting)  # live senders not heard yet
+    receive = ctx.channel.receive
+    while missing:
+        item = await receive()
         if isinstance(item, MembersChanged):
             waiting &= item.alive
+            missing &= item.alive
             if not waiting and not got:
                 raise InteractionFailed(ctx.protocol, ctx.instance, f"{', '.join(sorted(senders))} left")
             continue
@@ -120,6 +123,7 @@ async def receive_from(
             ctx.reject(tag, why)
             continue
         got[item.sender] = item
+        missing.discard(item.sender)
     return got
 
 

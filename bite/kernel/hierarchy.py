@@ -21,10 +21,12 @@ class TeamHierarchy:
     def __init__(self, robots: Iterable[str], subteams: Mapping[str, Iterable[str]] = {}) -> None:
         self.robots: tuple[str, ...] = tuple(robots)
         self._members: dict[str, frozenset[str]] = {WHOLE_TEAM: frozenset(self.robots)}
-        for r in self.robots:
-            self._members[r] = frozenset({r})
+        self._members.update({r: frozenset((r,)) for r in self.robots})
         for name, members in subteams.items():
             self._members[name] = frozenset(members)
+        self._by_group: dict[frozenset[str], str] = {}  # members -> the first subteam that has exactly them
+        for name, m in self._members.items():
+            self._by_group.setdefault(m, name)
         self._behavior_team: dict[str, str] = {}
         self._team_behaviors: dict[str, set[str]] = {}
 
@@ -39,11 +41,12 @@ class TeamHierarchy:
     def name_for(self, members: Iterable[str]) -> str:
         """The subteam with exactly these members, created if it does not exist yet."""
         group = frozenset(members)
-        for name, m in self._members.items():
-            if m == group:
-                return name
+        name = self._by_group.get(group)
+        if name is not None:
+            return name
         name = "+".join(sorted(group))
         self._members[name] = group
+        self._by_group[group] = name
         return name
 
     def parents(self, subteam: str) -> list[str]:

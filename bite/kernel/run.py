@@ -175,6 +175,7 @@ class GraphRun:
         self.stack = BehaviorStack()
         self.runs: dict[str, int] = {}
         self._counts: dict[tuple[tuple[str, ...], str], tuple[int, str]] = {}  # instances opened, key base
+        self._kids: dict[str, tuple[Behavior, ...]] = {}  # each behavior's children (the graph never changes)
         obs = services.observer
         watched = depth == 0 or obs.nested  # observer snapshots only when someone listens
         self._watch_stack = watched and type(obs).stack is not Observer.stack
@@ -309,7 +310,9 @@ class GraphRun:
         return result.choice
 
     async def _allocate(self, top: Frame) -> tuple[Behavior, str, frozenset[str]] | None:
-        kids = tuple(self.graph[c] for c in top.behavior.children)
+        kids = self._kids.get(top.name)
+        if kids is None:
+            kids = self._kids[top.name] = tuple(self.graph[c] for c in top.behavior.children)
         point = top.behavior.points.get("allocate")
         if point is None:
             assignment: Mapping[str, str] = allocate_by_ids(self._members(top), kids)
@@ -317,8 +320,11 @@ class GraphRun:
             result = await self._interact(point, top, children=kids)
             assert isinstance(result, AllocateResult)  # checked by _interact
             assignment = result.assignment
+        groups: dict[str, list[str]] = {}
+        for r, c in assignment.items():
+            groups.setdefault(c, []).append(r)
         for kid in kids:  # update the links both ways, for every child
-            group = frozenset(r for r, c in assignment.items() if c == kid.name)
+            group = groups.get(kid.name)
             if group:
                 self.hierarchy.link(kid.name, self.hierarchy.name_for(group))
         child = assignment.get(self.me)
