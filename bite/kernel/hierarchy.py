@@ -16,52 +16,76 @@ WHOLE_TEAM = "team"
 
 
 class TeamHierarchy:
-    """Subteams by name with their members; behavior ↔ subteam links."""
+    """Subteams by name with their members; behavior ↔ subteam links.
+
+    The singletons are implicit until something enumerates the subteams (an interaction's own
+    hierarchy is made per decision instance; most never list them), so making one costs the same
+    for 50 robots as for 3.
+    """
 
     def __init__(self, robots: Iterable[str], subteams: Mapping[str, Iterable[str]] = {}) -> None:
         self.robots: tuple[str, ...] = tuple(robots)
-        self._members: dict[str, frozenset[str]] = {WHOLE_TEAM: frozenset(self.robots)}
-        self._members.update({r: frozenset((r,)) for r in self.robots})
-        for name, members in subteams.items():
-            self._members[name] = frozenset(members)
+        self._whole = frozenset(self.robots)
+        self._declared: dict[str, frozenset[str]] = {name: frozenset(m) for name, m in subteams.items()}
+        self._all: dict[str, frozenset[str]] | None = None  # every subteam, singletons too (when first needed)
         self._by_group: dict[frozenset[str], str] = {}  # members -> the first subteam that has exactly them
-        for name, m in self._members.items():
-            self._by_group.setdefault(m, name)
         self._behavior_team: dict[str, str] = {}
         self._team_behaviors: dict[str, set[str]] = {}
 
+    def _subteams(self) -> dict[str, frozenset[str]]:
+        """Every subteam by name: the whole team, each singleton, the declared and created ones."""
+        if self._all is None:
+            every = {WHOLE_TEAM: self._whole}
+            every.update({r: frozenset((r,)) for r in self.robots})
+            every.update(self._declared)
+            self._all = every
+            for name, m in every.items():
+                self._by_group.setdefault(m, name)
+        return self._all
+
     def members(self, subteam: str) -> frozenset[str]:
         """The robots of ``subteam`` (KeyError if unknown)."""
-        return self._members[subteam]
+        if self._all is not None:
+            return self._all[subteam]
+        m = self._declared.get(subteam)
+        if m is not None:
+            return m
+        if subteam == WHOLE_TEAM:
+            return self._whole
+        if subteam in self._whole:
+            return frozenset((subteam,))
+        raise KeyError(subteam)
 
     def names(self) -> list[str]:
         """Every subteam's name, the whole team first."""
-        return list(self._members)
+        return list(self._subteams())
 
     def name_for(self, members: Iterable[str]) -> str:
         """The subteam with exactly these members, created if it does not exist yet."""
+        every = self._subteams()
         group = frozenset(members)
         name = self._by_group.get(group)
         if name is not None:
             return name
         name = "+".join(sorted(group))
-        self._members[name] = group
+        every[name] = group
         self._by_group[group] = name
         return name
 
     def parents(self, subteam: str) -> list[str]:
         """Immediate supersets of ``subteam`` (its parents in the DAG)."""
-        mine = self._members[subteam]
-        supers = [n for n, m in self._members.items() if mine < m]
-        return [n for n in supers if not any(mine < self._members[o] < self._members[n] for o in supers)]
+        every = self._subteams()
+        mine = every[subteam]
+        supers = [n for n, m in every.items() if mine < m]
+        return [n for n in supers if not any(mine < every[o] < every[n] for o in supers)]
 
     def children(self, subteam: str) -> list[str]:
         """Immediate subsets of ``subteam`` (its children in the DAG)."""
-        return [n for n in self._members if subteam in self.parents(n)]
+        return [n for n in self._subteams() if subteam in self.parents(n)]
 
     def subteams_of(self, robot: str) -> list[str]:
         """Every subteam ``robot`` belongs to."""
-        return [n for n, m in self._members.items() if robot in m]
+        return [n for n, m in self._subteams().items() if robot in m]
 
     def link(self, behavior: str, subteam: str) -> None:
         """Record that ``subteam`` jointly executes ``behavior`` (both directions)."""
@@ -86,4 +110,4 @@ class TeamHierarchy:
     def who(self, behavior: str) -> frozenset[str]:
         """The robots linked to ``behavior`` (empty if nobody is)."""
         team = self._behavior_team.get(behavior)
-        return self._members[team] if team else frozenset()
+        return self.members(team) if team else frozenset()
