@@ -24,6 +24,7 @@ key built here is valid.
 
 from __future__ import annotations
 
+import functools
 import re
 from dataclasses import dataclass
 
@@ -32,8 +33,9 @@ __all__ = ["Keys", "TeamKey", "chunk"]
 _BAD = re.compile(r"[^A-Za-z0-9_.+~=@:-]")
 
 
+@functools.lru_cache(maxsize=8192)
 def chunk(text: str) -> str:
-    """``text`` made into one valid key chunk."""
+    """``text`` made into one valid key chunk (memoized: ids, tags and instances recur on every message)."""
     out = _BAD.sub("-", text)
     return out or "-"
 
@@ -65,10 +67,14 @@ class Keys:
 
     mission: str
 
-    @property
+    @functools.cached_property
     def root(self) -> str:
-        """``bite/<mission>``."""
+        """``bite/<mission>`` (made once: every key and every parse uses it)."""
         return f"bite/{chunk(self.mission)}"
+
+    @functools.cached_property
+    def _team_prefix(self) -> str:
+        return f"{self.root}/team/"
 
     def mission_all(self) -> str:
         """Every key of the mission."""
@@ -162,7 +168,7 @@ class Keys:
 
     def parse_team(self, key: str) -> TeamKey | None:
         """Split a ``team/`` key; None if it does not have the scheme's shape."""
-        prefix = f"{self.root}/team/"
+        prefix = self._team_prefix
         if not key.startswith(prefix):
             return None
         parts = key[len(prefix) :].split("/")
