@@ -6,7 +6,9 @@ adds is how line 4 executes when a world model watches conditions:
 
 - every atomic behavior runs as a task of the run's TaskGroup; its ``setup`` (if any) first, and
   its own termination condition counts only after that setup, so facts a behavior resets when it
-  starts are never judged stale;
+  starts are never judged stale. It starts where it stands, in its task's own context, until it
+  first waits (:func:`~bite.kernel.inline.drive`): one that returns at once needs no task, so it
+  costs no turns of the event loop;
 - the loop is event driven: it sleeps on its :class:`~bite.kernel.links.Inbox`, woken by
   condition truths from the world model, by an atomic behavior finishing, and by interaction
   results (awaited as sub-runs);
@@ -28,6 +30,7 @@ Cancellation stops the running behavior (its ``stop`` awaited, bounded) and prop
 from __future__ import annotations
 
 import asyncio
+import contextvars
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
@@ -37,6 +40,7 @@ from .conditions import Value
 from .errors import TaskworkError
 from .graph import Behavior, BehaviorGraph
 from .hierarchy import WHOLE_TEAM, TeamHierarchy
+from .inline import bounded, drive
 from .interaction import ChannelFactory
 from .links import Atomic, ConditionLink, Finished, Inbox, Lost, Observer, Ready, Resolver, Services, Truths, Wake
 from .run import GraphRun, Reexpand
@@ -50,11 +54,12 @@ _log = structlog.get_logger("bite.kernel")
 
 @dataclass
 class _Leaf:
-    """The atomic behavior running as a task, and whether its setup is done."""
+    """The atomic behavior on top of the stack, its task (None if it ended before it ever
+    waited), and whether its setup is done."""
 
     frame: Frame
     atomic: Atomic
-    task: asyncio.Task[None]
+    task: asyncio.Task[None] | None
     ready: bool
 
 
@@ -187,7 +192,13 @@ class Control(GraphRun):
             self._finished[top.id] = failure
             return
         has_setup = getattr(atomic, "setup", None) is not None
-        task = self._tg.create_task(self._run_leaf(top, atomic, has_setup), name=f"behavior:{top.name}")
+        # run it where it stands until it first waits (in the context its task would have): a
+        # behavior that returns at once needs no task; one that waits goes on in its task from there
+        context = contextvars.copy_context()
+        rest = context.run(drive, self._run_leaf(top, atomic, has_setup))
+        task: asyncio.Task[None] | None = None
+        if rest is not None:
+            task = self._tg.create_task(rest, name=f"behavior:{top.name}", context=context)
         self._leaf = _Leaf(top, atomic, task, ready=not has_setup)
 
     async def _run_leaf(self, frame: Frame, atomic: Atomic, has_setup: bool) -> None:
@@ -195,13 +206,20 @@ class Control(GraphRun):
         try:
             if has_setup:
                 await atomic.setup()  # type: ignore[attr-defined]
-                await self.inbox.queue.put(Ready(frame.id))
+                await self._tell(Ready(frame.id))
             await atomic.run()
         except asyncio.CancelledError:
             raise
         except Exception as exc:  # a taskwork bug ends the run, reported by the kernel loop
             error = exc
-        await self.inbox.queue.put(Finished(frame.id, error))
+        await self._tell(Finished(frame.id, error))
+
+    async def _tell(self, event: Ready | Finished) -> None:
+        """Queue a behavior's event for the loop (waiting only while the inbox is full)."""
+        try:
+            self.inbox.queue.put_nowait(event)
+        except asyncio.QueueFull:
+            await self.inbox.queue.put(event)
 
     async def _end(self, frame: Frame) -> None:
         if self._leaf is not None and self._leaf.frame.id == frame.id:
@@ -212,14 +230,12 @@ class Control(GraphRun):
         leaf, self._leaf = self._leaf, None
         if leaf is None:
             return
-        if not leaf.task.done():
+        if leaf.task is not None and not leaf.task.done():
             leaf.task.cancel()
             await asyncio.wait({leaf.task}, timeout=STOP_TIMEOUT)
         try:
-            async with asyncio.timeout(STOP_TIMEOUT):
-                await leaf.atomic.stop()
-        except TimeoutError:
-            _log.warning("behavior_stop_timed_out", behavior=leaf.frame.name, seconds=STOP_TIMEOUT)
+            if not await bounded(leaf.atomic.stop(), STOP_TIMEOUT):  # no timer unless stop waits
+                _log.warning("behavior_stop_timed_out", behavior=leaf.frame.name, seconds=STOP_TIMEOUT)
         except Exception as exc:
             _log.error("behavior_stop_failed", behavior=leaf.frame.name, exc_info=exc)
 
@@ -227,6 +243,8 @@ class Control(GraphRun):
 
     async def _sync(self, deciding: Frame | None) -> None:
         """Tell the world model the stack and wait for truths at least as new as it."""
+        if not self._watched:
+            return  # no world model: nothing can hold, nothing to wait for
         self._version += 1
         await self.conditions.stack_changed(self.stack.frames, self._version, deciding)
         while self._truths.version < self._version:

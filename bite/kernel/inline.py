@@ -1,0 +1,95 @@
+"""Running code where it stands until it first waits: no timer, no task for code that never waits.
+
+Much of what the kernel awaits at a decision returns without suspending even once: a one-step
+protocol that sends nothing (SF1, SF2, SF7: the rule is computed on the spot), the ``stop`` of a
+behavior that holds nothing, an atomic behavior that only sets something and returns. Arming
+``asyncio.timeout`` for each (a timer scheduled and cancelled) or creating a task for each (two
+turns of the event loop: the task's first step, then the kernel's wake-up) is then pure cost.
+
+:func:`drive` runs a coroutine by hand exactly as ``await`` would, up to its first suspension.
+If it finished, nothing else is needed. If it suspended, what is left of it (:class:`Started`)
+goes on where it stopped: awaited (under a time bound, :func:`bounded`) or handed to a task
+(``create_task`` accepts it), so slow code is still bounded, cancelled and run concurrently as
+before. The caller chooses the context the first part runs in (a task's copied context, say).
+"""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Coroutine, Generator
+from typing import Any
+
+__all__ = ["Started", "bounded", "drive"]
+
+
+class Started(Coroutine[Any, Any, None]):
+    """A coroutine already run to its first suspension, to be awaited or run by a task.
+
+    Its first step hands over what the coroutine yielded then (the future it waits on); every
+    later step passes what the awaiting task sends or throws in (a result, a cancellation) on to
+    the coroutine, which is what ``await`` does. A cancellation thrown in before that first step
+    still reaches the coroutine, so its clean-up runs.
+    """
+
+    __slots__ = ("_coro", "_first", "_signal")
+
+    def __init__(self, coro: Coroutine[Any, Any, Any], signal: Any) -> None:
+        self._coro = coro
+        self._signal = signal
+        self._first = True
+
+    def send(self, value: Any) -> Any:
+        if self._first:
+            self._first = False
+            signal, self._signal = self._signal, None
+            return signal
+        return self._coro.send(value)
+
+    def throw(self, typ: Any, val: Any = None, tb: Any = None) -> Any:
+        self._first = False
+        self._signal = None
+        if val is None and tb is None:
+            return self._coro.throw(typ)
+        return self._coro.throw(typ, val, tb)
+
+    def close(self) -> None:
+        self._coro.close()
+
+    def __next__(self) -> Any:
+        return self.send(None)
+
+    def __iter__(self) -> Started:
+        return self
+
+    def __await__(self) -> Generator[Any, Any, None]:
+        return self  # a generator-like iterator, as await needs
+
+
+def drive(coro: Coroutine[Any, Any, Any]) -> Started | None:
+    """Run ``coro`` up to its first suspension: None if it finished there (its return value is
+    dropped), else what is left of it. An exception it raises first propagates from here."""
+    try:
+        signal = coro.send(None)
+    except StopIteration:
+        return None
+    return Started(coro, signal)
+
+
+async def bounded(coro: Coroutine[Any, Any, Any], seconds: float) -> bool:
+    """Await ``coro``; False if ``seconds`` passed first (it was cancelled then).
+
+    No timer is armed when ``coro`` never waits. An exception ``coro`` raises (its own
+    ``TimeoutError`` included) propagates as from ``await``.
+    """
+    rest = drive(coro)
+    if rest is None:
+        return True
+    bound = asyncio.timeout(seconds)
+    try:
+        async with bound:
+            await rest
+    except TimeoutError:
+        if bound.expired():
+            return False
+        raise
+    return True
