@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import asyncio
+import os
 import shutil
 import tempfile
 from collections.abc import Callable, Iterator
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -30,7 +32,10 @@ from selenium.webdriver.chrome.service import Service  # noqa: E402
 from selenium.webdriver.common.by import By  # noqa: E402
 from selenium.webdriver.support.ui import WebDriverWait  # noqa: E402
 
-SHOTS = ROOT / "docs" / "monitor"
+# the screenshots go to a scratch folder; BITE_SCREENSHOTS=docs/monitor refreshes the docs' ones
+SHOTS = Path(os.environ.get("BITE_SCREENSHOTS") or tempfile.mkdtemp(prefix="bite-shots-"))
+if not SHOTS.is_absolute():
+    SHOTS = ROOT / SHOTS
 GUARD = 90.0  # hang guard for the whole run, not a performance bound
 FLAGS = [
     "--headless",
