@@ -32,7 +32,6 @@ from .config import AgentConfig, AiboDrive
 from .errors import BiteError, ConfigError
 from .kernel import Control, Frame, Inbox, Value
 from .robots import Driver, KinematicWorld
-from .robots.aibo import PORTS, AiboDriver, marker_colors
 from .spec import Team, load_team
 from .taskwork import TaskContext, TaskworkFactory
 from .teamwatch import TeamWatch
@@ -72,6 +71,9 @@ def make_driver(
     pose = start_pose(team, cfg.robot)
     d = cfg.driver
     if isinstance(d, AiboDrive):
+        # the AIBO stack (its camera brings numpy and Pillow, about 15 MB) loads only for an AIBO
+        from .robots.aibo import PORTS, AiboDriver, marker_colors
+
         aibo = AiboDriver(
             cfg.robot,
             d.host,

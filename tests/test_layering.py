@@ -85,3 +85,13 @@ def test_graph_pictures_and_the_monitor_declare_their_surface_and_layer() -> Non
     for pkg in ("bite.graphview", "bite.monitor"):
         mod = importlib.import_module(pkg)
         assert mod.__all__ and all(hasattr(mod, name) for name in mod.__all__), pkg
+
+
+def test_a_kinematic_agent_loads_no_aibo_camera_stack() -> None:
+    """bite-agent imports the AIBO stack (numpy, Pillow: about 15 MB) only when it drives an AIBO."""
+    import subprocess
+    import sys
+
+    code = "import sys, bite_cli.agent, bite.assembly; print(sorted({'numpy', 'PIL'} & set(sys.modules)))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
+    assert out.stdout.strip() == "[]", out.stdout
