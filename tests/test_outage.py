@@ -114,3 +114,36 @@ def test_a_flood_evicts_only_the_flooders_pending_messages() -> None:
     for i in range(200):
         everyone.add(Done(sender=f"b{i % 2}", instance=f"junk3~{i}"))
     assert len(everyone) == 50 and everyone.take("real~1") == [Done(sender="c", instance="real~1")]
+
+
+async def test_a_flood_through_a_real_router_leaves_a_teammates_early_message(router: tuple[str, ...]) -> None:
+    """5,000 early messages from a stranger's session evict only its own: b's pending done survives."""
+    import json
+
+    import zenoh
+
+    from bite.bus import Codec
+
+    cfg = BusConfig(connect=router)
+    async with Bus("m", "a", cfg) as a, Bus("m", "b", cfg) as b:
+        await a.membership.wait_for({"a", "b"}, 5)
+        await b.open("team", "real~1").send(Done(sender="b", instance="real~1"))  # a is not there yet
+        await until(lambda: len(a._pending) == 1)
+        zc = zenoh.Config()
+        zc.insert_json5("mode", '"client"')
+        zc.insert_json5("connect/endpoints", json.dumps(list(router)))
+        zc.insert_json5("scouting/multicast/enabled", "false")
+        raw = await asyncio.to_thread(zenoh.open, zc)
+        try:
+            codec = Codec()
+            for i in range(5000):
+                msg = codec.encode(Done(sender="mallory", instance=f"junk~{i}"))
+                raw.put(
+                    f"bite/m/team/team/junk~{i}/s3.done/mallory", msg, congestion_control=zenoh.CongestionControl.BLOCK
+                )
+            await until(lambda: a.counters.received >= 5001, within=30)
+        finally:
+            await asyncio.to_thread(raw.close)
+        assert a.counters.evicted >= 5000 - 512 and len(a._pending) <= 513
+        (got,) = await _messages(a.open("team", "real~1"), 1)
+        assert isinstance(got, Done) and got.sender == "b"
