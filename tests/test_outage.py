@@ -147,3 +147,34 @@ async def test_a_flood_through_a_real_router_leaves_a_teammates_early_message(ro
         assert a.counters.evicted >= 5000 - 512 and len(a._pending) <= 513
         (got,) = await _messages(a.open("team", "real~1"), 1)
         assert isinstance(got, Done) and got.sender == "b"
+
+
+async def test_an_inform_under_a_robots_own_key_is_known_forged_there(router: tuple[str, ...]) -> None:
+    """A robot never hears its own informs back, so one under its key is a forgery: counted, not taken."""
+    import json
+
+    import zenoh
+
+    from bite.bus import Codec
+
+    cfg = BusConfig(connect=router)
+    async with Bus("m", "a", cfg) as a, Bus("m", "b", cfg) as b:
+        await a.membership.wait_for({"a", "b"}, 5)
+        heard_a: list[object] = []
+        heard_b: list[object] = []
+        a.on_inform = lambda subteam, msg: heard_a.append(msg.facts)
+        b.on_inform = lambda subteam, msg: heard_b.append(msg.facts)
+        a.inform("team", Inform(sender="a", facts={"x": 1}))
+        await until(lambda: heard_b == [{"x": 1}])
+        zc = zenoh.Config()
+        zc.insert_json5("mode", '"client"')
+        zc.insert_json5("connect/endpoints", json.dumps(list(router)))
+        zc.insert_json5("scouting/multicast/enabled", "false")
+        raw = await asyncio.to_thread(zenoh.open, zc)
+        try:
+            forged = Codec().encode(Inform(sender="a", facts={"x": 99}))
+            raw.put("bite/m/team/team/inform/a", forged, congestion_control=zenoh.CongestionControl.BLOCK)
+            await until(lambda: a.counters.spoofed == 1 and len(heard_b) == 2)
+        finally:
+            await asyncio.to_thread(raw.close)
+        assert heard_a == []  # a's own inform never came back to it, the forged one was refused

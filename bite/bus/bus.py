@@ -351,7 +351,8 @@ class Bus:
         that a copy sent again after an outage never overrides a newer value."""
         self._inform_seq += 1
         key = self.keys.inform(subteam, self.robot)
-        self.publish(key, message, priority=priority, attachment=seq_bytes(self._inform_seq))
+        # not to this session: an inform heard under this robot's own key is then someone else's
+        self.publish(key, message, priority=priority, remote=True, attachment=seq_bytes(self._inform_seq))
 
     def publish_state(self, state: RobotState, *, final: bool = False) -> None:
         """Publish this robot's state for monitors: low priority and droppable, but a final
@@ -437,7 +438,11 @@ class Bus:
         if msg is None:
             return
         if isinstance(msg, Inform):
-            if self.on_inform is not None and msg.sender != self.robot:
+            if msg.sender == self.robot:
+                self.counters.spoofed += 1
+                _log.warning("message_dropped", key=key, reason="an inform under this robot's own key, not sent by it")
+                return
+            if self.on_inform is not None:
                 seq, resent = seq_of(extra)
                 facts = self._inform_order.fresh(msg.sender, seq, msg.facts, resent=resent)
                 self.counters.stale = self._inform_order.stale

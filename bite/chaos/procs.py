@@ -62,7 +62,7 @@ def rejections(log: str) -> dict[str, int]:
             kind = "oversized"
         elif reason.startswith("malformed"):
             kind = "malformed"
-        elif "does not match key" in reason:
+        elif "does not match key" in reason or "own key" in reason:
             kind = "impersonation"
         else:
             kind = "other"
