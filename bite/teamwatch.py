@@ -30,7 +30,8 @@ A pause shorter than the lease is invisible to membership and changes nothing.
 
 Splits: every state message a teammate publishes carries its latest commits (decision instance ->
 result). Whenever this robot and a teammate have both committed an instance, the results are
-compared; a difference is a split, logged (``split_detected``, naming the instance and both
+compared (except with a teammate this robot dropped: it decided without the team, and stops once
+it learns it was dropped); a difference is a split, logged (``split_detected``, naming the instance and both
 results) and kept for the report, whose mission then fails unless the spec says
 ``on_split: warn``.
 """
@@ -183,7 +184,8 @@ class TeamWatch:
 
     def _compare(self, instance: str) -> None:
         mine = self.mine.get(instance)
-        others = self.theirs.get(instance, {})
+        # a robot this one dropped decides without the team (and stops once it learns it): not a split
+        others = {r: v for r, v in self.theirs.get(instance, {}).items() if r not in self.dropped}
         if mine is None or all(r == mine for r in others.values()) or instance in self.splits:
             return
         seen = {self.robot: mine, **others}

@@ -83,3 +83,19 @@ async def test_a_robot_a_teammate_says_it_dropped_stops_naming_itself() -> None:
     w.on_state(RobotState(sender="c", status="running", dropped=["b"]))
     with pytest.raises(DroppedError, match=r"robot 'b' \(this one\) was dropped by its team: teammate 'c'"):
         await asyncio.wait_for(w.run(), 5)
+
+
+def test_a_dropped_teammates_commits_are_not_a_split() -> None:
+    """What a robot this one dropped committed alone (cut off, say) is not compared with ours."""
+    from bite.bus import RobotState
+    from bite.teamwatch import TeamWatch
+
+    w = TeamWatch("a", ["a", "b", "c"], bus=None)  # type: ignore[arg-type]  # comparisons only
+    w.dropped.add("c")
+    w.committed("alloc", "a=lead,b=follow")
+    w.on_state(RobotState(sender="c", status="running", recent={"alloc": "a=lead,b=follow,c=follow_2"}))
+    w.on_state(RobotState(sender="b", status="running", recent={"alloc": "a=lead,b=follow"}))
+    assert w.splits == {}
+    w.on_state(RobotState(sender="b", status="running", recent={"other": "x"}))
+    w.committed("other", "y")  # b is still compared
+    assert w.split_list() == ["other: a=y, b=x"]
