@@ -98,6 +98,15 @@ def test_a_decision_gathers_its_messages_and_each_members_result() -> None:
     assert done["agreed"] is True and "(agreed)" in done["text"]
 
 
+def test_a_decision_record_sent_again_after_an_outage_counts_once() -> None:
+    """The same member's record arriving twice (a resend) is one decision, with one timeline entry."""
+    events = mission_events()
+    again = [e for e in events if e.key.endswith("/robot/a/decision")]
+    s = fold(events + again).snapshot()
+    assert s["totals"]["decisions"] == 3
+    assert len([e for e in s["timeline"] if e["kind"] == "decision"]) == 1
+
+
 def test_a_decision_is_running_until_every_member_committed_and_disagreement_shows() -> None:
     """Before the last member's record the decision runs; different results mark it disagreed."""
     events = mission_events(disagree=True)

@@ -203,8 +203,11 @@ class MonitorState:
         return d
 
     def _decision(self, t: float, r: DecisionRecord) -> None:
-        self.totals["decisions"] += 1
         d = self._instance(r.instance, t)
+        seen = d.results.get(r.sender)
+        if seen is not None and seen["result"] == r.result and seen["ms"] == r.ms:
+            return  # the same record sent again after an outage (bite/bus/resend.py)
+        self.totals["decisions"] += 1
         was = d.finished
         d.point, d.kind, d.protocol, d.subteam = r.point, r.kind, r.protocol, r.subteam
         d.members = sorted(set(d.members) | set(r.members))
