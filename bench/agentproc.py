@@ -73,7 +73,7 @@ class AgentProc:
         self.telemetry = Telemetry(robot, self.bus, self.driver)
         self.observe = _Observe(self.telemetry)
         self.library = Library()
-        self.graphs: dict[str, Any] = {}
+        self.controls: dict[str, Control] = {}
         self._finished: dict[tuple[str, int], float] = {}
         self._waiting: dict[tuple[str, int], asyncio.Future[float]] = {}
 
@@ -98,18 +98,21 @@ class AgentProc:
                 return t
             async with asyncio.timeout(10):
                 return await fut
-        graph = self.graphs.get(pattern) or self.graphs.setdefault(pattern, point_graph(pattern))
-        control = Control(
-            graph,
-            TeamHierarchy(self.team),
-            self.robot,
-            resolve=self.library,
-            atomic=Instant,
-            channels=self.bus,
-            observer=self.observe,
-            alive=self.bus.alive,
-            instance_prefix=f"{pattern}{k}.",  # an instance id is never reused: late ones are dropped
-        )
+        control = self.controls.get(pattern)
+        if control is None:  # one per pattern for the whole run, as a real agent keeps one for its mission
+            control = self.controls[pattern] = Control(
+                point_graph(pattern),
+                TeamHierarchy(self.team),
+                self.robot,
+                resolve=self.library,
+                atomic=Instant,
+                channels=self.bus,
+                observer=self.observe,
+                alive=self.bus.alive,
+                instance_prefix=f"{pattern}.",
+            )
+        # every run opens its points anew under the next count ("SF8.…~vote~<k>"): every agent runs
+        # every slot, so the counts agree, and an instance id is never reused (late ones are dropped)
         async with asyncio.timeout(10):
             await control.run()
         return self.observe.end

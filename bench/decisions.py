@@ -178,22 +178,24 @@ async def through_bite(
             helpers = [tg.create_task(world.run()), *(tg.create_task(t.run()) for t in telemetry.values())]
             for t in telemetry.values():
                 t.running = True
+            obs = _Ends(telemetry)
+            # one Control per agent for every iteration, as a real agent keeps one for its mission:
+            # each run opens the point anew under the next count, so an instance id is never reused
+            controls = [
+                Control(
+                    graph,
+                    TeamHierarchy(robots),
+                    r,
+                    resolve=lib,
+                    atomic=Instant,
+                    channels=b,
+                    observer=obs,
+                    alive=b.alive,
+                )
+                for r, b in zip(robots, buses, strict=True)
+            ]
             for k in range(iterations + warm):
-                obs = _Ends(telemetry)
-                controls = [
-                    Control(
-                        graph,
-                        TeamHierarchy(robots),
-                        r,
-                        resolve=lib,
-                        atomic=Instant,
-                        channels=b,
-                        observer=obs,
-                        alive=b.alive,
-                        instance_prefix=f"k{k}.",
-                    )
-                    for r, b in zip(robots, buses, strict=True)
-                ]
+                obs.ends.clear()
                 t0 = loop.time()
                 async with asyncio.timeout(30):
                     await asyncio.gather(*(c.run() for c in controls))
