@@ -75,7 +75,7 @@ async def test_a_done_sent_while_the_router_is_down_arrives_once_after_it_return
         await until(lambda: heard == [{"at_goal": True}], within=10)
         assert b.counters.resent >= 3  # the done of instance 1, the inform, the done of instance 2
         await until(lambda: a.counters.duplicates >= 1, within=10)  # instance 1's done came again: dropped
-        assert ch_a._queue.empty() or all(isinstance(x, MembersChanged) for x in ch_a._queue._queue)  # type: ignore[attr-defined]
+        assert all(isinstance(x, MembersChanged) for x in ch_a.queued())
         assert ch_a2.seen == {("s3.done", "b")}
         await until(lambda: not a.cut_off and "c" not in a.alive(), within=10)
         assert cuts == [True, False] and {"a", "b"} <= a.alive()

@@ -79,6 +79,9 @@ class _Channel:
     """The messages of one decision instance (implements the kernel's Channel).
 
     Keys are made once per message type and recipient (from the scheme's templates), not per send.
+    What is delivered waits in a bounded deque (beyond ``capacity`` it is dropped and counted as
+    overflow); the one receiver awaits a future that the first delivery after it started waiting
+    completes, lighter than an ``asyncio.Queue`` per decision instance.
     """
 
     def __init__(self, bus: Bus, subteam: str, instance: str, capacity: int) -> None:
@@ -87,7 +90,9 @@ class _Channel:
         self.instance = instance
         self.me = bus.robot
         self.ichunk = chunk(instance)
-        self._queue: asyncio.Queue[Any] = asyncio.Queue(maxsize=capacity)
+        self._items: collections.deque[Any] = collections.deque()  # delivered, not yet received
+        self._capacity = capacity
+        self._waiter: asyncio.Future[None] | None = None  # the receiver waiting for the next item
         self._keys: dict[tuple[str, str], str] = {}  # (recipient or "", tag) -> key
         self.seen: set[tuple[str, str]] = set()  # (tag, sender) delivered so far
         self.digests: set[int] = set()  # payloads delivered so far, to drop a copy sent again
@@ -96,10 +101,13 @@ class _Channel:
     def deliver(self, item: Any) -> None:
         if isinstance(item, Message):
             self.seen.add((str(type(item).__struct_config__.tag), item.sender))
-        try:
-            self._queue.put_nowait(item)
-        except asyncio.QueueFull:
+        if len(self._items) >= self._capacity:
             self._bus.counters.overflow += 1
+            return
+        self._items.append(item)
+        waiter = self._waiter
+        if waiter is not None and not waiter.done():  # the first item of a batch wakes the receiver
+            waiter.set_result(None)
 
     def _key(self, to: str, tag: str) -> str:
         key = self._keys.get((to, tag))
@@ -137,7 +145,23 @@ class _Channel:
             self._bus.rounds.expect(self.ichunk, Round(chunk(tag), {chunk(s) for s in waiting}))
 
     async def receive(self) -> Any:
-        return await self._queue.get()
+        """The next item in delivery order (a message or MembersChanged); waits while there is none.
+
+        What is already delivered is returned without a wake-up of the loop: a round handed over
+        whole costs the receiver one wake, however many messages it holds.
+        """
+        items = self._items
+        while not items:
+            waiter = self._waiter = asyncio.get_running_loop().create_future()
+            try:
+                await waiter
+            finally:
+                self._waiter = None
+        return items.popleft()
+
+    def queued(self) -> tuple[Any, ...]:
+        """What is delivered but not received yet (for tests and diagnostics)."""
+        return tuple(self._items)
 
     def alive(self) -> frozenset[str]:
         return self._bus.membership.alive()
