@@ -75,6 +75,18 @@ class BusCounters:
     received_by_tag: dict[str, int] = field(default_factory=dict)  # decision messages decoded, by type
 
 
+_TAGS: dict[type[Message], tuple[str, str]] = {}
+
+
+def _tag(cls: type[Message]) -> tuple[str, str]:
+    """A message class's tag and its key chunk (looked up once per class, not per message)."""
+    t = _TAGS.get(cls)
+    if t is None:
+        tag = str(cls.__struct_config__.tag)
+        t = _TAGS[cls] = (tag, chunk(tag))
+    return t
+
+
 class _Channel:
     """The messages of one decision instance (implements the kernel's Channel).
 
@@ -100,7 +112,7 @@ class _Channel:
 
     def deliver(self, item: Any) -> None:
         if isinstance(item, Message):
-            self.seen.add((str(type(item).__struct_config__.tag), item.sender))
+            self.seen.add((_tag(type(item))[0], item.sender))
         if len(self._items) >= self._capacity:
             self._bus.counters.overflow += 1
             return
@@ -131,18 +143,18 @@ class _Channel:
             raise ClosedError(f"channel {self.instance} is closed")
         if message.sender != self.me or message.instance != self.instance:
             message = msgspec.structs.replace(message, sender=self.me, instance=self.instance)
-        tag = str(type(message).__struct_config__.tag)
+        tag = _tag(type(message))[0]
         self._bus.publish(self._key(to, tag), message, remote=True)
         if not to or to == self.me:  # our own copy never goes round zenoh: straight into the queue
-            self._bus._loopback(self, message, tag)
+            self._bus._loopback(self, message)
 
     def expect(self, kind: type[Message], senders: set[str]) -> None:
         """The next receives wait for one ``kind`` message from each of ``senders``: collect them
         on zenoh's side and wake the loop once, when all are in (or membership changes)."""
-        tag = str(kind.__struct_config__.tag)
+        tag, step = _tag(kind)
         waiting = {s for s in senders if (tag, s) not in self.seen}
         if len(waiting) > 1 and not self.closed:
-            self._bus.rounds.expect(self.ichunk, Round(chunk(tag), {chunk(s) for s in waiting}))
+            self._bus.rounds.expect(self.ichunk, Round(step, {chunk(s) for s in waiting}))
 
     async def receive(self) -> Any:
         """The next item in delivery order (a message or MembersChanged); waits while there is none.
@@ -189,6 +201,7 @@ class Bus:
     ) -> None:
         self.mission = mission
         self.robot = robot
+        self._me = chunk(robot)  # this robot's key chunk (its inbox, its own messages' keys)
         self.config = config
         self.keys = Keys(mission)
         self.codec = codec or Codec()
@@ -348,7 +361,7 @@ class Bus:
         else:
             self.counters.sent += 1
             self.counters.sent_bytes += len(data)
-            tag = str(type(message).__struct_config__.tag)
+            tag = _tag(type(message))[0]
             self.counters.by_tag[tag] = self.counters.by_tag.get(tag, 0) + 1
 
     def _put(self, key: str, data: bytes, *, high: bool, remote: bool = False, attachment: bytes | None = None) -> None:
@@ -455,7 +468,7 @@ class Bus:
 
     def _dispatch(self, key: str, payload: bytes, extra: bytes | None = None) -> None:
         parsed = self.keys.parse_team(key)
-        if parsed is None or (parsed.to and parsed.to != chunk(self.robot)):
+        if parsed is None or (parsed.to and parsed.to != self._me):
             self.counters.malformed += 1
             return
         msg = self._decode(key, payload, parsed.robot)
@@ -475,7 +488,7 @@ class Bus:
                 elif facts:
                     self.on_inform(parsed.subteam, msgspec.structs.replace(msg, facts=facts))
             return
-        tag = str(type(msg).__struct_config__.tag)
+        tag, step = _tag(type(msg))
         self.counters.received_by_tag[tag] = self.counters.received_by_tag.get(tag, 0) + 1
         ch = self._channels.get(msg.instance)
         if ch is not None:
@@ -486,7 +499,7 @@ class Bus:
             ch.digests.add(digest)
             ch.deliver(msg)
             if self.rounds:
-                held = self.rounds.passed(ch.ichunk, chunk(tag), chunk(msg.sender))
+                held = self.rounds.passed(ch.ichunk, step, parsed.robot)  # the sender is its key's chunk
                 if held:
                     self._on_team(held)
         elif msg.instance in self._closed_ids:
@@ -497,11 +510,11 @@ class Bus:
             self._pending.add(msg)
             self.counters.evicted = self._pending.evicted
 
-    def _loopback(self, ch: _Channel, msg: Message, tag: str) -> None:
+    def _loopback(self, ch: _Channel, msg: Message) -> None:
         """Deliver this robot's own message of ``ch`` as if it had come back from zenoh."""
         ch.deliver(msg)
         if self.rounds:
-            held = self.rounds.passed(ch.ichunk, chunk(tag), chunk(msg.sender))
+            held = self.rounds.passed(ch.ichunk, _tag(type(msg))[1], self._me)
             if held:
                 self._on_team(held)
 
