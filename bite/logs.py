@@ -1,9 +1,17 @@
-"""Logging setup: structlog, JSON when not on a terminal, context bound through contextvars."""
+"""Logging setup: structlog, JSON when not on a terminal, context bound through contextvars.
+
+Module loggers (``structlog.get_logger`` at import) cache what they assemble on first use, so a
+call below the configured level costs a method lookup, not a fresh bound logger each time. What
+they cache never goes stale: their output resolves ``sys.stderr`` when it writes (a test harness
+swaps and closes its streams), and :func:`configure_logging` and :func:`reset_logging` drop every
+cache of bite's module loggers before the configuration changes.
+"""
 
 from __future__ import annotations
 
 import logging
 import sys
+import threading
 from collections.abc import MutableMapping
 from typing import Any
 
@@ -11,7 +19,9 @@ import structlog
 
 from .kernel import DECISION
 
-__all__ = ["configure_logging"]
+__all__ = ["configure_logging", "reset_logging"]
+
+_write_lock = threading.Lock()
 
 
 def _decision(logger: Any, method: str, event: MutableMapping[str, Any]) -> MutableMapping[str, Any]:
@@ -22,9 +32,34 @@ def _decision(logger: Any, method: str, event: MutableMapping[str, Any]) -> Muta
     return event
 
 
-def _stderr(*args: Any) -> structlog.PrintLogger:
-    """A logger on whatever ``sys.stderr`` is now (a test harness swaps and closes its streams)."""
-    return structlog.PrintLogger(sys.stderr)
+class _Stderr:
+    """Writes each rendered event as a line on whatever ``sys.stderr`` is when it writes."""
+
+    def msg(self, message: str) -> None:
+        stream = sys.stderr
+        with _write_lock:
+            stream.write(message + "\n")
+            stream.flush()
+
+    log = debug = info = warn = warning = err = error = critical = exception = fatal = failure = msg
+
+
+_STDERR = _Stderr()
+
+
+def _stderr(*args: Any) -> _Stderr:
+    """The one stderr writer (it holds no stream, so a cached logger keeps writing where it should)."""
+    return _STDERR
+
+
+def _uncache() -> None:
+    """Make bite's module loggers assemble themselves anew from the configuration on next use."""
+    for name, module in list(sys.modules.items()):
+        if not name.startswith(("bite", "bench")) or module is None:
+            continue
+        for value in list(vars(module).values()):
+            if isinstance(value, structlog._config.BoundLoggerLazyProxy):
+                value.__dict__.pop("bind", None)  # the cached bind structlog set on first use
 
 
 def configure_logging(level: str = "warning", *, json: bool | None = None) -> None:
@@ -40,10 +75,17 @@ def configure_logging(level: str = "warning", *, json: bool | None = None) -> No
     renderer: structlog.typing.Processor = (
         structlog.processors.JSONRenderer() if as_json else structlog.dev.ConsoleRenderer(colors=False)
     )
+    _uncache()
     structlog.configure(
         processors=[*processors, structlog.processors.format_exc_info, renderer],
         wrapper_class=structlog.make_filtering_bound_logger(lvl),
         logger_factory=_stderr,
-        cache_logger_on_first_use=False,
+        cache_logger_on_first_use=True,
     )
     logging.basicConfig(level=lvl, stream=sys.stderr, format="%(levelname)s %(name)s: %(message)s")
+
+
+def reset_logging() -> None:
+    """Back to structlog's defaults, with no module logger holding the configuration it cached."""
+    _uncache()
+    structlog.reset_defaults()

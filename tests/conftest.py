@@ -29,10 +29,10 @@ def write_spec(tmp_path: Path) -> Callable[[str], Path]:
 @pytest.fixture(autouse=True)
 def _fresh_logging() -> Iterator[None]:
     """Each test starts with structlog's defaults, whatever an in-process CLI call configured."""
-    import structlog
+    from bite.logs import reset_logging
 
     yield
-    structlog.reset_defaults()
+    reset_logging()
 
 
 @pytest.fixture
