@@ -226,3 +226,30 @@ async def test_an_agent_may_start_before_its_router() -> None:
         await asyncio.wait_for(starting, 20)
         assert await bus.membership.wait_for({"a"}, 5) == frozenset()
         await bus.close()
+
+
+async def test_channel_keeps_order_bound_and_wakes_its_receiver() -> None:
+    """A channel hands items over in delivery order, wakes a waiting receiver, and counts overflow."""
+    bus = Bus("m", "a", BusConfig(), channel_capacity=3)  # never started: the channel alone
+    ch = bus.open("team", "x~decide~1")
+    waiting = asyncio.ensure_future(ch.receive())
+    await asyncio.sleep(0)  # the receiver is now waiting on an empty channel
+    assert not waiting.done()
+    first = Ballot(sender="b", instance="x~decide~1", choice="x")
+    ch.deliver(first)
+    assert await asyncio.wait_for(waiting, 5) == first
+    batch = [Ballot(sender=s, instance="x~decide~1", choice="y") for s in ("b", "c")]
+    for item in [*batch, MembersChanged(frozenset({"a", "b"}))]:
+        ch.deliver(item)
+    ch.deliver(Done(sender="c", instance="x~decide~1"))  # beyond the capacity of 3: dropped, counted
+    assert bus.counters.overflow == 1 and len(ch.queued()) == 3
+    got = [await asyncio.wait_for(ch.receive(), 5) for _ in range(3)]
+    assert got == [*batch, MembersChanged(frozenset({"a", "b"}))]
+    assert {("s1.ballot", "b"), ("s1.ballot", "c")} <= ch.seen
+    late = asyncio.ensure_future(ch.receive())
+    await asyncio.sleep(0)
+    late.cancel()  # a receiver given up on (an interaction's timeout) leaves the channel usable
+    with pytest.raises(asyncio.CancelledError):
+        await late
+    ch.deliver(first)
+    assert await asyncio.wait_for(ch.receive(), 5) == first
