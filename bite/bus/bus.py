@@ -75,10 +75,25 @@ class BusCounters:
     received_by_tag: dict[str, int] = field(default_factory=dict)  # decision messages decoded, by type
 
 
+_TAGS: dict[type[Message], tuple[str, str]] = {}
+
+
+def _tag(cls: type[Message]) -> tuple[str, str]:
+    """A message class's tag and its key chunk (looked up once per class, not per message)."""
+    t = _TAGS.get(cls)
+    if t is None:
+        tag = str(cls.__struct_config__.tag)
+        t = _TAGS[cls] = (tag, chunk(tag))
+    return t
+
+
 class _Channel:
     """The messages of one decision instance (implements the kernel's Channel).
 
     Keys are made once per message type and recipient (from the scheme's templates), not per send.
+    What is delivered waits in a bounded deque (beyond ``capacity`` it is dropped and counted as
+    overflow); the one receiver awaits a future that the first delivery after it started waiting
+    completes, lighter than an ``asyncio.Queue`` per decision instance.
     """
 
     def __init__(self, bus: Bus, subteam: str, instance: str, capacity: int) -> None:
@@ -87,7 +102,9 @@ class _Channel:
         self.instance = instance
         self.me = bus.robot
         self.ichunk = chunk(instance)
-        self._queue: asyncio.Queue[Any] = asyncio.Queue(maxsize=capacity)
+        self._items: collections.deque[Any] = collections.deque()  # delivered, not yet received
+        self._capacity = capacity
+        self._waiter: asyncio.Future[None] | None = None  # the receiver waiting for the next item
         self._keys: dict[tuple[str, str], str] = {}  # (recipient or "", tag) -> key
         self.seen: set[tuple[str, str]] = set()  # (tag, sender) delivered so far
         self.digests: set[int] = set()  # payloads delivered so far, to drop a copy sent again
@@ -95,11 +112,14 @@ class _Channel:
 
     def deliver(self, item: Any) -> None:
         if isinstance(item, Message):
-            self.seen.add((str(type(item).__struct_config__.tag), item.sender))
-        try:
-            self._queue.put_nowait(item)
-        except asyncio.QueueFull:
+            self.seen.add((_tag(type(item))[0], item.sender))
+        if len(self._items) >= self._capacity:
             self._bus.counters.overflow += 1
+            return
+        self._items.append(item)
+        waiter = self._waiter
+        if waiter is not None and not waiter.done():  # the first item of a batch wakes the receiver
+            waiter.set_result(None)
 
     def _key(self, to: str, tag: str) -> str:
         key = self._keys.get((to, tag))
@@ -123,21 +143,37 @@ class _Channel:
             raise ClosedError(f"channel {self.instance} is closed")
         if message.sender != self.me or message.instance != self.instance:
             message = msgspec.structs.replace(message, sender=self.me, instance=self.instance)
-        tag = str(type(message).__struct_config__.tag)
+        tag = _tag(type(message))[0]
         self._bus.publish(self._key(to, tag), message, remote=True)
         if not to or to == self.me:  # our own copy never goes round zenoh: straight into the queue
-            self._bus._loopback(self, message, tag)
+            self._bus._loopback(self, message)
 
     def expect(self, kind: type[Message], senders: set[str]) -> None:
         """The next receives wait for one ``kind`` message from each of ``senders``: collect them
         on zenoh's side and wake the loop once, when all are in (or membership changes)."""
-        tag = str(kind.__struct_config__.tag)
+        tag, step = _tag(kind)
         waiting = {s for s in senders if (tag, s) not in self.seen}
         if len(waiting) > 1 and not self.closed:
-            self._bus.rounds.expect(self.ichunk, Round(chunk(tag), {chunk(s) for s in waiting}))
+            self._bus.rounds.expect(self.ichunk, Round(step, {chunk(s) for s in waiting}))
 
     async def receive(self) -> Any:
-        return await self._queue.get()
+        """The next item in delivery order (a message or MembersChanged); waits while there is none.
+
+        What is already delivered is returned without a wake-up of the loop: a round handed over
+        whole costs the receiver one wake, however many messages it holds.
+        """
+        items = self._items
+        while not items:
+            waiter = self._waiter = asyncio.get_running_loop().create_future()
+            try:
+                await waiter
+            finally:
+                self._waiter = None
+        return items.popleft()
+
+    def queued(self) -> tuple[Any, ...]:
+        """What is delivered but not received yet (for tests and diagnostics)."""
+        return tuple(self._items)
 
     def alive(self) -> frozenset[str]:
         return self._bus.membership.alive()
@@ -165,6 +201,7 @@ class Bus:
     ) -> None:
         self.mission = mission
         self.robot = robot
+        self._me = chunk(robot)  # this robot's key chunk (its inbox, its own messages' keys)
         self.config = config
         self.keys = Keys(mission)
         self.codec = codec or Codec()
@@ -324,7 +361,7 @@ class Bus:
         else:
             self.counters.sent += 1
             self.counters.sent_bytes += len(data)
-            tag = str(type(message).__struct_config__.tag)
+            tag = _tag(type(message))[0]
             self.counters.by_tag[tag] = self.counters.by_tag.get(tag, 0) + 1
 
     def _put(self, key: str, data: bytes, *, high: bool, remote: bool = False, attachment: bytes | None = None) -> None:
@@ -431,7 +468,7 @@ class Bus:
 
     def _dispatch(self, key: str, payload: bytes, extra: bytes | None = None) -> None:
         parsed = self.keys.parse_team(key)
-        if parsed is None or (parsed.to and parsed.to != chunk(self.robot)):
+        if parsed is None or (parsed.to and parsed.to != self._me):
             self.counters.malformed += 1
             return
         msg = self._decode(key, payload, parsed.robot)
@@ -451,7 +488,7 @@ class Bus:
                 elif facts:
                     self.on_inform(parsed.subteam, msgspec.structs.replace(msg, facts=facts))
             return
-        tag = str(type(msg).__struct_config__.tag)
+        tag, step = _tag(type(msg))
         self.counters.received_by_tag[tag] = self.counters.received_by_tag.get(tag, 0) + 1
         ch = self._channels.get(msg.instance)
         if ch is not None:
@@ -462,7 +499,7 @@ class Bus:
             ch.digests.add(digest)
             ch.deliver(msg)
             if self.rounds:
-                held = self.rounds.passed(ch.ichunk, chunk(tag), chunk(msg.sender))
+                held = self.rounds.passed(ch.ichunk, step, parsed.robot)  # the sender is its key's chunk
                 if held:
                     self._on_team(held)
         elif msg.instance in self._closed_ids:
@@ -473,11 +510,11 @@ class Bus:
             self._pending.add(msg)
             self.counters.evicted = self._pending.evicted
 
-    def _loopback(self, ch: _Channel, msg: Message, tag: str) -> None:
+    def _loopback(self, ch: _Channel, msg: Message) -> None:
         """Deliver this robot's own message of ``ch`` as if it had come back from zenoh."""
         ch.deliver(msg)
         if self.rounds:
-            held = self.rounds.passed(ch.ichunk, chunk(tag), chunk(msg.sender))
+            held = self.rounds.passed(ch.ichunk, _tag(type(msg))[1], self._me)
             if held:
                 self._on_team(held)
 
