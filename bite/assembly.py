@@ -250,6 +250,8 @@ async def _assemble(
     bus.on_state = on_state
     bus.on_duplicate = watch.duplicate
     bus.on_cut_off = watch.cut
+    bus.on_vanish = watch.vanished
+    bus.on_link_lost = watch.link_lost
     bus.on_inform = heard
     agent = Agent(
         cfg,

@@ -20,8 +20,10 @@ before: its teammates have aborted, or gone on and re-allocated without it. It l
 ways, and stops with :class:`~bite.errors.DroppedError`, whose message names this robot:
 
 - its own clock jumped by more than the lease (the process was stopped, e.g. SIGSTOP, or
-  starved: ``clock()`` ticks once a second and notices the gap), and the team then vanished at
-  once (the router closed its session): it stops at once instead of riding an outage through;
+  starved: ``clock()`` ticks once a second and notices the gap), and then zenoh closed its link
+  to the router (``Bus.on_link_lost``: the router had dropped its session; zenoh may reconnect
+  within milliseconds, so this does not wait for tokens to vanish) or the team vanished: it stops
+  at once, before it acts on what it knew;
 - a teammate's state lists it among the robots that teammate dropped (``RobotState.dropped``;
   a teammate publishes its state as soon as a robot it dropped comes back), as after a cut link
   that healed.
@@ -70,6 +72,7 @@ LOSS_GRACE = 0.5
 _DUPLICATE = "\0duplicate"  # queued to wake the watch
 _DROPPED = "\0dropped"  # a teammate says it dropped this robot
 _CUT = "\0cut"  # the bus lost its router
+_STOPPED = "\0stopped"  # tokens vanished right after this robot's clock jumped past the lease
 TICK = 1.0  # seconds between the clock's readings
 MAX_KEPT = 4096  # instances remembered for comparison
 FINAL = ("done", "failed", "stopped")
@@ -115,11 +118,25 @@ class TeamWatch:
         self.theirs: dict[str, dict[str, str]] = {}  # instance -> robot -> what it committed
         self.splits: dict[str, dict[str, str]] = {}  # instance -> robot -> result, where they differ
 
+    def link_lost(self) -> None:
+        """Zenoh closed this robot's link to its router (a bus hook): right after a stop past the
+        lease, the router had dropped it."""
+        if self._was_stopped():
+            with contextlib.suppress(asyncio.QueueFull):
+                self._lost.put_nowait(_STOPPED)
+
+    def vanished(self, robot: str) -> None:
+        """A teammate's token vanished, perhaps only for a moment (a bus hook): right after this
+        robot's clock jumped past the lease, that is its session re-made after it was dropped."""
+        if robot in self.team and self._was_stopped():
+            with contextlib.suppress(asyncio.QueueFull):
+                self._lost.put_nowait(_STOPPED)
+
     def cut(self, on: bool) -> None:
         """The bus lost its router (True) or has it back (False): a bus hook."""
         if on:
             with contextlib.suppress(asyncio.QueueFull):
-                self._lost.put_nowait(_CUT)
+                self._lost.put_nowait(_STOPPED if self._was_stopped() else _CUT)
         else:
             self._joined.set()
 
@@ -157,6 +174,8 @@ class TeamWatch:
             if gap > self.lease:
                 self.stopped_s, self._stopped_at = gap, now
                 _log.warning("this_robot_was_stopped", seconds=round(gap, 2), lease_s=self.lease)
+                if self.bus is not None and self.bus.link_lost_at > now - gap - TICK:
+                    self.link_lost()  # its link closed while it was stopped: the router dropped it
 
     async def _ride_through(self) -> None:
         """Wait up to ``outage`` s for the team; PeerLostError naming this robot if it does not return."""
@@ -241,7 +260,9 @@ class TeamWatch:
                 self.on_rejoin(robot)
         elif robot in self.team and robot != self.robot:
             try:
-                self._lost.put_nowait(robot)
+                # right after a stop past the lease the team vanishing means it dropped this robot:
+                # say so at once, before anything it does on stale state (a grace would let it act)
+                self._lost.put_nowait(_STOPPED if self._was_stopped() else robot)
             except asyncio.QueueFull:
                 pass  # 64 losses pending: the mission is ending anyway
 
@@ -250,7 +271,7 @@ class TeamWatch:
         while True:
             robot = await self._lost.get()
             self.check_duplicate()
-            if robot == _DROPPED:
+            if robot in (_DROPPED, _STOPPED):
                 raise self._dropped_error()
             if robot == _CUT:
                 await asyncio.sleep(LOSS_GRACE)  # the clock reads a stop first, if there was one

@@ -24,6 +24,7 @@ import collections
 import contextlib
 import time
 from collections.abc import Callable
+from functools import partial
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -221,6 +222,9 @@ class Bus:
         self._gone_at: dict[str, float] = {}  # teammates whose token vanished, since when (monotonic)
         self.cut_off = False  # this client lost its router: membership is held as it was
         self.on_cut_off: Callable[[bool], None] | None = None
+        self.on_vanish: Callable[[str], None] | None = None  # a token vanished (before it settles)
+        self.on_link_lost: Callable[[], None] | None = None  # zenoh closed this client's link to its router
+        self.link_lost_at = -1e9  # monotonic time of the last such close
         self._held: set[str] = set()  # robots whose token vanished while cut off (still counted alive)
         self._confirm: asyncio.Task[None] | None = None
         self._leaving: dict[str, None] = {}  # tokens that vanished, applied once zenoh has settled
@@ -268,6 +272,8 @@ class Bus:
         self._relay = Relay(loop, self._on_team, sort=self.rounds.sort, on_drop=self._overflowed)
         for expr in self.keys.heard_by(self.robot):
             self._entities.append(s.declare_subscriber(expr, self._relay))
+        # zenoh says when this client's transport to its router closes, even if it reconnects at once
+        self._entities.append(s.info.declare_transport_events_listener(partial(self._transport_event, loop)))
         alive = s.liveliness().declare_subscriber(self.keys.alive_all(), zenoh.handlers.FifoChannel(256), history=True)
         self._entities.append(alive)
         self._bridges.append(Bridge(loop, alive.handler, self._on_alive, "alive"))
@@ -532,6 +538,8 @@ class Bus:
                 self._leaving[robot] = None
                 if robot != self.robot:
                     self._gone_at.setdefault(robot, now)
+                    if self.on_vanish is not None:  # even if it comes back within SETTLE
+                        self.on_vanish(robot)
                 if self._settle is None:
                     self._settle = asyncio.get_running_loop().call_later(SETTLE, self._settled)
                 continue
@@ -567,6 +575,17 @@ class Bus:
             if held:  # a round cut short: what it holds goes first, then the news
                 self._on_team(held)
             ch.deliver(MembersChanged(alive))
+
+    def _transport_event(self, loop: asyncio.AbstractEventLoop, event: Any) -> None:
+        """On zenoh's thread: a transport opened or closed; a closed one to a router goes to the loop."""
+        if event.kind == zenoh.SampleKind.DELETE and event.transport.whatami == zenoh.WhatAmI.ROUTER:
+            with contextlib.suppress(RuntimeError):  # the loop is closed
+                loop.call_soon_threadsafe(self._link_lost)
+
+    def _link_lost(self) -> None:
+        self.link_lost_at = time.monotonic()
+        if self.on_link_lost is not None:
+            self.on_link_lost()
 
     def _settled(self) -> None:
         """Apply the tokens that vanished: as lost teammates, or held if this client lost its router."""
