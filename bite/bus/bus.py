@@ -24,8 +24,8 @@ import collections
 import contextlib
 import time
 from collections.abc import Callable
-from functools import partial
 from dataclasses import dataclass, field
+from functools import partial
 from typing import Any
 
 import msgspec
