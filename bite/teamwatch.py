@@ -157,7 +157,8 @@ class TeamWatch:
         else:
             why = (
                 f"its process was stopped for at least {self.stopped_s:.1f} s, longer than the lease "
-                f"({self.lease:g} s), and its teammates have dropped it"
+                f"({self.lease:g} s), so its session to the router was dropped, and its teammates went on "
+                "without it"
             )
         return DroppedError(
             f"robot {self.robot!r} (this one) was dropped by its team: {why}; it stops rather than act on "

@@ -311,19 +311,28 @@ async def test_with_reallocate_the_team_loses_its_leader_and_finishes_with_a_new
 async def test_a_member_stopped_past_the_lease_learns_it_was_dropped_and_the_rest_finish(
     reallocating: Path, tmp_path: Path
 ) -> None:
-    """SIGSTOP b for 2.5 leases, then SIGCONT: a and c re-allocate and finish; b stops, naming itself."""
+    """SIGSTOP b in the triangle for 4 leases, then SIGCONT: a and c drop it, re-allocate and finish;
+    b stops, naming itself."""
     spec_copy = reallocating
     router, endpoint = await start_router()
     monitor = Bus("formation", "monitor", BusConfig(connect=(endpoint,)))
-    in_column = asyncio.Event()
+    in_triangle = asyncio.Event()
+    dropped_b: set[str] = set()  # who says it dropped b (a final state lists it)
+
+    def seen(s: RobotState) -> None:
+        if s.sender == "a" and "walk_t" in s.stack:  # the triangle: b is needed for the rest
+            in_triangle.set()
+        if "b" in s.dropped:
+            dropped_b.add(s.sender)
+
     await monitor.start(monitor_states=True, token=False)
-    monitor.on_state = lambda s: in_column.set() if s.sender == "a" and "lead_c" in s.stack else None
+    monitor.on_state = seen
     agents = {r: await start_agent(spec_copy, r, endpoint, tmp_path / f"{r}.json") for r in "abc"}
     try:
         async with asyncio.timeout(GUARD):
-            await in_column.wait()
+            await in_triangle.wait()
             agents["b"].send_signal(signal.SIGSTOP)
-            await asyncio.sleep(5.0)  # the fault itself: 2.5 x the 2 s lease
+            await asyncio.sleep(8.0)  # the fault itself: 4 x the 2 s lease
             agents["b"].send_signal(signal.SIGCONT)
             codes = {r: await agents[r].wait() for r in "abc"}
     finally:
@@ -334,6 +343,7 @@ async def test_a_member_stopped_past_the_lease_learns_it_was_dropped_and_the_res
         await monitor.close()
         await stop(router)
     reports = {r: json.loads((tmp_path / f"{r}.json").read_text()) for r in "abc"}
+    assert dropped_b == {"a", "c"}, "the router never dropped b: the fault did not happen"
     assert codes == {"a": 0, "b": 1, "c": 0}, {r: rep["error"] for r, rep in reports.items()}
     assert "robot 'b' (this one) was dropped by its team" in reports["b"]["error"]
     assert reports["a"]["status"] == reports["c"]["status"] == "done"
