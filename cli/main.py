@@ -626,7 +626,8 @@ def chaos(
         refused = ", ".join(f"{k} {n}" for k, n in sorted(r.rejected.items()))
         refused = f", refused: {refused}" if refused else ""
         denied = ", ".join(f"{k} {n}" for k, n in sorted(r.denied.items()) if n)
-        refused += f", denied by the router: {denied}" if denied else ""
+        why = "denied by the router" if r.lab else "never arrived"
+        refused += f", {why}: {denied}" if denied else ""
         refused += f", stranded within mission_timeout: {','.join(r.stranded)}" if r.stranded else ""
         print(f"  {r.plan.describe()}: {r.outcome}, {r.wall_s:.1f} s{detect}{refused}: {mark}", flush=True)
         for v in r.violations[:5]:

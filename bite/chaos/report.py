@@ -75,7 +75,10 @@ class ChaosResult:
             lines.append(f"{f:<15} {len(runs):>4} {wall:>15.1f} {span:>22} {stranded:>8}  {ref}")
         forged = [r for r in self.runs if r.denied]
         if forged:
-            lines += ["", f"{'fault':<15} {'forged message class':<28} {'sent':>6} {'denied by router':>16}"]
+            # in lab mode what never arrived was denied by the router's ACL; on a plain router nothing
+            # denies: what never arrived, the forger's own session dropped (a flood outruns it)
+            head = "denied by router" if all(r.lab for r in forged) else "never arrived"
+            lines += ["", f"{'fault':<15} {'forged message class':<28} {'sent':>6} {head:>16}"]
             for f in dict.fromkeys(r.plan.fault for r in forged):
                 sent: dict[str, int] = {}
                 denied: dict[str, int] = {}
