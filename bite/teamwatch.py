@@ -103,6 +103,7 @@ class TeamWatch:
         self.dropped_by: str | None = None  # a teammate that says it dropped this robot
         self.stopped_s = 0.0  # the longest this robot's own clock jumped (stopped or starved)
         self._stopped_at = -1e9  # monotonic time it noticed that
+        self._contact_lost_at = -1e9  # monotonic time of the last sign the router dropped it
         self.outage = outage
         self.outages = 0  # times this robot lost the whole team and got it back
         self._joined = asyncio.Event()  # a teammate's token (re)appeared
@@ -119,16 +120,20 @@ class TeamWatch:
         self.splits: dict[str, dict[str, str]] = {}  # instance -> robot -> result, where they differ
 
     def link_lost(self) -> None:
-        """Zenoh closed this robot's link to its router (a bus hook): right after a stop past the
-        lease, the router had dropped it."""
-        if self._was_stopped():
-            with contextlib.suppress(asyncio.QueueFull):
-                self._lost.put_nowait(_STOPPED)
+        """Zenoh closed this robot's link to its router (a bus hook)."""
+        self._contact_lost()
 
     def vanished(self, robot: str) -> None:
-        """A teammate's token vanished, perhaps only for a moment (a bus hook): right after this
-        robot's clock jumped past the lease, that is its session re-made after it was dropped."""
-        if robot in self.team and self._was_stopped():
+        """A teammate's token vanished, perhaps only for a moment (a bus hook)."""
+        if robot in self.team:
+            self._contact_lost()
+
+    def _contact_lost(self) -> None:
+        """A sign that the router dropped this robot's session; together with a stop past the lease
+        (in either order: ``clock`` looks back too), the team has dropped it: stop at once, before
+        it acts on stale state (a grace would let it)."""
+        self._contact_lost_at = time.monotonic()
+        if self._was_stopped():
             with contextlib.suppress(asyncio.QueueFull):
                 self._lost.put_nowait(_STOPPED)
 
@@ -136,7 +141,7 @@ class TeamWatch:
         """The bus lost its router (True) or has it back (False): a bus hook."""
         if on:
             with contextlib.suppress(asyncio.QueueFull):
-                self._lost.put_nowait(_STOPPED if self._was_stopped() else _CUT)
+                self._lost.put_nowait(_CUT)
         else:
             self._joined.set()
 
@@ -175,8 +180,8 @@ class TeamWatch:
             if gap > self.lease:
                 self.stopped_s, self._stopped_at = gap, now
                 _log.warning("this_robot_was_stopped", seconds=round(gap, 2), lease_s=self.lease)
-                if self.bus is not None and self.bus.link_lost_at > now - gap - TICK:
-                    self.link_lost()  # its link closed while it was stopped: the router dropped it
+                if self._contact_lost_at > now - gap - TICK:  # the sign came first, since it resumed
+                    self._contact_lost()
 
     async def _ride_through(self) -> None:
         """Wait up to ``outage`` s for the team; PeerLostError naming this robot if it does not return."""
@@ -261,9 +266,7 @@ class TeamWatch:
                 self.on_rejoin(robot)
         elif robot in self.team and robot != self.robot:
             try:
-                # right after a stop past the lease the team vanishing means it dropped this robot:
-                # say so at once, before anything it does on stale state (a grace would let it act)
-                self._lost.put_nowait(_STOPPED if self._was_stopped() else robot)
+                self._lost.put_nowait(robot)
             except asyncio.QueueFull:
                 pass  # 64 losses pending: the mission is ending anyway
 
@@ -275,9 +278,7 @@ class TeamWatch:
             if robot in (_DROPPED, _STOPPED):
                 raise self._dropped_error()
             if robot == _CUT:
-                await asyncio.sleep(LOSS_GRACE)  # the clock reads a stop first, if there was one
-                if self._was_stopped():
-                    raise self._dropped_error()
+                await asyncio.sleep(LOSS_GRACE)
                 if self._cut_off():
                     await self._ride_through()
                 continue
@@ -286,8 +287,6 @@ class TeamWatch:
             if ended == "done" or robot in self.bus.alive() or robot in self.dropped:
                 continue
             if self._cut_off():
-                if self._was_stopped():
-                    raise self._dropped_error()
                 await self._ride_through()
                 continue
             why = f"robot {robot!r} left ({ended})" if ended else f"robot {robot!r} was lost (liveliness)"

@@ -224,7 +224,6 @@ class Bus:
         self.on_cut_off: Callable[[bool], None] | None = None
         self.on_vanish: Callable[[str], None] | None = None  # a token vanished (before it settles)
         self.on_link_lost: Callable[[], None] | None = None  # zenoh closed this client's link to its router
-        self.link_lost_at = -1e9  # monotonic time of the last such close
         self._held: set[str] = set()  # robots whose token vanished while cut off (still counted alive)
         self._confirm: asyncio.Task[None] | None = None
         self._leaving: dict[str, None] = {}  # tokens that vanished, applied once zenoh has settled
@@ -415,7 +414,6 @@ class Bus:
             mark = RESENT if seq is None else seq_bytes(seq, resent=True)
             self._put(s.key, s.data, high=s.high, remote=True, attachment=mark)
         self.counters.resent += len(again)
-        self.sent_log.resent += len(again)
         return len(again)
 
     def publish_decision(self, record: DecisionRecord) -> None:
@@ -532,32 +530,19 @@ class Bus:
             robot = self.keys.robot_of(key)
             if robot is None:
                 continue
-            if deleted and self.membership.has(robot):
-                # applied after SETTLE: zenoh reports a lost router's tokens a few ms before it
-                # drops the router from its list, and a lost router must not look like lost teammates
-                self._leaving[robot] = None
-                if robot != self.robot:
-                    self._gone_at.setdefault(robot, now)
-                    if self.on_vanish is not None:  # even if it comes back within SETTLE
-                        self.on_vanish(robot)
-                if self._settle is None:
-                    self._settle = asyncio.get_running_loop().call_later(SETTLE, self._settled)
+            if deleted:
+                if self.membership.has(robot):  # a token never seen present changes nothing
+                    self._vanished(robot, now)
                 continue
-            if not deleted:
-                self._leaving.pop(robot, None)
-                if self.cut_off:
-                    self._held.discard(robot)
-                    returned = True
-            if robot != self.robot:
-                if deleted:
-                    self._gone_at.setdefault(robot, now)
-                    while len(self._gone_at) > 1024:  # forged tokens under made-up names stay bounded
-                        del self._gone_at[next(iter(self._gone_at))]
-                elif robot in self._gone_at:
-                    gone = self._gone_at.pop(robot)
-                    back = gone if back is None else min(back, gone)
-            changed |= not deleted and not self.membership.has(robot)
-            self.membership.update(robot, not deleted)
+            self._leaving.pop(robot, None)
+            if self.cut_off:
+                self._held.discard(robot)
+                returned = True
+            gone = self._gone_at.pop(robot, None)
+            if gone is not None:
+                back = gone if back is None else min(back, gone)
+            changed |= not self.membership.has(robot)
+            self.membership.update(robot, True)
         if returned and self._confirm is None:
             self._confirm = asyncio.get_running_loop().create_task(self._confirm_members())
         if back is not None and self._session is not None:
@@ -566,6 +551,20 @@ class Bus:
             _log.info("resent_after_reconnect", messages=n, gone_s=round(now - back, 3))
         if changed:
             self._notify_channels()
+
+    def _vanished(self, robot: str, now: float) -> None:
+        """A member's token vanished: it counts after SETTLE (zenoh reports a lost router's tokens a
+        few ms before it drops the router from its list, and a lost router must not look like lost
+        teammates); what this robot sends from now on is sent again if it comes back."""
+        self._leaving[robot] = None
+        if robot != self.robot:
+            self._gone_at.setdefault(robot, now)
+            while len(self._gone_at) > 1024:  # forged tokens under made-up names stay bounded
+                del self._gone_at[next(iter(self._gone_at))]
+            if self.on_vanish is not None:  # even if it comes back within SETTLE
+                self.on_vanish(robot)
+        if self._settle is None:
+            self._settle = asyncio.get_running_loop().call_later(SETTLE, self._settled)
 
     def _notify_channels(self) -> None:
         """Every open channel hears the membership as it is now."""
@@ -583,7 +582,6 @@ class Bus:
                 loop.call_soon_threadsafe(self._link_lost)
 
     def _link_lost(self) -> None:
-        self.link_lost_at = time.monotonic()
         if self.on_link_lost is not None:
             self.on_link_lost()
 

@@ -49,7 +49,6 @@ class SentLog:
         self.keep_s = keep_s
         self.clock = clock
         self._log: collections.deque[Sent] = collections.deque(maxlen=limit)
-        self.resent = 0  # copies put again
 
     def __len__(self) -> int:
         return len(self._log)
@@ -95,11 +94,10 @@ class InformOrder:
     def fresh(self, sender: str, seq: int | None, facts: Mapping[str, V], *, resent: bool = False) -> dict[str, V]:
         """The facts of an inform numbered ``seq`` to take: all of an original, and of a copy
         sent again those newer than what was taken from ``sender``."""
+        if seq is None:  # not one of ours (an older agent, a forger): taken as it comes
+            return dict(facts)
         out: dict[str, V] = {}
         for name, value in facts.items():
-            if seq is None:
-                out[name] = value
-                continue
             k = (sender, name)
             last = self._last.get(k)
             if resent and last is not None and last >= seq:
