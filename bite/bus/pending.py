@@ -21,6 +21,9 @@ __all__ = ["Pending"]
 _STRANGERS = "\0strangers"  # the one allowance of every sender that is not a member
 
 
+_Entry = tuple[int, str, Message]  # arrival number (unique), allowance, message
+
+
 class Pending:
     """Early messages by instance, with per-sender and total bounds."""
 
@@ -29,19 +32,22 @@ class Pending:
         self.per_sender = min(per_sender, limit)
         self.known = known
         self.evicted = 0
-        self._by_instance: dict[str, list[Message]] = {}
-        self._by_sender: dict[str, collections.deque[Message]] = {}
+        self._by_instance: dict[str, list[_Entry]] = {}
+        self._by_sender: dict[str, collections.deque[_Entry]] = {}  # by allowance, oldest first
         self._count = 0
+        self._arrivals = 0
 
     def __len__(self) -> int:
         return self._count
 
     def add(self, msg: Message) -> None:
         """Keep ``msg`` until its instance opens (evicting as the bounds say)."""
-        self._by_instance.setdefault(msg.instance, []).append(msg)
-        who = self._bucket(msg.sender)
+        who = msg.sender if self.known(msg.sender) else _STRANGERS
+        self._arrivals += 1
+        entry = (self._arrivals, who, msg)
+        self._by_instance.setdefault(msg.instance, []).append(entry)
         mine = self._by_sender.setdefault(who, collections.deque())
-        mine.append(msg)
+        mine.append(entry)
         self._count += 1
         if len(mine) > self.per_sender:
             self._evict(who)
@@ -50,31 +56,28 @@ class Pending:
 
     def has(self, msg: Message) -> bool:
         """True when a message equal to ``msg`` is kept (a copy sent again after an outage)."""
-        return msg in self._by_instance.get(msg.instance, ())
+        return any(kept == msg for _, _, kept in self._by_instance.get(msg.instance, ()))
 
     def take(self, instance: str) -> list[Message]:
         """The messages kept for ``instance``, in arrival order (removed from the store)."""
-        msgs = self._by_instance.pop(instance, [])
-        for msg in msgs:
-            who = next(b for b in (msg.sender, _STRANGERS) if b in self._by_sender and msg in self._by_sender[b])
-            mine = self._by_sender[who]
-            mine.remove(msg)  # a message taken is usually near the front: its instance opened soon
-            if not mine:
-                del self._by_sender[who]
-        self._count -= len(msgs)
-        return msgs
+        entries = self._by_instance.pop(instance, [])
+        for entry in entries:
+            self._drop_from_sender(entry)
+        self._count -= len(entries)
+        return [msg for _, _, msg in entries]
 
-    def _bucket(self, sender: str) -> str:
-        return sender if self.known(sender) else _STRANGERS
-
-    def _evict(self, sender: str) -> None:
-        mine = self._by_sender[sender]
-        old = mine.popleft()
+    def _drop_from_sender(self, entry: _Entry) -> None:
+        mine = self._by_sender[entry[1]]
+        mine.remove(entry)  # usually near the front: its instance opened soon after it came
         if not mine:
-            del self._by_sender[sender]
-        kept = self._by_instance[old.instance]
+            del self._by_sender[entry[1]]
+
+    def _evict(self, who: str) -> None:
+        old = self._by_sender[who][0]
+        self._drop_from_sender(old)
+        kept = self._by_instance[old[2].instance]
         kept.remove(old)
         if not kept:
-            del self._by_instance[old.instance]
+            del self._by_instance[old[2].instance]
         self._count -= 1
         self.evicted += 1
