@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import asyncio
-import json
 from functools import partial
 
 import pytest
@@ -18,6 +17,7 @@ from bite.interactions.s3 import Done
 from bite.kernel import MembersChanged
 
 from aibo_helpers import until
+from conftest import raw_session
 
 
 def test_keys_are_scoped_and_canonical() -> None:
@@ -45,14 +45,6 @@ def test_codec_round_trip_and_strict_decoding() -> None:
         c.decode(c._encoder.encode({"t": "no.such.tag", "sender": "a"}))
     with pytest.raises(WireError, match="malformed"):
         c.decode(c._encoder.encode({"t": "s1.ballot", "sender": "a", "choice": 3}))
-
-
-def raw_session(endpoints: tuple[str, ...]) -> zenoh.Session:
-    cfg = zenoh.Config()
-    cfg.insert_json5("mode", '"client"')
-    cfg.insert_json5("connect/endpoints", json.dumps(list(endpoints)))
-    cfg.insert_json5("scouting/multicast/enabled", "false")
-    return zenoh.open(cfg)
 
 
 async def next_message(ch):  # type: ignore[no-untyped-def]

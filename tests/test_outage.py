@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import asyncio
 from pathlib import Path
-from typing import Any
 
 from bite.bus import Bus, BusConfig, Inform
 from bite.bus.pending import Pending
@@ -15,19 +14,7 @@ from bite.interactions.s3 import Done
 from bite.kernel import MembersChanged
 
 from aibo_helpers import until
-
-
-def _raw_client(router: tuple[str, ...]) -> Any:
-    """A bare zenoh client session of the router: a stranger, no bite bus."""
-    import json
-
-    import zenoh
-
-    zc = zenoh.Config()
-    zc.insert_json5("mode", '"client"')
-    zc.insert_json5("connect/endpoints", json.dumps(list(router)))
-    zc.insert_json5("scouting/multicast/enabled", "false")
-    return zenoh.open(zc)
+from conftest import raw_session
 
 
 async def _messages(ch, n: int, within: float = 20.0) -> list[object]:  # type: ignore[no-untyped-def]
@@ -141,7 +128,7 @@ async def test_a_flood_through_a_real_router_leaves_a_teammates_early_message(ro
         await a.membership.wait_for({"a", "b"}, 5)
         await b.open("team", "real~1").send(Done(sender="b", instance="real~1"))  # a is not there yet
         await until(lambda: len(a._pending) == 1)
-        raw = await asyncio.to_thread(_raw_client, router)
+        raw = await asyncio.to_thread(raw_session, router)
         try:
             codec = Codec()
             for i in range(5000):
@@ -172,7 +159,7 @@ async def test_an_inform_under_a_robots_own_key_is_known_forged_there(router: tu
         b.on_inform = lambda subteam, msg: heard_b.append(msg.facts)
         a.inform("team", Inform(sender="a", facts={"x": 1}))
         await until(lambda: heard_b == [{"x": 1}])
-        raw = await asyncio.to_thread(_raw_client, router)
+        raw = await asyncio.to_thread(raw_session, router)
         try:
             forged = Codec().encode(Inform(sender="a", facts={"x": 99}))
             raw.put("bite/m/team/team/inform/a", forged, congestion_control=zenoh.CongestionControl.BLOCK)
