@@ -232,6 +232,7 @@ class Bus:
         self._closed_ids: collections.OrderedDict[str, None] = collections.OrderedDict()
         self._session: zenoh.Session | None = None
         self._entities: list[Any] = []
+        self._publishers: dict[tuple[str, bool, bool], Any] = {}  # (key, high, remote) -> publisher
         self._bridges: list[Bridge] = []
         self._relay: Relay | None = None
         self._token: Any = None
@@ -329,8 +330,9 @@ class Bus:
         try:
             if self._token is not None:
                 self._token.undeclare()
-            for e in self._entities:
+            for e in [*self._publishers.values(), *self._entities]:
                 e.undeclare()
+            self._publishers.clear()
         except zenoh.ZError as exc:
             _log.warning("undeclare_failed", error=str(exc))
         for b in self._bridges:
@@ -349,15 +351,17 @@ class Bus:
         remote: bool = False,
         keep: bool = True,
         attachment: bytes | None = None,
+        fixed: bool = False,
     ) -> None:
         """Encode and put ``message`` under ``key`` (from the loop thread; never blocks long);
         ``remote``: not to this session's own subscribers (the caller delivers its own copy);
-        ``keep``: remember it, to send again to a teammate that was out of reach."""
+        ``keep``: remember it, to send again to a teammate that was out of reach; ``fixed``: a
+        key this robot uses again and again (see :meth:`_put`)."""
         if self._session is None:
             raise ClosedError("the bus is closed")
         data = self.codec.encode(message)
         high = priority == "high"
-        self._put(key, data, high=high, remote=remote, attachment=attachment)
+        self._put(key, data, high=high, remote=remote, attachment=attachment, fixed=fixed)
         if keep:
             self.sent_log.add(key, data, high=high, attachment=attachment)
         if monitoring:
@@ -369,11 +373,34 @@ class Bus:
             tag = _tag(type(message))[0]
             self.counters.by_tag[tag] = self.counters.by_tag.get(tag, 0) + 1
 
-    def _put(self, key: str, data: bytes, *, high: bool, remote: bool = False, attachment: bytes | None = None) -> None:
+    def _put(
+        self,
+        key: str,
+        data: bytes,
+        *,
+        high: bool,
+        remote: bool = False,
+        attachment: bytes | None = None,
+        fixed: bool = False,
+    ) -> None:
+        """Put ``data`` under ``key``; ``fixed``: a key this robot puts under again and again (its
+        state, its decisions, its informs), sent through a publisher declared once, which is
+        cheaper per put and puts nothing on the wire while no subscriber matches."""
         assert self._session is not None
-        prio = zenoh.Priority.DATA_HIGH if high else zenoh.Priority.DATA_LOW
-        congestion = zenoh.CongestionControl.BLOCK if high else zenoh.CongestionControl.DROP
         try:
+            if fixed:
+                pub = self._publishers.get((key, high, remote))
+                if pub is None:
+                    pub = self._publishers[(key, high, remote)] = self._session.declare_publisher(
+                        key,
+                        priority=zenoh.Priority.DATA_HIGH if high else zenoh.Priority.DATA_LOW,
+                        congestion_control=zenoh.CongestionControl.BLOCK if high else zenoh.CongestionControl.DROP,
+                        allowed_destination=zenoh.Locality.REMOTE if remote else zenoh.Locality.ANY,
+                    )
+                pub.put(data, attachment=attachment)
+                return
+            prio = zenoh.Priority.DATA_HIGH if high else zenoh.Priority.DATA_LOW
+            congestion = zenoh.CongestionControl.BLOCK if high else zenoh.CongestionControl.DROP
             if remote:
                 self._session.put(
                     key,
@@ -394,14 +421,19 @@ class Bus:
         self._inform_seq += 1
         key = self.keys.inform(subteam, self.robot)
         # not to this session: an inform heard under this robot's own key is then someone else's
-        self.publish(key, message, priority=priority, remote=True, attachment=seq_bytes(self._inform_seq))
+        self.publish(key, message, priority=priority, remote=True, attachment=seq_bytes(self._inform_seq), fixed=True)
 
     def publish_state(self, state: RobotState, *, final: bool = False) -> None:
         """Publish this robot's state for monitors: low priority and droppable, but a final
         state (done, failed, stopped) goes reliably at high priority (and is sent again to a
         teammate that was out of reach)."""
         self.publish(
-            self.keys.state(self.robot), state, priority="high" if final else "low", monitoring=True, keep=final
+            self.keys.state(self.robot),
+            state,
+            priority="high" if final else "low",
+            monitoring=True,
+            keep=final,
+            fixed=True,
         )
 
     def resend(self, since: float) -> int:
@@ -418,7 +450,7 @@ class Bus:
 
     def publish_decision(self, record: DecisionRecord) -> None:
         """Publish what this robot committed for one decision instance, reliably."""
-        self.publish(self.keys.decision(self.robot), record, priority="high", monitoring=True)
+        self.publish(self.keys.decision(self.robot), record, priority="high", monitoring=True, fixed=True)
 
     # -- channels (the kernel's ChannelFactory) -------------------------------------------------
 
