@@ -82,7 +82,7 @@ class Telemetry(Observer):
         self.state_rate = state_rate
         self.health_file = health_file
         self.reported = reported
-        self.stack_names: tuple[str, ...] = ()
+        self._frames: tuple[Frame, ...] = ()  # the task's stack as last observed (names made when read)
         self.interaction = ""
         self.running = False  # publish on stack changes only once the mission runs
         self.spent = {"decide": 0.0, "allocate": 0.0, "terminate": 0.0}
@@ -99,16 +99,22 @@ class Telemetry(Observer):
 
     # -- kernel observer ------------------------------------------------------------------------
 
+    @property
+    def stack_names(self) -> tuple[str, ...]:
+        """The behaviors on the task's stack, outermost first."""
+        return tuple(f.name for f in self._frames)
+
     def stack(self, run: GraphRun, frames: tuple[Frame, ...]) -> None:
         if run.depth == 0:
-            self.stack_names = tuple(f.name for f in frames)
-            if self.running:
+            self._frames = frames  # a stack changes several times per decision; a state goes at most every 0.5 s
+            if self.running and self._flush is None:
                 self.changed()
 
     def interaction_started(self, run: GraphRun, ctx: InteractionContext) -> None:
         if run.depth == 0:
             self.interaction = self._recent = f"{ctx.protocol} {ctx.kind} @{ctx.behavior.name}"
-            self.changed()
+            if self._flush is None:
+                self.changed()
 
     def interaction_ended(self, run: GraphRun, ctx: InteractionContext, seconds: float, outcome: str) -> None:
         for why, n in ctx.rejected.items():  # nested protocols' rejections are summed into it (GraphRun._absorb)
