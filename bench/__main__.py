@@ -50,6 +50,7 @@ def report(results: dict[str, Any]) -> str:
                     b["over_floor_p99"],
                     f"{b['cpu_ms_per_agent']} / {f['cpu_ms_per_agent']}",
                     b["cpu_over_floor"],
+                    f"{b.get('loop_ms_per_agent', '-')} / {f.get('loop_ms_per_agent', '-')}",
                     b["team_rx"],
                     b["state_rx"],
                 ]
@@ -60,7 +61,7 @@ def report(results: dict[str, Any]) -> str:
             " floor of its own pattern, interleaved (ms; p50 / p99)",
             [
                 *("N", "protocol", "floor", "bite", "p50/floor", "p99/floor"),
-                *("CPU ms/agent bite / floor", "CPU/floor", "team rx", "state rx"),
+                *("CPU ms/agent bite / floor", "CPU/floor", "of it on the loop", "team rx", "state rx"),
             ],
             rows,
         )

@@ -10,7 +10,8 @@ kernel (a ``Control`` reaching a point bound to it, exactly as in the in-process
 
 For every slot it answers on ``<root>/ctl/done/<robot>`` with when it started and finished
 (``time.perf_counter``, one clock for every process of the machine) and its counters as they
-were when the slot *started*: the controller charges each slot with the difference to the next
+were when the slot *started* (the CPU time of the process and of the loop's thread, messages
+received): the controller charges each slot with the difference to the next
 slot's, so the work that trails a slot (a late own message) is counted with it.
 """
 
@@ -145,10 +146,13 @@ class AgentProc:
                     ready.cancel()
                     if cmd["p"] == "stop":
                         break
-                    snap = (time.process_time(), c.received - c.state_received, c.state_received)
+                    # CPU of the whole process (zenoh's threads too) and of this, the loop's, thread
+                    cpu, loop_cpu = time.process_time(), time.thread_time()
+                    snap = (c.received - c.state_received, c.state_received)
                     t0 = time.perf_counter()
                     t1 = await self._slot(floor, cmd["p"], cmd["k"])
-                    report = {"j": cmd["j"], "t0": t0, "t1": t1, "cpu": snap[0], "team": snap[1], "state": snap[2]}
+                    report = {"j": cmd["j"], "t0": t0, "t1": t1, "cpu": cpu, "loop": loop_cpu}
+                    report |= {"team": snap[0], "state": snap[1]}
                     if cmd["k"] < 0:  # the closing slot: what every message type cost in receptions
                         report["rx_by_tag"] = {**c.received_by_tag, **floor.received}
                     s.put(f"{ROOT}/ctl/done/{self.robot}", json.dumps(report).encode())

@@ -14,7 +14,8 @@ protocol and its floor are measured interleaved, in the same processes, under th
 
 Per slot: latency from the first member starting to the last member finishing; CPU of each agent
 process (every thread, zenoh's included) from this slot's start to the next's, minus the mean of
-the ``null`` slots; state messages received by all agents in the same window. Team messages
+the ``null`` slots, and the part of it spent on the event loop's thread; state messages received
+by all agents in the same window. Team messages
 received (decoded) by all agents per decision come from the bus's counts by message type, so a
 message that arrives before its receiver's slot starts is still charged to its own protocol.
 """
@@ -107,8 +108,9 @@ class _Controller:
             sub.undeclare()
 
 
-def run_team(n: int, iterations: int, warm: int = 5, seed: int = 11) -> dict[str, Any]:
-    """One team of ``n`` agent processes: every pattern ``iterations`` times (after ``warm``)."""
+def run_team(n: int, iterations: int, warm: int = 5, seed: int = 11, only: list[str] | None = None) -> dict[str, Any]:
+    """One team of ``n`` agent processes: every pattern (or ``only`` these, and ``null``)
+    ``iterations`` times (after ``warm``)."""
     team = [f"r{i:02d}" for i in range(n)]
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     env = {**os.environ, "PYTHONPATH": str(HERE) + os.pathsep + os.environ.get("PYTHONPATH", "")}
@@ -128,7 +130,7 @@ def run_team(n: int, iterations: int, warm: int = 5, seed: int = 11) -> dict[str
             cmd += ["--connect", endpoint]
             procs.append(subprocess.Popen(cmd, cwd=HERE, env=env))
         ctl.wait_ready(60 + 6 * n, procs)
-        patterns = ["null", *sorted(set(PROTOCOLS.values())), *PROTOCOLS]
+        patterns = ["null", *(only or [*sorted(set(PROTOCOLS.values())), *PROTOCOLS])]
         rng = random.Random(seed)
         slots: list[tuple[int, str]] = []  # (k, pattern) of slot j
         reports = []
@@ -171,6 +173,7 @@ def _summarize(
     lat: dict[str, list[float]] = defaultdict(list)
     cpu: dict[str, list[float]] = defaultdict(list)  # per slot: mean over agents, seconds
     team_rx: dict[str, list[float]] = defaultdict(list)
+    loop: dict[str, list[float]] = defaultdict(list)  # the same, of the loop's thread only
     state_rx: dict[str, list[float]] = defaultdict(list)
     for j, (k, p) in enumerate(slots):
         if k < warm:
@@ -178,9 +181,10 @@ def _summarize(
         now, nxt = reports[j], reports[j + 1]
         lat[p].append(max(now[r]["t1"] for r in team) - min(now[r]["t0"] for r in team))
         cpu[p].append(statistics.fmean(nxt[r]["cpu"] - now[r]["cpu"] for r in team))
+        loop[p].append(statistics.fmean(nxt[r]["loop"] - now[r]["loop"] for r in team))
         team_rx[p].append(sum(nxt[r]["team"] - now[r]["team"] for r in team))
         state_rx[p].append(sum(nxt[r]["state"] - now[r]["state"] for r in team))
-    base = statistics.fmean(cpu["null"])
+    base, loop_base = statistics.fmean(cpu["null"]), statistics.fmean(loop["null"])
     out: dict[str, Any] = {"n": n, "iterations": len(lat["null"]), "null_cpu_ms": round(base * 1e3, 3)}
     for p in lat:
         if p == "null":
@@ -188,6 +192,7 @@ def _summarize(
         out[p] = {
             **summary_ms(lat[p]),
             "cpu_ms_per_agent": round(max(0.0, statistics.fmean(cpu[p]) - base) * 1e3, 3),
+            "loop_ms_per_agent": round(max(0.0, statistics.fmean(loop[p]) - loop_base) * 1e3, 3),
             "team_rx": round(statistics.fmean(team_rx[p]), 1),
             "state_rx": round(statistics.fmean(state_rx[p]), 1),
         }
@@ -196,6 +201,8 @@ def _summarize(
         for tag, count in reports[-1][r]["rx_by_tag"].items():
             rx[tag.split(".")[0]] += count  # "sf8.vote" counts for sf8; a floor's pattern for itself
     for proto, fl in PROTOCOLS.items():
+        if proto not in out or fl not in out:
+            continue
         f, b = out[fl], out[proto]
         b["team_rx"] = round(rx[proto.lower()] / runs, 1)
         f["team_rx"] = round(rx[fl] / runs, 1)
@@ -222,15 +229,35 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--n", type=int, default=5, help="agents (processes), default 5")
     p.add_argument("--iterations", type=int, default=100, help="iterations of every pattern, default 100")
     p.add_argument("--seed", type=int, default=11, help="of the shuffled slot order")
+    p.add_argument("--only", help="these patterns only, comma separated (e.g. a2a,SF8); default all")
     args = p.parse_args(argv)
-    r = run_team(args.n, args.iterations, seed=args.seed)
+    only = args.only.split(",") if args.only else None
+    unknown = sorted(set(only or ()) - {*PROTOCOLS, *PROTOCOLS.values()})
+    if unknown:
+        p.error(f"unknown patterns {unknown}; known: {', '.join([*sorted(set(PROTOCOLS.values())), *PROTOCOLS])}")
+    r = run_team(args.n, args.iterations, seed=args.seed, only=only)
     rows = []
     for name in ("a2a", "call", *PROTOCOLS):
+        if name not in r or (name in PROTOCOLS and "over_floor_p50" not in r[name]):
+            continue  # not run (--only), or run without its floor
         v = r[name]
         ratios = (v["over_floor_p50"], v["over_floor_p99"], v["cpu_over_floor"]) if name in PROTOCOLS else ("",) * 3
         fl = PROTOCOLS.get(name, "-")
-        rows.append([name, fl, v["p50_ms"], v["p99_ms"], v["cpu_ms_per_agent"], *ratios, v["team_rx"]])
-    head = ["pattern", "floor", "p50 ms", "p99 ms", "CPU ms/agent", "p50/floor", "p99/floor", "CPU/floor", "team rx"]
+        rows.append(
+            [name, fl, v["p50_ms"], v["p99_ms"], v["cpu_ms_per_agent"], v["loop_ms_per_agent"], *ratios, v["team_rx"]]
+        )
+    head = [
+        "pattern",
+        "floor",
+        "p50 ms",
+        "p99 ms",
+        "CPU ms/agent",
+        "loop ms",
+        "p50/floor",
+        "p99/floor",
+        "CPU/floor",
+        "team rx",
+    ]
     print(table(f"N={args.n}, {r['iterations']} iterations, interleaved", head, rows))
 
 
