@@ -66,7 +66,7 @@ def report(results: dict[str, Any]) -> str:
             rows,
         )
     )
-    a2a = [p for p, fl in separate.PROTOCOLS.items() if fl == "a2a"]  # SF8 first, then SF3 and SF6
+    a2a = [p for p, fl in separate.PROTOCOLS.items() if fl == "a2a" and p != "bus"]  # SF8, SF3, SF6
     call = [p for p, fl in separate.PROTOCOLS.items() if fl == "call"]
     out.append(
         table(

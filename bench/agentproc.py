@@ -5,8 +5,9 @@ beside its kernel: the bus subscribed to the states of every robot, the telemetr
 this robot's state on stack changes (and its heartbeat), a decision record per decision, and its
 own kinematic world. It then runs what the controller says, one *slot* at a time: one iteration of
 one pattern, which is ``null`` (nothing: the cost of being told and of answering), a floor
-pattern (:mod:`bench.floor`, raw zenoh on the bus's session) or a protocol decided through the
-kernel (a ``Control`` reaching a point bound to it, exactly as in the in-process benchmark).
+pattern (:mod:`bench.floor`, raw zenoh on the bus's session), ``bus`` (SF8's pattern through the
+bus's channels alone, without the kernel: what bite's transport adds to the floor) or a protocol
+decided through the kernel (a ``Control`` reaching a point bound to it, exactly as in the in-process benchmark).
 
 For every slot it answers on ``<root>/ctl/done/<robot>`` with when it started and finished
 (``time.perf_counter``, one clock for every process of the machine) and its counters as they
@@ -24,7 +25,7 @@ import os
 import time
 from typing import Any
 
-from bite.bus import Bus, BusConfig
+from bite.bus import Bus, BusConfig, Message
 from bite.interactions import Library
 from bite.kernel import Control, GraphRun, InteractionContext, Observer, TeamHierarchy
 from bite.kernel.stack import Frame
@@ -36,6 +37,13 @@ from .decisions import Instant, point_graph
 from .floor import PATTERNS, Floor
 
 ROOT = "bite/bench"
+
+
+class BusVote(Message, frozen=True, kw_only=True, tag="bus.vote"):
+    """The ``bus`` pattern's vote: SF8's shape, under its own tag so it is counted apart."""
+
+    choice: str
+    candidates: list[str]
 
 
 class _Observe(Observer):
@@ -99,6 +107,8 @@ class AgentProc:
                 return t
             async with asyncio.timeout(10):
                 return await fut
+        if pattern == "bus":
+            return await self._bus_round(k)
         control = self.controls.get(pattern)
         if control is None:  # one per pattern for the whole run, as a real agent keeps one for its mission
             control = self.controls[pattern] = Control(
@@ -117,6 +127,23 @@ class AgentProc:
         async with asyncio.timeout(10):
             await control.run()
         return self.observe.end
+
+    async def _bus_round(self, k: int) -> float:
+        """SF8's message pattern through the bus alone (a channel, no kernel, no interaction):
+        send a vote to all, wait for one from every member (a round, collected on zenoh's side)."""
+        ch = self.bus.open("team", f"bus~{k}")
+        try:
+            ch.expect(BusVote, set(self.team))
+            await ch.send(BusVote(sender=self.robot, instance=ch.instance, choice="x", candidates=["x", "y"]))
+            got: set[str] = set()
+            async with asyncio.timeout(10):
+                while len(got) < len(self.team):
+                    msg = await ch.receive()
+                    if isinstance(msg, BusVote):
+                        got.add(msg.sender)
+            return time.perf_counter()
+        finally:
+            ch.close()
 
     async def run(self) -> None:
         """Join, announce readiness, then run slots until told to stop."""

@@ -9,6 +9,8 @@ protocol and its floor are measured interleaved, in the same processes, under th
 - ``null``: nothing but the go and the answer, the harness's own cost (subtracted from CPU);
 - ``a2a`` and ``call``: the floors (:mod:`bench.floor`); SF8, SF3 and SF6 are divided by
   ``a2a``, S1 and S2 by ``call``, the pattern each protocol has;
+- ``bus``: SF8's round through bite's bus alone (a channel, a round collected on zenoh's side, no
+  kernel), divided by ``a2a`` too: SF8 / bus is what the kernel and the interaction add;
 - ``SF8``, ``SF3``, ``SF6``, ``S1``, ``S2``: the protocol through the kernel, as in a real agent
   (SF3 and SF6 allocate three children by the head angles or colors every member sends to all).
 
@@ -46,8 +48,9 @@ from .common import summary_ms, table
 __all__ = ["PROTOCOLS", "main", "run", "run_team"]
 
 # protocol -> the floor of its own pattern: SF8 (a vote), SF3 and SF6 (allocations by an exchanged
-# value) are one all-to-all round; S1 and S2 are a call, answers to the caller, an announcement
-PROTOCOLS = {"SF8": "a2a", "SF3": "a2a", "SF6": "a2a", "S1": "call", "S2": "call"}
+# value) are one all-to-all round; S1 and S2 are a call, answers to the caller, an announcement;
+# "bus" is SF8's round through bite's bus alone (no kernel), which splits SF8's cost in two
+PROTOCOLS = {"bus": "a2a", "SF8": "a2a", "SF3": "a2a", "SF6": "a2a", "S1": "call", "S2": "call"}
 HERE = Path(__file__).resolve().parent.parent
 
 
