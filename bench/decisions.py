@@ -1,10 +1,13 @@
 """Benchmarks 1b and 2: decisions with every agent in this one process; messages per decision.
 
-Every agent has its own Zenoh session, a client of one router on loopback, all on this process's
-one event loop, each with its telemetry publishing its state as a real agent does (and every bus
-subscribed to the states). The *floors* are the protocols' message patterns written directly on
-zenoh (:mod:`bench.floor`: ``a2a`` for SF8, ``call`` for S1 and S2), with each member answering
-from zenoh's callback thread, from the first member starting to the last one done. The bite
+The agents share one Zenoh client session of one router on loopback (``share_session``, as the
+in-process team of ``bite run`` does: :mod:`bite.bus.hub`), so their messages to each other are
+handed over in Python; all run on this process's one event loop, each with its telemetry
+publishing its state as a real agent does (and every bus subscribed to the states). The *floors*
+are the protocols' message patterns written directly on zenoh (:mod:`bench.floor`: ``a2a`` for
+SF8, ``call`` for S1 and S2) by N sessions of this process, one per member (not one shared
+session), with each member answering from zenoh's callback thread, from the first member starting
+to the last one done. The bite
 figure runs the decision through the kernel (Control -> interaction graph -> Bus -> asyncio),
 from the start of the point to the last member committing. The separate-process benchmark
 (:mod:`bench.separate`) is the headline; this one shows what one shared loop adds, up to N = 50.
@@ -149,12 +152,13 @@ def _message_row(n: int, protocol: str, per: dict[str, float], nbytes: float, **
 
 
 async def through_bite(
-    endpoints: tuple[str, ...], n: int, protocol: str, iterations: int
+    endpoints: tuple[str, ...], n: int, protocol: str, iterations: int, *, share: bool = True
 ) -> tuple[list[float], dict[str, float], float, float]:
     """Latencies (s) of ``protocol`` among n agents with their state traffic on; messages sent per
-    decision by type, bytes sent, and team messages received (all agents) per decision."""
+    decision by type, bytes sent, and team messages received (all agents) per decision.
+    ``share``: the agents share one zenoh session (False: one session per agent)."""
     robots = [f"r{i:02d}" for i in range(n)]
-    buses = [Bus("bench", r, BusConfig(connect=endpoints)) for r in robots]
+    buses = [Bus("bench", r, BusConfig(connect=endpoints, share_session=share)) for r in robots]
     world = KinematicWorld()
     telemetry = {r: Telemetry(r, b, world.add(r, 0.0, 600.0 * i, 0.0)) for i, (r, b) in enumerate(zip(robots, buses))}  # noqa: B905
     await asyncio.gather(*(b.start(monitor_states=True) for b in buses))

@@ -76,6 +76,7 @@ class BusSettings(msgspec.Struct, frozen=True, kw_only=True):
     tls_ca: str | None = None
     tls_cert: str | None = None
     tls_key: str | None = None
+    share_session: bool = False  # in-process team: one zenoh session for the process (bite.bus.hub)
 
     def problems(self) -> list[str]:
         """What msgspec cannot check: the TLS options that go together."""
@@ -91,7 +92,12 @@ class BusSettings(msgspec.Struct, frozen=True, kw_only=True):
         extra = BusConfig.tls(self.tls_ca, self.tls_cert, self.tls_key) if self.tls_ca else {}
         connect = self.connect or (() if self.zenoh_config else (DEFAULT_ROUTER,))
         return BusConfig(
-            mode=self.mode, connect=connect, lease_ms=self.lease_ms, config_file=self.zenoh_config, extra=extra
+            mode=self.mode,
+            connect=connect,
+            lease_ms=self.lease_ms,
+            config_file=self.zenoh_config,
+            extra=extra,
+            share_session=self.share_session,
         )
 
 

@@ -214,6 +214,12 @@ async def run_team(
 async def _run_in_process(
     team: Team, configs: dict[str, AgentConfig], world: KinematicWorld, recorder: FactSink | None
 ) -> list[AgentReport]:
+    # one zenoh session for the agents of this process (those with the same endpoints): their
+    # traffic to each other stays in Python (a per-robot TLS certificate keeps its own session)
+    configs = {
+        r: msgspec.structs.replace(c, bus=msgspec.structs.replace(c.bus, share_session=True))
+        for r, c in configs.items()
+    }
     async with contextlib.AsyncExitStack() as stack:
         agents = [
             await stack.enter_async_context(open_agent(configs[r], team, world=world, recorder=recorder))

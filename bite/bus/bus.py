@@ -14,7 +14,8 @@ and dropped; it never ends a subscription.
 
 Lifecycle: ``await bus.start()`` opens the session (in a thread), declares the subscribers and the
 liveliness token; ``await bus.close()`` undeclares everything and closes the session. Use it as
-``async with Bus(...) as bus``.
+``async with Bus(...) as bus``. With ``BusConfig(share_session=True)`` the buses of one process
+share one session and hand each other their team traffic in Python (:mod:`bite.bus.hub`).
 """
 
 from __future__ import annotations
@@ -36,6 +37,8 @@ from ..errors import ClosedError, DuplicateRobotError, RouterUnreachable, WireEr
 from ..kernel.interaction import MembersChanged
 from .bridge import Bridge, Received, Relay
 from .claim import Claim
+from .hub import Hub, shares
+from .hub import join as join_hub
 from .keyexpr import Keys, chunk
 from .membership import Membership
 from .messages import Codec, DecisionRecord, Inform, Message, RobotState
@@ -234,6 +237,7 @@ class Bus:
         self._entities: list[Any] = []
         self._bridges: list[Bridge] = []
         self._relay: Relay | None = None
+        self._hub: Hub | None = None  # the process's shared session, with share_session (bite.bus.hub)
         self._token: Any = None
         self._started = False
 
@@ -256,7 +260,7 @@ class Bus:
         backoff = 0.2
         while True:
             try:
-                self._session = await asyncio.to_thread(open_session, self.config)
+                self._session = await self._open()
                 break
             except RouterUnreachable as exc:  # nothing answers yet; a refusal or a bad setup is not retried
                 if self.config.mode != "client" or loop.time() + backoff > deadline:
@@ -268,9 +272,16 @@ class Bus:
         s = self._session
         # what is sent to all and this robot's own inbox: ballots meant for another member never come here
         # (on zenoh's thread: a relay, not a reader thread of ours, so no thread wakes per message)
-        self._relay = Relay(loop, self._on_team, sort=self.rounds.sort, on_drop=self._overflowed)
-        for expr in self.keys.heard_by(self.robot):
-            self._entities.append(s.declare_subscriber(expr, self._relay))
+        if self._hub is not None:  # the hub's subscribers hear for every bus of this process
+            try:
+                self._hub.attach(self)
+            except DuplicateRobotError:
+                await self.close()
+                raise
+        else:
+            self._relay = Relay(loop, self._on_team, sort=self.rounds.sort, on_drop=self._overflowed)
+            for expr in self.keys.heard_by(self.robot):
+                self._entities.append(s.declare_subscriber(expr, self._relay))
         # zenoh says when this client's transport to its router closes, even if it reconnects at once
         self._entities.append(s.info.declare_transport_events_listener(partial(self._transport_event, loop)))
         alive = s.liveliness().declare_subscriber(self.keys.alive_all(), zenoh.handlers.FifoChannel(256), history=True)
@@ -293,6 +304,14 @@ class Bus:
             self._token = s.liveliness().declare_token(key)
             self._claim = Claim(s, self.keys, self.robot, loop, self._duplicate)
         self._started = True
+
+    async def _open(self) -> zenoh.Session:
+        """A session of this bus's own, or the process's shared one (:func:`~bite.bus.hub.shares`)."""
+        if not shares(self.config):
+            return await asyncio.to_thread(open_session, self.config)
+        self._hub = await join_hub(self.mission, self.config)
+        assert self._hub.session is not None
+        return self._hub.session
 
     def _duplicate(self, earlier: str) -> None:
         self.duplicate_of = earlier
@@ -318,6 +337,8 @@ class Bus:
         if self._session is None:
             return
         session, self._session = self._session, None
+        if self._hub is not None:
+            self._hub.detach(self)
         if self._claim is not None:
             self._claim.close()
         if self._confirm is not None:
@@ -335,7 +356,11 @@ class Bus:
             _log.warning("undeclare_failed", error=str(exc))
         for b in self._bridges:
             await asyncio.to_thread(b.join, 2.0)
-        await asyncio.to_thread(close_session, session)
+        if self._hub is not None:  # the last bus out closes the shared session
+            hub, self._hub = self._hub, None
+            await hub.leave(self)
+        else:
+            await asyncio.to_thread(close_session, session)
 
     # -- sending ------------------------------------------------------------------------------
 
@@ -371,6 +396,8 @@ class Bus:
 
     def _put(self, key: str, data: bytes, *, high: bool, remote: bool = False, attachment: bytes | None = None) -> None:
         assert self._session is not None
+        if self._hub is not None and self._hub.send(self, key, data, attachment, remote):
+            remote = True  # team traffic: the hub hands it to this process's buses, zenoh to the rest
         prio = zenoh.Priority.DATA_HIGH if high else zenoh.Priority.DATA_LOW
         congestion = zenoh.CongestionControl.BLOCK if high else zenoh.CongestionControl.DROP
         try:

@@ -60,6 +60,9 @@ class BusConfig:
     Robots connect as ``client`` to a router (peers behind one router do not relay through it).
     ``lease_ms`` bounds how long a frozen or cut-off robot looks alive (killed ones vanish at once).
     ``extra`` holds further zenoh config keys (``transport/link/tls/...``) as JSON values.
+    ``share_session``: the buses of one process with the same mission and settings share one
+    session and talk to each other in Python (:mod:`bite.bus.hub`; for a whole team in one
+    process; never with a per-robot TLS certificate, which keeps a session of its own).
     """
 
     mode: str = "client"
@@ -69,6 +72,7 @@ class BusConfig:
     lease_ms: int = 2000
     config_file: str | None = None
     extra: Mapping[str, Any] = field(default_factory=dict)
+    share_session: bool = False
 
     @staticmethod
     def tls(ca: str, cert: str | None = None, key: str | None = None) -> dict[str, Any]:

@@ -1,0 +1,233 @@
+"""One zenoh session for the buses of one process: an in-process team talks in Python.
+
+When one process runs a whole team (``bite run``'s in-process agents, the in-process benchmark),
+a session per robot makes zenoh fan every message out to every session of the same interpreter:
+with 50 agents, one all-to-all vote is 2,450 callbacks into Python. A :class:`Hub` lets the buses
+of one event loop with the same mission and connection settings (``BusConfig(share_session=True)``)
+share one session instead:
+
+- the session is opened by the first bus that starts and closed when the last one closes
+  (reference counted; :func:`join` and :meth:`Hub.leave`);
+- the team traffic the members hear comes in through the hub's subscribers (what is sent to all,
+  and one inbox subscriber per member, all with one callback): each sample is converted once and
+  routed to its buses (an inbox key to its recipient only, the rest to every member), through each
+  bus's own round sorting (:meth:`Rounds.sort`) and ``_on_team``, so pending, dedupe, rounds and
+  counters work as with a session of its own; one hand-off to the loop serves every member;
+- a member's team put goes to zenoh for other processes only (``Locality.REMOTE``: monitors, taps
+  and remote teammates still get it) and, in Python, to the other members that would have heard
+  it: queued in send order and handed over by ``loop.call_soon`` (never inside the sender's call);
+- everything else stays per bus on the shared session: liveliness tokens (one per robot), the
+  liveliness and state subscribers, claims, transport events. A second bus for a robot already in
+  the hub is refused with :class:`~bite.errors.DuplicateRobotError`.
+
+A TLS configuration with a client certificate is never shared: each robot's identity is its own
+session, which the router's ACL tells apart. Such a config opens a session of its own (the bus
+falls back to today's path: :func:`shares`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import threading
+from typing import TYPE_CHECKING, Any
+
+import structlog
+import zenoh
+
+from ..errors import DuplicateRobotError
+from .bridge import Received
+from .session import BusConfig, close_session, open_session
+
+if TYPE_CHECKING:
+    from .bus import Bus
+
+__all__ = ["Hub", "hubs", "join", "shares"]
+
+_log = structlog.get_logger("bite.bus.hub")
+
+MAX_PENDING = 4096  # per member: what waits for the loop beyond this is dropped (a callback cannot block)
+
+_Key = tuple[int, str, tuple[Any, ...]]
+_hubs: dict[_Key, Hub] = {}
+
+
+def shares(config: BusConfig) -> bool:
+    """True when a bus of ``config`` joins a hub: asked for, and no per-robot certificate."""
+    return config.share_session and "transport/link/tls/connect_certificate" not in config.extra
+
+
+def _settings(c: BusConfig) -> tuple[Any, ...]:
+    """What makes two configs open the same session (``extra`` is a dict: not hashable as it is)."""
+    extra = json.dumps(dict(c.extra), sort_keys=True, default=str)
+    return (c.mode, c.connect, c.listen, c.multicast, c.lease_ms, c.config_file, extra)
+
+
+def hubs() -> int:
+    """How many hubs are open in this process (for tests and diagnostics)."""
+    return len(_hubs)
+
+
+async def join(mission: str, config: BusConfig) -> Hub:
+    """The hub of this loop for ``mission`` and ``config``, its session opened by the first caller
+    (in a thread; errors of opening reach every caller waiting for it). Pair with :meth:`Hub.leave`."""
+    loop = asyncio.get_running_loop()
+    key = (id(loop), mission, _settings(config))  # the hub holds its loop: the id is not reused
+    hub = _hubs.get(key)
+    if hub is None:
+        hub = _hubs[key] = Hub(loop, key, config)
+    hub.refs += 1
+    try:
+        async with hub.opening:
+            if hub.session is None:
+                hub.session = await asyncio.to_thread(open_session, config)
+                _log.info("hub_opened", mission=mission, endpoints=list(config.connect))
+    except BaseException:
+        hub.refs -= 1
+        if hub.refs == 0 and hub.session is None and _hubs.get(key) is hub:
+            del _hubs[key]
+        raise
+    return hub
+
+
+class Hub:
+    """The shared session of the buses of one loop, mission and config, and the routing among them."""
+
+    def __init__(self, loop: asyncio.AbstractEventLoop, key: _Key, config: BusConfig) -> None:
+        self.loop = loop
+        self.config = config
+        self.refs = 0
+        self.opening = asyncio.Lock()
+        self.session: zenoh.Session | None = None
+        self._key = key
+        self._members: dict[str, Bus] = {}  # key chunk -> bus; replaced whole, read on zenoh's thread
+        self._inboxes: dict[str, Any] = {}  # key chunk -> that member's inbox subscriber
+        self._shared: list[Any] = []  # the subscribers of what is sent to all
+        self._prefix = ""
+        self._lock = threading.Lock()
+        self._incoming: dict[Bus, list[Received]] = {}  # from zenoh, waiting for the loop
+        self._outgoing: list[tuple[Bus, str, bytes, bytes | None, bool]] = []  # members' puts, in order
+        self.remote = 0  # samples that came in from zenoh
+        self.local = 0  # deliveries made in Python from one member to another
+        self.dropped = 0
+
+    def attach(self, bus: Bus) -> None:
+        """Route ``bus``'s team traffic through the hub (its inbox subscriber is declared here)."""
+        assert self.session is not None
+        me = bus._me
+        if me in self._members:
+            raise DuplicateRobotError(
+                f"robot {bus.robot!r} is already running in mission {bus.mission!r} in this process "
+                "(give this one another --robot)"
+            )
+        send_all, inform, inbox = bus.keys.heard_by(bus.robot)
+        if not self._shared:
+            self._prefix = bus.keys.team_all()[:-2]  # bite/<mission>/team/
+            self._shared = [self.session.declare_subscriber(k, self._on_sample) for k in (send_all, inform)]
+        self._inboxes[me] = self.session.declare_subscriber(inbox, self._on_sample)
+        self._members = {**self._members, me: bus}
+
+    def detach(self, bus: Bus) -> None:
+        """Stop routing to ``bus`` (idempotent)."""
+        me = bus._me
+        if self._members.get(me) is not bus:
+            return
+        self._members = {k: v for k, v in self._members.items() if k != me}
+        sub = self._inboxes.pop(me, None)
+        if sub is not None:
+            _undeclare(sub)
+        with self._lock:
+            self._incoming.pop(bus, None)
+
+    async def leave(self, bus: Bus) -> None:
+        """``bus`` is done with the session; the last one out closes it (in a thread)."""
+        self.detach(bus)
+        self.refs -= 1
+        if self.refs > 0:
+            return
+        if _hubs.get(self._key) is self:
+            del _hubs[self._key]
+        for sub in self._shared:
+            _undeclare(sub)
+        self._shared = []
+        session, self.session = self.session, None
+        if session is not None:
+            await asyncio.to_thread(close_session, session)
+            _log.info("hub_closed", mission=self._key[1], remote=self.remote, local=self.local)
+
+    # -- from zenoh (on its thread) -----------------------------------------------------------
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        extra = sample.attachment
+        item: Received = (str(sample.key_expr), sample.payload.to_bytes(), False, None if extra is None else extra.to_bytes())
+        self.remote += 1
+        members = self._members
+        to = self._recipient(item[0])
+        targets = members.values() if to is None else [b for b in (members.get(to),) if b is not None]
+        with self._lock:
+            first = not self._incoming
+            for bus in targets:
+                batch = bus.rounds.sort([item]) if bus.rounds else [item]
+                if batch:
+                    held = self._incoming.setdefault(bus, [])
+                    if len(held) >= MAX_PENDING:
+                        self.dropped += 1
+                        bus._overflowed(1)
+                        continue
+                    held += batch
+            wake = first and bool(self._incoming)
+        if wake:
+            try:
+                self.loop.call_soon_threadsafe(self._flush_incoming)
+            except RuntimeError:
+                pass  # the loop is closed
+
+    def _flush_incoming(self) -> None:
+        with self._lock:
+            batches, self._incoming = self._incoming, {}
+        for bus, batch in batches.items():
+            if self._members.get(bus._me) is bus:
+                bus._on_team(batch)
+
+    def _recipient(self, key: str) -> str | None:
+        """The recipient chunk of an inbox key (``.../to/<robot>/...``); None for what is sent to all."""
+        rest = key[len(self._prefix) :].split("/", 3)
+        return rest[2] if len(rest) > 3 and rest[1] == "to" else None
+
+    # -- from the members (on the loop) -------------------------------------------------------
+
+    def send(self, bus: Bus, key: str, data: bytes, attachment: bytes | None, remote: bool) -> bool:
+        """A member puts ``data`` under ``key``: True for team traffic, which the other members
+        (and ``bus`` itself unless ``remote``) get from here, so zenoh must carry it to other
+        processes only; False for the rest (states, decision records), left to zenoh."""
+        if not key.startswith(self._prefix) or not self._prefix:
+            return False
+        if not self._outgoing:
+            self.loop.call_soon(self._flush_outgoing)
+        self._outgoing.append((bus, key, data, attachment, remote))
+        return True
+
+    def _flush_outgoing(self) -> None:
+        sent, self._outgoing = self._outgoing, []
+        members = self._members
+        batches: dict[Bus, list[Received]] = {}
+        for sender, key, data, extra, remote in sent:
+            item: Received = (key, data, False, extra)
+            to = self._recipient(key)
+            targets = members.values() if to is None else [b for b in (members.get(to),) if b is not None]
+            for bus in targets:
+                if bus is not sender or not remote:
+                    batches.setdefault(bus, []).append(item)
+        for bus, batch in batches.items():
+            self.local += len(batch)
+            if bus.rounds:
+                batch = bus.rounds.sort(batch)
+            if batch and members.get(bus._me) is bus:
+                bus._on_team(batch)
+
+
+def _undeclare(entity: Any) -> None:
+    try:
+        entity.undeclare()
+    except zenoh.ZError as exc:
+        _log.warning("undeclare_failed", error=str(exc))

@@ -1,0 +1,200 @@
+"""The process hub: buses of one process share one zenoh session and talk to each other in Python."""
+
+from __future__ import annotations
+
+import asyncio
+
+import pytest
+
+from bench.decisions import Instant, point_graph
+from bite.bus import Bus, BusConfig
+from bite.bus.hub import hubs, shares
+from bite.bus.session import live_sessions
+from bite.errors import DuplicateRobotError
+from bite.interactions import Library
+from bite.interactions.s1 import Ballot
+from bite.interactions.s3 import Done
+from bite.kernel import Control, MembersChanged, Observer, TeamHierarchy
+
+
+async def next_message(ch):  # type: ignore[no-untyped-def]
+    """The next protocol message of a channel, skipping membership changes."""
+    while True:
+        item = await asyncio.wait_for(ch.receive(), 5)
+        if not isinstance(item, MembersChanged):
+            return item
+
+
+def messages(ch):  # type: ignore[no-untyped-def]
+    """The protocol messages delivered to ``ch`` and not received yet."""
+    return [m for m in ch.queued() if not isinstance(m, MembersChanged)]
+
+
+async def started(*buses: Bus) -> None:
+    """Start ``buses`` and wait until each sees all of them alive."""
+    await asyncio.gather(*(b.start() for b in buses))
+    names = {b.robot for b in buses}
+    for b in buses:
+        assert await b.membership.wait_for(names, 10) == frozenset()
+
+
+def test_a_per_robot_certificate_is_never_shared() -> None:
+    """share_session is honoured for plain and CA-only configs, refused with a client certificate."""
+    assert not shares(BusConfig())
+    assert shares(BusConfig(share_session=True))
+    assert shares(BusConfig(share_session=True, extra=BusConfig.tls("ca.pem")))
+    assert not shares(BusConfig(share_session=True, extra=BusConfig.tls("ca.pem", "a.pem", "a.key")))
+
+
+async def test_sharing_buses_hear_each_other_once_and_a_separate_session_hears_both(router: tuple[str, ...]) -> None:
+    """Two buses on one session get each other's message once; a bus of its own session hears and is heard by both."""
+    shared = BusConfig(connect=router, share_session=True)
+    before = live_sessions()
+    a, b, c = Bus("m", "a", shared), Bus("m", "b", shared), Bus("m", "c", BusConfig(connect=router))
+    await started(a, b, c)
+    try:
+        assert live_sessions() - before == 2 and hubs() == 1 and a.session is b.session
+        ch = {bus.robot: bus.open("team", "x~terminate~1") for bus in (a, b, c)}
+        await ch["a"].send(Done(sender="a"))
+        for r in "abc":
+            got = await next_message(ch[r])
+            assert (got.sender, got.instance) == ("a", "x~terminate~1")
+        await ch["c"].send(Done(sender="c"))  # through the router: behind any stray copy of a's
+        for r in "abc":
+            got = await next_message(ch[r])
+            assert got.sender == "c"
+        await ch["b"].send(Done(sender="b"))
+        for r in "abc":
+            assert (await next_message(ch[r])).sender == "b"
+        assert all(messages(ch[r]) == [] for r in "abc")  # nothing delivered twice
+        # decoded: the two others' messages (a robot's own copy never goes round)
+        assert a.counters.received == b.counters.received == c.counters.received == 2
+    finally:
+        await asyncio.gather(a.close(), b.close(), c.close())
+    assert live_sessions() == before and hubs() == 0
+
+
+async def test_an_inbox_message_reaches_its_recipient_only(router: tuple[str, ...]) -> None:
+    """A ballot to one sharing member reaches it alone, from a sharing sender and from another session."""
+    shared = BusConfig(connect=router, share_session=True)
+    a, b, c = (Bus("m", r, shared) for r in "abc")
+    d = Bus("m", "d", BusConfig(connect=router))
+    await started(a, b, c, d)
+    try:
+        ch = {bus.robot: bus.open("team", "x~decide~1") for bus in (a, b, c, d)}
+        await ch["a"].send_to("b", Ballot(sender="a", choice="x"))
+        assert (await next_message(ch["b"])).sender == "a"
+        await ch["d"].send_to("c", Ballot(sender="d", choice="y"))
+        assert (await next_message(ch["c"])).sender == "d"
+        await ch["d"].send(Done(sender="d"))  # a barrier every member hears, through the router
+        for r in "abcd":  # d's own copy too
+            assert isinstance(await next_message(ch[r]), Done)
+        assert all(messages(ch[r]) == [] for r in "abcd")
+        assert (a.counters.received, b.counters.received, c.counters.received) == (1, 2, 2)
+        assert d.counters.received == 0
+    finally:
+        await asyncio.gather(a.close(), b.close(), c.close(), d.close())
+
+
+async def test_a_robot_hears_its_own_message_once(router: tuple[str, ...]) -> None:
+    """A sharing member's own message comes back to it once, from its loopback, never from the hub."""
+    shared = BusConfig(connect=router, share_session=True)
+    a, b = Bus("m", "a", shared), Bus("m", "b", shared)
+    await started(a, b)
+    try:
+        ch_a, ch_b = a.open("team", "x~terminate~1"), b.open("team", "x~terminate~1")
+        await ch_a.send(Done(sender="a"))
+        assert (await next_message(ch_a)).sender == "a"
+        assert (await next_message(ch_b)).sender == "a"
+        await ch_b.send(Done(sender="b"))  # handed over after a's, in order: a barrier
+        assert (await next_message(ch_a)).sender == "b"
+        assert messages(ch_a) == [] and a.counters.received == 1
+    finally:
+        await asyncio.gather(a.close(), b.close())
+
+
+async def test_the_last_bus_out_closes_the_shared_session(router: tuple[str, ...]) -> None:
+    """Closing one sharing bus leaves the other working (and the team sees it go); the last close closes the session."""
+    shared = BusConfig(connect=router, share_session=True)
+    before = live_sessions()
+    a, b, c = Bus("m", "a", shared), Bus("m", "b", shared), Bus("m", "c", BusConfig(connect=router))
+    await started(a, b, c)
+    gone = {bus.robot: asyncio.Event() for bus in (b, c)}
+    for bus in (b, c):
+        bus.membership.subscribe(lambda robot, joined, r=bus.robot: robot == "a" and not joined and gone[r].set())
+    try:
+        await a.close()
+        assert live_sessions() - before == 2 and hubs() == 1
+        async with asyncio.timeout(5):  # a's token went with it, for its session mate and for the other session
+            await asyncio.gather(*(e.wait() for e in gone.values()))
+        ch_b, ch_c = b.open("team", "y~terminate~1"), c.open("team", "y~terminate~1")
+        await ch_b.send(Done(sender="b"))
+        assert (await next_message(ch_c)).sender == "b"
+        await ch_c.send(Done(sender="c"))
+        assert (await next_message(ch_b)).sender == "b"
+        assert (await next_message(ch_b)).sender == "c"
+        await b.close()
+        assert live_sessions() - before == 1 and hubs() == 0
+    finally:
+        await asyncio.gather(a.close(), b.close(), c.close())
+    assert live_sessions() == before
+
+
+async def test_a_second_bus_for_a_robot_in_the_process_is_refused(router: tuple[str, ...]) -> None:
+    """A second sharing bus for a robot already in the hub raises DuplicateRobotError; the first goes on."""
+    shared = BusConfig(connect=router, share_session=True)
+    before = live_sessions()
+    a, b = Bus("m", "a", shared), Bus("m", "b", shared)
+    await started(a, b)
+    try:
+        with pytest.raises(DuplicateRobotError, match="already running"):
+            await Bus("m", "a", shared).start()
+        assert live_sessions() - before == 1
+        ch_a, ch_b = a.open("team", "z~terminate~1"), b.open("team", "z~terminate~1")
+        await ch_b.send(Done(sender="b"))
+        assert (await next_message(ch_a)).sender == "b"
+    finally:
+        await asyncio.gather(a.close(), b.close())
+    assert live_sessions() == before
+
+
+class Results(Observer):
+    """What each member committed at the top level."""
+
+    def __init__(self) -> None:
+        self.results: dict[str, object] = {}
+
+    def interaction_ended(self, control, ctx, seconds, outcome) -> None:  # type: ignore[no-untyped-def]
+        if control.depth == 0:
+            self.results[control.me] = (ctx.result, outcome)
+
+
+async def test_sf8_among_three_sharing_buses_and_a_separate_one_agrees(router: tuple[str, ...]) -> None:
+    """An all-to-all SF8 vote among three buses on one session and one on its own commits one result."""
+    robots = ["a", "b", "c", "d"]
+    shared = BusConfig(connect=router, share_session=True)
+    buses = [Bus("vote", r, shared) for r in robots[:3]] + [Bus("vote", "d", BusConfig(connect=router))]
+    await started(*buses)
+    obs = Results()
+    try:
+        controls = [
+            Control(
+                point_graph("SF8"),
+                TeamHierarchy(robots),
+                r,
+                resolve=Library(),
+                atomic=Instant,
+                channels=b,
+                observer=obs,
+                alive=b.alive,
+            )
+            for r, b in zip(robots, buses, strict=True)
+        ]
+        for _ in range(3):  # the point anew each run, under a new instance
+            obs.results.clear()
+            async with asyncio.timeout(15):
+                await asyncio.gather(*(c.run() for c in controls))
+            assert {r: o for r, (_, o) in obs.results.items()} == dict.fromkeys(robots, "ok")
+            assert len({str(res) for res, _ in obs.results.values()}) == 1
+    finally:
+        await asyncio.gather(*(b.close() for b in buses))
