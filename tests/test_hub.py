@@ -7,7 +7,7 @@ import asyncio
 import pytest
 
 from bench.decisions import Instant, point_graph
-from bite.bus import Bus, BusConfig
+from bite.bus import Bus, BusConfig, RobotState
 from bite.bus.hub import hubs, shares
 from bite.bus.session import live_sessions
 from bite.errors import DuplicateRobotError
@@ -156,6 +156,28 @@ async def test_a_second_bus_for_a_robot_in_the_process_is_refused(router: tuple[
     finally:
         await asyncio.gather(a.close(), b.close())
     assert live_sessions() == before
+
+
+async def test_states_reach_every_monitor_once_through_the_hub(router: tuple[str, ...]) -> None:
+    """A sharing bus's state reaches its session mates, itself and another session; the other's reaches both."""
+    shared = BusConfig(connect=router, share_session=True)
+    a, b, c = Bus("m", "a", shared), Bus("m", "b", shared), Bus("m", "c", BusConfig(connect=router))
+    heard: dict[str, asyncio.Queue[tuple[str, int]]] = {r: asyncio.Queue() for r in "abc"}
+    for bus in (a, b, c):
+        bus.on_state = lambda st, q=heard[bus.robot]: q.put_nowait((st.sender, st.seq))
+    await asyncio.gather(*(bus.start(monitor_states=True) for bus in (a, b, c)))
+    try:
+        for bus in (a, b, c):
+            assert await bus.membership.wait_for({"a", "b", "c"}, 10) == frozenset()
+        a.publish_state(RobotState(sender="a", status="running", seq=1), final=True)
+        for r in "abc":
+            assert await asyncio.wait_for(heard[r].get(), 5) == ("a", 1)
+        c.publish_state(RobotState(sender="c", status="running", seq=2), final=True)
+        for r in "abc":
+            assert await asyncio.wait_for(heard[r].get(), 5) == ("c", 2)
+        assert all(heard[r].empty() for r in "abc")  # once each, behind the router's round trip
+    finally:
+        await asyncio.gather(a.close(), b.close(), c.close())
 
 
 class Results(Observer):

@@ -287,7 +287,9 @@ class Bus:
         alive = s.liveliness().declare_subscriber(self.keys.alive_all(), zenoh.handlers.FifoChannel(256), history=True)
         self._entities.append(alive)
         self._bridges.append(Bridge(loop, alive.handler, self._on_alive, "alive"))
-        if monitor_states:
+        if monitor_states and self._hub is not None:
+            self._hub.watch_states(self)
+        elif monitor_states:
             states = s.declare_subscriber(self.keys.state_all(), zenoh.handlers.RingChannel(256))
             self._entities.append(states)
             self._bridges.append(Bridge(loop, states.handler, self._on_states, "state"))
@@ -311,6 +313,9 @@ class Bus:
             return await asyncio.to_thread(open_session, self.config)
         self._hub = await join_hub(self.mission, self.config)
         assert self._hub.session is not None
+        self.keys = self._hub.keys  # parsed once for every bus of the hub
+        if type(self.codec) is Codec:  # decoded once too (a codec of another kind stays this bus's own)
+            self.codec = self._hub.codec(self.codec.max_bytes)
         return self._hub.session
 
     def _duplicate(self, earlier: str) -> None:

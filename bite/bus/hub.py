@@ -16,9 +16,16 @@ share one session instead:
 - a member's team put goes to zenoh for other processes only (``Locality.REMOTE``: monitors, taps
   and remote teammates still get it) and, in Python, to the other members that would have heard
   it: queued in send order and handed over by ``loop.call_soon`` (never inside the sender's call);
+- robot states go the same way for the members that monitor them (``start(monitor_states=True)``):
+  one state subscriber per hub, and a member's state reaches the others (and itself, as zenoh
+  would deliver it) in Python, with no reader thread per bus woken by every state;
+- what every member does to each message, the hub's members do once for all: they share one
+  :class:`SharedKeys` (a key is parsed once) and, unless a bus was given a codec of its own kind,
+  one :class:`SharedCodec` (a payload is decoded once; messages are frozen structs, safe to share);
 - everything else stays per bus on the shared session: liveliness tokens (one per robot), the
-  liveliness and state subscribers, claims, transport events. A second bus for a robot already in
-  the hub is refused with :class:`~bite.errors.DuplicateRobotError`.
+  liveliness subscribers, claims, transport events; decision records go through zenoh as they
+  are. A second bus for a robot already in the hub is refused with
+  :class:`~bite.errors.DuplicateRobotError`.
 
 A TLS configuration with a client certificate is never shared: each robot's identity is its own
 session, which the router's ACL tells apart. Such a config opens a session of its own (the bus
@@ -28,6 +35,7 @@ falls back to today's path: :func:`shares`).
 from __future__ import annotations
 
 import asyncio
+import functools
 import json
 import threading
 from typing import TYPE_CHECKING, Any
@@ -37,16 +45,19 @@ import zenoh
 
 from ..errors import DuplicateRobotError
 from .bridge import Received
+from .keyexpr import Keys, TeamKey
+from .messages import MAX_MESSAGE_BYTES, Codec, Message
 from .session import BusConfig, close_session, open_session
 
 if TYPE_CHECKING:
     from .bus import Bus
 
-__all__ = ["Hub", "hubs", "join", "shares"]
+__all__ = ["Hub", "SharedCodec", "SharedKeys", "hubs", "join", "shares"]
 
 _log = structlog.get_logger("bite.bus.hub")
 
 MAX_PENDING = 4096  # per member: what waits for the loop beyond this is dropped (a callback cannot block)
+MEMO = 4096  # keys parsed and payloads decoded, remembered for the next member (oldest forgotten first)
 
 _Key = tuple[int, str, tuple[Any, ...]]
 _hubs: dict[_Key, Hub] = {}
@@ -90,6 +101,46 @@ async def join(mission: str, config: BusConfig) -> Hub:
     return hub
 
 
+class SharedKeys(Keys):
+    """The keys of one mission for every member of a hub: each team key is parsed once (on the loop)."""
+
+    @functools.cached_property
+    def _parsed(self) -> dict[str, TeamKey | None]:
+        return {}
+
+    def parse_team(self, key: str) -> TeamKey | None:
+        """As :meth:`Keys.parse_team`, remembered for the other members that get the same key."""
+        memo = self._parsed
+        try:
+            return memo[key]
+        except KeyError:
+            pass
+        if len(memo) >= MEMO:
+            del memo[next(iter(memo))]
+        parsed = memo[key] = super().parse_team(key)
+        return parsed
+
+
+class SharedCodec(Codec):
+    """One codec for every member of a hub: a payload handed to 49 members is decoded once (on the
+    loop). Only what decodes is remembered: a malformed payload raises for each member, as before."""
+
+    def __init__(self, max_bytes: int = MAX_MESSAGE_BYTES) -> None:
+        super().__init__(max_bytes)
+        self._decoded: dict[bytes, Message] = {}
+
+    def decode(self, data: bytes) -> Message:
+        """As :meth:`Codec.decode`, remembered for the other members that get the same payload."""
+        memo = self._decoded
+        msg = memo.get(data)
+        if msg is None:
+            msg = super().decode(data)
+            if len(memo) >= MEMO:
+                del memo[next(iter(memo))]
+            memo[data] = msg
+        return msg
+
+
 class Hub:
     """The shared session of the buses of one loop, mission and config, and the routing among them."""
 
@@ -99,17 +150,30 @@ class Hub:
         self.refs = 0
         self.opening = asyncio.Lock()
         self.session: zenoh.Session | None = None
+        self.keys = SharedKeys(key[1])
+        self._codecs: dict[int, SharedCodec] = {}  # by max_bytes
         self._key = key
         self._members: dict[str, Bus] = {}  # key chunk -> bus; replaced whole, read on zenoh's thread
         self._inboxes: dict[str, Any] = {}  # key chunk -> that member's inbox subscriber
         self._shared: list[Any] = []  # the subscribers of what is sent to all
         self._prefix = ""
+        self._watchers: dict[str, Bus] = {}  # members that monitor states (key chunk -> bus); replaced whole
+        self._states: Any = None  # the one state subscriber
+        self._state_root = ""  # bite/<mission>/robot/
         self._lock = threading.Lock()
-        self._incoming: dict[Bus, list[Received]] = {}  # from zenoh, waiting for the loop
-        self._outgoing: list[tuple[Bus, str, bytes, bytes | None, bool]] = []  # members' puts, in order
+        self._incoming: dict[Bus, list[Received]] = {}  # team traffic from zenoh, waiting for the loop
+        self._incoming_states: dict[Bus, list[Received]] = {}
+        self._outgoing: list[tuple[Bus, str, bytes, bytes | None, bool, bool]] = []  # members' puts, in order
         self.remote = 0  # samples that came in from zenoh
         self.local = 0  # deliveries made in Python from one member to another
         self.dropped = 0
+
+    def codec(self, max_bytes: int) -> SharedCodec:
+        """The members' shared codec for messages of at most ``max_bytes``."""
+        c = self._codecs.get(max_bytes)
+        if c is None:
+            c = self._codecs[max_bytes] = SharedCodec(max_bytes)
+        return c
 
     def attach(self, bus: Bus) -> None:
         """Route ``bus``'s team traffic through the hub (its inbox subscriber is declared here)."""
@@ -127,17 +191,27 @@ class Hub:
         self._inboxes[me] = self.session.declare_subscriber(inbox, self._on_sample)
         self._members = {**self._members, me: bus}
 
+    def watch_states(self, bus: Bus) -> None:
+        """``bus`` hears every robot's state (its ``_on_states``), through the hub's one subscriber."""
+        assert self.session is not None
+        if self._states is None:
+            self._state_root = bus.keys.state_all().rsplit("/", 2)[0] + "/"
+            self._states = self.session.declare_subscriber(bus.keys.state_all(), self._on_state_sample)
+        self._watchers = {**self._watchers, bus._me: bus}
+
     def detach(self, bus: Bus) -> None:
         """Stop routing to ``bus`` (idempotent)."""
         me = bus._me
         if self._members.get(me) is not bus:
             return
         self._members = {k: v for k, v in self._members.items() if k != me}
+        self._watchers = {k: v for k, v in self._watchers.items() if v is not bus}
         sub = self._inboxes.pop(me, None)
         if sub is not None:
             _undeclare(sub)
         with self._lock:
             self._incoming.pop(bus, None)
+            self._incoming_states.pop(bus, None)
 
     async def leave(self, bus: Bus) -> None:
         """``bus`` is done with the session; the last one out closes it (in a thread)."""
@@ -147,9 +221,9 @@ class Hub:
             return
         if _hubs.get(self._key) is self:
             del _hubs[self._key]
-        for sub in self._shared:
+        for sub in [*self._shared, *([self._states] if self._states is not None else [])]:
             _undeclare(sub)
-        self._shared = []
+        self._shared, self._states = [], None
         session, self.session = self.session, None
         if session is not None:
             await asyncio.to_thread(close_session, session)
@@ -157,15 +231,33 @@ class Hub:
 
     # -- from zenoh (on its thread) -----------------------------------------------------------
 
+    def _on_state_sample(self, sample: zenoh.Sample) -> None:
+        item: Received = (str(sample.key_expr), sample.payload.to_bytes(), sample.kind == zenoh.SampleKind.DELETE, None)
+        with self._lock:
+            first = not self._incoming and not self._incoming_states
+            for bus in self._watchers.values():
+                held = self._incoming_states.setdefault(bus, [])
+                if len(held) < MAX_PENDING:  # states are droppable: the newest comes soon
+                    held.append(item)
+        if first:
+            self._wake()
+
+    def _wake(self) -> None:
+        try:
+            self.loop.call_soon_threadsafe(self._flush_incoming)
+        except RuntimeError:
+            pass  # the loop is closed
+
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        extra = sample.attachment
-        item: Received = (str(sample.key_expr), sample.payload.to_bytes(), False, None if extra is None else extra.to_bytes())
+        attached = sample.attachment
+        extra = None if attached is None else attached.to_bytes()
+        item: Received = (str(sample.key_expr), sample.payload.to_bytes(), False, extra)
         self.remote += 1
         members = self._members
         to = self._recipient(item[0])
         targets = members.values() if to is None else [b for b in (members.get(to),) if b is not None]
         with self._lock:
-            first = not self._incoming
+            first = not self._incoming and not self._incoming_states
             for bus in targets:
                 batch = bus.rounds.sort([item]) if bus.rounds else [item]
                 if batch:
@@ -177,17 +269,18 @@ class Hub:
                     held += batch
             wake = first and bool(self._incoming)
         if wake:
-            try:
-                self.loop.call_soon_threadsafe(self._flush_incoming)
-            except RuntimeError:
-                pass  # the loop is closed
+            self._wake()
 
     def _flush_incoming(self) -> None:
         with self._lock:
             batches, self._incoming = self._incoming, {}
+            states, self._incoming_states = self._incoming_states, {}
         for bus, batch in batches.items():
             if self._members.get(bus._me) is bus:
                 bus._on_team(batch)
+        for bus, batch in states.items():
+            if self._watchers.get(bus._me) is bus:
+                bus._on_states(batch)
 
     def _recipient(self, key: str) -> str | None:
         """The recipient chunk of an inbox key (``.../to/<robot>/...``); None for what is sent to all."""
@@ -197,33 +290,44 @@ class Hub:
     # -- from the members (on the loop) -------------------------------------------------------
 
     def send(self, bus: Bus, key: str, data: bytes, attachment: bytes | None, remote: bool) -> bool:
-        """A member puts ``data`` under ``key``: True for team traffic, which the other members
-        (and ``bus`` itself unless ``remote``) get from here, so zenoh must carry it to other
-        processes only; False for the rest (states, decision records), left to zenoh."""
-        if not key.startswith(self._prefix) or not self._prefix:
+        """A member puts ``data`` under ``key``: True for team traffic and states, which the other
+        members (and ``bus`` itself unless ``remote``) get from here, so zenoh must carry them to
+        other processes only; False for the rest (decision records), left to zenoh."""
+        team = bool(self._prefix) and key.startswith(self._prefix)
+        state = not team and bool(self._state_root) and key.startswith(self._state_root) and key.endswith("/state")
+        if not (team or state):
             return False
         if not self._outgoing:
             self.loop.call_soon(self._flush_outgoing)
-        self._outgoing.append((bus, key, data, attachment, remote))
+        self._outgoing.append((bus, key, data, attachment, remote, team))
         return True
 
     def _flush_outgoing(self) -> None:
         sent, self._outgoing = self._outgoing, []
-        members = self._members
+        members, watchers = self._members, self._watchers
         batches: dict[Bus, list[Received]] = {}
-        for sender, key, data, extra, remote in sent:
+        states: dict[Bus, list[Received]] = {}
+        for sender, key, data, extra, remote, team in sent:
             item: Received = (key, data, False, extra)
-            to = self._recipient(key)
-            targets = members.values() if to is None else [b for b in (members.get(to),) if b is not None]
+            if team:
+                to = self._recipient(key)
+                targets = members.values() if to is None else [b for b in (members.get(to),) if b is not None]
+                into = batches
+            else:
+                targets, into = watchers.values(), states
             for bus in targets:
                 if bus is not sender or not remote:
-                    batches.setdefault(bus, []).append(item)
+                    into.setdefault(bus, []).append(item)
         for bus, batch in batches.items():
             self.local += len(batch)
             if bus.rounds:
                 batch = bus.rounds.sort(batch)
             if batch and members.get(bus._me) is bus:
                 bus._on_team(batch)
+        for bus, batch in states.items():
+            self.local += len(batch)
+            if watchers.get(bus._me) is bus:
+                bus._on_states(batch)
 
 
 def _undeclare(entity: Any) -> None:
