@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 
 import pytest
+from structlog.testing import capture_logs
 
 from bench.decisions import Instant, point_graph
 from bite.bus import Bus, BusConfig, RobotState
@@ -15,6 +16,10 @@ from bite.interactions import Library
 from bite.interactions.s1 import Ballot
 from bite.interactions.s3 import Done
 from bite.kernel import Control, MembersChanged, Observer, TeamHierarchy
+from bite.spec import load_team
+from bite.team import run_team, team_config
+
+from conftest import FORMATION
 
 
 async def next_message(ch):  # type: ignore[no-untyped-def]
@@ -220,3 +225,15 @@ async def test_sf8_among_three_sharing_buses_and_a_separate_one_agrees(router: t
             assert len({str(res) for res, _ in obs.results.values()}) == 1
     finally:
         await asyncio.gather(*(b.close() for b in buses))
+
+
+async def test_the_in_process_team_of_run_team_shares_one_session() -> None:
+    """bite run's in-process agents open one hub for the whole team, finish the mission, and close it."""
+    team = load_team(FORMATION)
+    with capture_logs() as logs:
+        async with asyncio.timeout(60):
+            report = await run_team(team, team_config(team, driver={"kind": "kinematic"}, speed=20))
+    assert report.ok, [r.error for r in report.reports]
+    opened = [e for e in logs if e["event"] == "hub_opened"]
+    assert len(opened) == 1 and opened[0]["mission"] == team.spec.mission and hubs() == 0
+    assert all(r.config is not None and r.config.bus.share_session for r in report.reports)
