@@ -5,13 +5,15 @@ from __future__ import annotations
 import asyncio
 
 import pytest
+import zenoh
 from structlog.testing import capture_logs
 
 from bench.decisions import Instant, point_graph
-from bite.bus import Bus, BusConfig, RobotState
+from bite.bus import Bus, BusConfig, Codec, Keys, RobotState
 from bite.bus.hub import hubs, shares
 from bite.bus.session import live_sessions
-from bite.errors import DuplicateRobotError
+from bite.bus.shared import MEMO, SharedCodec, SharedKeys
+from bite.errors import DuplicateRobotError, WireError
 from bite.interactions import Library
 from bite.interactions.s1 import Ballot
 from bite.interactions.s3 import Done
@@ -19,7 +21,7 @@ from bite.kernel import Control, MembersChanged, Observer, TeamHierarchy
 from bite.spec import load_team
 from bite.team import run_team, team_config
 
-from conftest import FORMATION
+from conftest import FORMATION, raw_session
 
 
 async def next_message(ch):  # type: ignore[no-untyped-def]
@@ -49,6 +51,47 @@ def test_a_per_robot_certificate_is_never_shared() -> None:
     assert shares(BusConfig(share_session=True))
     assert shares(BusConfig(share_session=True, extra=BusConfig.tls("ca.pem")))
     assert not shares(BusConfig(share_session=True, extra=BusConfig.tls("ca.pem", "a.pem", "a.key")))
+
+
+def test_shared_parsing_and_decoding_answer_as_a_bus_own_would() -> None:
+    """The shared key parser and codec return what Keys and Codec do, remember it (bounded), and never a failure."""
+    keys, own = SharedKeys("m"), Keys("m")
+    key = own.inbox("team", "b", "x~decide~1", "s1.ballot", "a")
+    assert keys.parse_team(key) == own.parse_team(key) and keys.parse_team(key) is keys.parse_team(key)
+    codec = SharedCodec()
+    data = Codec().encode(Ballot(sender="a", instance="i", choice="x"))
+    assert codec.decode(data) == Ballot(sender="a", instance="i", choice="x")
+    assert codec.decode(data) is codec.decode(data)
+    for _ in range(2):  # a malformed payload fails for every member that gets it
+        with pytest.raises(WireError, match="malformed"):
+            codec.decode(b"\xc1garbage")
+    for i in range(MEMO + 10):
+        codec.decode(Codec().encode(Done(sender="a", instance=f"i{i}")))
+        keys.parse_team(own.step("team", f"i{i}", "s3.done", "a"))
+    assert len(codec._decoded) == MEMO and len(keys._parsed) == MEMO
+
+
+async def test_a_bad_message_from_outside_is_counted_by_each_sharing_bus(router: tuple[str, ...]) -> None:
+    """A malformed payload and a spoofed sender put by a stranger are dropped and counted by each member, as before."""
+    shared = BusConfig(connect=router, share_session=True)
+    a, b = Bus("m", "a", shared), Bus("m", "b", shared)
+    await started(a, b)
+    stranger = await asyncio.to_thread(raw_session, router)
+    try:
+        ch = {bus.robot: bus.open("team", "x~terminate~1") for bus in (a, b)}
+        key = a.keys.step("team", "x~terminate~1", "s3.done", "z")
+        for data in (
+            b"\xc1garbage",
+            Codec().encode(Done(sender="y", instance=ch["a"].instance)),
+            Codec().encode(Done(sender="z", instance=ch["a"].instance)),
+        ):
+            stranger.put(key, data, congestion_control=zenoh.CongestionControl.BLOCK)
+        for r in "ab":  # the good one, behind the two bad ones from the same session
+            assert (await next_message(ch[r])).sender == "z"
+        assert (a.counters.malformed, a.counters.spoofed) == (b.counters.malformed, b.counters.spoofed) == (1, 1)
+    finally:
+        await asyncio.to_thread(stranger.close)
+        await asyncio.gather(a.close(), b.close())
 
 
 async def test_sharing_buses_hear_each_other_once_and_a_separate_session_hears_both(router: tuple[str, ...]) -> None:

@@ -19,9 +19,8 @@ share one session instead:
 - robot states go the same way for the members that monitor them (``start(monitor_states=True)``):
   one state subscriber per hub, and a member's state reaches the others (and itself, as zenoh
   would deliver it) in Python, with no reader thread per bus woken by every state;
-- what every member does to each message, the hub's members do once for all: they share one
-  :class:`SharedKeys` (a key is parsed once) and, unless a bus was given a codec of its own kind,
-  one :class:`SharedCodec` (a payload is decoded once; messages are frozen structs, safe to share);
+- the members share one key parser and one codec (:mod:`bite.bus.shared`): a message handed to
+  49 members is parsed and decoded once;
 - everything else stays per bus on the shared session: liveliness tokens (one per robot), the
   liveliness subscribers, claims, transport events; decision records go through zenoh as they
   are. A second bus for a robot already in the hub is refused with
@@ -35,7 +34,6 @@ falls back to today's path: :func:`shares`).
 from __future__ import annotations
 
 import asyncio
-import functools
 import json
 import threading
 from typing import TYPE_CHECKING, Any
@@ -45,19 +43,17 @@ import zenoh
 
 from ..errors import DuplicateRobotError
 from .bridge import Received
-from .keyexpr import Keys, TeamKey
-from .messages import MAX_MESSAGE_BYTES, Codec, Message
 from .session import BusConfig, close_session, open_session
+from .shared import SharedCodec, SharedKeys
 
 if TYPE_CHECKING:
     from .bus import Bus
 
-__all__ = ["Hub", "SharedCodec", "SharedKeys", "hubs", "join", "shares"]
+__all__ = ["Hub", "hubs", "join", "shares"]
 
 _log = structlog.get_logger("bite.bus.hub")
 
 MAX_PENDING = 4096  # per member: what waits for the loop beyond this is dropped (a callback cannot block)
-MEMO = 4096  # keys parsed and payloads decoded, remembered for the next member (oldest forgotten first)
 
 _Key = tuple[int, str, tuple[Any, ...]]
 _hubs: dict[_Key, Hub] = {}
@@ -99,46 +95,6 @@ async def join(mission: str, config: BusConfig) -> Hub:
             del _hubs[key]
         raise
     return hub
-
-
-class SharedKeys(Keys):
-    """The keys of one mission for every member of a hub: each team key is parsed once (on the loop)."""
-
-    @functools.cached_property
-    def _parsed(self) -> dict[str, TeamKey | None]:
-        return {}
-
-    def parse_team(self, key: str) -> TeamKey | None:
-        """As :meth:`Keys.parse_team`, remembered for the other members that get the same key."""
-        memo = self._parsed
-        try:
-            return memo[key]
-        except KeyError:
-            pass
-        if len(memo) >= MEMO:
-            del memo[next(iter(memo))]
-        parsed = memo[key] = super().parse_team(key)
-        return parsed
-
-
-class SharedCodec(Codec):
-    """One codec for every member of a hub: a payload handed to 49 members is decoded once (on the
-    loop). Only what decodes is remembered: a malformed payload raises for each member, as before."""
-
-    def __init__(self, max_bytes: int = MAX_MESSAGE_BYTES) -> None:
-        super().__init__(max_bytes)
-        self._decoded: dict[bytes, Message] = {}
-
-    def decode(self, data: bytes) -> Message:
-        """As :meth:`Codec.decode`, remembered for the other members that get the same payload."""
-        memo = self._decoded
-        msg = memo.get(data)
-        if msg is None:
-            msg = super().decode(data)
-            if len(memo) >= MEMO:
-                del memo[next(iter(memo))]
-            memo[data] = msg
-        return msg
 
 
 class Hub:
@@ -284,8 +240,8 @@ class Hub:
 
     def _recipient(self, key: str) -> str | None:
         """The recipient chunk of an inbox key (``.../to/<robot>/...``); None for what is sent to all."""
-        rest = key[len(self._prefix) :].split("/", 3)
-        return rest[2] if len(rest) > 3 and rest[1] == "to" else None
+        rest = key[len(self._prefix) :].split("/")  # the shapes of Keys.parse_team: 6 parts for an inbox
+        return rest[2] if len(rest) == 6 and rest[1] == "to" else None
 
     # -- from the members (on the loop) -------------------------------------------------------
 
