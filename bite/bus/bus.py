@@ -14,7 +14,8 @@ and dropped; it never ends a subscription.
 
 Lifecycle: ``await bus.start()`` opens the session (in a thread), declares the subscribers and the
 liveliness token; ``await bus.close()`` undeclares everything and closes the session. Use it as
-``async with Bus(...) as bus``.
+``async with Bus(...) as bus``. With ``BusConfig(share_session=True)`` the buses of one process
+share one session and hand each other their team traffic in Python (:mod:`bite.bus.hub`).
 """
 
 from __future__ import annotations
@@ -36,6 +37,8 @@ from ..errors import ClosedError, DuplicateRobotError, RouterUnreachable, WireEr
 from ..kernel.interaction import MembersChanged
 from .bridge import Bridge, Received, Relay
 from .claim import Claim
+from .hub import Hub, shares
+from .hub import join as join_hub
 from .keyexpr import Keys, chunk
 from .membership import Membership
 from .messages import Codec, DecisionRecord, Inform, Message, RobotState
@@ -235,6 +238,7 @@ class Bus:
         self._publishers: dict[tuple[str, bool, bool], Any] = {}  # (key, high, remote) -> publisher
         self._bridges: list[Bridge] = []
         self._relay: Relay | None = None
+        self._hub: Hub | None = None  # the process's shared session, with share_session (bite.bus.hub)
         self._token: Any = None
         self._started = False
 
@@ -257,7 +261,7 @@ class Bus:
         backoff = 0.2
         while True:
             try:
-                self._session = await asyncio.to_thread(open_session, self.config)
+                self._session = await self._open()
                 break
             except RouterUnreachable as exc:  # nothing answers yet; a refusal or a bad setup is not retried
                 if self.config.mode != "client" or loop.time() + backoff > deadline:
@@ -269,15 +273,24 @@ class Bus:
         s = self._session
         # what is sent to all and this robot's own inbox: ballots meant for another member never come here
         # (on zenoh's thread: a relay, not a reader thread of ours, so no thread wakes per message)
-        self._relay = Relay(loop, self._on_team, sort=self.rounds.sort, on_drop=self._overflowed)
-        for expr in self.keys.heard_by(self.robot):
-            self._entities.append(s.declare_subscriber(expr, self._relay))
+        if self._hub is not None:  # the hub's subscribers hear for every bus of this process
+            try:
+                self._hub.attach(self)
+            except DuplicateRobotError:
+                await self.close()
+                raise
+        else:
+            self._relay = Relay(loop, self._on_team, sort=self.rounds.sort, on_drop=self._overflowed)
+            for expr in self.keys.heard_by(self.robot):
+                self._entities.append(s.declare_subscriber(expr, self._relay))
         # zenoh says when this client's transport to its router closes, even if it reconnects at once
         self._entities.append(s.info.declare_transport_events_listener(partial(self._transport_event, loop)))
         alive = s.liveliness().declare_subscriber(self.keys.alive_all(), zenoh.handlers.FifoChannel(256), history=True)
         self._entities.append(alive)
         self._bridges.append(Bridge(loop, alive.handler, self._on_alive, "alive"))
-        if monitor_states:
+        if monitor_states and self._hub is not None:
+            self._hub.watch_states(self)
+        elif monitor_states:
             states = s.declare_subscriber(self.keys.state_all(), zenoh.handlers.RingChannel(256))
             self._entities.append(states)
             self._bridges.append(Bridge(loop, states.handler, self._on_states, "state"))
@@ -294,6 +307,17 @@ class Bus:
             self._token = s.liveliness().declare_token(key)
             self._claim = Claim(s, self.keys, self.robot, loop, self._duplicate)
         self._started = True
+
+    async def _open(self) -> zenoh.Session:
+        """A session of this bus's own, or the process's shared one (:func:`~bite.bus.hub.shares`)."""
+        if not shares(self.config):
+            return await asyncio.to_thread(open_session, self.config)
+        self._hub = await join_hub(self.mission, self.config)
+        assert self._hub.session is not None
+        self.keys = self._hub.keys  # parsed once for every bus of the hub
+        if type(self.codec) is Codec:  # decoded once too (a codec of another kind stays this bus's own)
+            self.codec = self._hub.codec(self.codec.max_bytes)
+        return self._hub.session
 
     def _duplicate(self, earlier: str) -> None:
         self.duplicate_of = earlier
@@ -319,6 +343,8 @@ class Bus:
         if self._session is None:
             return
         session, self._session = self._session, None
+        if self._hub is not None:
+            self._hub.detach(self)
         if self._claim is not None:
             self._claim.close()
         if self._confirm is not None:
@@ -337,7 +363,11 @@ class Bus:
             _log.warning("undeclare_failed", error=str(exc))
         for b in self._bridges:
             await asyncio.to_thread(b.join, 2.0)
-        await asyncio.to_thread(close_session, session)
+        if self._hub is not None:  # the last bus out closes the shared session
+            hub, self._hub = self._hub, None
+            await hub.leave(self)
+        else:
+            await asyncio.to_thread(close_session, session)
 
     # -- sending ------------------------------------------------------------------------------
 
@@ -387,6 +417,8 @@ class Bus:
         state, its decisions, its informs), sent through a publisher declared once, which is
         cheaper per put and puts nothing on the wire while no subscriber matches."""
         assert self._session is not None
+        if self._hub is not None and self._hub.send(self, key, data, attachment, remote):
+            remote = True  # team traffic: the hub hands it to this process's buses, zenoh to the rest
         try:
             if fixed:
                 pub = self._publishers.get((key, high, remote))
