@@ -4,7 +4,8 @@ Five ``Control`` runs (one per robot) on one event loop, talking through in-memo
 (:mod:`bench.memnet`: no zenoh, no telemetry, no observer), each reaching one point bound to the
 protocol (:func:`bench.decisions.point_graph`) and running its graph of steps, again and again.
 Reported per agent per decision: the process's CPU time (``time.process_time``, after warm-up
-runs) and the Python function calls (counted by ``cProfile`` over a second, shorter pass).
+runs; the least of five equal parts of the run, as other work on the machine only adds) and the
+Python function calls (counted by ``cProfile`` over a second, shorter pass).
 ``--profile`` prints that pass's heaviest functions by their own time.
 """
 
@@ -32,8 +33,11 @@ N = 5
 WARM = 50
 
 
-async def _decisions(protocol: str, n: int, iterations: int, profile: cProfile.Profile | None = None) -> float:
-    """CPU seconds per agent per decision over ``iterations`` decisions of ``n`` robots."""
+async def _decisions(
+    protocol: str, n: int, iterations: int, profile: cProfile.Profile | None = None, chunks: int = 1
+) -> list[float]:
+    """CPU seconds per agent per decision of ``n`` robots, for each of ``chunks`` runs of
+    ``iterations`` decisions."""
     robots = [f"r{i}" for i in range(n)]
     net = MemoryNet(robots)
     lib = Library()
@@ -52,21 +56,25 @@ async def _decisions(protocol: str, n: int, iterations: int, profile: cProfile.P
     ]
     for _ in range(WARM):
         await asyncio.gather(*(c.run() for c in controls))
-    if profile is not None:
-        profile.enable()
-    t0 = time.process_time()
-    for _ in range(iterations):
-        await asyncio.gather(*(c.run() for c in controls))
-    dt = time.process_time() - t0
-    if profile is not None:
-        profile.disable()
-    return dt / iterations / n
+    out = []
+    for _ in range(chunks):
+        if profile is not None:
+            profile.enable()
+        t0 = time.process_time()
+        for _ in range(iterations):
+            await asyncio.gather(*(c.run() for c in controls))
+        dt = time.process_time() - t0
+        if profile is not None:
+            profile.disable()
+        out.append(dt / iterations / n)
+    return out
 
 
 def measure(protocol: str, iterations: int = 2000, n: int = N, top: int = 0) -> dict[str, Any]:
     """CPU (us) and function calls per agent per decision for ``protocol``; ``top`` > 0 adds the
     profile's ``top`` heaviest functions (text)."""
-    cpu = asyncio.run(_decisions(protocol, n, iterations))
+    chunks = 5 if iterations >= 50 else 1
+    cpu = min(asyncio.run(_decisions(protocol, n, iterations // chunks, chunks=chunks)))
     prof = cProfile.Profile()
     passes = max(1, iterations // 2)
     asyncio.run(_decisions(protocol, n, passes, prof))

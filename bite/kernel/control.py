@@ -104,13 +104,14 @@ class Control(GraphRun):
         )
         super().__init__(graph, hierarchy, me, services, root_subteam=root_subteam, instance_prefix=instance_prefix)
         self._atomic = atomic
-        self.inbox = inbox or Inbox()
+        self.inbox = inbox if inbox is not None else Inbox()
         self.conditions: ConditionLink = conditions or _NoConditions(self.inbox)
         self._watched = conditions is not None
         self._version = 0
         self._truths = Truths(-1, frozenset())
         self._finished: dict[int, BaseException | None] = {}
         self._leaf: _Leaf | None = None
+        self._driving = 0  # the frame whose behavior _begin is running where it stands
         self._lost: set[str] = set()
         self._tg: asyncio.TaskGroup | None = None
 
@@ -120,11 +121,7 @@ class Control(GraphRun):
 
     def reallocate(self, robot: str) -> bool:
         """Ask the loop to re-run the nearest allocation ``robot`` took part in; False if the inbox is full."""
-        try:
-            self.inbox.queue.put_nowait(Lost(robot))
-        except asyncio.QueueFull:
-            return False
-        return True
+        return self.inbox.put_nowait(Lost(robot))
 
     async def run(self) -> None:
         """Run the graph from b0 until the stack is empty."""
@@ -146,13 +143,16 @@ class Control(GraphRun):
     async def _execute(self) -> Frame:
         """Wait until a behavior on the stack terminates; the outermost one wins."""
         await self._sync(None)
+        watched = self._watched
         while True:
-            self._check_lost()
+            if self._lost:
+                self._check_lost()
             top = self.stack.top
             started = self._started(top)
-            for f in self.stack:
-                if (f.id != top.id or started) and self._holds("until", f.behavior):
-                    return f
+            if watched:  # unwatched, no termination condition ever holds
+                for f in self.stack:
+                    if (f.id != top.id or started) and self._holds("until", f.behavior):
+                        return f
             if top.id in self._finished:
                 error = self._finished.pop(top.id)
                 if error is None:
@@ -195,7 +195,11 @@ class Control(GraphRun):
         # run it where it stands until it first waits (in the context its task would have): a
         # behavior that returns at once needs no task; one that waits goes on in its task from there
         context = contextvars.copy_context()
-        rest = context.run(drive, self._run_leaf(top, atomic, has_setup))
+        self._driving = top.id
+        try:
+            rest = context.run(drive, self._run_leaf(top, atomic, has_setup))
+        finally:
+            self._driving = 0
         task: asyncio.Task[None] | None = None
         if rest is not None:
             task = self._tg.create_task(rest, name=f"behavior:{top.name}", context=context)
@@ -215,11 +219,17 @@ class Control(GraphRun):
         await self._tell(Finished(frame.id, error))
 
     async def _tell(self, event: Ready | Finished) -> None:
-        """Queue a behavior's event for the loop (waiting only while the inbox is full)."""
-        try:
-            self.inbox.queue.put_nowait(event)
-        except asyncio.QueueFull:
-            await self.inbox.queue.put(event)
+        """Queue a behavior's event for the loop (waiting only while the inbox is full).
+
+        A behavior without setup that returns where it started (in :meth:`_begin`, the loop
+        itself running it) while nothing waits in the inbox is recorded at once: it would be the
+        next event the loop reads, and reading it is all the loop would do with it.
+        """
+        if self._driving == event.frame_id and isinstance(event, Finished) and self.inbox.empty():
+            self._finished[event.frame_id] = event.error
+            return
+        if not self.inbox.put_nowait(event):
+            await self.inbox.put(event)
 
     async def _end(self, frame: Frame) -> None:
         if self._leaf is not None and self._leaf.frame.id == frame.id:

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import asyncio
 import contextvars
+from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Protocol
@@ -78,13 +79,29 @@ WAKE = Wake()
 class Inbox:
     """The kernel's inbox: the newest truths, at most one wake-up, and behaviors' events.
 
-    Created before the kernel and the world model, so neither is patched onto the other.
+    Created before the kernel and the world model, so neither is patched onto the other. One
+    reader (the kernel's loop) takes events in order; it holds at most ``size`` events besides
+    the one wake-up, which always fits, so posting truths never waits and never fails. Events
+    sit in a deque and the waiting reader on one future: an ``asyncio.Queue`` would cost several
+    calls per event for waiters a single reader never has.
     """
 
     def __init__(self, size: int = 256) -> None:
-        self.queue: asyncio.Queue[Wake | Ready | Finished | Lost] = asyncio.Queue(maxsize=size)
         self.posted = Truths(-1, frozenset())
+        self._size = size
+        self._events: deque[Wake | Ready | Finished | Lost] = deque()
+        self._reader: asyncio.Future[None] | None = None  # the loop waiting in get
+        self._writers: deque[asyncio.Future[None]] = deque()  # behaviors waiting for room
         self._wake_queued = False
+
+    def empty(self) -> bool:
+        """Whether no event waits to be read."""
+        return not self._events
+
+    def _wake_reader(self) -> None:
+        reader = self._reader
+        if reader is not None and not reader.done():
+            reader.set_result(None)
 
     async def post(self, truths: Truths) -> None:
         """Deliver fresh condition truths; never waits (the newer replaces any not yet read)."""
@@ -92,13 +109,46 @@ class Inbox:
             self.posted = truths
         if not self._wake_queued:
             self._wake_queued = True
-            self.queue.put_nowait(WAKE)
+            self._events.append(WAKE)
+            self._wake_reader()
+
+    def put_nowait(self, event: Ready | Finished | Lost) -> bool:
+        """Queue ``event`` for the loop; False (nothing queued) if the inbox is full."""
+        if len(self._events) - self._wake_queued >= self._size:
+            return False
+        self._events.append(event)
+        self._wake_reader()
+        return True
+
+    async def put(self, event: Ready | Finished | Lost) -> None:
+        """Queue ``event``, waiting while the inbox is full."""
+        while not self.put_nowait(event):
+            room = asyncio.get_running_loop().create_future()
+            self._writers.append(room)
+            try:
+                await room
+            finally:
+                if room in self._writers:  # cancelled while waiting
+                    self._writers.remove(room)
 
     async def get(self) -> Wake | Ready | Finished | Lost:
         """The next event; a :class:`Wake` means ``posted`` may be newer."""
-        event = await self.queue.get()
-        if isinstance(event, Wake):
+        events = self._events
+        while not events:
+            reader = self._reader = asyncio.get_running_loop().create_future()
+            try:
+                await reader
+            finally:
+                self._reader = None
+        event = events.popleft()
+        if event is WAKE:
             self._wake_queued = False
+        else:
+            while self._writers:  # one event out: room for one waiting behavior
+                room = self._writers.popleft()
+                if not room.done():
+                    room.set_result(None)
+                    break
         return event
 
 
