@@ -8,6 +8,7 @@ that robot opens it. It measures what the kernel and the protocols' steps cost, 
 from __future__ import annotations
 
 import asyncio
+from collections import deque
 from typing import Any
 
 import msgspec
@@ -41,14 +42,14 @@ class MemoryNet:
         self.alive_set.discard(robot)
         self._alive = frozenset(self.alive_set)
         for ch in self.channels.values():
-            ch.queue.put_nowait(MembersChanged(self._alive))
+            ch.put(MembersChanged(self._alive))
 
     def deliver(self, instance: str, msg: Any, to: str | None = None) -> None:
         """Hand ``msg`` to every alive robot's channel of ``instance`` (or to ``to`` alone)."""
         for robot in sorted(self.alive_set if to is None else self.alive_set & {to}):
             ch = self.channels.get((robot, instance))
             if ch is not None:
-                ch.queue.put_nowait(msg)
+                ch.put(msg)
             else:
                 self.pending.setdefault((robot, instance), []).append(msg)
 
@@ -65,18 +66,29 @@ class MemoryFactory:
         ch = MemoryChannel(self.net, self.robot, instance)
         self.net.channels[(self.robot, instance)] = ch
         for msg in self.net.pending.pop((self.robot, instance), []):
-            ch.queue.put_nowait(msg)
+            ch.put(msg)
         return ch
 
 
 class MemoryChannel:
-    """One robot's messages of one instance (bounded; a bench run never holds many)."""
+    """One robot's messages of one instance, held as the bus's channels hold them: a bounded
+    deque and the one receiver's future."""
 
     def __init__(self, net: MemoryNet, me: str, instance: str) -> None:
         self.net = net
         self.me = me
         self.instance = instance
-        self.queue: asyncio.Queue[Any] = asyncio.Queue(maxsize=QUEUE_SIZE)
+        self._items: deque[Any] = deque()
+        self._waiter: asyncio.Future[None] | None = None
+
+    def put(self, item: Any) -> None:
+        """Hand ``item`` over (an overflow is a bug of the bench: a run never holds many)."""
+        if len(self._items) >= QUEUE_SIZE:
+            raise OverflowError(f"{self.me} holds {QUEUE_SIZE} messages of {self.instance}")
+        self._items.append(item)
+        waiter = self._waiter
+        if waiter is not None and not waiter.done():
+            waiter.set_result(None)
 
     async def send(self, message: Any) -> None:
         """Stamp ``message`` with sender and instance and deliver it to every member."""
@@ -95,7 +107,14 @@ class MemoryChannel:
 
     async def receive(self) -> Any:
         """The next message of this instance."""
-        return await self.queue.get()
+        items = self._items
+        while not items:
+            waiter = self._waiter = asyncio.get_running_loop().create_future()
+            try:
+                await waiter
+            finally:
+                self._waiter = None
+        return items.popleft()
 
     def alive(self) -> frozenset[str]:
         """Who is alive."""
