@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 from typing import Literal
 
 from .conditions import Condition, Value
@@ -50,7 +51,7 @@ class Behavior:
     params: Mapping[str, Value] = field(default_factory=dict)
     members: int | None = None  # at most this many robots when allocated (None: no limit)
 
-    @property
+    @cached_property
     def atomic(self) -> bool:
         """True when the behavior has no children (it is executed by taskwork or a step)."""
         return not self.children

@@ -90,6 +90,8 @@ class TeamHierarchy:
     def link(self, behavior: str, subteam: str) -> None:
         """Record that ``subteam`` jointly executes ``behavior`` (both directions)."""
         old = self._behavior_team.get(behavior)
+        if old == subteam:
+            return  # linked already (a behavior run again by the same subteam)
         if old is not None:
             self._team_behaviors.get(old, set()).discard(behavior)
         self._behavior_team[behavior] = subteam

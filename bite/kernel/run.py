@@ -173,6 +173,7 @@ class GraphRun:
         self.prefix = instance_prefix
         self.depth = depth
         self.stack = BehaviorStack()
+        self._frames = self.stack.live  # read on every step of the loop
         self.runs: dict[str, int] = {}
         self._counts: dict[tuple[tuple[str, ...], str], tuple[int, str]] = {}  # instances opened, key base
         self._kids: dict[str, tuple[Behavior, ...]] = {}  # each behavior's children (the graph never changes)
@@ -207,7 +208,8 @@ class GraphRun:
         """Algorithm 1 proper (lines 1-9)."""
         root = self.hierarchy.members(self.root_subteam)
         self._push(self.graph[self.graph.start], self.root_subteam, root)  # lines 1-2
-        while self.stack:
+        frames = self._frames
+        while frames:
             await self._expand()  # line 3
             try:
                 frame = await self._execute()  # line 4
@@ -245,19 +247,22 @@ class GraphRun:
     async def _terminate_from(self, frame: Frame) -> None:
         """Lines 4b-8: pop ``frame``'s descendants, terminate it, select what follows."""
         b = frame
+        frames = self._frames
         while True:
-            await self._pop_to(b)  # 4b: pop the descendants, 5: then b itself
+            if frames[-1] is not b:
+                await self._pop_to(b)  # 4b: pop the descendants, 5: then b itself
             await self._pop()
             try:
-                c = await self._terminate(b)  # 6
-                if c is not None:  # 7
-                    self._push(self.graph[c], b.subteam, b.members)
-                    return
+                if "terminate" in b.behavior.points:
+                    c = await self._terminate(b)  # 6
+                    if c is not None:  # 7
+                        self._push(self.graph[c], b.subteam, b.members)
+                        return
                 q = b.behavior.next  # 8a
                 if not q:  # 8b: the chain ended, which terminates the parent
-                    if not self.stack:
+                    if not frames:
                         return
-                    b = self.stack.top
+                    b = frames[-1]
                     continue
                 s = await self._select(b, q)  # 8c-8d
             except _Preempted as p:
@@ -268,18 +273,19 @@ class GraphRun:
 
     async def _expand(self) -> None:
         """Line 3: push children until the top is atomic, allocating where there are several."""
-        while not self.stack.top.behavior.atomic:
-            top = self.stack.top
+        frames = self._frames
+        top = frames[-1]
+        while not top.behavior.atomic:
             kids = top.behavior.children
             if len(kids) == 1:  # 3b
                 self._push(self.graph[kids[0]], top.subteam, top.members)
-                continue
-            mine = await self._allocate(top)  # 3c
-            if mine is None:
-                break  # nothing for this robot under top: it waits for top to terminate
-            self._push(*mine)
-        if self.stack.top.behavior.atomic:
-            self._begin(self.stack.top)
+            else:
+                mine = await self._allocate(top)  # 3c
+                if mine is None:
+                    return  # nothing for this robot under top: it waits for top to terminate
+                self._push(*mine)
+            top = frames[-1]
+        self._begin(top)
 
     async def _select(self, b: Frame, q: Sequence[str]) -> str:
         """Lines 8c-8d: wait until some next behavior is enabled, then Decide if there are several."""
@@ -429,20 +435,23 @@ class GraphRun:
 
     def _push(self, behavior: Behavior, subteam: str, members: frozenset[str]) -> None:
         self.stack.push(behavior, subteam, members)
-        self.hierarchy.link(behavior.name, subteam)
-        self.runs[behavior.name] = self.runs.get(behavior.name, 0) + 1
+        name = behavior.name
+        self.hierarchy.link(name, subteam)
+        runs = self.runs
+        runs[name] = runs.get(name, 0) + 1
         if self._watch_stack:
             self.services.observer.stack(self, self.stack.frames)
 
     async def _pop(self) -> Frame:
-        await self._end(self.stack.top)
+        await self._end(self._frames[-1])
         frame = self.stack.pop()
         if self._watch_stack:
             self.services.observer.stack(self, self.stack.frames)
         return frame
 
     async def _pop_to(self, frame: Frame) -> None:
-        while self.stack and self.stack.top.id != frame.id:
+        frames = self._frames
+        while frames and frames[-1].id != frame.id:
             await self._pop()
 
 

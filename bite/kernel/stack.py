@@ -21,7 +21,7 @@ class Frame:
     subteam: str
     members: frozenset[str]
     path: tuple[str, ...]  # behavior names from the root of the stack to this one, inclusive
-    id: int = field(default_factory=lambda: next(_ids), compare=False)
+    id: int = field(default_factory=_ids.__next__, compare=False)
 
     @property
     def name(self) -> str:
@@ -45,6 +45,12 @@ class BehaviorStack:
         return iter(self._frames)
 
     @property
+    def live(self) -> list[Frame]:
+        """The frames themselves, root first, as the stack changes (for the kernel's loop, which
+        reads them on every step; change them only through :meth:`push` and :meth:`pop`)."""
+        return self._frames
+
+    @property
     def frames(self) -> tuple[Frame, ...]:
         """The frames, root first."""
         return tuple(self._frames)
@@ -56,9 +62,10 @@ class BehaviorStack:
 
     def push(self, behavior: Behavior, subteam: str, members: frozenset[str]) -> Frame:
         """Put ``behavior`` on top, executed by ``subteam``."""
-        path = (*self._frames[-1].path, behavior.name) if self._frames else (behavior.name,)
+        frames = self._frames
+        path = (*frames[-1].path, behavior.name) if frames else (behavior.name,)
         frame = Frame(behavior, subteam, members, path)
-        self._frames.append(frame)
+        frames.append(frame)
         return frame
 
     def pop(self) -> Frame:
