@@ -8,7 +8,7 @@ and two ready-made shapes (:func:`single_step`, :func:`allocate_by_exchange`).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Generic, TypeVar
 
@@ -32,6 +32,7 @@ __all__ = [
     "allocate_by_exchange",
     "chain",
     "exchange",
+    "most_votes",
     "node",
     "offer_problem",
     "one_of",
@@ -130,6 +131,22 @@ async def receive_from(
 async def receive_one(ctx: InteractionContext[Any], kind: type[M], sender: str, *, valid: Check[M] | None = None) -> M:
     """The ``kind`` message from ``sender`` (InteractionFailed if it dies first; see receive_from)."""
     return (await receive_from(ctx, kind, {sender}, valid=valid))[sender]
+
+
+def most_votes(order: Sequence[str], choices: Iterable[str]) -> str:
+    """The option of ``order`` chosen most often in ``choices``, ties to the earlier one in
+    ``order`` (ValueError when ``order`` is empty): the tally of SF8 and S1."""
+    tally: dict[str, int] = {}
+    for c in choices:
+        tally[c] = tally.get(c, 0) + 1
+    best, most = "", -1
+    for c in order:
+        n = tally.get(c, 0)
+        if n > most:
+            best, most = c, n
+    if most < 0:
+        raise ValueError("no option to tally")
+    return best
 
 
 def offer_problem(candidates: Sequence[str], nexts: Sequence[str]) -> str:

@@ -22,13 +22,12 @@ Its graph (a recursive social interaction: who calls is an allocation bound to S
 
 from __future__ import annotations
 
-from collections import Counter
 from dataclasses import dataclass, field
 
 from ..bus.messages import Message
 from ..kernel import BehaviorGraph, DecideResult, InteractionContext, Step, first_enabled
 from ..kernel.interaction import Interaction, Result
-from .base import offer_problem, one_of, receive_from, receive_one, role_holder, roles
+from .base import most_votes, offer_problem, one_of, receive_from, receive_one, role_holder, roles
 
 
 class VoteCall(Message, frozen=True, kw_only=True, tag="s1.call"):
@@ -91,9 +90,7 @@ class Announce(Step[Vote]):
 
     async def run(self) -> None:
         ctx, vote = self.ctx, self.state
-        offered = vote.offered
-        tally = Counter(vote.ballots.values())
-        winner = max(offered, key=lambda c: (tally[c], -offered.index(c)))
+        winner = most_votes(vote.offered, vote.ballots.values())
         await ctx.channel.send(VoteResult(sender=ctx.me, winner=winner))
         ctx.result = DecideResult(winner)
 

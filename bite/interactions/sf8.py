@@ -17,13 +17,12 @@ earlier candidate in graph order), so all commit the same winner without an anno
 
 from __future__ import annotations
 
-from collections import Counter
 from dataclasses import dataclass, field
 
 from ..bus.messages import Message
 from ..kernel import BehaviorGraph, DecideResult, InteractionContext, Step, first_enabled
 from ..kernel.interaction import Interaction, Result
-from .base import chain, exchange
+from .base import chain, exchange, most_votes
 
 
 class Vote(Message, frozen=True, kw_only=True, tag="sf8.vote"):
@@ -55,14 +54,11 @@ class Tally(Step[Ballots]):
     async def run(self) -> None:
         ctx = self.ctx
         ballots = self.state.got
-        order: list[str] = []
-        for sender in sorted(ballots):
-            for c in ballots[sender].candidates:
-                if c not in order:
-                    order.append(c)
-        graph_order = [c for c in ctx.behavior.next if c in order]
-        tally = Counter(b.choice for b in ballots.values())
-        winner = max(graph_order, key=lambda c: (tally[c], -graph_order.index(c)))
+        seen: set[str] = set()  # every candidate some member found enabled
+        for b in ballots.values():
+            seen.update(b.candidates)
+        graph_order = [c for c in ctx.behavior.next if c in seen]
+        winner = most_votes(graph_order, (b.choice for b in ballots.values()))
         ctx.result = DecideResult(winner)
 
 

@@ -144,13 +144,14 @@ class Control(GraphRun):
         """Wait until a behavior on the stack terminates; the outermost one wins."""
         await self._sync(None)
         watched = self._watched
+        frames = self._frames
         while True:
             if self._lost:
                 self._check_lost()
-            top = self.stack.top
+            top = frames[-1]
             started = self._started(top)
             if watched:  # unwatched, no termination condition ever holds
-                for f in self.stack:
+                for f in frames:
                     if (f.id != top.id or started) and self._holds("until", f.behavior):
                         return f
             if top.id in self._finished:
@@ -267,13 +268,19 @@ class Control(GraphRun):
                 self._truths = self.inbox.posted
         elif isinstance(event, Lost):
             self._lost.add(event.robot)  # acted on by line 4, where the stack is executing
-        elif not any(f.id == event.frame_id for f in self.stack):
+        elif not self._on_stack(event.frame_id):
             return  # an event of a behavior already popped
         elif isinstance(event, Ready):
             if self._leaf is not None and self._leaf.frame.id == event.frame_id:
                 self._leaf.ready = True
         else:
             self._finished[event.frame_id] = event.error
+
+    def _on_stack(self, frame_id: int) -> bool:
+        for f in self._frames:
+            if f.id == frame_id:
+                return True
+        return False
 
     def _holds(self, kind: str, behavior: Behavior) -> bool:
         cond = behavior.until if kind == "until" else behavior.when
