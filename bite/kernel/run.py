@@ -153,6 +153,7 @@ class GraphRun:
     """
 
     _watched = False  # no condition link: nothing holds, preconditions count as met, nothing to wait for
+    _leaves = False  # whether leaves start and stop (_begin and _end do something)
 
     def __init__(
         self,
@@ -264,7 +265,10 @@ class GraphRun:
                         return
                     b = frames[-1]
                     continue
-                s = await self._select(b, q)  # 8c-8d
+                if len(q) == 1 and not self._watched:  # 8c-8d: the only one, enabled (nothing can hold)
+                    s = q[0]
+                else:
+                    s = await self._select(b, q)  # 8c-8d
             except _Preempted as p:
                 b = p.frame
                 continue
@@ -285,7 +289,8 @@ class GraphRun:
                     return  # nothing for this robot under top: it waits for top to terminate
                 self._push(*mine)
             top = frames[-1]
-        self._begin(top)
+        if self._leaves:
+            self._begin(top)
 
     async def _select(self, b: Frame, q: Sequence[str]) -> str:
         """Lines 8c-8d: wait until some next behavior is enabled, then Decide if there are several."""
@@ -443,7 +448,8 @@ class GraphRun:
             self.services.observer.stack(self, self.stack.frames)
 
     async def _pop(self) -> Frame:
-        await self._end(self._frames[-1])
+        if self._leaves:
+            await self._end(self._frames[-1])
         frame = self.stack.pop()
         if self._watch_stack:
             self.services.observer.stack(self, self.stack.frames)
@@ -494,7 +500,10 @@ class InteractionRun(GraphRun):
         top = self.stack.top
         if not top.behavior.atomic:
             raise InteractionFailed(self.interaction.name, self.ctx.instance, f"nothing to run under {top.name!r}")
-        step = _make_step(self.interaction, self.ctx, top)
+        try:
+            step = self.interaction.steps[top.name](self.ctx, top)
+        except Exception as exc:
+            raise _unbuilt(self.interaction, self.ctx, top, exc) from exc
         try:
             await step.run()
         except (asyncio.CancelledError, InteractionError):
@@ -540,11 +549,16 @@ def _make_step(interaction: Interaction, ctx: InteractionContext, frame: Frame) 
     try:
         return interaction.steps[frame.name](ctx, frame)
     except Exception as exc:
-        raise InteractionFailed(
-            interaction.name,
-            ctx.instance,
-            f"step {frame.name!r} could not be built: {type(exc).__name__}: {exc} ({origin(exc)})",
-        ) from exc
+        raise _unbuilt(interaction, ctx, frame, exc) from exc
+
+
+def _unbuilt(interaction: Interaction, ctx: InteractionContext, frame: Frame, exc: Exception) -> InteractionFailed:
+    """A step whose class raised when built: the protocol's failure."""
+    return InteractionFailed(
+        interaction.name,
+        ctx.instance,
+        f"step {frame.name!r} could not be built: {type(exc).__name__}: {exc} ({origin(exc)})",
+    )
 
 
 def _step_failed(interaction: Interaction, ctx: InteractionContext, frame: Frame, exc: Exception) -> InteractionFailed:
