@@ -99,8 +99,7 @@ async def receive_from(
     InteractionContext.reject`); the wait goes on, so a forged or stale message never decides.
     """
     got: dict[str, M] = {}
-    tag = str(kind.__struct_config__.tag)
-    waiting = set(senders) & ctx.channel.alive()
+    waiting = senders & ctx.channel.alive()  # a new set
     if senders and not waiting:
         raise InteractionFailed(ctx.protocol, ctx.instance, f"{', '.join(sorted(senders))} not alive")
     ctx.channel.expect(kind, waiting)  # a round: the bus may wake us once, when all are in
@@ -108,23 +107,24 @@ async def receive_from(
     receive = ctx.channel.receive
     while missing:
         item = await receive()
-        if isinstance(item, MembersChanged):
+        if isinstance(item, kind):
+            sender = item.sender
+            if sender in got:
+                continue
+            if sender not in senders:
+                ctx.reject(str(kind.__struct_config__.tag), "sender not entitled")
+                continue
+            why = valid(item) if valid is not None else ""
+            if why:
+                ctx.reject(str(kind.__struct_config__.tag), why)
+                continue
+            got[sender] = item
+            missing.discard(sender)
+        elif isinstance(item, MembersChanged):
             waiting &= item.alive
             missing &= item.alive
             if not waiting and not got:
                 raise InteractionFailed(ctx.protocol, ctx.instance, f"{', '.join(sorted(senders))} left")
-            continue
-        if not isinstance(item, kind) or item.sender in got:
-            continue
-        if item.sender not in senders:
-            ctx.reject(tag, "sender not entitled")
-            continue
-        why = valid(item) if valid is not None else ""
-        if why:
-            ctx.reject(tag, why)
-            continue
-        got[item.sender] = item
-        missing.discard(item.sender)
     return got
 
 
