@@ -93,9 +93,14 @@ class TeamHierarchy:
         if old == subteam:
             return  # linked already (a behavior run again by the same subteam)
         if old is not None:
-            self._team_behaviors.get(old, set()).discard(behavior)
+            was = self._team_behaviors.get(old)
+            if was is not None:
+                was.discard(behavior)
         self._behavior_team[behavior] = subteam
-        self._team_behaviors.setdefault(subteam, set()).add(behavior)
+        team = self._team_behaviors.get(subteam)
+        if team is None:
+            team = self._team_behaviors[subteam] = set()
+        team.add(behavior)
 
     def team_of(self, behavior: str) -> str | None:
         """The subteam linked to ``behavior``, if it is known."""

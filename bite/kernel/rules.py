@@ -28,24 +28,32 @@ def allocate_by_ids(
     earlier phase of a protocol), so quotas hold across both.
     """
     robots = sorted(members)
-    load = {c.name: (taken or {}).get(c.name, 0) for c in children}
-    room = {c.name: (c.members if c.members is not None else len(robots) + load[c.name]) for c in children}
+    n = len(robots)
+    earlier = taken or {}
+    load: dict[str, int] = {}
+    room: dict[str, int] = {}
+    for c in children:
+        load[c.name] = earlier.get(c.name, 0)
+    for c in children:
+        room[c.name] = c.members if c.members is not None else n + load[c.name]
     out: dict[str, str] = {}
     order = [c.name for c in children]
-    pending = list(robots)
+    nxt = 0  # robots[nxt:] are still unassigned
     for name in order:
-        if not pending:
+        if nxt == n:
             break
         if load[name] == 0 and room[name] > 0:
-            out[pending.pop(0)] = name
+            out[robots[nxt]] = name
+            nxt += 1
             load[name] += 1
     i = 0
-    while pending:
-        open_ = [n for n in order if load[n] < room[n]]
+    while nxt < n:
+        open_ = [c for c in order if load[c] < room[c]]
         if not open_:
             break
         name = open_[i % len(open_)]
-        out[pending.pop(0)] = name
+        out[robots[nxt]] = name
+        nxt += 1
         load[name] += 1
         i += 1
     return out

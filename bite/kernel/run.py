@@ -128,14 +128,18 @@ def invalid(result: Result | None, ctx: InteractionContext, graph: BehaviorGraph
         if not isinstance(result, AllocateResult):
             return f"{result!r} is not an allocation"
         kids = {k.name: k for k in ctx.children}
-        unknown = sorted(c for c in result.assignment.values() if c not in kids)
-        if unknown:
+        assigned = result.assignment
+        counts: dict[str, int] = {}  # robots per child named
+        for c in assigned.values():
+            counts[c] = counts.get(c, 0) + 1
+        if not kids.keys() >= counts.keys():
+            unknown = sorted(c for c in assigned.values() if c not in kids)
             return f"{', '.join(unknown)} not children of {b.name!r}"
-        strangers = sorted(set(result.assignment) - team)
-        if strangers:
+        if not team.issuperset(assigned):
+            strangers = sorted(set(assigned) - team)
             return f"{', '.join(strangers)} not members of {ctx.subteam}"
         for name, kid in kids.items():
-            n = sum(1 for c in result.assignment.values() if c == name)
+            n = counts.get(name, 0)
             if kid.members is not None and n > kid.members:
                 return f"{n} robots for {name!r}, whose cap is {kid.members}"
         return ""
