@@ -40,7 +40,7 @@ from .conditions import Value
 from .errors import TaskworkError
 from .graph import Behavior, BehaviorGraph
 from .hierarchy import WHOLE_TEAM, TeamHierarchy
-from .inline import bounded, drive
+from .inline import drive, within
 from .interaction import ChannelFactory
 from .links import Atomic, ConditionLink, Finished, Inbox, Lost, Observer, Ready, Resolver, Services, Truths, Wake
 from .run import GraphRun, Reexpand
@@ -144,8 +144,9 @@ class Control(GraphRun):
 
     async def _execute(self) -> Frame:
         """Wait until a behavior on the stack terminates; the outermost one wins."""
-        await self._sync(None)
         watched = self._watched
+        if watched:
+            await self._sync(None)
         frames = self._frames
         while True:
             if self._lost:
@@ -213,16 +214,20 @@ class Control(GraphRun):
         try:
             if has_setup:
                 await atomic.setup()  # type: ignore[attr-defined]
-                await self._tell(Ready(frame.id))
+                ready = Ready(frame.id)
+                if not self._tell(ready):
+                    await self.inbox.put(ready)  # waiting only while the inbox is full
             await atomic.run()
         except asyncio.CancelledError:
             raise
         except Exception as exc:  # a taskwork bug ends the run, reported by the kernel loop
             error = exc
-        await self._tell(Finished(frame.id, error))
+        finished = Finished(frame.id, error)
+        if not self._tell(finished):
+            await self.inbox.put(finished)
 
-    async def _tell(self, event: Ready | Finished) -> None:
-        """Queue a behavior's event for the loop (waiting only while the inbox is full).
+    def _tell(self, event: Ready | Finished) -> bool:
+        """Queue a behavior's event for the loop; False if the inbox is full.
 
         A behavior without setup that returns where it started (in :meth:`_begin`, the loop
         itself running it) while nothing waits in the inbox is recorded at once: it would be the
@@ -230,9 +235,8 @@ class Control(GraphRun):
         """
         if self._driving == event.frame_id and isinstance(event, Finished) and self.inbox.empty():
             self._finished[event.frame_id] = event.error
-            return
-        if not self.inbox.put_nowait(event):
-            await self.inbox.put(event)
+            return True
+        return self.inbox.put_nowait(event)
 
     async def _end(self, frame: Frame) -> None:
         if self._leaf is not None and self._leaf.frame.id == frame.id:
@@ -247,7 +251,8 @@ class Control(GraphRun):
             leaf.task.cancel()
             await asyncio.wait({leaf.task}, timeout=STOP_TIMEOUT)
         try:
-            if not await bounded(leaf.atomic.stop(), STOP_TIMEOUT):  # no timer unless stop waits
+            rest = drive(leaf.atomic.stop())  # no timer unless stop waits
+            if rest is not None and not await within(rest, STOP_TIMEOUT):
                 _log.warning("behavior_stop_timed_out", behavior=leaf.frame.name, seconds=STOP_TIMEOUT)
         except Exception as exc:
             _log.error("behavior_stop_failed", behavior=leaf.frame.name, exc_info=exc)

@@ -19,7 +19,7 @@ import asyncio
 from collections.abc import Coroutine, Generator
 from typing import Any
 
-__all__ = ["Started", "bounded", "drive"]
+__all__ = ["Started", "bounded", "drive", "within"]
 
 
 class Started(Coroutine[Any, Any, None]):
@@ -84,6 +84,12 @@ async def bounded(coro: Coroutine[Any, Any, Any], seconds: float) -> bool:
     rest = drive(coro)
     if rest is None:
         return True
+    return await within(rest, seconds)
+
+
+async def within(rest: Started, seconds: float) -> bool:
+    """Await what is left of a coroutine :func:`drive` started; False if ``seconds`` passed
+    first (it was cancelled then). :func:`bounded` is :func:`drive` then this."""
     bound = asyncio.timeout(seconds)
     try:
         async with bound:

@@ -256,7 +256,10 @@ class GraphRun:
         while True:
             if frames[-1] is not b:
                 await self._pop_to(b)  # 4b: pop the descendants, 5: then b itself
-            await self._pop()
+            if self._leaves:
+                await self._pop()
+            else:
+                self._drop()
             try:
                 if "terminate" in b.behavior.points:
                     c = await self._terminate(b)  # 6
@@ -454,6 +457,10 @@ class GraphRun:
     async def _pop(self) -> Frame:
         if self._leaves:
             await self._end(self._frames[-1])
+        return self._drop()
+
+    def _drop(self) -> Frame:
+        """Take the top frame off the stack (its behavior stopped, if it has one that runs)."""
         frame = self.stack.pop()
         if self._watch_stack:
             self.services.observer.stack(self, self.stack.frames)
