@@ -76,8 +76,6 @@ class _NoConditions:
 class Control(GraphRun):
     """One robot's run of its task behavior graph (depth 0), linked to a world model."""
 
-    _leaves = True  # atomic behaviors run as tasks: started on the stack's top, stopped when popped
-
     def __init__(
         self,
         graph: BehaviorGraph,

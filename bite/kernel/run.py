@@ -157,7 +157,11 @@ class GraphRun:
     """
 
     _watched = False  # no condition link: nothing holds, preconditions count as met, nothing to wait for
-    _leaves = False  # whether leaves start and stop (_begin and _end do something)
+    _leaves = False  # whether leaves start and stop: a subclass overrides _begin or _end (set below)
+
+    def __init_subclass__(cls, **kwargs: object) -> None:
+        super().__init_subclass__(**kwargs)
+        cls._leaves = cls._begin is not GraphRun._begin or cls._end is not GraphRun._end
 
     def __init__(
         self,
