@@ -488,7 +488,7 @@ class InteractionRun(GraphRun):
         members = sorted(ctx.members)
         super().__init__(
             interaction.graph,
-            TeamHierarchy(members, {ctx.subteam: members}),
+            TeamHierarchy(members, {ctx.subteam: ctx.members}),
             ctx.me,
             services,
             root_subteam=ctx.subteam,
@@ -540,7 +540,7 @@ async def _run_single(interaction: Interaction, ctx: InteractionContext) -> Resu
     assert interaction.single is not None
     b = interaction.graph[interaction.single]
     members = sorted(ctx.members)
-    team = TeamHierarchy(members, {ctx.subteam: members})
+    team = TeamHierarchy(members, {ctx.subteam: ctx.members})
     team.link(b.name, ctx.subteam)
     ctx.team = team
     frame = Frame(b, ctx.subteam, ctx.members, (b.name,))
