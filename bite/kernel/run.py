@@ -447,7 +447,9 @@ class GraphRun:
 
     def _members(self, frame: Frame) -> frozenset[str]:
         alive = self.services.alive() if self.services.alive else None
-        return frame.members & alive if alive is not None else frame.members
+        if alive is None or frame.members <= alive:
+            return frame.members  # everyone alive: the same set, none built
+        return frame.members & alive
 
     def _push(self, behavior: Behavior, subteam: str, members: frozenset[str]) -> None:
         self.stack.push(behavior, subteam, members)
