@@ -8,7 +8,7 @@ and two ready-made shapes (:func:`single_step`, :func:`allocate_by_exchange`).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Generic, TypeVar
 
@@ -32,6 +32,7 @@ __all__ = [
     "allocate_by_exchange",
     "chain",
     "exchange",
+    "most_votes",
     "node",
     "offer_problem",
     "one_of",
@@ -98,8 +99,7 @@ async def receive_from(
     InteractionContext.reject`); the wait goes on, so a forged or stale message never decides.
     """
     got: dict[str, M] = {}
-    tag = str(kind.__struct_config__.tag)
-    waiting = set(senders) & ctx.channel.alive()
+    waiting = senders & ctx.channel.alive()  # a new set
     if senders and not waiting:
         raise InteractionFailed(ctx.protocol, ctx.instance, f"{', '.join(sorted(senders))} not alive")
     ctx.channel.expect(kind, waiting)  # a round: the bus may wake us once, when all are in
@@ -107,29 +107,46 @@ async def receive_from(
     receive = ctx.channel.receive
     while missing:
         item = await receive()
-        if isinstance(item, MembersChanged):
+        if isinstance(item, kind):
+            sender = item.sender
+            if sender in got:
+                continue
+            if sender not in senders:
+                ctx.reject(str(kind.__struct_config__.tag), "sender not entitled")
+                continue
+            why = valid(item) if valid is not None else ""
+            if why:
+                ctx.reject(str(kind.__struct_config__.tag), why)
+                continue
+            got[sender] = item
+            missing.discard(sender)
+        elif isinstance(item, MembersChanged):
             waiting &= item.alive
             missing &= item.alive
             if not waiting and not got:
                 raise InteractionFailed(ctx.protocol, ctx.instance, f"{', '.join(sorted(senders))} left")
-            continue
-        if not isinstance(item, kind) or item.sender in got:
-            continue
-        if item.sender not in senders:
-            ctx.reject(tag, "sender not entitled")
-            continue
-        why = valid(item) if valid is not None else ""
-        if why:
-            ctx.reject(tag, why)
-            continue
-        got[item.sender] = item
-        missing.discard(item.sender)
     return got
 
 
 async def receive_one(ctx: InteractionContext[Any], kind: type[M], sender: str, *, valid: Check[M] | None = None) -> M:
     """The ``kind`` message from ``sender`` (InteractionFailed if it dies first; see receive_from)."""
     return (await receive_from(ctx, kind, {sender}, valid=valid))[sender]
+
+
+def most_votes(order: Sequence[str], choices: Iterable[str]) -> str:
+    """The option of ``order`` chosen most often in ``choices``, ties to the earlier one in
+    ``order`` (ValueError when ``order`` is empty): the tally of SF8 and S1."""
+    tally: dict[str, int] = {}
+    for c in choices:
+        tally[c] = tally.get(c, 0) + 1
+    best, most = "", -1
+    for c in order:
+        n = tally.get(c, 0)
+        if n > most:
+            best, most = c, n
+    if most < 0:
+        raise ValueError("no option to tally")
+    return best
 
 
 def offer_problem(candidates: Sequence[str], nexts: Sequence[str]) -> str:

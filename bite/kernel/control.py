@@ -40,7 +40,7 @@ from .conditions import Value
 from .errors import TaskworkError
 from .graph import Behavior, BehaviorGraph
 from .hierarchy import WHOLE_TEAM, TeamHierarchy
-from .inline import bounded, drive
+from .inline import drive, within
 from .interaction import ChannelFactory
 from .links import Atomic, ConditionLink, Finished, Inbox, Lost, Observer, Ready, Resolver, Services, Truths, Wake
 from .run import GraphRun, Reexpand
@@ -104,13 +104,14 @@ class Control(GraphRun):
         )
         super().__init__(graph, hierarchy, me, services, root_subteam=root_subteam, instance_prefix=instance_prefix)
         self._atomic = atomic
-        self.inbox = inbox or Inbox()
+        self.inbox = inbox if inbox is not None else Inbox()
         self.conditions: ConditionLink = conditions or _NoConditions(self.inbox)
         self._watched = conditions is not None
         self._version = 0
         self._truths = Truths(-1, frozenset())
         self._finished: dict[int, BaseException | None] = {}
         self._leaf: _Leaf | None = None
+        self._driving = 0  # the frame whose behavior _begin is running where it stands
         self._lost: set[str] = set()
         self._tg: asyncio.TaskGroup | None = None
 
@@ -120,11 +121,7 @@ class Control(GraphRun):
 
     def reallocate(self, robot: str) -> bool:
         """Ask the loop to re-run the nearest allocation ``robot`` took part in; False if the inbox is full."""
-        try:
-            self.inbox.queue.put_nowait(Lost(robot))
-        except asyncio.QueueFull:
-            return False
-        return True
+        return self.inbox.put_nowait(Lost(robot))
 
     async def run(self) -> None:
         """Run the graph from b0 until the stack is empty."""
@@ -145,14 +142,19 @@ class Control(GraphRun):
 
     async def _execute(self) -> Frame:
         """Wait until a behavior on the stack terminates; the outermost one wins."""
-        await self._sync(None)
+        watched = self._watched
+        if watched:
+            await self._sync(None)
+        frames = self._frames
         while True:
-            self._check_lost()
-            top = self.stack.top
+            if self._lost:
+                self._check_lost()
+            top = frames[-1]
             started = self._started(top)
-            for f in self.stack:
-                if (f.id != top.id or started) and self._holds("until", f.behavior):
-                    return f
+            if watched:  # unwatched, no termination condition ever holds
+                for f in frames:
+                    if (f.id != top.id or started) and self._holds("until", f.behavior):
+                        return f
             if top.id in self._finished:
                 error = self._finished.pop(top.id)
                 if error is None:
@@ -195,7 +197,11 @@ class Control(GraphRun):
         # run it where it stands until it first waits (in the context its task would have): a
         # behavior that returns at once needs no task; one that waits goes on in its task from there
         context = contextvars.copy_context()
-        rest = context.run(drive, self._run_leaf(top, atomic, has_setup))
+        self._driving = top.id
+        try:
+            rest = context.run(drive, self._run_leaf(top, atomic, has_setup))
+        finally:
+            self._driving = 0
         task: asyncio.Task[None] | None = None
         if rest is not None:
             task = self._tg.create_task(rest, name=f"behavior:{top.name}", context=context)
@@ -206,20 +212,29 @@ class Control(GraphRun):
         try:
             if has_setup:
                 await atomic.setup()  # type: ignore[attr-defined]
-                await self._tell(Ready(frame.id))
+                ready = Ready(frame.id)
+                if not self._tell(ready):
+                    await self.inbox.put(ready)  # waiting only while the inbox is full
             await atomic.run()
         except asyncio.CancelledError:
             raise
         except Exception as exc:  # a taskwork bug ends the run, reported by the kernel loop
             error = exc
-        await self._tell(Finished(frame.id, error))
+        finished = Finished(frame.id, error)
+        if not self._tell(finished):
+            await self.inbox.put(finished)
 
-    async def _tell(self, event: Ready | Finished) -> None:
-        """Queue a behavior's event for the loop (waiting only while the inbox is full)."""
-        try:
-            self.inbox.queue.put_nowait(event)
-        except asyncio.QueueFull:
-            await self.inbox.queue.put(event)
+    def _tell(self, event: Ready | Finished) -> bool:
+        """Queue a behavior's event for the loop; False if the inbox is full.
+
+        A behavior without setup that returns where it started (in :meth:`_begin`, the loop
+        itself running it) while nothing waits in the inbox is recorded at once: it would be the
+        next event the loop reads, and reading it is all the loop would do with it.
+        """
+        if self._driving == event.frame_id and isinstance(event, Finished) and self.inbox.empty():
+            self._finished[event.frame_id] = event.error
+            return True
+        return self.inbox.put_nowait(event)
 
     async def _end(self, frame: Frame) -> None:
         if self._leaf is not None and self._leaf.frame.id == frame.id:
@@ -234,7 +249,8 @@ class Control(GraphRun):
             leaf.task.cancel()
             await asyncio.wait({leaf.task}, timeout=STOP_TIMEOUT)
         try:
-            if not await bounded(leaf.atomic.stop(), STOP_TIMEOUT):  # no timer unless stop waits
+            rest = drive(leaf.atomic.stop())  # no timer unless stop waits
+            if rest is not None and not await within(rest, STOP_TIMEOUT):
                 _log.warning("behavior_stop_timed_out", behavior=leaf.frame.name, seconds=STOP_TIMEOUT)
         except Exception as exc:
             _log.error("behavior_stop_failed", behavior=leaf.frame.name, exc_info=exc)
@@ -257,13 +273,19 @@ class Control(GraphRun):
                 self._truths = self.inbox.posted
         elif isinstance(event, Lost):
             self._lost.add(event.robot)  # acted on by line 4, where the stack is executing
-        elif not any(f.id == event.frame_id for f in self.stack):
+        elif not self._on_stack(event.frame_id):
             return  # an event of a behavior already popped
         elif isinstance(event, Ready):
             if self._leaf is not None and self._leaf.frame.id == event.frame_id:
                 self._leaf.ready = True
         else:
             self._finished[event.frame_id] = event.error
+
+    def _on_stack(self, frame_id: int) -> bool:
+        for f in self._frames:
+            if f.id == frame_id:
+                return True
+        return False
 
     def _holds(self, kind: str, behavior: Behavior) -> bool:
         cond = behavior.until if kind == "until" else behavior.when

@@ -128,14 +128,18 @@ def invalid(result: Result | None, ctx: InteractionContext, graph: BehaviorGraph
         if not isinstance(result, AllocateResult):
             return f"{result!r} is not an allocation"
         kids = {k.name: k for k in ctx.children}
-        unknown = sorted(c for c in result.assignment.values() if c not in kids)
-        if unknown:
+        assigned = result.assignment
+        counts: dict[str, int] = {}  # robots per child named
+        for c in assigned.values():
+            counts[c] = counts.get(c, 0) + 1
+        if not kids.keys() >= counts.keys():
+            unknown = sorted(c for c in assigned.values() if c not in kids)
             return f"{', '.join(unknown)} not children of {b.name!r}"
-        strangers = sorted(set(result.assignment) - team)
-        if strangers:
+        if not team.issuperset(assigned):
+            strangers = sorted(set(assigned) - team)
             return f"{', '.join(strangers)} not members of {ctx.subteam}"
         for name, kid in kids.items():
-            n = sum(1 for c in result.assignment.values() if c == name)
+            n = counts.get(name, 0)
             if kid.members is not None and n > kid.members:
                 return f"{n} robots for {name!r}, whose cap is {kid.members}"
         return ""
@@ -153,6 +157,11 @@ class GraphRun:
     """
 
     _watched = False  # no condition link: nothing holds, preconditions count as met, nothing to wait for
+    _leaves = False  # whether leaves start and stop: a subclass overrides _begin or _end (set below)
+
+    def __init_subclass__(cls, **kwargs: object) -> None:
+        super().__init_subclass__(**kwargs)
+        cls._leaves = cls._begin is not GraphRun._begin or cls._end is not GraphRun._end
 
     def __init__(
         self,
@@ -173,6 +182,7 @@ class GraphRun:
         self.prefix = instance_prefix
         self.depth = depth
         self.stack = BehaviorStack()
+        self._frames = self.stack.live  # read on every step of the loop
         self.runs: dict[str, int] = {}
         self._counts: dict[tuple[tuple[str, ...], str], tuple[int, str]] = {}  # instances opened, key base
         self._kids: dict[str, tuple[Behavior, ...]] = {}  # each behavior's children (the graph never changes)
@@ -207,7 +217,8 @@ class GraphRun:
         """Algorithm 1 proper (lines 1-9)."""
         root = self.hierarchy.members(self.root_subteam)
         self._push(self.graph[self.graph.start], self.root_subteam, root)  # lines 1-2
-        while self.stack:
+        frames = self._frames
+        while frames:
             await self._expand()  # line 3
             try:
                 frame = await self._execute()  # line 4
@@ -245,21 +256,30 @@ class GraphRun:
     async def _terminate_from(self, frame: Frame) -> None:
         """Lines 4b-8: pop ``frame``'s descendants, terminate it, select what follows."""
         b = frame
+        frames = self._frames
         while True:
-            await self._pop_to(b)  # 4b: pop the descendants, 5: then b itself
-            await self._pop()
+            if frames[-1] is not b:
+                await self._pop_to(b)  # 4b: pop the descendants, 5: then b itself
+            if self._leaves:
+                await self._pop()
+            else:
+                self._drop()
             try:
-                c = await self._terminate(b)  # 6
-                if c is not None:  # 7
-                    self._push(self.graph[c], b.subteam, b.members)
-                    return
+                if "terminate" in b.behavior.points:
+                    c = await self._terminate(b)  # 6
+                    if c is not None:  # 7
+                        self._push(self.graph[c], b.subteam, b.members)
+                        return
                 q = b.behavior.next  # 8a
                 if not q:  # 8b: the chain ended, which terminates the parent
-                    if not self.stack:
+                    if not frames:
                         return
-                    b = self.stack.top
+                    b = frames[-1]
                     continue
-                s = await self._select(b, q)  # 8c-8d
+                if len(q) == 1 and not self._watched:  # 8c-8d: the only one, enabled (nothing can hold)
+                    s = q[0]
+                else:
+                    s = await self._select(b, q)  # 8c-8d
             except _Preempted as p:
                 b = p.frame
                 continue
@@ -268,18 +288,20 @@ class GraphRun:
 
     async def _expand(self) -> None:
         """Line 3: push children until the top is atomic, allocating where there are several."""
-        while not self.stack.top.behavior.atomic:
-            top = self.stack.top
+        frames = self._frames
+        top = frames[-1]
+        while not top.behavior.atomic:
             kids = top.behavior.children
             if len(kids) == 1:  # 3b
                 self._push(self.graph[kids[0]], top.subteam, top.members)
-                continue
-            mine = await self._allocate(top)  # 3c
-            if mine is None:
-                break  # nothing for this robot under top: it waits for top to terminate
-            self._push(*mine)
-        if self.stack.top.behavior.atomic:
-            self._begin(self.stack.top)
+            else:
+                mine = await self._allocate(top)  # 3c
+                if mine is None:
+                    return  # nothing for this robot under top: it waits for top to terminate
+                self._push(*mine)
+            top = frames[-1]
+        if self._leaves:
+            self._begin(top)
 
     async def _select(self, b: Frame, q: Sequence[str]) -> str:
         """Lines 8c-8d: wait until some next behavior is enabled, then Decide if there are several."""
@@ -425,24 +447,34 @@ class GraphRun:
 
     def _members(self, frame: Frame) -> frozenset[str]:
         alive = self.services.alive() if self.services.alive else None
-        return frame.members & alive if alive is not None else frame.members
+        if alive is None or frame.members <= alive:
+            return frame.members  # everyone alive: the same set, none built
+        return frame.members & alive
 
     def _push(self, behavior: Behavior, subteam: str, members: frozenset[str]) -> None:
         self.stack.push(behavior, subteam, members)
-        self.hierarchy.link(behavior.name, subteam)
-        self.runs[behavior.name] = self.runs.get(behavior.name, 0) + 1
+        name = behavior.name
+        self.hierarchy.link(name, subteam)
+        runs = self.runs
+        runs[name] = runs.get(name, 0) + 1
         if self._watch_stack:
             self.services.observer.stack(self, self.stack.frames)
 
     async def _pop(self) -> Frame:
-        await self._end(self.stack.top)
+        if self._leaves:
+            await self._end(self._frames[-1])
+        return self._drop()
+
+    def _drop(self) -> Frame:
+        """Take the top frame off the stack (its behavior stopped, if it has one that runs)."""
         frame = self.stack.pop()
         if self._watch_stack:
             self.services.observer.stack(self, self.stack.frames)
         return frame
 
     async def _pop_to(self, frame: Frame) -> None:
-        while self.stack and self.stack.top.id != frame.id:
+        frames = self._frames
+        while frames and frames[-1].id != frame.id:
             await self._pop()
 
 
@@ -458,7 +490,7 @@ class InteractionRun(GraphRun):
         members = sorted(ctx.members)
         super().__init__(
             interaction.graph,
-            TeamHierarchy(members, {ctx.subteam: members}),
+            TeamHierarchy(members, {ctx.subteam: ctx.members}),
             ctx.me,
             services,
             root_subteam=ctx.subteam,
@@ -485,7 +517,10 @@ class InteractionRun(GraphRun):
         top = self.stack.top
         if not top.behavior.atomic:
             raise InteractionFailed(self.interaction.name, self.ctx.instance, f"nothing to run under {top.name!r}")
-        step = _make_step(self.interaction, self.ctx, top)
+        try:
+            step = self.interaction.steps[top.name](self.ctx, top)
+        except Exception as exc:
+            raise _unbuilt(self.interaction, self.ctx, top, exc) from exc
         try:
             await step.run()
         except (asyncio.CancelledError, InteractionError):
@@ -507,7 +542,7 @@ async def _run_single(interaction: Interaction, ctx: InteractionContext) -> Resu
     assert interaction.single is not None
     b = interaction.graph[interaction.single]
     members = sorted(ctx.members)
-    team = TeamHierarchy(members, {ctx.subteam: members})
+    team = TeamHierarchy(members, {ctx.subteam: ctx.members})
     team.link(b.name, ctx.subteam)
     ctx.team = team
     frame = Frame(b, ctx.subteam, ctx.members, (b.name,))
@@ -531,11 +566,16 @@ def _make_step(interaction: Interaction, ctx: InteractionContext, frame: Frame) 
     try:
         return interaction.steps[frame.name](ctx, frame)
     except Exception as exc:
-        raise InteractionFailed(
-            interaction.name,
-            ctx.instance,
-            f"step {frame.name!r} could not be built: {type(exc).__name__}: {exc} ({origin(exc)})",
-        ) from exc
+        raise _unbuilt(interaction, ctx, frame, exc) from exc
+
+
+def _unbuilt(interaction: Interaction, ctx: InteractionContext, frame: Frame, exc: Exception) -> InteractionFailed:
+    """A step whose class raised when built: the protocol's failure."""
+    return InteractionFailed(
+        interaction.name,
+        ctx.instance,
+        f"step {frame.name!r} could not be built: {type(exc).__name__}: {exc} ({origin(exc)})",
+    )
 
 
 def _step_failed(interaction: Interaction, ctx: InteractionContext, frame: Frame, exc: Exception) -> InteractionFailed:
