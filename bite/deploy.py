@@ -130,7 +130,10 @@ def _acl(mission: str, robots: Sequence[str], operators: Sequence[str], trunk: S
         subjects.append({"id": f"robot-{r}", "cert_common_names": [r]})
         policies.append(
             {
-                "rules": [f"{r}-speaks-for-itself", f"{r}-alive", f"{r}-hears-team", "listen-to-team", "hear-alive"],
+                "rules": [
+                    *(f"{r}-speaks-for-itself", f"{r}-alive", f"{r}-hears-team"),
+                    *("listen-to-team", "hear-alive", "learn-listeners"),
+                ],
                 "subjects": [f"robot-{r}"],
             }
         )
@@ -141,6 +144,15 @@ def _acl(mission: str, robots: Sequence[str], operators: Sequence[str], trunk: S
             "flows": ["ingress"],
             "messages": ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"],
             "key_exprs": list(keys.subscriptions()),
+        }
+    )
+    rules.append(
+        {  # a robot's publishers put only while someone subscribes: the router must tell them who does
+            "id": "learn-listeners",
+            "permission": "allow",
+            "flows": ["egress"],
+            "messages": ["declare_subscriber"],
+            "key_exprs": [keys.mission_all()],
         }
     )
     rules.append(
