@@ -305,6 +305,15 @@ def lint_config_dict_equal() -> bool:
         (lambda c: c["access_control"].update(default_permission="allow"), "not deny"),
         (lambda c: c["access_control"]["subjects"][0].update(cert_common_names=["*"]), "wildcard subject"),
         (lambda c: c["transport"]["link"].pop("rx"), "message size unbounded"),
+        (
+            lambda c: c["access_control"].update(
+                policies=[
+                    {**p, "rules": [r for r in p["rules"] if r != "learn-listeners"]}
+                    for p in c["access_control"]["policies"]
+                ]
+            ),
+            "never hear of a subscriber",
+        ),
     ],
 )
 def test_lint_refuses_each_insecure_setting(change, needle: str, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]

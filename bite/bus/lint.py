@@ -59,9 +59,35 @@ def lint_config(path: str) -> list[str]:
                 and str(ke) in ("**", "*/**")
             ):
                 problems.append(f"access_control/rules/{rule.get('id', '?')}: allows everything ({ke})")
+    problems += _silent_publishers(acl)
     size = _get(cfg, "transport/link/rx/max_message_size")
     if not isinstance(size, int) or size > LIMIT_MESSAGE_SIZE:
         problems.append(
             f"transport/link/rx/max_message_size: message size unbounded ({size}; set at most {LIMIT_MESSAGE_SIZE})"
         )
     return problems
+
+
+def _silent_publishers(acl: dict[str, Any]) -> list[str]:
+    """Policies that let their subjects put but not learn who subscribes: a zenoh publisher puts
+    only once the router has declared a matching subscriber to it (egress declare_subscriber), so
+    under such a policy a robot's states, decision records and informs would never leave it."""
+    rules = {r.get("id"): r for r in acl.get("rules") or [] if r.get("permission") == "allow"}
+
+    def allows(rule_ids: list[str], message: str, flow: str) -> bool:
+        return any(
+            message in (rules[i].get("messages") or []) and flow in (rules[i].get("flows") or ["ingress", "egress"])
+            for i in rule_ids
+            if i in rules
+        )
+
+    out = []
+    for n, policy in enumerate(acl.get("policies") or []):
+        ids = list(policy.get("rules") or [])
+        if allows(ids, "put", "ingress") and not allows(ids, "declare_subscriber", "egress"):
+            who = ",".join(policy.get("subjects") or []) or str(n)
+            out.append(
+                f"access_control/policies/{who}: its subjects may put but never hear of a subscriber "
+                "(no egress declare_subscriber rule), so what they send through publishers goes nowhere"
+            )
+    return out
