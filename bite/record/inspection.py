@@ -96,6 +96,7 @@ class RobotSummary:
     decisions: int = 0
     sent: dict[str, int] = field(default_factory=dict)  # coordination messages by type
     stats: Stats | None = None  # the final stats it published, if any
+    seq: int = field(default=0, repr=False)  # of the newest state taken
 
     def to_json(self) -> dict[str, Any]:
         """A JSON-ready dict."""
@@ -194,6 +195,9 @@ def inspect_recording(path: str | Path) -> Inspection:
 
 
 def _state(out: Inspection, robot: RobotSummary, msg: RobotState, t: float) -> None:
+    if msg.seq and msg.seq < robot.seq:
+        return  # an older state that arrived late: a final one travels at high priority, the rest low
+    robot.seq = msg.seq
     robot.status, robot.error = msg.status, msg.error
     if msg.stats is not None:
         robot.stats = msg.stats
