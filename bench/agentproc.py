@@ -25,6 +25,7 @@ import os
 import time
 from typing import Any
 
+from bite.assembly import freeze_startup
 from bite.bus import Bus, BusConfig, Message
 from bite.interactions import Library
 from bite.kernel import Control, GraphRun, InteractionContext, Observer, TeamHierarchy
@@ -158,6 +159,7 @@ class AgentProc:
             loop.call_soon_threadsafe(self._floor_done, p, k, t)
 
         floor = Floor(s, ROOT, self.robot, self.team, self.team[0], done)
+        freeze_startup()  # as bite-agent does once its agent is built
         cmds: asyncio.Queue[bytes] = asyncio.Queue(maxsize=64)
         go = s.declare_subscriber(
             f"{ROOT}/ctl/go", lambda smp: loop.call_soon_threadsafe(cmds.put_nowait, smp.payload.to_bytes())

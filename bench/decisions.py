@@ -24,6 +24,7 @@ from typing import Any
 
 import zenoh
 
+from bite.assembly import freeze_startup
 from bite.bus import Bus, BusConfig, Router
 from bite.interactions import Library, load
 from bite.kernel import (
@@ -198,6 +199,7 @@ async def through_bite(
                 )
                 for r, b in zip(robots, buses, strict=True)
             ]
+            freeze_startup()  # as bite run's in-process team does once its agents are built
             for k in range(iterations + warm):
                 obs.ends.clear()
                 t0 = loop.time()

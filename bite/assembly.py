@@ -19,6 +19,7 @@ sets, into an MCAP file (:mod:`bite.record`); a team run passes one shared ``rec
 from __future__ import annotations
 
 import contextlib
+import gc
 import math
 from collections.abc import AsyncIterator, Mapping
 from contextlib import AsyncExitStack, asynccontextmanager
@@ -41,7 +42,7 @@ from .worldmodel import FactDecl, FactStore, WorldModel
 if TYPE_CHECKING:
     from .record import Recorder
 
-__all__ = ["FactSink", "make_driver", "open_agent", "start_pose"]
+__all__ = ["FactSink", "freeze_startup", "make_driver", "open_agent", "start_pose"]
 
 _log = structlog.get_logger("bite.agent")
 
@@ -268,3 +269,16 @@ async def _assemble(
         yield agent
     finally:
         await agent.close()
+
+
+def freeze_startup() -> None:
+    """Once the agents of this process are built: collect, then move everything that exists into
+    the collector's permanent generation (``gc.freeze``).
+
+    What was made to start (modules, the spec, graphs, sessions, the agents themselves) lives as
+    long as the process, yet every full collection during the mission would walk it again, a
+    pause that lands on whatever decision is running. Frozen, a collection walks only what the
+    mission made since. (50 agents in one process: SF8's p99 went from about 40 to 23-33 ms.)
+    """
+    gc.collect()
+    gc.freeze()

@@ -32,7 +32,7 @@ from typing import Any
 import msgspec
 import structlog
 
-from .assembly import FactSink, open_agent, start_pose
+from .assembly import FactSink, freeze_startup, open_agent, start_pose
 from .bus import Bus, BusConfig, RobotState, Router
 from .config import AgentConfig, AgentReport, AiboDrive, agent_config, read_report
 from .robots import KinematicWorld
@@ -225,6 +225,7 @@ async def _run_in_process(
             await stack.enter_async_context(open_agent(configs[r], team, world=world, recorder=recorder))
             for r in team.robots
         ]
+        freeze_startup()
         async with asyncio.TaskGroup() as tg:
             ticker = tg.create_task(world.run(), name="world")
             try:

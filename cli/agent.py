@@ -11,7 +11,7 @@ from typing import Annotated, Any
 
 import typer
 
-from bite.assembly import open_agent
+from bite.assembly import freeze_startup, open_agent
 from bite.bus.session import zenoh_config as bus_zenoh_config
 from bite.config import AgentConfig, AgentReport, agent_config, write_report
 from bite.errors import BiteError, ConfigError, SpecError
@@ -146,6 +146,7 @@ def agent(
 
     async def main() -> AgentReport:
         async with open_agent(cfg) as a:
+            freeze_startup()
             return await a.run()
 
     try:
