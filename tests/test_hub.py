@@ -21,6 +21,7 @@ from bite.kernel import Control, MembersChanged, Observer, TeamHierarchy
 from bite.spec import load_team
 from bite.team import run_team, team_config
 
+from aibo_helpers import until
 from conftest import FORMATION, raw_session
 
 
@@ -280,3 +281,32 @@ async def test_the_in_process_team_of_run_team_shares_one_session() -> None:
     opened = [e for e in logs if e["event"] == "hub_opened"]
     assert len(opened) == 1 and opened[0]["mission"] == team.spec.mission and hubs() == 0
     assert all(r.config is not None and r.config.bus.share_session for r in report.reports)
+
+
+async def test_team_traffic_stays_home_until_someone_elsewhere_subscribes(router: tuple[str, ...]) -> None:
+    """All teammates in the hub, no other session listening: a put skips zenoh; one elsewhere gets the next."""
+    shared = BusConfig(connect=router, share_session=True)
+    a, b = Bus("m", "a", shared), Bus("m", "b", shared)
+    await started(a, b)
+    hub = a._hub
+    assert hub is not None
+    try:
+        await until(lambda: not hub._afar, 5)  # zenoh reports no subscriber elsewhere; the hub waits 0.2 s
+        await a.open("team", "home~1").send(Done(sender="a", instance="home~1"))
+        got = await next_message(b.open("team", "home~1"))
+        assert got == Done(sender="a", instance="home~1") and hub.kept_home == 1
+
+        heard: list[str] = []
+        outsider = await asyncio.to_thread(raw_session, router)
+        sub = outsider.declare_subscriber("bite/m/team/**", lambda s: heard.append(str(s.key_expr)))
+        try:
+            await until(lambda: hub._afar, 5)  # zenoh told the hub's probe that a subscriber elsewhere appeared
+            await a.open("team", "home~2").send(Done(sender="a", instance="home~2"))
+            assert await next_message(b.open("team", "home~2")) == Done(sender="a", instance="home~2")
+            await until(lambda: bool(heard), 5)
+            assert heard == ["bite/m/team/team/home~2/s3.done/a"] and hub.kept_home == 1
+        finally:
+            sub.undeclare()
+            await asyncio.to_thread(outsider.close)
+    finally:
+        await asyncio.gather(a.close(), b.close())

@@ -419,6 +419,8 @@ class Bus:
         assert self._session is not None
         if self._hub is not None and self._hub.send(self, key, data, attachment, remote):
             remote = True  # team traffic: the hub hands it to this process's buses, zenoh to the rest
+            if not self._hub.afar(self, key):
+                return  # no one outside this process hears it
         try:
             if fixed:
                 pub = self._publishers.get((key, high, remote))

@@ -16,6 +16,8 @@ share one session instead:
 - a member's team put goes to zenoh for other processes only (``Locality.REMOTE``: monitors, taps
   and remote teammates still get it) and, in Python, to the other members that would have heard
   it: queued in send order and handed over by ``loop.call_soon`` (never inside the sender's call);
+  while no other session subscribes to the team's traffic (zenoh's matching status of a publisher
+  that never puts) and every teammate alive is in the hub, it does not go to zenoh at all;
 - robot states go the same way for the members that monitor them (``start(monitor_states=True)``):
   one state subscriber per hub, and a member's state reaches the others (and itself, as zenoh
   would deliver it) in Python, with no reader thread per bus woken by every state;
@@ -34,6 +36,7 @@ falls back to today's path: :func:`shares`).
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import threading
 from typing import TYPE_CHECKING, Any
@@ -120,6 +123,12 @@ class Hub:
         self._incoming: dict[Bus, list[Received]] = {}  # team traffic from zenoh, waiting for the loop
         self._incoming_states: dict[Bus, list[Received]] = {}
         self._outgoing: list[tuple[Bus, str, bytes, bytes | None, bool, bool]] = []  # members' puts, in order
+        self._robots: frozenset[str] = frozenset()  # the members' robot ids
+        self._probe: Any = None  # a publisher on the team's keys that never puts: who listens afar
+        self._listener: Any = None
+        self._afar = True  # some other session subscribes to team traffic (assumed until zenoh says)
+        self._afar_said = False
+        self.kept_home = 0  # team puts not sent to zenoh, no one outside this process hearing them
         self.remote = 0  # samples that came in from zenoh
         self.local = 0  # deliveries made in Python from one member to another
         self.dropped = 0
@@ -144,8 +153,36 @@ class Hub:
         if not self._shared:
             self._prefix = bus.keys.team_all()[:-2]  # bite/<mission>/team/
             self._shared = [self.session.declare_subscriber(k, self._on_sample) for k in (send_all, inform)]
+            self._watch_afar(bus.keys.team_all())
         self._inboxes[me] = self.session.declare_subscriber(inbox, self._on_sample)
         self._members = {**self._members, me: bus}
+        self._robots = self._robots | {bus.robot}
+
+    def _watch_afar(self, team_all: str) -> None:
+        """Learn whether any other session subscribes to the team's traffic: a publisher on it that
+        never puts, its matching status (zenoh tells it when a subscriber elsewhere appears or goes;
+        it settles within milliseconds, so until 0.2 s have passed someone is assumed to listen)."""
+        assert self.session is not None
+        self._probe = self.session.declare_publisher(team_all, allowed_destination=zenoh.Locality.REMOTE)
+        self._listener = self._probe.declare_matching_listener(self._on_matching)
+        self.loop.call_later(0.2, self._settle_afar)
+
+    def _on_matching(self, status: Any) -> None:  # on zenoh's thread
+        self._afar, self._afar_said = bool(status.matching), True
+
+    def _settle_afar(self) -> None:
+        if not self._afar_said and self._probe is not None:
+            with contextlib.suppress(zenoh.ZError):
+                self._afar = bool(self._probe.matching_status.matching)
+
+    def afar(self, bus: Bus, key: str) -> bool:
+        """Whether ``bus``'s put under ``key`` must go to zenoh too: anything but team traffic, and
+        team traffic while another session subscribes to it or a teammate ``bus`` counts alive is
+        not in this process (a subscriber elsewhere that zenoh has not reported yet)."""
+        if not key.startswith(self._prefix) or self._afar or not bus.membership.alive() <= self._robots:
+            return True
+        self.kept_home += 1
+        return False
 
     def watch_states(self, bus: Bus) -> None:
         """``bus`` hears every robot's state (its ``_on_states``), through the hub's one subscriber."""
@@ -161,6 +198,7 @@ class Hub:
         if self._members.get(me) is not bus:
             return
         self._members = {k: v for k, v in self._members.items() if k != me}
+        self._robots = self._robots - {bus.robot}
         self._watchers = {k: v for k, v in self._watchers.items() if v is not bus}
         sub = self._inboxes.pop(me, None)
         if sub is not None:
@@ -177,13 +215,16 @@ class Hub:
             return
         if _hubs.get(self._key) is self:
             del _hubs[self._key]
-        for sub in [*self._shared, *([self._states] if self._states is not None else [])]:
+        probe = [self._listener, self._probe] if self._probe is not None else []
+        for sub in [*probe, *self._shared, *([self._states] if self._states is not None else [])]:
             _undeclare(sub)
-        self._shared, self._states = [], None
+        self._shared, self._states, self._probe, self._listener = [], None, None, None
         session, self.session = self.session, None
         if session is not None:
             await asyncio.to_thread(close_session, session)
-            _log.info("hub_closed", mission=self._key[1], remote=self.remote, local=self.local)
+            _log.info(
+                "hub_closed", mission=self._key[1], remote=self.remote, local=self.local, kept_home=self.kept_home
+            )
 
     # -- from zenoh (on its thread) -----------------------------------------------------------
 
