@@ -208,7 +208,7 @@ async def test_a_second_bus_for_a_robot_in_the_process_is_refused(router: tuple[
 
 
 async def test_states_reach_every_monitor_once_through_the_hub(router: tuple[str, ...]) -> None:
-    """A sharing bus's state reaches its session mates, itself and another session; the other's reaches both."""
+    """A sharing bus's state reaches its session mates and another session, not itself; the other's reaches both."""
     shared = BusConfig(connect=router, share_session=True)
     a, b, c = Bus("m", "a", shared), Bus("m", "b", shared), Bus("m", "c", BusConfig(connect=router))
     heard: dict[str, asyncio.Queue[tuple[str, int]]] = {r: asyncio.Queue() for r in "abc"}
@@ -219,10 +219,10 @@ async def test_states_reach_every_monitor_once_through_the_hub(router: tuple[str
         for bus in (a, b, c):
             assert await bus.membership.wait_for({"a", "b", "c"}, 10) == frozenset()
         a.publish_state(RobotState(sender="a", status="running", seq=1), final=True)
-        for r in "abc":
+        for r in "bc":
             assert await asyncio.wait_for(heard[r].get(), 5) == ("a", 1)
         c.publish_state(RobotState(sender="c", status="running", seq=2), final=True)
-        for r in "abc":
+        for r in "ab":
             assert await asyncio.wait_for(heard[r].get(), 5) == ("c", 2)
         assert all(heard[r].empty() for r in "abc")  # once each, behind the router's round trip
     finally:

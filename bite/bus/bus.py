@@ -458,9 +458,10 @@ class Bus:
         self.publish(key, message, priority=priority, remote=True, attachment=seq_bytes(self._inform_seq), fixed=True)
 
     def publish_state(self, state: RobotState, *, final: bool = False) -> None:
-        """Publish this robot's state for monitors: low priority and droppable, but a final
-        state (done, failed, stopped) goes reliably at high priority (and is sent again to a
-        teammate that was out of reach)."""
+        """Publish this robot's state for monitors and teammates: low priority and droppable, but a
+        final state (done, failed, stopped) goes reliably at high priority (and is sent again to a
+        teammate that was out of reach). Not to this session's own state subscriber: nothing here
+        reads its own state, and hearing it back woke an idle agent once a second for nothing."""
         self.publish(
             self.keys.state(self.robot),
             state,
@@ -468,6 +469,7 @@ class Bus:
             monitoring=True,
             keep=final,
             fixed=True,
+            remote=True,
         )
 
     def resend(self, since: float) -> int:
