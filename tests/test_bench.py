@@ -28,7 +28,8 @@ def test_quick_benchmarks_run_and_write_json(tmp_path: Path) -> None:
     assert sep["n"] == 3 and {"a2a", "call", "SF8", "SF3", "SF6", "S1", "S2"} <= set(sep)
     assert sep["SF3"]["team_rx"] <= sep["a2a"]["team_rx"] and sep["SF6"]["team_rx"] <= sep["a2a"]["team_rx"]
     assert sep["S1"]["team_rx"] <= 3 * 3 + 3  # ballots go to the caller alone (receptions by all agents)
-    assert {"over_floor_p50", "cpu_ms_per_agent", "state_rx"} <= set(sep["SF8"])
+    assert {"over_floor_p50", "cpu_ms_per_agent", "loop_ms_per_agent", "state_rx"} <= set(sep["SF8"])
+    assert sep["bus"]["team_rx"] == sep["a2a"]["team_rx"]  # SF8's round through the bus alone: the same receptions
     row = data["decisions"]["latency"][0]
     assert row["n"] == 3 and {"a2a", "call", "SF8", "S1", "S2", "SF1"} <= set(row)
     called = [m for m in data["decisions"]["messages"] if m["protocol"] == "S1"]
@@ -46,3 +47,12 @@ def test_quick_benchmarks_run_and_write_json(tmp_path: Path) -> None:
     assert data["inform"]["focused"]["bytes"] > 0 and data["inform"]["broadcast"]["bytes"] > 0
     assert data["footprint"]["one"]["rss_mb_per_agent"] > 0
     assert "1. Decisions among separate processes" in result.stdout
+
+
+def test_the_put_bench_shows_a_publisher_puts_nothing_no_one_hears() -> None:
+    """bench.puts: every put under a subscribed key arrives; a publisher's under an unheard key goes nowhere."""
+    from bench.puts import run
+
+    rows = {name: received for name, _, received in run(puts=5, idle_ms=1.0)}
+    assert rows["Session.put, subscribed key"] == "5 of 5" and rows["publisher, subscribed key"] == "5 of 5"
+    assert rows["publisher, key no one subscribes to"] == "0 of 5"
