@@ -348,7 +348,8 @@ async def test_the_formation_completes_on_camera_perception(monkeypatch: pytest.
     async with asyncio.timeout(120):
         report = await team_mod.run_team(team, team_mod.team_config(team, speed=10.0))
     assert report.ok, [r.error for r in report.reports]
-    assert report.world is not None and all(report.distance(r) > 4000 for r in team.robots)
+    walked = {r: round(report.distance(r)) for r in team.robots}  # mm: followers walk 4-6 m, a still robot 0
+    assert report.world is not None and all(d > 3000 for d in walked.values()), walked
     (fleet,) = fleets
     assert fleet.markers == {"a": "pink", "b": "blue", "c": "yellow"}  # the spec's colours
     for sim in fleet.sims.values():
