@@ -421,31 +421,26 @@ class Bus:
             remote = True  # team traffic: the hub hands it to this process's buses, zenoh to the rest
             if not self._hub.afar(self, key):
                 return  # no one outside this process hears it
+        prio = zenoh.Priority.DATA_HIGH if high else zenoh.Priority.DATA_LOW
+        congestion = zenoh.CongestionControl.BLOCK if high else zenoh.CongestionControl.DROP
+        where = zenoh.Locality.REMOTE if remote else zenoh.Locality.ANY
         try:
             if fixed:
                 pub = self._publishers.get((key, high, remote))
                 if pub is None:
                     pub = self._publishers[(key, high, remote)] = self._session.declare_publisher(
-                        key,
-                        priority=zenoh.Priority.DATA_HIGH if high else zenoh.Priority.DATA_LOW,
-                        congestion_control=zenoh.CongestionControl.BLOCK if high else zenoh.CongestionControl.DROP,
-                        allowed_destination=zenoh.Locality.REMOTE if remote else zenoh.Locality.ANY,
+                        key, priority=prio, congestion_control=congestion, allowed_destination=where
                     )
                 pub.put(data, attachment=attachment)
-                return
-            prio = zenoh.Priority.DATA_HIGH if high else zenoh.Priority.DATA_LOW
-            congestion = zenoh.CongestionControl.BLOCK if high else zenoh.CongestionControl.DROP
-            if remote:
+            else:
                 self._session.put(
                     key,
                     data,
                     priority=prio,
                     congestion_control=congestion,
-                    allowed_destination=zenoh.Locality.REMOTE,
+                    allowed_destination=where,
                     attachment=attachment,
                 )
-            else:
-                self._session.put(key, data, priority=prio, congestion_control=congestion, attachment=attachment)
         except zenoh.ZError as exc:
             raise ClosedError(f"put on {key} failed: {exc}") from None
 
