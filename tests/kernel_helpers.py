@@ -7,9 +7,31 @@ from collections.abc import Awaitable, Callable
 from typing import Any
 
 from bite.interactions import Library
-from bite.kernel import Behavior, BehaviorGraph, Control, Frame, Inbox, Point, TeamHierarchy, Truths, parse_condition
+from bite.kernel import (
+    Behavior,
+    BehaviorGraph,
+    Control,
+    Frame,
+    Inbox,
+    Observer,
+    Point,
+    TeamHierarchy,
+    Truths,
+    parse_condition,
+)
 
 from memory import MemoryNet
+
+
+class Results(Observer):
+    """What each member committed at the top level, and how (its outcome)."""
+
+    def __init__(self) -> None:
+        self.results: dict[str, object] = {}
+
+    def interaction_ended(self, control, ctx, seconds, outcome) -> None:  # type: ignore[no-untyped-def]
+        if control.depth == 0:
+            self.results[control.me] = (ctx.result, outcome)
 
 
 def B(name: str, **kw: Any) -> Behavior:

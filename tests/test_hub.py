@@ -17,12 +17,13 @@ from bite.errors import DuplicateRobotError, WireError
 from bite.interactions import Library
 from bite.interactions.s1 import Ballot
 from bite.interactions.s3 import Done
-from bite.kernel import Control, MembersChanged, Observer, TeamHierarchy
+from bite.kernel import Control, MembersChanged, TeamHierarchy
 from bite.spec import load_team
 from bite.team import run_team, team_config
 
 from aibo_helpers import until
 from conftest import FORMATION, raw_session
+from kernel_helpers import Results
 
 
 async def next_message(ch):  # type: ignore[no-untyped-def]
@@ -227,17 +228,6 @@ async def test_states_reach_every_monitor_once_through_the_hub(router: tuple[str
         assert all(heard[r].empty() for r in "abc")  # once each, behind the router's round trip
     finally:
         await asyncio.gather(a.close(), b.close(), c.close())
-
-
-class Results(Observer):
-    """What each member committed at the top level."""
-
-    def __init__(self) -> None:
-        self.results: dict[str, object] = {}
-
-    def interaction_ended(self, control, ctx, seconds, outcome) -> None:  # type: ignore[no-untyped-def]
-        if control.depth == 0:
-            self.results[control.me] = (ctx.result, outcome)
 
 
 async def test_sf8_among_three_sharing_buses_and_a_separate_one_agrees(router: tuple[str, ...]) -> None:

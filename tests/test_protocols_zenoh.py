@@ -9,18 +9,11 @@ import pytest
 from bench.decisions import Instant, point_graph
 from bite.bus import Bus, BusConfig
 from bite.interactions import BUILTIN, Library, load
-from bite.kernel import Control, Observer, TeamHierarchy
+from bite.kernel import Control, TeamHierarchy
+
+from kernel_helpers import Results
 
 ROBOTS = ["a", "b", "c"]
-
-
-class Results(Observer):
-    def __init__(self) -> None:
-        self.results: dict[str, object] = {}
-
-    def interaction_ended(self, control, ctx, seconds, outcome) -> None:  # type: ignore[no-untyped-def]
-        if control.depth == 0:
-            self.results[control.me] = (ctx.result, outcome)
 
 
 @pytest.mark.parametrize("protocol", [*sorted(BUILTIN), "my_protocols:LAST", "my_protocols:WISH"])
