@@ -179,7 +179,7 @@ class Hub:
         """Whether ``bus``'s put under ``key`` must go to zenoh too: anything but team traffic, and
         team traffic while another session subscribes to it or a teammate ``bus`` counts alive is
         not in this process (a subscriber elsewhere that zenoh has not reported yet)."""
-        if not key.startswith(self._prefix) or self._afar or not bus.membership.alive() <= self._robots:
+        if not key.startswith(self._prefix) or self._afar or not bus.membership.within(self._robots):
             return True
         self.kept_home += 1
         return False

@@ -26,6 +26,10 @@ class Membership:
         """Robots alive now."""
         return frozenset(self._alive)
 
+    def within(self, robots: frozenset[str]) -> bool:
+        """True when every robot alive now is one of ``robots`` (no copy of the set)."""
+        return self._alive <= robots
+
     def has(self, robot: str) -> bool:
         """True when ``robot``'s token is present."""
         return robot in self._alive
