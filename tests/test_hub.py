@@ -17,6 +17,7 @@ from bite.errors import DuplicateRobotError, WireError
 from bite.interactions import Library
 from bite.interactions.s1 import Ballot
 from bite.interactions.s3 import Done
+from bite.interactions.sf8 import Vote
 from bite.kernel import Control, MembersChanged, TeamHierarchy
 from bite.spec import load_team
 from bite.team import run_team, team_config
@@ -298,5 +299,65 @@ async def test_team_traffic_stays_home_until_someone_elsewhere_subscribes(router
         finally:
             sub.undeclare()
             await asyncio.to_thread(outsider.close)
+    finally:
+        await asyncio.gather(a.close(), b.close())
+
+
+async def test_a_round_put_in_one_turn_reaches_every_member_whole_and_once(router: tuple[str, ...]) -> None:
+    """Every member's vote, put in one turn of the loop, is handed to each of the others as one
+    run: each channel holds every vote once (its own from its loopback), in send order, counted."""
+    shared = BusConfig(connect=router, share_session=True)
+    buses = [Bus("m", r, shared) for r in "abcd"]
+    await started(*buses)
+    hub = buses[0]._hub
+    assert hub is not None
+    try:
+        ch = {b.robot: b.open("team", "v~decide~1") for b in buses}
+        local = hub.local
+        for r in "abcd":  # no wait in between: the hub hands them over together, after this turn
+            await ch[r].send(Vote(sender=r, choice="x", candidates=["x", "y"]))
+        assert [m.sender for m in messages(ch["c"])] == ["c"]  # its own copy only, so far
+        await until(lambda: len(messages(ch["a"])) == 4, 5)
+        for r in "abcd":
+            assert sorted(m.sender for m in messages(ch[r])) == list("abcd")
+            others = [m.sender for m in messages(ch[r]) if m.sender != r]
+            assert others == [s for s in "abcd" if s != r]  # in send order
+            b = buses["abcd".index(r)]
+            assert b.counters.received == 3 and b.counters.received_by_tag == {"sf8.vote": 3}
+        assert hub.local - local == 12
+    finally:
+        await asyncio.gather(*(b.close() for b in buses))
+
+
+async def test_a_run_waits_in_pending_for_a_channel_not_open_yet(router: tuple[str, ...]) -> None:
+    """Votes handed to a member that has not opened the instance yet are delivered when it does."""
+    shared = BusConfig(connect=router, share_session=True)
+    a, b, c = (Bus("m", r, shared) for r in "abc")
+    await started(a, b, c)
+    try:
+        ch_a, ch_b = a.open("team", "v~decide~2"), b.open("team", "v~decide~2")
+        await ch_a.send(Vote(sender="a", choice="x", candidates=["x"]))
+        await ch_b.send(Vote(sender="b", choice="y", candidates=["y"]))
+        await until(lambda: len(messages(ch_a)) == 2, 5)
+        await asyncio.sleep(0)  # c's share was handed over in the same call
+        assert [m.sender for m in messages(c.open("team", "v~decide~2"))] == ["a", "b"]
+        assert c.counters.received == 2
+    finally:
+        await asyncio.gather(a.close(), b.close(), c.close())
+
+
+async def test_copies_sent_again_through_the_hub_are_dropped_as_duplicates(router: tuple[str, ...]) -> None:
+    """A member that puts its votes again (after an outage) has them counted as duplicates by the
+    others, not delivered twice: a run with a copy sent again goes one message at a time."""
+    shared = BusConfig(connect=router, share_session=True)
+    a, b = Bus("m", "a", shared), Bus("m", "b", shared)
+    await started(a, b)
+    try:
+        ch_a, ch_b = a.open("team", "v~decide~3"), b.open("team", "v~decide~3")
+        await ch_a.send(Vote(sender="a", choice="x", candidates=["x"]))
+        await until(lambda: len(messages(ch_b)) == 1, 5)
+        assert a.resend(0.0) == 1
+        await until(lambda: b.counters.duplicates == 1, 5)
+        assert [m.sender for m in messages(ch_b)] == ["a"] and b.counters.received == 2
     finally:
         await asyncio.gather(a.close(), b.close())

@@ -37,9 +37,9 @@ from ..errors import ClosedError, DuplicateRobotError, RouterUnreachable, WireEr
 from ..kernel.interaction import MembersChanged
 from .bridge import Bridge, Received, Relay
 from .claim import Claim
-from .hub import Hub, shares
+from .hub import Hub, Run, shares
 from .hub import join as join_hub
-from .keyexpr import Keys, chunk
+from .keyexpr import Keys, TeamKey, chunk
 from .membership import Membership
 from .messages import Codec, DecisionRecord, Inform, Message, RobotState
 from .pending import Pending
@@ -54,6 +54,7 @@ _log = structlog.get_logger("bite.bus")
 SETTLE = 0.1  # seconds a vanished token waits before it counts (see Bus._settled)
 CONFIRM_DELAY = 0.3  # seconds after reconnecting before asking who is alive
 CONFIRM_TRIES = 100  # bounded: about 30 s of tries (the outage ride-through gives up sooner)
+PUBLISHER_SETTLE = 1.0  # seconds before a new publisher's matching status is trusted to skip a put (see Bus._put)
 
 
 @dataclass
@@ -114,8 +115,11 @@ class _Channel:
         self.digests: set[int] = set()  # payloads delivered so far, to drop a copy sent again
         self.closed = False
 
-    def deliver(self, item: Any) -> None:
-        if isinstance(item, Message):
+    def deliver(self, item: Any, tag: str = "") -> None:
+        """Queue ``item`` for the receiver; ``tag``: a message's, when the caller has it at hand."""
+        if tag:
+            self.seen.add((tag, item.sender))
+        elif isinstance(item, Message):
             self.seen.add((_tag(type(item))[0], item.sender))
         if len(self._items) >= self._capacity:
             self._bus.counters.overflow += 1
@@ -123,6 +127,14 @@ class _Channel:
         self._items.append(item)
         waiter = self._waiter
         if waiter is not None and not waiter.done():  # the first item of a batch wakes the receiver
+            waiter.set_result(None)
+
+    def deliver_all(self, msgs: list[Message], pairs: list[tuple[str, str]]) -> None:
+        """Queue messages of one run (``pairs``: their tags and senders), room checked by the caller."""
+        self.seen.update(pairs)
+        self._items.extend(msgs)
+        waiter = self._waiter
+        if waiter is not None and not waiter.done():
             waiter.set_result(None)
 
     def _key(self, to: str, tag: str) -> str:
@@ -155,9 +167,11 @@ class _Channel:
     def expect(self, kind: type[Message], senders: set[str]) -> None:
         """The next receives wait for one ``kind`` message from each of ``senders``: collect them
         on zenoh's side and wake the loop once, when all are in (or membership changes)."""
+        if self.closed or self._bus._at_home(senders):
+            return
         tag, step = _tag(kind)
         waiting = {s for s in senders if (tag, s) not in self.seen}
-        if len(waiting) > 1 and not self.closed:
+        if len(waiting) > 1:
             self._bus.rounds.expect(self.ichunk, Round(step, {chunk(s) for s in waiting}))
 
     async def receive(self) -> Any:
@@ -235,7 +249,10 @@ class Bus:
         self._closed_ids: collections.OrderedDict[str, None] = collections.OrderedDict()
         self._session: zenoh.Session | None = None
         self._entities: list[Any] = []
-        self._publishers: dict[tuple[str, bool, bool], Any] = {}  # (key, high, remote) -> publisher
+        # (key, high, remote) -> the publisher of a fixed key, and when it has settled (see _put);
+        # typed Any: the stub says its matching status is a bool, it is an object with .matching
+        self._publishers: dict[tuple[str, bool, bool], tuple[Any, float]] = {}
+        self._decision_key = ""  # made at the first decision (the keys change when the bus joins a hub)
         self._bridges: list[Bridge] = []
         self._relay: Relay | None = None
         self._hub: Hub | None = None  # the process's shared session, with share_session (bite.bus.hub)
@@ -356,7 +373,7 @@ class Bus:
         try:
             if self._token is not None:
                 self._token.undeclare()
-            for e in [*self._publishers.values(), *self._entities]:
+            for e in [*(pub for pub, _ in self._publishers.values()), *self._entities]:
                 e.undeclare()
             self._publishers.clear()
         except zenoh.ZError as exc:
@@ -382,16 +399,18 @@ class Bus:
         keep: bool = True,
         attachment: bytes | None = None,
         fixed: bool = False,
+        unheard: bool = False,
     ) -> None:
         """Encode and put ``message`` under ``key`` (from the loop thread; never blocks long);
         ``remote``: not to this session's own subscribers (the caller delivers its own copy);
         ``keep``: remember it, to send again to a teammate that was out of reach; ``fixed``: a
-        key this robot uses again and again (see :meth:`_put`)."""
+        key this robot uses again and again, ``unheard``: one whose puts no one may hear (both:
+        see :meth:`_put`)."""
         if self._session is None:
             raise ClosedError("the bus is closed")
         data = self.codec.encode(message)
         high = priority == "high"
-        self._put(key, data, high=high, remote=remote, attachment=attachment, fixed=fixed)
+        self._put(key, data, high=high, remote=remote, attachment=attachment, fixed=fixed, unheard=unheard)
         if keep:
             self.sent_log.add(key, data, high=high, attachment=attachment)
         if monitoring:
@@ -412,25 +431,38 @@ class Bus:
         remote: bool = False,
         attachment: bytes | None = None,
         fixed: bool = False,
+        unheard: bool = False,
     ) -> None:
         """Put ``data`` under ``key``; ``fixed``: a key this robot puts under again and again (its
         state, its decisions, its informs), sent through a publisher declared once, which is
-        cheaper per put and puts nothing on the wire while no subscriber matches."""
+        cheaper per put and puts nothing on the wire while no subscriber matches.
+
+        ``unheard`` (with ``fixed``): a key often without any subscriber (decision records, heard
+        only while a monitor runs). Once its publisher has settled (``PUBLISHER_SETTLE`` after it was
+        declared: zenoh learns of the subscribers that match a new publisher from the router a
+        moment later, and sends everything meanwhile), a put that no subscriber matches is
+        skipped before it costs anything: reading zenoh's matching status takes under a
+        microsecond, a put that goes nowhere some 20."""
         assert self._session is not None
         if self._hub is not None and self._hub.send(self, key, data, attachment, remote):
             remote = True  # team traffic: the hub hands it to this process's buses, zenoh to the rest
             if not self._hub.afar(self, key):
                 return  # no one outside this process hears it
-        prio = zenoh.Priority.DATA_HIGH if high else zenoh.Priority.DATA_LOW
-        congestion = zenoh.CongestionControl.BLOCK if high else zenoh.CongestionControl.DROP
-        where = zenoh.Locality.REMOTE if remote else zenoh.Locality.ANY
         try:
+            fix = self._publishers.get((key, high, remote)) if fixed else None
+            if fix is not None:
+                pub, since = fix
+                if not unheard or time.monotonic() < since or pub.matching_status.matching:
+                    pub.put(data, attachment=attachment)
+                return
+            prio = zenoh.Priority.DATA_HIGH if high else zenoh.Priority.DATA_LOW
+            congestion = zenoh.CongestionControl.BLOCK if high else zenoh.CongestionControl.DROP
+            where = zenoh.Locality.REMOTE if remote else zenoh.Locality.ANY
             if fixed:
-                pub = self._publishers.get((key, high, remote))
-                if pub is None:
-                    pub = self._publishers[(key, high, remote)] = self._session.declare_publisher(
-                        key, priority=prio, congestion_control=congestion, allowed_destination=where
-                    )
+                pub = self._session.declare_publisher(
+                    key, priority=prio, congestion_control=congestion, allowed_destination=where
+                )
+                self._publishers[(key, high, remote)] = (pub, time.monotonic() + PUBLISHER_SETTLE)
                 pub.put(data, attachment=attachment)
             else:
                 self._session.put(
@@ -481,7 +513,10 @@ class Bus:
 
     def publish_decision(self, record: DecisionRecord) -> None:
         """Publish what this robot committed for one decision instance, reliably."""
-        self.publish(self.keys.decision(self.robot), record, priority="high", monitoring=True, fixed=True)
+        key = self._decision_key
+        if not key:
+            key = self._decision_key = self.keys.decision(self.robot)
+        self.publish(key, record, priority="high", monitoring=True, fixed=True, unheard=True)
 
     # -- channels (the kernel's ChannelFactory) -------------------------------------------------
 
@@ -529,9 +564,17 @@ class Bus:
             try:
                 self._dispatch(key, payload, extra)
             except Exception as exc:  # one message that cannot be handled never costs the others
-                self.counters.errors += 1
-                with contextlib.suppress(Exception):  # not even when logging itself fails
-                    _log.error("message_failed", key=key, error=repr(exc), errors=self.counters.errors)
+                self._failed(key, exc)
+
+    def _at_home(self, robots: set[str]) -> bool:
+        """Whether every one of ``robots`` is a member of this bus's hub: their messages reach this
+        bus on the loop, from the hub, never on zenoh's thread, so a round would hold nothing."""
+        return self._hub is not None and self._hub.holds(robots)
+
+    def _failed(self, key: str, exc: Exception) -> None:
+        self.counters.errors += 1
+        with contextlib.suppress(Exception):  # not even when logging itself fails
+            _log.error("message_failed", key=key, error=repr(exc), errors=self.counters.errors)
 
     def _dispatch(self, key: str, payload: bytes, extra: bytes | None = None) -> None:
         parsed = self.keys.parse_team(key)
@@ -539,8 +582,58 @@ class Bus:
             self.counters.malformed += 1
             return
         msg = self._decode(key, payload, parsed.robot)
-        if msg is None:
-            return
+        if msg is not None:
+            self._accept(parsed, msg, key, payload, extra)
+
+    def _take(self, parsed: TeamKey, msg: Message, key: str, payload: bytes, extra: bytes | None) -> None:
+        """A message another member of this bus's hub sent, parsed and decoded once for all of its
+        recipients (well formed, for this robot, its sender the one its key names)."""
+        self.counters.received += 1
+        try:
+            self._accept(parsed, msg, key, payload, extra)
+        except Exception as exc:
+            self._failed(key, exc)
+
+    def _take_run(self, run: Run) -> int:
+        """A run of messages other members of this bus's hub sent to all (its own left out); how
+        many this bus took. Into the channel at once when it is open and nothing needs a look one
+        message at a time (a round open, a copy sent again, a full channel, another codec); else
+        each message as :meth:`_take` (or, with another codec, :meth:`_on_team`) would."""
+        mine = run.of.get(self, ())
+        msgs, pairs, digests = run.msgs, run.pairs, run.digests
+        if len(mine) == 1:  # its own vote, say: the others' go in
+            i = mine[0]
+            msgs, pairs, digests = msgs[:i] + msgs[i + 1 :], pairs[:i] + pairs[i + 1 :], digests[:i] + digests[i + 1 :]
+        elif mine:
+            keep = [i for i in range(len(msgs)) if i not in mine]
+            msgs, pairs, digests = [msgs[i] for i in keep], [pairs[i] for i in keep], [digests[i] for i in keep]
+        ch = self._channels.get(run.instance)
+        if (
+            ch is None
+            or run.resent
+            or self.rounds.open
+            or run.codec is not self.codec
+            or len(ch._items) + len(msgs) > ch._capacity
+        ):
+            for i, (key, data, _, extra) in enumerate(run.items):
+                if i in mine:
+                    continue
+                parsed = self.keys.parse_team(key) if run.codec is self.codec else None
+                if parsed is not None:
+                    self._take(parsed, run.msgs[i], key, data, extra)
+                else:
+                    self._on_team([run.items[i]])
+            return len(msgs)
+        self.counters.received += len(msgs)
+        by_tag = self.counters.received_by_tag
+        by_tag[run.tag] = by_tag.get(run.tag, 0) + len(msgs)
+        ch.digests.update(digests)
+        ch.deliver_all(msgs, pairs)
+        return len(msgs)
+
+    def _accept(self, parsed: TeamKey, msg: Message, key: str, payload: bytes, extra: bytes | None) -> None:
+        """A decoded team message whose key checked out: to the world model (an inform), to its
+        channel, to pending (its channel not open yet), or counted late or duplicate."""
         if isinstance(msg, Inform):
             if msg.sender == self.robot:
                 self.counters.spoofed += 1
@@ -556,7 +649,8 @@ class Bus:
                     self.on_inform(parsed.subteam, msgspec.structs.replace(msg, facts=facts))
             return
         tag, step = _tag(type(msg))
-        self.counters.received_by_tag[tag] = self.counters.received_by_tag.get(tag, 0) + 1
+        by_tag = self.counters.received_by_tag
+        by_tag[tag] = by_tag.get(tag, 0) + 1
         ch = self._channels.get(msg.instance)
         if ch is not None:
             digest = hash(payload)
@@ -564,8 +658,8 @@ class Bus:
                 self.counters.duplicates += 1
                 return
             ch.digests.add(digest)
-            ch.deliver(msg)
-            if self.rounds:
+            ch.deliver(msg, tag)
+            if self.rounds.open:
                 held = self.rounds.passed(ch.ichunk, step, parsed.robot)  # the sender is its key's chunk
                 if held:
                     self._on_team(held)
@@ -579,9 +673,10 @@ class Bus:
 
     def _loopback(self, ch: _Channel, msg: Message) -> None:
         """Deliver this robot's own message of ``ch`` as if it had come back from zenoh."""
-        ch.deliver(msg)
-        if self.rounds:
-            held = self.rounds.passed(ch.ichunk, _tag(type(msg))[1], self._me)
+        tag, step = _tag(type(msg))
+        ch.deliver(msg, tag)
+        if self.rounds.open:
+            held = self.rounds.passed(ch.ichunk, step, self._me)
             if held:
                 self._on_team(held)
 

@@ -39,20 +39,23 @@ import asyncio
 import contextlib
 import json
 import threading
+from collections.abc import Iterable
 from typing import TYPE_CHECKING, Any
 
 import structlog
 import zenoh
 
-from ..errors import DuplicateRobotError
+from ..errors import DuplicateRobotError, WireError
 from .bridge import Received
+from .messages import Inform, Message
+from .resend import RESENT
 from .session import BusConfig, close_session, open_session
 from .shared import SharedCodec, SharedKeys
 
 if TYPE_CHECKING:
     from .bus import Bus
 
-__all__ = ["Hub", "hubs", "join", "shares"]
+__all__ = ["Hub", "Run", "hubs", "join", "shares"]
 
 _log = structlog.get_logger("bite.bus.hub")
 
@@ -184,6 +187,10 @@ class Hub:
         self.kept_home += 1
         return False
 
+    def holds(self, robots: set[str]) -> bool:
+        """Whether every one of ``robots`` is a member (their puts reach the others from here only)."""
+        return robots <= self._robots
+
     def watch_states(self, bus: Bus) -> None:
         """``bus`` hears every robot's state (its ``_on_states``), through the hub's one subscriber."""
         assert self.session is not None
@@ -302,29 +309,111 @@ class Hub:
     def _flush_outgoing(self) -> None:
         sent, self._outgoing = self._outgoing, []
         members, watchers = self._members, self._watchers
-        batches: dict[Bus, list[Received]] = {}
         states: dict[Bus, list[Received]] = {}
+        run: Run | None = None  # consecutive messages to all of one instance and type (a round's)
         for sender, key, data, extra, remote, team in sent:
+            if not team:
+                for bus in watchers.values():
+                    if bus is not sender or not remote:
+                        states.setdefault(bus, []).append((key, data, False, extra))
+                continue
             item: Received = (key, data, False, extra)
-            if team:
-                to = self._recipient(key)
-                targets = members.values() if to is None else [b for b in (members.get(to),) if b is not None]
-                into = batches
-            else:
-                targets, into = watchers.values(), states
-            for bus in targets:
-                if bus is not sender or not remote:
-                    into.setdefault(bus, []).append(item)
-        for bus, batch in batches.items():
-            self.local += len(batch)
-            if bus.rounds:
-                batch = bus.rounds.sort(batch)
-            if batch and members.get(bus._me) is bus:
-                bus._on_team(batch)
+            to = self._recipient(key)
+            msg = self._checked(sender, key, data) if to is None and remote else None
+            if msg is not None and run is not None and run.joins(msg):
+                run.add(sender, msg, item)
+                continue
+            if run is not None:
+                self._hand_run(run)
+                run = None
+            if msg is not None:
+                run = Run(sender, msg, item)
+                continue
+            targets = members.values() if to is None else [b for b in (members.get(to),) if b is not None]
+            self._hand(sender, item, targets, remote)
+        if run is not None:
+            self._hand_run(run)
         for bus, batch in states.items():
             self.local += len(batch)
             if watchers.get(bus._me) is bus:
                 bus._on_states(batch)
+
+    def _checked(self, sender: Bus, key: str, data: bytes) -> Message | None:
+        """A member's message to all, decoded, if it can join a run: well formed, its sender the
+        one its key names, not an inform (each bus orders informs itself), not a copy sent again."""
+        parsed = self.keys.parse_team(key)
+        if parsed is None:
+            return None
+        try:
+            msg = sender.codec.decode(data)
+        except WireError:
+            return None
+        if msg.sender != parsed.robot or isinstance(msg, Inform):
+            return None
+        return msg
+
+    def _hand_run(self, run: Run) -> None:
+        """A run of messages to every member: each takes it whole (its own messages left out)."""
+        for bus in self._members.values():
+            self.local += bus._take_run(run)
+
+    def _hand(self, sender: Bus, item: Received, targets: Iterable[Bus], remote: bool) -> None:
+        """One member's team message to the members it is for, in Python: parsed, decoded and
+        checked once for all of them (each bus's own dispatch when it is malformed or spoofed, so
+        each counts it as it would have from zenoh). No round sorting: this runs on the loop, so a
+        round's messages put in one turn of it reach their receivers together anyway; each one
+        still strikes its sender off its receiver's round (:meth:`Rounds.passed`)."""
+        key, data, _, extra = item
+        parsed = self.keys.parse_team(key)
+        codec = sender.codec
+        msg: Message | None = None
+        if parsed is not None:
+            try:
+                msg = codec.decode(data)
+            except WireError:
+                pass
+            if msg is not None and msg.sender != parsed.robot:
+                msg = None
+        for bus in targets:
+            if bus is sender and remote:
+                continue
+            self.local += 1
+            if msg is None or parsed is None or bus.codec is not codec or (parsed.to and parsed.to != bus._me):
+                bus._on_team([item])
+            else:
+                bus._take(parsed, msg, key, data, extra)
+
+
+class Run:
+    """Consecutive messages that members sent to all, of one decision instance and one type
+    (typically a round: every member's vote), each decoded once, handed to every member in one
+    call (:meth:`Bus._take_run`) instead of one per message and member."""
+
+    __slots__ = ("codec", "digests", "instance", "items", "msgs", "of", "pairs", "resent", "tag", "type")
+
+    def __init__(self, sender: Bus, msg: Message, item: Received) -> None:
+        self.instance = msg.instance
+        self.type = type(msg)
+        self.tag = str(self.type.__struct_config__.tag)
+        self.codec = sender.codec
+        self.of: dict[Bus, list[int]] = {}  # the indices of each sender's messages
+        self.msgs: list[Message] = []
+        self.items: list[Received] = []
+        self.pairs: list[tuple[str, str]] = []  # (tag, sender): what the channel has seen
+        self.digests: list[int] = []
+        self.resent = False
+        self.add(sender, msg, item)
+
+    def joins(self, msg: Message) -> bool:
+        return msg.instance == self.instance and type(msg) is self.type
+
+    def add(self, sender: Bus, msg: Message, item: Received) -> None:
+        self.of.setdefault(sender, []).append(len(self.msgs))
+        self.msgs.append(msg)
+        self.items.append(item)
+        self.pairs.append((self.tag, msg.sender))
+        self.digests.append(hash(item[1]))
+        self.resent |= item[3] == RESENT
 
 
 def _undeclare(entity: Any) -> None:

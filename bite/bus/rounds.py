@@ -38,37 +38,37 @@ class Rounds:
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
-        self._open: dict[str, Round] = {}
+        self.open: dict[str, Round] = {}  # empty when no round is open (read on every delivery)
         self.saved = 0  # messages that reached the loop with their round instead of on their own
 
     def __bool__(self) -> bool:
-        return bool(self._open)
+        return bool(self.open)
 
     def get(self, instance: str) -> Round | None:
         """The open round of ``instance`` (for tests and diagnostics)."""
-        return self._open.get(instance)
+        return self.open.get(instance)
 
     def expect(self, instance: str, rnd: Round) -> None:
         """Open ``rnd`` for ``instance`` (replacing any)."""
         with self._lock:
-            self._open[instance] = rnd
+            self.open[instance] = rnd
 
     def sort(self, batch: list[Received]) -> list[Received]:
         """On zenoh's thread: hold the messages of open rounds; return what goes to the loop now."""
-        if not self._open:
+        if not self.open:
             return batch
         out: list[Received] = []
         with self._lock:
             for item in batch:
                 parts = item[0].rsplit("/", 3)  # .../<instance>/<step>/<robot>
-                rnd = self._open.get(parts[1]) if len(parts) == 4 else None
+                rnd = self.open.get(parts[1]) if len(parts) == 4 else None
                 if rnd is None or parts[2] != rnd.step or parts[3] not in rnd.waiting:
                     out.append(item)
                     continue
                 rnd.waiting.discard(parts[3])
                 rnd.held.append(item)
                 if not rnd.waiting:
-                    del self._open[parts[1]]
+                    del self.open[parts[1]]
                     out += rnd.held
                     self.saved += len(rnd.held) - 1
         return out
@@ -77,17 +77,17 @@ class Rounds:
         """A ``step`` message from ``sender`` reached the loop past the round (it was on its way
         when the round opened): strike it off; what the round holds if that completes it."""
         with self._lock:
-            rnd = self._open.get(instance)
+            rnd = self.open.get(instance)
             if rnd is None or rnd.step != step:
                 return []
             rnd.waiting.discard(sender)
             if rnd.waiting:
                 return []
-            del self._open[instance]
+            del self.open[instance]
             return rnd.held
 
     def release(self, instance: str) -> list[Received]:
         """Close the round of ``instance``; what it held."""
         with self._lock:
-            rnd = self._open.pop(instance, None)
+            rnd = self.open.pop(instance, None)
         return rnd.held if rnd is not None else []
