@@ -6,7 +6,8 @@ of this process, one subscribed to ``t/**``. Each case makes ``K`` puts of 72 by
 let zenoh batch), and reports the caller thread's CPU per put (``time.thread_time``) and how many
 puts the subscriber received. The cases: ``Session.put`` under a key someone subscribes to and
 under one no one does, and a declared publisher for each (zenoh filters a publisher's puts on the
-writer's side while no subscriber matches). Not part of ``python -m bench``.
+writer's side while no subscriber matches), and reading a publisher's matching status instead of
+putting (what the bus does before a decision record's put). Not part of ``python -m bench``.
 """
 
 from __future__ import annotations
@@ -77,6 +78,7 @@ def run(puts: int = 300, idle_ms: float = 3.0) -> list[list[object]]:
             ("Session.put, key no one subscribes to", lambda: a.put("u/key", PAYLOAD, **kw)),
             ("publisher, subscribed key", lambda: heard_pub.put(PAYLOAD)),
             ("publisher, key no one subscribes to", lambda: unheard_pub.put(PAYLOAD)),
+            ("a publisher's matching status, read (no put)", lambda: unheard_pub.matching_status.matching),
             ("nothing (the measurement's own cost)", lambda: None),
         ]
         rows: list[list[object]] = []

@@ -9,7 +9,8 @@ import pytest
 import structlog
 import zenoh
 
-from bite.bus import Bus, BusConfig, Codec, Inform, Keys, chunk
+from bite.bus import Bus, BusConfig, Codec, DecisionRecord, Inform, Keys, chunk
+from bite.bus import bus as bus_module
 from bite.bus.keyexpr import TeamKey
 from bite.errors import WireError
 from bite.interactions.s1 import Ballot
@@ -245,3 +246,38 @@ async def test_channel_keeps_order_bound_and_wakes_its_receiver() -> None:
         await late
     ch.deliver(first)
     assert await asyncio.wait_for(ch.receive(), 5) == first
+
+
+async def test_decision_records_skip_zenoh_while_unheard_and_reach_a_monitor_that_comes(
+    router: tuple[str, ...], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """No subscriber: once the publisher settled, a record is not put; a monitor that subscribes
+    later is reported by zenoh's matching listener, and gets the next record."""
+    monkeypatch.setattr(bus_module, "PUBLISHER_SETTLE", 0.1)
+
+    def record(n: int) -> DecisionRecord:
+        return DecisionRecord(
+            sender="a", instance=f"p~decide~{n}", point="p", kind="decide", protocol="SF8", subteam="t"
+        )
+
+    async with Bus("m", "a", BusConfig(connect=router)) as a:
+        a.publish_decision(record(1))  # before it settles: put, as zenoh would
+        [heard] = [h for _, h in a._publishers.values() if h is not None]
+        assert heard.now()
+        await asyncio.sleep(0.2)
+        a.publish_decision(record(2))
+        assert heard.heard is False  # read once, after it settled: no one subscribes
+        got: list[str] = []
+        codec = Codec()
+        monitor = await asyncio.to_thread(raw_session, router)
+        sub = monitor.declare_subscriber(
+            a.keys.decision_all(), lambda s: got.append(codec.decode(s.payload.to_bytes()).instance)
+        )
+        try:
+            await until(lambda: heard.heard is True, 5)
+            a.publish_decision(record(3))
+            await until(lambda: bool(got), 5)
+            assert got == ["p~decide~3"]
+        finally:
+            sub.undeclare()
+            await asyncio.to_thread(monitor.close)

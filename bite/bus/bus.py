@@ -92,6 +92,37 @@ def _tag(cls: type[Message]) -> tuple[str, str]:
     return t
 
 
+class _Heard:
+    """Whether any subscriber matches a publisher, as zenoh last said, read without calling zenoh.
+
+    Zenoh tells a matching listener when the status changes, never the status it starts with,
+    and learns of a new publisher's subscribers from the router a moment after it is declared
+    (sending everything meanwhile). So a publisher counts as heard until ``PUBLISHER_SETTLE``
+    has passed; then its status is read once, and the listener keeps it from there.
+    """
+
+    __slots__ = ("_pub", "heard", "listener", "settle_at")
+
+    def __init__(self, pub: zenoh.Publisher) -> None:
+        self._pub: Any = pub  # Any: the stub says its matching status is a bool (it has .matching) and
+        # leaves undeclare untyped
+        self.heard: bool | None = None  # None: not read yet
+        self.settle_at = time.monotonic() + PUBLISHER_SETTLE
+        self.listener: Any = pub.declare_matching_listener(self._changed)
+
+    def _changed(self, status: Any) -> None:  # on zenoh's thread
+        self.heard = bool(status.matching)
+
+    def now(self) -> bool:
+        """Whether a put now may reach a subscriber."""
+        heard = self.heard
+        if heard is None:
+            if time.monotonic() < self.settle_at:
+                return True
+            heard = self.heard = bool(self._pub.matching_status.matching)
+        return heard
+
+
 class _Channel:
     """The messages of one decision instance (implements the kernel's Channel).
 
@@ -249,9 +280,8 @@ class Bus:
         self._closed_ids: collections.OrderedDict[str, None] = collections.OrderedDict()
         self._session: zenoh.Session | None = None
         self._entities: list[Any] = []
-        # (key, high, remote) -> the publisher of a fixed key, and when it has settled (see _put);
-        # typed Any: the stub says its matching status is a bool, it is an object with .matching
-        self._publishers: dict[tuple[str, bool, bool], tuple[Any, float]] = {}
+        # (key, high, remote) -> the publisher of a fixed key, and who hears it (an unheard key's; see _put)
+        self._publishers: dict[tuple[str, bool, bool], tuple[Any, _Heard | None]] = {}  # Any: see _Heard
         self._decision_key = ""  # made at the first decision (the keys change when the bus joins a hub)
         self._bridges: list[Bridge] = []
         self._relay: Relay | None = None
@@ -373,7 +403,11 @@ class Bus:
         try:
             if self._token is not None:
                 self._token.undeclare()
-            for e in [*(pub for pub, _ in self._publishers.values()), *self._entities]:
+            for pub, heard in self._publishers.values():
+                if heard is not None:
+                    heard.listener.undeclare()
+                pub.undeclare()
+            for e in self._entities:
                 e.undeclare()
             self._publishers.clear()
         except zenoh.ZError as exc:
@@ -438,11 +472,9 @@ class Bus:
         cheaper per put and puts nothing on the wire while no subscriber matches.
 
         ``unheard`` (with ``fixed``): a key often without any subscriber (decision records, heard
-        only while a monitor runs). Once its publisher has settled (``PUBLISHER_SETTLE`` after it was
-        declared: zenoh learns of the subscribers that match a new publisher from the router a
-        moment later, and sends everything meanwhile), a put that no subscriber matches is
-        skipped before it costs anything: reading zenoh's matching status takes under a
-        microsecond, a put that goes nowhere some 20."""
+        only while a monitor runs): a put is skipped while zenoh says no subscriber matches (see
+        :class:`_Heard`), so it costs nothing instead of a call into zenoh (some 20 us of the
+        caller's CPU after the loop was idle, the same to read the matching status)."""
         assert self._session is not None
         if self._hub is not None and self._hub.send(self, key, data, attachment, remote):
             remote = True  # team traffic: the hub hands it to this process's buses, zenoh to the rest
@@ -451,8 +483,8 @@ class Bus:
         try:
             fix = self._publishers.get((key, high, remote)) if fixed else None
             if fix is not None:
-                pub, since = fix
-                if not unheard or time.monotonic() < since or pub.matching_status.matching:
+                pub, heard = fix
+                if heard is None or heard.now():
                     pub.put(data, attachment=attachment)
                 return
             prio = zenoh.Priority.DATA_HIGH if high else zenoh.Priority.DATA_LOW
@@ -462,7 +494,7 @@ class Bus:
                 pub = self._session.declare_publisher(
                     key, priority=prio, congestion_control=congestion, allowed_destination=where
                 )
-                self._publishers[(key, high, remote)] = (pub, time.monotonic() + PUBLISHER_SETTLE)
+                self._publishers[(key, high, remote)] = (pub, _Heard(pub) if unheard else None)
                 pub.put(data, attachment=attachment)
             else:
                 self._session.put(

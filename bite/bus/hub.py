@@ -15,7 +15,11 @@ share one session instead:
   counters work as with a session of its own; one hand-off to the loop serves every member;
 - a member's team put goes to zenoh for other processes only (``Locality.REMOTE``: monitors, taps
   and remote teammates still get it) and, in Python, to the other members that would have heard
-  it: queued in send order and handed over by ``loop.call_soon`` (never inside the sender's call);
+  it: queued in send order and handed over by ``loop.call_soon`` (never inside the sender's call),
+  each message decoded and checked once for all of them; consecutive messages to all of one
+  decision instance and type (a round's votes, put in one turn of the loop) reach each member in
+  one call (:class:`Run`, :meth:`Bus._take_run`), and a round whose senders are all members is
+  never opened (their messages never arrive on zenoh's thread, so it would hold nothing);
   while no other session subscribes to the team's traffic (zenoh's matching status of a publisher
   that never puts) and every teammate alive is in the hub, it does not go to zenoh at all;
 - robot states go the same way for the members that monitor them (``start(monitor_states=True)``):
