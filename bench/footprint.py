@@ -40,6 +40,21 @@ def _rss_mb(pid: int) -> float:
 
 
 def _cpu_s(pid: int) -> float:
+    """CPU seconds of every live thread of ``pid``, to the nanosecond (the scheduler's own count in
+    ``/proc/<pid>/task/*/schedstat``): ``/proc/<pid>/stat`` counts in clock ticks of 10 ms, a
+    tenth of a percent of a 10 s window, too coarse for an idle agent's few tenths."""
+    total = 0
+    for task in os.listdir(f"/proc/{pid}/task"):
+        try:
+            with open(f"/proc/{pid}/task/{task}/schedstat") as f:
+                total += int(f.read().split()[0])
+        except (FileNotFoundError, ProcessLookupError):
+            pass  # a thread that ended meanwhile
+    return total / 1e9
+
+
+def _ticks_s(pid: int) -> float:
+    """CPU seconds of ``pid`` in clock ticks (threads that ended included)."""
     with open(f"/proc/{pid}/stat") as f:
         fields = f.read().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / TICK
@@ -93,11 +108,16 @@ def measure(n: int, settle: float, window: float, *, bare: bool = False) -> dict
             time.sleep(settle)
             if any(p.poll() is not None for p in procs):
                 raise RuntimeError("an idle agent exited early")
-            cpu0 = [_cpu_s(p.pid) for p in procs]
+            cpu0 = [(_cpu_s(p.pid), _ticks_s(p.pid)) for p in procs]
             t0 = time.monotonic()
             time.sleep(window)
             wall = time.monotonic() - t0
-            cpu = [(_cpu_s(p.pid) - c) / wall * 100 for p, c in zip(procs, cpu0, strict=True)]
+            cpu = []
+            for p, (ns0, ticks0) in zip(procs, cpu0, strict=True):
+                spent = _cpu_s(p.pid) - ns0
+                if spent < 0:  # a thread ended in the window and took its count along: ticks then
+                    spent = _ticks_s(p.pid) - ticks0
+                cpu.append(spent / wall * 100)
             rss = [_rss_mb(p.pid) for p in procs]
         finally:
             for p in [*procs, router]:

@@ -1,6 +1,14 @@
 """The bridge from zenoh's threads into asyncio, in batches.
 
-One reader thread per handler blocks in ``recv()`` (the GIL is released), drains what else is
+:class:`Relay` (what an agent's bus uses for everything it hears) is a subscriber callback on
+zenoh's own receiving thread: a sample joins a pending batch, and one ``call_soon_threadsafe``
+hands the batch to the loop. No thread of ours waits for samples, so an idle agent wakes nothing:
+a thread blocked in a zenoh handler's ``recv()`` is woken about ten times a second by zenoh-python
+itself, each time taking the GIL, whether or not anything came (measured with ``strace``).
+
+:class:`Bridge` is for a reader that must push back instead of dropping (the tap records every
+message of a mission, through a bounded FIFO handler that holds zenoh back when full): one reader
+thread per handler blocks in ``recv()`` (the GIL is released), drains what else is
 queued with ``try_recv()`` up to ``max_batch``, and hands the batch to the loop with a single
 ``call_soon_threadsafe``: one hand-off per batch, not per sample. An optional ``sort`` runs on the
 reader thread first and may hold samples back (the bus collects a round's messages there and hands
@@ -96,7 +104,8 @@ class Relay:
     thread of ours: ``sort`` (as for :class:`Bridge`) may hold it back, and what goes on joins a
     pending batch that one ``call_soon_threadsafe`` delivers, however many samples join it before
     the loop runs. The pending batch is bounded (``max_pending``; beyond it samples are dropped
-    and counted in ``dropped``), since a callback cannot push back on zenoh.
+    and counted in ``dropped``), since a callback cannot push back on zenoh: the newest are
+    dropped, or with ``ring`` the oldest (for what a newer sample supersedes: robot states).
     """
 
     def __init__(
@@ -107,12 +116,14 @@ class Relay:
         sort: Callable[[list[Received]], list[Received]] | None = None,
         max_pending: int = 4096,
         on_drop: Callable[[int], None] | None = None,
+        ring: bool = False,
     ) -> None:
         self._loop = loop
         self._on_drop = on_drop
         self._on_batch = on_batch
         self._sort = sort
         self._max = max_pending
+        self._ring = ring
         self._lock = threading.Lock()
         self._pending: list[Received] = []
         self.batches = 0
@@ -130,10 +141,14 @@ class Relay:
             first = not self._pending
             room = self._max - len(self._pending)
             if room < len(batch):
-                self.dropped += len(batch) - room
+                over = len(batch) - room
+                self.dropped += over
                 if self._on_drop is not None:
-                    self._on_drop(len(batch) - room)
-                batch = batch[:room]
+                    self._on_drop(over)
+                if self._ring:
+                    del self._pending[:over]
+                else:
+                    batch = batch[:room]
             self._pending += batch
         if first:
             try:

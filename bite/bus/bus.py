@@ -35,7 +35,7 @@ import zenoh
 
 from ..errors import ClosedError, DuplicateRobotError, RouterUnreachable, WireError
 from ..kernel.interaction import MembersChanged
-from .bridge import Bridge, Received, Relay
+from .bridge import Received, Relay
 from .claim import Claim
 from .hub import Hub, Run, shares
 from .hub import join as join_hub
@@ -283,7 +283,6 @@ class Bus:
         # (key, high, remote) -> the publisher of a fixed key, and who hears it (an unheard key's; see _put)
         self._publishers: dict[tuple[str, bool, bool], tuple[Any, _Heard | None]] = {}  # Any: see _Heard
         self._decision_key = ""  # made at the first decision (the keys change when the bus joins a hub)
-        self._bridges: list[Bridge] = []
         self._relay: Relay | None = None
         self._hub: Hub | None = None  # the process's shared session, with share_session (bite.bus.hub)
         self._token: Any = None
@@ -332,17 +331,15 @@ class Bus:
                 self._entities.append(s.declare_subscriber(expr, self._relay))
         # zenoh says when this client's transport to its router closes, even if it reconnects at once
         self._entities.append(s.info.declare_transport_events_listener(partial(self._transport_event, loop)))
-        alive = s.liveliness().declare_subscriber(self.keys.alive_all(), zenoh.handlers.FifoChannel(256), history=True)
+        # liveliness and states through relays too: no reader thread of ours waits (and wakes) for them
+        alive = s.liveliness().declare_subscriber(self.keys.alive_all(), Relay(loop, self._on_alive), history=True)
         self._entities.append(alive)
-        self._bridges.append(Bridge(loop, alive.handler, self._on_alive, "alive"))
         if monitor_states and self._hub is not None:
             self._hub.watch_states(self)
-        elif monitor_states:
-            states = s.declare_subscriber(self.keys.state_all(), zenoh.handlers.RingChannel(256))
-            self._entities.append(states)
-            self._bridges.append(Bridge(loop, states.handler, self._on_states, "state"))
-        for b in self._bridges:
-            b.start()
+        elif monitor_states:  # droppable: when the loop lags, the oldest go first
+            self._entities.append(
+                s.declare_subscriber(self.keys.state_all(), Relay(loop, self._on_states, max_pending=256, ring=True))
+            )
         if token:
             key = self.keys.alive(self.robot)
             if await asyncio.to_thread(self._present, key):
@@ -412,8 +409,6 @@ class Bus:
             self._publishers.clear()
         except zenoh.ZError as exc:
             _log.warning("undeclare_failed", error=str(exc))
-        for b in self._bridges:
-            await asyncio.to_thread(b.join, 2.0)
         if self._hub is not None:  # the last bus out closes the shared session
             hub, self._hub = self._hub, None
             await hub.leave(self)

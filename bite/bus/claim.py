@@ -18,7 +18,7 @@ from typing import Any
 
 import zenoh
 
-from .bridge import Bridge, Received
+from .bridge import Received, Relay
 from .keyexpr import Keys
 
 __all__ = ["Claim"]
@@ -40,10 +40,8 @@ class Claim:
         self.lost_to: str | None = None
         self._on_conflict = on_conflict
         self._sub: Any = session.liveliness().declare_subscriber(
-            keys.claims(robot), zenoh.handlers.FifoChannel(64), history=True
+            keys.claims(robot), Relay(loop, self._on_claims), history=True
         )
-        self._bridge = Bridge(loop, self._sub.handler, self._on_claims, f"claim:{robot}")
-        self._bridge.start()
         self._token: Any = session.liveliness().declare_token(keys.claim(robot, self.mark))
 
     def _on_claims(self, batch: list[Received]) -> None:
@@ -58,10 +56,9 @@ class Claim:
             self._on_conflict(earlier)
 
     def close(self) -> None:
-        """Withdraw the claim and stop watching (idempotent; the bridge's thread ends with it)."""
+        """Withdraw the claim and stop watching (idempotent)."""
         for entity in (self._token, self._sub):
             try:
                 entity.undeclare()
             except zenoh.ZError:
                 pass
-        self._bridge.join(1.0)
