@@ -1,13 +1,14 @@
-"""Cheap runs: bounded awaits without timers, one-step protocols run without a nested run."""
+"""Cheap runs: bounded awaits without timers, chains of steps run without a nested run."""
 
 from __future__ import annotations
 
 import asyncio
+from dataclasses import dataclass, field
 
 import pytest
 
 from bite.interactions import Library
-from bite.interactions.base import single_step
+from bite.interactions.base import chain, single_step
 from bite.kernel import (
     BehaviorGraph,
     DecideResult,
@@ -18,6 +19,7 @@ from bite.kernel import (
     Step,
 )
 from bite.kernel.inline import bounded
+from bite.kernel.interaction import Interaction
 
 from kernel_helpers import B, Recorder, controls
 from memory import MemoryNet
@@ -203,3 +205,100 @@ async def test_a_behavior_that_returns_at_once_runs_without_a_task_of_its_own() 
     assert tasks["waits-after"] is not me  # the one that waited went on in its own task
     assert mark.get() == ""  # what a behavior set in its context did not leak into the kernel's
     assert [e for _, e, b in rec.events if b == "waits"] == ["run", "stop"]
+
+
+class _Mark(Step):
+    """The first step of a two-step chain: notes it ran."""
+
+    async def run(self) -> None:
+        self.ctx.state.ran.append("first")
+
+
+class _Hang(Step):
+    """The second step: waits until cancelled, and says it was stopped."""
+
+    async def run(self) -> None:
+        await asyncio.Event().wait()
+
+    async def stop(self) -> None:
+        self.ctx.state.ran.append("stopped")
+
+
+@dataclass
+class _Ran:
+    ran: list[str] = field(default_factory=list)
+
+
+HANGS = Interaction(
+    "hangs",
+    "decide",
+    BehaviorGraph(chain("first", "second"), "first"),
+    {"first": _Mark, "second": _Hang},
+    _Ran,
+    timeout=0.05,
+    fallback=_first,
+)
+
+
+def test_chains_of_steps_are_recognised_and_others_are_not() -> None:
+    """SF8 (cast, tally) and one-step rules are chains; a protocol with an inner point is not."""
+    lib = Library()
+    assert lib("SF8").chain == ("cast", "tally") and lib("SF1").chain == ("rule",)
+    assert lib("S1").chain == () and lib("SF9").chain == ()
+    assert HANGS.chain == ("first", "second")
+
+
+async def test_a_chain_run_in_place_commits_what_the_nested_run_commits(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """SF8 among three robots gives the same winners whether it runs in place or nested (an
+    observer of nested stacks forces the nested run), and in place builds no InteractionRun."""
+    from bite.kernel import run as run_module
+
+    built: list[str] = []
+    real = run_module.InteractionRun.__init__
+
+    def counting(self, interaction, ctx, services, *, depth):  # type: ignore[no-untyped-def]
+        built.append(interaction.name)
+        real(self, interaction, ctx, services, depth=depth)
+
+    monkeypatch.setattr(run_module.InteractionRun, "__init__", counting)
+    g = BehaviorGraph([B("s", team=True, next=["x", "y"], points={"decide": "SF8"}), B("x"), B("y")], "s")
+    robots = ["a", "b", "c"]
+
+    class Nested(Observer):
+        def stack(self, run: GraphRun, frames: tuple[Frame, ...]) -> None:
+            pass
+
+    ran = {}
+    for name, observer in (("in place", None), ("nested", Nested())):
+        rec = Recorder()
+        await asyncio.wait_for(
+            asyncio.gather(*(c.run() for c in controls(g, robots, rec, MemoryNet(robots), observer=observer))), 5
+        )
+        ran[name] = {r: tuple(rec.ran(r)) for r in robots}
+        ran[name + " runs"] = built[:]
+        built.clear()
+    assert ran["in place"] == ran["nested"] == dict.fromkeys(robots, ("s", "x"))
+    assert ran["in place runs"] == [] and ran["nested runs"] == ["SF8"] * 3
+
+
+async def test_a_timeout_in_a_chains_second_step_stops_it_and_the_fallback_runs() -> None:
+    """Run in place, a chain's timeout cancels the step under way, stops it, and fails over."""
+    g = BehaviorGraph([B("s", team=True, next=["x", "y"], points={"decide": "h"}), B("x"), B("y")], "s")
+    lib = Library()
+    states: list[_Ran] = []
+    outcomes: list[str] = []
+
+    class Watch(Observer):
+        nested = False
+
+        def interaction_ended(self, run: GraphRun, ctx: InteractionContext, seconds: float, outcome: str) -> None:
+            outcomes.append(outcome)
+            states.append(ctx.state)
+
+    rec = Recorder()
+    (c,) = controls(g, ["a"], rec, observer=Watch())
+    c.resolve = lambda name: HANGS if name == "h" else lib(name)
+    await asyncio.wait_for(c.run(), 5)
+    assert outcomes == ["fallback: no result in 0.05 s"]
+    assert states[0].ran == ["first", "stopped"]
+    assert rec.ran("a") == ["s", "x"]

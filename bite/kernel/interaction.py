@@ -197,8 +197,11 @@ class Interaction(Generic[S]):
     fallback: Callable[[InteractionContext[S]], Result | None] | None = None
     doc: str = ""
     single: str | None = field(default=None, init=False, repr=False, compare=False)
-    """The graph's only node when the graph is one atomic step (no next, no points), else None:
-    the kernel then runs that step where it stands, without a nested run (the same semantics)."""
+    """The graph's only node when the graph is one atomic step (no next, no points), else None."""
+    chain: tuple[str, ...] = field(default=(), init=False, repr=False, compare=False)
+    """Every node of the graph in order when it is a chain of atomic steps (each with at most one
+    next behavior and no points: SF1's rule, SF8's cast then tally), else (): the kernel then runs
+    the steps one after the other where they stand, without a nested run (the same semantics)."""
 
     def __post_init__(self) -> None:
         check_interaction(self.name, self.kind, self.graph, self.steps, self.state, self.timeout, Step)
@@ -206,6 +209,7 @@ class Interaction(Generic[S]):
         b = g[g.start]
         alone = len(g.behaviors) == 1 and b.atomic and not b.next and not b.points
         object.__setattr__(self, "single", g.start if alone else None)
+        object.__setattr__(self, "chain", _chain(g))
 
     def new_state(self) -> S:
         """The fresh state of one instance of this protocol."""
@@ -214,3 +218,17 @@ class Interaction(Generic[S]):
     def uses(self) -> set[str]:
         """Names of the interactions bound inside this one's graph."""
         return self.graph.protocols()
+
+
+def _chain(graph: BehaviorGraph) -> tuple[str, ...]:
+    """The nodes of ``graph`` from its start, if they form one chain of atomic steps without
+    points that covers the whole graph; else ()."""
+    order: list[str] = []
+    name: str | None = graph.start
+    while name is not None:
+        b = graph[name]
+        if not b.atomic or b.points or len(b.next) > 1 or name in order:
+            return ()
+        order.append(name)
+        name = b.next[0] if b.next else None
+    return tuple(order) if len(order) == len(graph.behaviors) else ()

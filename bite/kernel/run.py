@@ -412,8 +412,8 @@ class GraphRun:
         outcome = "ok"
         token = DECISION.set(instance)
         try:
-            if interaction.single is not None and not self._watch_nested_stack:
-                result = await _run_single(interaction, ctx)  # a one-step graph: no nested run needed
+            if interaction.chain and not self._watch_nested_stack:
+                result = await _run_chain(interaction, ctx)  # steps in a row: no nested run needed
             else:
                 result = await InteractionRun(interaction, ctx, svc, depth=self.depth + 1).run()
             wrong = invalid(result, ctx, self.graph, frame.members)
@@ -535,27 +535,30 @@ class InteractionRun(GraphRun):
             self.ctx.rejected[why] = self.ctx.rejected.get(why, 0) + n
 
 
-async def _run_single(interaction: Interaction, ctx: InteractionContext) -> Result:
-    """An interaction whose graph is one atomic step, run as :class:`InteractionRun` would run it
-    (its hierarchy, the step's frame, the step bounded by the timeout, the same errors), without
-    the nested run: SF1's and SF2's rules are computed on the spot (S1's caller, say)."""
-    assert interaction.single is not None
-    b = interaction.graph[interaction.single]
+async def _run_chain(interaction: Interaction, ctx: InteractionContext) -> Result:
+    """An interaction whose graph is a chain of atomic steps (:attr:`Interaction.chain`), run as
+    :class:`InteractionRun` would run it (its hierarchy, each step's frame and link, the steps in
+    order under one timeout, the same errors, a cancelled step stopped), without the nested run:
+    SF1's and SF2's rules are computed on the spot (S1's caller, say), SF8 casts then tallies."""
     members = sorted(ctx.members)
     team = TeamHierarchy(members, {ctx.subteam: ctx.members})
-    team.link(b.name, ctx.subteam)
     ctx.team = team
-    frame = Frame(b, ctx.subteam, ctx.members, (b.name,))
-    step = _make_step(interaction, ctx, frame)
-    try:
-        done = await bounded(step.run(), interaction.timeout)
-    except (asyncio.CancelledError, InteractionError):
-        await _stop_step(interaction, step)
-        raise
-    except Exception as exc:
-        raise _step_failed(interaction, ctx, frame, exc) from exc
-    if not done:
-        await _stop_step(interaction, step)
+
+    async def steps() -> None:  # a timeout cancels the step under way, which is then stopped
+        for name in interaction.chain:
+            b = interaction.graph[name]
+            team.link(name, ctx.subteam)
+            frame = Frame(b, ctx.subteam, ctx.members, (name,))
+            step = _make_step(interaction, ctx, frame)
+            try:
+                await step.run()
+            except (asyncio.CancelledError, InteractionError):
+                await _stop_step(interaction, step)
+                raise
+            except Exception as exc:
+                raise _step_failed(interaction, ctx, frame, exc) from exc
+
+    if not await bounded(steps(), interaction.timeout):
         raise InteractionTimeout(interaction.name, ctx.instance, f"no result in {interaction.timeout:g} s")
     if ctx.result is None:
         raise InteractionFailed(interaction.name, ctx.instance, "the protocol ended without a result")
