@@ -19,7 +19,7 @@ import structlog
 
 from .kernel import DECISION
 
-__all__ = ["configure_logging", "reset_logging"]
+__all__ = ["LEVELS", "configure_logging", "reset_logging"]
 
 _write_lock = threading.Lock()
 
@@ -45,6 +45,20 @@ class _Stderr:
 
 
 _STDERR = _Stderr()
+
+
+class _Levels:
+    """Which levels the configuration keeps, for a hot path to ask before it builds an event.
+
+    A call to a module logger below its level still costs its lookup and the building of its
+    arguments: about 20 us of CPU for the telemetry's per-decision ``info`` when the agent's loop
+    had slept (an agent logs at ``warning`` by default), against an attribute read here.
+    """
+
+    info = True  # structlog's defaults keep everything; configure_logging says otherwise
+
+
+LEVELS = _Levels()
 
 
 def _stderr(*args: Any) -> _Stderr:
@@ -76,6 +90,7 @@ def configure_logging(level: str = "warning", *, json: bool | None = None) -> No
         structlog.processors.JSONRenderer() if as_json else structlog.dev.ConsoleRenderer(colors=False)
     )
     _uncache()
+    LEVELS.info = lvl <= logging.INFO
     structlog.configure(
         processors=[*processors, structlog.processors.format_exc_info, renderer],
         wrapper_class=structlog.make_filtering_bound_logger(lvl),
@@ -88,4 +103,5 @@ def configure_logging(level: str = "warning", *, json: bool | None = None) -> No
 def reset_logging() -> None:
     """Back to structlog's defaults, with no module logger holding the configuration it cached."""
     _uncache()
+    LEVELS.info = True
     structlog.reset_defaults()

@@ -33,6 +33,7 @@ from .kernel import (
     TerminateResult,
     Value,
 )
+from .logs import LEVELS
 from .robots import Driver
 
 __all__ = ["HEARTBEAT", "Telemetry", "describe_result"]
@@ -129,7 +130,10 @@ class Telemetry(Observer):
         if outcome != "ok":
             self.fallbacks += 1
             _log.warning("interaction_fallback", protocol=ctx.protocol, outcome=outcome, chose=result)
-        _log.info("decision", protocol=ctx.protocol, point=ctx.behavior.name, result=result, ms=round(seconds * 1e3, 2))
+        if LEVELS.info:  # built only when kept (see bite.logs.LEVELS)
+            _log.info(
+                "decision", protocol=ctx.protocol, point=ctx.behavior.name, result=result, ms=round(seconds * 1e3, 2)
+            )
         self.interaction = ""
         if not outcome.startswith("failed"):
             self.commits[ctx.instance] = result
