@@ -36,6 +36,7 @@ import zenoh
 from ..errors import ClosedError, DuplicateRobotError, RouterUnreachable, WireError
 from ..kernel.interaction import MembersChanged
 from .bridge import Received, Relay
+from .channel import BusChannel, message_tag
 from .claim import Claim
 from .hub import Hub, Run, shares
 from .hub import join as join_hub
@@ -44,7 +45,7 @@ from .membership import Membership
 from .messages import Codec, DecisionRecord, Inform, Message, RobotState
 from .pending import Pending
 from .resend import RESENT, InformOrder, SentLog, seq_bytes, seq_of
-from .rounds import Round, Rounds
+from .rounds import Rounds
 from .session import BusConfig, close_session, open_session
 
 __all__ = ["Bus", "BusCounters"]
@@ -80,18 +81,6 @@ class BusCounters:
     received_by_tag: dict[str, int] = field(default_factory=dict)  # decision messages decoded, by type
 
 
-_TAGS: dict[type[Message], tuple[str, str]] = {}
-
-
-def _tag(cls: type[Message]) -> tuple[str, str]:
-    """A message class's tag and its key chunk (looked up once per class, not per message)."""
-    t = _TAGS.get(cls)
-    if t is None:
-        tag = str(cls.__struct_config__.tag)
-        t = _TAGS[cls] = (tag, chunk(tag))
-    return t
-
-
 class _Heard:
     """Whether any subscriber matches a publisher, as zenoh last said, read without calling zenoh.
 
@@ -123,116 +112,6 @@ class _Heard:
         return heard
 
 
-class _Channel:
-    """The messages of one decision instance (implements the kernel's Channel).
-
-    Keys are made once per message type and recipient (from the scheme's templates), not per send.
-    What is delivered waits in a bounded deque (beyond ``capacity`` it is dropped and counted as
-    overflow); the one receiver awaits a future that the first delivery after it started waiting
-    completes, lighter than an ``asyncio.Queue`` per decision instance.
-    """
-
-    def __init__(self, bus: Bus, subteam: str, instance: str, capacity: int) -> None:
-        self._bus = bus
-        self.subteam = subteam
-        self.instance = instance
-        self.me = bus.robot
-        self.ichunk = chunk(instance)
-        self._items: collections.deque[Any] = collections.deque()  # delivered, not yet received
-        self._capacity = capacity
-        self._waiter: asyncio.Future[None] | None = None  # the receiver waiting for the next item
-        self._keys: dict[tuple[str, str], str] = {}  # (recipient or "", tag) -> key
-        self.seen: set[tuple[str, str]] = set()  # (tag, sender) delivered so far
-        self.digests: set[int] = set()  # payloads delivered so far, to drop a copy sent again
-        self.closed = False
-
-    def deliver(self, item: Any, tag: str = "") -> None:
-        """Queue ``item`` for the receiver; ``tag``: a message's, when the caller has it at hand."""
-        if tag:
-            self.seen.add((tag, item.sender))
-        elif isinstance(item, Message):
-            self.seen.add((_tag(type(item))[0], item.sender))
-        if len(self._items) >= self._capacity:
-            self._bus.counters.overflow += 1
-            return
-        self._items.append(item)
-        waiter = self._waiter
-        if waiter is not None and not waiter.done():  # the first item of a batch wakes the receiver
-            waiter.set_result(None)
-
-    def deliver_all(self, msgs: list[Message], pairs: list[tuple[str, str]]) -> None:
-        """Queue messages of one run (``pairs``: their tags and senders), room checked by the caller."""
-        self.seen.update(pairs)
-        self._items.extend(msgs)
-        waiter = self._waiter
-        if waiter is not None and not waiter.done():
-            waiter.set_result(None)
-
-    def _key(self, to: str, tag: str) -> str:
-        key = self._keys.get((to, tag))
-        if key is None:
-            keys = self._bus.keys
-            if to:
-                key = keys.inbox(self.subteam, to, self.instance, tag, self.me)
-            else:
-                key = keys.step(self.subteam, self.instance, tag, self.me)
-            self._keys[(to, tag)] = key
-        return key
-
-    async def send(self, message: Message) -> None:
-        self._send("", message)
-
-    async def send_to(self, member: str, message: Message) -> None:
-        self._send(member, message)
-
-    def _send(self, to: str, message: Message) -> None:
-        if self.closed:
-            raise ClosedError(f"channel {self.instance} is closed")
-        if message.sender != self.me or message.instance != self.instance:
-            message = msgspec.structs.replace(message, sender=self.me, instance=self.instance)
-        tag = _tag(type(message))[0]
-        self._bus.publish(self._key(to, tag), message, remote=True)
-        if not to or to == self.me:  # our own copy never goes round zenoh: straight into the queue
-            self._bus._loopback(self, message)
-
-    def expect(self, kind: type[Message], senders: set[str]) -> None:
-        """The next receives wait for one ``kind`` message from each of ``senders``: collect them
-        on zenoh's side and wake the loop once, when all are in (or membership changes)."""
-        if self.closed or self._bus._at_home(senders):
-            return
-        tag, step = _tag(kind)
-        waiting = {s for s in senders if (tag, s) not in self.seen}
-        if len(waiting) > 1:
-            self._bus.rounds.expect(self.ichunk, Round(step, {chunk(s) for s in waiting}))
-
-    async def receive(self) -> Any:
-        """The next item in delivery order (a message or MembersChanged); waits while there is none.
-
-        What is already delivered is returned without a wake-up of the loop: a round handed over
-        whole costs the receiver one wake, however many messages it holds.
-        """
-        items = self._items
-        while not items:
-            waiter = self._waiter = asyncio.get_running_loop().create_future()
-            try:
-                await waiter
-            finally:
-                self._waiter = None
-        return items.popleft()
-
-    def queued(self) -> tuple[Any, ...]:
-        """What is delivered but not received yet (for tests and diagnostics)."""
-        return tuple(self._items)
-
-    def alive(self) -> frozenset[str]:
-        return self._bus.membership.alive()
-
-    def close(self) -> None:
-        if not self.closed:
-            self.closed = True
-            self._bus._close_channel(self.instance)
-
-
 class Bus:
     """Zenoh traffic of one robot in one mission."""
 
@@ -262,7 +141,7 @@ class Bus:
         self.duplicate_of: str | None = None
         self._claim: Claim | None = None
         self._capacity = channel_capacity
-        self._channels: dict[str, _Channel] = {}
+        self._channels: dict[str, BusChannel] = {}
         self._pending = Pending(pending_limit, pending_per_sender, known=self.membership.has)
         self.sent_log = SentLog(resend_keep_s)
         self._inform_order = InformOrder()
@@ -448,7 +327,7 @@ class Bus:
         else:
             self.counters.sent += 1
             self.counters.sent_bytes += len(data)
-            tag = _tag(type(message))[0]
+            tag = message_tag(type(message))[0]
             self.counters.by_tag[tag] = self.counters.by_tag.get(tag, 0) + 1
 
     def _put(
@@ -547,9 +426,9 @@ class Bus:
 
     # -- channels (the kernel's ChannelFactory) -------------------------------------------------
 
-    def open(self, subteam: str, instance: str) -> _Channel:
+    def open(self, subteam: str, instance: str) -> BusChannel:
         """A channel for ``instance``; messages that arrived early are delivered first."""
-        ch = _Channel(self, subteam, instance, self._capacity)
+        ch = BusChannel(self, subteam, instance, self._capacity)
         self._channels[instance] = ch
         for msg in self._pending.take(instance):
             ch.deliver(msg)
@@ -675,7 +554,7 @@ class Bus:
                 elif facts:
                     self.on_inform(parsed.subteam, msgspec.structs.replace(msg, facts=facts))
             return
-        tag, step = _tag(type(msg))
+        tag, step = message_tag(type(msg))
         by_tag = self.counters.received_by_tag
         by_tag[tag] = by_tag.get(tag, 0) + 1
         ch = self._channels.get(msg.instance)
@@ -698,9 +577,9 @@ class Bus:
             self._pending.add(msg)
             self.counters.evicted = self._pending.evicted
 
-    def _loopback(self, ch: _Channel, msg: Message) -> None:
+    def _loopback(self, ch: BusChannel, msg: Message) -> None:
         """Deliver this robot's own message of ``ch`` as if it had come back from zenoh."""
-        tag, step = _tag(type(msg))
+        tag, step = message_tag(type(msg))
         ch.deliver(msg, tag)
         if self.rounds.open:
             held = self.rounds.passed(ch.ichunk, step, self._me)
