@@ -7,7 +7,8 @@ let zenoh batch), and reports the caller thread's CPU per put (``time.thread_tim
 puts the subscriber received. The cases: ``Session.put`` under a key someone subscribes to and
 under one no one does, and a declared publisher for each (zenoh filters a publisher's puts on the
 writer's side while no subscriber matches), and reading a publisher's matching status instead of
-putting (what the bus does before a decision record's put). Not part of ``python -m bench``.
+putting (the bus reads a decision record publisher's once, then a matching listener keeps it).
+Not part of ``python -m bench``.
 """
 
 from __future__ import annotations

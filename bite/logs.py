@@ -53,6 +53,9 @@ class _Levels:
     A call to a module logger below its level still costs its lookup and the building of its
     arguments: about 20 us of CPU for the telemetry's per-decision ``info`` when the agent's loop
     had slept (an agent logs at ``warning`` by default), against an attribute read here.
+
+    It follows :func:`configure_logging` and :func:`reset_logging` only: code that calls
+    ``structlog.configure`` itself at another level should set it too.
     """
 
     info = True  # structlog's defaults keep everything; configure_logging says otherwise

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 from functools import partial
+from typing import Any
 
 import pytest
 import structlog
@@ -281,3 +282,47 @@ async def test_decision_records_skip_zenoh_while_unheard_and_reach_a_monitor_tha
         finally:
             sub.undeclare()
             await asyncio.to_thread(monitor.close)
+
+
+async def test_dropped_liveliness_events_make_the_bus_ask_who_is_alive(router: tuple[str, ...]) -> None:
+    """When the relay drops liveliness events (the loop lagged), a query puts membership right."""
+    cfg = BusConfig(connect=router)
+    async with Bus("m", "a", cfg) as a, Bus("m", "b", cfg):
+        assert await a.membership.wait_for({"b"}, 5) == frozenset()
+        a.membership.update("b", False)  # as if b's arrival had been among the dropped events
+        a._members_lost_track(1)
+        assert await a.membership.wait_for({"b"}, 5) == frozenset()
+        assert a.counters.members_dropped == 1
+
+
+def test_a_matching_change_during_the_first_read_is_not_overwritten() -> None:
+    """Zenoh reports a subscriber while the bus reads the status once: the report wins."""
+    import threading
+
+    class _Status:
+        matching = False
+
+    class _Pub:
+        def __init__(self) -> None:
+            self.heard: Any = None
+            self.reporter: threading.Thread | None = None
+
+        def declare_matching_listener(self, cb: Any) -> object:
+            return object()
+
+        @property
+        def matching_status(self) -> _Status:  # zenoh's thread reports True while this read is under way
+            assert self.heard is not None
+            self.reporter = threading.Thread(target=self.heard._changed, args=(type("S", (), {"matching": True}),))
+            self.reporter.start()
+            self.reporter.join(0.2)  # it cannot land while the read holds the lock
+            return _Status()
+
+    pub = _Pub()
+    heard = bus_module._Heard(pub)  # type: ignore[arg-type]
+    pub.heard = heard
+    heard.settle_at = 0.0
+    assert heard.now() is False  # what the read said
+    assert pub.reporter is not None
+    pub.reporter.join(5)
+    assert heard.now() is True  # the report that came meanwhile stands

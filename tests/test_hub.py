@@ -361,3 +361,40 @@ async def test_copies_sent_again_through_the_hub_are_dropped_as_duplicates(route
         assert [m.sender for m in messages(ch_b)] == ["a"] and b.counters.received == 2
     finally:
         await asyncio.gather(a.close(), b.close())
+
+
+async def test_a_member_with_a_codec_of_its_own_is_never_decoded_for_by_another(router: tuple[str, ...]) -> None:
+    """A vote from a member whose codec allows big messages does not join a run decoded with the
+    others' codec: a member with the usual cap still refuses it, as with a session of its own."""
+    shared = BusConfig(connect=router, share_session=True)
+    a, c = Bus("m", "a", shared), Bus("m", "c", shared)
+    b = Bus("m", "b", shared, codec=Codec(4 * 65536))
+    await started(a, b, c)
+    try:
+        ch = {bus.robot: bus.open("team", "v~decide~4") for bus in (a, b, c)}
+        await ch["a"].send(Vote(sender="a", choice="x", candidates=["x"]))
+        await ch["b"].send(Vote(sender="b", choice="x", candidates=["x" * 75_000]))  # 75 kB: over c's cap
+        await until(lambda: c.counters.malformed == 1, 5)
+        assert [m.sender for m in messages(ch["c"])] == ["a"]
+        assert sorted(m.sender for m in messages(ch["a"])) == ["a"]  # a refuses it too
+    finally:
+        await asyncio.gather(a.close(), b.close(), c.close())
+
+
+async def test_a_round_left_open_for_a_teammate_elsewhere_is_released_by_a_step_at_home(
+    router: tuple[str, ...],
+) -> None:
+    """A step that waits for a robot of another process opens a round; the next step, whose
+    senders are all in the hub, releases it instead of leaving it to hold what comes."""
+    shared = BusConfig(connect=router, share_session=True)
+    a, b = Bus("m", "a", shared), Bus("m", "b", shared)
+    c = Bus("m", "c", BusConfig(connect=router))
+    await started(a, b, c)
+    try:
+        ch = a.open("team", "v~decide~5")
+        ch.expect(Vote, {"b", "c"})  # c is elsewhere: a round, collected on zenoh's side
+        assert a.rounds.open
+        ch.expect(Done, {"a", "b"})  # all at home: no round, and the old one goes
+        assert not a.rounds.open
+    finally:
+        await asyncio.gather(a.close(), b.close(), c.close())

@@ -129,17 +129,22 @@ async def test_a_flood_through_a_real_router_leaves_a_teammates_early_message(ro
         await b.open("team", "real~1").send(Done(sender="b", instance="real~1"))  # a is not there yet
         await until(lambda: len(a._pending) == 1)
         raw = await asyncio.to_thread(raw_session, router)
-        try:
-            codec = Codec()
+        codec = Codec()
+
+        def flood() -> None:  # from another thread, as a flooder is another process: a's loop keeps reading
             for i in range(5000):
                 msg = codec.encode(Done(sender="mallory", instance=f"junk~{i}"))
                 raw.put(
                     f"bite/m/team/team/junk~{i}/s3.done/mallory", msg, congestion_control=zenoh.CongestionControl.BLOCK
                 )
-            await until(lambda: a.counters.received >= 5001, within=30)
+
+        try:
+            await asyncio.to_thread(flood)
+            # each one decoded, or dropped before the loop because 4,096 were already waiting for it
+            await until(lambda: a.counters.received + a.counters.overflow >= 5001, within=30)
         finally:
             await asyncio.to_thread(raw.close)
-        assert a.counters.evicted >= 5000 - 512 and len(a._pending) <= 513
+        assert a.counters.evicted + a.counters.overflow >= 5000 - 512 and len(a._pending) <= 513
         (got,) = await _messages(a.open("team", "real~1"), 1)
         assert isinstance(got, Done) and got.sender == "b"
 

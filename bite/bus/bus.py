@@ -23,6 +23,7 @@ from __future__ import annotations
 import asyncio
 import collections
 import contextlib
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -55,6 +56,7 @@ _log = structlog.get_logger("bite.bus")
 SETTLE = 0.1  # seconds a vanished token waits before it counts (see Bus._settled)
 CONFIRM_DELAY = 0.3  # seconds after reconnecting before asking who is alive
 CONFIRM_TRIES = 100  # bounded: about 30 s of tries (the outage ride-through gives up sooner)
+ALIVE_PENDING = 4096  # liveliness events waiting for the loop; beyond, dropped and membership asked anew
 PUBLISHER_SETTLE = 1.0  # seconds before a new publisher's matching status is trusted to skip a put (see Bus._put)
 
 
@@ -77,6 +79,8 @@ class BusCounters:
     duplicates: int = 0  # copies received again that were already here (dropped)
     stale: int = 0  # facts of an inform that came late, under a newer value from the same sender
     errors: int = 0  # messages whose handling raised (counted, logged, skipped)
+    unheard: int = 0  # puts skipped while no subscriber matched (decision records; still counted as sent)
+    members_dropped: int = 0  # liveliness events the relay dropped (the loop lagged); membership asked anew
     by_tag: dict[str, int] = field(default_factory=dict)  # coordination messages sent, by type
     received_by_tag: dict[str, int] = field(default_factory=dict)  # decision messages decoded, by type
 
@@ -90,17 +94,19 @@ class _Heard:
     has passed; then its status is read once, and the listener keeps it from there.
     """
 
-    __slots__ = ("_pub", "heard", "listener", "settle_at")
+    __slots__ = ("_lock", "_pub", "heard", "listener", "settle_at")
 
     def __init__(self, pub: zenoh.Publisher) -> None:
         self._pub: Any = pub  # Any: the stub says its matching status is a bool (it has .matching) and
         # leaves undeclare untyped
+        self._lock = threading.Lock()  # the one read and the listener's news never cross
         self.heard: bool | None = None  # None: not read yet
         self.settle_at = time.monotonic() + PUBLISHER_SETTLE
         self.listener: Any = pub.declare_matching_listener(self._changed)
 
     def _changed(self, status: Any) -> None:  # on zenoh's thread
-        self.heard = bool(status.matching)
+        with self._lock:
+            self.heard = bool(status.matching)
 
     def now(self) -> bool:
         """Whether a put now may reach a subscriber."""
@@ -108,7 +114,10 @@ class _Heard:
         if heard is None:
             if time.monotonic() < self.settle_at:
                 return True
-            heard = self.heard = bool(self._pub.matching_status.matching)
+            with self._lock:  # a change reported meanwhile is not overwritten by an older read
+                if self.heard is None:
+                    self.heard = bool(self._pub.matching_status.matching)
+                heard = self.heard
         return heard
 
 
@@ -153,6 +162,7 @@ class Bus:
         self.on_link_lost: Callable[[], None] | None = None  # zenoh closed this client's link to its router
         self._held: set[str] = set()  # robots whose token vanished while cut off (still counted alive)
         self._confirm: asyncio.Task[None] | None = None
+        self._resync: asyncio.Task[None] | None = None  # a membership query after dropped liveliness events
         self._leaving: dict[str, None] = {}  # tokens that vanished, applied once zenoh has settled
         self._settle: asyncio.TimerHandle | None = None
         self.rounds = Rounds()  # collected on zenoh's side, handed to the loop whole
@@ -211,7 +221,8 @@ class Bus:
         # zenoh says when this client's transport to its router closes, even if it reconnects at once
         self._entities.append(s.info.declare_transport_events_listener(partial(self._transport_event, loop)))
         # liveliness and states through relays too: no reader thread of ours waits (and wakes) for them
-        alive = s.liveliness().declare_subscriber(self.keys.alive_all(), Relay(loop, self._on_alive), history=True)
+        relay = Relay(loop, self._on_alive, max_pending=ALIVE_PENDING, on_drop=partial(self._alive_dropped, loop))
+        alive = s.liveliness().declare_subscriber(self.keys.alive_all(), relay, history=True)
         self._entities.append(alive)
         if monitor_states and self._hub is not None:
             self._hub.watch_states(self)
@@ -272,6 +283,8 @@ class Bus:
             self._claim.close()
         if self._confirm is not None:
             self._confirm.cancel()
+        if self._resync is not None:
+            self._resync.cancel()
         if self._settle is not None:
             self._settle.cancel()
         for ch in list(self._channels.values()):
@@ -360,6 +373,8 @@ class Bus:
                 pub, heard = fix
                 if heard is None or heard.now():
                     pub.put(data, attachment=attachment)
+                else:
+                    self.counters.unheard += 1
                 return
             prio = zenoh.Priority.DATA_HIGH if high else zenoh.Priority.DATA_LOW
             congestion = zenoh.CongestionControl.BLOCK if high else zenoh.CongestionControl.DROP
@@ -513,6 +528,8 @@ class Bus:
         elif mine:
             keep = [i for i in range(len(msgs)) if i not in mine]
             msgs, pairs, digests = [msgs[i] for i in keep], [pairs[i] for i in keep], [digests[i] for i in keep]
+        if not msgs:
+            return 0  # only its own messages: nothing to take, no one to wake
         ch = self._channels.get(run.instance)
         if (
             ch is None
@@ -586,7 +603,41 @@ class Bus:
             if held:
                 self._on_team(held)
 
+    def _alive_dropped(self, loop: asyncio.AbstractEventLoop, n: int) -> None:  # on zenoh's thread
+        with contextlib.suppress(RuntimeError):  # the loop is closed
+            loop.call_soon_threadsafe(self._members_lost_track, n)
+
+    def _members_lost_track(self, n: int) -> None:
+        """Liveliness events were dropped (the loop lagged behind a burst): ask zenoh who is alive."""
+        self.counters.members_dropped += n
+        _log.warning("liveliness_events_dropped", dropped=n, total=self.counters.members_dropped)
+        if self._resync is None and self._session is not None:
+            self._resync = asyncio.get_running_loop().create_task(self._ask_members())
+
+    async def _ask_members(self) -> None:
+        """Make membership what a liveliness query says: robots present join, the others vanish."""
+        try:
+            present = await asyncio.to_thread(self._present_robots)
+        except zenoh.ZError as exc:
+            _log.warning("members_query_failed", error=str(exc))
+            return
+        finally:
+            self._resync = None
+        if self._session is None:
+            return
+        now = time.monotonic()
+        alive = self.membership.alive()
+        for robot in sorted(present - alive):
+            self._leaving.pop(robot, None)
+            self.membership.update(robot, True)
+        for robot in sorted(alive - present):
+            self._vanished(robot, now)
+        if present != alive:
+            self._notify_channels()
+
     def _on_alive(self, batch: list[Received]) -> None:
+        if self._session is None:
+            return  # handed over after close
         back: float | None = None  # the earliest a teammate that came back had vanished
         now = time.monotonic()
         returned = changed = False

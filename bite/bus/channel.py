@@ -111,7 +111,14 @@ class BusChannel:
     def expect(self, kind: type[Message], senders: set[str]) -> None:
         """The next receives wait for one ``kind`` message from each of ``senders``: collect them
         on zenoh's side and wake the loop once, when all are in (or membership changes)."""
-        if self.closed or self._bus._at_home(senders):
+        if self.closed:
+            return
+        bus = self._bus
+        if bus._at_home(senders):  # no round: and one an earlier step left open would only hold things up
+            if bus.rounds.open:
+                held = bus.rounds.release(self.ichunk)
+                if held:
+                    bus._on_team(held)
             return
         tag, step = message_tag(kind)
         waiting = {s for s in senders if (tag, s) not in self.seen}

@@ -39,12 +39,15 @@ class Claim:
         self.others: set[str] = set()
         self.lost_to: str | None = None
         self._on_conflict = on_conflict
+        self._closed = False
         self._sub: Any = session.liveliness().declare_subscriber(
             keys.claims(robot), Relay(loop, self._on_claims), history=True
         )
         self._token: Any = session.liveliness().declare_token(keys.claim(robot, self.mark))
 
     def _on_claims(self, batch: list[Received]) -> None:
+        if self._closed:
+            return  # handed over after close
         for key, _payload, deleted, _ in batch:
             mark = key.rsplit("/", 1)[-1]
             if mark == self.mark:
@@ -57,6 +60,7 @@ class Claim:
 
     def close(self) -> None:
         """Withdraw the claim and stop watching (idempotent)."""
+        self._closed = True
         for entity in (self._token, self._sub):
             try:
                 entity.undeclare()

@@ -49,7 +49,7 @@ from typing import TYPE_CHECKING, Any
 import structlog
 import zenoh
 
-from ..errors import DuplicateRobotError, WireError
+from ..errors import DuplicateRobotError
 from .bridge import Received
 from .messages import Inform, Message
 from .resend import RESENT
@@ -324,7 +324,7 @@ class Hub:
             item: Received = (key, data, False, extra)
             to = self._recipient(key)
             msg = self._checked(sender, key, data) if to is None and remote else None
-            if msg is not None and run is not None and run.joins(msg):
+            if msg is not None and run is not None and run.joins(sender, msg):
                 run.add(sender, msg, item)
                 continue
             if run is not None:
@@ -350,8 +350,8 @@ class Hub:
             return None
         try:
             msg = sender.codec.decode(data)
-        except WireError:
-            return None
+        except Exception:  # malformed (WireError), or a codec of the member's own that raised: each bus's
+            return None  # own dispatch then counts it, one message at a time
         if msg.sender != parsed.robot or isinstance(msg, Inform):
             return None
         return msg
@@ -374,8 +374,8 @@ class Hub:
         if parsed is not None:
             try:
                 msg = codec.decode(data)
-            except WireError:
-                pass
+            except Exception:  # each bus's own dispatch counts it (see _checked)
+                msg = None
             if msg is not None and msg.sender != parsed.robot:
                 msg = None
         for bus in targets:
@@ -408,8 +408,10 @@ class Run:
         self.resent = False
         self.add(sender, msg, item)
 
-    def joins(self, msg: Message) -> bool:
-        return msg.instance == self.instance and type(msg) is self.type
+    def joins(self, sender: Bus, msg: Message) -> bool:
+        """Whether ``sender``'s ``msg`` continues this run: same instance, type and codec (a member
+        with a codec of its own decodes for itself, with its own cap)."""
+        return msg.instance == self.instance and type(msg) is self.type and sender.codec is self.codec
 
     def add(self, sender: Bus, msg: Message, item: Received) -> None:
         self.of.setdefault(sender, []).append(len(self.msgs))
