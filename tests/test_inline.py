@@ -113,6 +113,21 @@ def _first(ctx: InteractionContext) -> DecideResult:
 WAITS = single_step("waits", "decide", _Waits, talks=False, timeout=0.05, fallback=_first, doc="waits")
 
 
+def _count_nested_runs(monkeypatch) -> list[str]:  # type: ignore[no-untyped-def]
+    """The protocols of every InteractionRun built from now on (the nested runs), in order."""
+    from bite.kernel import run as run_module
+
+    built: list[str] = []
+    real = run_module.InteractionRun.__init__
+
+    def counting(self, interaction, ctx, services, *, depth):  # type: ignore[no-untyped-def]
+        built.append(interaction.name)
+        real(self, interaction, ctx, services, depth=depth)
+
+    monkeypatch.setattr(run_module.InteractionRun, "__init__", counting)
+    return built
+
+
 async def test_a_one_step_protocol_that_waits_is_still_bounded_by_its_timeout() -> None:
     """Run inline, a one-step protocol past its timeout fails over to its fallback, as a nested run did."""
     g = BehaviorGraph([B("s", team=True, next=["x", "y"], points={"decide": "w"}), B("x"), B("y")], "s")
@@ -153,16 +168,7 @@ async def test_a_listener_to_nested_stacks_still_sees_the_one_step_run() -> None
 
 async def test_s1_picks_its_caller_without_a_nested_run(monkeypatch) -> None:  # type: ignore[no-untyped-def]
     """S1's caller comes from SF2's rule computed on the spot: one interaction run per member, not two."""
-    from bite.kernel import run as run_module
-
-    built: list[str] = []
-    real = run_module.InteractionRun.__init__
-
-    def counting(self, interaction, ctx, services, *, depth):  # type: ignore[no-untyped-def]
-        built.append(interaction.name)
-        real(self, interaction, ctx, services, depth=depth)
-
-    monkeypatch.setattr(run_module.InteractionRun, "__init__", counting)
+    built = _count_nested_runs(monkeypatch)
     g = BehaviorGraph([B("s", team=True, next=["x", "y"], points={"decide": "S1"}), B("x"), B("y")], "s")
     robots = ["a", "b", "c"]
     rec = Recorder()
@@ -251,16 +257,7 @@ def test_chains_of_steps_are_recognised_and_others_are_not() -> None:
 async def test_a_chain_run_in_place_commits_what_the_nested_run_commits(monkeypatch) -> None:  # type: ignore[no-untyped-def]
     """SF8 among three robots gives the same winners whether it runs in place or nested (an
     observer of nested stacks forces the nested run), and in place builds no InteractionRun."""
-    from bite.kernel import run as run_module
-
-    built: list[str] = []
-    real = run_module.InteractionRun.__init__
-
-    def counting(self, interaction, ctx, services, *, depth):  # type: ignore[no-untyped-def]
-        built.append(interaction.name)
-        real(self, interaction, ctx, services, depth=depth)
-
-    monkeypatch.setattr(run_module.InteractionRun, "__init__", counting)
+    built = _count_nested_runs(monkeypatch)
     g = BehaviorGraph([B("s", team=True, next=["x", "y"], points={"decide": "SF8"}), B("x"), B("y")], "s")
     robots = ["a", "b", "c"]
 
