@@ -398,3 +398,41 @@ async def test_a_round_left_open_for_a_teammate_elsewhere_is_released_by_a_step_
         assert not a.rounds.open
     finally:
         await asyncio.gather(a.close(), b.close(), c.close())
+
+
+PROTOCOLS = ["SF1", "SF2", "SF3", "SF4", "SF5", "SF6", "SF7", "SF8", "SF9", "S1", "S2", "S3"]
+
+
+@pytest.mark.parametrize("protocol", PROTOCOLS)
+async def test_every_protocol_agrees_among_sharing_buses_and_buses_of_their_own(
+    router: tuple[str, ...], protocol: str
+) -> None:
+    """Three members in the hub and two with sessions of their own: every built-in protocol
+    commits one result at every member, twice, without a fallback (runs, rounds and the
+    message-by-message path all in play)."""
+    robots = ["a", "b", "c", "d", "e"]
+    buses = [Bus("every", r, BusConfig(connect=router, share_session=i < 3)) for i, r in enumerate(robots)]
+    await started(*buses)
+    obs = Results()
+    try:
+        controls = [
+            Control(
+                point_graph(protocol),
+                TeamHierarchy(robots),
+                r,
+                resolve=Library(),
+                atomic=Instant,
+                channels=b,
+                observer=obs,
+                alive=b.alive,
+            )
+            for r, b in zip(robots, buses, strict=True)
+        ]
+        for _ in range(2):
+            obs.results.clear()
+            async with asyncio.timeout(20):
+                await asyncio.gather(*(c.run() for c in controls))
+            assert {r: o for r, (_, o) in obs.results.items()} == dict.fromkeys(robots, "ok")
+            assert len({str(res) for res, _ in obs.results.values()}) == 1
+    finally:
+        await asyncio.gather(*(b.close() for b in buses))
