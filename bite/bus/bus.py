@@ -541,9 +541,8 @@ class Bus:
             for i, (key, data, _, extra) in enumerate(run.items):
                 if i in mine:
                     continue
-                parsed = self.keys.parse_team(key) if run.codec is self.codec else None
-                if parsed is not None:
-                    self._take(parsed, run.msgs[i], key, data, extra)
+                if run.codec is self.codec:
+                    self._take(run.keys[i], run.msgs[i], key, data, extra)
                 else:
                     self._on_team([run.items[i]])
             return len(msgs)

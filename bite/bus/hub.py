@@ -51,6 +51,7 @@ import zenoh
 
 from ..errors import DuplicateRobotError
 from .bridge import Received
+from .keyexpr import TeamKey
 from .messages import Inform, Message
 from .resend import RESENT
 from .session import BusConfig, close_session, open_session
@@ -94,16 +95,18 @@ async def join(mission: str, config: BusConfig) -> Hub:
     if hub is None:
         hub = _hubs[key] = Hub(loop, key, config)
     hub.refs += 1
+    opened = False
     try:
         async with hub.opening:
             if hub.session is None:
                 hub.session = await asyncio.to_thread(open_session, config)
                 _log.info("hub_opened", mission=mission, endpoints=list(config.connect))
-    except BaseException:
-        hub.refs -= 1
-        if hub.refs == 0 and hub.session is None and _hubs.get(key) is hub:
-            del _hubs[key]
-        raise
+        opened = True
+    finally:
+        if not opened:  # it failed, or this caller was cancelled waiting: its reference goes
+            hub.refs -= 1
+            if hub.refs == 0 and hub.session is None and _hubs.get(key) is hub:
+                del _hubs[key]
     return hub
 
 
@@ -323,18 +326,19 @@ class Hub:
                 continue
             item: Received = (key, data, False, extra)
             to = self._recipient(key)
-            msg = self._checked(sender, key, data) if to is None and remote else None
-            if msg is not None and run is not None and run.joins(sender, msg):
-                run.add(sender, msg, item)
+            good = self._decoded(sender, key, data)
+            runs = good is not None and to is None and remote and not isinstance(good[1], Inform)
+            if good is not None and runs and run is not None and run.joins(sender, good[1]):
+                run.add(sender, *good, item)
                 continue
             if run is not None:
                 self._hand_run(run)
                 run = None
-            if msg is not None:
-                run = Run(sender, msg, item)
+            if good is not None and runs:
+                run = Run(sender, *good, item)
                 continue
             targets = members.values() if to is None else [b for b in (members.get(to),) if b is not None]
-            self._hand(sender, item, targets, remote)
+            self._hand(sender, item, targets, remote, good)
         if run is not None:
             self._hand_run(run)
         for bus, batch in states.items():
@@ -342,50 +346,40 @@ class Hub:
             if watchers.get(bus._me) is bus:
                 bus._on_states(batch)
 
-    def _checked(self, sender: Bus, key: str, data: bytes) -> Message | None:
-        """A member's message to all, decoded, if it can join a run: well formed, its sender the
-        one its key names, not an inform (each bus orders informs itself), not a copy sent again."""
+    def _decoded(self, sender: Bus, key: str, data: bytes) -> tuple[TeamKey, Message] | None:
+        """A member's team message parsed and decoded once for all its recipients; None when it
+        is malformed, its sender is not the one its key names, or a codec of the member's own
+        raised: each bus's own dispatch then counts it, one message at a time."""
         parsed = self.keys.parse_team(key)
         if parsed is None:
             return None
         try:
             msg = sender.codec.decode(data)
-        except Exception:  # malformed (WireError), or a codec of the member's own that raised: each bus's
-            return None  # own dispatch then counts it, one message at a time
-        if msg.sender != parsed.robot or isinstance(msg, Inform):
+        except Exception:  # WireError, or whatever a member's own codec raises
             return None
-        return msg
+        return (parsed, msg) if msg.sender == parsed.robot else None
 
     def _hand_run(self, run: Run) -> None:
         """A run of messages to every member: each takes it whole (its own messages left out)."""
         for bus in self._members.values():
             self.local += bus._take_run(run)
 
-    def _hand(self, sender: Bus, item: Received, targets: Iterable[Bus], remote: bool) -> None:
-        """One member's team message to the members it is for, in Python: parsed, decoded and
-        checked once for all of them (each bus's own dispatch when it is malformed or spoofed, so
-        each counts it as it would have from zenoh). No round sorting: this runs on the loop, so a
-        round's messages put in one turn of it reach their receivers together anyway; each one
-        still strikes its sender off its receiver's round (:meth:`Rounds.passed`)."""
+    def _hand(
+        self, sender: Bus, item: Received, targets: Iterable[Bus], remote: bool, good: tuple[TeamKey, Message] | None
+    ) -> None:
+        """One member's team message (``good``: as :meth:`_decoded` made it) to the members it is
+        for, in Python. No round sorting: this runs on the loop, so a round's messages put in one
+        turn of it reach their receivers together anyway; each one still strikes its sender off
+        its receiver's round (:meth:`Rounds.passed`)."""
         key, data, _, extra = item
-        parsed = self.keys.parse_team(key)
-        codec = sender.codec
-        msg: Message | None = None
-        if parsed is not None:
-            try:
-                msg = codec.decode(data)
-            except Exception:  # each bus's own dispatch counts it (see _checked)
-                msg = None
-            if msg is not None and msg.sender != parsed.robot:
-                msg = None
         for bus in targets:
             if bus is sender and remote:
                 continue
             self.local += 1
-            if msg is None or parsed is None or bus.codec is not codec or (parsed.to and parsed.to != bus._me):
+            if good is None or bus.codec is not sender.codec or (good[0].to and good[0].to != bus._me):
                 bus._on_team([item])
             else:
-                bus._take(parsed, msg, key, data, extra)
+                bus._take(*good, key, data, extra)
 
 
 class Run:
@@ -393,29 +387,31 @@ class Run:
     (typically a round: every member's vote), each decoded once, handed to every member in one
     call (:meth:`Bus._take_run`) instead of one per message and member."""
 
-    __slots__ = ("codec", "digests", "instance", "items", "msgs", "of", "pairs", "resent", "tag", "type")
+    __slots__ = ("codec", "digests", "instance", "items", "keys", "msgs", "of", "pairs", "resent", "tag", "type")
 
-    def __init__(self, sender: Bus, msg: Message, item: Received) -> None:
+    def __init__(self, sender: Bus, parsed: TeamKey, msg: Message, item: Received) -> None:
         self.instance = msg.instance
         self.type = type(msg)
         self.tag = str(self.type.__struct_config__.tag)
         self.codec = sender.codec
         self.of: dict[Bus, list[int]] = {}  # the indices of each sender's messages
         self.msgs: list[Message] = []
+        self.keys: list[TeamKey] = []  # each message's key, parsed
         self.items: list[Received] = []
         self.pairs: list[tuple[str, str]] = []  # (tag, sender): what the channel has seen
         self.digests: list[int] = []
         self.resent = False
-        self.add(sender, msg, item)
+        self.add(sender, parsed, msg, item)
 
     def joins(self, sender: Bus, msg: Message) -> bool:
         """Whether ``sender``'s ``msg`` continues this run: same instance, type and codec (a member
         with a codec of its own decodes for itself, with its own cap)."""
         return msg.instance == self.instance and type(msg) is self.type and sender.codec is self.codec
 
-    def add(self, sender: Bus, msg: Message, item: Received) -> None:
+    def add(self, sender: Bus, parsed: TeamKey, msg: Message, item: Received) -> None:
         self.of.setdefault(sender, []).append(len(self.msgs))
         self.msgs.append(msg)
+        self.keys.append(parsed)
         self.items.append(item)
         self.pairs.append((self.tag, msg.sender))
         self.digests.append(hash(item[1]))
