@@ -34,6 +34,24 @@ class Results(Observer):
             self.results[control.me] = (ctx.result, outcome)
 
 
+def point_control(protocol: str, team: list[str], robot: str, bus: Any, observer: Observer, **kw: Any) -> Control:
+    """``robot``'s Control over ``bus`` for the smallest graph with one point bound to
+    ``protocol`` (the benchmarks' :func:`~bench.decisions.point_graph`), behaviors ending at once."""
+    from bench.decisions import Instant, point_graph
+
+    kw.setdefault("resolve", Library())
+    return Control(
+        point_graph(protocol),
+        TeamHierarchy(team),
+        robot,
+        atomic=Instant,
+        channels=bus,
+        observer=observer,
+        alive=bus.alive,
+        **kw,
+    )
+
+
 def B(name: str, **kw: Any) -> Behavior:
     """A behavior with conditions given as text and points as {kind: protocol}."""
     for field in ("when", "until"):

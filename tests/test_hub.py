@@ -8,23 +8,22 @@ import pytest
 import zenoh
 from structlog.testing import capture_logs
 
-from bench.decisions import Instant, point_graph
 from bite.bus import Bus, BusConfig, Codec, Keys, RobotState
 from bite.bus.hub import hubs, shares
 from bite.bus.session import live_sessions
 from bite.bus.shared import MEMO, SharedCodec, SharedKeys
 from bite.errors import DuplicateRobotError, WireError
-from bite.interactions import Library
+from bite.interactions import BUILTIN
 from bite.interactions.s1 import Ballot
 from bite.interactions.s3 import Done
 from bite.interactions.sf8 import Vote
-from bite.kernel import Control, MembersChanged, TeamHierarchy
+from bite.kernel import MembersChanged
 from bite.spec import load_team
 from bite.team import run_team, team_config
 
 from aibo_helpers import until
 from conftest import FORMATION, raw_session
-from kernel_helpers import Results
+from kernel_helpers import Results, point_control
 
 
 async def next_message(ch):  # type: ignore[no-untyped-def]
@@ -231,35 +230,27 @@ async def test_states_reach_every_monitor_once_through_the_hub(router: tuple[str
         await asyncio.gather(a.close(), b.close(), c.close())
 
 
-async def test_sf8_among_three_sharing_buses_and_a_separate_one_agrees(router: tuple[str, ...]) -> None:
-    """An all-to-all SF8 vote among three buses on one session and one on its own commits one result."""
-    robots = ["a", "b", "c", "d"]
-    shared = BusConfig(connect=router, share_session=True)
-    buses = [Bus("vote", r, shared) for r in robots[:3]] + [Bus("vote", "d", BusConfig(connect=router))]
+async def _agree(router: tuple[str, ...], protocol: str, robots: list[str], sharing: int, runs: int) -> None:
+    """The first ``sharing`` of ``robots`` on one session, the rest on their own: every run of a
+    point bound to ``protocol`` commits one result at every member, without a fallback."""
+    buses = [Bus("vote", r, BusConfig(connect=router, share_session=i < sharing)) for i, r in enumerate(robots)]
     await started(*buses)
     obs = Results()
     try:
-        controls = [
-            Control(
-                point_graph("SF8"),
-                TeamHierarchy(robots),
-                r,
-                resolve=Library(),
-                atomic=Instant,
-                channels=b,
-                observer=obs,
-                alive=b.alive,
-            )
-            for r, b in zip(robots, buses, strict=True)
-        ]
-        for _ in range(3):  # the point anew each run, under a new instance
+        controls = [point_control(protocol, robots, r, b, obs) for r, b in zip(robots, buses, strict=True)]
+        for _ in range(runs):  # the point anew each run, under a new instance
             obs.results.clear()
-            async with asyncio.timeout(15):
+            async with asyncio.timeout(20):
                 await asyncio.gather(*(c.run() for c in controls))
             assert {r: o for r, (_, o) in obs.results.items()} == dict.fromkeys(robots, "ok")
             assert len({str(res) for res, _ in obs.results.values()}) == 1
     finally:
         await asyncio.gather(*(b.close() for b in buses))
+
+
+async def test_sf8_among_three_sharing_buses_and_a_separate_one_agrees(router: tuple[str, ...]) -> None:
+    """An all-to-all SF8 vote among three buses on one session and one on its own commits one result."""
+    await _agree(router, "SF8", ["a", "b", "c", "d"], sharing=3, runs=3)
 
 
 async def test_the_in_process_team_of_run_team_shares_one_session() -> None:
@@ -400,39 +391,11 @@ async def test_a_round_left_open_for_a_teammate_elsewhere_is_released_by_a_step_
         await asyncio.gather(a.close(), b.close(), c.close())
 
 
-PROTOCOLS = ["SF1", "SF2", "SF3", "SF4", "SF5", "SF6", "SF7", "SF8", "SF9", "S1", "S2", "S3"]
-
-
-@pytest.mark.parametrize("protocol", PROTOCOLS)
+@pytest.mark.parametrize("protocol", sorted(BUILTIN))
 async def test_every_protocol_agrees_among_sharing_buses_and_buses_of_their_own(
     router: tuple[str, ...], protocol: str
 ) -> None:
     """Three members in the hub and two with sessions of their own: every built-in protocol
     commits one result at every member, twice, without a fallback (runs, rounds and the
     message-by-message path all in play)."""
-    robots = ["a", "b", "c", "d", "e"]
-    buses = [Bus("every", r, BusConfig(connect=router, share_session=i < 3)) for i, r in enumerate(robots)]
-    await started(*buses)
-    obs = Results()
-    try:
-        controls = [
-            Control(
-                point_graph(protocol),
-                TeamHierarchy(robots),
-                r,
-                resolve=Library(),
-                atomic=Instant,
-                channels=b,
-                observer=obs,
-                alive=b.alive,
-            )
-            for r, b in zip(robots, buses, strict=True)
-        ]
-        for _ in range(2):
-            obs.results.clear()
-            async with asyncio.timeout(20):
-                await asyncio.gather(*(c.run() for c in controls))
-            assert {r: o for r, (_, o) in obs.results.items()} == dict.fromkeys(robots, "ok")
-            assert len({str(res) for res, _ in obs.results.values()}) == 1
-    finally:
-        await asyncio.gather(*(b.close() for b in buses))
+    await _agree(router, protocol, ["a", "b", "c", "d", "e"], sharing=3, runs=2)

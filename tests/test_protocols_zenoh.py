@@ -6,12 +6,11 @@ import asyncio
 
 import pytest
 
-from bench.decisions import Instant, point_graph
 from bite.bus import Bus, BusConfig
 from bite.interactions import BUILTIN, Library, load
-from bite.kernel import Control, TeamHierarchy
+from bite.kernel import Control
 
-from kernel_helpers import Results
+from kernel_helpers import Results, point_control
 
 ROBOTS = ["a", "b", "c"]
 
@@ -27,18 +26,7 @@ async def test_protocol_agrees_over_zenoh(protocol: str, router: tuple[str, ...]
         obs = Results()
         attrs = {"a": {"color": "pink"}, "b": {"color": "blue"}, "c": {"color": "yellow"}}
         controls = [
-            Control(
-                point_graph(protocol),
-                TeamHierarchy(ROBOTS),
-                r,
-                resolve=Library(),
-                atomic=Instant,
-                channels=b,
-                observer=obs,
-                alive=b.alive,
-                attributes=attrs,
-            )
-            for r, b in zip(ROBOTS, buses, strict=True)
+            point_control(protocol, ROBOTS, r, b, obs, attributes=attrs) for r, b in zip(ROBOTS, buses, strict=True)
         ]
         async with asyncio.timeout(15):
             await asyncio.gather(*(c.run() for c in controls))
@@ -72,17 +60,8 @@ async def _team(router: tuple[str, ...]) -> list[Bus]:
 
 def _control(protocol: str, robot: str, bus: Bus, obs: Results) -> Control:
     attrs = {"a": {"color": "pink"}, "b": {"color": "blue"}, "c": {"color": "yellow"}}
-    lib = Library({protocol: 1.0, "SF2": 1.0})
-    return Control(
-        point_graph(protocol),
-        TeamHierarchy(ROBOTS),
-        robot,
-        resolve=lib,
-        atomic=Instant,
-        channels=bus,
-        observer=obs,
-        alive=bus.alive,
-        attributes=attrs,
+    return point_control(
+        protocol, ROBOTS, robot, bus, obs, resolve=Library({protocol: 1.0, "SF2": 1.0}), attributes=attrs
     )
 
 
