@@ -250,11 +250,10 @@ async def test_channel_keeps_order_bound_and_wakes_its_receiver() -> None:
 
 
 async def test_decision_records_skip_zenoh_while_unheard_and_reach_a_monitor_that_comes(
-    router: tuple[str, ...], monkeypatch: pytest.MonkeyPatch
+    router: tuple[str, ...],
 ) -> None:
     """No subscriber: once the publisher settled, a record is not put; a monitor that subscribes
     later is reported by zenoh's matching listener, and gets the next record."""
-    monkeypatch.setattr(bus_module, "PUBLISHER_SETTLE", 0.1)
 
     def record(n: int) -> DecisionRecord:
         return DecisionRecord(
@@ -265,7 +264,7 @@ async def test_decision_records_skip_zenoh_while_unheard_and_reach_a_monitor_tha
         a.publish_decision(record(1))  # before it settles: put, as zenoh would
         [heard] = [h for _, h in a._publishers.values() if h is not None]
         assert heard.now()
-        await asyncio.sleep(0.2)
+        heard.settle_at = 0.0  # as if its first second had passed
         a.publish_decision(record(2))
         assert heard.heard is False  # read once, after it settled: no one subscribes
         got: list[str] = []

@@ -330,7 +330,7 @@ async def test_a_run_waits_in_pending_for_a_channel_not_open_yet(router: tuple[s
         await ch_a.send(Vote(sender="a", choice="x", candidates=["x"]))
         await ch_b.send(Vote(sender="b", choice="y", candidates=["y"]))
         await until(lambda: len(messages(ch_a)) == 2, 5)
-        await asyncio.sleep(0)  # c's share was handed over in the same call
+        # c's share was handed over in the same call, into its pending store
         assert [m.sender for m in messages(c.open("team", "v~decide~2"))] == ["a", "b"]
         assert c.counters.received == 2
     finally:
