@@ -166,20 +166,6 @@ async def test_informs_reach_the_world_model_callback(router: tuple[str, ...]) -
         assert heard["b"][0].facts == {"progress": 3000} and heard["a"] == []
 
 
-async def test_membership_follows_liveliness(router: tuple[str, ...]) -> None:
-    """A robot appears when its bus starts and disappears when it closes."""
-    cfg = BusConfig(connect=router)
-    async with Bus("m", "a", cfg) as a:
-        events: list[tuple[str, bool]] = []
-        a.membership.subscribe(lambda r, j: events.append((r, j)))
-        b = Bus("m", "b", cfg)
-        await b.start()
-        assert await a.membership.wait_for({"b"}, 5) == frozenset()
-        await b.close()
-        await until(lambda: "b" not in a.alive())
-        assert [e for e in events if e[0] == "b"] == [("b", True), ("b", False)]
-
-
 async def test_a_robot_cannot_join_twice(router: tuple[str, ...]) -> None:
     """A second agent for a robot id already running is refused: at start, or by its later claim."""
     from bite.errors import DuplicateRobotError
@@ -281,17 +267,6 @@ async def test_decision_records_skip_zenoh_while_unheard_and_reach_a_monitor_tha
         finally:
             sub.undeclare()
             await asyncio.to_thread(monitor.close)
-
-
-async def test_dropped_liveliness_events_make_the_bus_ask_who_is_alive(router: tuple[str, ...]) -> None:
-    """When the relay drops liveliness events (the loop lagged), a query puts membership right."""
-    cfg = BusConfig(connect=router)
-    async with Bus("m", "a", cfg) as a, Bus("m", "b", cfg):
-        assert await a.membership.wait_for({"b"}, 5) == frozenset()
-        a.membership.update("b", False)  # as if b's arrival had been among the dropped events
-        a._members_lost_track(1)
-        assert await a.membership.wait_for({"b"}, 5) == frozenset()
-        assert a.counters.members_dropped == 1
 
 
 def test_a_matching_change_during_the_first_read_is_not_overwritten() -> None:

@@ -42,6 +42,7 @@ from .claim import Claim
 from .hub import Hub, Run, shares
 from .hub import join as join_hub
 from .keyexpr import Keys, TeamKey, chunk
+from .liveliness import ALIVE_PENDING, Liveliness
 from .membership import Membership
 from .messages import Codec, DecisionRecord, Inform, Message, RobotState
 from .pending import Pending
@@ -53,10 +54,6 @@ __all__ = ["Bus", "BusCounters"]
 
 _log = structlog.get_logger("bite.bus")
 
-SETTLE = 0.1  # seconds a vanished token waits before it counts (see Bus._settled)
-CONFIRM_DELAY = 0.3  # seconds after reconnecting before asking who is alive
-CONFIRM_TRIES = 100  # bounded: about 30 s of tries (the outage ride-through gives up sooner)
-ALIVE_PENDING = 4096  # liveliness events waiting for the loop; beyond, dropped and membership asked anew
 PUBLISHER_SETTLE = 1.0  # seconds before a new publisher's matching status is trusted to skip a put (see Bus._put)
 
 
@@ -155,16 +152,10 @@ class Bus:
         self.sent_log = SentLog(resend_keep_s)
         self._inform_order = InformOrder()
         self._inform_seq = time.time_ns()  # increasing across restarts of this robot's agent
-        self._gone_at: dict[str, float] = {}  # teammates whose token vanished, since when (monotonic)
-        self.cut_off = False  # this client lost its router: membership is held as it was
         self.on_cut_off: Callable[[bool], None] | None = None
         self.on_vanish: Callable[[str], None] | None = None  # a token vanished (before it settles)
         self.on_link_lost: Callable[[], None] | None = None  # zenoh closed this client's link to its router
-        self._held: set[str] = set()  # robots whose token vanished while cut off (still counted alive)
-        self._confirm: asyncio.Task[None] | None = None
-        self._resync: asyncio.Task[None] | None = None  # a membership query after dropped liveliness events
-        self._leaving: dict[str, None] = {}  # tokens that vanished, applied once zenoh has settled
-        self._settle: asyncio.TimerHandle | None = None
+        self.liveliness = Liveliness(self)  # tokens lost and back, this client cut off (bite.bus.liveliness)
         self.rounds = Rounds()  # collected on zenoh's side, handed to the loop whole
         self._closed_ids: collections.OrderedDict[str, None] = collections.OrderedDict()
         self._session: zenoh.Session | None = None
@@ -219,9 +210,10 @@ class Bus:
             for expr in self.keys.heard_by(self.robot):
                 self._entities.append(s.declare_subscriber(expr, self._relay))
         # zenoh says when this client's transport to its router closes, even if it reconnects at once
-        self._entities.append(s.info.declare_transport_events_listener(partial(self._transport_event, loop)))
+        self._entities.append(s.info.declare_transport_events_listener(partial(self.liveliness.transport_thread, loop)))
         # liveliness and states through relays too: no reader thread of ours waits (and wakes) for them
-        relay = Relay(loop, self._on_alive, max_pending=ALIVE_PENDING, on_drop=partial(self._alive_dropped, loop))
+        live = self.liveliness
+        relay = Relay(loop, live.on_alive, max_pending=ALIVE_PENDING, on_drop=partial(live.dropped_thread, loop))
         alive = s.liveliness().declare_subscriber(self.keys.alive_all(), relay, history=True)
         self._entities.append(alive)
         if monitor_states and self._hub is not None:
@@ -266,6 +258,12 @@ class Bus:
             raise ClosedError("the bus is closed")
         return self._session
 
+    @property
+    def cut_off(self) -> bool:
+        """True while this client has lost its router: membership is held as it was
+        (:mod:`bite.bus.liveliness`)."""
+        return self.liveliness.cut_off
+
     def _present(self, key: str) -> bool:
         """True when some session already holds liveliness token ``key`` (blocking, bounded)."""
         assert self._session is not None
@@ -281,12 +279,7 @@ class Bus:
             self._hub.detach(self)
         if self._claim is not None:
             self._claim.close()
-        if self._confirm is not None:
-            self._confirm.cancel()
-        if self._resync is not None:
-            self._resync.cancel()
-        if self._settle is not None:
-            self._settle.cancel()
+        self.liveliness.close()
         for ch in list(self._channels.values()):
             ch.closed = True
         try:
@@ -602,84 +595,6 @@ class Bus:
             if held:
                 self._on_team(held)
 
-    def _alive_dropped(self, loop: asyncio.AbstractEventLoop, n: int) -> None:  # on zenoh's thread
-        with contextlib.suppress(RuntimeError):  # the loop is closed
-            loop.call_soon_threadsafe(self._members_lost_track, n)
-
-    def _members_lost_track(self, n: int) -> None:
-        """Liveliness events were dropped (the loop lagged behind a burst): ask zenoh who is alive."""
-        self.counters.members_dropped += n
-        _log.warning("liveliness_events_dropped", dropped=n, total=self.counters.members_dropped)
-        if self._resync is None and self._session is not None:
-            self._resync = asyncio.get_running_loop().create_task(self._ask_members())
-
-    async def _ask_members(self) -> None:
-        """Make membership what a liveliness query says: robots present join, the others vanish."""
-        try:
-            present = await asyncio.to_thread(self._present_robots)
-        except zenoh.ZError as exc:
-            _log.warning("members_query_failed", error=str(exc))
-            return
-        finally:
-            self._resync = None
-        if self._session is None:
-            return
-        now = time.monotonic()
-        alive = self.membership.alive()
-        for robot in sorted(present - alive):
-            self._leaving.pop(robot, None)
-            self.membership.update(robot, True)
-        for robot in sorted(alive - present):
-            self._vanished(robot, now)
-        if present != alive:
-            self._notify_channels()
-
-    def _on_alive(self, batch: list[Received]) -> None:
-        if self._session is None:
-            return  # handed over after close
-        back: float | None = None  # the earliest a teammate that came back had vanished
-        now = time.monotonic()
-        returned = changed = False
-        for key, _, deleted, _ in batch:
-            robot = self.keys.robot_of(key)
-            if robot is None:
-                continue
-            if deleted:
-                if self.membership.has(robot):  # a token never seen present changes nothing
-                    self._vanished(robot, now)
-                continue
-            self._leaving.pop(robot, None)
-            if self.cut_off:
-                self._held.discard(robot)
-                returned = True
-            gone = self._gone_at.pop(robot, None)
-            if gone is not None:
-                back = gone if back is None else min(back, gone)
-            changed |= not self.membership.has(robot)
-            self.membership.update(robot, True)
-        if returned and self._confirm is None:
-            self._confirm = asyncio.get_running_loop().create_task(self._confirm_members())
-        if back is not None and self._session is not None:
-            margin = self.config.lease_ms / 1000 + 1.0  # a cut link is noticed only after the lease
-            n = self.resend(back - margin)
-            _log.info("resent_after_reconnect", messages=n, gone_s=round(now - back, 3))
-        if changed:
-            self._notify_channels()
-
-    def _vanished(self, robot: str, now: float) -> None:
-        """A member's token vanished: it counts after SETTLE (zenoh reports a lost router's tokens a
-        few ms before it drops the router from its list, and a lost router must not look like lost
-        teammates); what this robot sends from now on is sent again if it comes back."""
-        self._leaving[robot] = None
-        if robot != self.robot:
-            self._gone_at.setdefault(robot, now)
-            while len(self._gone_at) > 1024:  # forged tokens under made-up names stay bounded
-                del self._gone_at[next(iter(self._gone_at))]
-            if self.on_vanish is not None:  # even if it comes back within SETTLE
-                self.on_vanish(robot)
-        if self._settle is None:
-            self._settle = asyncio.get_running_loop().call_later(SETTLE, self._settled)
-
     def _notify_channels(self) -> None:
         """Every open channel hears the membership as it is now."""
         alive = self.membership.alive()
@@ -688,77 +603,6 @@ class Bus:
             if held:  # a round cut short: what it holds goes first, then the news
                 self._on_team(held)
             ch.deliver(MembersChanged(alive))
-
-    def _transport_event(self, loop: asyncio.AbstractEventLoop, event: Any) -> None:
-        """On zenoh's thread: a transport opened or closed; a closed one to a router goes to the loop."""
-        if event.kind == zenoh.SampleKind.DELETE and event.transport.whatami == zenoh.WhatAmI.ROUTER:
-            with contextlib.suppress(RuntimeError):  # the loop is closed
-                loop.call_soon_threadsafe(self._link_lost)
-
-    def _link_lost(self) -> None:
-        if self.on_link_lost is not None:
-            self.on_link_lost()
-
-    def _settled(self) -> None:
-        """Apply the tokens that vanished: as lost teammates, or held if this client lost its router."""
-        self._settle = None
-        leaving, self._leaving = list(self._leaving), {}
-        if not leaving:
-            return
-        if self.cut_off or self._disconnected():
-            self._held.update(leaving)  # gone from the router's view, or only from ours: asked later
-            if not self.cut_off:
-                self._set_cut_off(True)
-            return
-        for robot in leaving:
-            self.membership.update(robot, False)
-        self._notify_channels()
-
-    def _disconnected(self) -> bool:
-        """True when this client has no router (zenoh closed the link): its own outage."""
-        if self.config.mode != "client" or self._session is None:
-            return False
-        try:
-            return not self._session.info.routers_zid()
-        except zenoh.ZError:
-            return False
-
-    def _set_cut_off(self, on: bool) -> None:
-        self.cut_off = on
-        _log.warning("router_lost" if on else "router_back", held=sorted(self._held))
-        if self.on_cut_off is not None:
-            self.on_cut_off(on)
-
-    async def _confirm_members(self) -> None:
-        """Back from an outage: ask who is really alive; drop the held robots that are not."""
-        try:
-            for _ in range(CONFIRM_TRIES):
-                await asyncio.sleep(CONFIRM_DELAY)  # tokens still present come back meanwhile
-                if self._session is None or self._disconnected():
-                    continue
-                try:
-                    present = await asyncio.to_thread(self._present_robots)
-                except zenoh.ZError:
-                    continue
-                for robot in sorted(self._held - present):
-                    self.membership.update(robot, False)
-                self._held.clear()
-                self._set_cut_off(False)
-                self._notify_channels()
-                return
-        finally:
-            self._confirm = None
-
-    def _present_robots(self) -> set[str]:
-        assert self._session is not None
-        replies = self._session.liveliness().get(self.keys.alive_all(), timeout=1.0)
-        out: set[str] = set()
-        for r in replies:
-            if r.ok is not None:
-                robot = self.keys.robot_of(str(r.ok.key_expr))
-                if robot is not None:
-                    out.add(robot)
-        return out
 
     def _on_states(self, batch: list[Received]) -> None:
         for key, payload, deleted, _ in batch:

@@ -1,0 +1,60 @@
+"""Liveliness: membership follows the tokens, a vanished one settles first, dropped events are asked anew."""
+
+from __future__ import annotations
+
+import asyncio
+
+from bite.bus import Bus, BusConfig, Inform
+from bite.bus.liveliness import SETTLE
+
+from aibo_helpers import until
+
+
+async def test_membership_follows_liveliness(router: tuple[str, ...]) -> None:
+    """A robot appears when its bus starts and disappears when it closes."""
+    cfg = BusConfig(connect=router)
+    async with Bus("m", "a", cfg) as a:
+        events: list[tuple[str, bool]] = []
+        a.membership.subscribe(lambda r, j: events.append((r, j)))
+        b = Bus("m", "b", cfg)
+        await b.start()
+        assert await a.membership.wait_for({"b"}, 5) == frozenset()
+        await b.close()
+        await until(lambda: "b" not in a.alive())
+        assert [e for e in events if e[0] == "b"] == [("b", True), ("b", False)]
+
+
+async def test_a_token_back_within_the_settle_time_never_counts_as_lost(router: tuple[str, ...]) -> None:
+    """A token that vanishes and is back before it settles: still a member, and it gets again what
+    was sent meanwhile, which its bus hears once."""
+    cfg = BusConfig(connect=router)
+    async with Bus("m", "a", cfg) as a, Bus("m", "b", cfg) as b:
+        assert await a.membership.wait_for({"b"}, 5) == frozenset()
+        assert await b.membership.wait_for({"a"}, 5) == frozenset()
+        heard: list[Inform] = []
+        b.on_inform = lambda team, m: heard.append(m)
+        changes: list[tuple[str, bool]] = []
+        a.membership.subscribe(lambda r, j: changes.append((r, j)))
+        vanished: list[str] = []
+        a.on_vanish = vanished.append
+        key = a.keys.alive("b")
+        a.liveliness.on_alive([(key, b"", True, None)])  # as zenoh reports a vanished token
+        a.inform("team", Inform(sender="a", facts={"progress": 1}, behavior="x", reason="until"))
+        a.liveliness.on_alive([(key, b"", False, None)])  # and its return, within SETTLE
+        await asyncio.sleep(3 * SETTLE)
+        assert "b" in a.alive() and changes == [] and vanished == ["b"]
+        assert a.counters.resent >= 1
+        await until(lambda: len(heard) >= 1)
+        await asyncio.sleep(0.2)  # the copy sent again arrives too, and is dropped
+        assert [m.facts for m in heard] == [{"progress": 1}]
+
+
+async def test_dropped_liveliness_events_make_the_bus_ask_who_is_alive(router: tuple[str, ...]) -> None:
+    """When the relay drops liveliness events (the loop lagged), a query puts membership right."""
+    cfg = BusConfig(connect=router)
+    async with Bus("m", "a", cfg) as a, Bus("m", "b", cfg):
+        assert await a.membership.wait_for({"b"}, 5) == frozenset()
+        a.membership.update("b", False)  # as if b's arrival had been among the dropped events
+        a.liveliness.lost_track(1)
+        assert await a.membership.wait_for({"b"}, 5) == frozenset()
+        assert a.counters.members_dropped == 1
