@@ -9,6 +9,9 @@ pattern (:mod:`bench.floor`, raw zenoh on the bus's session), ``bus`` (SF8's pat
 bus's channels alone, without the kernel: what bite's transport adds to the floor) or a protocol
 decided through the kernel (a ``Control`` reaching a point bound to it, exactly as in the in-process benchmark).
 
+With ``BENCH_PHASES`` set it also times the phases of each slot on the loop thread
+(:mod:`bench.phases`) and reports them with the closing slot.
+
 For every slot it answers on ``<root>/ctl/done/<robot>`` with when it started and finished
 (``time.perf_counter``, one clock for every process of the machine) and its counters as they
 were when the slot *started* (the CPU time of the process and of the loop's thread, messages
@@ -36,6 +39,7 @@ from bite.telemetry import Telemetry
 
 from .decisions import Instant, point_graph
 from .floor import PATTERNS, Floor
+from .phases import Phases
 
 ROOT = "bite/bench"
 
@@ -86,6 +90,7 @@ class AgentProc:
         self.controls: dict[str, Control] = {}
         self._finished: dict[tuple[str, int], float] = {}
         self._waiting: dict[tuple[str, int], asyncio.Future[float]] = {}
+        self.phases: Phases | None = None  # BENCH_PHASES: where each slot's loop time goes
 
     def _floor_done(self, pattern: str, k: int, t: float) -> None:
         fut = self._waiting.pop((pattern, k), None)
@@ -128,6 +133,15 @@ class AgentProc:
         async with asyncio.timeout(10):
             await control.run()
         return self.observe.end
+
+    async def _run_slot(self, floor: Floor, cmd: dict[str, Any]) -> float:
+        pattern, k = cmd["p"], cmd["k"]
+        phases = self.phases
+        if phases is None or pattern == "null" or k < 0:
+            return await self._slot(floor, pattern, k)
+        if cmd.get("c"):  # the last warm-up slot (never measured): the loop thread's Python calls
+            return float(await phases.count_calls(pattern, lambda: self._slot(floor, pattern, k)))
+        return float(await phases.slot(pattern, cmd.get("m", True), lambda: self._slot(floor, pattern, k)))
 
     async def _bus_round(self, k: int) -> float:
         """SF8's message pattern through the bus alone (a channel, no kernel, no interaction):
@@ -179,11 +193,13 @@ class AgentProc:
                     cpu, loop_cpu = time.process_time(), time.thread_time()
                     snap = (c.received - c.state_received, c.state_received)
                     t0 = time.perf_counter()
-                    t1 = await self._slot(floor, cmd["p"], cmd["k"])
+                    t1 = await self._run_slot(floor, cmd)
                     report = {"j": cmd["j"], "t0": t0, "t1": t1, "cpu": cpu, "loop": loop_cpu}
                     report |= {"team": snap[0], "state": snap[1]}
                     if cmd["k"] < 0:  # the closing slot: what every message type cost in receptions
                         report["rx_by_tag"] = {**c.received_by_tag, **floor.received}
+                        if self.phases is not None:
+                            report["phases"] = self.phases.report()
                     s.put(f"{ROOT}/ctl/done/{self.robot}", json.dumps(report).encode())
                 for t in helpers:
                     t.cancel()
@@ -207,6 +223,9 @@ def main() -> None:
     args = p.parse_args()
     configure_logging("error")
     agent = AgentProc(args.robot, args.team.split(","), args.connect)
+    if os.environ.get("BENCH_PHASES"):
+        agent.phases = Phases()
+        agent.phases.install()
     out = os.environ.get("BENCH_PROFILE")  # a folder: profile the loop thread of every agent
     if not out:
         asyncio.run(agent.run())

@@ -44,6 +44,7 @@ from bite.bus import free_port
 
 from .agentproc import ROOT
 from .common import summary_ms, table
+from .phases import PHASES
 
 __all__ = ["PROTOCOLS", "main", "run", "run_team"]
 
@@ -96,8 +97,11 @@ class _Controller:
                     raise RuntimeError(f"agents not ready: {sorted(set(self.team) - self.ready)}")
                 self.cond.wait(0.5)
 
-    def slot(self, j: int, pattern: str, k: int) -> dict[str, Any]:
-        self.s.put(f"{ROOT}/ctl/go", json.dumps({"j": j, "p": pattern, "k": k}).encode())
+    def slot(self, j: int, pattern: str, k: int, warm: int = 0) -> dict[str, Any]:
+        """Run slot ``j`` (iteration ``k`` of ``pattern``; the first ``warm`` iterations are not
+        measured, and the last of them is where agents timing phases count calls)."""
+        go = {"j": j, "p": pattern, "k": k, "m": k >= warm, "c": k == warm - 1}
+        self.s.put(f"{ROOT}/ctl/go", json.dumps(go).encode())
         deadline = time.monotonic() + 30
         with self.cond:
             while len(self.done[j]) < len(self.team):
@@ -111,12 +115,18 @@ class _Controller:
             sub.undeclare()
 
 
-def run_team(n: int, iterations: int, warm: int = 5, seed: int = 11, only: list[str] | None = None) -> dict[str, Any]:
+def run_team(
+    n: int, iterations: int, warm: int = 5, seed: int = 11, only: list[str] | None = None, phases: bool = False
+) -> dict[str, Any]:
     """One team of ``n`` agent processes: every pattern (or ``only`` these, and ``null``)
-    ``iterations`` times (after ``warm``)."""
+    ``iterations`` times (after ``warm``); ``phases``: where each slot's loop time goes too
+    (:mod:`bench.phases`; the wrapping costs a little, so not for the headline figures)."""
     team = [f"r{i:02d}" for i in range(n)]
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     env = {**os.environ, "PYTHONPATH": str(HERE) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    env.pop("BENCH_PHASES", None)
+    if phases:
+        env["BENCH_PHASES"] = "1"
     router = subprocess.Popen(
         [sys.executable, "-m", "bite_cli.main", "router", "--listen", endpoint], stdout=subprocess.PIPE, env=env
     )
@@ -141,7 +151,7 @@ def run_team(n: int, iterations: int, warm: int = 5, seed: int = 11, only: list[
             order = patterns[:]
             rng.shuffle(order)
             for p in order:
-                reports.append(ctl.slot(len(slots), p, k))
+                reports.append(ctl.slot(len(slots), p, k, warm))
                 slots.append((k, p))
         reports.append(ctl.slot(len(slots), "null", -1))  # closes the last slot's counters
         session.put(f"{ROOT}/ctl/go", json.dumps({"j": -1, "p": "stop", "k": -1}).encode())
@@ -162,6 +172,8 @@ def run_team(n: int, iterations: int, warm: int = 5, seed: int = 11, only: list[
                 p.wait(10)
             except subprocess.TimeoutExpired:
                 p.kill()
+        if router.stdout is not None:
+            router.stdout.close()
     return _summarize(n, team, slots, reports, warm, warm + iterations)
 
 
@@ -212,6 +224,9 @@ def _summarize(
         b["over_floor_p50"] = round(b["p50_ms"] / f["p50_ms"], 2)
         b["over_floor_p99"] = round(b["p99_ms"] / f["p99_ms"], 2)
         b["cpu_over_floor"] = round(b["cpu_ms_per_agent"] / f["cpu_ms_per_agent"], 2) if f["cpu_ms_per_agent"] else None
+    if "phases" in reports[-1][team[0]]:  # the mean over agents, per pattern and phase
+        per = [reports[-1][r]["phases"] for r in team]
+        out["phases"] = {p: {ph: round(statistics.fmean(a[p][ph] for a in per), 1) for ph in per[0][p]} for p in per[0]}
     return out
 
 
@@ -233,12 +248,17 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--iterations", type=int, default=100, help="iterations of every pattern, default 100")
     p.add_argument("--seed", type=int, default=11, help="of the shuffled slot order")
     p.add_argument("--only", help="these patterns only, comma separated (e.g. a2a,SF8); default all")
+    p.add_argument(
+        "--phases",
+        action="store_true",
+        help="also print where each slot's loop-thread CPU goes, per pattern (bench/phases.py)",
+    )
     args = p.parse_args(argv)
     only = args.only.split(",") if args.only else None
     unknown = sorted(set(only or ()) - {*PROTOCOLS, *PROTOCOLS.values()})
     if unknown:
         p.error(f"unknown patterns {unknown}; known: {', '.join([*sorted(set(PROTOCOLS.values())), *PROTOCOLS])}")
-    r = run_team(args.n, args.iterations, seed=args.seed, only=only)
+    r = run_team(args.n, args.iterations, seed=args.seed, only=only, phases=args.phases)
     rows = []
     for name in ("a2a", "call", *PROTOCOLS):
         if name not in r or (name in PROTOCOLS and "over_floor_p50" not in r[name]):
@@ -262,6 +282,11 @@ def main(argv: list[str] | None = None) -> None:
         "team rx",
     ]
     print(table(f"N={args.n}, {r['iterations']} iterations, interleaved", head, rows))
+    if "phases" in r:
+        cols = [*PHASES, "rest", "slot", "calls"]
+        prows = [[name, *(r["phases"][name][c] for c in cols)] for name in r["phases"]]
+        title = "loop-thread CPU per slot and agent, us (calls: Python calls in one slot; rest: outside every phase)"
+        print(table(title, ["pattern", *cols], sorted(prows)))
 
 
 if __name__ == "__main__":

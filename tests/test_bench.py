@@ -56,3 +56,18 @@ def test_the_put_bench_shows_a_publisher_puts_nothing_no_one_hears() -> None:
     rows = {name: received for name, _, received in run(puts=5, idle_ms=1.0)}
     assert rows["Session.put, subscribed key"] == "5 of 5" and rows["publisher, subscribed key"] == "5 of 5"
     assert rows["publisher, key no one subscribes to"] == "0 of 5"
+
+
+def test_the_phase_split_accounts_for_each_slot_and_counts_calls() -> None:
+    """bench.separate --phases: every measured slot is split into phases (none beyond the slot) and calls are counted."""
+    from bench.phases import PHASES
+    from bench.separate import run_team
+
+    r = run_team(3, 4, warm=2, only=["a2a", "SF8"], phases=True)
+    split = r["phases"]
+    assert set(split) == {"a2a", "SF8"}
+    sf8 = split["SF8"]
+    assert sf8["slot"] > 0 and sf8["put"] > 0 and sf8["receive"] > 0 and sf8["telemetry"] > 0
+    assert 0 <= sum(sf8[p] for p in PHASES) <= sf8["slot"] and sf8["rest"] >= 0
+    assert sf8["calls"] > split["a2a"]["calls"] > 0  # the kernel's calls beside the floor's
+    assert split["a2a"]["put"] == split["a2a"]["telemetry"] == 0  # the floor puts on zenoh itself
