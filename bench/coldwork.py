@@ -1,12 +1,20 @@
-"""What the same Python costs right after the event loop slept: ``python -m bench.coldwork``.
+"""What the same Python costs when the CPU's caches no longer hold it: ``python -m bench.coldwork``.
 
-An agent's decision runs when a message wakes its loop, after it slept (and, on a shared
-machine, after other processes ran on the core). This times one fixed piece of pure Python
-(``WORK``: about 300 small calls, objects made and a dict filled, the size of a decision's
-kernel work) on the loop thread (``time.thread_time_ns``), alternating between running it
-right after another turn of the loop and running it after ``asyncio.sleep(gap)``, so both are
-measured in the same seconds. The ratio is the multiplier that makes a decision's few hundred
-calls cost a few hundred microseconds in ``bench.separate``. Not part of ``python -m bench``.
+An agent's decision is a path through a few hundred *distinct* Python functions, each run once,
+started when a message wakes the loop after other processes ran on the core. This times two
+pieces of pure Python of about 300 calls each on the loop thread (``time.thread_time_ns``):
+
+- ``one loop``: one small function called 300 times (its code and data stay in the caches
+  after the first call);
+- ``300 functions``: 300 distinct functions, each called once, each touching its own object (a
+  decision's shape: every call a new code object, new attribute lookups, new data);
+
+each in three conditions, interleaved round by round so all are measured in the same seconds:
+``warm`` (run right after the same work), ``after a sleep`` (``asyncio.sleep(SLEEP)`` first) and
+``caches evicted`` (``EVICT_MB`` of memory walked first, as other processes would). The
+distinct path after eviction, over the same path warm, is the multiplier that makes a decision's
+few hundred calls cost a few hundred microseconds in ``bench.separate`` against some sixty in
+``bench.kernelcost``'s back-to-back loop. Not part of ``python -m bench``.
 """
 
 from __future__ import annotations
@@ -15,10 +23,15 @@ import argparse
 import asyncio
 import statistics
 import time
+from collections.abc import Callable
 
 from .common import table
 
 __all__ = ["run"]
+
+CALLS = 300
+SLEEP = 0.002  # seconds
+EVICT_MB = 64
 
 
 class _Thing:
@@ -29,50 +42,86 @@ class _Thing:
         self.b = a + 1
 
 
-def _one(i: int) -> int:
-    return _Thing(i).b
+def _one(t: _Thing) -> int:
+    return t.a + t.b
 
 
-def work() -> int:
-    """About 300 Python calls: 150 functions, 150 objects, a dict of 150."""
-    d = {}
-    for i in range(150):
-        d[i] = _one(i)
-    return len(d)
+def one_loop() -> int:
+    """One function, CALLS times."""
+    things = _THINGS
+    n = 0
+    for i in range(CALLS):
+        n += _one(things[i])
+    return n
 
 
-async def _measure(gaps: list[float], rounds: int) -> dict[float, list[int]]:
-    out: dict[float, list[int]] = {g: [] for g in gaps}
-    for k in range(rounds):
-        for g in gaps:  # interleaved: every gap in every round
-            await asyncio.sleep(g)
-            t = time.thread_time_ns()
-            work()
-            if k >= rounds // 10:  # the first tenth warms up
-                out[g].append(time.thread_time_ns() - t)
+def _make_distinct() -> list[Callable[[_Thing], int]]:
+    out: list[Callable[[_Thing], int]] = []
+    for i in range(CALLS):  # distinct code objects, as a path through many functions has
+        scope: dict[str, object] = {}
+        exec(f"def f{i}(t):\n    x = t.a * {i + 1}\n    return x + t.b - {i}\n", scope)
+        out.append(scope[f"f{i}"])  # type: ignore[arg-type]
     return out
 
 
-def run(rounds: int = 400, gaps_ms: tuple[float, ...] = (0.0, 0.5, 2.0, 10.0)) -> list[list[object]]:
-    """One row per gap: the gap, median and p90 µs of the work, and the median over the no-gap one."""
-    got = asyncio.run(_measure([g / 1e3 for g in gaps_ms], rounds))
-    base = statistics.median(got[0.0]) if 0.0 in got else None
+_THINGS = [_Thing(i) for i in range(CALLS)]
+_DISTINCT = _make_distinct()
+
+
+def distinct() -> int:
+    """CALLS distinct functions, once each, each on its own object."""
+    n = 0
+    for f, t in zip(_DISTINCT, _THINGS, strict=True):
+        n += f(t)
+    return n
+
+
+def _evict(buf: bytearray) -> None:
+    step = 64  # one byte per cache line
+    for i in range(0, len(buf), step * 64):  # a strided walk in Python is too slow: slices touch lines
+        buf[i : i + step * 64 : step] = bytes(64)
+
+
+async def _measure(rounds: int) -> dict[tuple[str, str], list[int]]:
+    works = {"one loop": one_loop, "300 functions": distinct}
+    buf = bytearray(EVICT_MB << 20)
+    out: dict[tuple[str, str], list[int]] = {}
+    for k in range(rounds):
+        for name, work in works.items():
+            for cond in ("warm", "after a sleep", "caches evicted"):
+                if cond == "warm":
+                    work()
+                elif cond == "after a sleep":
+                    await asyncio.sleep(SLEEP)
+                else:
+                    _evict(buf)
+                t = time.thread_time_ns()
+                work()
+                took = time.thread_time_ns() - t
+                if k >= rounds // 10:  # the first tenth warms up
+                    out.setdefault((name, cond), []).append(took)
+    return out
+
+
+def run(rounds: int = 200) -> list[list[object]]:
+    """One row per work and condition: median and p90 µs, and the median over the same work warm."""
+    got = asyncio.run(_measure(rounds))
     rows: list[list[object]] = []
-    for g, xs in got.items():
+    for (name, cond), xs in got.items():
         med = statistics.median(xs)
+        warm = statistics.median(got[(name, "warm")])
         p90 = sorted(xs)[int(len(xs) * 0.9)]
-        ratio = round(med / base, 2) if base else ""
-        rows.append([f"{g * 1e3:g}", round(med / 1e3, 1), round(p90 / 1e3, 1), ratio])
+        rows.append([name, cond, round(med / 1e3, 1), round(p90 / 1e3, 1), round(med / warm, 2)])
     return rows
 
 
 def main() -> None:
     summary = __doc__.splitlines()[0] if __doc__ else None
     p = argparse.ArgumentParser(prog="python -m bench.coldwork", description=summary)
-    p.add_argument("--rounds", type=int, default=400, help="of every gap, default 400")
+    p.add_argument("--rounds", type=int, default=200, help="of every work and condition, default 200")
     args = p.parse_args()
-    head = ["sleep before, ms", "median us", "p90 us", "over no sleep"]
-    print(table("the same ~300 Python calls on the loop thread", head, run(args.rounds)))
+    head = ["work", "before it", "median us", "p90 us", "over warm"]
+    print(table(f"about {CALLS} Python calls on the loop thread", head, run(args.rounds)))
 
 
 if __name__ == "__main__":
