@@ -127,6 +127,9 @@ def measure(n: int, settle: float, window: float, *, bare: bool = False) -> dict
                     p.wait(10)
                 except subprocess.TimeoutExpired:
                     p.kill()
+                    p.wait(10)
+            if router.stdout is not None:
+                router.stdout.close()
     return {
         "agents": n,
         "rss_mb_per_agent": round(sum(rss) / n, 1),

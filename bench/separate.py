@@ -172,6 +172,7 @@ def run_team(
                 p.wait(10)
             except subprocess.TimeoutExpired:
                 p.kill()
+                p.wait(10)
         if router.stdout is not None:
             router.stdout.close()
     return _summarize(n, team, slots, reports, warm, warm + iterations)
