@@ -31,8 +31,7 @@ from typing import Any
 from bite.assembly import freeze_startup
 from bite.bus import Bus, BusConfig, Message
 from bite.interactions import Library
-from bite.kernel import Control, GraphRun, InteractionContext, Observer, TeamHierarchy
-from bite.kernel.stack import Frame
+from bite.kernel import Control, GraphRun, InteractionContext, TeamHierarchy
 from bite.logs import configure_logging
 from bite.robots import KinematicWorld
 from bite.telemetry import Telemetry
@@ -51,25 +50,16 @@ class BusVote(Message, frozen=True, kw_only=True, tag="bus.vote"):
     candidates: list[str]
 
 
-class _Observe(Observer):
-    """The real agent's telemetry, plus when this robot committed (depth 0)."""
+class _Observe(Telemetry):
+    """The real agent's telemetry (its very hooks, as ``bite-agent`` observes with it), plus when
+    this robot committed (depth 0)."""
 
-    nested = False
-
-    def __init__(self, telemetry: Telemetry) -> None:
-        self.t = telemetry
-        self.end = 0.0
-
-    def stack(self, run: GraphRun, frames: tuple[Frame, ...]) -> None:
-        self.t.stack(run, frames)
-
-    def interaction_started(self, run: GraphRun, ctx: InteractionContext) -> None:
-        self.t.interaction_started(run, ctx)
+    end = 0.0
 
     def interaction_ended(self, run: GraphRun, ctx: InteractionContext, seconds: float, outcome: str) -> None:
         if run.depth == 0:
             self.end = time.perf_counter()
-        self.t.interaction_ended(run, ctx, seconds, outcome)
+        super().interaction_ended(run, ctx, seconds, outcome)
 
 
 class AgentProc:
@@ -84,8 +74,7 @@ class AgentProc:
             world.place(r, 0.0, 600.0 * i, 0.0)
         self.world = world
         self.driver = world.add(robot, 0.0, 600.0 * team.index(robot), 0.0)
-        self.telemetry = Telemetry(robot, self.bus, self.driver)
-        self.observe = _Observe(self.telemetry)
+        self.telemetry = self.observe = _Observe(robot, self.bus, self.driver)
         self.library = Library()
         self.controls: dict[str, Control] = {}
         self._finished: dict[tuple[str, int], float] = {}

@@ -141,7 +141,7 @@ class Telemetry(Observer):
                 del self.commits[next(iter(self.commits))]
             if self.on_commit is not None:
                 self.on_commit(ctx.instance, result)
-        with contextlib.suppress(BiteError):
+        try:  # not contextlib.suppress: a decision's path is short, and each call on it counts
             self.bus.publish_decision(
                 DecisionRecord(
                     sender=self.robot,
@@ -158,6 +158,8 @@ class Telemetry(Observer):
                     ms=round(seconds * 1e3, 3),
                 )
             )
+        except BiteError:  # the bus closed meanwhile
+            pass
 
     # -- state ----------------------------------------------------------------------------------
 

@@ -59,7 +59,7 @@ def test_the_put_bench_shows_a_publisher_puts_nothing_no_one_hears() -> None:
 
 
 def test_the_phase_split_accounts_for_each_slot_and_counts_calls() -> None:
-    """bench.separate --phases: every measured slot is split into phases (none beyond the slot) and calls are counted."""
+    """bench.separate --phases: each measured slot is split into phases (none beyond the slot), calls counted."""
     from bench.phases import PHASES
     from bench.separate import run_team
 

@@ -99,6 +99,30 @@ async def test_bounded_passes_a_cancellation_and_errors_through() -> None:
         await bounded(fails(), 5.0)
 
 
+async def test_a_bound_that_falls_due_leaves_the_task_as_it_found_it() -> None:
+    """After the bound cut a coroutine off, or fell due as it swallowed the cancellation and
+    finished, the task has no cancellation pending and goes on awaiting."""
+
+    async def swallows() -> None:
+        try:
+            await asyncio.Event().wait()
+        except asyncio.CancelledError:
+            pass  # and finishes
+
+    async def slow() -> None:
+        await asyncio.Event().wait()
+
+    async def caller() -> tuple[bool, bool, int]:
+        cut = await bounded(slow(), 0.01)
+        swallowed = await bounded(swallows(), 0.01)
+        task = asyncio.current_task()
+        assert task is not None
+        await asyncio.sleep(0.02)  # a pending cancellation would surface here
+        return cut, swallowed, task.cancelling()
+
+    assert await asyncio.create_task(caller()) == (False, True, 0)
+
+
 class _Waits(Step):
     """A one-step rule that waits forever (so only the timeout ends it)."""
 

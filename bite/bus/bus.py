@@ -314,12 +314,13 @@ class Bus:
         attachment: bytes | None = None,
         fixed: bool = False,
         unheard: bool = False,
+        tag: str = "",
     ) -> None:
         """Encode and put ``message`` under ``key`` (from the loop thread; never blocks long);
         ``remote``: not to this session's own subscribers (the caller delivers its own copy);
         ``keep``: remember it, to send again to a teammate that was out of reach; ``fixed``: a
         key this robot uses again and again, ``unheard``: one whose puts no one may hear (both:
-        see :meth:`_put`)."""
+        see :meth:`_put`); ``tag``: the message's, when the caller has it at hand."""
         if self._session is None:
             raise ClosedError("the bus is closed")
         data = self.codec.encode(message)
@@ -333,7 +334,7 @@ class Bus:
         else:
             self.counters.sent += 1
             self.counters.sent_bytes += len(data)
-            tag = message_tag(type(message))[0]
+            tag = tag or message_tag(type(message))[0]
             self.counters.by_tag[tag] = self.counters.by_tag.get(tag, 0) + 1
 
     def _put(
@@ -586,9 +587,9 @@ class Bus:
             self._pending.add(msg)
             self.counters.evicted = self._pending.evicted
 
-    def _loopback(self, ch: BusChannel, msg: Message) -> None:
-        """Deliver this robot's own message of ``ch`` as if it had come back from zenoh."""
-        tag, step = message_tag(type(msg))
+    def _loopback(self, ch: BusChannel, msg: Message, tag: str, step: str) -> None:
+        """Deliver this robot's own message of ``ch`` (of this tag and key chunk) as if it had come
+        back from zenoh."""
         ch.deliver(msg, tag)
         if self.rounds.open:
             held = self.rounds.passed(ch.ichunk, step, self._me)

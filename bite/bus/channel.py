@@ -103,10 +103,10 @@ class BusChannel:
             raise ClosedError(f"channel {self.instance} is closed")
         if message.sender != self.me or message.instance != self.instance:
             message = msgspec.structs.replace(message, sender=self.me, instance=self.instance)
-        tag = message_tag(type(message))[0]
-        self._bus.publish(self._key(to, tag), message, remote=True)
+        tag, step = message_tag(type(message))
+        self._bus.publish(self._key(to, tag), message, remote=True, tag=tag)
         if not to or to == self.me:  # our own copy never goes round zenoh: straight into the queue
-            self._bus._loopback(self, message)
+            self._bus._loopback(self, message, tag, step)
 
     def expect(self, kind: type[Message], senders: set[str]) -> None:
         """The next receives wait for one ``kind`` message from each of ``senders``: collect them

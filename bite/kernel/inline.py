@@ -89,13 +89,35 @@ async def bounded(coro: Coroutine[Any, Any, Any], seconds: float) -> bool:
 
 async def within(rest: Started, seconds: float) -> bool:
     """Await what is left of a coroutine :func:`drive` started; False if ``seconds`` passed
-    first (it was cancelled then). :func:`bounded` is :func:`drive` then this."""
-    bound = asyncio.timeout(seconds)
+    first (it was cancelled then). :func:`bounded` is :func:`drive` then this.
+
+    The bound is what ``asyncio.timeout`` does (the task cancelled when it falls due, that one
+    cancellation taken back and turned into the result), with one timer and no context manager:
+    a cancellation from elsewhere, before or with the bound's, still propagates.
+    """
+    task = asyncio.current_task()
+    if task is None:
+        raise RuntimeError("within() must be awaited in a task")
+    cancelling = task.cancelling()
+    due: list[bool] = []
+    timer = task.get_loop().call_later(seconds, _fall_due, task, due)
     try:
-        async with bound:
-            await rest
-    except TimeoutError:
-        if bound.expired():
-            return False
+        await rest
+    except asyncio.CancelledError:
+        if due and task.uncancel() <= cancelling:
+            return False  # the bound cancelled it, and nothing else asked to
         raise
+    except Exception:
+        if due:  # it swallowed the bound's cancellation, then failed: the error goes on, not the cancel
+            task.uncancel()
+        raise
+    finally:
+        timer.cancel()
+    if due:  # it fell due as the coroutine finished (it swallowed the cancellation): take it back
+        task.uncancel()
     return True
+
+
+def _fall_due(task: asyncio.Task[Any], due: list[bool]) -> None:
+    due.append(True)
+    task.cancel()
