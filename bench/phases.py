@@ -21,6 +21,7 @@ Only the benchmark wraps anything; bite itself is unchanged by it.
 from __future__ import annotations
 
 import functools
+import inspect
 import sys
 import time
 from collections import defaultdict
@@ -30,19 +31,23 @@ from typing import Any
 from bite.bus.bridge import Relay
 from bite.bus.bus import Bus
 from bite.bus.channel import BusChannel
+from bite.kernel import control
 from bite.kernel.control import Control
 from bite.telemetry import Telemetry
 
 __all__ = ["PHASES", "Phases"]
 
-# phase -> the functions it is made of
-PHASES: dict[str, tuple[tuple[type, str], ...]] = {
+# phase -> the functions it is made of (a class's or a module's; plain functions only: a coroutine
+# function's wrapper would time the making of the coroutine, not its run)
+PHASES: dict[str, tuple[tuple[Any, str], ...]] = {
     "put": ((Bus, "_put"),),  # zenoh's put (or the skip of an unheard one), from the loop
     "receive": ((Relay, "_flush"),),  # what zenoh's thread handed over: parse, decode, deliver
     "channel": ((Bus, "open"), (BusChannel, "expect"), (BusChannel, "close")),
     "encode": ((Bus, "publish"),),  # the codec, the resend log, the counters (put apart)
     "telemetry": ((Telemetry, "stack"), (Telemetry, "interaction_started"), (Telemetry, "interaction_ended")),
-    "behaviors": ((Control, "_begin"), (Control, "_stop_leaf")),  # start and stop of atomic behaviors
+    # start and stop of atomic behaviors: Control._begin, and the kernel running a behavior's code
+    # (its run, its stop) where it stands until it first waits
+    "behaviors": ((Control, "_begin"), (control, "drive")),
 }
 
 
@@ -55,15 +60,17 @@ class Phases:
         self.slots: dict[str, int] = defaultdict(int)
         self.calls: dict[str, int] = {}
         self._inner: list[float] = []  # per open phase call: the time of phases inside it
-        self._undo: list[tuple[type, str, Any]] = []
+        self._undo: list[tuple[Any, str, Any]] = []
 
     def install(self) -> None:
         """Wrap every phase's functions (for the rest of the process)."""
         for phase, where in PHASES.items():
-            for cls, name in where:
-                real = cls.__dict__[name]
-                self._undo.append((cls, name, real))
-                setattr(cls, name, self._timed(phase, real))
+            for owner, name in where:
+                real = vars(owner)[name]
+                if inspect.iscoroutinefunction(real):
+                    raise TypeError(f"{name} is a coroutine function: its wrapper would time nothing")
+                self._undo.append((owner, name, real))
+                setattr(owner, name, self._timed(phase, real))
 
     def uninstall(self) -> None:
         for cls, name, real in reversed(self._undo):
@@ -104,7 +111,10 @@ class Phases:
             self.pattern = None
 
     async def count_calls(self, pattern: str, run: Callable[[], Any]) -> Any:
-        """Run one slot, counting the Python calls the loop thread makes during it."""
+        """Run one slot, counting the Python calls the loop thread makes during it (none while a
+        profiler holds the thread's hook: ``BENCH_PROFILE``, which this would switch off)."""
+        if sys.getprofile() is not None:
+            return await run()
         n = 0
 
         def profile(frame: Any, event: str, arg: Any) -> None:

@@ -70,4 +70,5 @@ def test_the_phase_split_accounts_for_each_slot_and_counts_calls() -> None:
     assert sf8["slot"] > 0 and sf8["put"] > 0 and sf8["receive"] > 0 and sf8["telemetry"] > 0
     assert 0 <= sum(sf8[p] for p in PHASES) <= sf8["slot"] and sf8["rest"] >= 0
     assert sf8["calls"] > split["a2a"]["calls"] > 0  # the kernel's calls beside the floor's
-    assert split["a2a"]["put"] == split["a2a"]["telemetry"] == 0  # the floor puts on zenoh itself
+    assert split["a2a"]["telemetry"] == 0  # the floor has no kernel: nothing observes it
+    assert split["a2a"]["put"] < sf8["put"]  # it puts on zenoh itself (a heartbeat state may fall in a slot)

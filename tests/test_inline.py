@@ -123,6 +123,35 @@ async def test_a_bound_that_falls_due_leaves_the_task_as_it_found_it() -> None:
     assert await asyncio.create_task(caller()) == (False, True, 0)
 
 
+async def test_a_bound_that_does_not_fall_due_is_disarmed_and_an_error_after_the_cut_wins() -> None:
+    """A coroutine done before the bound leaves no live timer; one that swallows the cut and then
+    raises gives its error, and the task keeps no cancellation count."""
+    loop = asyncio.get_running_loop()
+    fut: asyncio.Future[None] = loop.create_future()
+    loop.call_soon(fut.set_result, None)
+
+    async def quick_wait() -> None:
+        await fut
+
+    assert await bounded(quick_wait(), 5.0)
+    assert all(h.cancelled() for h in loop._scheduled)  # type: ignore[attr-defined]
+
+    async def swallows_then_fails() -> None:
+        try:
+            await asyncio.Event().wait()
+        except asyncio.CancelledError:
+            raise ValueError("after the cut") from None
+
+    async def caller() -> int:
+        with pytest.raises(ValueError, match="after the cut"):
+            await bounded(swallows_then_fails(), 0.01)
+        task = asyncio.current_task()
+        assert task is not None
+        return task.cancelling()
+
+    assert await asyncio.create_task(caller()) == 0
+
+
 class _Waits(Step):
     """A one-step rule that waits forever (so only the timeout ends it)."""
 
