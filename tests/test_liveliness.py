@@ -58,3 +58,21 @@ async def test_dropped_liveliness_events_make_the_bus_ask_who_is_alive(router: t
         a.liveliness.lost_track(1)
         assert await a.membership.wait_for({"b"}, 5) == frozenset()
         assert a.counters.members_dropped == 1
+
+
+async def test_an_answer_without_this_robots_own_token_is_asked_again(router: tuple[str, ...]) -> None:
+    """A membership query whose answer lacks this robot's own token (cut short) is not applied but
+    asked again: nobody vanishes."""
+    cfg = BusConfig(connect=router)
+    async with Bus("m", "a", cfg) as a, Bus("m", "b", cfg):
+        assert await a.membership.wait_for({"b"}, 5) == frozenset()
+        live = a.liveliness
+        real = live._present_robots
+        cut_short: list[set[str]] = [set()]  # the first answer: nothing, as when the query's time ran out
+        live._present_robots = lambda: cut_short.pop() if cut_short else real()  # type: ignore[method-assign]
+        changes: list[tuple[str, bool]] = []
+        a.membership.subscribe(lambda r, j: changes.append((r, j)))
+        live.lost_track(1)
+        await until(lambda: live._resync is None, within=10)
+        await asyncio.sleep(3 * SETTLE)  # a vanishing would have settled by now
+        assert cut_short == [] and changes == [] and {"a", "b"} <= a.alive()

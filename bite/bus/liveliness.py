@@ -16,6 +16,10 @@ tokens say is not taken at face value:
 - **Dropped events.** Liveliness events reach the loop through a relay bounded at
   ``ALIVE_PENDING``; when it drops some (the loop lagged behind a burst), the bus asks zenoh who
   is alive and makes membership the answer.
+- **An answer is whole only if it lists this robot's own token.** A liveliness query has a time
+  limit; an answer cut short by it (a loaded machine) would make everyone it misses vanish, or
+  drop held robots that are still there. So an answer without this robot's own token is asked
+  again (a few times, ``CONFIRM_DELAY`` apart) and never applied.
 
 :class:`Liveliness` is the bus's part that does this; every change of membership reaches the
 bus's open channels (``Bus._notify_channels``).
@@ -36,7 +40,7 @@ from .bridge import Received
 if TYPE_CHECKING:
     from .bus import Bus
 
-__all__ = ["ALIVE_PENDING", "CONFIRM_DELAY", "CONFIRM_TRIES", "SETTLE", "Liveliness"]
+__all__ = ["ALIVE_PENDING", "CONFIRM_DELAY", "CONFIRM_TRIES", "QUERY_TRIES", "SETTLE", "Liveliness"]
 
 _log = structlog.get_logger("bite.bus")
 
@@ -44,6 +48,7 @@ SETTLE = 0.1  # seconds a vanished token waits before it counts (see Liveliness.
 CONFIRM_DELAY = 0.3  # seconds after reconnecting before asking who is alive
 CONFIRM_TRIES = 100  # bounded: about 30 s of tries (the outage ride-through gives up sooner)
 ALIVE_PENDING = 4096  # liveliness events waiting for the loop; beyond, dropped and membership asked anew
+QUERY_TRIES = 10  # a membership query whose answer lacks this robot's own token is asked again, this often
 
 
 class Liveliness:
@@ -93,13 +98,10 @@ class Liveliness:
     async def _ask_members(self) -> None:
         """Make membership what a liveliness query says: robots present join, the others vanish."""
         try:
-            present = await asyncio.to_thread(self._present_robots)
-        except zenoh.ZError as exc:
-            _log.warning("members_query_failed", error=str(exc))
-            return
+            present = await self._whole_answer()
         finally:
             self._resync = None
-        if self._bus._session is None:
+        if present is None or self._bus._session is None:
             return
         now = time.monotonic()
         alive = self.membership.alive()
@@ -110,6 +112,30 @@ class Liveliness:
             self._vanished(robot, now)
         if present != alive:
             self._bus._notify_channels()
+
+    async def _whole_answer(self) -> set[str] | None:
+        """Who a liveliness query finds, asked again (``QUERY_TRIES`` times, ``CONFIRM_DELAY``
+        apart) while the answer lacks this robot's own token: an answer cut short (the query's
+        time ran out on a loaded machine) must not make the whole team vanish. None: no whole
+        answer came."""
+        bus = self._bus
+        for _ in range(QUERY_TRIES):
+            if bus._session is None:
+                return None
+            try:
+                present = await asyncio.to_thread(self._present_robots)
+            except zenoh.ZError as exc:
+                _log.warning("members_query_failed", error=str(exc))
+            else:
+                if not self._own_missing(present):
+                    return present
+                _log.warning("members_query_incomplete", robots=sorted(present))
+            await asyncio.sleep(CONFIRM_DELAY)
+        return None
+
+    def _own_missing(self, present: set[str]) -> bool:
+        """True when this robot holds a token that an answer does not list (so it is cut short)."""
+        return self._bus._token is not None and self._bus.robot not in present
 
     def on_alive(self, batch: list[Received]) -> None:
         """Tokens that appeared or vanished, in the order zenoh reported them."""
@@ -204,6 +230,8 @@ class Liveliness:
                 try:
                     present = await asyncio.to_thread(self._present_robots)
                 except zenoh.ZError:
+                    continue
+                if self._own_missing(present):  # cut short, or this token is not back yet: ask again
                     continue
                 for robot in sorted(self._held - present):
                     self.membership.update(robot, False)
