@@ -117,7 +117,7 @@ async def test_a_bound_that_falls_due_leaves_the_task_as_it_found_it() -> None:
         swallowed = await bounded(swallows(), 0.01)
         task = asyncio.current_task()
         assert task is not None
-        await asyncio.sleep(0.02)  # a pending cancellation would surface here
+        await asyncio.sleep(0)  # a pending cancellation would surface here
         return cut, swallowed, task.cancelling()
 
     assert await asyncio.create_task(caller()) == (False, True, 0)

@@ -2,10 +2,7 @@
 
 from __future__ import annotations
 
-import asyncio
-
 from bite.bus import Bus, BusConfig, Inform
-from bite.bus.liveliness import SETTLE
 
 from aibo_helpers import until
 
@@ -41,11 +38,10 @@ async def test_a_token_back_within_the_settle_time_never_counts_as_lost(router: 
         a.liveliness.on_alive([(key, b"", True, None)])  # as zenoh reports a vanished token
         a.inform("team", Inform(sender="a", facts={"progress": 1}, behavior="x", reason="until"))
         a.liveliness.on_alive([(key, b"", False, None)])  # and its return, within SETTLE
-        await asyncio.sleep(3 * SETTLE)
+        await until(lambda: a.liveliness._settle is None, within=5)  # the vanishing settled: nothing left
         assert "b" in a.alive() and changes == [] and vanished == ["b"]
         assert a.counters.resent >= 1
-        await until(lambda: len(heard) >= 1)
-        await asyncio.sleep(0.2)  # the copy sent again arrives too, and is dropped
+        await until(lambda: b.counters.received >= 2, within=5)  # the inform and the copy sent again
         assert [m.facts for m in heard] == [{"progress": 1}]
 
 
@@ -74,5 +70,5 @@ async def test_an_answer_without_this_robots_own_token_is_asked_again(router: tu
         a.membership.subscribe(lambda r, j: changes.append((r, j)))
         live.lost_track(1)
         await until(lambda: live._resync is None, within=10)
-        await asyncio.sleep(3 * SETTLE)  # a vanishing would have settled by now
+        await until(lambda: live._settle is None, within=5)  # a vanishing would have settled by now
         assert cut_short == [] and changes == [] and {"a", "b"} <= a.alive()

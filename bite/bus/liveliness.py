@@ -98,7 +98,7 @@ class Liveliness:
     async def _ask_members(self) -> None:
         """Make membership what a liveliness query says: robots present join, the others vanish."""
         try:
-            present = await self._whole_answer()
+            present = await self._whole_answer(QUERY_TRIES)
         finally:
             self._resync = None
         if present is None or self._bus._session is None:
@@ -113,29 +113,31 @@ class Liveliness:
         if present != alive:
             self._bus._notify_channels()
 
-    async def _whole_answer(self) -> set[str] | None:
-        """Who a liveliness query finds, asked again (``QUERY_TRIES`` times, ``CONFIRM_DELAY``
-        apart) while the answer lacks this robot's own token: an answer cut short (the query's
-        time ran out on a loaded machine) must not make the whole team vanish. None: no whole
+    async def _whole_answer(self, tries: int, *, wait_first: bool = False) -> set[str] | None:
+        """Who a liveliness query finds, asked up to ``tries`` times ``CONFIRM_DELAY`` apart
+        (``wait_first``: the first time after that delay too) until an answer is whole: one that
+        lists this robot's own token (when it holds one). An answer cut short (the query's time ran
+        out on a loaded machine, or this token is not back at the router yet) must not make the team
+        vanish, nor a failed query, nor one asked while this client has no router. None: no whole
         answer came."""
         bus = self._bus
-        for _ in range(QUERY_TRIES):
+        for i in range(tries):
+            if wait_first or i:
+                await asyncio.sleep(CONFIRM_DELAY)
             if bus._session is None:
                 return None
+            if self._disconnected():
+                continue
             try:
                 present = await asyncio.to_thread(self._present_robots)
             except zenoh.ZError as exc:
-                _log.warning("members_query_failed", error=str(exc))
-            else:
-                if not self._own_missing(present):
-                    return present
-                _log.warning("members_query_incomplete", robots=sorted(present))
-            await asyncio.sleep(CONFIRM_DELAY)
+                _log.debug("members_query_failed", error=str(exc))
+                continue
+            if bus._token is None or bus.robot in present:
+                return present
+            _log.debug("members_query_incomplete", robots=sorted(present))
+        _log.warning("members_query_gave_up", tries=tries)
         return None
-
-    def _own_missing(self, present: set[str]) -> bool:
-        """True when this robot holds a token that an answer does not list (so it is cut short)."""
-        return self._bus._token is not None and self._bus.robot not in present
 
     def on_alive(self, batch: list[Received]) -> None:
         """Tokens that appeared or vanished, in the order zenoh reported them."""
@@ -222,23 +224,15 @@ class Liveliness:
 
     async def _confirm_members(self) -> None:
         """Back from an outage: ask who is really alive; drop the held robots that are not."""
-        try:
-            for _ in range(CONFIRM_TRIES):
-                await asyncio.sleep(CONFIRM_DELAY)  # tokens still present come back meanwhile
-                if self._bus._session is None or self._disconnected():
-                    continue
-                try:
-                    present = await asyncio.to_thread(self._present_robots)
-                except zenoh.ZError:
-                    continue
-                if self._own_missing(present):  # cut short, or this token is not back yet: ask again
-                    continue
-                for robot in sorted(self._held - present):
-                    self.membership.update(robot, False)
-                self._held.clear()
-                self._set_cut_off(False)
-                self._bus._notify_channels()
+        try:  # tokens still present come back meanwhile, so the first query waits too
+            present = await self._whole_answer(CONFIRM_TRIES, wait_first=True)
+            if present is None:
                 return
+            for robot in sorted(self._held - present):
+                self.membership.update(robot, False)
+            self._held.clear()
+            self._set_cut_off(False)
+            self._bus._notify_channels()
         finally:
             self._confirm = None
 
