@@ -47,6 +47,7 @@ def report(results: dict[str, Any]) -> str:
                     f"{fl} {_pl(f)}",
                     _pl(b),
                     b["over_floor_p50"],
+                    b.get("over_floor_on_loop_p50", "-"),
                     b["over_floor_p99"],
                     f"{b['cpu_ms_per_agent']} / {f['cpu_ms_per_agent']}",
                     b["cpu_over_floor"],
@@ -60,7 +61,7 @@ def report(results: dict[str, Any]) -> str:
             "1. Decisions among separate processes (one per agent, one router process), each against the"
             " floor of its own pattern, interleaved (ms; p50 / p99)",
             [
-                *("N", "protocol", "floor", "bite", "p50/floor", "p99/floor"),
+                *("N", "protocol", "floor", "bite", "p50/floor", "p50/floor on loop", "p99/floor"),
                 *("CPU ms/agent bite / floor", "CPU/floor", "of it on the loop", "team rx", "state rx"),
             ],
             rows,

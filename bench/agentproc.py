@@ -80,6 +80,7 @@ class AgentProc:
         self._finished: dict[tuple[str, int], float] = {}
         self._waiting: dict[tuple[str, int], asyncio.Future[float]] = {}
         self.phases: Phases | None = None  # BENCH_PHASES: where each slot's loop time goes
+        self.floor_on_loop = 0.0  # when the last floor slot's done reached the event loop
 
     def _floor_done(self, pattern: str, k: int, t: float) -> None:
         fut = self._waiting.pop((pattern, k), None)
@@ -99,9 +100,11 @@ class AgentProc:
             t = self._finished.pop((pattern, k), None)
             if t is not None:
                 self._waiting.pop((pattern, k), None)
-                return t
-            async with asyncio.timeout(10):
-                return await fut
+            else:
+                async with asyncio.timeout(10):
+                    t = await fut
+            self.floor_on_loop = time.perf_counter()  # the floor's done, handed over to this loop
+            return t
         if pattern == "bus":
             return await self._bus_round(k)
         control = self.controls.get(pattern)
@@ -184,6 +187,8 @@ class AgentProc:
                     t0 = time.perf_counter()
                     t1 = await self._run_slot(floor, cmd)
                     report = {"j": cmd["j"], "t0": t0, "t1": t1, "cpu": cpu, "loop": loop_cpu}
+                    if cmd["p"] in PATTERNS:  # a floor is done on zenoh's thread; when its loop heard it too
+                        report["t1_loop"] = self.floor_on_loop
                     report |= {"team": snap[0], "state": snap[1]}
                     if cmd["k"] < 0:  # the closing slot: what every message type cost in receptions
                         report["rx_by_tag"] = {**c.received_by_tag, **floor.received}

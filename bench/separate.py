@@ -17,7 +17,10 @@ protocol and its floor are measured interleaved, in the same processes, under th
 Per slot: latency from the first member starting to the last member finishing; CPU of each agent
 process (every thread, zenoh's included) from this slot's start to the next's, minus the mean of
 the ``null`` slots, and the part of it spent on the event loop's thread; state messages received
-by all agents in the same window. Team messages
+by all agents in the same window. A floor's members are done on zenoh's callback threads; when
+that done reached each member's event loop is timed too, and each protocol's p50 is also given
+over that "floor on the loop", which splits the gap into the hand-off any asyncio program on
+zenoh pays and the rest. Team messages
 received (decoded) by all agents per decision come from the bus's counts by message type, so a
 message that arrives before its receiver's slot starts is still charged to its own protocol.
 """
@@ -187,6 +190,7 @@ def _summarize(
     runs: int,
 ) -> dict[str, Any]:
     lat: dict[str, list[float]] = defaultdict(list)
+    on_loop: dict[str, list[float]] = defaultdict(list)  # a floor's latency to its done reaching each loop
     cpu: dict[str, list[float]] = defaultdict(list)  # per slot: mean over agents, seconds
     team_rx: dict[str, list[float]] = defaultdict(list)
     loop: dict[str, list[float]] = defaultdict(list)  # the same, of the loop's thread only
@@ -196,6 +200,8 @@ def _summarize(
             continue
         now, nxt = reports[j], reports[j + 1]
         lat[p].append(max(now[r]["t1"] for r in team) - min(now[r]["t0"] for r in team))
+        if "t1_loop" in now[team[0]]:
+            on_loop[p].append(max(now[r]["t1_loop"] for r in team) - min(now[r]["t0"] for r in team))
         cpu[p].append(statistics.fmean(nxt[r]["cpu"] - now[r]["cpu"] for r in team))
         loop[p].append(statistics.fmean(nxt[r]["loop"] - now[r]["loop"] for r in team))
         team_rx[p].append(sum(nxt[r]["team"] - now[r]["team"] for r in team))
@@ -212,6 +218,8 @@ def _summarize(
             "team_rx": round(statistics.fmean(team_rx[p]), 1),
             "state_rx": round(statistics.fmean(state_rx[p]), 1),
         }
+        if on_loop[p]:
+            out[p]["p50_on_loop_ms"] = summary_ms(on_loop[p])["p50_ms"]
     rx: dict[str, int] = defaultdict(int)  # every run's receptions (warm-ups too), by protocol
     for r in team:
         for tag, count in reports[-1][r]["rx_by_tag"].items():
@@ -224,6 +232,8 @@ def _summarize(
         f["team_rx"] = round(rx[fl] / runs, 1)
         b["over_floor_p50"] = round(b["p50_ms"] / f["p50_ms"], 2)
         b["over_floor_p99"] = round(b["p99_ms"] / f["p99_ms"], 2)
+        if "p50_on_loop_ms" in f:  # the same floor, done when its result reached the event loop
+            b["over_floor_on_loop_p50"] = round(b["p50_ms"] / f["p50_on_loop_ms"], 2)
         b["cpu_over_floor"] = round(b["cpu_ms_per_agent"] / f["cpu_ms_per_agent"], 2) if f["cpu_ms_per_agent"] else None
     if "phases" in reports[-1][team[0]]:  # the mean over agents, per pattern and phase
         per = [reports[-1][r]["phases"] for r in team]
@@ -265,7 +275,11 @@ def main(argv: list[str] | None = None) -> None:
         if name not in r or (name in PROTOCOLS and "over_floor_p50" not in r[name]):
             continue  # not run (--only), or run without its floor
         v = r[name]
-        ratios = (v["over_floor_p50"], v["over_floor_p99"], v["cpu_over_floor"]) if name in PROTOCOLS else ("",) * 3
+        ratios = (
+            (v["over_floor_p50"], v.get("over_floor_on_loop_p50", "-"), v["over_floor_p99"], v["cpu_over_floor"])
+            if name in PROTOCOLS
+            else ("", v.get("p50_on_loop_ms", ""), "", "")
+        )
         fl = PROTOCOLS.get(name, "-")
         rows.append(
             [name, fl, v["p50_ms"], v["p99_ms"], v["cpu_ms_per_agent"], v["loop_ms_per_agent"], *ratios, v["team_rx"]]
@@ -278,6 +292,7 @@ def main(argv: list[str] | None = None) -> None:
         "CPU ms/agent",
         "loop ms",
         "p50/floor",
+        "p50/floor@loop",
         "p99/floor",
         "CPU/floor",
         "team rx",
