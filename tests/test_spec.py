@@ -139,7 +139,7 @@ def test_condition_with_unknown_fact(write_spec: Write) -> None:
 def test_bad_configuration(write_spec: Write) -> None:
     """A configuration naming an unknown label, or the wrong kind of protocol, is refused."""
     found = problems(write_spec, GOOD.replace("points: {p: SF1}", "points: {p: SF2, q: SF1}"))
-    assert any("points.p" in p and "SF2 is a allocate interaction" in p for p in found), found
+    assert any("points.p" in p and "SF2 is an allocate interaction" in p for p in found), found
     assert any("points.q" in p and "no point is labelled 'q'" in p for p in found), found
 
 
@@ -162,6 +162,58 @@ def test_every_problem_at_once(write_spec: Write) -> None:
     joined = "\n".join(found)
     for needle in ("unknown behavior 'nope'", "unknown fact 'g'", "SF1 is a decide interaction", "listed twice"):
         assert needle in joined
+
+
+def test_a_type_error_does_not_hide_the_other_problems(write_spec: Write) -> None:
+    """A field that does not decode is reported beside the semantic problems of the rest, in the
+    order of the file, and what was left out is not judged by its default."""
+    text = (
+        GOOD.replace("x2: {}", "x2: {members: zero}")
+        .replace("children: [x1, x2]", "children: [x1, x2, nope]")
+        .replace("robots: [{id: a}, {id: b}]", "robots: [{id: a, start: [0, abc]}, {id: b}]\nsubteams: {pair: [a, b]}")
+        .replace("  s:\n    team: true", "  s:\n    team: maybe")
+    )
+    found = problems(write_spec, text)
+    assert found[0].startswith("robots[0].start") and "line" in found[0], found
+    joined = "\n".join(found)
+    assert "behaviors.s.team" in joined and "expected 'bool'" in joined
+    assert "behaviors.x2.members" in joined
+    assert "unknown behavior 'nope'" in joined  # a semantic problem, found despite the type errors
+    assert "add 'team: true'" not in joined  # s's team did not decode: not judged as false
+    assert "unknown robot 'a'" not in joined  # a robot with a bad start keeps its id
+    assert len(found) == 4, found
+    lines = [int(p.split("(line ")[1].split(")")[0]) for p in found]
+    assert lines == sorted(lines)
+
+
+def test_a_key_written_twice_is_refused_with_both_lines(write_spec: Write) -> None:
+    """YAML keeps the last of two equal keys silently; the spec names both lines instead."""
+    found = problems(
+        write_spec,
+        GOOD.replace("mission: m\n", "mission: m\nmission: other\n").replace("  y: {}", "  y: {}\n  y: {team: true}"),
+    )
+    assert any(p.startswith("mission (line 2)") and "written twice (lines 2 and 3)" in p for p in found), found
+    assert any(p.startswith("behaviors.y") and "written twice" in p for p in found), found
+
+
+def test_refusals_suggest_what_was_meant(write_spec: Write) -> None:
+    """An unknown field or behavior names the closest known one; a bad enum lists its values."""
+    found = problems(
+        write_spec,
+        GOOD.replace("x1: {}", "x1: {tema: true}")
+        .replace("children: [x1, x2]", "children: [x1, x3]")
+        .replace("facts: {f: {type: number}}", "facts: {f: {type: numbr}}"),
+    )
+    joined = "\n".join(found)
+    assert "unknown field 'tema' (did you mean 'team'?)" in joined, found
+    assert "unknown behavior 'x3' (did you mean '" in joined, found
+    assert "invalid enum value 'numbr' (one of: bool, number, text)" in joined, found
+
+
+def test_a_bad_mission_name_says_what_a_name_is(write_spec: Write) -> None:
+    """Not the pattern's regular expression: what a name may hold."""
+    msg = one(write_spec, GOOD.replace("mission: m", "mission: 1m"))
+    assert msg.startswith("mission") and "letters, digits, _ and -" in msg and "regex" not in msg
 
 
 def test_not_yaml(write_spec: Write) -> None:

@@ -2,12 +2,18 @@
 
 Every problem is collected before anything is refused: each section and each entry is decoded on
 its own, so one bad behavior does not hide another, then the semantic checks of
-:mod:`bite.spec.validate` run over what decoded. :class:`~bite.errors.SpecError` carries them all,
-each with the file, the path inside it (``behaviors.walk.children[2]``) and the line.
+:mod:`bite.spec.validate` run over what decoded. An entry that does not decode is checked too,
+with its bad fields left out (a robot with a bad start keeps its id, a behavior with a bad
+condition keeps its edges), so a type error does not hide a dangling reference elsewhere; only a
+file that is not YAML, or a spec without its robots or behaviors, stops there. A key written twice
+in one mapping is a problem too (YAML would keep the last one silently).
+:class:`~bite.errors.SpecError` carries them all, sorted by line, each with the file, the path
+inside it (``behaviors.walk.children[2]``) and the line.
 """
 
 from __future__ import annotations
 
+import difflib
 import re
 import sys
 from dataclasses import dataclass
@@ -15,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 import msgspec
+import msgspec.inspect
 import yaml
 
 from ..errors import Problem, SpecError
@@ -78,20 +85,32 @@ def spec_path(path: str, line_map: dict[str, int] | None = None) -> str:
     return path
 
 
-def _lines(node: yaml.Node | None, prefix: str = "", out: dict[str, int] | None = None) -> dict[str, int]:
+def _lines(
+    node: yaml.Node | None,
+    prefix: str = "",
+    out: dict[str, int] | None = None,
+    twice: list[tuple[str, int, int]] | None = None,
+) -> dict[str, int]:
+    """The line of every path in the file; a key written twice in one mapping goes to ``twice``
+    as (path, first line, second line)."""
     out = {} if out is None else out
     if node is None:
         return out
     if prefix:
         out.setdefault(prefix, node.start_mark.line + 1)
     if isinstance(node, yaml.MappingNode):
+        first: dict[str, int] = {}
         for k, v in node.value:
             key = f"{prefix}.{k.value}" if prefix else str(k.value)
-            out.setdefault(key, k.start_mark.line + 1)
-            _lines(v, key, out)
+            line = k.start_mark.line + 1
+            if twice is not None and key in first:
+                twice.append((key, first[key], line))
+            first.setdefault(key, line)
+            out.setdefault(key, line)
+            _lines(v, key, out, twice)
     elif isinstance(node, yaml.SequenceNode):
         for i, v in enumerate(node.value):
-            _lines(v, f"{prefix}[{i}]", out)
+            _lines(v, f"{prefix}[{i}]", out, twice)
     return out
 
 
@@ -120,34 +139,95 @@ class _Collector:
             m = _AT.match(str(exc))
             assert m is not None
             sub = m.group("path") or ""
-            self.add(f"{path}{sub}", _humane(m.group("msg")))
+            self.add(f"{path}{sub}", _humane(m.group("msg")) + _hint(m.group("msg"), typ, sub))
             return None
 
 
 def _humane(msg: str) -> str:
+    if "matching regex" in msg:
+        return "not a name: letters, digits, _ and -, starting with a letter"
     msg = msg.replace("`", "'")
     return msg[0].lower() + msg[1:] if msg else msg
 
 
+def _hint(msg: str, typ: Any, sub: str) -> str:
+    """What a user would look for next: the values an enum takes, the field an unknown one may be."""
+    fields = {f.name: f.type for f in getattr(msgspec.inspect.type_info(typ), "fields", ())}
+    unknown = re.search(r"unknown field `([^`]+)`", msg)
+    if unknown and not sub:
+        near = difflib.get_close_matches(unknown.group(1), list(fields), n=1)
+        return f" (did you mean {near[0]!r}?)" if near else f" (fields: {', '.join(sorted(fields))})"
+    if msg.startswith("Invalid enum value") and sub.startswith("."):
+        t = fields.get(sub[1:])
+        t = getattr(t, "type", t)  # a field with metadata
+        if isinstance(t, msgspec.inspect.LiteralType):
+            return f" (one of: {', '.join(map(str, t.values))})"
+    return ""
+
+
+_BAD_FIELD = re.compile(r" - at `\$\.(?P<at>[^.\[`]+)|unknown field `(?P<unknown>[^`]+)`")
+
+
+def _salvage(value: Any, typ: type, dropped: list[str] | None = None) -> Any:
+    """What of the mapping ``value`` decodes as ``typ`` once each field that does not is left
+    out (their names go to ``dropped``), so the semantic checks can still look at the rest;
+    None if nothing decodes."""
+    if not isinstance(value, dict):
+        return None
+    raw = dict(value)
+    for _ in range(len(raw) + 1):
+        try:
+            return msgspec.convert(raw, typ, strict=True)
+        except msgspec.ValidationError as exc:
+            m = _BAD_FIELD.search(str(exc))
+            field = m and (m.group("at") or m.group("unknown"))
+            if not field or field not in raw:
+                return None  # a required field missing or itself bad: nothing to keep
+            del raw[field]
+            if dropped is not None:
+                dropped.append(str(field))
+    return None
+
+
+@dataclass
+class _Decoded:
+    """A spec as read: the TeamSpec if nothing was wrong with its structure, else the parts that
+    decoded (each bad entry with its bad fields left out) for the semantic checks."""
+
+    spec: TeamSpec | None
+    problems: list[Problem]
+    lines: dict[str, int]
+    partial: TeamSpec | None = None
+    skip: frozenset[str] = frozenset()  # what did not decode: "start", "robots", "behaviors.<name>.<field>"
+
+
 def read_spec(path: str | Path) -> tuple[TeamSpec | None, list[Problem], dict[str, int]]:
     """Decode ``path`` into a TeamSpec, collecting structural problems (no semantic checks)."""
+    d = _decode(path)
+    return d.spec, d.problems, d.lines
+
+
+def _decode(path: str | Path) -> _Decoded:
     file = str(path)
     try:
         text = Path(path).read_text(encoding="utf-8")
     except OSError as exc:
-        return None, [Problem(file, "", f"cannot read the file: {exc.strerror or exc}")], {}
+        return _Decoded(None, [Problem(file, "", f"cannot read the file: {exc.strerror or exc}")], {})
     try:
         node = yaml.compose(text, Loader=yaml.SafeLoader)
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        return None, [Problem(file, where, f"not valid YAML: {getattr(exc, 'problem', exc)}")], {}
-    lines = _lines(node)
+        return _Decoded(None, [Problem(file, where, f"not valid YAML: {getattr(exc, 'problem', exc)}")], {})
+    twice: list[tuple[str, int, int]] = []
+    lines = _lines(node, twice=twice)
     c = _Collector(file, lines)
+    for key, first, again in twice:
+        c.add(key, f"written twice (lines {first} and {again}); YAML would keep only the last, so remove one")
     if not isinstance(data, dict):
         c.add("", "a spec is a mapping with mission, robots, start and behaviors")
-        return None, c.problems, lines
+        return _Decoded(None, c.problems, lines)
     fields = set(TeamSpec.__struct_fields__)
     for key in data:
         if key not in fields:
@@ -156,39 +236,86 @@ def read_spec(path: str | Path) -> tuple[TeamSpec | None, list[Problem], dict[st
         if key not in data:
             c.add(key, "missing (required)")
     # each section and entry on its own, so that one bad entry does not hide another
+    top = {}
     for key, typ in (("mission", Name), ("start", str), ("doc", str), ("default_configuration", str)):
         if key in data:
-            c.convert(data[key], typ, key)
-    _convert_list(c, data.get("robots", []), RobotSpec, "robots")
-    _convert_map(c, data.get("behaviors", {}), BehaviorSpec, "behaviors")
-    _convert_map(c, data.get("facts") or {}, FactSpec, "facts")
-    _convert_map(c, data.get("configurations") or {}, Configuration, "configurations")
-    c.convert(data.get("subteams") or {}, dict[str, list[str]], "subteams")
-    c.convert(data.get("settings") or {}, Settings, "settings")
-    if c.problems:
-        return None, c.problems, lines
-    try:
-        spec = msgspec.convert(data, TeamSpec, strict=True)
-    except msgspec.ValidationError as exc:  # should not happen after the part-wise pass
-        c.add("", _humane(str(exc)))
-        return None, c.problems, lines
-    return spec, c.problems, lines
+            top[key] = c.convert(data[key], typ, key)
+    skip: set[str] = set()  # the fields of entries that did not decode (left out, or at their defaults)
+    robots = _convert_list(c, data.get("robots", []), RobotSpec, "robots", skip)
+    behaviors = _convert_map(c, data.get("behaviors", {}), BehaviorSpec, "behaviors", skip)
+    facts = _convert_map(c, data.get("facts") or {}, FactSpec, "facts", skip)
+    configurations = _convert_map(c, data.get("configurations") or {}, Configuration, "configurations", skip)
+    subteams = c.convert(data.get("subteams") or {}, dict[str, list[str]], "subteams")
+    settings = c.convert(data.get("settings") or {}, Settings, "settings")
+    if not c.problems:
+        try:
+            return _Decoded(msgspec.convert(data, TeamSpec, strict=True), c.problems, lines)
+        except msgspec.ValidationError as exc:  # should not happen after the part-wise pass
+            c.add("", _humane(str(exc)))
+            return _Decoded(None, c.problems, lines)
+    if "robots" not in data or "behaviors" not in data or robots is None or behaviors is None:
+        return _Decoded(None, c.problems, lines)  # nothing the semantic checks could stand on
+    if top.get("start") is None:
+        skip.add("start")
+    if any(k.startswith("robots[") for k in skip):
+        skip.add("robots")  # a robot that did not decode is still a robot
+    partial = TeamSpec(
+        mission=top.get("mission") or "spec",
+        robots=robots,
+        start=top.get("start") or "",
+        behaviors=behaviors,
+        subteams=subteams or {},
+        facts=facts or {},
+        configurations=configurations or {},
+        default_configuration=top.get("default_configuration"),
+        settings=settings or _salvage(data.get("settings"), Settings) or Settings(),
+    )
+    return _Decoded(None, c.problems, lines, partial, frozenset(skip))
 
 
-def _convert_list(c: _Collector, value: Any, typ: type, path: str) -> list[Any]:
+_PLACEHOLDER: dict[type, Any] = {  # an entry nothing of which decodes keeps its name known
+    BehaviorSpec: BehaviorSpec(),
+    FactSpec: FactSpec(),
+    Configuration: Configuration(points={}),
+}
+
+
+def _convert_list(c: _Collector, value: Any, typ: type, path: str, skip: set[str]) -> list[Any] | None:
+    """The entries that decode, or partly decode (see :func:`_convert_map`); None if not a list."""
     if not isinstance(value, list):
         c.add(path, f"expected a list, got {type(value).__name__}")
-        return []
-    return [c.convert(v, typ, f"{path}[{i}]") for i, v in enumerate(value)]
+        return None
+    out = []
+    for i, v in enumerate(value):
+        item = c.convert(v, typ, f"{path}[{i}]")
+        if item is None:
+            dropped: list[str] = []
+            item = _salvage(v, typ, dropped)
+            skip.add(f"{path}[{i}]")
+            skip.update(f"{path}[{i}].{f}" for f in dropped)
+        if item is not None:
+            out.append(item)
+    return out
 
 
-def _convert_map(c: _Collector, value: Any, typ: type, path: str) -> dict[str, Any]:
+def _convert_map(c: _Collector, value: Any, typ: type, path: str, skip: set[str]) -> dict[str, Any] | None:
+    """The entries that decode, or partly decode; None if not a mapping. The path of an entry
+    that did not decode, and of each field left out of it, go to ``skip``; an entry of which
+    nothing decodes stands as an empty one (every field at its default, every field in ``skip``)."""
     if not isinstance(value, dict):
         c.add(path, f"expected a mapping, got {type(value).__name__}")
-        return {}
+        return None
     out = {}
     for k, v in value.items():
         item = c.convert(v if v is not None else {}, typ, f"{path}.{k}")
+        if item is None:
+            dropped: list[str] = []
+            item = _salvage(v if v is not None else {}, typ, dropped)
+            if item is None:
+                item = _PLACEHOLDER.get(typ)
+                dropped = list(getattr(typ, "__struct_fields__", ()))
+            skip.add(f"{path}.{k}")
+            skip.update(f"{path}.{k}.{f}" for f in dropped)
         if item is not None:
             out[str(k)] = item
     return out
@@ -237,18 +364,37 @@ def load_team(path: str | Path, configuration: str | None = None) -> Team:
     from .validate import validate
 
     file = str(path)
-    spec, problems, lines = read_spec(path)
+    d = _decode(path)
+    spec, lines = d.spec, d.lines
     if spec is None:
-        raise SpecError(problems)
+        problems = d.problems
+        if d.partial is not None:  # the rest is checked too, so that one refusal lists everything
+            add_spec_folder_to_path(file)
+            problems = problems + validate(d.partial, file, lines, configuration, skip=d.skip)
+        raise SpecError(_by_line(problems))
     add_spec_folder_to_path(file)
     problems = validate(spec, file, lines, configuration)
     if problems:
-        raise SpecError(problems)
+        raise SpecError(_by_line(problems))
     graph = compile_graph(spec)
     chosen = configuration or spec.default_configuration
     if chosen is not None:
         graph = graph.rebind(spec.configurations[chosen].points)
     return Team(spec, file, graph, chosen, Library(dict(spec.settings.timeouts)))
+
+
+_LINE = re.compile(r"\(line (\d+)\)$")
+
+
+def _by_line(problems: list[Problem]) -> list[Problem]:
+    """Problems in the order of the file: those of no line (the whole file, a missing section)
+    first, then by line; problems of one line in the order they were found."""
+
+    def line(p: Problem) -> int:
+        m = _LINE.search(p.path)
+        return int(m.group(1)) if m else 0
+
+    return sorted(problems, key=line)
 
 
 def binding_of(b: BehaviorSpec, kind: str) -> Binding | None:

@@ -18,8 +18,10 @@ What is checked, each with the path of the offending entry:
 
 from __future__ import annotations
 
+import difflib
 import importlib
 import inspect
+from collections.abc import Iterable
 
 from ..errors import Problem
 from ..interactions import load
@@ -31,25 +33,52 @@ from .model import TeamSpec
 __all__ = ["validate"]
 
 RESERVED = {"team"}
+
+
+def _near(word: str, options: Iterable[str]) -> str:
+    """ " (did you mean 'x'?)" for the closest of ``options``, or nothing."""
+    near = difflib.get_close_matches(word, list(options), n=1)
+    return f" (did you mean {near[0]!r}?)" if near else ""
+
+
+def _a(word: str) -> str:
+    """``word`` with its indefinite article (an allocate point, a decide point)."""
+    return f"{'an' if word[:1] in 'aeiou' else 'a'} {word}"
+
+
 _TYPES = {"number": (int, float), "bool": (bool,), "text": (str,)}
 
 
-def validate(spec: TeamSpec, file: str, lines: dict[str, int], configuration: str | None = None) -> list[Problem]:
-    """Every semantic problem of ``spec``; an empty list means it can run."""
+def validate(
+    spec: TeamSpec,
+    file: str,
+    lines: dict[str, int],
+    configuration: str | None = None,
+    *,
+    skip: frozenset[str] = frozenset(),
+) -> list[Problem]:
+    """Every semantic problem of ``spec``; an empty list means it can run.
+
+    ``skip`` names the parts of a partly decoded spec that did not decode (``start``, ``robots``,
+    ``behaviors.<name>.<field>``, ...): what those would have said is unknown, so no check
+    judges them by their defaults (no "add team: true" for a ``team`` that did not decode, no
+    "a team needs a robot" when the robots did not, no "unknown label" while a binding did not).
+    """
     c = _Collector(file, lines)
-    _robots(spec, c)
-    _references(spec, c)
+    _robots(spec, c, skip)
+    _references(spec, c, skip)
     _structure(spec, c)
-    _facts(spec, c)
+    _facts(spec, c, skip)
     _conditions(spec, c)
-    _heads(spec, c)
+    if not any(k.endswith(".next") for k in skip):  # which heads are chosen is known
+        _heads(spec, c)
     _taskwork(spec, c)
-    _interactions(spec, c)
-    _configurations(spec, c, configuration)
+    _interactions(spec, c, skip)
+    _configurations(spec, c, configuration, skip)
     return c.problems
 
 
-def _robots(spec: TeamSpec, c: _Collector) -> None:
+def _robots(spec: TeamSpec, c: _Collector, skip: frozenset[str]) -> None:
     seen: set[str] = set()
     for i, r in enumerate(spec.robots):
         if r.id in seen:
@@ -57,25 +86,25 @@ def _robots(spec: TeamSpec, c: _Collector) -> None:
         if r.id in RESERVED:
             c.add(f"robots[{i}].id", f"{r.id!r} is reserved for the whole team")
         seen.add(r.id)
-    if not spec.robots:
+    if not spec.robots and "robots" not in skip:
         c.add("robots", "a team needs at least one robot")
     for name, members in spec.subteams.items():
         if name in seen or name in RESERVED:
             c.add(f"subteams.{name}", f"subteam name {name!r} is taken by a robot or the whole team")
         for j, m in enumerate(members):
-            if m not in seen:
+            if m not in seen and "robots" not in skip:
                 c.add(f"subteams.{name}[{j}]", f"unknown robot {m!r}")
 
 
-def _references(spec: TeamSpec, c: _Collector) -> None:
+def _references(spec: TeamSpec, c: _Collector, skip: frozenset[str]) -> None:
     names = spec.behaviors
-    if spec.start not in names:
-        c.add("start", f"unknown behavior {spec.start!r}")
+    if spec.start not in names and "start" not in skip:
+        c.add("start", f"unknown behavior {spec.start!r}{_near(spec.start, names)}")
     for name, b in names.items():
         for field in ("next", "children"):
             for i, ref in enumerate(getattr(b, field)):
                 if ref not in names:
-                    c.add(f"behaviors.{name}.{field}[{i}]", f"unknown behavior {ref!r}")
+                    c.add(f"behaviors.{name}.{field}[{i}]", f"unknown behavior {ref!r}{_near(ref, names)}")
         if b.children and b.taskwork:
             c.add(f"behaviors.{name}.taskwork", "a behavior with children is not atomic: taskwork goes on its children")
 
@@ -153,8 +182,10 @@ def _heads(spec: TeamSpec, c: _Collector) -> None:
             )
 
 
-def _facts(spec: TeamSpec, c: _Collector) -> None:
+def _facts(spec: TeamSpec, c: _Collector, skip: frozenset[str]) -> None:
     for name, f in spec.facts.items():
+        if f"facts.{name}.type" in skip:
+            continue  # its type is unknown
         if f.initial is not None:
             ok = isinstance(f.initial, _TYPES[f.type]) and not (f.type == "number" and isinstance(f.initial, bool))
             if not ok:
@@ -197,7 +228,7 @@ def _taskwork(spec: TeamSpec, c: _Collector) -> None:
             c.add(path, f"{b.taskwork!r} is not a class")
 
 
-def _interactions(spec: TeamSpec, c: _Collector) -> None:
+def _interactions(spec: TeamSpec, c: _Collector, skip: frozenset[str]) -> None:
     loaded: dict[str, Interaction | None] = {}
     where: dict[str, str] = {}
 
@@ -218,11 +249,11 @@ def _interactions(spec: TeamSpec, c: _Collector) -> None:
             if binding is None:
                 continue
             path = f"behaviors.{name}.{kind}"
-            if not b.team:
+            if not b.team and f"behaviors.{name}.team" not in skip:
                 c.add(path, "interactions coordinate team behaviors: add 'team: true' or remove the binding")
-            if kind == "decide" and len(b.next) < 2:
+            if kind == "decide" and len(b.next) < 2 and f"behaviors.{name}.next" not in skip:
                 c.add(path, f"not a choice point: {name!r} has {len(b.next)} next behavior(s)")
-            if kind == "allocate" and len(b.children) < 2:
+            if kind == "allocate" and len(b.children) < 2 and f"behaviors.{name}.children" not in skip:
                 c.add(path, f"not an allocation point: {name!r} has {len(b.children)} child(ren)")
             if binding.label is not None:
                 other = labels.setdefault(binding.label, kind)
@@ -230,7 +261,7 @@ def _interactions(spec: TeamSpec, c: _Collector) -> None:
                     c.add(path, f"label {binding.label!r} is already used by a {other} point")
             it = get(binding.use, path)
             if it is not None and it.kind != kind:
-                c.add(path, f"{binding.use} is a {it.kind} interaction, bound here to a {kind} point")
+                c.add(path, f"{binding.use} is {_a(it.kind)} interaction, bound here to {_a(kind)} point")
     for name, secs in spec.settings.timeouts.items():
         if secs <= 0:
             c.add(f"settings.timeouts.{name}", "a timeout must be positive")
@@ -268,7 +299,9 @@ def _uses_cycle(roots: dict[str, Interaction], where: dict[str, str], c: _Collec
             visit(name, [name])
 
 
-def _configurations(spec: TeamSpec, c: _Collector, chosen: str | None) -> None:
+def _configurations(spec: TeamSpec, c: _Collector, chosen: str | None, skip: frozenset[str]) -> None:
+    # a point whose binding did not decode may carry any label
+    labels_known = not any(k.startswith("behaviors.") and k.endswith(POINT_KINDS) for k in skip)
     kinds: dict[str, str] = {}
     for b in spec.behaviors.values():
         for kind in POINT_KINDS:
@@ -279,14 +312,15 @@ def _configurations(spec: TeamSpec, c: _Collector, chosen: str | None) -> None:
         for label, use in conf.points.items():
             path = f"configurations.{cname}.points.{label}"
             if label not in kinds:
-                c.add(path, f"no point is labelled {label!r} (labels: {', '.join(sorted(kinds)) or 'none'})")
+                if labels_known:
+                    c.add(path, f"no point is labelled {label!r} (labels: {', '.join(sorted(kinds)) or 'none'})")
                 continue
             try:
                 it = load(use)
             except LookupError:
                 continue  # reported by _interactions
             if it.kind != kinds[label]:
-                c.add(path, f"{use} is a {it.kind} interaction, but point {label!r} is a {kinds[label]} point")
+                c.add(path, f"{use} is {_a(it.kind)} interaction, but point {label!r} is {_a(kinds[label])} point")
     for field, value in (("default_configuration", spec.default_configuration), ("--config", chosen)):
         if value is not None and value not in spec.configurations:
             names = ", ".join(spec.configurations) or "none"
