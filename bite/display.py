@@ -35,6 +35,10 @@ class TeamDisplay:
         return self
 
     def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Stop the live table (its last view stays on the terminal); again, nothing happens."""
         if self._live is not None:
             self._live.update(self._table())
             self._live.__exit__(None, None, None)

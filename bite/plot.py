@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import matplotlib
 
 matplotlib.use("Agg")
@@ -10,9 +12,24 @@ import matplotlib.pyplot as plt
 from .spec import Team
 from .team import TeamReport
 
-__all__ = ["plot_run"]
+__all__ = ["FORMATS", "plot_file", "plot_run"]
+
+FORMATS = ("png", "svg", "pdf")  # what a run's picture may be written as (by the file's suffix)
 
 _COLORS = {"pink": "#e377c2", "blue": "#1f77b4", "yellow": "#bcbd22", "red": "#d62728", "green": "#2ca02c"}
+
+
+def plot_file(path: str) -> tuple[str, str]:
+    """The file a picture asked for as ``path`` is written to (a PNG when it has no suffix), and
+    why it cannot be ("" when it can)."""
+    suffix = Path(path).suffix.lower().lstrip(".")
+    if Path(path).is_dir():
+        return path, ""  # refused as a folder where outputs are checked
+    if not suffix:
+        return f"{path}.png", ""
+    if suffix not in FORMATS:
+        return path, f"a picture is written as {', '.join('.' + f for f in FORMATS)}, not .{suffix}"
+    return path, ""
 
 
 def plot_run(report: TeamReport, team: Team, path: str) -> None:

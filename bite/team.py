@@ -237,8 +237,13 @@ async def _run_in_process(
 
 
 def agent_command(config: AgentConfig, report: Path) -> list[str]:
-    """The ``bite-agent`` command line that runs ``config`` and writes its report to ``report``."""
-    return [sys.executable, "-m", "bite_cli.agent", "--config-json", config.to_json().decode(), "--report", str(report)]
+    """The ``bite-agent`` command line that runs ``config`` and writes its report to ``report``.
+
+    ``-P``: the folder the team was started from is not put on the agent's import path, so a
+    ``bite/`` folder there (a clone beside the spec) cannot stand in for the installed package.
+    """
+    cmd = [sys.executable, "-P", "-m", "bite_cli.agent"]
+    return [*cmd, "--config-json", config.to_json().decode(), "--report", str(report)]
 
 
 async def _run_processes(team: Team, configs: dict[str, AgentConfig], sims: SimFleet | None) -> list[AgentReport]:

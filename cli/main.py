@@ -19,7 +19,7 @@ from bite.errors import BiteError, BusSetupError, ConfigError, MonitorError
 from bite.logs import configure_logging
 from bite.record.live import record_team
 from bite.robots.aibo import FLAVORS, MODELS, PORTS, FleetConfig, SimFleet
-from bite.spec import json_schema
+from bite.spec import Team, json_schema
 from bite.team import TeamReport, run_team, team_config
 
 from .agent import flag_error
@@ -218,7 +218,9 @@ def run(
     flavor: Annotated[str, Opt("--flavor", help="Simulated Tekkotsu version: 2.4, 4.x or 5.x.")] = "5.x",
     noise: Annotated[str, Opt("--noise", help="Perception noise: relative distance, bearing (rad).")] = "0,0",
     seed: Annotated[int, Opt("--seed", help="Seed of the perception noise.")] = 0,
-    plot: Annotated[str | None, Opt("--plot", help="Write a picture of the robots' paths to this PNG.")] = None,
+    plot: Annotated[
+        str | None, Opt("--plot", help="Write a picture of the robots' paths to this file (.png, .svg or .pdf).")
+    ] = None,
     record: Annotated[
         str | None, Opt("--record", help="Record the mission (messages, states, decisions, poses) into this MCAP file.")
     ] = None,
@@ -227,17 +229,30 @@ def run(
         int, Opt("--monitor-port", min=0, max=65535, help="The monitor page's port (0: any free one).")
     ] = 8765,
     monitor_keep: Annotated[
-        bool, Opt("--monitor-keep", help="Keep the monitor page up after the mission, until Ctrl-C.")
+        bool,
+        Opt(
+            "--monitor-keep",
+            help="Keep the monitor page up after the mission (summary and files are written then) until Ctrl-C.",
+        ),
     ] = False,
 ) -> None:
     """Run the whole team on this machine: an embedded Zenoh router and one agent per robot.
 
     Shows live which behavior each robot executes and which interaction runs, then a summary.
-    Exit 0 when every robot finished, 1 when one failed, 2 for a bad spec, 130 on Ctrl-C.
+    Exit 0 when every robot finished; 1 when one failed or an output could not be written; 2 for a
+    bad spec or option (refused before anything starts); 130 on Ctrl-C, 143 on SIGTERM.
     """
     configure_logging(log_level)
     team = team_or_exit(spec, config)
     fleet, problems = _fleet(driver, model, flavor, noise, seed)
+    if plot:
+        from bite.plot import plot_file
+
+        plot, why = plot_file(plot)
+        if why:
+            problems.append(f"--plot {plot}: {why}")
+    if monitor_keep and not monitor:
+        problems.append("--monitor-keep keeps the monitor page up: give --monitor too")
     outputs = ((json_out, "--json"), (plot, "--plot"), (record, "--record"))
     problems += [p for p in (_output_problem(path, flag) for path, flag in outputs) if p]
     drive: dict[str, object] = {"kind": driver}
@@ -253,6 +268,15 @@ def run(
             print(f"error: {p}", file=sys.stderr)
         raise typer.Exit(EXIT_BAD_INPUT)
     display = TeamDisplay(team.robots)
+    finished: list[int] = []  # the exit code, once the mission is reported
+
+    def finish(report: TeamReport) -> None:
+        """The summary and every output file, as soon as the mission ends (the page may stay)."""
+        display.close()
+        finished.append(_report_run(report, team, log_level, json_out, plot, record))
+        if monitor_keep:
+            print("mission over; the monitor page stays up until Ctrl-C", file=sys.stderr, flush=True)
+
     try:
         with display:
             endpoints = tuple(listen or ()) or ((f"tcp/127.0.0.1:{free_port()}",) if monitor else ())
@@ -270,12 +294,15 @@ def run(
                 def ready(url: str) -> None:
                     print(f"monitor on {url}", file=sys.stderr, flush=True)
 
-                report = run_async(
-                    monitored(team, mission, endpoints, port=monitor_port, ready=ready, keep=monitor_keep)
+                page = monitored(
+                    team, mission, endpoints, port=monitor_port, ready=ready, keep=monitor_keep, on_result=finish
                 )
+                run_async(page)
             else:
-                report = run_async(mission())
+                finish(run_async(mission()))
     except (KeyboardInterrupt, Terminated) as exc:
+        if finished:  # the mission was over and reported; this closed the page kept after it
+            raise typer.Exit(finished[0]) from None
         print("\nstopped: every robot was stopped and every session closed", file=sys.stderr)
         raise typer.Exit(EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED) from None
     except BusSetupError as exc:  # a bad --listen, a port in use: bad input, as under `bite router`
@@ -284,19 +311,37 @@ def run(
     except BiteError as exc:
         print(f"error: {exc}", file=sys.stderr)
         raise typer.Exit(EXIT_BAD_INPUT if isinstance(exc, MonitorError) else EXIT_FAILED) from None
+    raise typer.Exit(finished[0])
+
+
+def _report_run(
+    report: TeamReport, team: Team, log_level: str, json_out: str | None, plot: str | None, record: str | None
+) -> int:
+    """Print the summary, write the outputs asked for (one that fails does not stop the others),
+    and return the exit code: 0 when every robot finished, 1 when one failed or an output failed."""
     print()
     print(summary(report, debug=log_level == "debug"))
+    code = 0 if report.ok else EXIT_FAILED
+    if json_out:
+        try:
+            with open(json_out, "w") as f:
+                json.dump(_report_json(report), f, indent=2)
+            print(f"summary written to {json_out}")
+        except OSError as exc:
+            print(f"error: cannot write {json_out}: {exc.strerror or exc}", file=sys.stderr)
+            code = EXIT_FAILED
     if plot:
         from bite.plot import plot_run
 
-        plot_run(report, team, plot)
-        print(f"plot written to {plot}")
-    if json_out:
-        with open(json_out, "w") as f:
-            json.dump(_report_json(report), f, indent=2)
+        try:
+            plot_run(report, team, plot)
+            print(f"plot written to {plot}")
+        except (OSError, ValueError) as exc:
+            print(f"error: cannot write the plot {plot}: {exc}", file=sys.stderr)
+            code = EXIT_FAILED
     if record:
         print(f"recording written to {record} (bite inspect {record})")
-    raise typer.Exit(0 if report.ok else EXIT_FAILED)
+    return code
 
 
 def agent_log_level(level: str) -> str:
@@ -361,12 +406,20 @@ def _report_json(report) -> dict[str, object]:  # type: ignore[no-untyped-def]
                 "status": r.status,
                 "error": r.error,
                 "distance_mm": round(report.distance(r.robot), 1),
-                "stats": msgspec.to_builtins(r.stats),
+                "stats": _wall_clock(msgspec.to_builtins(r.stats)),
             }
             for r in report.reports
         ],
         "collisions": report.world.collisions if report.world else None,
     }
+
+
+def _wall_clock(stats: object) -> object:
+    """An agent's stats with its one time that reads like the run's own (``task_s``, robot time)
+    named for what it is: the agent measures wall-clock seconds (``task_wall_s``)."""
+    if isinstance(stats, dict) and "task_s" in stats:
+        stats = {("task_wall_s" if k == "task_s" else k): v for k, v in stats.items()}
+    return stats
 
 
 @app.command()

@@ -45,6 +45,19 @@ def test_bad_options_are_refused_with_the_field_path() -> None:
     assert problems[0].startswith("robot 'z' is not in s.yaml") and any("tls_key" in p for p in problems)
 
 
+def test_an_agent_process_ignores_a_bite_folder_where_the_team_was_started(tmp_path: Path) -> None:
+    """A clone of bite beside the spec (a `bite/` folder in the working folder) does not stand in
+    for the installed package in the agents `bite run --processes` starts."""
+    shadow = tmp_path / "bite"
+    shadow.mkdir()
+    (shadow / "__init__.py").write_text("raise ImportError('the shadow bite/ was imported')\n")
+    cmd = agent_command(agent_config(spec="s.yaml", robot="a"), tmp_path / "r.json")
+    cmd = [*cmd[: cmd.index("--config-json")], "--help"]
+    done = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert "shadow" not in done.stderr and "--config-json" in done.stdout
+
+
 def test_reports_are_written_and_read_by_the_same_code(tmp_path: Path) -> None:
     """A report survives the file between bite-agent and run_team; a missing one names the exit code."""
     rep = AgentReport(robot="a", status="done", config=agent_config(spec="s.yaml", robot="a"))

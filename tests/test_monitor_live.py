@@ -9,6 +9,7 @@ import socket
 import sys
 import urllib.request
 from collections.abc import Coroutine
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -111,3 +112,47 @@ async def test_no_router_is_reported_with_its_endpoint() -> None:
     with pytest.raises(PeerLostError, match=f"reached no router at {endpoint} within 0.5 s") as info:
         await drain()
     assert ".rs:" not in str(info.value)
+
+
+@pytest.mark.slow
+async def test_a_kept_monitor_page_does_not_hold_back_the_missions_result(tmp_path: Path) -> None:
+    """bite run --monitor --monitor-keep: the summary and --json come when the mission ends, the
+    page stays up, and Ctrl-C, which closes it, exits with the mission's result (0), not 130."""
+    out = tmp_path / "run.json"
+    cmd = [sys.executable, "-m", "bite_cli.main", "run", str(FORMATION), "--driver", "kinematic", "--speed", "20"]
+    cmd += ["--monitor", "--monitor-port", "0", "--monitor-keep", "--json", str(out)]
+    proc = await asyncio.create_subprocess_exec(*cmd, stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE)
+    try:
+        assert proc.stderr is not None and proc.stdout is not None
+        async with asyncio.timeout(GUARD):
+            while b"the monitor page stays up until Ctrl-C" not in (line := await proc.stderr.readline()):
+                assert line, "bite run ended without saying the page stays up"
+        assert json.loads(out.read_text())["ok"] is True  # written before the page closed
+        assert proc.returncode is None  # the page is still up
+        proc.send_signal(signal.SIGINT)
+        stdout = (await asyncio.wait_for(proc.stdout.read(), 30)).decode()
+        assert await asyncio.wait_for(proc.wait(), 30) == 0
+        assert "result              completed" in stdout and f"summary written to {out}" in stdout
+    finally:
+        if proc.returncode is None:
+            proc.kill()
+            await proc.wait()
+
+
+def test_outputs_a_run_cannot_write_are_refused_before_it(tmp_path: Path) -> None:
+    """A picture format matplotlib would refuse at the end, or --monitor-keep without a monitor:
+    exit 2 before any robot moves, each problem named."""
+    r = CliRunner().invoke(
+        app, ["run", str(FORMATION), "--driver", "kinematic", "--plot", str(tmp_path / "p.txt"), "--monitor-keep"]
+    )
+    assert r.exit_code == 2, r.output
+    assert "--plot" in r.output and "not .txt" in r.output and "give --monitor too" in r.output
+
+
+def test_a_plot_without_a_suffix_is_named_as_written() -> None:
+    """matplotlib writes a PNG for a name without a suffix; the name reported is that file's."""
+    from bite.plot import plot_file
+
+    assert plot_file("out/run") == ("out/run.png", "")
+    assert plot_file("run.SVG") == ("run.SVG", "")
+    assert plot_file("run.txt")[1].endswith("not .txt")

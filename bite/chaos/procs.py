@@ -30,7 +30,7 @@ class RouterProcess:
 
     async def start(self) -> None:
         where = ["--config", str(self.config)] if self.config else ["--listen", self.endpoint]
-        cmd = [sys.executable, "-m", "bite_cli.main", "router", *where]
+        cmd = [sys.executable, "-P", "-m", "bite_cli.main", "router", *where]  # -P: not the working folder's bite/
         with self.log.open("ab") as f:
             self.proc = await asyncio.create_subprocess_exec(*cmd, stdout=f, stderr=f, start_new_session=True)
         for _ in range(READY_TRIES):

@@ -32,13 +32,16 @@ async def monitored(
     ready: Callable[[str], None] | None = None,
     keep: bool = False,
     state: MonitorState | None = None,
+    on_result: Callable[[T], None] | None = None,
 ) -> T:
     """Start the page of ``team`` on ``host:port``, then await ``run()``; return what it returned.
 
     ``endpoints`` are where the run's router listens (give ``run_team`` the same ``listen``).
     The run starts only once the page listens, so a taken port (:class:`MonitorError`) stops
     everything before a robot moves; if the run fails, the monitor stops and the run's error is
-    raised as it was (not wrapped in an exception group).
+    raised as it was (not wrapped in an exception group). ``on_result`` is handed the run's
+    result as soon as it is there: with ``keep``, before the page goes on until cancelled, so a
+    caller can report the mission without waiting for the page to close.
     """
     loop = asyncio.get_running_loop()
     listening: asyncio.Future[None] = loop.create_future()
@@ -57,6 +60,8 @@ async def monitored(
                 await page  # raises the monitor's error
                 raise MonitorError("the monitor stopped before it listened")
             result = await run()
+            if on_result is not None:
+                on_result(result)
             if not keep:
                 page.cancel()
     except ExceptionGroup as group:
