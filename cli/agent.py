@@ -28,6 +28,7 @@ from .common import (
     VersionOpt,
     print_spec_error,
     run_async,
+    unwrap_help,
 )
 
 app = typer.Typer(add_completion=False, pretty_exceptions_enable=False, context_settings=HELP_OPTIONS)
@@ -40,6 +41,7 @@ FLAGS = {
     "$.driver.flavor": "--aibo-flavor",
     "$.driver.perception": "--perception",
     "$.driver.port_offset": "--port-offset",
+    "$.driver.kind": "--driver",
     "$.driver": "--driver",
     "$.bus.mode": "--mode",
     "$.bus.lease_ms": "--lease-ms",
@@ -58,7 +60,10 @@ def flag_error(message: str) -> str:
     return message
 
 
-@app.command(help="Run one robot's agent: the kernel and world model of ROBOT, on the team's Zenoh network.")
+@app.command(
+    help="Run one robot's agent: the kernel and world model of ROBOT, on the team's Zenoh network."
+    " Exit 0 when the mission is done, 1 when it failed, 2 for bad input, 130 on Ctrl-C, 143 on SIGTERM."
+)
 def agent(
     spec: Annotated[str | None, Opt("--spec", help="The team spec (YAML).")] = None,
     robot: Annotated[str | None, Opt("--robot", help="Which robot of the spec this agent runs.")] = None,
@@ -110,6 +115,17 @@ def agent(
             if spec is None or robot is None:
                 raise ConfigError("--spec and --robot are required (or --config-json)")
             drive: dict[str, Any] = {"kind": driver}
+            aibo_only = {
+                "--aibo-host": aibo_host != "127.0.1.1",
+                "--aibo-model": aibo_model != "ERS-7",
+                "--aibo-flavor": aibo_flavor is not None,
+                "--port-offset": port_offset != 0,
+                "--perception": perception != "camera",
+            }
+            given = [flag for flag, set_ in aibo_only.items() if set_]
+            if driver != "aibo" and given:
+                verb = "applies" if len(given) == 1 else "apply"
+                raise ConfigError(f"{', '.join(given)} {verb} only with --driver aibo (the driver is {driver})")
             if driver == "aibo":
                 drive.update(
                     host=aibo_host, model=aibo_model, flavor=aibo_flavor, port_offset=port_offset, perception=perception
@@ -175,6 +191,9 @@ def agent(
         if result.traceback and cfg.log_level == "debug":
             print(result.traceback, file=sys.stderr)
         raise typer.Exit(EXIT_FAILED)
+
+
+unwrap_help(app)
 
 
 def main() -> None:

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import asyncio
+import inspect
 import signal
 import sys
 from collections.abc import Coroutine
@@ -101,3 +102,26 @@ def team_or_exit(spec: str, config: str | None) -> Team:
     except SpecError as exc:
         print_spec_error(spec, exc)
         raise typer.Exit(EXIT_BAD_INPUT) from None
+
+
+def unwrap_help(app: typer.Typer) -> None:
+    """Give each command of ``app`` (and of its groups) its docstring as help with the lines of
+    each paragraph joined: Typer's help keeps a docstring's line breaks, so text wrapped for the
+    source came out wrapped twice, ragged. A paragraph of list items keeps its lines."""
+    for info in app.registered_commands:
+        if info.help is None and info.callback is not None and info.callback.__doc__:
+            info.help = _unwrapped(info.callback.__doc__)
+    for group in app.registered_groups:
+        if group.typer_instance is not None:
+            unwrap_help(group.typer_instance)
+
+
+def _unwrapped(doc: str) -> str:
+    out = []
+    for paragraph in inspect.cleandoc(doc).split("\n\n"):
+        lines = paragraph.splitlines()
+        if any(line.lstrip().startswith(("- ", "* ")) for line in lines):
+            out.append(paragraph)
+        else:
+            out.append(" ".join(line.strip() for line in lines))
+    return "\n\n".join(out)

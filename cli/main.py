@@ -34,6 +34,7 @@ from .common import (
     VersionOpt,
     run_async,
     team_or_exit,
+    unwrap_help,
 )
 
 Opt = typer.Option
@@ -429,7 +430,11 @@ def router(
     ] = None,
     config_file: Annotated[str | None, typer.Option("--config", help="A zenoh router config file (json5).")] = None,
 ) -> None:
-    """Run a Zenoh router that agents join with ``bite-agent --connect``. Ctrl-C stops it."""
+    """Run a Zenoh router that agents join (bite-agent --connect ENDPOINT). Ctrl-C stops it.
+
+    It listens on tcp/127.0.0.1:7447 unless --listen or --config says otherwise. Exit 0 when a
+    service manager stops it (SIGTERM), 130 on Ctrl-C, 2 for a bad endpoint or config.
+    """
     endpoints = tuple(listen or ()) or (() if config_file else ("tcp/127.0.0.1:7447",))
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
@@ -450,8 +455,12 @@ def router(
 
 @app.command("aibo-sim")
 def aibo_sim(
-    robots: Annotated[int, Opt("--robots", min=1, max=250, help="How many simulated AIBOs.")] = 3,
-    spec: Annotated[str | None, Opt("--spec", help="Name and place the robots as this spec's robots.")] = None,
+    robots: Annotated[
+        int | None, Opt("--robots", min=1, max=250, help="How many simulated AIBOs (default 3; not with --spec).")
+    ] = None,
+    spec: Annotated[
+        str | None, Opt("--spec", help="Name and place the robots as this spec's robots (as many as it has).")
+    ] = None,
     model: Annotated[str, Opt("--model", help="ERS-7, ERS-210 or ERS-220.")] = "ERS-7",
     flavor: Annotated[str, Opt("--flavor", help="Tekkotsu version: 2.4, 4.x or 5.x.")] = "5.x",
     speed: Annotated[float, Opt("--speed", min=0.1, max=100.0, help="The world runs this many times faster.")] = 1.0,
@@ -473,12 +482,15 @@ def aibo_sim(
         print(f"error: --block must be a 127.x.y loopback block, not {block!r}", file=sys.stderr)
         raise typer.Exit(EXIT_BAD_INPUT)
     colors: dict[str, str | None] = {}  # camera markers: the spec's colours, else spare ones
+    if spec is not None and robots is not None:
+        print("error: give --robots N or --spec SPEC (its robots), not both", file=sys.stderr)
+        raise typer.Exit(EXIT_BAD_INPUT)
     if spec is not None:
         team = team_or_exit(spec, None)
         placed = [(r, start_pose(team, r)) for r in team.robots]
         colors = {r: a.get("color") for r, a in team.attributes().items()}
     else:
-        names = [chr(ord("a") + i) if i < 26 else f"r{i + 1}" for i in range(robots)]
+        names = [chr(ord("a") + i) if i < 26 else f"r{i + 1}" for i in range(robots or 3)]
         placed = [(n, (0.0, 600.0 * i, 0.0)) for i, n in enumerate(names)]
     config = FleetConfig(
         model=base.model,
@@ -817,6 +829,9 @@ def deploy_compose(
     print("# Works with Compose v1 (docker-compose 1.29) and v2 (docker compose). Run the mission to its end:")
     print("#   sh deployments/test-compose.sh      (builds once, waits for every agent, checks exit codes, tears down)")
     print(yaml.safe_dump(compose(team, spec_in_image, speed=speed), sort_keys=False), end="")
+
+
+unwrap_help(app)
 
 
 def main() -> None:

@@ -86,6 +86,16 @@ def test_an_unknown_log_level_is_refused_with_exit_2() -> None:
         assert "'loud' is not a log level; use one of debug, info, warning, error" in said(result)
 
 
+def test_agent_options_of_another_driver_are_refused_not_ignored() -> None:
+    """AIBO options under the kinematic driver, or an unknown driver: exit 2 at once, naming the
+    flags (not a 30 s wait for a router and exit 1)."""
+    result = agent("--perception", "foo", "--aibo-model", "ERS-210")
+    assert result.returncode == 2, result.stderr
+    assert "--aibo-model, --perception apply only with --driver aibo (the driver is kinematic)" in said(result)
+    result = agent("--driver", "foo")
+    assert result.returncode == 2 and "--driver ($.driver.kind)" in said(result), result.stderr
+
+
 def test_a_missing_tls_ca_file_is_named_at_once(tmp_path: Path) -> None:
     """`--tls-ca` pointing at no file: exit 2 before any connection attempt, naming the file and how to make it."""
     ca = tmp_path / "certs" / "ca.pem"

@@ -72,6 +72,8 @@ def missing_files(files: dict[str, str], named_in: str | None = None) -> str | N
         relative = any(not os.path.isabs(files[k]) for k in files)
         note = f" (relative paths start at {os.getcwd()})" if relative else ""
         folder = os.path.commonpath([os.path.dirname(files[k]) or "." for k in files])
+        if os.path.dirname(folder) == folder:  # the filesystem's root: no place to suggest for certificates
+            folder = "FOLDER"
         parts.append(
             f"files{where} do not exist: {', '.join(missing)}{note}; "
             f"make the certificates with: bite deploy certs SPEC --out {folder}"

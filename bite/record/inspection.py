@@ -236,7 +236,8 @@ def format_inspection(ins: Inspection) -> str:
     for r in ins.robots.values():
         sent = sum(r.sent.values())
         err = f"  {r.error}" if r.error else ""
-        lines.append(f"  {r.robot:<10} {r.status or '-':<8} {r.decisions:>3} decisions {sent:>5} messages sent{err}")
+        what, said = ("decision" if r.decisions == 1 else "decisions"), ("message" if sent == 1 else "messages")
+        lines.append(f"  {r.robot:<10} {r.status or '-':<8} {r.decisions:>3} {what:<9} {sent:>5} {said} sent{err}")
     agreed = sum(d.agreed for d in ins.decisions)
     lines.append("")
     lines.append(f"decisions ({len(ins.decisions)}, {agreed} agreed)")
