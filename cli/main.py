@@ -305,6 +305,8 @@ def run(
         if finished:  # the mission was over and reported; this closed the page kept after it
             raise typer.Exit(finished[0]) from None
         print("\nstopped: every robot was stopped and every session closed", file=sys.stderr)
+        if json_out:  # what was seen of a mission stopped midway, rather than no file
+            _write_stopped_json(json_out, team, display, "SIGTERM" if isinstance(exc, Terminated) else "Ctrl-C")
         raise typer.Exit(EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED) from None
     except BusSetupError as exc:  # a bad --listen, a port in use: bad input, as under `bite router`
         print(f"error: {exc}", file=sys.stderr)
@@ -413,6 +415,28 @@ def _report_json(report) -> dict[str, object]:  # type: ignore[no-untyped-def]
         ],
         "collisions": report.world.collisions if report.world else None,
     }
+
+
+def _write_stopped_json(path: str, team: Team, display: TeamDisplay, by: str) -> None:
+    """``--json`` of a run stopped before its end: each robot's last state as it was shown."""
+    robots = []
+    for r in team.robots:
+        state = display.states.get(r)
+        robots.append(
+            {
+                "robot": r,
+                "status": state.status if state else "not seen",  # "stopped" once its agent stopped
+                "stack": list(state.stack) if state else [],
+                "pose": list(state.pose) if state else [],
+            }
+        )
+    data = {"configuration": team.configuration, "ok": False, "stopped_by": by, "robots": robots}
+    try:
+        with open(path, "w") as f:
+            json.dump(data, f, indent=2)
+        print(f"what was seen of the stopped run written to {path}", file=sys.stderr)
+    except OSError as exc:
+        print(f"error: cannot write {path}: {exc.strerror or exc}", file=sys.stderr)
 
 
 def _wall_clock(stats: object) -> object:

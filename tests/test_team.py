@@ -152,8 +152,11 @@ async def test_a_killed_agent_is_noticed_and_the_others_stop_cleanly(aborting: P
 
 @pytest.mark.parametrize("mode", ["--processes", "--in-process"])
 async def test_ctrl_c_stops_the_team(spec_copy: Path, mode: str) -> None:
-    """SIGINT to `bite run` stops every agent, closes everything, exits 130."""
+    """SIGINT to `bite run` stops every agent, closes everything, exits 130, and the --json asked
+    for says what was seen of the stopped run."""
+    out = spec_copy.parent / "stopped.json"
     extra = [mode] if mode == "--processes" else []
+    extra += ["--json", str(out)]
     proc = await start(
         sys.executable,
         "-m",
@@ -175,6 +178,11 @@ async def test_ctrl_c_stops_the_team(spec_copy: Path, mode: str) -> None:
     assert proc.returncode == 130, err.decode()
     assert b"stopped" in err
     assert processes_mentioning(str(spec_copy)) == []
+    seen = json.loads(out.read_text())
+    assert seen["ok"] is False and seen["stopped_by"] == "Ctrl-C"
+    assert [r["robot"] for r in seen["robots"]] == ["a", "b", "c"]
+    assert {r["status"] for r in seen["robots"]} <= {"stopped", "running"}  # its last state, as shown
+    assert any(r["stack"] and r["pose"] for r in seen["robots"])  # where the robots were
 
 
 def processes_mentioning(text: str) -> list[int]:
