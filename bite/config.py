@@ -101,6 +101,21 @@ class BusSettings(msgspec.Struct, frozen=True, kw_only=True):
         )
 
 
+def certificate_name(path: str) -> str | None:
+    """The common name of the PEM certificate at ``path``; None when it cannot be read or the
+    optional ``cryptography`` package (the ``lab`` extra) is not installed."""
+    try:
+        from cryptography import x509
+        from cryptography.x509.oid import NameOID
+
+        with open(path, "rb") as f:
+            cert = x509.load_pem_x509_certificate(f.read())
+        names = cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)
+    except (ImportError, OSError, ValueError):
+        return None
+    return str(names[0].value) if names else None
+
+
 class AgentConfig(msgspec.Struct, frozen=True, kw_only=True):
     """Everything one agent needs, besides what the spec file says."""
 
@@ -121,6 +136,12 @@ class AgentConfig(msgspec.Struct, frozen=True, kw_only=True):
         out = [f"bus: {p}" for p in self.bus.problems()]
         if self.robot not in robots:
             out.insert(0, f"robot {self.robot!r} is not in {self.spec} (robots: {', '.join(robots)})")
+        holder = certificate_name(self.bus.tls_cert) if self.bus.tls_cert else None
+        if holder is not None and holder != self.robot and holder in robots:
+            out.append(
+                f"bus: the certificate {self.bus.tls_cert} belongs to robot {holder}, not {self.robot}: the router "
+                f"would take this agent for {holder} (give robot {self.robot}'s own certificate and key)"
+            )
         return out
 
     def to_json(self) -> bytes:

@@ -171,6 +171,16 @@ def test_a_tls_client_the_router_refuses_gets_what_to_check(tls_router: tuple[in
     assert "--tls-cert, --tls-key" in message and RUST_PATH not in message
 
 
+def test_another_robots_certificate_is_refused_before_joining(tls_router: tuple[int, Path]) -> None:
+    """Robot a with robot b's certificate would be taken for b by the router (and a would never
+    appear): exit 2 at once, naming whose certificate it is, not a join timeout blaming b and c."""
+    port, certs = tls_router
+    tls = ["--tls-ca", str(certs / "ca.pem"), "--tls-cert", str(certs / "b.pem"), "--tls-key", str(certs / "b.key")]
+    result = agent("--connect", f"tls/127.0.0.1:{port}", *tls)
+    assert result.returncode == 2, result.stderr
+    assert f"the certificate {certs / 'b.pem'} belongs to robot b, not a" in said(result)
+
+
 def test_certificates_without_cryptography_say_how_to_install_it(monkeypatch: pytest.MonkeyPatch) -> None:
     """`bite deploy certs` without the cryptography package: exit 2 and the install command for a clone."""
     from typer.testing import CliRunner
