@@ -278,7 +278,7 @@ def main(argv: list[str] | None = None) -> None:
         ratios = (
             (v["over_floor_p50"], v.get("over_floor_on_loop_p50", "-"), v["over_floor_p99"], v["cpu_over_floor"])
             if name in PROTOCOLS
-            else ("", v.get("p50_on_loop_ms", ""), "", "")
+            else ("", f"({v['p50_on_loop_ms']} ms)" if "p50_on_loop_ms" in v else "", "", "")
         )
         fl = PROTOCOLS.get(name, "-")
         rows.append(

@@ -8,13 +8,14 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
+from matplotlib.backend_bases import FigureCanvasBase
 
 from .spec import Team
 from .team import TeamReport
 
 __all__ = ["FORMATS", "plot_file", "plot_run"]
 
-FORMATS = ("png", "svg", "pdf")  # what a run's picture may be written as (by the file's suffix)
+FORMATS = tuple(sorted(FigureCanvasBase.get_supported_filetypes()))  # what savefig writes, by suffix
 
 _COLORS = {"pink": "#e377c2", "blue": "#1f77b4", "yellow": "#bcbd22", "red": "#d62728", "green": "#2ca02c"}
 
@@ -28,7 +29,7 @@ def plot_file(path: str) -> tuple[str, str]:
     if not suffix:
         return f"{path}.png", ""
     if suffix not in FORMATS:
-        return path, f"a picture is written as {', '.join('.' + f for f in FORMATS)}, not .{suffix}"
+        return path, f"a picture is written as one of {', '.join('.' + f for f in FORMATS)}, not .{suffix}"
     return path, ""
 
 

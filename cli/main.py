@@ -220,7 +220,7 @@ def run(
     noise: Annotated[str, Opt("--noise", help="Perception noise: relative distance, bearing (rad).")] = "0,0",
     seed: Annotated[int, Opt("--seed", help="Seed of the perception noise.")] = 0,
     plot: Annotated[
-        str | None, Opt("--plot", help="Write a picture of the robots' paths to this file (.png, .svg or .pdf).")
+        str | None, Opt("--plot", help="Write a picture of the robots' paths to this file (.png, .svg, .pdf, ...).")
     ] = None,
     record: Annotated[
         str | None, Opt("--record", help="Record the mission (messages, states, decisions, poses) into this MCAP file.")
@@ -252,6 +252,11 @@ def run(
         plot, why = plot_file(plot)
         if why:
             problems.append(f"--plot {plot}: {why}")
+        if processes and driver == "kinematic":
+            problems.append(
+                "--plot draws the world of this process: with --processes and --driver kinematic each agent"
+                " simulates its own; leave out --processes, or use --driver aibo (the simulated AIBOs' world)"
+            )
     if monitor_keep and not monitor:
         problems.append("--monitor-keep keeps the monitor page up: give --monitor too")
     outputs = ((json_out, "--json"), (plot, "--plot"), (record, "--record"))
@@ -270,9 +275,11 @@ def run(
         raise typer.Exit(EXIT_BAD_INPUT)
     display = TeamDisplay(team.robots)
     finished: list[int] = []  # the exit code, once the mission is reported
+    reporting: list[bool] = []  # the mission ended: a Ctrl-C from here on stops no robot
 
     def finish(report: TeamReport) -> None:
         """The summary and every output file, as soon as the mission ends (the page may stay)."""
+        reporting.append(True)
         display.close()
         finished.append(_report_run(report, team, log_level, json_out, plot, record))
         if monitor_keep:
@@ -304,6 +311,9 @@ def run(
     except (KeyboardInterrupt, Terminated) as exc:
         if finished:  # the mission was over and reported; this closed the page kept after it
             raise typer.Exit(finished[0]) from None
+        if reporting:  # the mission was over; the outputs were being written when this came
+            print("\ninterrupted while writing the outputs: the mission itself had ended", file=sys.stderr)
+            raise typer.Exit(EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED) from None
         print("\nstopped: every robot was stopped and every session closed", file=sys.stderr)
         if json_out:  # what was seen of a mission stopped midway, rather than no file
             _write_stopped_json(json_out, team, display, "SIGTERM" if isinstance(exc, Terminated) else "Ctrl-C")
@@ -312,6 +322,9 @@ def run(
         print(f"error: {exc}", file=sys.stderr)
         raise typer.Exit(EXIT_BAD_INPUT) from None
     except BiteError as exc:
+        if finished:  # the kept page failed after the mission was reported: the mission's code stands
+            print(f"error: the monitor page stopped: {exc}", file=sys.stderr)
+            raise typer.Exit(finished[0]) from None
         print(f"error: {exc}", file=sys.stderr)
         raise typer.Exit(EXIT_BAD_INPUT if isinstance(exc, MonitorError) else EXIT_FAILED) from None
     raise typer.Exit(finished[0])

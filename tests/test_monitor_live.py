@@ -147,6 +147,10 @@ def test_outputs_a_run_cannot_write_are_refused_before_it(tmp_path: Path) -> Non
     )
     assert r.exit_code == 2, r.output
     assert "--plot" in r.output and "not .txt" in r.output and "give --monitor too" in r.output
+    r = CliRunner().invoke(
+        app, ["run", str(FORMATION), "--driver", "kinematic", "--processes", "--plot", str(tmp_path / "p.png")]
+    )
+    assert r.exit_code == 2 and "each agent simulates its own" in " ".join(r.output.split()), r.output
 
 
 def test_a_plot_without_a_suffix_is_named_as_written() -> None:

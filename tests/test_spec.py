@@ -210,6 +210,51 @@ def test_refusals_suggest_what_was_meant(write_spec: Write) -> None:
     assert "invalid enum value 'numbr' (one of: bool, number, text)" in joined, found
 
 
+@pytest.mark.parametrize(
+    ("change", "wanted", "unwanted"),
+    [
+        # a misspelt field is not judged as its default: nxet is not "0 next behaviors"
+        (("next: [x, y]", "nxet: [x, y]"), "unknown field 'nxet' (did you mean 'next'?)", "not a choice point"),
+        # an unknown key inside a binding costs the binding, not the behavior's edges
+        (
+            ("decide: {use: SF8, label: p}", "decide: {use: SF8, lable: p}\n    children: [zz]"),
+            "unknown behavior 'zz'",
+            "",
+        ),
+        # a facts section that is not a mapping: no "unknown fact" for every condition
+        (("facts: {f: {type: number}}", "facts: [f]"), "facts (line 4): expected a mapping", "unknown fact"),
+        # one robot's bad start does not hide a subteam's unknown robot
+        (
+            ("robots: [{id: a}, {id: b}]", "robots: [{id: a, start: [0]}, {id: b}]\nsubteams: {s: [a, r9]}"),
+            "unknown robot 'r9'",
+            "unknown robot 'a'",
+        ),
+        # every bad field of one entry is reported, not only the first
+        (("facts: {f: {type: number}}", "facts: {f: {type: number, merge: mx, initial: [1]}}"), "facts.f.initial", ""),
+    ],
+)
+def test_salvaged_entries_neither_hide_nor_invent_problems(
+    write_spec: Write, change: tuple[str, str], wanted: str, unwanted: str
+) -> None:
+    """What a partly decoded entry still says is checked; what it lost is not guessed at."""
+    assert change[0] in GOOD
+    joined = "\n".join(problems(write_spec, GOOD.replace(*change)))
+    assert wanted in joined, joined
+    assert not unwanted or unwanted not in joined, joined
+
+
+def test_a_yaml_alias_loop_is_refused_not_a_crash(write_spec: Write) -> None:
+    """An anchor used inside itself is a clear refusal, not a RecursionError."""
+    msg = one(write_spec, GOOD.replace("  y: {}", "  y: {params: &p {q: *p}}"))
+    assert "refers to a node that contains it" in msg
+
+
+def test_an_empty_behavior_or_fact_entry_counts_as_empty(write_spec: Write) -> None:
+    """`y:` with nothing after it is a behavior with every field at its default (not a crash)."""
+    team = load_team(write_spec(GOOD.replace("  y: {}", "  y:").replace("f: {type: number}", "f: {type: number}, g:")))
+    assert team.graph["y"].atomic and "g" in team.spec.facts
+
+
 def test_a_bad_mission_name_says_what_a_name_is(write_spec: Write) -> None:
     """Not the pattern's regular expression: what a name may hold."""
     msg = one(write_spec, GOOD.replace("mission: m", "mission: 1m"))

@@ -165,13 +165,16 @@ def _hint(msg: str, typ: Any, sub: str) -> str:
     return ""
 
 
-_BAD_FIELD = re.compile(r" - at `\$\.(?P<at>[^.\[`]+)|unknown field `(?P<unknown>[^`]+)`")
+_AT_FIELD = re.compile(r" - at `\$\.(?P<field>[^.\[`]+)(?P<rest>[^`]*)`")
+_UNKNOWN = re.compile(r"unknown field `(?P<field>[^`]+)`")
 
 
-def _salvage(value: Any, typ: type, dropped: list[str] | None = None) -> Any:
+def _salvage(value: Any, typ: type, dropped: list[tuple[str, str, str]] | None = None) -> Any:
     """What of the mapping ``value`` decodes as ``typ`` once each field that does not is left
-    out (their names go to ``dropped``), so the semantic checks can still look at the rest;
-    None if nothing decodes."""
+    out, so the semantic checks can still look at the rest; None if nothing decodes.
+
+    Each field left out goes to ``dropped`` as (field, path below the entry, what is wrong).
+    """
     if not isinstance(value, dict):
         return None
     raw = dict(value)
@@ -179,14 +182,33 @@ def _salvage(value: Any, typ: type, dropped: list[str] | None = None) -> Any:
         try:
             return msgspec.convert(raw, typ, strict=True)
         except msgspec.ValidationError as exc:
-            m = _BAD_FIELD.search(str(exc))
-            field = m and (m.group("at") or m.group("unknown"))
-            if not field or field not in raw:
-                return None  # a required field missing or itself bad: nothing to keep
+            text = str(exc)
+            at, unknown = _AT_FIELD.search(text), _UNKNOWN.search(text)
+            if at is not None:  # a bad value, or an unknown key inside a field: the field goes
+                field, sub = at.group("field"), f".{at.group('field')}{at.group('rest')}"
+            elif unknown is not None:
+                field, sub = unknown.group("field"), ""
+            else:
+                return None  # a required field missing, or the entry itself of the wrong type
+            if field not in raw:
+                return None
             del raw[field]
             if dropped is not None:
-                dropped.append(str(field))
+                m = _AT.match(text)
+                dropped.append((field, sub, _humane(m.group("msg") if m else text) + _hint(text, typ, sub)))
     return None
+
+
+def _left_out(typ: type, dropped: list[tuple[str, str, str]]) -> set[str]:
+    """The fields whose values are unknown once ``dropped`` were left out: each dropped field,
+    and the field an unknown one was likely meant to be (``nxet``: ``next`` is unknown too)."""
+    fields = list(getattr(typ, "__struct_fields__", ()))
+    out = set()
+    for field, _, _ in dropped:
+        out.add(field)
+        if field not in fields:
+            out.update(difflib.get_close_matches(field, fields, n=1))
+    return out
 
 
 @dataclass
@@ -221,13 +243,19 @@ def _decode(path: str | Path) -> _Decoded:
         where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else ""
         return _Decoded(None, [Problem(file, where, f"not valid YAML: {getattr(exc, 'problem', exc)}")], {})
     twice: list[tuple[str, int, int]] = []
-    lines = _lines(node, twice=twice)
+    try:
+        lines = _lines(node, twice=twice)
+    except RecursionError:
+        return _Decoded(None, [Problem(file, "", "a YAML alias refers to a node that contains it (a loop)")], {})
     c = _Collector(file, lines)
     for key, first, again in twice:
         c.add(key, f"written twice (lines {first} and {again}); YAML would keep only the last, so remove one")
     if not isinstance(data, dict):
         c.add("", "a spec is a mapping with mission, robots, start and behaviors")
         return _Decoded(None, c.problems, lines)
+    for section in ("behaviors", "facts", "configurations"):  # names are text; an empty entry is {}
+        if isinstance(data.get(section), dict):
+            data[section] = {str(k): ({} if v is None else v) for k, v in data[section].items()}
     fields = set(TeamSpec.__struct_fields__)
     for key in data:
         if key not in fields:
@@ -257,8 +285,6 @@ def _decode(path: str | Path) -> _Decoded:
         return _Decoded(None, c.problems, lines)  # nothing the semantic checks could stand on
     if top.get("start") is None:
         skip.add("start")
-    if any(k.startswith("robots[") for k in skip):
-        skip.add("robots")  # a robot that did not decode is still a robot
     partial = TeamSpec(
         mission=top.get("mission") or "spec",
         robots=robots,
@@ -281,7 +307,9 @@ _PLACEHOLDER: dict[type, Any] = {  # an entry nothing of which decodes keeps its
 
 
 def _convert_list(c: _Collector, value: Any, typ: type, path: str, skip: set[str]) -> list[Any] | None:
-    """The entries that decode, or partly decode (see :func:`_convert_map`); None if not a list."""
+    """The entries that decode, or partly decode (see :func:`_convert_map`); None if not a list.
+    An entry that loses a required field (a robot its ``id``) is left out, and ``path`` goes to
+    ``skip``: the list is not whole."""
     if not isinstance(value, list):
         c.add(path, f"expected a list, got {type(value).__name__}")
         return None
@@ -289,36 +317,49 @@ def _convert_list(c: _Collector, value: Any, typ: type, path: str, skip: set[str
     for i, v in enumerate(value):
         item = c.convert(v, typ, f"{path}[{i}]")
         if item is None:
-            dropped: list[str] = []
+            dropped: list[tuple[str, str, str]] = []
             item = _salvage(v, typ, dropped)
+            _report_rest(c, f"{path}[{i}]", dropped)
             skip.add(f"{path}[{i}]")
-            skip.update(f"{path}[{i}].{f}" for f in dropped)
+            skip.update(f"{path}[{i}].{f}" for f in _left_out(typ, dropped))
+            if item is None:
+                skip.add(path)
         if item is not None:
             out.append(item)
     return out
 
 
 def _convert_map(c: _Collector, value: Any, typ: type, path: str, skip: set[str]) -> dict[str, Any] | None:
-    """The entries that decode, or partly decode; None if not a mapping. The path of an entry
-    that did not decode, and of each field left out of it, go to ``skip``; an entry of which
-    nothing decodes stands as an empty one (every field at its default, every field in ``skip``)."""
+    """The entries that decode, or partly decode; None if not a mapping (``path`` goes to
+    ``skip``). The path of an entry that did not decode, and of each field left out of it, go to
+    ``skip``; an entry of which nothing decodes stands as an empty one (every field at its
+    default, every field in ``skip``)."""
     if not isinstance(value, dict):
         c.add(path, f"expected a mapping, got {type(value).__name__}")
+        skip.add(path)
         return None
     out = {}
     for k, v in value.items():
-        item = c.convert(v if v is not None else {}, typ, f"{path}.{k}")
+        item = c.convert(v, typ, f"{path}.{k}")
         if item is None:
-            dropped: list[str] = []
-            item = _salvage(v if v is not None else {}, typ, dropped)
+            dropped: list[tuple[str, str, str]] = []
+            item = _salvage(v, typ, dropped)
+            _report_rest(c, f"{path}.{k}", dropped)
+            left_out = _left_out(typ, dropped)
             if item is None:
                 item = _PLACEHOLDER.get(typ)
-                dropped = list(getattr(typ, "__struct_fields__", ()))
+                left_out = set(getattr(typ, "__struct_fields__", ()))
             skip.add(f"{path}.{k}")
-            skip.update(f"{path}.{k}.{f}" for f in dropped)
+            skip.update(f"{path}.{k}.{f}" for f in left_out)
         if item is not None:
             out[str(k)] = item
     return out
+
+
+def _report_rest(c: _Collector, path: str, dropped: list[tuple[str, str, str]]) -> None:
+    """Every field left out of an entry but the first, which :meth:`_Collector.convert` reported."""
+    for _, sub, message in dropped[1:]:
+        c.add(f"{path}{sub}", message)
 
 
 def add_spec_folder_to_path(file: str) -> None:

@@ -69,7 +69,7 @@ def validate(
     _references(spec, c, skip)
     _structure(spec, c)
     _facts(spec, c, skip)
-    _conditions(spec, c)
+    _conditions(spec, c, skip)
     if not any(k.endswith(".next") for k in skip):  # which heads are chosen is known
         _heads(spec, c)
     _taskwork(spec, c)
@@ -194,7 +194,7 @@ def _facts(spec: TeamSpec, c: _Collector, skip: frozenset[str]) -> None:
             c.add(f"facts.{name}.merge", f"merge {f.merge!r} needs a number fact")
 
 
-def _conditions(spec: TeamSpec, c: _Collector) -> None:
+def _conditions(spec: TeamSpec, c: _Collector, skip: frozenset[str]) -> None:
     for name, b in spec.behaviors.items():
         for field in ("when", "until"):
             text = getattr(b, field)
@@ -205,6 +205,8 @@ def _conditions(spec: TeamSpec, c: _Collector) -> None:
             except ConditionSyntaxError as exc:
                 c.add(f"behaviors.{name}.{field}", f"condition does not parse: {exc}")
                 continue
+            if "facts" in skip:
+                continue  # the facts section did not decode: which facts exist is unknown
             for fact in sorted(cond.names - set(spec.facts)):
                 known = ", ".join(sorted(spec.facts)) or "none declared"
                 c.add(f"behaviors.{name}.{field}", f"unknown fact {fact!r} (facts: {known})")
@@ -301,7 +303,8 @@ def _uses_cycle(roots: dict[str, Interaction], where: dict[str, str], c: _Collec
 
 def _configurations(spec: TeamSpec, c: _Collector, chosen: str | None, skip: frozenset[str]) -> None:
     # a point whose binding did not decode may carry any label
-    labels_known = not any(k.startswith("behaviors.") and k.endswith(POINT_KINDS) for k in skip)
+    bindings = tuple(f".{kind}" for kind in POINT_KINDS)
+    labels_known = not any(k.startswith("behaviors.") and k.endswith(bindings) for k in skip)
     kinds: dict[str, str] = {}
     for b in spec.behaviors.values():
         for kind in POINT_KINDS:
@@ -322,6 +325,6 @@ def _configurations(spec: TeamSpec, c: _Collector, chosen: str | None, skip: fro
             if it.kind != kinds[label]:
                 c.add(path, f"{use} is {_a(it.kind)} interaction, but point {label!r} is {_a(kinds[label])} point")
     for field, value in (("default_configuration", spec.default_configuration), ("--config", chosen)):
-        if value is not None and value not in spec.configurations:
+        if value is not None and value not in spec.configurations and "configurations" not in skip:
             names = ", ".join(spec.configurations) or "none"
             c.add(field, f"unknown configuration {value!r} (configurations: {names})")
