@@ -63,6 +63,7 @@ class Agent:
         telemetry: Telemetry,
         watch: TeamWatch,
         services: Sequence[Service] = (),
+        witness: Service | None = None,
     ) -> None:
         self.config = config
         self.robot = config.robot
@@ -74,6 +75,7 @@ class Agent:
         self.telemetry = telemetry
         self.watch = watch
         self.services = tuple(services)
+        self.witness = witness  # runs from before the join until the final state is out (a recording)
         self._closed = False
 
     async def run(self) -> AgentReport:
@@ -83,6 +85,7 @@ class Agent:
         report = AgentReport(robot=self.robot, status="failed", config=self.config)
         loop = asyncio.get_running_loop()
         t0: float | None = None
+        witness = asyncio.create_task(self.witness(), name="witness") if self.witness else None
         try:
             await self.bus.start(monitor_states=True)
             self.bus.membership.subscribe(self.watch.on_member)
@@ -123,6 +126,8 @@ class Agent:
                 report.error = f"split: members committed different results ({'; '.join(splits)})"
                 _log.error("mission_failed", error=report.error)
             await self._shutdown(report)
+            if witness is not None:  # it saw the final state go out (the shutdown lingered for it)
+                await _stop(witness)
         return report
 
     async def _join(self, within: float) -> None:
@@ -200,3 +205,15 @@ class Agent:
             return
         self._closed = True
         await self.bus.close()
+
+
+async def _stop(task: asyncio.Task[None]) -> None:
+    """Cancel ``task`` and wait for it; its failure is logged (it must not change the report)."""
+    task.cancel()
+    try:
+        await task
+    except asyncio.CancelledError:
+        if not task.cancelled():  # this task itself is being cancelled, not (only) the witness
+            raise
+    except Exception as exc:
+        _log.error("witness_failed", error=repr(exc))

@@ -113,7 +113,7 @@ async def open_agent(
     if problems:
         raise ConfigError("; ".join(problems))
     async with AsyncExitStack() as stack:
-        services: list[Service] = []
+        witness: Service | None = None
         if cfg.record and recorder is None:
             recorder = stack.enter_context(_recorder(cfg, team))
             rec = recorder
@@ -121,8 +121,8 @@ async def open_agent(
             async def record() -> None:
                 await rec.record_tap(cfg.bus.bus_config())
 
-            services.append(record)
-        yield await stack.enter_async_context(_assemble(cfg, team, world, recorder, services))
+            witness = record  # from before the join until after this robot's final state
+        yield await stack.enter_async_context(_assemble(cfg, team, world, recorder, witness))
 
 
 def _recorder(cfg: AgentConfig, team: Team) -> Recorder:
@@ -142,11 +142,10 @@ async def _assemble(
     team: Team,
     world: KinematicWorld | None,
     recorder: FactSink | None,
-    extra: list[Service],
+    witness: Service | None,
 ) -> AsyncIterator[Agent]:
     robot = cfg.robot
     driver, own_world, services = make_driver(cfg, team, world)
-    services += extra
     bus = Bus(team.spec.mission, robot, cfg.bus.bus_config())
     hierarchy = team.hierarchy()
     store = FactStore({n: FactDecl(f.type, f.initial, f.merge) for n, f in team.spec.facts.items()})
@@ -264,6 +263,7 @@ async def _assemble(
         telemetry=telemetry,
         watch=watch,
         services=services,
+        witness=witness,
     )
     try:
         yield agent

@@ -136,10 +136,15 @@ class AgentConfig(msgspec.Struct, frozen=True, kw_only=True):
         out = [f"bus: {p}" for p in self.bus.problems()]
         if self.robot not in robots:
             out.insert(0, f"robot {self.robot!r} is not in {self.spec} (robots: {', '.join(robots)})")
-        holder = certificate_name(self.bus.tls_cert) if self.bus.tls_cert else None
+        cert = self.bus.tls_cert
+        if cert is None and self.bus.zenoh_config:
+            from .bus.session import client_certificate
+
+            cert = client_certificate(self.bus.bus_config())
+        holder = certificate_name(cert) if cert else None
         if holder is not None and holder != self.robot and holder in robots:
             out.append(
-                f"bus: the certificate {self.bus.tls_cert} belongs to robot {holder}, not {self.robot}: the router "
+                f"bus: the certificate {cert} belongs to robot {holder}, not {self.robot}: the router "
                 f"would take this agent for {holder} (give robot {self.robot}'s own certificate and key)"
             )
         return out

@@ -652,6 +652,18 @@ def inspect_cmd(
     print(json.dumps(ins.to_json(), indent=2) if json_out else format_inspection(ins))
 
 
+def replay_command(
+    spec: str, config: str | None, lab: bool, fault: str, seed: int, shape: dict[str, object], out: Path
+) -> str:
+    """The ``bite chaos`` command that runs one failing run again: its fault and seed, and every
+    option that shapes a run (``shape``: driver, speed, link, cap, grace) as it was given."""
+    words = ["bite chaos", spec, *(["--config", config] if config else []), *(["--lab"] if lab else [])]
+    words += ["--faults", fault, "--runs", "1", "--seed", str(seed)]
+    for name, value in shape.items():
+        words += [f"--{name}", f"{value:g}" if isinstance(value, float) else str(value)]
+    return " ".join([*words, "--out", str(out)])
+
+
 deploy = typer.Typer(
     help="Deployment files: lint a router config, make lab certificates, generate configs.",
     context_settings=HELP_OPTIONS,
@@ -763,7 +775,8 @@ def chaos(
     print(result.figures())
     failing = [r for r in result.runs if r.violations]
     for r in failing:
-        again = f"bite chaos {spec}{cfg}{' --lab' if lab else ''} --faults {r.plan.fault} --runs 1 --seed {r.plan.seed}"
+        shape = {"driver": driver, "speed": speed, "link": link, "cap": cap, "grace": grace}
+        again = replay_command(spec, config, lab, r.plan.fault, r.plan.seed, shape, folder / "replay")
         print(f"replay: {again}  ({r.folder})")
     raise typer.Exit(0 if result.ok else EXIT_FAILED)
 

@@ -364,3 +364,27 @@ def test_a_resumed_member_that_blames_a_teammate_breaks_termination() -> None:
         robot="c", process="c", exit_code=1, status="failed", error="robot 'c' was dropped by its team"
     )
     assert check(h, team, 2.0) == []
+
+
+def test_the_replay_command_of_a_failing_run_is_the_same_run() -> None:
+    """The printed replay parses back to the failing run's fault and seed and to every option that
+    shapes a run (a replay at the default speed could pass where the run failed)."""
+    import typer
+
+    from bite_cli.main import app, replay_command
+
+    shape = {"driver": "aibo", "speed": 8.0, "link": "lossy", "cap": 40.0, "grace": 1.0}
+    line = replay_command("s.yaml", "7", True, "partition", 10, shape, Path("out/replay"))
+    chaos = typer.main.get_command(app).commands["chaos"]  # type: ignore[attr-defined]
+    ctx = chaos.make_context("chaos", line.split()[2:])
+    p = ctx.params
+    assert (p["spec"], p["config"], p["lab"], p["faults"], p["runs"], p["seed"]) == (
+        "s.yaml",
+        "7",
+        True,
+        "partition",
+        1,
+        10,
+    )
+    assert (p["driver"], p["speed"], p["link"], p["cap"], p["grace"]) == ("aibo", 8.0, "lossy", 40.0, 1.0)
+    assert p["out"] == "out/replay"

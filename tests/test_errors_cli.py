@@ -106,6 +106,15 @@ def test_a_missing_tls_ca_file_is_named_at_once(tmp_path: Path) -> None:
     assert "router_unreachable_retrying" not in result.stderr
 
 
+def test_missing_certificates_given_relative_and_absolute_are_named_not_a_crash() -> None:
+    """A relative CA beside an absolute certificate (os.path.commonpath refuses to mix them): the
+    same "do not exist" refusal, exit 2, not a ValueError traceback."""
+    tls = ["--tls-ca", "nowhere/ca.pem", "--tls-cert", "/nowhere/a.pem", "--tls-key", "nowhere/a.key"]
+    result = agent("--connect", "tls/127.0.0.1:7447", *tls)
+    assert result.returncode == 2, result.stderr
+    assert "do not exist" in result.stderr and "Traceback" not in result.stderr
+
+
 def test_a_router_whose_certificates_are_missing_names_each_file(tmp_path: Path) -> None:
     """The lab router config before `bite deploy certs`: exit 2 naming the config, every missing file and the fix."""
     from bite.deploy import router_config
@@ -179,6 +188,13 @@ def test_another_robots_certificate_is_refused_before_joining(tls_router: tuple[
     result = agent("--connect", f"tls/127.0.0.1:{port}", *tls)
     assert result.returncode == 2, result.stderr
     assert f"the certificate {certs / 'b.pem'} belongs to robot b, not a" in said(result)
+    from bite.deploy import client_config
+
+    config = certs.parent / "agent-b.json5"  # b's own lab config, given to robot a
+    config.write_text(json.dumps(client_config("b", str(certs), [f"tls/127.0.0.1:{port}"])))
+    result = agent("--zenoh-config", str(config))
+    assert result.returncode == 2, result.stderr
+    assert "belongs to robot b, not a" in said(result)
 
 
 def test_certificates_without_cryptography_say_how_to_install_it(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -333,3 +333,33 @@ async def test_a_recording_replays_into_the_monitor(tmp_path: Path) -> None:
     assert sorted(r["id"] for r in snap["robots"]) == ["a", "b", "c"]
     decisions = snap["decisions"]
     assert len(decisions) == 7 and all(d["agreed"] for d in decisions)
+
+
+def test_an_agents_own_recording_holds_its_last_decision_and_final_state(tmp_path: Path) -> None:
+    """bite-agent --record: the recording runs until this robot's final state is out, so it holds
+    the mission's last decision and its own end (it stopped with the mission's work before)."""
+    from bite.bus import Router, free_port
+
+    rec = tmp_path / "a.mcap"
+    with Router((f"tcp/127.0.0.1:{free_port()}",)) as router:
+        base = [sys.executable, "-m", "bite_cli.agent", "--spec", str(FORMATION), "--connect", router.endpoints[0]]
+        base += ["--speed", "20", "--log-level", "warning"]
+        agents = [
+            subprocess.Popen(
+                [*base, "--robot", r, *(["--record", str(rec)] if r == "a" else [])], stderr=subprocess.PIPE
+            )
+            for r in ("a", "b", "c")
+        ]
+        try:
+            codes = [p.wait(GUARD) for p in agents]
+        finally:
+            for p in agents:
+                if p.poll() is None:
+                    p.kill()
+                    p.wait()
+                if p.stderr is not None:
+                    p.stderr.close()
+    assert codes == [0, 0, 0]
+    ins = inspect_recording(rec)
+    assert ins.robots["a"].status == "done" and ins.mission_s is not None
+    assert len(ins.decisions) == 7 and any(d.instance == "column~terminate~1" for d in ins.decisions)

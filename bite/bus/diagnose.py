@@ -71,7 +71,7 @@ def missing_files(files: dict[str, str], named_in: str | None = None) -> str | N
     if missing:
         relative = any(not os.path.isabs(files[k]) for k in files)
         note = f" (relative paths start at {os.getcwd()})" if relative else ""
-        folder = os.path.commonpath([os.path.dirname(files[k]) or "." for k in files])
+        folder = os.path.commonpath([os.path.dirname(os.path.abspath(files[k])) for k in files])
         if os.path.dirname(folder) == folder:  # the filesystem's root: no place to suggest for certificates
             folder = "FOLDER"
         parts.append(

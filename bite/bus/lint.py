@@ -7,9 +7,12 @@ setting below is checked; every problem is reported, with the key it concerns.
 from __future__ import annotations
 
 import json
+import os
 from typing import Any
 
 import zenoh
+
+from .diagnose import clean
 
 __all__ = ["LIMIT_MESSAGE_SIZE", "lint_config"]
 
@@ -25,10 +28,12 @@ def _get(cfg: zenoh.Config, key: str) -> Any:
 
 def lint_config(path: str) -> list[str]:
     """Every insecure setting of the config at ``path`` (an empty list: fit for a lab)."""
+    if not os.path.isfile(path):
+        return [f"no such file: {path}"]
     try:
         cfg = zenoh.Config.from_file(path)
     except zenoh.ZError as exc:
-        return [f"not a valid zenoh config: {exc}"]
+        return [f"not a valid zenoh config: {clean(exc)}"]
     problems = []
     if _get(cfg, "scouting/multicast/enabled") is not False:
         problems.append("scouting/multicast/enabled: multicast scouting is on (strangers on the LAN find the router)")

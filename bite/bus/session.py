@@ -155,6 +155,15 @@ def _open_error(cfg: BusConfig, z: zenoh.Config, text: str) -> BiteError:
     return RouterUnreachable(message) if all(silent for _, silent in reasons) else PeerLostError(message)
 
 
+def client_certificate(cfg: BusConfig) -> str | None:
+    """The certificate file this client would present to a TLS router (``--tls-cert``, or the
+    ``connect_certificate`` of its zenoh config file); None if none, or the config is bad."""
+    try:
+        return _tls_files(zenoh_config(cfg)).get("transport/link/tls/connect_certificate")
+    except BusSetupError:
+        return None
+
+
 def _tls_files(z: zenoh.Config) -> dict[str, str]:
     out = {}
     for name in TLS_FILES:
