@@ -1,4 +1,5 @@
-# The bite agent image: small, non-root, with a health check; its entrypoint is bite-agent.
+# The bite agent image: non-root, with a health check; its entrypoint is bite-agent. It holds the whole
+# package with its dependencies (numpy, matplotlib, Pillow for the camera and plots), about 570 MB.
 # Build from the repository root:  docker build -f deployments/Dockerfile -t bite:latest .
 # The build stage installs bite into a virtual environment that the final stage copies whole, so
 # no wheel, build tool or pip cache reaches the final image (a file deleted by a later layer would
