@@ -64,7 +64,8 @@ class ChaosResult:
             runs = [r for r in self.runs if r.plan.fault == f]
             walls = sorted(r.wall_s for r in runs)
             react = sorted(r.detect_s for r in runs if r.detect_s is not None)
-            span = f"{react[0]:.2f}-{react[-1]:.2f} ({len(react)} runs)" if react else "-"
+            n_react = f"{len(react)} run" + ("" if len(react) == 1 else "s")
+            span = f"{react[0]:.2f}-{react[-1]:.2f} ({n_react})" if react else "-"
             refused: dict[str, int] = {}
             for r in runs:
                 for k, n in r.rejected.items():
