@@ -79,13 +79,33 @@ class Agent:
         self._closed = False
 
     async def run(self) -> AgentReport:
-        """Join the team, run the mission, shut down in order; never raises but for cancellation."""
+        """Join the team, run the mission, shut down in order; never raises but for cancellation.
+
+        The witness (if any) runs beside it from before the join until the shutdown has sent the
+        final state, and is cancelled then; its failure is logged and changes nothing else.
+        """
+        if self.witness is None:
+            return await self._run()
+        async with asyncio.TaskGroup() as tg:
+            witness = tg.create_task(self._witnessed(self.witness), name="witness")
+            try:
+                return await self._run()
+            finally:
+                witness.cancel()
+
+    @staticmethod
+    async def _witnessed(witness: Service) -> None:
+        try:
+            await witness()
+        except Exception as exc:
+            _log.error("witness_failed", error=repr(exc))
+
+    async def _run(self) -> AgentReport:
         structlog.contextvars.bind_contextvars(robot=self.robot, mission=self.team.spec.mission)
         settings = self.team.spec.settings
         report = AgentReport(robot=self.robot, status="failed", config=self.config)
         loop = asyncio.get_running_loop()
         t0: float | None = None
-        witness = asyncio.create_task(self.witness(), name="witness") if self.witness else None
         try:
             await self.bus.start(monitor_states=True)
             self.bus.membership.subscribe(self.watch.on_member)
@@ -125,9 +145,7 @@ class Agent:
                 report.status = "failed"
                 report.error = f"split: members committed different results ({'; '.join(splits)})"
                 _log.error("mission_failed", error=report.error)
-            await self._shutdown(report)
-            if witness is not None:  # it saw the final state go out (the shutdown lingered for it)
-                await _stop(witness)
+            await self._shutdown(report)  # lingers for the final state, which the witness then has
         return report
 
     async def _join(self, within: float) -> None:
@@ -205,15 +223,3 @@ class Agent:
             return
         self._closed = True
         await self.bus.close()
-
-
-async def _stop(task: asyncio.Task[None]) -> None:
-    """Cancel ``task`` and wait for it; its failure is logged (it must not change the report)."""
-    task.cancel()
-    try:
-        await task
-    except asyncio.CancelledError:
-        if not task.cancelled():  # this task itself is being cancelled, not (only) the witness
-            raise
-    except Exception as exc:
-        _log.error("witness_failed", error=repr(exc))
