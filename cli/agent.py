@@ -52,6 +52,12 @@ FLAGS = {
 }
 
 
+def _given(ctx: typer.Context, name: str) -> bool:
+    """Whether the option ``name`` was given on the command line (not left at its default)."""
+    source = ctx.get_parameter_source(name)
+    return source is not None and source.name != "DEFAULT"
+
+
 def flag_error(message: str) -> str:
     """A config error, with the field's path named as the flag that sets it."""
     for path, flag in sorted(FLAGS.items(), key=lambda kv: -len(kv[0])):
@@ -65,6 +71,7 @@ def flag_error(message: str) -> str:
     " Exit 0 when the mission is done, 1 when it failed, 2 for bad input, 130 on Ctrl-C, 143 on SIGTERM."
 )
 def agent(
+    ctx: typer.Context,
     spec: Annotated[str | None, Opt("--spec", help="The team spec (YAML).")] = None,
     robot: Annotated[str | None, Opt("--robot", help="Which robot of the spec this agent runs.")] = None,
     connect: Annotated[
@@ -115,14 +122,8 @@ def agent(
             if spec is None or robot is None:
                 raise ConfigError("--spec and --robot are required (or --config-json)")
             drive: dict[str, Any] = {"kind": driver}
-            aibo_only = {
-                "--aibo-host": aibo_host != "127.0.1.1",
-                "--aibo-model": aibo_model != "ERS-7",
-                "--aibo-flavor": aibo_flavor is not None,
-                "--port-offset": port_offset != 0,
-                "--perception": perception != "camera",
-            }
-            given = [flag for flag, set_ in aibo_only.items() if set_]
+            aibo_only = ("aibo_host", "aibo_model", "aibo_flavor", "port_offset", "perception")
+            given = [f"--{n.replace('_', '-')}" for n in aibo_only if _given(ctx, n)]
             if driver != "aibo" and given:
                 verb = "applies" if len(given) == 1 else "apply"
                 raise ConfigError(f"{', '.join(given)} {verb} only with --driver aibo (the driver is {driver})")
