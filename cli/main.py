@@ -311,13 +311,14 @@ def run(
     except (KeyboardInterrupt, Terminated) as exc:
         if finished:  # the mission was over and reported; this closed the page kept after it
             raise typer.Exit(finished[0]) from None
+        by, code = ("SIGTERM", EXIT_TERMINATED) if isinstance(exc, Terminated) else ("Ctrl-C", EXIT_INTERRUPTED)
         if reporting:  # the mission was over; the outputs were being written when this came
             print("\ninterrupted while writing the outputs: the mission itself had ended", file=sys.stderr)
-            raise typer.Exit(EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED) from None
-        print("\nstopped: every robot was stopped and every session closed", file=sys.stderr)
-        if json_out:  # what was seen of a mission stopped midway, rather than no file
-            _write_stopped_json(json_out, team, display, "SIGTERM" if isinstance(exc, Terminated) else "Ctrl-C")
-        raise typer.Exit(EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED) from None
+        else:
+            print("\nstopped: every robot was stopped and every session closed", file=sys.stderr)
+            if json_out:  # what was seen of a mission stopped midway, rather than no file
+                _write_stopped_json(json_out, team, display, by)
+        raise typer.Exit(code) from None
     except BusSetupError as exc:  # a bad --listen, a port in use: bad input, as under `bite router`
         print(f"error: {exc}", file=sys.stderr)
         raise typer.Exit(EXIT_BAD_INPUT) from None
