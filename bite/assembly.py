@@ -1,7 +1,8 @@
 """The one place an agent is assembled, from one :class:`~bite.config.AgentConfig`.
 
 :func:`open_agent` builds, in dependency order and with nothing patched afterwards: the robot
-driver (:func:`make_driver`, the only place a driver is built), the bus, the fact store, the
+driver (:func:`make_driver`, the only place a driver is built: the plugin the config or the spec
+names, :mod:`bite.robots.seam`; or a ready driver handed in), the bus, the fact store, the
 kernel's inbox, the world model (posting into that inbox), the telemetry observer, the team
 watch, and the kernel's :class:`~bite.kernel.Control` (linked to the world model), and yields the
 :class:`~bite.agent.Agent`. ``bite-agent``, an in-process team and a team of processes all come
@@ -29,10 +30,10 @@ import structlog
 
 from .agent import Agent, Service
 from .bus import Bus, Inform, RobotState
-from .config import AgentConfig, AiboDrive
+from .config import AgentConfig
 from .errors import BiteError, ConfigError
 from .kernel import Control, Frame, Inbox, Value
-from .robots import Driver, KinematicWorld
+from .robots import Driver, DriverChoice, DriverContext, KinematicWorld, plugin
 from .spec import Team, load_team
 from .taskwork import TaskContext, TaskworkFactory
 from .teamwatch import TeamWatch
@@ -42,7 +43,7 @@ from .worldmodel import FactDecl, FactStore, WorldModel
 if TYPE_CHECKING:
     from .record import Recorder
 
-__all__ = ["FactSink", "freeze_startup", "make_driver", "open_agent", "start_pose"]
+__all__ = ["FactSink", "driver_choice", "freeze_startup", "make_driver", "open_agent", "start_pose"]
 
 _log = structlog.get_logger("bite.agent")
 
@@ -64,35 +65,48 @@ def start_pose(team: Team, robot: str) -> tuple[float, float, float]:
     return 0.0, 600.0 * i, 0.0
 
 
+def driver_choice(cfg: AgentConfig, team: Team, *, default: bool = False) -> DriverChoice:
+    """The driver ``cfg.robot`` runs: the spec's for this robot, with the config's options on top
+    when both name the same driver; the config's when the spec names none; else ``kinematic``.
+
+    A config naming another driver than the spec does for this robot is refused (ConfigError),
+    unless the config's is only the ``default`` for robots that name none (``bite run --driver``).
+    """
+    named = team.driver_for(cfg.robot)
+    if cfg.driver is None:
+        return named or DriverChoice("kinematic")
+    if named is None:
+        return cfg.driver
+    if named.kind != cfg.driver.kind and default:
+        return named
+    if named.kind != cfg.driver.kind:
+        raise ConfigError(
+            f"robot {cfg.robot} is a {named.kind} robot in {team.file}, not {cfg.driver.kind}"
+            f" (leave out --driver, or give --driver {named.kind}) - at `$.driver.kind`"
+        )
+    return named.merged(cfg.driver)
+
+
 def make_driver(
     cfg: AgentConfig, team: Team, world: KinematicWorld | None = None
 ) -> tuple[Driver, KinematicWorld | None, list[Service]]:
-    """The robot driver of ``cfg``, the world to place teammates into (if the agent owns one),
-    and the services the driver needs running (a world's ticker)."""
-    pose = start_pose(team, cfg.robot)
-    d = cfg.driver
-    if isinstance(d, AiboDrive):
-        # the AIBO stack (its camera brings numpy and Pillow, about 15 MB) loads only for an AIBO
-        from .robots.aibo import PORTS, AiboDriver, marker_colors
-
-        aibo = AiboDriver(
-            cfg.robot,
-            d.host,
-            model=d.model,
-            flavor=d.flavor,
-            ports=PORTS.shifted(d.port_offset),
-            speed=cfg.speed,
-            perception=d.perception,
-            markers=marker_colors(team.robots, {r: a.get("color") for r, a in team.attributes().items()}),
-            pose=pose,
-        )
-        return aibo, None, []
-    if world is not None:  # the team's shared world: the team ticks it
-        return world.add(cfg.robot, *pose), None, []
-    own = KinematicWorld(speed=cfg.speed)
-    for other in team.robots:
-        own.place(other, *start_pose(team, other))
-    return own.add(cfg.robot, *pose), own, [own.run]
+    """The robot driver of ``cfg`` (built by its plugin), the world to place teammates into (if the
+    agent owns one), and the services the driver needs running (a world's ticker)."""
+    choice = driver_choice(cfg, team)
+    found = plugin(choice.kind)
+    options = found.validate(choice.options)
+    attributes = team.attributes()
+    ctx = DriverContext(
+        robot=cfg.robot,
+        robots=tuple(team.robots),
+        pose=start_pose(team, cfg.robot),
+        speed=cfg.speed,
+        attributes=attributes,
+        poses={r: start_pose(team, r) for r in team.robots},
+        world=world if choice.kind == "kinematic" else None,
+    )
+    built = found.build(options, ctx)
+    return built.driver, built.world, list(built.services)
 
 
 @asynccontextmanager
@@ -102,16 +116,21 @@ async def open_agent(
     *,
     world: KinematicWorld | None = None,
     recorder: FactSink | None = None,
+    driver: Driver | None = None,
 ) -> AsyncIterator[Agent]:
     """Build the agent of ``cfg`` (loading its spec unless ``team`` is given) and close it after.
 
-    Raises :class:`~bite.errors.SpecError` for a bad spec and :class:`ConfigError` for a config
-    that does not fit it (or a recording that cannot be written), before anything is started.
+    ``driver``: a ready robot driver to use instead of the one ``cfg`` names (as httpx's clients
+    take ``transport=``): a test or a script needs no registry for its own robot. Raises
+    :class:`~bite.errors.SpecError` for a bad spec and :class:`ConfigError` for a config that does
+    not fit it (or a recording that cannot be written), before anything is started.
     """
     team = team or load_team(cfg.spec, cfg.configuration)
     problems = cfg.problems(team.robots)
     if problems:
         raise ConfigError("; ".join(problems))
+    if driver is None:
+        driver_choice(cfg, team)  # a config naming another driver than the spec is refused now
     async with AsyncExitStack() as stack:
         witness: Service | None = None
         if cfg.record and recorder is None:
@@ -122,7 +141,7 @@ async def open_agent(
                 await rec.record_tap(cfg.bus.bus_config())
 
             witness = record  # from before the join until after this robot's final state
-        yield await stack.enter_async_context(_assemble(cfg, team, world, recorder, witness))
+        yield await stack.enter_async_context(_assemble(cfg, team, world, recorder, witness, driver))
 
 
 def _recorder(cfg: AgentConfig, team: Team) -> Recorder:
@@ -143,9 +162,14 @@ async def _assemble(
     world: KinematicWorld | None,
     recorder: FactSink | None,
     witness: Service | None,
+    ready: Driver | None,
 ) -> AsyncIterator[Agent]:
     robot = cfg.robot
-    driver, own_world, services = make_driver(cfg, team, world)
+    services: list[Service]
+    if ready is not None:
+        driver, own_world, services = ready, None, []
+    else:
+        driver, own_world, services = make_driver(cfg, team, world)
     bus = Bus(team.spec.mission, robot, cfg.bus.bus_config())
     hierarchy = team.hierarchy()
     store = FactStore({n: FactDecl(f.type, f.initial, f.merge) for n, f in team.spec.facts.items()})

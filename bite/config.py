@@ -2,14 +2,16 @@
 
 :class:`AgentConfig` is everything an agent needs besides the spec file's content: which robot,
 which configuration of the spec, how to join Zenoh (:class:`BusSettings`), which robot to drive
-(:class:`KinematicDrive` or :class:`AiboDrive`, a tagged union), the inform mode, and the
-monitoring options. The same struct is built by ``bite-agent`` from its flags, by ``bite run``
-for an in-process team, and handed as JSON to each ``bite-agent --config-json`` of a team of
-processes: an option added here reaches every path, or none.
+(a :class:`~bite.robots.DriverChoice`: a driver's name and its options; None for the one the spec
+names for this robot, else ``kinematic``), the inform mode, and the monitoring options. The same
+struct is built by ``bite-agent`` from its flags, by ``bite run`` for an in-process team, and
+handed as JSON to each ``bite-agent --config-json`` of a team of processes: an option added here
+reaches every path, or none.
 
 Validation happens in one place, by msgspec, when a config is decoded or converted
-(:func:`agent_config`, :meth:`AgentConfig.from_json`); :class:`~bite.errors.ConfigError` names
-the field's path (``$.driver.model``) and what is wrong. :meth:`AgentConfig.problems` adds the
+(:func:`agent_config`, :meth:`AgentConfig.from_json`), the driver's options by the driver's own
+struct (:func:`bite.robots.driver_options`); :class:`~bite.errors.ConfigError` names the field's
+path (``$.driver.model``) and what is wrong. :meth:`AgentConfig.problems` adds the
 checks msgspec cannot make (the robot is in the spec, TLS files go together).
 
 :class:`AgentReport` is how one agent's mission ended; :func:`write_report` and
@@ -26,15 +28,14 @@ import msgspec
 
 from .bus import BusConfig, Stats
 from .errors import ConfigError
+from .robots import DriverChoice, driver_options
 
 __all__ = [
     "DEFAULT_ROUTER",
     "AgentConfig",
     "AgentReport",
-    "AiboDrive",
     "BusSettings",
-    "Drive",
-    "KinematicDrive",
+    "DriverChoice",
     "agent_config",
     "read_report",
     "write_report",
@@ -42,28 +43,9 @@ __all__ = [
 
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
 
-Model = Literal["ERS-7", "ERS-210", "ERS-220"]
-Flavor = Literal["2.4", "4.x", "5.x"]
 InformMode = Literal["focused", "broadcast"]
 LogLevel = Literal["debug", "info", "warning", "error"]
 Speed = Annotated[float, msgspec.Meta(ge=0.1, le=100.0)]
-
-
-class KinematicDrive(msgspec.Struct, frozen=True, kw_only=True, tag="kinematic", tag_field="kind"):
-    """A simulated kinematic robot (in the team's shared world, or this agent's own)."""
-
-
-class AiboDrive(msgspec.Struct, frozen=True, kw_only=True, tag="aibo", tag_field="kind"):
-    """A Sony AIBO running Tekkotsu (real, or ``bite aibo-sim``) at ``host``."""
-
-    host: str = "127.0.1.1"
-    model: Model = "ERS-7"
-    flavor: Flavor | None = None  # None: detected (5.x, else 4.x)
-    port_offset: Annotated[int, msgspec.Meta(ge=0, le=50000)] = 0
-    perception: Literal["camera", "truth", "none"] = "camera"  # teammates: the robot's camera, or the sim's feed
-
-
-Drive = KinematicDrive | AiboDrive
 
 
 class BusSettings(msgspec.Struct, frozen=True, kw_only=True):
@@ -123,7 +105,7 @@ class AgentConfig(msgspec.Struct, frozen=True, kw_only=True):
     robot: str
     configuration: str | None = None
     bus: BusSettings = BusSettings()
-    driver: Drive = KinematicDrive()
+    driver: DriverChoice | None = None  # None: the driver the spec names for this robot, else kinematic
     speed: Speed = 1.0  # the robot's clock runs this many times faster than real time
     inform: InformMode = "focused"
     state_rate: Annotated[float, msgspec.Meta(gt=0, le=100)] = 20.0  # state messages per second while moving
@@ -153,24 +135,36 @@ class AgentConfig(msgspec.Struct, frozen=True, kw_only=True):
         """The config as JSON (for ``bite-agent --config-json``)."""
         return msgspec.json.encode(self)
 
+    def driver_options(self) -> msgspec.Struct | None:
+        """The chosen driver's validated options (None when the spec decides)."""
+        return None if self.driver is None else driver_options(self.driver.kind, self.driver.options)
+
     @classmethod
     def from_json(cls, data: bytes | str) -> AgentConfig:
         """Decode and validate; :class:`ConfigError` names the path of what is wrong."""
         try:
-            return msgspec.json.decode(data, type=cls)
+            cfg = msgspec.json.decode(data, type=cls)
         except (msgspec.ValidationError, msgspec.DecodeError) as exc:
             raise ConfigError(str(exc)) from None
+        cfg.driver_options()
+        return cfg
 
 
 def agent_config(**fields: Any) -> AgentConfig:
-    """An :class:`AgentConfig` from plain values (nested dicts for ``bus`` and ``driver``).
+    """An :class:`AgentConfig` from plain values (nested dicts for ``bus``; ``driver`` as a name,
+    a :class:`~bite.robots.DriverChoice` or a mapping, flat ``{"kind": "aibo", "model": ...}`` or
+    with ``options``).
 
     Every field is validated; :class:`ConfigError` names the path of what is wrong.
     """
+    if fields.get("driver") is not None:
+        fields["driver"] = DriverChoice.of(fields["driver"])
     try:
-        return msgspec.convert(fields, AgentConfig)
+        cfg = msgspec.convert(fields, AgentConfig, from_attributes=True)
     except msgspec.ValidationError as exc:
         raise ConfigError(str(exc)) from None
+    cfg.driver_options()
+    return cfg
 
 
 class AgentReport(msgspec.Struct, kw_only=True):

@@ -6,12 +6,14 @@ address filled in per robot; in this process each goes through :func:`bite.assem
 and with ``processes=True`` the very same config goes as JSON to its own ``bite-agent`` OS
 process, so an option reaches an agent the same way on both paths.
 
-With an :class:`~bite.config.AiboDrive` the robots are simulated AIBOs
-(:class:`~bite.robots.aibo.SimFleet`: one shared world, each robot serving Tekkotsu's protocol on
-its own loopback address) driven through the real Tekkotsu adapter; with a
-:class:`~bite.config.KinematicDrive` they are kinematic robots in one shared world (each process
-simulates its own when agents run as processes). A monitor session follows the robots' states
-for the display, and cancellation (Ctrl-C) stops every agent in order.
+Each robot runs the driver the spec names for it, else the template's (``bite run --driver``).
+Robots whose driver has a *fleet* (:class:`bite.robots.DriverPlugin`) run on simulated robots
+of that kind that this run starts: the ``aibo`` driver's is :class:`~bite.robots.aibo.SimFleet`
+(one shared world, each robot serving Tekkotsu's protocol on its own loopback address, driven
+through the real Tekkotsu adapter). ``kinematic`` robots share one world in this process (each
+process simulates its own when agents run as processes). A team may mix drivers. A monitor
+session follows the robots' states for the display, and cancellation (Ctrl-C) stops every agent
+in order.
 """
 
 from __future__ import annotations
@@ -25,18 +27,18 @@ import signal
 import sys
 import tempfile
 from collections.abc import Awaitable, Callable, Mapping
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import msgspec
 import structlog
 
-from .assembly import FactSink, freeze_startup, open_agent, start_pose
+from .assembly import FactSink, driver_choice, freeze_startup, open_agent, start_pose
 from .bus import Bus, BusConfig, RobotState, Router
-from .config import AgentConfig, AgentReport, AiboDrive, agent_config, read_report
-from .robots import KinematicWorld
-from .robots.aibo import FleetConfig, SimFleet, free_block
+from .config import AgentConfig, AgentReport, agent_config, read_report
+from .robots import DriverChoice, Fleet, KinematicWorld, TeamContext, plugin
+from .robots.seam import Service
 from .spec import Team
 from .teamwatch import find_splits
 
@@ -58,11 +60,12 @@ class TeamReport:
     switches: list[tuple[float, str, tuple[float, float]]] = field(default_factory=list)  # (t, robot, xy)
 
     def distance(self, robot: str) -> float:
-        """Ground-truth distance ``robot`` walked (mm)."""
-        if self.world is None or robot not in self.world.bodies:
-            return 0.0
-        path = self.world.bodies[robot].path
-        return sum(math.dist(a, b) for a, b in itertools.pairwise(path))
+        """Ground-truth distance ``robot`` walked (mm), from whichever simulated world holds it."""
+        for world in (self.world, *self.worlds):
+            if world is not None and robot in world.bodies and not world.bodies[robot].ghost:
+                path = world.bodies[robot].path
+                return sum(math.dist(a, b) for a, b in itertools.pairwise(path))
+        return 0.0
 
     def extra(self, key: str, how: str = "mean") -> float | None:
         """An extras figure combined over robots (mean or max); None when nobody reported it."""
@@ -72,6 +75,7 @@ class TeamReport:
         return max(vals) if how == "max" else sum(vals) / len(vals)
 
     on_split: str = "fail"  # the spec's settings.on_split
+    worlds: list[KinematicWorld] = field(default_factory=list)  # every simulated world, when drivers mix
 
     @property
     def splits(self) -> list[str]:
@@ -115,9 +119,10 @@ def team_config(team: Team, **fields: Any) -> AgentConfig:
     """The template every agent of ``team`` is configured from (validated; robot filled per robot).
 
     ``fields`` are :class:`AgentConfig` fields (``bus`` and ``driver`` as dicts or structs); the
-    driver defaults to simulated AIBOs, as ``bite run``'s does.
+    driver defaults to simulated AIBOs, as ``bite run``'s does (robots the spec gives a driver of
+    their own keep theirs).
     """
-    fields.setdefault("driver", AiboDrive())
+    fields.setdefault("driver", DriverChoice("aibo"))
     return agent_config(spec=team.file, robot=team.robots[0], configuration=team.configuration, **fields)
 
 
@@ -127,7 +132,7 @@ async def run_team(
     *,
     processes: bool = False,
     listen: tuple[str, ...] = (),
-    fleet: FleetConfig | None = None,
+    fleet: object | None = None,
     on_state: Callable[[RobotState], None] | None = None,
     on_router: Callable[[tuple[str, ...]], Awaitable[None]] | None = None,
     recorder: FactSink | None = None,
@@ -135,9 +140,11 @@ async def run_team(
 ) -> TeamReport:
     """Run every robot of ``team`` to the end of its mission; cancellation stops them all.
 
-    ``template`` configures every agent (default: :func:`team_config` with no options); ``fleet``
-    sets the simulated AIBOs' noise, seed and ports (model, flavor and speed come from the
-    template). ``on_router`` is awaited with the router's endpoints once it listens, before any
+    ``template`` configures every agent (default: :func:`team_config` with no options); each
+    robot runs the driver the spec names for it, else the template's, on simulated robots of
+    that kind when its driver has a fleet. ``fleet`` is handed to the fleets as their settings
+    (for the AIBO's, a :class:`~bite.robots.aibo.FleetConfig`: noise, seed and ports; model, flavor
+    and speed come from the template). ``on_router`` is awaited with the router's endpoints once it listens, before any
     robot starts (attach a recorder or a monitor there, so it misses nothing); ``recorder`` also
     gets the facts in-process agents' taskwork sets; ``connect`` gives a robot other endpoints
     than the router's (a link proxy in front of it, as ``bite experiment --link`` does).
@@ -166,7 +173,6 @@ async def run_team(
         monitor = Bus(team.spec.mission, "monitor", BusConfig(connect=router.endpoints, lease_ms=lease))
         await monitor.start(monitor_states=True, token=False)
         monitor.on_state = watch
-        sims: SimFleet | None = None
         try:
             bus = msgspec.structs.replace(template.bus, connect=router.endpoints, zenoh_config=None)
             via = connect or {}
@@ -176,43 +182,64 @@ async def run_team(
                 )
                 for r in team.robots
             }
-            drive = template.driver
-            if isinstance(drive, AiboDrive):
-                base = fleet or FleetConfig()
-                colors = {r: a.get("color") for r, a in team.attributes().items()}  # their camera markers
-                sims = SimFleet(
-                    [(r, start_pose(team, r)) for r in team.robots],
-                    replace(
-                        base,
-                        model=drive.model,
-                        flavor=drive.flavor or "5.x",
+            choices = {r: driver_choice(configs[r], team, default=True) for r in team.robots}
+            async with contextlib.AsyncExitStack() as fleets:
+                worlds: list[KinematicWorld] = []
+                services: list[Service] = []
+                for kind in dict.fromkeys(c.kind for c in choices.values()):
+                    found = plugin(kind)
+                    robots = tuple(r for r in team.robots if choices[r].kind == kind)
+                    options = {r: found.validate(choices[r].options) for r in robots}
+                    if found.fleet is None:
+                        for r in robots:
+                            configs[r] = msgspec.structs.replace(configs[r], driver=choices[r])
+                        continue
+                    workdir = Path(fleets.enter_context(tempfile.TemporaryDirectory(prefix=f"bite-{kind}-")))
+                    context = TeamContext(
+                        robots=robots,
+                        poses={r: start_pose(team, r) for r in robots},
+                        attributes=team.attributes(),
                         speed=speed,
-                        block=free_block(base.ports, len(team.robots), base.block),
-                    ),
-                    colors,
-                )
-                await sims.start()
-                offset = sims.config.ports.controller - 10020
-                for r in team.robots:
-                    aibo = msgspec.structs.replace(drive, host=sims.host(r), port_offset=offset)
-                    configs[r] = msgspec.structs.replace(configs[r], driver=aibo)
-            world = sims.world if sims is not None else KinematicWorld(speed=speed)
-            if processes:
-                reports = await _run_processes(team, configs, sims)
-            else:
-                reports = await _run_in_process(team, configs, world, recorder)
+                        options=options,
+                        workdir=workdir,
+                        settings=fleet,
+                    )
+                    sims: Fleet = await fleets.enter_async_context(found.fleet(context))
+                    if sims.world is not None:
+                        worlds.append(sims.world)
+                    services.extend(sims.services)
+                    for r in robots:
+                        simulated = DriverChoice(kind, msgspec.to_builtins(sims.options(r)))
+                        configs[r] = msgspec.structs.replace(configs[r], driver=simulated)
+                kinematic = [r for r in team.robots if choices[r].kind == "kinematic"]
+                world = KinematicWorld(speed=speed)
+                if processes:
+                    reports = await _run_processes(team, configs, services)
+                else:
+                    if kinematic:
+                        services.append(world.run)
+                        worlds.append(world)
+                    reports = await _run_in_process(team, configs, world, recorder, services)
         finally:
-            if sims is not None:
-                await sims.close()
             await monitor.close()
-    shown = world if sims is not None or not processes else None
     return TeamReport(
-        team.configuration, reports, loop.time() - t0, speed, shown, switches, team.spec.settings.on_split
+        team.configuration,
+        reports,
+        loop.time() - t0,
+        speed,
+        worlds[0] if worlds else None,
+        switches,
+        team.spec.settings.on_split,
+        worlds,
     )
 
 
 async def _run_in_process(
-    team: Team, configs: dict[str, AgentConfig], world: KinematicWorld, recorder: FactSink | None
+    team: Team,
+    configs: dict[str, AgentConfig],
+    world: KinematicWorld,
+    recorder: FactSink | None,
+    services: list[Service],
 ) -> list[AgentReport]:
     # one zenoh session for the agents of this process (those with the same endpoints): their
     # traffic to each other stays in Python (a per-robot TLS certificate keeps its own session)
@@ -227,12 +254,13 @@ async def _run_in_process(
         ]
         freeze_startup()
         async with asyncio.TaskGroup() as tg:
-            ticker = tg.create_task(world.run(), name="world")
+            tickers = [tg.create_task(s(), name="fleet") for s in services]
             try:
                 runs = [tg.create_task(a.run(), name=f"agent:{a.robot}") for a in agents]
                 return [await r for r in runs]
             finally:
-                ticker.cancel()
+                for t in tickers:
+                    t.cancel()
     raise AssertionError("unreachable")  # pragma: no cover
 
 
@@ -246,7 +274,7 @@ def agent_command(config: AgentConfig, report: Path) -> list[str]:
     return [*cmd, "--config-json", config.to_json().decode(), "--report", str(report)]
 
 
-async def _run_processes(team: Team, configs: dict[str, AgentConfig], sims: SimFleet | None) -> list[AgentReport]:
+async def _run_processes(team: Team, configs: dict[str, AgentConfig], services: list[Service]) -> list[AgentReport]:
     settings = team.spec.settings
     bound = settings.join_timeout + settings.mission_timeout + 30
     codes: dict[str, int] = {}
@@ -259,13 +287,13 @@ async def _run_processes(team: Team, configs: dict[str, AgentConfig], sims: SimF
                 cmd = agent_command(configs[robot], files[robot])
                 procs[robot] = await asyncio.create_subprocess_exec(*cmd, env=env, start_new_session=True)
             async with asyncio.TaskGroup() as tg:
-                ticker = tg.create_task(sims.world.run()) if sims is not None else None
+                tickers = [tg.create_task(s(), name="fleet") for s in services]
                 try:
                     async with asyncio.timeout(bound):
                         codes = {r: await p.wait() for r, p in procs.items()}
                 finally:
-                    if ticker is not None:
-                        ticker.cancel()
+                    for t in tickers:
+                        t.cancel()
         finally:
             await _stop_all(procs)
         return [read_report(files[r], r, codes.get(r)) for r in team.robots]

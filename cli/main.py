@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import difflib
 import json
 import os
 import signal
@@ -18,6 +19,7 @@ from bite.display import TeamDisplay, summary
 from bite.errors import BiteError, BusSetupError, ConfigError, MonitorError
 from bite.logs import configure_logging
 from bite.record.live import record_team
+from bite.robots import DriverChoice, driver_names, plugin
 from bite.robots.aibo import FLAVORS, MODELS, PORTS, FleetConfig, SimFleet
 from bite.spec import Team, json_schema
 from bite.team import TeamReport, run_team, team_config
@@ -201,6 +203,30 @@ def schema() -> None:
 
 
 @app.command()
+def drivers() -> None:
+    """List the robot drivers installed (the bite.drivers entry points), what each drives, whether
+    `bite run` can simulate a team of them, and what each lacks on this machine.
+
+    Exit 0; a driver that cannot be loaded is listed with the reason.
+    """
+    for name in driver_names():
+        try:
+            found = plugin(name)
+        except ConfigError as exc:
+            print(f"{name:<10} cannot be loaded: {str(exc).partition(' - at ')[0]}")
+            continue
+        if found.fleet is not None:
+            simulated = "bite run starts simulated robots of this kind"
+        elif name == "kinematic":
+            simulated = "bite run puts these robots in one simulated world"
+        else:
+            simulated = "bite run connects to the robots its options name"
+        lack = found.check() if found.check is not None else None
+        print(f"{name:<10} {found.summary}")
+        print(f"{'':<10} {simulated}" + (f"; missing here: {lack}" if lack else ""))
+
+
+@app.command()
 def run(
     spec: SpecArg,
     config: ConfigOpt = None,
@@ -214,7 +240,15 @@ def run(
     ] = None,
     log_level: LogLevelOpt = "warning",
     json_out: Annotated[str | None, typer.Option("--json", help="Also write the summary as JSON to this file.")] = None,
-    driver: Annotated[str, Opt("--driver", help="aibo: simulated AIBOs via the Tekkotsu adapter; kinematic.")] = "aibo",
+    driver: Annotated[
+        str,
+        Opt(
+            "--driver",
+            help="The driver of robots the spec gives none: aibo (simulated AIBOs through the Tekkotsu adapter),"
+            f" kinematic, or any of {', '.join(driver_names())} (`bite drivers` lists them); drivers that"
+            " simulate a team start their simulators.",
+        ),
+    ] = "aibo",
     model: Annotated[str, Opt("--model", help="Simulated AIBO model: ERS-7, ERS-210 or ERS-220.")] = "ERS-7",
     flavor: Annotated[str, Opt("--flavor", help="Simulated Tekkotsu version: 2.4, 4.x or 5.x.")] = "5.x",
     noise: Annotated[str, Opt("--noise", help="Perception noise: relative distance, bearing (rad).")] = "0,0",
@@ -246,6 +280,7 @@ def run(
     configure_logging(log_level)
     team = team_or_exit(spec, config)
     fleet, problems = _fleet(driver, model, flavor, noise, seed)
+    problems += _drivers_problems(team, driver)
     if plot:
         from bite.plot import plot_file
 
@@ -390,11 +425,29 @@ def _fleet_or_exit(driver: str, model: str, flavor: str, noise: str, seed: int) 
     return fleet
 
 
+def _drivers_problems(team: Team, default: str) -> list[str]:
+    """What keeps the team's drivers from running here: each driver the team uses (the spec's per
+    robot, else ``default``) that has a fleet and says what it lacks (a simulator to install)."""
+    kinds = {(team.driver_for(r) or DriverChoice(default)).kind for r in team.robots}
+    out = []
+    for kind in sorted(kinds):
+        try:
+            found = plugin(kind)
+        except ConfigError:
+            continue  # named by _fleet (the flag) or by the spec's check (a robot's driver)
+        lack = found.check() if found.check is not None else None
+        if lack:
+            out.append(f"driver {kind}: {lack}")
+    return out
+
+
 def _fleet(driver: str, model: str, flavor: str, noise: str, seed: int) -> tuple[FleetConfig, list[str]]:
     """The simulated fleet's settings, and what is wrong with the options."""
     problems = []
-    if driver not in ("aibo", "kinematic"):
-        problems.append(f"--driver must be aibo or kinematic, not {driver!r}")
+    if driver not in driver_names():
+        near = difflib.get_close_matches(driver, driver_names(), n=1)
+        hint = f" (did you mean {near[0]}?)" if near else ""
+        problems.append(f"--driver must be one of {', '.join(driver_names())}, not {driver!r}{hint}")
     if model not in MODELS:
         problems.append(f"--model must be one of {', '.join(MODELS)}, not {model!r}")
     if flavor not in FLAVORS:
@@ -710,7 +763,7 @@ def chaos(
     team = team_or_exit(spec, config)
     names = [f for f in faults.split(",") if f] if faults else list(QUICK if quick else FAULTS)
     problems = [f"unknown fault {f!r} (known: {', '.join(FAULTS)})" for f in names if f not in FAULTS]
-    if driver not in ("aibo", "kinematic"):
+    if driver not in ("aibo", "kinematic"):  # the chaos runner simulates these two
         problems.append(f"--driver must be aibo or kinematic, not {driver!r}")
     try:
         profile = link_profile(link)

@@ -38,8 +38,10 @@ from ..bus import BusConfig
 from ..bus.messages import DecisionRecord
 from ..bus.session import free_port
 from ..bus.tap import Tap
-from ..config import AgentConfig, AiboDrive, read_report
+from ..config import AgentConfig, read_report
+from ..robots import DriverChoice, driver_options
 from ..robots.aibo import FleetConfig, SimFleet, free_block
+from ..robots.aibo.plugin import AiboOptions
 from ..spec import Team
 from ..team import agent_command
 from .checker import check
@@ -180,10 +182,10 @@ class _Run:
         tls = self.lab.agent_tls(robot) if self.lab is not None else {}  # a duplicate holds the robot's own
         bus = msgspec.structs.replace(self.template.bus, connect=(endpoint,), zenoh_config=None, **tls)
         cfg = msgspec.structs.replace(self.template, robot=robot, bus=bus)
-        if self.sims is not None and isinstance(cfg.driver, AiboDrive):
+        if self.sims is not None and cfg.driver is not None and cfg.driver.kind == "aibo":
             offset = self.sims.config.ports.controller - 10020
-            aibo = msgspec.structs.replace(cfg.driver, host=self.sims.host(robot), port_offset=offset)
-            cfg = msgspec.structs.replace(cfg, driver=aibo)
+            where = {"host": self.sims.host(robot), "port_offset": offset}
+            cfg = msgspec.structs.replace(cfg, driver=DriverChoice("aibo", {**cfg.driver.options, **where}))
         safe = process.replace("#", "-")
         (self.folder / f"{safe}.report.json").unlink(missing_ok=True)  # a report left by an earlier run lies
         cmd = agent_command(cfg, self.folder / f"{safe}.report.json")
@@ -236,14 +238,16 @@ class _Run:
             if self.plan.fault in ("forge", "flood"):
                 await self._open_forgers()
             drive = self.template.driver
-            if isinstance(drive, AiboDrive):
+            if drive is not None and drive.kind == "aibo":
+                aibo = driver_options("aibo", drive.options)
+                assert isinstance(aibo, AiboOptions)
                 base = FleetConfig(seed=self.plan.seed)
                 self.sims = SimFleet(
                     [(r, start_pose(self.team, r)) for r in self.team.robots],
                     replace(
                         base,
-                        model=drive.model,
-                        flavor=drive.flavor or "5.x",
+                        model=aibo.model,
+                        flavor=aibo.flavor or "5.x",
                         speed=self.template.speed,
                         block=free_block(base.ports, len(self.team.robots), base.block),
                     ),

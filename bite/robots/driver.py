@@ -3,6 +3,12 @@
 Units: millimetres, radians, seconds of the robot's clock (a simulation may run faster than real
 time; ``clock`` follows it). A driver that loses its robot raises
 :class:`~bite.errors.RobotUnavailable` from :meth:`Driver.next_reading`.
+
+A driver is an async context manager: ``async with driver:`` connects (bounded by the driver's
+own timeout) and, on the way out, stops the robot and releases it. :class:`DriverBase` gives a
+driver that form from its ``start`` and ``close``. ``capabilities`` says what the robot has
+(:data:`bite.robots.CAPABILITIES`), so taskwork can adapt: a base without a head searches by
+turning its body.
 """
 
 from __future__ import annotations
@@ -11,9 +17,9 @@ import asyncio
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Protocol, Self
 
-__all__ = ["Clock", "Driver", "Reading", "Sighting", "WallClock"]
+__all__ = ["Clock", "Driver", "DriverBase", "Reading", "Sighting", "WallClock"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -63,6 +69,13 @@ class Driver(Protocol):
     """One robot."""
 
     robot: str
+    capabilities: frozenset[str]
+
+    async def __aenter__(self) -> Self:
+        """Connect: :meth:`start`."""
+
+    async def __aexit__(self, *exc: object) -> None:
+        """Stop the robot and release it: :meth:`stop`, then :meth:`close`."""
 
     @property
     def clock(self) -> Clock:
@@ -92,3 +105,24 @@ class Driver(Protocol):
 
     def figures(self, wall_s: float) -> Mapping[str, float]:
         """The driver's own figures for the run's summary (rates over ``wall_s`` seconds)."""
+
+
+class DriverBase:
+    """The async-context-manager form of a driver, from its ``start``, ``stop`` and ``close``."""
+
+    async def start(self) -> None:
+        """Connect (nothing to do by default)."""
+
+    def stop(self) -> None:
+        """Zero every velocity now (nothing to do by default)."""
+
+    async def close(self) -> None:
+        """Release the robot (nothing to do by default)."""
+
+    async def __aenter__(self) -> Self:
+        await self.start()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        self.stop()
+        await self.close()

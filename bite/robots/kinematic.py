@@ -32,9 +32,12 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from .driver import Reading, Sighting
+import msgspec
 
-__all__ = ["KinematicDriver", "KinematicWorld", "Limits"]
+from .driver import DriverBase, Reading, Sighting
+from .seam import Built, DriverContext, DriverPlugin
+
+__all__ = ["DRIVER", "KinematicDriver", "KinematicOptions", "KinematicWorld", "Limits"]
 
 
 @dataclass(frozen=True)
@@ -259,8 +262,10 @@ class KinematicWorld:
             self._last_real = None
 
 
-class KinematicDriver:
+class KinematicDriver(DriverBase):
     """The driver of one robot in a :class:`KinematicWorld`."""
+
+    capabilities = frozenset({"head", "odometry", "sim_truth"})
 
     def __init__(self, world: KinematicWorld, robot: str) -> None:
         self.robot = robot
@@ -316,3 +321,26 @@ class KinematicDriver:
     def _publish(self, reading: Reading) -> None:
         self._latest = reading
         self._fresh.set()
+
+
+class KinematicOptions(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """A simulated kinematic robot: nothing to set (its limits are an ERS-7's)."""
+
+
+def build(options: KinematicOptions, ctx: DriverContext) -> Built:
+    """A robot in the team's shared world when there is one; otherwise in a world of this agent's
+    own, where the teammates stand at their start poses until their published states move them."""
+    if ctx.world is not None:  # the team's shared world: the team ticks it
+        return Built(ctx.world.add(ctx.robot, *ctx.pose))
+    own = KinematicWorld(speed=ctx.speed)
+    for other, pose in ctx.poses.items():
+        own.place(other, *pose)
+    return Built(own.add(ctx.robot, *ctx.pose), [own.run], own)
+
+
+DRIVER = DriverPlugin(
+    name="kinematic",
+    options=KinematicOptions,
+    build=build,
+    summary="a simulated kinematic robot with an ERS-7's limits and a pannable head (in bite's own 2D world)",
+)

@@ -18,7 +18,7 @@ import re
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import msgspec
 import msgspec.inspect
@@ -29,6 +29,9 @@ from ..interactions import Library
 from ..kernel import Behavior, BehaviorGraph, Point, TeamHierarchy, parse_condition
 from ..kernel.graph import POINT_KINDS
 from .model import BehaviorSpec, Binding, Configuration, FactSpec, Name, RobotSpec, Settings, TeamSpec
+
+if TYPE_CHECKING:
+    from ..robots import DriverChoice
 
 __all__ = ["Team", "load_team", "read_spec", "spec_path"]
 
@@ -62,6 +65,13 @@ class Team:
     def robots(self) -> list[str]:
         """Robot ids in spec order."""
         return [r.id for r in self.spec.robots]
+
+    def driver_for(self, robot: str) -> DriverChoice | None:
+        """The driver the spec names for ``robot`` (None: the run's default)."""
+        from ..robots import DriverChoice
+
+        spec = {r.id: r for r in self.spec.robots}[robot]
+        return None if spec.driver is None else DriverChoice.of(spec.driver)
 
     def hierarchy(self) -> TeamHierarchy:
         """A fresh organization hierarchy (each agent owns one; allocation updates its links)."""

@@ -31,6 +31,13 @@ class RobotSpec(_Strict, frozen=True):
         | None
     ) = None
     attributes: dict[str, Scalar] = {}
+    driver: (
+        Annotated[
+            Name | dict[str, Scalar],
+            msgspec.Meta(description="this robot's driver: a name (player), or {kind: player, ...options}"),
+        ]
+        | None
+    ) = None  # None: the run's default driver (bite run --driver, bite-agent --driver)
 
 
 class FactSpec(_Strict, frozen=True):

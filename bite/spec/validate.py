@@ -23,7 +23,7 @@ import importlib
 import inspect
 from collections.abc import Iterable
 
-from ..errors import Problem
+from ..errors import ConfigError, Problem
 from ..interactions import load
 from ..kernel import ConditionSyntaxError, Interaction, parse_condition
 from ..kernel.graph import POINT_KINDS
@@ -86,6 +86,8 @@ def _robots(spec: TeamSpec, c: _Collector, skip: frozenset[str]) -> None:
         if r.id in RESERVED:
             c.add(f"robots[{i}].id", f"{r.id!r} is reserved for the whole team")
         seen.add(r.id)
+        if r.driver is not None:
+            _driver(r.driver, f"robots[{i}].driver", c)
     if not spec.robots and "robots" not in skip:
         c.add("robots", "a team needs at least one robot")
     for name, members in spec.subteams.items():
@@ -94,6 +96,20 @@ def _robots(spec: TeamSpec, c: _Collector, skip: frozenset[str]) -> None:
         for j, m in enumerate(members):
             if m not in seen and "robots" not in skip:
                 c.add(f"subteams.{name}[{j}]", f"unknown robot {m!r}")
+
+
+def _driver(value: object, path: str, c: _Collector) -> None:
+    """A robot's ``driver:``: a registered driver, with options its own struct accepts."""
+    from ..robots import DriverChoice, plugin
+
+    try:
+        choice = DriverChoice.of(value)
+        found = plugin(choice.kind)
+    except ConfigError as exc:
+        c.add(path, str(exc).partition(" - at `")[0])
+        return
+    for field, message in found.problems(choice.options):
+        c.add(f"{path}.{field}", message)
 
 
 def _references(spec: TeamSpec, c: _Collector, skip: frozenset[str]) -> None:

@@ -43,7 +43,7 @@ from dataclasses import dataclass, field
 import structlog
 
 from ...errors import BiteError, RobotUnavailable
-from ..driver import Reading, Sighting
+from ..driver import DriverBase, Reading, Sighting
 from .camclient import CameraPerception
 from .controller import ControllerClient
 from .protocol import (
@@ -116,8 +116,10 @@ class _Link:
         self.reader = self.writer = None
 
 
-class AiboDriver:
+class AiboDriver(DriverBase):
     """Drives one AIBO running Tekkotsu (or the simulator) at ``host``."""
+
+    capabilities = frozenset({"head", "camera", "odometry"})
 
     def __init__(
         self,
