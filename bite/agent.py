@@ -107,7 +107,7 @@ class Agent:
         loop = asyncio.get_running_loop()
         t0: float | None = None
         try:
-            await self.bus.start(monitor_states=True)
+            await self.bus.start(states=True)
             self.bus.membership.subscribe(self.watch.on_member)
             await self.driver.start()
             self.telemetry.publish("joining")

@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING, Protocol
 import structlog
 
 from .agent import Agent, Service
-from .bus import Bus, Inform, RobotState
+from .bus import Bus, BusEvents, Inform, RobotState
 from .config import AgentConfig
 from .errors import BiteError, ConfigError
 from .kernel import Control, Frame, Inbox, Value
@@ -170,7 +170,26 @@ async def _assemble(
         driver, own_world, services = ready, None, []
     else:
         driver, own_world, services = make_driver(cfg, team, world)
-    bus = Bus(team.spec.mission, robot, cfg.bus.bus_config())
+
+    def on_state(state: RobotState) -> None:
+        watch.on_state(state)
+        if own_world is not None and state.sender != robot and len(state.pose) == 3:
+            if all(math.isfinite(v) for v in state.pose):
+                own_world.place(state.sender, *state.pose)
+
+    def heard(subteam: str, msg: Inform) -> None:
+        wm.offer(msg.facts, msg.sender)
+
+    # what the bus tells this agent: the watch and the world model are made below, before it starts
+    events = BusEvents(
+        inform=heard,
+        state=on_state,
+        duplicate=lambda earlier: watch.duplicate(earlier),
+        cut_off=lambda on: watch.cut(on),
+        vanish=lambda teammate: watch.vanished(teammate),
+        link_lost=lambda: watch.link_lost(),
+    )
+    bus = Bus(team.spec.mission, robot, cfg.bus.bus_config(), events=events)
     hierarchy = team.hierarchy()
     store = FactStore({n: FactDecl(f.type, f.initial, f.merge) for n, f in team.spec.facts.items()})
     inbox = Inbox()
@@ -201,7 +220,7 @@ async def _assemble(
     def rejoined(teammate: str) -> None:  # a robot this one dropped is back: tell it now
         if telemetry.running:
             with contextlib.suppress(BiteError):
-                telemetry.publish("running")
+                telemetry.publish("running", wide=True)  # to the whole team: it may be in no subteam of ours
 
     settings = team.spec.settings
     watch = TeamWatch(
@@ -262,21 +281,6 @@ async def _assemble(
         facts=store.view,
     )
 
-    def on_state(state: RobotState) -> None:
-        watch.on_state(state)
-        if own_world is not None and state.sender != robot and len(state.pose) == 3:
-            if all(math.isfinite(v) for v in state.pose):
-                own_world.place(state.sender, *state.pose)
-
-    def heard(subteam: str, msg: Inform) -> None:
-        wm.offer(msg.facts, msg.sender)
-
-    bus.on_state = on_state
-    bus.on_duplicate = watch.duplicate
-    bus.on_cut_off = watch.cut
-    bus.on_vanish = watch.vanished
-    bus.on_link_lost = watch.link_lost
-    bus.on_inform = heard
     agent = Agent(
         cfg,
         team,

@@ -127,12 +127,21 @@ def _acl(mission: str, robots: Sequence[str], operators: Sequence[str], trunk: S
                 "key_exprs": list(keys.subscriptions(r)),
             }
         )
+        rules.append(
+            {  # a new member of a subteam asks what was sent there: a robot answers with its own messages
+                "id": f"{r}-answers",
+                "permission": "allow",
+                "flows": ["ingress"],
+                "messages": ["reply"],
+                "key_exprs": list(keys.published_by(r)[:3]),
+            }
+        )
         subjects.append({"id": f"robot-{r}", "cert_common_names": [r]})
         policies.append(
             {
                 "rules": [
-                    *(f"{r}-speaks-for-itself", f"{r}-alive", f"{r}-hears-team"),
-                    *("listen-to-team", "hear-alive", "learn-listeners"),
+                    *(f"{r}-speaks-for-itself", f"{r}-alive", f"{r}-hears-team", f"{r}-answers"),
+                    *("listen-to-team", "hear-alive", "learn-listeners", "ask-team"),
                 ],
                 "subjects": [f"robot-{r}"],
             }
@@ -144,6 +153,15 @@ def _acl(mission: str, robots: Sequence[str], operators: Sequence[str], trunk: S
             "flows": ["ingress"],
             "messages": ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"],
             "key_exprs": list(keys.subscriptions()),
+        }
+    )
+    rules.append(
+        {  # subteam members hold a queryable on its keys and a new member asks it (bite.bus.replay)
+            "id": "ask-team",
+            "permission": "allow",
+            "flows": ["ingress", "egress"],
+            "messages": ["declare_queryable", "query"],
+            "key_exprs": [keys.team_all()],
         }
     )
     rules.append(
@@ -198,6 +216,8 @@ def _acl(mission: str, robots: Sequence[str], operators: Sequence[str], trunk: S
                     "liveliness_token",
                     "declare_liveliness_subscriber",
                     "liveliness_query",
+                    "declare_queryable",
+                    "query",
                     "reply",
                 ],
                 "key_exprs": [keys.mission_all()],

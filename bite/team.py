@@ -35,7 +35,7 @@ import msgspec
 import structlog
 
 from .assembly import FactSink, driver_choice, freeze_startup, open_agent, start_pose
-from .bus import Bus, BusConfig, RobotState, Router
+from .bus import Bus, BusConfig, BusEvents, RobotState, Router
 from .config import AgentConfig, AgentReport, agent_config, read_report
 from .robots import DriverChoice, Fleet, KinematicWorld, TeamContext, plugin
 from .robots.seam import Service
@@ -170,9 +170,13 @@ async def run_team(
         if on_router is not None:
             await on_router(router.endpoints)
         lease = template.bus.lease_ms
-        monitor = Bus(team.spec.mission, "monitor", BusConfig(connect=router.endpoints, lease_ms=lease))
+        monitor = Bus(
+            team.spec.mission,
+            "monitor",
+            BusConfig(connect=router.endpoints, lease_ms=lease),
+            events=BusEvents(state=watch),
+        )
         await monitor.start(monitor_states=True, token=False)
-        monitor.on_state = watch
         try:
             bus = msgspec.structs.replace(template.bus, connect=router.endpoints, zenoh_config=None)
             via = connect or {}

@@ -24,6 +24,7 @@ import structlog
 from .bus import Bus, DecisionRecord, RobotState, Stats
 from .errors import BiteError
 from .kernel import (
+    WHOLE_TEAM,
     AllocateResult,
     DecideResult,
     Frame,
@@ -108,6 +109,10 @@ class Telemetry(Observer):
     def stack(self, run: GraphRun, frames: tuple[Frame, ...]) -> None:
         if run.depth == 0:
             self._frames = frames  # a stack changes several times per decision; a state goes at most every 0.5 s
+            # subscriptions follow membership: the subteams of the stack; the state goes to the
+            # innermost one with teammates in it (a singleton's state would reach no one)
+            home = next((f.subteam for f in reversed(frames) if len(f.members) > 1), WHOLE_TEAM) if frames else None
+            self.bus.scope([f.subteam for f in frames], home=home)
             if self.running and self._flush is None:
                 self.changed()
 
@@ -166,7 +171,7 @@ class Telemetry(Observer):
     def changed(self, *, moving: bool = False) -> None:
         """The state changed: publish it now, or as soon as the rate allows (changes in between
         are coalesced into that one state); a moving robot's pose goes at ``state_rate``, a
-        stack change at most every ``STACK_INTERVAL`` s (every agent hears every state)."""
+        stack change at most every ``STACK_INTERVAL`` s."""
         interval = 1.0 / self.state_rate if moving else max(1.0 / self.state_rate, STACK_INTERVAL)
         delay = self._last + interval - time.monotonic()
         if self._flush is not None:
@@ -180,8 +185,9 @@ class Telemetry(Observer):
         with contextlib.suppress(BiteError):  # the bus closed meanwhile
             self.publish("running")
 
-    def publish(self, status: str, *, error: str = "", stats: Stats | None = None) -> None:
-        """Publish this robot's state now (a final one reliably)."""
+    def publish(self, status: str, *, error: str = "", stats: Stats | None = None, wide: bool = False) -> None:
+        """Publish this robot's state now (a final one reliably, and to the whole team, as one
+        ``wide``; else to the subteam it works in now)."""
         if self._flush is not None:
             self._flush.cancel()
             self._flush = None
@@ -201,7 +207,7 @@ class Telemetry(Observer):
             recent=dict(list(self.commits.items())[-RECENT:]),
             dropped=sorted(self.dropped()),
         )
-        self.bus.publish_state(state, final=status in ("done", "failed", "stopped"))
+        self.bus.publish_state(state, final=status in ("done", "failed", "stopped"), wide=wide)
 
     async def run(self) -> None:
         """Publish the state when the robot moves (at most ``state_rate`` a second), and a

@@ -10,9 +10,10 @@ import pytest
 import structlog
 import zenoh
 
-from bite.bus import Bus, BusConfig, Codec, DecisionRecord, Inform, Keys, chunk
-from bite.bus import bus as bus_module
+from bite.bus import Bus, BusConfig, BusEvents, Codec, DecisionRecord, Inform, Keys, chunk
 from bite.bus.keyexpr import TeamKey
+from bite.bus.own import OwnSession
+from bite.bus.publishers import Heard
 from bite.errors import WireError
 from bite.interactions.s1 import Ballot
 from bite.interactions.s3 import Done
@@ -27,7 +28,7 @@ def test_keys_are_scoped_and_canonical() -> None:
     k = Keys("formation")
     assert k.step("team", "walk_t~allocate~1", "s1.call", "a") == "bite/formation/team/team/walk_t~allocate~1/s1.call/a"
     assert k.inform("b+c", "b") == "bite/formation/team/b+c/inform/b"
-    assert k.alive("a") == "bite/formation/alive/a" and k.state("a") == "bite/formation/robot/a/state"
+    assert k.alive("a") == "bite/formation/alive/a" and k.state("a") == "bite/formation/robot/a/state/team"
     assert chunk("a/b*c?d#e$") == "a-b-c-d-e-"
     parsed = k.parse_team("bite/formation/team/team/x~decide~2/s1.ballot/c")
     assert parsed is not None and (parsed.instance, parsed.robot) == ("x~decide~2", "c")
@@ -117,17 +118,16 @@ async def test_a_round_wakes_the_loop_once_and_a_lost_member_releases_it(router:
 
 async def test_a_message_whose_handling_raises_costs_no_other_message() -> None:
     """A message whose handling raises is counted and skipped; the rest of its batch is delivered."""
-    bus = Bus("m", "b", BusConfig())
-    ch = bus.open("team", "i")
 
     def broken_listener(subteam: str, msg: Inform) -> None:
         raise RuntimeError("a listener with a bug")
 
-    bus.on_inform = broken_listener
+    bus = Bus("m", "b", BusConfig(), events=BusEvents(inform=broken_listener))
+    ch = bus.open("team", "i")
     codec = Codec()
     inform = codec.encode(Inform(sender="a", facts={"x": 1}))
     ballot = codec.encode(Ballot(sender="a", instance="i", choice="y"))
-    bus._on_team(
+    bus.on_team(
         [("bite/m/team/team/inform/a", inform, False, None), ("bite/m/team/team/i/s1.ballot/a", ballot, False, None)]
     )
     got = await asyncio.wait_for(ch.receive(), 5)
@@ -154,12 +154,11 @@ async def test_bad_messages_are_counted_and_dropped(router: tuple[str, ...]) -> 
 
 
 async def test_informs_reach_the_world_model_callback(router: tuple[str, ...]) -> None:
-    """Informs from a teammate are handed to on_inform; the sender does not hear its own."""
+    """Informs from a teammate are handed to the inform event; the sender does not hear its own."""
     cfg = BusConfig(connect=router)
-    async with Bus("m", "a", cfg) as a, Bus("m", "b", cfg) as b:
-        heard: dict[str, list[Inform]] = {"a": [], "b": []}
-        a.on_inform = lambda team, m: heard["a"].append(m)
-        b.on_inform = lambda team, m: heard["b"].append(m)
+    heard: dict[str, list[Inform]] = {"a": [], "b": []}
+    hear = {r: BusEvents(inform=lambda team, m, r=r: heard[r].append(m)) for r in "ab"}
+    async with Bus("m", "a", cfg, events=hear["a"]) as a, Bus("m", "b", cfg, events=hear["b"]) as b:
         await b.membership.wait_for({"a"}, 5)
         a.inform("team", Inform(sender="a", facts={"progress": 3000}, behavior="triangle", reason="until"))
         await until(lambda: len(heard["b"]) == 1)
@@ -248,7 +247,8 @@ async def test_decision_records_skip_zenoh_while_unheard_and_reach_a_monitor_tha
 
     async with Bus("m", "a", BusConfig(connect=router)) as a:
         a.publish_decision(record(1))  # before it settles: put, as zenoh would
-        [heard] = [h for _, h in a._publishers.values() if h is not None]
+        assert isinstance(a.carrier, OwnSession)
+        [heard] = a.carrier.publishers.heard()
         assert heard.now()
         heard.settle_at = 0.0  # as if its first second had passed
         a.publish_decision(record(2))
@@ -293,7 +293,7 @@ def test_a_matching_change_during_the_first_read_is_not_overwritten() -> None:
             return _Status()
 
     pub = _Pub()
-    heard = bus_module._Heard(pub)  # type: ignore[arg-type]
+    heard = Heard(pub)  # type: ignore[arg-type]
     pub.heard = heard
     heard.settle_at = 0.0
     assert heard.now() is False  # what the read said

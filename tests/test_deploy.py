@@ -158,14 +158,14 @@ def test_a_robot_speaks_only_for_itself(secured: str, raw: Raw) -> None:
     """Rule <robot>-speaks-for-itself: a's puts under its own keys arrive; under b's keys they do not."""
     a, b = raw.client(secured, "a"), raw.client(secured, "b")
     got = raw.heard(b, f"bite/{M}/team/**")  # the team's keys, as bite subscribes to them
-    got_state = raw.heard(b, f"bite/{M}/robot/*/state")
+    got_state = raw.heard(b, f"bite/{M}/robot/*/state/**")
     arrives(got, f"bite/{M}/team/team/probe/s/a", a.put)
-    arrives(got_state, f"bite/{M}/robot/a/state", a.put)
-    for key in (f"bite/{M}/team/team/x/s/b", f"bite/{M}/team/team/inform/b", f"bite/{M}/robot/b/state"):
+    arrives(got_state, f"bite/{M}/robot/a/state/team", a.put)
+    for key in (f"bite/{M}/team/team/x/s/b", f"bite/{M}/team/team/inform/b", f"bite/{M}/robot/b/state/team"):
         a.put(key, b"forged")
     a.put(f"bite/{M}/team/team/inform/a", b"ok")
     arrives(got, f"bite/{M}/team/team/inform/a")
-    assert not [k for k in got + got_state if k.endswith("/b")]  # nothing under b's keys got through
+    assert not [k for k in got + got_state if k.endswith("/b") or "/b/" in k]  # nothing under b's keys got through
 
 
 def test_liveliness_only_under_its_own_id(secured: str, raw: Raw) -> None:
@@ -186,15 +186,15 @@ def test_liveliness_only_under_its_own_id(secured: str, raw: Raw) -> None:
 def test_team_traffic_reaches_subscribers_and_operators(secured: str, raw: Raw) -> None:
     """Rules listen-to-team and hear-team: robots and operators hear the team; operators cannot speak."""
     a, c, op = raw.client(secured, "a"), raw.client(secured, "c"), raw.client(secured, "operator")
-    got_c, got_c_state = raw.heard(c, f"bite/{M}/team/**"), raw.heard(c, f"bite/{M}/robot/*/state")
-    got_op = raw.heard(op, f"bite/{M}/robot/*/state")
+    got_c, got_c_state = raw.heard(c, f"bite/{M}/team/**"), raw.heard(c, f"bite/{M}/robot/*/state/**")
+    got_op = raw.heard(op, f"bite/{M}/robot/*/state/**")
     arrives(got_c, f"bite/{M}/team/team/x/s/a", a.put)  # robots hear the team
-    arrives(got_op, f"bite/{M}/robot/a/state", a.put)  # operators hear the robots' states
-    op.put(f"bite/{M}/robot/b/state", b"operators only listen")
-    a.put(f"bite/{M}/robot/a/state", b"marker after")
-    arrives(got_c_state, f"bite/{M}/robot/a/state")
+    arrives(got_op, f"bite/{M}/robot/a/state/team", a.put)  # operators hear the robots' states
+    op.put(f"bite/{M}/robot/b/state/team", b"operators only listen")
+    a.put(f"bite/{M}/robot/a/state/team", b"marker after")
+    arrives(got_c_state, f"bite/{M}/robot/a/state/team")
     grace()  # the operator is another publisher: its (denied) put has no marker to wait on
-    assert f"bite/{M}/robot/b/state" not in got_c_state
+    assert f"bite/{M}/robot/b/state/team" not in got_c_state
 
 
 def test_an_inbox_reaches_its_robot_alone(secured: str, raw: Raw) -> None:

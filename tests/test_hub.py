@@ -8,7 +8,7 @@ import pytest
 import zenoh
 from structlog.testing import capture_logs
 
-from bite.bus import Bus, BusConfig, Codec, Keys, RobotState
+from bite.bus import Bus, BusConfig, BusEvents, Codec, Keys, RobotState
 from bite.bus.hub import hubs, shares
 from bite.bus.session import live_sessions
 from bite.bus.shared import MEMO, SharedCodec, SharedKeys
@@ -211,10 +211,10 @@ async def test_a_second_bus_for_a_robot_in_the_process_is_refused(router: tuple[
 async def test_states_reach_every_monitor_once_through_the_hub(router: tuple[str, ...]) -> None:
     """A sharing bus's state reaches its session mates and another session, not itself; the other's reaches both."""
     shared = BusConfig(connect=router, share_session=True)
-    a, b, c = Bus("m", "a", shared), Bus("m", "b", shared), Bus("m", "c", BusConfig(connect=router))
     heard: dict[str, asyncio.Queue[tuple[str, int]]] = {r: asyncio.Queue() for r in "abc"}
-    for bus in (a, b, c):
-        bus.on_state = lambda st, q=heard[bus.robot]: q.put_nowait((st.sender, st.seq))
+    events = {r: BusEvents(state=lambda st, q=heard[r]: q.put_nowait((st.sender, st.seq))) for r in "abc"}
+    a, b = Bus("m", "a", shared, events=events["a"]), Bus("m", "b", shared, events=events["b"])
+    c = Bus("m", "c", BusConfig(connect=router), events=events["c"])
     await asyncio.gather(*(bus.start(monitor_states=True) for bus in (a, b, c)))
     try:
         for bus in (a, b, c):
@@ -270,7 +270,7 @@ async def test_team_traffic_stays_home_until_someone_elsewhere_subscribes(router
     shared = BusConfig(connect=router, share_session=True)
     a, b = Bus("m", "a", shared), Bus("m", "b", shared)
     await started(a, b)
-    hub = a._hub
+    hub = a.carrier
     assert hub is not None
     try:
         await until(lambda: not hub._afar, 5)  # zenoh reports no subscriber elsewhere; the hub waits 0.2 s
@@ -300,7 +300,7 @@ async def test_a_round_put_in_one_turn_reaches_every_member_whole_and_once(route
     shared = BusConfig(connect=router, share_session=True)
     buses = [Bus("m", r, shared) for r in "abcd"]
     await started(*buses)
-    hub = buses[0]._hub
+    hub = buses[0].carrier
     assert hub is not None
     try:
         ch = {b.robot: b.open("team", "v~decide~1") for b in buses}

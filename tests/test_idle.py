@@ -42,9 +42,12 @@ class _Bus:
         self.states: list[tuple[RobotState, bool]] = []
         self.published = asyncio.Event()
 
-    def publish_state(self, state: RobotState, *, final: bool = False) -> None:
+    def publish_state(self, state: RobotState, *, final: bool = False, wide: bool = False) -> None:
         self.states.append((state, final))
         self.published.set()
+
+    def scope(self, subteams: Any, *, home: str | None = None) -> None:
+        pass  # which subteams it subscribes to: nothing to capture here
 
 
 class _Run:
@@ -61,7 +64,9 @@ async def test_stack_changes_are_coalesced_into_the_newest_state_and_a_final_sta
     bus.published.clear()
     frames: Any = ()
     for i in range(10):
-        frames = tuple(type("F", (), {"name": f"b{j}"})() for j in range(i + 1))
+        frames = tuple(
+            type("F", (), {"name": f"b{j}", "subteam": "team", "members": frozenset("ab")})() for j in range(i + 1)
+        )
         t.stack(_Run(), frames)  # type: ignore[arg-type]
     await asyncio.wait_for(bus.published.wait(), 5)
     assert len(bus.states) == 2 and bus.states[1][0].stack == [f"b{j}" for j in range(10)]

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from bite.bus import Bus, BusConfig, Inform
+from bite.bus import Bus, BusConfig, BusEvents, Inform
 
 from aibo_helpers import until
 
@@ -25,15 +25,14 @@ async def test_a_token_back_within_the_settle_time_never_counts_as_lost(router: 
     """A token that vanishes and is back before it settles: still a member, and it gets again what
     was sent meanwhile, which its bus hears once."""
     cfg = BusConfig(connect=router)
-    async with Bus("m", "a", cfg) as a, Bus("m", "b", cfg) as b:
+    heard: list[Inform] = []
+    vanished: list[str] = []
+    a_events, b_events = BusEvents(vanish=vanished.append), BusEvents(inform=lambda team, m: heard.append(m))
+    async with Bus("m", "a", cfg, events=a_events) as a, Bus("m", "b", cfg, events=b_events) as b:
         assert await a.membership.wait_for({"b"}, 5) == frozenset()
         assert await b.membership.wait_for({"a"}, 5) == frozenset()
-        heard: list[Inform] = []
-        b.on_inform = lambda team, m: heard.append(m)
         changes: list[tuple[str, bool]] = []
         a.membership.subscribe(lambda r, j: changes.append((r, j)))
-        vanished: list[str] = []
-        a.on_vanish = vanished.append
         key = a.keys.alive("b")
         a.liveliness.on_alive([(key, b"", True, None)])  # as zenoh reports a vanished token
         a.inform("team", Inform(sender="a", facts={"progress": 1}, behavior="x", reason="until"))

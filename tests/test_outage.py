@@ -5,7 +5,7 @@ from __future__ import annotations
 import asyncio
 from pathlib import Path
 
-from bite.bus import Bus, BusConfig, Inform
+from bite.bus import Bus, BusConfig, BusEvents, Inform
 from bite.bus.pending import Pending
 from bite.bus.resend import InformOrder, SentLog
 from bite.bus.session import free_port
@@ -34,9 +34,10 @@ async def test_a_done_sent_while_the_router_is_down_arrives_once_after_it_return
     router = RouterProcess(free_port(), tmp_path / "router.log")
     await router.start()
     cfg = BusConfig(connect=(router.endpoint,), lease_ms=1000)
-    a, b, c = Bus("outage", "a", cfg), Bus("outage", "b", cfg), Bus("outage", "c", cfg)
     cuts: list[bool] = []
-    a.on_cut_off = cuts.append
+    heard: list[dict[str, object]] = []
+    events = BusEvents(cut_off=cuts.append, inform=lambda subteam, msg: heard.append(dict(msg.facts)))
+    a, b, c = Bus("outage", "a", cfg, events=events), Bus("outage", "b", cfg), Bus("outage", "c", cfg)
     try:
         for bus in (a, b, c):
             await bus.start()
@@ -53,8 +54,6 @@ async def test_a_done_sent_while_the_router_is_down_arrives_once_after_it_return
         b.inform("team", Inform(sender="b", facts={"at_goal": True}))
         ch_b2, ch_a2 = b.open("team", "go~terminate~2"), a.open("team", "go~terminate~2")
         await ch_b2.send(Done(sender="b", instance="go~terminate~2"))  # nobody hears it now
-        heard: list[dict[str, object]] = []
-        a.on_inform = lambda subteam, msg: heard.append(dict(msg.facts))
         await router.start()
 
         (again,) = await _messages(ch_a2, 1)
@@ -156,12 +155,12 @@ async def test_an_inform_under_a_robots_own_key_is_known_forged_there(router: tu
     from bite.bus import Codec
 
     cfg = BusConfig(connect=router)
-    async with Bus("m", "a", cfg) as a, Bus("m", "b", cfg) as b:
+    heard_a: list[object] = []
+    heard_b: list[object] = []
+    a_events = BusEvents(inform=lambda subteam, msg: heard_a.append(msg.facts))
+    b_events = BusEvents(inform=lambda subteam, msg: heard_b.append(msg.facts))
+    async with Bus("m", "a", cfg, events=a_events) as a, Bus("m", "b", cfg, events=b_events):
         await a.membership.wait_for({"a", "b"}, 5)
-        heard_a: list[object] = []
-        heard_b: list[object] = []
-        a.on_inform = lambda subteam, msg: heard_a.append(msg.facts)
-        b.on_inform = lambda subteam, msg: heard_b.append(msg.facts)
         a.inform("team", Inform(sender="a", facts={"x": 1}))
         await until(lambda: heard_b == [{"x": 1}])
         raw = await asyncio.to_thread(raw_session, router)

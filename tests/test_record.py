@@ -94,7 +94,7 @@ def test_events_read_back_decode_into_the_wire_structs(recorded: Recorded) -> No
     states = [e for e in events if isinstance(e.message, RobotState)]
     decisions = [e for e in events if isinstance(e.message, DecisionRecord)]
     assert len(states) == recorded.counts["/state"] and len(decisions) == recorded.counts["/decision"]
-    assert all(e.key == f"bite/formation/robot/{e.robot}/state" for e in states)
+    assert all(e.key.split("/")[:5] == ["bite", "formation", "robot", e.robot, "state"] for e in states)
     ballots = [e for e in events if isinstance(e.message, Ballot)]
     assert ballots and all(e.key.endswith(f"/{e.message.sender}") and e.message.choice for e in ballots)
     assert any(isinstance(e.message, Inform) and "progress" in e.message.facts for e in events)

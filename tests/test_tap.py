@@ -27,8 +27,7 @@ async def test_the_tap_sees_states_decisions_membership_and_counts_garbage(route
             bus.publish_decision(
                 DecisionRecord(sender="a", instance="i1", point="p", kind="decide", protocol="SF1", subteam="team")
             )
-            assert bus._session is not None
-            bus._session.put(bus.keys.state("a"), b"\xff\x00 not msgpack", priority=zenoh.Priority.DATA_HIGH)
+            bus.session.put(bus.keys.state("a"), b"\xff\x00 not msgpack", priority=zenoh.Priority.DATA_HIGH)
             bus.publish(bus.keys.state("a"), RobotState(sender="a", status="done"), priority="high", monitoring=True)
             async with asyncio.timeout(10):
                 await collect(4)

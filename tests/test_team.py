@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from bite.bus import Bus, BusConfig, RobotState, free_port
+from bite.bus import Bus, BusConfig, BusEvents, RobotState, free_port
 from bite.spec import load_team
 from bite.team import run_team, team_config
 
@@ -125,10 +125,14 @@ async def test_a_killed_agent_is_noticed_and_the_others_stop_cleanly(aborting: P
     """With ``on_member_lost: abort``, killing one agent mid-mission ends the others with a clear error."""
     spec_copy = aborting
     router, endpoint = await start_router()
-    monitor = Bus("formation", "monitor", BusConfig(connect=(endpoint,)))
     walking = asyncio.Event()
+    monitor = Bus(
+        "formation",
+        "monitor",
+        BusConfig(connect=(endpoint,)),
+        events=BusEvents(state=lambda s: walking.set() if s.sender == "c" and "walk_t" in s.stack else None),
+    )
     await monitor.start(monitor_states=True, token=False)
-    monitor.on_state = lambda s: walking.set() if s.sender == "c" and "walk_t" in s.stack else None
     agents = {r: await start_agent(spec_copy, r, endpoint, tmp_path / f"{r}.json") for r in "abc"}
     try:
         async with asyncio.timeout(GUARD):
@@ -257,10 +261,14 @@ async def test_sigterm_stops_an_agent_in_order(spec_copy: Path, tmp_path: Path) 
     router, endpoint = await start_router()
     try:
         proc = await start_agent(spec_copy, "a", endpoint, tmp_path / "a.json")  # b and c never come
-        monitor = Bus("formation", "monitor", BusConfig(connect=(endpoint,)))
         joined = asyncio.Event()
+        monitor = Bus(
+            "formation",
+            "monitor",
+            BusConfig(connect=(endpoint,)),
+            events=BusEvents(state=lambda s: joined.set() if s.sender == "a" else None),
+        )
         await monitor.start(monitor_states=True, token=False)
-        monitor.on_state = lambda s: joined.set() if s.sender == "a" else None
         try:
             async with asyncio.timeout(GUARD):
                 await joined.wait()
@@ -287,7 +295,6 @@ async def test_with_reallocate_the_team_loses_its_leader_and_finishes_with_a_new
     """on_member_lost: reallocate: the column's leader is killed; the survivors re-allocate and finish."""
     spec_copy = reallocating
     router, endpoint = await start_router()
-    monitor = Bus("formation", "monitor", BusConfig(connect=(endpoint,)))
     in_column = asyncio.Event()
     stacks: list[tuple[str, tuple[str, ...]]] = []
 
@@ -296,8 +303,8 @@ async def test_with_reallocate_the_team_loses_its_leader_and_finishes_with_a_new
         if s.sender == "a" and "lead_c" in s.stack:
             in_column.set()
 
+    monitor = Bus("formation", "monitor", BusConfig(connect=(endpoint,)), events=BusEvents(state=seen))
     await monitor.start(monitor_states=True, token=False)
-    monitor.on_state = seen
     agents = {r: await start_agent(spec_copy, r, endpoint, tmp_path / f"{r}.json") for r in "abc"}
     try:
         async with asyncio.timeout(GUARD):
@@ -325,7 +332,6 @@ async def test_a_member_stopped_past_the_lease_learns_it_was_dropped_and_the_res
     b stops, naming itself."""
     spec_copy = reallocating
     router, endpoint = await start_router()
-    monitor = Bus("formation", "monitor", BusConfig(connect=(endpoint,)))
     in_triangle = asyncio.Event()
     dropped_b: set[str] = set()  # who says it dropped b (a final state lists it)
 
@@ -335,8 +341,8 @@ async def test_a_member_stopped_past_the_lease_learns_it_was_dropped_and_the_res
         if "b" in s.dropped:
             dropped_b.add(s.sender)
 
+    monitor = Bus("formation", "monitor", BusConfig(connect=(endpoint,)), events=BusEvents(state=seen))
     await monitor.start(monitor_states=True, token=False)
-    monitor.on_state = seen
     agents = {r: await start_agent(spec_copy, r, endpoint, tmp_path / f"{r}.json") for r in "abc"}
     try:
         async with asyncio.timeout(GUARD):
@@ -362,10 +368,14 @@ async def test_a_member_stopped_past_the_lease_learns_it_was_dropped_and_the_res
 async def test_a_duplicate_robot_id_is_refused_with_exit_2(spec_copy: Path, tmp_path: Path) -> None:
     """A second `bite-agent --robot a` exits 2 saying so; of two b's started together, exactly one does."""
     router, endpoint = await start_router()
-    monitor = Bus("formation", "monitor", BusConfig(connect=(endpoint,)))
     joined = asyncio.Event()
+    monitor = Bus(
+        "formation",
+        "monitor",
+        BusConfig(connect=(endpoint,)),
+        events=BusEvents(state=lambda s: joined.set() if s.sender == "a" else None),
+    )
     await monitor.start(monitor_states=True, token=False)
-    monitor.on_state = lambda s: joined.set() if s.sender == "a" else None
 
     def agent(robot: str) -> Awaitable[asyncio.subprocess.Process]:
         args = ["--spec", str(spec_copy), "--robot", robot, "--connect", endpoint]

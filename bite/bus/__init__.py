@@ -5,10 +5,11 @@ Session setup (:class:`BusConfig`), the key-expression scheme (:class:`Keys`), w
 zenoh→asyncio bridge, membership by liveliness, and :class:`Bus`, one robot's connection to its team.
 """
 
-from .bus import Bus, BusCounters
+from .bus import Bus
 from .keyexpr import Keys, chunk
 from .membership import Membership
 from .messages import MAX_MESSAGE_BYTES, Codec, DecisionRecord, Inform, Message, RobotState, Stats, declared
+from .port import BusCounters, BusEvents
 from .router import Router
 from .session import BusConfig, free_port, open_session
 from .tap import Event, Tap
@@ -18,6 +19,7 @@ __all__ = [
     "Bus",
     "BusConfig",
     "BusCounters",
+    "BusEvents",
     "Codec",
     "DecisionRecord",
     "Event",

@@ -1,21 +1,36 @@
 """One agent's connection to the team: channels for decisions, informs, state, membership.
 
-The bus subscribes to what is sent to all and to this robot's own inbox, and dispatches
-in-process by decision instance, so a message that arrives before this robot reaches the point is
-kept until the instance opens (bounded per sender, :class:`~bite.bus.pending.Pending`). Messages of
-closed instances are ignored. What this robot sent lately is kept and sent again to a teammate
-whose liveliness token comes back after vanishing (an outage or a cut link), and copies already
-received are dropped (:mod:`bite.bus.resend`). Losing the router is told apart from losing
-teammates: when tokens vanish while this client has no router, the bus is *cut off*
-(``cut_off``, ``on_cut_off``) and keeps the membership it had, so decisions made meanwhile see the
-team they would have seen; once it reconnects, a liveliness query says who really left. A
-message that is too large, malformed, or whose sender disagrees with its key is counted, logged
-and dropped; it never ends a subscription.
+:class:`Bus` is the member side of the bus (:mod:`bite.bus.port`): one robot's dispatch by
+decision instance, its pending messages, rounds, resend log and channels, on a carrier that is
+its own session (:class:`~bite.bus.own.OwnSession`) or the process's shared one
+(:class:`~bite.bus.hub.Hub`, with ``BusConfig(share_session=True)``). What it tells its owner
+goes through the :class:`~bite.bus.port.BusEvents` it is made with.
+
+**Subscriptions follow membership.** The bus subscribes to the subteams this robot belongs to
+now (:meth:`Bus.scope`: along its stack, from the team down to its current subteam, plus the
+subteam of any channel open) and to its own inbox, and drops a subteam's subscriptions when the
+robot leaves it; what a subteam is told reaches its members only. A robot that joins a subteam
+asks its teammates there for what they sent before its subscription took (:mod:`bite.bus.replay`).
+Robot states go the same way: a robot's state is published for the subteam it works in now (the
+innermost on its stack with other members; while in none, joining, for monitors only), its
+final state and the state that tells a returning robot it was dropped for the whole team (a
+teammate whose token vanishes counts as lost unless it said it was done); monitors and taps
+hear every state.
+
+Dispatch is in-process by decision instance, so a message that arrives before this robot reaches
+the point is kept until the instance opens (bounded per sender, :class:`~bite.bus.pending.Pending`).
+Messages of closed instances are ignored. What this robot sent lately is kept and sent again to a
+teammate whose liveliness token comes back after vanishing (an outage or a cut link), and copies
+already received are dropped (:mod:`bite.bus.resend`). Losing the router is told apart from losing
+teammates: when tokens vanish while this client has no router, the bus is *cut off* (``cut_off``,
+``BusEvents.cut_off``) and keeps the membership it had, so decisions made meanwhile see the team
+they would have seen; once it reconnects, a liveliness query says who really left. A message
+that is too large, malformed, or whose sender disagrees with its key is counted, logged and
+dropped; it never ends a subscription.
 
 Lifecycle: ``await bus.start()`` opens the session (in a thread), declares the subscribers and the
 liveliness token; ``await bus.close()`` undeclares everything and closes the session. Use it as
-``async with Bus(...) as bus``. With ``BusConfig(share_session=True)`` the buses of one process
-share one session and hand each other their team traffic in Python (:mod:`bite.bus.hub`).
+``async with Bus(...) as bus``.
 """
 
 from __future__ import annotations
@@ -23,103 +38,40 @@ from __future__ import annotations
 import asyncio
 import collections
 import contextlib
-import threading
 import time
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from collections.abc import Iterable
 from functools import partial
 from typing import Any
 
 import msgspec
 import structlog
-import zenoh
 
 from ..errors import ClosedError, DuplicateRobotError, RouterUnreachable, WireError
 from ..kernel.interaction import MembersChanged
 from .bridge import Received, Relay
 from .channel import BusChannel, message_tag
 from .claim import Claim
-from .hub import Hub, Run, shares
+from .hub import Run, shares
 from .hub import join as join_hub
-from .keyexpr import Keys, TeamKey, chunk
+from .keyexpr import TEAM, Keys, TeamKey, chunk
 from .liveliness import ALIVE_PENDING, Liveliness
 from .membership import Membership
 from .messages import Codec, DecisionRecord, Inform, Message, RobotState
+from .own import OwnSession
 from .pending import Pending
+from .port import BusCounters, BusEvents, Carrier
+from .replay import REPLAY_S
 from .resend import RESENT, InformOrder, SentLog, seq_bytes, seq_of
 from .rounds import Rounds
-from .session import BusConfig, close_session, open_session
+from .session import BusConfig, open_session
 
-__all__ = ["Bus", "BusCounters"]
+__all__ = ["Bus", "BusCounters", "BusEvents"]
 
 _log = structlog.get_logger("bite.bus")
 
-PUBLISHER_SETTLE = 1.0  # seconds before a new publisher's matching status is trusted to skip a put (see Bus._put)
-
-
-@dataclass
-class BusCounters:
-    """What went through the bus (readable at any time)."""
-
-    sent: int = 0  # coordination traffic: decisions and informs
-    sent_bytes: int = 0
-    state_sent: int = 0  # monitoring traffic: robot states
-    state_bytes: int = 0
-    received: int = 0  # every message decoded (team traffic and states)
-    state_received: int = 0  # of which robot states
-    malformed: int = 0
-    spoofed: int = 0
-    late: int = 0
-    evicted: int = 0
-    overflow: int = 0
-    resent: int = 0  # copies this robot put again after a teammate came back
-    duplicates: int = 0  # copies received again that were already here (dropped)
-    stale: int = 0  # facts of an inform that came late, under a newer value from the same sender
-    errors: int = 0  # messages whose handling raised (counted, logged, skipped)
-    unheard: int = 0  # puts skipped while no subscriber matched (decision records; still counted as sent)
-    members_dropped: int = 0  # liveliness events the relay dropped (the loop lagged); membership asked anew
-    by_tag: dict[str, int] = field(default_factory=dict)  # coordination messages sent, by type
-    received_by_tag: dict[str, int] = field(default_factory=dict)  # decision messages decoded, by type
-
-
-class _Heard:
-    """Whether any subscriber matches a publisher, as zenoh last said, read without calling zenoh.
-
-    Zenoh tells a matching listener when the status changes, never the status it starts with,
-    and learns of a new publisher's subscribers from the router a moment after it is declared
-    (sending everything meanwhile). So a publisher counts as heard until ``PUBLISHER_SETTLE``
-    has passed; then its status is read once, and the listener keeps it from there.
-    """
-
-    __slots__ = ("_lock", "_pub", "heard", "listener", "settle_at")
-
-    def __init__(self, pub: zenoh.Publisher) -> None:
-        self._pub: Any = pub  # Any: the stub says its matching status is a bool (it has .matching) and
-        # leaves undeclare untyped
-        self._lock = threading.Lock()  # the one read and the listener's news never cross
-        self.heard: bool | None = None  # None: not read yet
-        self.settle_at = time.monotonic() + PUBLISHER_SETTLE
-        self.listener: Any = pub.declare_matching_listener(self._changed)
-
-    def _changed(self, status: Any) -> None:  # on zenoh's thread
-        with self._lock:
-            self.heard = bool(status.matching)
-
-    def now(self) -> bool:
-        """Whether a put now may reach a subscriber."""
-        heard = self.heard
-        if heard is None:
-            if time.monotonic() < self.settle_at:
-                return True
-            with self._lock:  # a change reported meanwhile is not overwritten by an older read
-                if self.heard is None:
-                    self.heard = bool(self._pub.matching_status.matching)
-                heard = self.heard
-        return heard
-
 
 class Bus:
-    """Zenoh traffic of one robot in one mission."""
+    """Zenoh traffic of one robot in one mission (the member side: :class:`~bite.bus.port.Member`)."""
 
     def __init__(
         self,
@@ -127,6 +79,7 @@ class Bus:
         robot: str,
         config: BusConfig,
         *,
+        events: BusEvents | None = None,
         pending_limit: int = 4096,
         pending_per_sender: int = 512,
         channel_capacity: int = 1024,
@@ -135,15 +88,13 @@ class Bus:
     ) -> None:
         self.mission = mission
         self.robot = robot
-        self._me = chunk(robot)  # this robot's key chunk (its inbox, its own messages' keys)
+        self.me = chunk(robot)  # this robot's key chunk (its inbox, its own messages' keys)
         self.config = config
+        self.events = events or BusEvents()
         self.keys = Keys(mission)
         self.codec = codec or Codec()
         self.counters = BusCounters()
         self.membership = Membership()
-        self.on_inform: Callable[[str, Inform], None] | None = None
-        self.on_state: Callable[[RobotState], None] | None = None
-        self.on_duplicate: Callable[[str], None] | None = None  # another agent claimed this robot earlier
         self.duplicate_of: str | None = None
         self._claim: Claim | None = None
         self._capacity = channel_capacity
@@ -152,19 +103,16 @@ class Bus:
         self.sent_log = SentLog(resend_keep_s)
         self._inform_order = InformOrder()
         self._inform_seq = time.time_ns()  # increasing across restarts of this robot's agent
-        self.on_cut_off: Callable[[bool], None] | None = None
-        self.on_vanish: Callable[[str], None] | None = None  # a token vanished (before it settles)
-        self.on_link_lost: Callable[[], None] | None = None  # zenoh closed this client's link to its router
         self.liveliness = Liveliness(self)  # tokens lost and back, this client cut off (bite.bus.liveliness)
         self.rounds = Rounds()  # collected on zenoh's side, handed to the loop whole
         self._closed_ids: collections.OrderedDict[str, None] = collections.OrderedDict()
-        self._session: zenoh.Session | None = None
+        self._carrier: Carrier | None = None
         self._entities: list[Any] = []
-        # (key, high, remote) -> the publisher of a fixed key, and who hears it (an unheard key's; see _put)
-        self._publishers: dict[tuple[str, bool, bool], tuple[Any, _Heard | None]] = {}  # Any: see _Heard
+        self._stack: tuple[str, ...] = ()  # the subteams of this robot's stack, as last told (scope)
+        self._scopes: frozenset[str] = frozenset()  # the subteams subscribed to now
+        self._home: str | None = None  # the subteam this robot's state is published for (None: none yet)
+        self._state_keys: dict[str | None, str] = {}  # subteam -> this robot's state key for it
         self._decision_key = ""  # made at the first decision (the keys change when the bus joins a hub)
-        self._relay: Relay | None = None
-        self._hub: Hub | None = None  # the process's shared session, with share_session (bite.bus.hub)
         self._token: Any = None
         self._started = False
 
@@ -175,19 +123,28 @@ class Bus:
     async def __aexit__(self, *exc: object) -> None:
         await self.close()
 
-    async def start(self, *, monitor_states: bool = False, token: bool = True, connect_within: float = 30.0) -> None:
+    async def start(
+        self,
+        *,
+        states: bool = False,
+        monitor_states: bool = False,
+        token: bool = True,
+        connect_within: float = 30.0,
+    ) -> None:
         """Open the session, subscribe, and declare this robot alive.
 
-        A router that is not up yet (nothing answers) is retried with backoff for ``connect_within``
-        seconds (an agent may start before its router); then RouterUnreachable names the endpoints
-        tried. A router that answers but refuses, or a bad setup, fails at once.
+        ``states``: hear the states robots publish for this robot's subteams
+        (:attr:`BusEvents.state`); ``monitor_states``: every robot's, as a monitor. A router that
+        is not up yet (nothing answers) is retried with backoff for ``connect_within`` seconds (an
+        agent may start before its router); then RouterUnreachable names the endpoints tried. A
+        router that answers but refuses, or a bad setup, fails at once.
         """
         loop = asyncio.get_running_loop()
         deadline = loop.time() + connect_within
         backoff = 0.2
         while True:
             try:
-                self._session = await self._open()
+                self._carrier = await self._open(loop)
                 break
             except RouterUnreachable as exc:  # nothing answers yet; a refusal or a bad setup is not retried
                 if self.config.mode != "client" or loop.time() + backoff > deadline:
@@ -196,32 +153,23 @@ class Bus:
                 log("router_unreachable_retrying", error=str(exc), retry_for_s=connect_within)
                 await asyncio.sleep(backoff)
                 backoff = min(2.0, backoff * 2)
-        s = self._session
-        # what is sent to all and this robot's own inbox: ballots meant for another member never come here
-        # (on zenoh's thread: a relay, not a reader thread of ours, so no thread wakes per message)
-        if self._hub is not None:  # the hub's subscribers hear for every bus of this process
-            try:
-                self._hub.attach(self)
-            except DuplicateRobotError:
-                await self.close()
-                raise
-        else:
-            self._relay = Relay(loop, self._on_team, sort=self.rounds.sort, on_drop=self._overflowed)
-            for expr in self.keys.heard_by(self.robot):
-                self._entities.append(s.declare_subscriber(expr, self._relay))
+        carrier = self._carrier
+        s = carrier.session
+        try:
+            carrier.attach(self)  # this robot's inbox: ballots meant for another member never come here
+        except DuplicateRobotError:
+            await self.close()
+            raise
+        self._apply_scope()
+        self.liveliness.bind(s, token=token)
         # zenoh says when this client's transport to its router closes, even if it reconnects at once
         self._entities.append(s.info.declare_transport_events_listener(partial(self.liveliness.transport_thread, loop)))
-        # liveliness and states through relays too: no reader thread of ours waits (and wakes) for them
+        # liveliness through a relay: no reader thread of ours waits (and wakes) for it
         live = self.liveliness
         relay = Relay(loop, live.on_alive, max_pending=ALIVE_PENDING, on_drop=partial(live.dropped_thread, loop))
-        alive = s.liveliness().declare_subscriber(self.keys.alive_all(), relay, history=True)
-        self._entities.append(alive)
-        if monitor_states and self._hub is not None:
-            self._hub.watch_states(self)
-        elif monitor_states:  # droppable: when the loop lags, the oldest go first
-            self._entities.append(
-                s.declare_subscriber(self.keys.state_all(), Relay(loop, self._on_states, max_pending=256, ring=True))
-            )
+        self._entities.append(s.liveliness().declare_subscriber(self.keys.alive_all(), relay, history=True))
+        if states or monitor_states:
+            carrier.watch_states(self, every=monitor_states)
         if token:
             key = self.keys.alive(self.robot)
             if await asyncio.to_thread(self._present, key):
@@ -234,29 +182,32 @@ class Bus:
             self._claim = Claim(s, self.keys, self.robot, loop, self._duplicate)
         self._started = True
 
-    async def _open(self) -> zenoh.Session:
+    async def _open(self, loop: asyncio.AbstractEventLoop) -> Carrier:
         """A session of this bus's own, or the process's shared one (:func:`~bite.bus.hub.shares`)."""
         if not shares(self.config):
-            return await asyncio.to_thread(open_session, self.config)
-        self._hub = await join_hub(self.mission, self.config)
-        assert self._hub.session is not None
-        self.keys = self._hub.keys  # parsed once for every bus of the hub
+            return OwnSession(loop, await asyncio.to_thread(open_session, self.config))
+        hub = await join_hub(self.mission, self.config)
+        self.keys = hub.keys  # parsed once for every bus of the hub
         if type(self.codec) is Codec:  # decoded once too (a codec of another kind stays this bus's own)
-            self.codec = self._hub.codec(self.codec.max_bytes)
-        return self._hub.session
+            self.codec = hub.codec(self.codec.max_bytes)
+        return hub
 
     def _duplicate(self, earlier: str) -> None:
         self.duplicate_of = earlier
         _log.error("duplicate_robot", robot=self.robot, earlier_claim=earlier)
-        if self.on_duplicate is not None:
-            self.on_duplicate(earlier)
+        self.events.duplicate(earlier)
 
     @property
-    def session(self) -> zenoh.Session:
+    def session(self) -> Any:
         """The open zenoh session (for tools that measure the transport beside the bus)."""
-        if self._session is None:
+        if self._carrier is None:
             raise ClosedError("the bus is closed")
-        return self._session
+        return self._carrier.session
+
+    @property
+    def carrier(self) -> Carrier | None:
+        """The session side this bus is on while open: its own session or the process's hub."""
+        return self._carrier
 
     @property
     def cut_off(self) -> bool:
@@ -264,19 +215,21 @@ class Bus:
         (:mod:`bite.bus.liveliness`)."""
         return self.liveliness.cut_off
 
+    @property
+    def scopes(self) -> frozenset[str]:
+        """The subteams (key chunks) this bus subscribes to now."""
+        return self._scopes
+
     def _present(self, key: str) -> bool:
         """True when some session already holds liveliness token ``key`` (blocking, bounded)."""
-        assert self._session is not None
-        replies = self._session.liveliness().get(key, timeout=1.0)
+        replies = self.session.liveliness().get(key, timeout=1.0)
         return any(r.ok is not None for r in replies)
 
     async def close(self) -> None:
         """Undeclare everything and close the session (idempotent, bounded)."""
-        if self._session is None:
+        carrier, self._carrier = self._carrier, None
+        if carrier is None:
             return
-        session, self._session = self._session, None
-        if self._hub is not None:
-            self._hub.detach(self)
         if self._claim is not None:
             self._claim.close()
         self.liveliness.close()
@@ -285,20 +238,36 @@ class Bus:
         try:
             if self._token is not None:
                 self._token.undeclare()
-            for pub, heard in self._publishers.values():
-                if heard is not None:
-                    heard.listener.undeclare()
-                pub.undeclare()
             for e in self._entities:
                 e.undeclare()
-            self._publishers.clear()
-        except zenoh.ZError as exc:
+        except Exception as exc:  # a zenoh error: the session is going anyway
             _log.warning("undeclare_failed", error=str(exc))
-        if self._hub is not None:  # the last bus out closes the shared session
-            hub, self._hub = self._hub, None
-            await hub.leave(self)
-        else:
-            await asyncio.to_thread(close_session, session)
+        await carrier.release(self)  # the last member of a hub out closes the shared session
+
+    # -- membership of subteams -----------------------------------------------------------------
+
+    def scope(self, subteams: Iterable[str], *, home: str | None = None) -> None:
+        """This robot belongs to ``subteams`` now (its stack's, outermost first): subscribe to
+        them (and the team, and the subteam of any open channel), drop the rest; its state is
+        published for ``home`` (default: the innermost of them; with none, for monitors only).
+        Cheap when nothing changed."""
+        stack = tuple(subteams)
+        where = home or (stack[-1] if stack else None)
+        where = None if where is None else chunk(where)
+        if stack == self._stack and where == self._home:
+            return
+        self._stack, self._home = stack, where
+        self._apply_scope()
+
+    def _apply_scope(self) -> None:
+        if self._carrier is None:
+            return
+        want = frozenset(chunk(s) for s in (TEAM, *self._stack, *(ch.subteam for ch in self._channels.values())))
+        if want == self._scopes:
+            return
+        self._scopes = want
+        added = self._carrier.scope(self, sorted(want))
+        self.counters.scopes += len(added)
 
     # -- sending ------------------------------------------------------------------------------
 
@@ -320,12 +289,14 @@ class Bus:
         ``remote``: not to this session's own subscribers (the caller delivers its own copy);
         ``keep``: remember it, to send again to a teammate that was out of reach; ``fixed``: a
         key this robot uses again and again, ``unheard``: one whose puts no one may hear (both:
-        see :meth:`_put`); ``tag``: the message's, when the caller has it at hand."""
-        if self._session is None:
+        see :mod:`bite.bus.publishers`); ``tag``: the message's, when the caller has it at hand."""
+        if self._carrier is None:
             raise ClosedError("the bus is closed")
         data = self.codec.encode(message)
         high = priority == "high"
-        self._put(key, data, high=high, remote=remote, attachment=attachment, fixed=fixed, unheard=unheard)
+        self._carrier.put(
+            self, key, data, high=high, remote=remote, attachment=attachment, fixed=fixed, unheard=unheard
+        )
         if keep:
             self.sent_log.add(key, data, high=high, attachment=attachment)
         if monitoring:
@@ -337,60 +308,6 @@ class Bus:
             tag = tag or message_tag(type(message))[0]
             self.counters.by_tag[tag] = self.counters.by_tag.get(tag, 0) + 1
 
-    def _put(
-        self,
-        key: str,
-        data: bytes,
-        *,
-        high: bool,
-        remote: bool = False,
-        attachment: bytes | None = None,
-        fixed: bool = False,
-        unheard: bool = False,
-    ) -> None:
-        """Put ``data`` under ``key``; ``fixed``: a key this robot puts under again and again (its
-        state, its decisions, its informs), sent through a publisher declared once, which is
-        cheaper per put and puts nothing on the wire while no subscriber matches.
-
-        ``unheard`` (with ``fixed``): a key often without any subscriber (decision records, heard
-        only while a monitor runs): a put is skipped while zenoh says no subscriber matches (see
-        :class:`_Heard`), so it costs nothing instead of a call into zenoh (some 20 us of the
-        caller's CPU after the loop was idle, the same to read the matching status)."""
-        assert self._session is not None
-        if self._hub is not None and self._hub.send(self, key, data, attachment, remote):
-            remote = True  # team traffic: the hub hands it to this process's buses, zenoh to the rest
-            if not self._hub.afar(self, key):
-                return  # no one outside this process hears it
-        try:
-            fix = self._publishers.get((key, high, remote)) if fixed else None
-            if fix is not None:
-                pub, heard = fix
-                if heard is None or heard.now():
-                    pub.put(data, attachment=attachment)
-                else:
-                    self.counters.unheard += 1
-                return
-            prio = zenoh.Priority.DATA_HIGH if high else zenoh.Priority.DATA_LOW
-            congestion = zenoh.CongestionControl.BLOCK if high else zenoh.CongestionControl.DROP
-            where = zenoh.Locality.REMOTE if remote else zenoh.Locality.ANY
-            if fixed:
-                pub = self._session.declare_publisher(
-                    key, priority=prio, congestion_control=congestion, allowed_destination=where
-                )
-                self._publishers[(key, high, remote)] = (pub, _Heard(pub) if unheard else None)
-                pub.put(data, attachment=attachment)
-            else:
-                self._session.put(
-                    key,
-                    data,
-                    priority=prio,
-                    congestion_control=congestion,
-                    allowed_destination=where,
-                    attachment=attachment,
-                )
-        except zenoh.ZError as exc:
-            raise ClosedError(f"put on {key} failed: {exc}") from None
-
     def inform(self, subteam: str, message: Inform, *, priority: str = "high") -> None:
         """Send facts to ``subteam`` (Algorithm 2 uses high priority, helpful ones low), numbered so
         that a copy sent again after an outage never overrides a newer value."""
@@ -399,13 +316,21 @@ class Bus:
         # not to this session: an inform heard under this robot's own key is then someone else's
         self.publish(key, message, priority=priority, remote=True, attachment=seq_bytes(self._inform_seq), fixed=True)
 
-    def publish_state(self, state: RobotState, *, final: bool = False) -> None:
-        """Publish this robot's state for monitors and teammates: low priority and droppable, but a
-        final state (done, failed, stopped) goes reliably at high priority (and is sent again to a
-        teammate that was out of reach). Not to this session's own state subscriber: nothing here
-        reads its own state, and hearing it back woke an idle agent once a second for nothing."""
+    def publish_state(self, state: RobotState, *, final: bool = False, wide: bool = False) -> None:
+        """Publish this robot's state for monitors and the teammates of the subteam it works in
+        now (while in none, to monitors only): low priority and droppable. A final state (done,
+        failed, stopped), and one ``wide`` (a returning robot must learn it was dropped), go to
+        the whole team (a teammate whose token vanishes is lost unless it said it was done); a
+        final one reliably
+        at high priority (and sent again to a teammate that was out of reach). Not to this
+        session's own state subscriber: nothing here reads its own state, and hearing it back
+        woke an idle agent once a second for nothing."""
+        where = TEAM if final or wide else self._home
+        key = self._state_keys.get(where)
+        if key is None:
+            key = self._state_keys[where] = self.keys.state(self.robot, where)
         self.publish(
-            self.keys.state(self.robot),
+            key,
             state,
             priority="high" if final else "low",
             monitoring=True,
@@ -416,15 +341,29 @@ class Bus:
 
     def resend(self, since: float) -> int:
         """Put again what this robot sent since monotonic time ``since``; how many."""
-        if self._session is None:
+        if self._carrier is None:
             return 0
         again = self.sent_log.since(since)
         for s in again:
             seq, _ = seq_of(s.attachment)
             mark = RESENT if seq is None else seq_bytes(seq, resent=True)
-            self._put(s.key, s.data, high=s.high, remote=True, attachment=mark)
+            self._carrier.put(
+                self, s.key, s.data, high=s.high, remote=True, attachment=mark, fixed=False, unheard=False
+            )
         self.counters.resent += len(again)
         return len(again)
+
+    def replay(self, key: str) -> list[tuple[str, bytes, bytes | None]]:
+        """What this robot sent to the subteam of key expression ``key`` (``team/<subteam>/**``) in
+        the last ``REPLAY_S`` seconds, not to one member's inbox, marked as copies sent again."""
+        prefix = key[:-2] if key.endswith("/**") else key
+        out: list[tuple[str, bytes, bytes | None]] = []
+        for s in self.sent_log.since(time.monotonic() - REPLAY_S):
+            if not s.key.startswith(prefix) or "/to/" in s.key[len(prefix) :]:
+                continue
+            seq, _ = seq_of(s.attachment)
+            out.append((s.key, s.data, RESENT if seq is None else seq_bytes(seq, resent=True)))
+        return out
 
     def publish_decision(self, record: DecisionRecord) -> None:
         """Publish what this robot committed for one decision instance, reliably."""
@@ -439,6 +378,8 @@ class Bus:
         """A channel for ``instance``; messages that arrived early are delivered first."""
         ch = BusChannel(self, subteam, instance, self._capacity)
         self._channels[instance] = ch
+        if chunk(subteam) not in self._scopes:  # a subteam off the stack (an interaction's own): heard while open
+            self._apply_scope()
         for msg in self._pending.take(instance):
             ch.deliver(msg)
         return ch
@@ -447,16 +388,19 @@ class Bus:
         """Robots alive now."""
         return self.membership.alive()
 
-    def _close_channel(self, instance: str) -> None:
+    def channel_closed(self, instance: str) -> None:
+        """``instance``'s channel closed: its messages from now on are late."""
         ch = self._channels.pop(instance, None)
         if ch is not None and self.rounds:
             self.rounds.release(ch.ichunk)
         self._closed_ids[instance] = None
         while len(self._closed_ids) > 16384:
             self._closed_ids.popitem(last=False)
+        if ch is not None and chunk(ch.subteam) not in self._stack_chunks():
+            self._apply_scope()
 
-    def _overflowed(self, n: int) -> None:
-        self.counters.overflow += n
+    def _stack_chunks(self) -> frozenset[str]:
+        return frozenset(chunk(s) for s in (TEAM, *self._stack))
 
     # -- receiving (on the loop, one call per batch) ------------------------------------------
 
@@ -474,17 +418,18 @@ class Bus:
             return None
         return msg
 
-    def _on_team(self, batch: list[Received]) -> None:
+    def on_team(self, batch: list[Received]) -> None:
+        """Team traffic off the wire, one batch (a message that cannot be handled never costs the others)."""
         for key, payload, _, extra in batch:
             try:
                 self._dispatch(key, payload, extra)
             except Exception as exc:  # one message that cannot be handled never costs the others
                 self._failed(key, exc)
 
-    def _at_home(self, robots: set[str]) -> bool:
-        """Whether every one of ``robots`` is a member of this bus's hub: their messages reach this
-        bus on the loop, from the hub, never on zenoh's thread, so a round would hold nothing."""
-        return self._hub is not None and self._hub.holds(robots)
+    def at_home(self, robots: set[str]) -> bool:
+        """Whether every one of ``robots`` is served by this bus's carrier (a hub): their messages
+        reach this bus on the loop, never on zenoh's thread, so a round would hold nothing."""
+        return self._carrier is not None and self._carrier.holds(robots)
 
     def _failed(self, key: str, exc: Exception) -> None:
         self.counters.errors += 1
@@ -493,14 +438,14 @@ class Bus:
 
     def _dispatch(self, key: str, payload: bytes, extra: bytes | None = None) -> None:
         parsed = self.keys.parse_team(key)
-        if parsed is None or (parsed.to and parsed.to != self._me):
+        if parsed is None or (parsed.to and parsed.to != self.me):
             self.counters.malformed += 1
             return
         msg = self._decode(key, payload, parsed.robot)
         if msg is not None:
             self._accept(parsed, msg, key, payload, extra)
 
-    def _take(self, parsed: TeamKey, msg: Message, key: str, payload: bytes, extra: bytes | None) -> None:
+    def take(self, parsed: TeamKey, msg: Message, key: str, payload: bytes, extra: bytes | None) -> None:
         """A message another member of this bus's hub sent, parsed and decoded once for all of its
         recipients (well formed, for this robot, its sender the one its key names)."""
         self.counters.received += 1
@@ -509,11 +454,11 @@ class Bus:
         except Exception as exc:
             self._failed(key, exc)
 
-    def _take_run(self, run: Run) -> int:
+    def take_run(self, run: Run) -> int:
         """A run of messages other members of this bus's hub sent to all (its own left out); how
         many this bus took. Into the channel at once when it is open and nothing needs a look one
         message at a time (a round open, a copy sent again, a full channel, another codec); else
-        each message as :meth:`_take` (or, with another codec, :meth:`_on_team`) would."""
+        each message as :meth:`take` (or, with another codec, :meth:`on_team`) would."""
         mine = run.of.get(self, ())
         msgs, pairs, digests = run.msgs, run.pairs, run.digests
         if len(mine) == 1:  # its own vote, say: the others' go in
@@ -536,9 +481,9 @@ class Bus:
                 if i in mine:
                     continue
                 if run.codec is self.codec:
-                    self._take(run.keys[i], run.msgs[i], key, data, extra)
+                    self.take(run.keys[i], run.msgs[i], key, data, extra)
                 else:
-                    self._on_team([run.items[i]])
+                    self.on_team([run.items[i]])
             return len(msgs)
         self.counters.received += len(msgs)
         by_tag = self.counters.received_by_tag
@@ -555,14 +500,13 @@ class Bus:
                 self.counters.spoofed += 1
                 _log.warning("message_dropped", key=key, reason="an inform under this robot's own key, not sent by it")
                 return
-            if self.on_inform is not None:
-                seq, resent = seq_of(extra)
-                facts = self._inform_order.fresh(msg.sender, seq, msg.facts, resent=resent)
-                self.counters.stale = self._inform_order.stale
-                if len(facts) == len(msg.facts):
-                    self.on_inform(parsed.subteam, msg)
-                elif facts:
-                    self.on_inform(parsed.subteam, msgspec.structs.replace(msg, facts=facts))
+            seq, resent = seq_of(extra)
+            facts = self._inform_order.fresh(msg.sender, seq, msg.facts, resent=resent)
+            self.counters.stale = self._inform_order.stale
+            if len(facts) == len(msg.facts):
+                self.events.inform(parsed.subteam, msg)
+            elif facts:
+                self.events.inform(parsed.subteam, msgspec.structs.replace(msg, facts=facts))
             return
         tag, step = message_tag(type(msg))
         by_tag = self.counters.received_by_tag
@@ -578,7 +522,7 @@ class Bus:
             if self.rounds.open:
                 held = self.rounds.passed(ch.ichunk, step, parsed.robot)  # the sender is its key's chunk
                 if held:
-                    self._on_team(held)
+                    self.on_team(held)
         elif msg.instance in self._closed_ids:
             self.counters.late += 1
         elif extra == RESENT and self._pending.has(msg):
@@ -587,29 +531,30 @@ class Bus:
             self._pending.add(msg)
             self.counters.evicted = self._pending.evicted
 
-    def _loopback(self, ch: BusChannel, msg: Message, tag: str, step: str) -> None:
+    def loopback(self, ch: BusChannel, msg: Message, tag: str, step: str) -> None:
         """Deliver this robot's own message of ``ch`` (of this tag and key chunk) as if it had come
         back from zenoh."""
         ch.deliver(msg, tag)
         if self.rounds.open:
-            held = self.rounds.passed(ch.ichunk, step, self._me)
+            held = self.rounds.passed(ch.ichunk, step, self.me)
             if held:
-                self._on_team(held)
+                self.on_team(held)
 
-    def _notify_channels(self) -> None:
+    def members_changed(self) -> None:
         """Every open channel hears the membership as it is now."""
         alive = self.membership.alive()
         for ch in list(self._channels.values()):
             held = self.rounds.release(ch.ichunk) if self.rounds else []
             if held:  # a round cut short: what it holds goes first, then the news
-                self._on_team(held)
+                self.on_team(held)
             ch.deliver(MembersChanged(alive))
 
-    def _on_states(self, batch: list[Received]) -> None:
+    def on_states(self, batch: list[Received]) -> None:
+        """Robot states off the wire, one batch."""
         for key, payload, deleted, _ in batch:
             if deleted:
                 continue
             self.counters.state_received += 1
             msg = self._decode(key, payload, self.keys.robot_of(key))
-            if isinstance(msg, RobotState) and self.on_state is not None:
-                self.on_state(msg)
+            if isinstance(msg, RobotState):
+                self.events.state(msg)

@@ -106,7 +106,7 @@ class BusChannel:
         tag, step = message_tag(type(message))
         self._bus.publish(self._key(to, tag), message, remote=True, tag=tag)
         if not to or to == self.me:  # our own copy never goes round zenoh: straight into the queue
-            self._bus._loopback(self, message, tag, step)
+            self._bus.loopback(self, message, tag, step)
 
     def expect(self, kind: type[Message], senders: set[str]) -> None:
         """The next receives wait for one ``kind`` message from each of ``senders``: collect them
@@ -114,11 +114,11 @@ class BusChannel:
         if self.closed:
             return
         bus = self._bus
-        if bus._at_home(senders):  # no round: and one an earlier step left open would only hold things up
+        if bus.at_home(senders):  # no round: and one an earlier step left open would only hold things up
             if bus.rounds.open:
                 held = bus.rounds.release(self.ichunk)
                 if held:
-                    bus._on_team(held)
+                    bus.on_team(held)
             return
         tag, step = message_tag(kind)
         waiting = {s for s in senders if (tag, s) not in self.seen}
@@ -150,4 +150,4 @@ class BusChannel:
     def close(self) -> None:
         if not self.closed:
             self.closed = True
-            self._bus._close_channel(self.instance)
+            self._bus.channel_closed(self.instance)

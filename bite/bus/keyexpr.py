@@ -7,7 +7,9 @@
     bite/<mission>/team/<subteam>/to/<to>/<instance>/<step>/<robot>
                                                                 the same, meant for member <to> only
     bite/<mission>/team/<subteam>/inform/<robot>                world-model facts for a subteam
-    bite/<mission>/robot/<robot>/state                          stack and status, for monitors
+    bite/<mission>/robot/<robot>/state/<subteam>                stack and status, for monitors and the
+                                                                members of the subteam it works in now
+    bite/<mission>/robot/<robot>/state                          the same, while in no subteam (joining)
     bite/<mission>/robot/<robot>/decision                       what the robot committed, per instance
 
 A robot only publishes under keys whose robot chunk is its own id, so a router ACL can keep robot
@@ -15,9 +17,12 @@ A robot only publishes under keys whose robot chunk is its own id, so a router A
 the key. A message meant for one member (a ballot to its caller, a bid to the auctioneer, an
 acknowledgement) goes to that member's *inbox* under the point's subteam: only ``<to>`` subscribes
 to it (and the lab ACL forwards it to ``<to>`` alone), so the other members never receive or decode
-it. Each key shape is written once, as a template below: the keys the bus uses and the key
-expressions a lab ACL allows (:meth:`Keys.published_by`, :meth:`Keys.subscriptions`) are both
-made from them, so changing the scheme cannot silently break a deployment's ACL. Chunks are made
+it. Scoping is delivery: a robot subscribes to the subteams it belongs to now (:meth:`Keys.scope`)
+and its own inbox (:meth:`Keys.inbox_of`), so a subteam's traffic reaches its members only, and a
+router forwards across a link only what someone behind it subscribed to. Each key shape is
+written once, as a template below: the keys the bus uses and the key expressions a lab ACL
+allows (:meth:`Keys.published_by`, :meth:`Keys.subscriptions`) are both made from them, so
+changing the scheme cannot silently break a deployment's ACL. Chunks are made
 canonical: characters zenoh reserves (``* $ ? #``) and ``/`` inside a chunk are replaced, so every
 key built here is valid.
 """
@@ -28,7 +33,9 @@ import functools
 import re
 from dataclasses import dataclass
 
-__all__ = ["Keys", "TeamKey", "chunk"]
+__all__ = ["TEAM", "Keys", "TeamKey", "chunk"]
+
+TEAM = "team"  # the whole team's subteam: every robot's scope, always
 
 _BAD = re.compile(r"[^A-Za-z0-9_.+~=@:-]")
 
@@ -56,7 +63,8 @@ _ALIVE = "{root}/alive/{robot}"
 _STEP = "{root}/team/{subteam}/{instance}/{step}/{robot}"
 _INBOX = "{root}/team/{subteam}/to/{to}/{instance}/{step}/{robot}"
 _INFORM = "{root}/team/{subteam}/inform/{robot}"
-_STATE = "{root}/robot/{robot}/state"
+_STATE = "{root}/robot/{robot}/state/{subteam}"
+_STATE_ALONE = "{root}/robot/{robot}/state"
 _DECISION = "{root}/robot/{robot}/decision"
 _TEAM_ALL = "{root}/team/**"
 
@@ -122,16 +130,41 @@ class Keys:
         return _TEAM_ALL.format(root=self.root)
 
     def heard_by(self, robot: str) -> tuple[str, ...]:
-        """The team traffic ``robot`` subscribes to: what is sent to all, and its own inbox."""
+        """Every key expression ``robot``'s bus may subscribe to: what is sent to any subteam (it
+        subscribes only to its own subteams', :meth:`scope`), and its own inbox."""
         return (
             _STEP.format(root=self.root, subteam="*", instance="*", step="*", robot="*"),
             _INFORM.format(root=self.root, subteam="*", robot="*"),
-            _INBOX.format(root=self.root, subteam="*", to=chunk(robot), instance="*", step="*", robot="*"),
+            self.inbox_of(robot),
         )
 
-    def state(self, robot: str) -> str:
-        """The state of ``robot`` for monitors."""
-        return _STATE.format(root=self.root, robot=chunk(robot))
+    def scope(self, subteam: str) -> tuple[str, str]:
+        """What a member of ``subteam`` subscribes to while it belongs to it: the messages sent to
+        all of it, and the facts told to it."""
+        s = chunk(subteam)
+        return (
+            _STEP.format(root=self.root, subteam=s, instance="*", step="*", robot="*"),
+            _INFORM.format(root=self.root, subteam=s, robot="*"),
+        )
+
+    def scope_all(self, subteam: str) -> str:
+        """Every team key of ``subteam`` (what a new member asks its teammates for)."""
+        return f"{self._team_prefix}{chunk(subteam)}/**"
+
+    def inbox_of(self, robot: str) -> str:
+        """What is meant for ``robot`` alone, in any subteam."""
+        return _INBOX.format(root=self.root, subteam="*", to=chunk(robot), instance="*", step="*", robot="*")
+
+    def state(self, robot: str, subteam: str | None = TEAM) -> str:
+        """The state of ``robot``, for monitors and the members of ``subteam`` (where it works now;
+        None: in no subteam, for monitors only)."""
+        if subteam is None:
+            return _STATE_ALONE.format(root=self.root, robot=chunk(robot))
+        return _STATE.format(root=self.root, robot=chunk(robot), subteam=chunk(subteam))
+
+    def states_of(self, subteam: str) -> str:
+        """Every robot's state published for the members of ``subteam``."""
+        return _STATE.format(root=self.root, robot="*", subteam=chunk(subteam))
 
     def decision(self, robot: str) -> str:
         """The decision records of ``robot`` (one message per committed instance)."""
@@ -142,8 +175,8 @@ class Keys:
         return _DECISION.format(root=self.root, robot="*")
 
     def state_all(self) -> str:
-        """Every robot's state."""
-        return _STATE.format(root=self.root, robot="*")
+        """Every robot's state, whatever subteam it was published for (what a monitor hears)."""
+        return _STATE.format(root=self.root, robot="*", subteam="**")
 
     def published_by(self, robot: str) -> tuple[str, ...]:
         """Key expressions covering every key ``robot`` publishes data under (for an ACL)."""
@@ -152,15 +185,16 @@ class Keys:
             _STEP.format(root=self.root, subteam="*", instance="*", step="*", robot=r),
             _INBOX.format(root=self.root, subteam="*", to="*", instance="*", step="*", robot=r),
             _INFORM.format(root=self.root, subteam="*", robot=r),
-            _STATE.format(root=self.root, robot=r),
+            _STATE.format(root=self.root, robot=r, subteam="**"),
             _DECISION.format(root=self.root, robot=r),
         )
 
     def subscriptions(self, robot: str | None = None) -> tuple[str, ...]:
-        """What an agent subscribes to: its team's traffic, every robot's state, liveliness.
+        """What an agent may subscribe to: its subteams' traffic, their robots' states, liveliness.
 
-        With ``robot``, exactly what that robot's bus declares (team traffic sent to all and its
-        own inbox: :meth:`heard_by`); without, what a monitor declares (all team traffic).
+        With ``robot``, what that robot's bus may declare (traffic sent to all of any subteam, of
+        which it declares its own subteams', and its own inbox: :meth:`heard_by`); without, what a
+        monitor declares (all team traffic).
         """
         team = self.heard_by(robot) if robot is not None else (self.team_all(),)
         claims = self.claims(robot) if robot is not None else self.alive_all() + "/*"

@@ -22,7 +22,7 @@ tokens say is not taken at face value:
   again (a few times, ``CONFIRM_DELAY`` apart) and never applied.
 
 :class:`Liveliness` is the bus's part that does this; every change of membership reaches the
-bus's open channels (``Bus._notify_channels``).
+bus's open channels (:meth:`~bite.bus.port.Member.members_changed`).
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ import zenoh
 from .bridge import Received
 
 if TYPE_CHECKING:
-    from .bus import Bus
+    from .port import Member
 
 __all__ = ["ALIVE_PENDING", "CONFIRM_DELAY", "CONFIRM_TRIES", "QUERY_TRIES", "SETTLE", "Liveliness"]
 
@@ -55,9 +55,11 @@ class Liveliness:
     """One bus's reading of the team's liveliness tokens (on the loop, but for the two ``*_thread``
     entry points, which zenoh calls)."""
 
-    def __init__(self, bus: Bus) -> None:
+    def __init__(self, bus: Member) -> None:
         self._bus = bus
         self.membership = bus.membership
+        self._session: zenoh.Session | None = None  # while the bus is open (bind)
+        self._token = False  # the bus holds a liveliness token of its own
         self.cut_off = False  # this client lost its router: membership is held as it was
         self._gone_at: dict[str, float] = {}  # teammates whose token vanished, since when (monotonic)
         self._held: set[str] = set()  # robots whose token vanished while cut off (still counted alive)
@@ -66,8 +68,13 @@ class Liveliness:
         self._confirm: asyncio.Task[None] | None = None
         self._resync: asyncio.Task[None] | None = None  # a membership query after dropped events
 
+    def bind(self, session: zenoh.Session, *, token: bool) -> None:
+        """The bus is open on ``session`` (``token``: holding a liveliness token of its own)."""
+        self._session, self._token = session, token
+
     def close(self) -> None:
         """Stop every timer and query under way."""
+        self._session = None
         for pending in (self._confirm, self._resync, self._settle):
             if pending is not None:
                 pending.cancel()
@@ -92,7 +99,7 @@ class Liveliness:
         bus = self._bus
         bus.counters.members_dropped += n
         _log.warning("liveliness_events_dropped", dropped=n, total=bus.counters.members_dropped)
-        if self._resync is None and bus._session is not None:
+        if self._resync is None and self._session is not None:
             self._resync = asyncio.get_running_loop().create_task(self._ask_members())
 
     async def _ask_members(self) -> None:
@@ -101,7 +108,7 @@ class Liveliness:
             present = await self._whole_answer(QUERY_TRIES)
         finally:
             self._resync = None
-        if present is None or self._bus._session is None:
+        if present is None or self._session is None:
             return
         now = time.monotonic()
         alive = self.membership.alive()
@@ -111,7 +118,7 @@ class Liveliness:
         for robot in sorted(alive - present):
             self._vanished(robot, now)
         if present != alive:
-            self._bus._notify_channels()
+            self._bus.members_changed()
 
     async def _whole_answer(self, tries: int, *, wait_first: bool = False) -> set[str] | None:
         """Who a liveliness query finds, asked up to ``tries`` times ``CONFIRM_DELAY`` apart
@@ -124,7 +131,7 @@ class Liveliness:
         for i in range(tries):
             if wait_first or i:
                 await asyncio.sleep(CONFIRM_DELAY)
-            if bus._session is None:
+            if self._session is None:
                 return None
             if self._disconnected():
                 continue
@@ -133,7 +140,7 @@ class Liveliness:
             except zenoh.ZError as exc:
                 _log.debug("members_query_failed", error=str(exc))
                 continue
-            if bus._token is None or bus.robot in present:
+            if not self._token or bus.robot in present:
                 return present
             _log.debug("members_query_incomplete", robots=sorted(present))
         _log.warning("members_query_gave_up", tries=tries)
@@ -142,7 +149,7 @@ class Liveliness:
     def on_alive(self, batch: list[Received]) -> None:
         """Tokens that appeared or vanished, in the order zenoh reported them."""
         bus = self._bus
-        if bus._session is None:
+        if self._session is None:
             return  # handed over after close
         back: float | None = None  # the earliest a teammate that came back had vanished
         now = time.monotonic()
@@ -166,12 +173,15 @@ class Liveliness:
             self.membership.update(robot, True)
         if returned and self._confirm is None:
             self._confirm = asyncio.get_running_loop().create_task(self._confirm_members())
-        if back is not None and bus._session is not None:
-            margin = bus.config.lease_ms / 1000 + 1.0  # a cut link is noticed only after the lease
+        if back is not None and self._session is not None:
+            margin = self._lease_s() + 1.0  # a cut link is noticed only after the lease
             n = bus.resend(back - margin)
             _log.info("resent_after_reconnect", messages=n, gone_s=round(now - back, 3))
         if changed:
-            bus._notify_channels()
+            bus.members_changed()
+
+    def _lease_s(self) -> float:
+        return float(self._bus.config.lease_ms) / 1000
 
     def _vanished(self, robot: str, now: float) -> None:
         """A member's token vanished: it counts after SETTLE; what this robot sends from now on is
@@ -182,14 +192,12 @@ class Liveliness:
             self._gone_at.setdefault(robot, now)
             while len(self._gone_at) > 1024:  # forged tokens under made-up names stay bounded
                 del self._gone_at[next(iter(self._gone_at))]
-            if bus.on_vanish is not None:  # even if it comes back within SETTLE
-                bus.on_vanish(robot)
+            bus.events.vanish(robot)  # even if it comes back within SETTLE
         if self._settle is None:
             self._settle = asyncio.get_running_loop().call_later(SETTLE, self.settled)
 
     def _link_lost(self) -> None:
-        if self._bus.on_link_lost is not None:
-            self._bus.on_link_lost()
+        self._bus.events.link_lost()
 
     def settled(self) -> None:
         """Apply the tokens that vanished: as lost teammates, or held if this client lost its router."""
@@ -204,23 +212,22 @@ class Liveliness:
             return
         for robot in leaving:
             self.membership.update(robot, False)
-        self._bus._notify_channels()
+        self._bus.members_changed()
 
     def _disconnected(self) -> bool:
         """True when this client has no router (zenoh closed the link): its own outage."""
-        bus = self._bus
-        if bus.config.mode != "client" or bus._session is None:
+        session = self._session
+        if self._bus.config.mode != "client" or session is None:
             return False
         try:
-            return not bus._session.info.routers_zid()
+            return not session.info.routers_zid()
         except zenoh.ZError:
             return False
 
     def _set_cut_off(self, on: bool) -> None:
         self.cut_off = on
         _log.warning("router_lost" if on else "router_back", held=sorted(self._held))
-        if self._bus.on_cut_off is not None:
-            self._bus.on_cut_off(on)
+        self._bus.events.cut_off(on)
 
     async def _confirm_members(self) -> None:
         """Back from an outage: ask who is really alive; drop the held robots that are not."""
@@ -232,15 +239,15 @@ class Liveliness:
                 self.membership.update(robot, False)
             self._held.clear()
             self._set_cut_off(False)
-            self._bus._notify_channels()
+            self._bus.members_changed()
         finally:
             self._confirm = None
 
     def _present_robots(self) -> set[str]:
         """The robots whose tokens a liveliness query finds now (blocking, bounded: in a thread)."""
-        bus = self._bus
-        assert bus._session is not None
-        replies = bus._session.liveliness().get(bus.keys.alive_all(), timeout=1.0)
+        bus, session = self._bus, self._session
+        assert session is not None
+        replies = session.liveliness().get(bus.keys.alive_all(), timeout=1.0)
         out: set[str] = set()
         for r in replies:
             if r.ok is not None:
