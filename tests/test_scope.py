@@ -1,0 +1,184 @@
+"""Scoping is delivery: a subteam's traffic reaches its members only, and a late member catches up."""
+
+from __future__ import annotations
+
+import asyncio
+from pathlib import Path
+
+import pytest
+
+from bite.bus import Bus, BusConfig, BusEvents, RobotState
+from bite.interactions.s3 import Done
+from bite.interactions.sf8 import Vote
+from bite.kernel import MembersChanged
+
+from aibo_helpers import until
+
+SQ = "a+b"  # a subteam an allocation made
+
+
+async def next_message(ch):  # type: ignore[no-untyped-def]
+    """The next protocol message of a channel, skipping membership changes."""
+    while True:
+        item = await asyncio.wait_for(ch.receive(), 5)
+        if not isinstance(item, MembersChanged):
+            return item
+
+
+async def started(*buses: Bus, states: bool = False) -> None:
+    await asyncio.gather(*(b.start(states=states) for b in buses))
+    for b in buses:
+        assert await b.membership.wait_for({x.robot for x in buses}, 10) == frozenset()
+
+
+async def marker(sender: Bus, *receivers: Bus, n: int) -> None:
+    """A message to the whole team from ``sender``, received by every one of ``receivers``: what was
+    sent before it on the same link has arrived (or never will)."""
+    chs = [r.open("team", f"mark~{n}") for r in receivers]
+    await sender.open("team", f"mark~{n}").send(Done(sender=sender.robot, instance=f"mark~{n}"))
+    for ch in chs:
+        assert await next_message(ch) == Done(sender=sender.robot, instance=f"mark~{n}")
+
+
+def configs(router: tuple[str, ...], shared: bool) -> list[BusConfig]:
+    """a and b in one process's hub, c on its own session (shared), or all three on their own."""
+    hub = BusConfig(connect=router, share_session=shared)
+    return [hub, hub, BusConfig(connect=router)]
+
+
+@pytest.mark.parametrize("shared", [False, True], ids=["own-sessions", "hub"])
+async def test_a_subteam_is_heard_by_its_members_only_and_no_longer_once_left(
+    router: tuple[str, ...], shared: bool
+) -> None:
+    """A vote to subteam a+b reaches b, never c; once b leaves a+b, the next one reaches no one."""
+    ca, cb, cc = configs(router, shared)
+    a, b, c = Bus("m", "a", ca), Bus("m", "b", cb), Bus("m", "c", cc)
+    await started(a, b, c)
+    try:
+        a.scope(["team", SQ])
+        b.scope(["team", SQ])
+        ch_b = b.open(SQ, "v~1")
+        await a.open(SQ, "v~1").send(Vote(sender="a", choice="x", candidates=["x"]))
+        assert (await next_message(ch_b)).sender == "a"
+        await marker(a, c, n=1)
+        assert c.counters.received == 1 and c.counters.received_by_tag == {"s3.done": 1}  # the marker only
+        assert SQ not in c.scopes and {SQ, "team"} <= b.scopes
+
+        ch_b.close()
+        b.scope(["team"])
+        assert SQ not in b.scopes
+        before = b.counters.received
+        await a.open(SQ, "v~2").send(Vote(sender="a", choice="y", candidates=["y"]))
+        await marker(a, b, c, n=2)
+        assert b.counters.received == before + 1 and c.counters.received == 2  # the markers only
+    finally:
+        await asyncio.gather(a.close(), b.close(), c.close())
+
+
+@pytest.mark.parametrize("shared", [False, True], ids=["own-sessions", "hub"])
+async def test_a_member_that_subscribes_late_gets_what_was_sent_before(router: tuple[str, ...], shared: bool) -> None:
+    """a votes in a+b before b belongs to it; b joins: it asks, a answers, b's channel gets the vote
+    once, and a copy of what b already had is dropped as a duplicate."""
+    ca, cb, _ = configs(router, shared)
+    a, b = Bus("m", "a", ca), Bus("m", "b", cb)
+    await started(a, b)
+    try:
+        a.scope(["team", SQ])
+        await a.open(SQ, "v~1").send(Vote(sender="a", choice="x", candidates=["x", "y"]))
+        await marker(a, b, n=1)
+        assert b.counters.received == 1  # not a member yet: the vote did not come
+        b.scope(["team", SQ])
+        await until(lambda: b.counters.replayed >= 1, 5)
+        ch = b.open(SQ, "v~1")  # the answer waited in pending, as an early message does
+        got = await next_message(ch)
+        assert isinstance(got, Vote) and got.sender == "a" and got.choice == "x"
+        assert a.counters.replies >= 1
+
+        ch.close()
+        await a.open(SQ, "v~2").send(Vote(sender="a", choice="y", candidates=["x", "y"]))
+        await marker(a, b, n=2)  # b, a member now, has it (waiting for its instance to open)
+        b.scope(["team"])
+        b.scope(["team", SQ])  # b joins again: a answers with both votes, which b already has
+        await until(lambda: b.counters.duplicates + b.counters.late >= 2, 5)
+        ch2 = b.open(SQ, "v~2")
+        assert [m.choice for m in ch2.queued() if not isinstance(m, MembersChanged)] == ["y"]  # once
+        assert b.counters.duplicates == 1 and b.counters.late == 1  # v~2's copy, and v~1's (closed)
+    finally:
+        await asyncio.gather(a.close(), b.close())
+
+
+@pytest.mark.parametrize("shared", [False, True], ids=["own-sessions", "hub"])
+async def test_members_bound_together_never_miss_each_others_first_votes(router: tuple[str, ...], shared: bool) -> None:
+    """An allocation binds a and b to a fresh subteam at once and both vote at once, ten times:
+    each gets the other's vote every time (what zenoh did not deliver, the question brought)."""
+    ca, cb, _ = configs(router, shared)
+    a, b = Bus("m", "a", ca), Bus("m", "b", cb)
+    await started(a, b)
+    try:
+        for i in range(10):
+            sq = f"a+b.{i}"
+            first, second = (a, b) if i % 2 else (b, a)
+            chs = {}
+            for bus in (first, second):
+                bus.scope(["team", sq])
+                chs[bus.robot] = ch = bus.open(sq, "v~1")
+                await ch.send(Vote(sender=bus.robot, choice="x", candidates=["x"]))
+            for robot, ch in chs.items():  # its own vote, and the other's
+                senders = {(await next_message(ch)).sender for _ in range(2)}
+                assert senders == {"a", "b"}, (i, robot)
+                ch.close()
+            for bus in (a, b):
+                bus.scope(["team"])
+    finally:
+        await asyncio.gather(a.close(), b.close())
+
+
+@pytest.mark.parametrize("shared", [False, True], ids=["own-sessions", "hub"])
+async def test_states_reach_the_subteam_they_are_published_for_and_every_monitor(
+    router: tuple[str, ...], shared: bool
+) -> None:
+    """a's state while it works in a+b reaches b and a monitor, not c; its final state reaches c too."""
+    heard: dict[str, list[tuple[str, str]]] = {r: [] for r in ("b", "c", "monitor")}
+
+    def events(r: str) -> BusEvents:
+        return BusEvents(state=lambda s: heard[r].append((s.sender, s.status)))
+
+    ca, cb, cc = configs(router, shared)
+    a, b, c = Bus("m", "a", ca), Bus("m", "b", cb, events=events("b")), Bus("m", "c", cc, events=events("c"))
+    monitor = Bus("m", "monitor", BusConfig(connect=router), events=events("monitor"))
+    await monitor.start(monitor_states=True, token=False)
+    await started(a, b, c, states=True)
+    try:
+        for bus in (a, b):
+            bus.scope(["team", SQ])
+        await until(lambda: SQ in b.scopes, 5)
+        a.publish_state(RobotState(sender="a", status="running", seq=1))
+        await until(lambda: ("a", "running") in heard["b"] and ("a", "running") in heard["monitor"], 5)
+        a.publish_state(RobotState(sender="a", status="done", seq=2), final=True)
+        await until(lambda: all(("a", "done") in heard[r] for r in heard), 5)
+        assert ("a", "running") not in heard["c"]
+    finally:
+        await asyncio.gather(a.close(), b.close(), c.close(), monitor.close())
+
+
+@pytest.mark.slow
+async def test_a_squad_member_receives_as_much_in_a_team_of_20_as_in_a_team_of_10() -> None:
+    """Squads of 5 voting among themselves: what a member receives of team traffic does not grow with the team."""
+    from bench import squads
+
+    small, large = await squads.run(10), await squads.run(20)
+    assert small["failed"] == large["failed"] == 0, (small.get("errors"), large.get("errors"))
+    assert large["team_rx_max"] == small["team_rx_max"] and large["team_rx"] == small["team_rx"]
+
+
+def test_the_squads_spec_has_squads_of_five(tmp_path: Path) -> None:
+    """The benchmark's spec loads: N robots, N/5 squads each taking three votes and a termination."""
+    from bench import squads
+    from bite.spec import load_team
+
+    (tmp_path / "squads.yaml").write_text(squads.spec(20))
+    (tmp_path / "squads_tasks.py").write_text(squads.TASKS)
+    team = load_team(tmp_path / "squads.yaml")
+    assert len(team.robots) == 20
+    squad_behaviors = [b for b in team.spec.behaviors if b.startswith("s") and b[1:].isdigit()]
+    assert len(squad_behaviors) == 4
