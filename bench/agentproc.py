@@ -1,7 +1,7 @@
 """One agent process of the separate-process benchmark (``python -m bench.agentproc``).
 
 It joins mission ``bench`` as its own zenoh client of the router, with what a real agent runs
-beside its kernel: the bus subscribed to the states of every robot, the telemetry that publishes
+beside its kernel: the bus subscribed to the states published for its subteams, the telemetry that publishes
 this robot's state on stack changes (and its heartbeat), a decision record per decision, and its
 own kinematic world. It then runs what the controller says, one *slot* at a time: one iteration of
 one pattern, which is ``null`` (nothing: the cost of being told and of answering), a floor
@@ -155,7 +155,7 @@ class AgentProc:
     async def run(self) -> None:
         """Join, announce readiness, then run slots until told to stop."""
         loop = asyncio.get_running_loop()
-        await self.bus.start(monitor_states=True)
+        await self.bus.start(states=True)  # as a real agent: the states published for its subteams
         missing = await self.bus.membership.wait_for(self.team, 120)
         if missing:
             raise SystemExit(f"{self.robot}: {sorted(missing)} never came alive")

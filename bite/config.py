@@ -20,6 +20,7 @@ checks msgspec cannot make (the robot is in the spec, TLS files go together).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -70,17 +71,23 @@ class BusSettings(msgspec.Struct, frozen=True, kw_only=True):
         return out
 
     def bus_config(self) -> BusConfig:
-        """The bus's own configuration."""
-        extra = BusConfig.tls(self.tls_ca, self.tls_cert, self.tls_key) if self.tls_ca else {}
-        connect = self.connect or (() if self.zenoh_config else (DEFAULT_ROUTER,))
-        return BusConfig(
-            mode=self.mode,
-            connect=connect,
-            lease_ms=self.lease_ms,
-            config_file=self.zenoh_config,
-            extra=extra,
-            share_session=self.share_session,
-        )
+        """The bus's own configuration, built in one place, once per settings (the agent's bus,
+        its recorder, the checks of its config and of ``bite-agent`` all get the same one)."""
+        return _bus_config(self)
+
+
+@functools.lru_cache(maxsize=64)
+def _bus_config(s: BusSettings) -> BusConfig:
+    extra = BusConfig.tls(s.tls_ca, s.tls_cert, s.tls_key) if s.tls_ca else {}
+    connect = s.connect or (() if s.zenoh_config else (DEFAULT_ROUTER,))
+    return BusConfig(
+        mode=s.mode,
+        connect=connect,
+        lease_ms=s.lease_ms,
+        config_file=s.zenoh_config,
+        extra=extra,
+        share_session=s.share_session,
+    )
 
 
 def certificate_name(path: str) -> str | None:
