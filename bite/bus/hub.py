@@ -341,8 +341,11 @@ class Hub:
 
     def _state_targets(self, key: str) -> list[Member]:
         """The members (watching states, not every robot's) of the subteam a state was published for."""
+        parts = key[len(self._state_root) :].split("/")  # <robot>/state[/<subteam>]
+        if len(parts) != 3:
+            return []  # published for no subteam (joining): monitors only
         watchers, every = self._watchers, self._every
-        return [m for m in self._in.get(key.rsplit("/", 1)[-1], ()) if watchers.get(m.me) is m and m.me not in every]
+        return [m for m in self._in.get(parts[2], ()) if watchers.get(m.me) is m and m.me not in every]
 
     def _wake(self) -> None:
         try:
