@@ -1,0 +1,216 @@
+"""The Player driver against a real Player 3.1 server running Stage (skipped where none is installed)."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import struct
+from collections.abc import AsyncIterator
+from pathlib import Path
+
+import pytest
+
+from bite.errors import RobotUnavailable
+from bite.robots.player import PlayerClient, PlayerDriver, PlayerError, PlayerOptions, StageFleet, find_player, xdr
+from bite.robots.player.client import NoAnswer
+from bite.robots.player.xdr import Header, Interf, Type
+
+PLAYER = find_player()
+needs_player = pytest.mark.skipif(
+    PLAYER is None,
+    reason="no Player server: install Player 3.x with Stage (CI runs the kit's install.sh), or set PLAYER_STAGE_PREFIX",
+)
+FIDUCIALS = {1: "a", 2: "b", 3: "c"}
+
+
+async def _fleet(tmp_path: Path, poses: dict[str, tuple[float, float, float]], speed: float = 1.0) -> StageFleet:
+    fleet = StageFleet(list(poses), poses, {}, workdir=tmp_path, speed=speed)
+    await fleet.start()
+    return fleet
+
+
+@pytest.fixture
+async def pair(tmp_path: Path) -> AsyncIterator[StageFleet]:
+    """Three pioneers: a at the origin facing +x, b and c 2 m ahead of it, 0.5 m either side."""
+    fleet = await _fleet(
+        tmp_path, {"a": (0.0, 0.0, 0.0), "b": (2000.0, 500.0, math.pi), "c": (2000.0, -500.0, math.pi)}
+    )
+    try:
+        yield fleet
+    finally:
+        await fleet.close()
+
+
+async def _playerprint(port: int, count: int) -> list[tuple[float, float, float]]:
+    """Poses printed by Player's own playerprint (a client nobody in this project wrote)."""
+    assert PLAYER is not None
+    binary = PLAYER.parent / "playerprint"
+    env = {"LD_LIBRARY_PATH": str(PLAYER.parent.parent / "lib")}
+    proc = await asyncio.create_subprocess_exec(
+        str(binary), "-h", "127.0.0.1", "-p", str(port), "-c", str(count), "position2d",
+        stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.STDOUT, env=env,
+    )  # fmt: skip
+    try:
+        async with asyncio.timeout(20):
+            out, _ = await proc.communicate()
+    finally:
+        if proc.returncode is None:
+            proc.kill()
+            await proc.wait()
+    poses = []
+    for line in out.decode(errors="replace").splitlines():
+        parts = line.split()
+        if len(parts) == 7 and not line.startswith("#"):
+            poses.append((float(parts[0]), float(parts[1]), float(parts[2])))
+    return poses
+
+
+@needs_player
+async def test_velocity_commanded_shows_in_odometry_and_playerprint(pair: StageFleet) -> None:
+    """A walk command moves the Stage pioneer: our odometry and Player's playerprint both see it go."""
+    opts = pair.options("a")
+    async with PlayerDriver("a", opts, fiducials=FIDUCIALS) as d:
+        start = d.latest
+        assert (start.x, start.y) == pytest.approx((0.0, 0.0), abs=1.0)
+        assert {"odometry", "laser", "fiducial"} <= d.capabilities and "head" not in d.capabilities
+        assert d.geometry is not None and d.geometry.length == pytest.approx(0.44)
+        d.walk(300.0, 0.0, 0.0)
+        r = start
+        for _ in range(100):
+            r = await d.next_reading()
+            if r.x > 150:
+                break
+        assert r.x > 150 and abs(r.y) < 20 and r.t > start.t
+        printed = await _playerprint(opts.port, 6)
+        assert len(printed) >= 3
+        xs = [p[0] for p in printed]
+        assert xs[-1] > xs[0] > 0.1  # metres, moving along +x while playerprint watched
+        assert all(abs(p[1]) < 0.02 for p in printed)
+        d.stop()
+    assert d.stats.commands == 1 and d.stats.bad_frames == 0
+
+
+@needs_player
+async def test_teammates_are_seen_through_fiducials(pair: StageFleet) -> None:
+    """Robot a sees b and c by their fiducial ids, at their true distance and bearing."""
+    async with PlayerDriver("a", pair.options("a"), fiducials=FIDUCIALS) as d:
+        r = d.latest
+        for _ in range(20):
+            if {s.robot for s in r.seen} == {"b", "c"}:
+                break
+            r = await d.next_reading()
+        seen = {s.robot: s for s in r.seen}
+        assert set(seen) == {"b", "c"}
+        want = math.hypot(2000, 500)
+        for who, side in (("b", 1), ("c", -1)):
+            assert seen[who].distance == pytest.approx(want, abs=150)
+            assert seen[who].bearing == pytest.approx(side * math.atan2(500, 2000), abs=0.05)
+        assert 0 < r.sensors["obstacle_mm"] < 2100  # the laser's nearest return: a teammate ahead
+
+
+@needs_player
+async def test_unknown_devices_are_refused_by_name(pair: StageFleet) -> None:
+    """A device the server lacks is named with host and port: from the device list at start, from
+    the refused subscription, and from silence (Player never answers a request sent to a device it
+    does not have)."""
+    opts = pair.options("a")
+    where = f"127.0.0.1:{opts.port}"
+    with pytest.raises(PlayerError, match=rf"{where} has no position2d:3") as info:
+        await PlayerDriver("a", PlayerOptions(host="127.0.0.1", port=opts.port, index=3)).start()
+    assert "position2d:0" in str(info.value)  # what it does have
+    with pytest.raises(PlayerError, match=rf"{where} has no blobfinder:4"):
+        await PlayerDriver("a", PlayerOptions(port=opts.port, sensors=("fiducial", "blobfinder:4"))).start()
+    async with PlayerClient("127.0.0.1", opts.port, timeout=0.3) as c:
+        with pytest.raises(PlayerError, match=rf"{where} has no fiducial:9"):
+            await c.subscribe(Interf.FIDUCIAL, 9)
+        with pytest.raises(NoAnswer, match=rf"{where}: no answer from position2d:9"):
+            await c.request(Interf.POSITION2D, 9, xdr.POSITION2D_REQ_GET_GEOM)
+        assert (await c.subscribe(Interf.POSITION2D, 0)) == "stage"  # the link is still good
+
+
+@needs_player
+async def test_server_restart_mid_run_reconnects(pair: StageFleet) -> None:
+    """Player restarted under a moving robot: the driver reconnects, resubscribes, resends its
+    command, and its clock does not run back though the new server's starts at 0."""
+    async with PlayerDriver("a", pair.options("a"), fiducials=FIDUCIALS) as d:
+        d.walk(200.0, 0.0, 0.0)
+        before = await d.next_reading()
+        await pair.restart()
+        r = await d.next_reading()
+        for _ in range(50):
+            if d.stats.reconnects and r.x > 20:
+                break
+            r = await d.next_reading()
+        assert d.stats.reconnects == 1
+        assert r.x > 20  # moving again from the restored start pose, on the command resent
+        assert r.t >= before.t and d.clock.now() >= before.t
+
+
+@needs_player
+async def test_server_killed_makes_the_robot_unavailable(pair: StageFleet) -> None:
+    """Player killed and not back within ``reconnect``: next_reading raises RobotUnavailable,
+    naming the robot and the server."""
+    opts = PlayerOptions(port=pair.options("a").port, reconnect=0.5)
+    async with PlayerDriver("a", opts, fiducials=FIDUCIALS) as d:
+        await d.next_reading()
+        await pair.kill()
+
+        async def read_until_lost() -> None:
+            async with asyncio.timeout(10):
+                while True:
+                    await d.next_reading()
+
+        with pytest.raises(RobotUnavailable, match=rf"Player robot a at 127.0.0.1:{opts.port}: connection lost"):
+            await read_until_lost()
+
+
+# -- a fast tier: a scripted server on loopback, for what a real one never sends -----------------
+
+
+async def test_bad_frames_are_counted_and_dropped() -> None:
+    """Frames that do not decode (a short odometry, an unknown type) are counted and dropped;
+    the good frame after them still arrives, and the connection stays up."""
+    got: list[Header] = []
+    arrived = asyncio.Event()
+
+    async def serve(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        writer.write(b"Player v.3.1.1-dev".ljust(32, b"\0"))
+        good = struct.pack(">ddddddI", 1.0, 2.0, 0.5, 0, 0, 0, 0)
+        for typ, payload in ((Type.DATA, good[:-1]), (9, b""), (Type.DATA, good)):
+            writer.write(xdr.encode_header(Header(Interf.POSITION2D, 0, typ, 1, 3.0, len(payload))) + payload)
+        await writer.drain()
+        await reader.read()  # until the client leaves
+        writer.close()
+
+    def on_data(head: Header, body: bytes) -> None:
+        xdr.decode_position2d(body)
+        got.append(head)
+        arrived.set()
+
+    server = await asyncio.start_server(serve, "127.0.0.1", 0)
+    port = server.sockets[0].getsockname()[1]
+    async with server:
+        async with PlayerClient("127.0.0.1", port, on_data=on_data) as c:
+            async with asyncio.timeout(5):
+                await arrived.wait()  # frames are handled in order: the bad ones came before
+            assert len(got) == 1 and c.stats.bad == 2 and not c.closed.is_set()
+
+
+async def test_unframeable_header_ends_the_link_not_the_program() -> None:
+    """A header announcing an absurd size ends the connection (no next frame can be found);
+    pending requests fail with ConnectionError instead of hanging."""
+
+    async def serve(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        writer.write(b"Player v.3.1.1-dev".ljust(32, b"\0"))
+        await reader.readexactly(xdr.HEADER_SIZE)  # the request
+        writer.write(xdr.encode_header(Header(1, 0, Type.RESP_ACK, 1, 0.0, 0))[:36] + b"\xff\xff\xff\xff")
+        await writer.drain()
+        await reader.read()
+        writer.close()
+
+    server = await asyncio.start_server(serve, "127.0.0.1", 0)
+    port = server.sockets[0].getsockname()[1]
+    async with server, PlayerClient("127.0.0.1", port) as c:
+        with pytest.raises(ConnectionError):
+            await c.devices()
+        assert c.closed.is_set()
