@@ -13,6 +13,7 @@ import pytest
 from bite.errors import RobotUnavailable
 from bite.robots.player import PlayerClient, PlayerDriver, PlayerError, PlayerOptions, StageFleet, find_player, xdr
 from bite.robots.player.client import NoAnswer
+from bite.robots.player.fleet import free_ports, player_env, wait_for_server
 from bite.robots.player.xdr import Header, Interf, Type
 
 PLAYER = find_player()
@@ -214,3 +215,46 @@ async def test_unframeable_header_ends_the_link_not_the_program() -> None:
         with pytest.raises(ConnectionError):
             await c.devices()
         assert c.closed.is_set()
+
+
+@needs_player
+async def test_stage_world_command_writes_a_world_player_serves(tmp_path: Path) -> None:
+    """`bite stage-world SPEC -o DIR` writes a world and cfg that Player loads: every robot of the
+    formation answers on its port, at its start pose from the spec (mm -> m, degrees -> rad)."""
+    from typer.testing import CliRunner
+
+    from cli.main import app
+
+    base = free_ports(3)
+    spec = str(Path(__file__).parent.parent / "examples" / "formation" / "formation.yaml")
+    result = CliRunner().invoke(app, ["stage-world", spec, "-o", str(tmp_path), "--port", str(base)])
+    assert result.exit_code == 0, result.output
+    assert "b: fiducial 2" in result.output and f"--player 127.0.0.1:{base + 1}:0" in result.output
+    assert PLAYER is not None
+    proc = await asyncio.create_subprocess_exec(
+        str(PLAYER), "robots.cfg", cwd=tmp_path, env=player_env(PLAYER),
+        stdout=asyncio.subprocess.DEVNULL, stderr=asyncio.subprocess.DEVNULL,
+    )  # fmt: skip
+    try:
+        for robot, port, y in (("a", base, 0.0), ("b", base + 1, 600.0), ("c", base + 2, -600.0)):
+            async with asyncio.timeout(20):
+                await wait_for_server(port, proc)
+            async with PlayerDriver(robot, PlayerOptions(port=port)) as d:
+                assert (d.latest.x, d.latest.y) == pytest.approx((0.0, y), abs=1.0)
+    finally:
+        proc.terminate()
+        await proc.wait()
+
+
+def test_stage_world_refuses_a_bad_spec_and_layout(tmp_path: Path) -> None:
+    """A missing spec file or an unknown --layout exits 2 with the reason, writing nothing."""
+    from typer.testing import CliRunner
+
+    from cli.main import app
+
+    result = CliRunner().invoke(app, ["stage-world", str(tmp_path / "none.yaml"), "-o", str(tmp_path / "w")])
+    assert result.exit_code == 2 and "cannot read the file" in result.output
+    spec = str(Path(__file__).parent.parent / "examples" / "formation" / "formation.yaml")
+    result = CliRunner().invoke(app, ["stage-world", spec, "-o", str(tmp_path / "w"), "--layout", "grid"])
+    assert result.exit_code == 2 and "--layout grid" in result.output
+    assert not (tmp_path / "w").exists()

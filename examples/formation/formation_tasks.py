@@ -2,6 +2,10 @@
 
 The course runs along +x from x = 0, so a robot's progress is its x. Angles are radians, headings
 counter-clockwise from +x; a slot is given behind and to the left of the robot followed.
+
+The taskwork reads what the robot has (``ctx.robot.capabilities``): an AIBO pans its head to look
+around, a robot without a head (a Player/Stage pioneer, whose fiducial finder sees a half circle)
+turns its body instead.
 """
 
 from __future__ import annotations
@@ -12,10 +16,15 @@ from bite import Reading, Taskwork
 
 COURSE_SPEED = 150.0  # mm/s: the leader's pace, leaving followers room to catch up (max 180)
 SWEEP = 1.55  # rad: how far the head pans either side while searching
+BODY_SWEEP = 0.8  # rad: how far a robot without a head turns either side while searching
+
+
+def _wrap(a: float) -> float:
+    return math.atan2(math.sin(a), math.cos(a))
 
 
 def _hold_heading(heading: float) -> float:
-    return -2.0 * math.atan2(math.sin(heading), math.cos(heading))
+    return -2.0 * _wrap(heading)
 
 
 class GetReady(Taskwork):
@@ -36,6 +45,8 @@ class Search(Taskwork):
         self.direction = 1.0
         self.sweeps = 0
         self.team = len(self.ctx.attributes) - 1
+        self.head = "head" in self.ctx.robot.capabilities
+        self.facing = self.ctx.robot.latest.heading
         self.ctx.set_fact("peers_seen", 0)
 
     def step(self, r: Reading) -> bool:
@@ -43,6 +54,9 @@ class Search(Taskwork):
         self.seen.update(s.robot for s in r.seen)
         if len(self.seen) != before:
             self.ctx.set_fact("peers_seen", len(self.seen))
+        if not self.head:
+            self._turn_body(r)
+            return False
         if abs(r.head_pan - self.direction * SWEEP) < 0.05:
             self.direction = -self.direction
             self.sweeps += 1
@@ -50,6 +64,18 @@ class Search(Taskwork):
         turn = 0.8 if self.sweeps >= 2 and len(self.seen) < self.team else 0.0
         self.ctx.robot.walk(0.0, 0.0, turn)
         return False
+
+    def _turn_body(self, r: Reading) -> None:
+        """No head: sweep the body's heading either side of where the search began, then turn
+        round and round if two sweeps were not enough."""
+        if self.sweeps >= 2 and len(self.seen) < self.team:
+            self.ctx.robot.walk(0.0, 0.0, 0.8)
+            return
+        error = _wrap(self.facing + self.direction * BODY_SWEEP - r.heading)
+        if abs(error) < 0.05:
+            self.direction = -self.direction
+            self.sweeps += 1
+        self.ctx.robot.walk(0.0, 0.0, max(-0.8, min(0.8, 2.0 * error)))
 
     async def stop(self) -> None:
         self.ctx.robot.stop()

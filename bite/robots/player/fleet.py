@@ -38,7 +38,7 @@ from .driver import PlayerOptions
 from .world import stage_robots, write_stage_world
 from .xdr import Header, Interf
 
-__all__ = ["INSTALL_HINT", "StageFleet", "find_player", "free_ports", "player_env"]
+__all__ = ["INSTALL_HINT", "StageFleet", "find_player", "free_ports", "player_env", "wait_for_server"]
 
 _log = structlog.get_logger("bite.player")
 
@@ -101,6 +101,21 @@ def free_ports(count: int, *, host: str = "127.0.0.1", tries: int = 50) -> int:
             for s in socks:
                 s.close()
     raise OSError(f"no {count} consecutive free ports")
+
+
+async def wait_for_server(port: int, process: asyncio.subprocess.Process | None = None) -> None:
+    """Return once a Player server on 127.0.0.1:``port`` sends its banner (retrying with a short
+    backoff; bound it with a timeout). BiteError if ``process`` exits meanwhile."""
+    delay = 0.02
+    while True:
+        if process is not None and process.returncode is not None:
+            raise BiteError("player exited")
+        try:
+            async with PlayerClient("127.0.0.1", port, timeout=1.0):
+                return
+        except (OSError, PlayerError):
+            await asyncio.sleep(delay)
+            delay = min(0.2, delay * 2)
 
 
 class StageFleet:
@@ -207,16 +222,7 @@ class StageFleet:
             await p.wait()
 
     async def _wait_port(self, port: int) -> None:
-        delay = 0.02
-        while True:
-            if self.process is not None and self.process.returncode is not None:
-                raise BiteError("player exited")
-            try:
-                async with PlayerClient("127.0.0.1", port, timeout=1.0):
-                    return
-            except (OSError, PlayerError):
-                await asyncio.sleep(delay)
-                delay = min(0.2, delay * 2)
+        await wait_for_server(port, self.process)
 
     async def close(self) -> None:
         """Stop player: SIGTERM, then SIGKILL after 5 s."""
