@@ -16,7 +16,7 @@ from bite import Reading, Taskwork
 
 COURSE_SPEED = 150.0  # mm/s: the leader's pace, leaving followers room to catch up (max 180)
 SWEEP = 1.55  # rad: how far the head pans either side while searching
-BODY_SWEEP = 0.8  # rad: how far a robot without a head turns either side while searching
+BODY_SWEEP = 1.6  # rad: how far a robot without a head turns either side while searching
 
 
 def _wrap(a: float) -> float:
@@ -66,13 +66,17 @@ class Search(Taskwork):
         return False
 
     def _turn_body(self, r: Reading) -> None:
-        """No head: sweep the body's heading either side of where the search began, then turn
-        round and round if two sweeps were not enough."""
+        """No head: sweep the body's heading either side of where the search began (a robot that
+        bumps into a teammate while turning turns back the other way), then turn round and round
+        if two sweeps were not enough."""
+        stalled = r.sensors.get("stall", 0.0) > 0
         if self.sweeps >= 2 and len(self.seen) < self.team:
-            self.ctx.robot.walk(0.0, 0.0, 0.8)
+            if stalled:
+                self.direction = -self.direction
+            self.ctx.robot.walk(0.0, 0.0, 0.8 * self.direction)
             return
         error = _wrap(self.facing + self.direction * BODY_SWEEP - r.heading)
-        if abs(error) < 0.05:
+        if abs(error) < 0.05 or stalled:
             self.direction = -self.direction
             self.sweeps += 1
         self.ctx.robot.walk(0.0, 0.0, max(-0.8, min(0.8, 2.0 * error)))

@@ -10,6 +10,8 @@ What bite asks of a robot maps onto Player's devices at ``host:port``:
 * ``laser`` or ``ranger`` (obstacles): the nearest return's range and bearing go into
   ``Reading.sensors`` as ``obstacle_mm`` and ``obstacle_bearing``.
 * ``blobfinder`` (optional): the number of colour blobs in view, as ``blobs``.
+* ``stall`` in ``Reading.sensors`` is 1.0 while the robot is stalled (Stage: it bumped into
+  something and does not move while its command would push it further in).
 
 Each sensor is named ``kind[:index]`` in the options (the index defaults to ``index``); a sensor
 asked for that the server lacks is refused at start, naming the device, host and port.
@@ -359,7 +361,12 @@ class PlayerDriver:
         if p is None:
             return
         self._latest = Reading(
-            self._pose_t, 1000.0 * p.px, 1000.0 * p.py, p.pa, seen=self._seen, sensors=dict(self._sensor_values)
+            self._pose_t,
+            1000.0 * p.px,
+            1000.0 * p.py,
+            p.pa,
+            seen=self._seen,
+            sensors={**self._sensor_values, "stall": 1.0 if p.stall else 0.0},
         )
         self.stats.readings += 1
         self._fresh.set()

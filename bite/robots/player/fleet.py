@@ -31,7 +31,7 @@ import msgspec
 import structlog
 
 from ...errors import BiteError, WireError
-from ..kinematic import KinematicWorld
+from ..kinematic import KinematicWorld, Limits
 from . import xdr
 from .client import PlayerClient, PlayerError
 from .driver import PlayerOptions
@@ -143,7 +143,8 @@ class StageFleet:
         self.start_timeout = start_timeout
         self.base = 0
         self.process: asyncio.subprocess.Process | None = None
-        self.world: KinematicWorld | None = KinematicWorld(speed=speed)
+        # bodies closer than two radii count as a collision: a pioneer is 440 x 380 mm
+        self.world: KinematicWorld | None = KinematicWorld(speed=speed, limits=Limits(radius=200.0))
         for r in self.robots:
             self.world.place(r, *self.poses.get(r, (0.0, 0.0, 0.0)))  # mirrors (ghosts): never integrated here
         self.services: list[Callable[[], Awaitable[None]]] = [self.watch]
