@@ -42,7 +42,7 @@ import msgspec
 import structlog
 
 from ...errors import ConfigError, RobotUnavailable, WireError
-from ..driver import Reading, Sighting
+from ..driver import DriverBase, Reading, Sighting
 from . import xdr
 from .client import PlayerClient, PlayerError
 from .xdr import Header, Interf
@@ -149,7 +149,7 @@ class PlayerClock:
                     await self._tick.wait()
 
 
-class PlayerDriver:
+class PlayerDriver(DriverBase):
     """One robot on a Player server; an async context manager (``async with driver:``)."""
 
     def __init__(
@@ -192,13 +192,6 @@ class PlayerDriver:
         return f"{self.options.host}:{self.options.port}"
 
     # -- lifecycle ------------------------------------------------------------------------------
-
-    async def __aenter__(self) -> PlayerDriver:
-        await self.start()
-        return self
-
-    async def __aexit__(self, *exc: object) -> None:
-        await self.close()
 
     async def start(self) -> None:
         """Connect, subscribe every device, switch the motors on and wait for the first reading

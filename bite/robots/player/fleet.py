@@ -23,7 +23,7 @@ import random
 import shutil
 import signal
 import socket
-from collections.abc import Awaitable, Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +32,7 @@ import structlog
 
 from ...errors import BiteError, WireError
 from ..kinematic import KinematicWorld, Limits
+from ..seam import Service
 from . import xdr
 from .client import PlayerClient, PlayerError
 from .driver import PlayerOptions
@@ -132,8 +133,10 @@ class StageFleet:
         options: Mapping[str, PlayerOptions] | None = None,
         prefix: str | Path | None = None,
         start_timeout: float = 20.0,
+        team: Sequence[str] | None = None,
     ) -> None:
         self.robots = list(robots)
+        self.team = list(team or robots)  # the whole team in spec order: fiducial ids follow it
         self.poses = dict(poses)
         self.attributes = attributes
         self.workdir = workdir
@@ -147,7 +150,7 @@ class StageFleet:
         self.world: KinematicWorld | None = KinematicWorld(speed=speed, limits=Limits(radius=200.0))
         for r in self.robots:
             self.world.place(r, *self.poses.get(r, (0.0, 0.0, 0.0)))  # mirrors (ghosts): never integrated here
-        self.services: list[Callable[[], Awaitable[None]]] = [self.watch]
+        self.services: list[Service] = [self.watch]
         self.truth_updates = 0
 
     def options(self, robot: str) -> PlayerOptions:
@@ -176,7 +179,7 @@ class StageFleet:
         if binary is None:
             raise BiteError(INSTALL_HINT)
         self.base = free_ports(len(self.robots))
-        robots = stage_robots(self.robots, self.poses, self.attributes)
+        robots = stage_robots(self.robots, self.poses, self.attributes, self.team)
         write_stage_world(self.workdir, robots, port=self.base, speedup=self.speed, includes=stage_includes(binary))
         await self._spawn(binary)
         _log.info("stage_started", base=self.base, robots=len(self.robots), speed=self.speed, world=str(self.workdir))

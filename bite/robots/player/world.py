@@ -56,9 +56,12 @@ def stage_robots(
     robots: Sequence[str],
     poses: Mapping[str, tuple[float, float, float]],
     attributes: Mapping[str, Mapping[str, Any]],
+    team: Sequence[str] | None = None,
 ) -> list[StageRobot]:
-    """The world's robots from a team's ids, start poses and attributes."""
-    ids = fiducial_ids(robots, attributes)
+    """The world's robots from their ids, start poses and attributes. ``team`` is the whole
+    team in spec order when ``robots`` are only some of it (a team mixing drivers): fiducial ids
+    follow a robot's place in the whole team, as the drivers read them."""
+    ids = fiducial_ids(team or robots, attributes)
     out = []
     for i, r in enumerate(robots):
         color = str(attributes.get(r, {}).get("color") or "")
