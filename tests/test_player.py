@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import asyncio
+import json
 import math
 import struct
+import sys
 from collections.abc import AsyncIterator
 from pathlib import Path
 
@@ -258,3 +260,108 @@ def test_stage_world_refuses_a_bad_spec_and_layout(tmp_path: Path) -> None:
     result = CliRunner().invoke(app, ["stage-world", spec, "-o", str(tmp_path / "w"), "--layout", "grid"])
     assert result.exit_code == 2 and "--layout grid" in result.output
     assert not (tmp_path / "w").exists()
+
+
+# -- whole teams on Stage: one bite-agent process per robot, through a `bite router` process ------
+
+FORMATION = Path(__file__).parent.parent / "examples" / "formation" / "formation.yaml"
+SPEED = "2"  # Stage's simulated time at twice the wall clock (the cfg's speedup): the run takes ~25 s
+
+
+@pytest.fixture
+async def stage_team(tmp_path: Path) -> AsyncIterator[StageFleet]:
+    """The formation's three robots as Stage pioneers at their spec start poses, at speed 2."""
+    from bite.assembly import start_pose
+    from bite.spec import load_team
+
+    team = load_team(FORMATION)
+    poses = {r: start_pose(team, r) for r in team.robots}
+    fleet = StageFleet(team.robots, poses, team.attributes(), workdir=tmp_path / "stage", speed=float(SPEED))
+    (tmp_path / "stage").mkdir()
+    await fleet.start()
+    try:
+        yield fleet
+    finally:
+        await fleet.close()
+
+
+async def _player_agent(fleet: StageFleet, robot: str, endpoint: str, report: Path, *extra: str) -> object:
+    from test_team import start
+
+    port = fleet.options(robot).port
+    return await start(
+        sys.executable, "-m", "bite_cli.agent", "--spec", str(FORMATION), "--robot", robot, "--connect", endpoint,
+        "--driver", "player", "--player", f"127.0.0.1:{port}:0", "--speed", SPEED, "--report", str(report),
+        "--log-level", "warning", *extra,
+    )  # fmt: skip
+
+
+@needs_player
+@pytest.mark.slow
+async def test_formation_on_stage_one_process_per_robot_through_a_router(
+    stage_team: StageFleet, tmp_path: Path
+) -> None:
+    """The formation completes on three Stage pioneers, each driven by its own bite-agent process
+    through a `bite router` process, teammates seen by fiducial; Stage's ground truth shows the
+    team walked the 6 m course."""
+    from test_team import start_router, stop
+
+    router, endpoint = await start_router()
+    try:
+        agents = {r: await _player_agent(stage_team, r, endpoint, tmp_path / f"{r}.json") for r in "abc"}
+        async with asyncio.TaskGroup() as tg:
+            truth = tg.create_task(stage_team.watch())
+            try:
+                async with asyncio.timeout(100):
+                    codes = {r: await p.wait() for r, p in agents.items()}  # type: ignore[attr-defined]
+            finally:
+                truth.cancel()
+    finally:
+        for p in agents.values():
+            await stop(p)  # type: ignore[arg-type]
+        await stop(router)
+    assert codes == {"a": 0, "b": 0, "c": 0}
+    reports = {r: json.loads((tmp_path / f"{r}.json").read_text()) for r in "abc"}
+    assert all(rep["status"] == "done" and rep["stats"]["decisions"] == 7 for rep in reports.values())
+    assert "formation_error.mean" in reports["b"]["stats"]["extras"]  # followers measured their slots by fiducial
+    assert stage_team.world is not None
+    lead = max(stage_team.world.bodies.values(), key=lambda b: b.x)
+    assert lead.x > 5900  # Stage's own pose of the leader: past the course's 6 m mark
+
+
+@needs_player
+@pytest.mark.slow
+async def test_player_killed_mid_mission_the_team_learns_the_robots_are_lost(
+    stage_team: StageFleet, tmp_path: Path
+) -> None:
+    """Player killed while the team walks: each agent's driver gives up after its reconnect window,
+    and the agents end failed, naming the robot and the server that went away."""
+    from test_team import start_router, stop
+
+    from bite.bus import Bus, BusConfig
+
+    router, endpoint = await start_router()
+    monitor = Bus("formation", "monitor", BusConfig(connect=(endpoint,)))
+    walking = asyncio.Event()
+    await monitor.start(monitor_states=True, token=False)
+    monitor.on_state = lambda s: walking.set() if "walk_t" in s.stack else None
+    agents = {}
+    try:
+        for r in "abc":
+            report = tmp_path / f"{r}.json"
+            agents[r] = await _player_agent(stage_team, r, endpoint, report, "--driver-option", "reconnect=1")
+        async with asyncio.timeout(60):
+            await walking.wait()
+            await stage_team.kill()
+            codes = {r: await p.wait() for r, p in agents.items()}  # type: ignore[attr-defined]
+    finally:
+        await monitor.close()
+        for p in agents.values():
+            await stop(p)  # type: ignore[arg-type]
+        await stop(router)
+    assert set(codes.values()) == {1}
+    for r in "abc":
+        rep = json.loads((tmp_path / f"{r}.json").read_text())
+        port = stage_team.options(r).port
+        assert rep["status"] == "failed"
+        assert f"Player robot {r} at 127.0.0.1:{port}: connection lost" in rep["error"]

@@ -148,8 +148,8 @@ class StageFleet:
         self.process: asyncio.subprocess.Process | None = None
         # bodies closer than two radii count as a collision: a pioneer is 440 x 380 mm
         self.world: KinematicWorld | None = KinematicWorld(speed=speed, limits=Limits(radius=200.0))
-        for r in self.robots:
-            self.world.place(r, *self.poses.get(r, (0.0, 0.0, 0.0)))  # mirrors (ghosts): never integrated here
+        for r in self.robots:  # bodies without a driver: never moved here but by the mirror
+            self.world.body(r, *self.poses.get(r, (0.0, 0.0, 0.0)))
         self.services: list[Service] = [self.watch]
         self.truth_updates = 0
 
