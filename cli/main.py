@@ -250,6 +250,7 @@ def run(
             " simulate a team start their simulators.",
         ),
     ] = "aibo",
+    player_prefix: Annotated[str | None, Opt("--player-prefix", help=player_cli.PREFIX_HELP)] = None,
     model: Annotated[str, Opt("--model", help="Simulated AIBO model: ERS-7, ERS-210 or ERS-220.")] = "ERS-7",
     flavor: Annotated[str, Opt("--flavor", help="Simulated Tekkotsu version: 2.4, 4.x or 5.x.")] = "5.x",
     noise: Annotated[str, Opt("--noise", help="Perception noise: relative distance, bearing (rad).")] = "0,0",
@@ -281,7 +282,7 @@ def run(
     configure_logging(log_level)
     team = team_or_exit(spec, config)
     fleet, problems = _fleet(driver, model, flavor, noise, seed)
-    problems += _drivers_problems(team, driver)
+    problems += player_cli.use_prefix(player_prefix) + _drivers_problems(team, driver)
     if plot:
         from bite.plot import plot_file
 

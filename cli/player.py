@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 from typing import Annotated, Literal
@@ -11,6 +12,22 @@ import typer
 from .common import EXIT_BAD_INPUT, team_or_exit
 
 Opt = typer.Option
+
+
+PREFIX_HELP = "Where Player/Stage is installed (DIR/bin/player); default: PLAYER_STAGE_PREFIX, PATH, /opt/player-stage."
+
+
+def use_prefix(prefix: str | None) -> list[str]:
+    """``bite run --player-prefix``: the Player fleet looks there (through PLAYER_STAGE_PREFIX, which
+    this sets for this process); what is wrong with it, if anything."""
+    if prefix is None:
+        return []
+    from bite.robots.player.fleet import find_player
+
+    if find_player(prefix) is None:
+        return [f"--player-prefix {prefix}: no executable {Path(prefix) / 'bin' / 'player'}"]
+    os.environ["PLAYER_STAGE_PREFIX"] = prefix
+    return []
 
 
 def register(app: typer.Typer) -> None:

@@ -365,3 +365,43 @@ async def test_player_killed_mid_mission_the_team_learns_the_robots_are_lost(
         port = stage_team.options(r).port
         assert rep["status"] == "failed"
         assert f"Player robot {r} at 127.0.0.1:{port}: connection lost" in rep["error"]
+
+
+# -- without a server ------------------------------------------------------------------------------
+
+
+def test_bite_run_without_player_says_what_to_install(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    """`bite run --driver player` where no player binary is found exits 2 with one line saying
+    what to install, before anything starts; a --player-prefix without bin/player is named."""
+    from typer.testing import CliRunner
+
+    import bite.robots.player.fleet as fleet_module
+    from cli.main import app
+
+    monkeypatch.setenv("PATH", str(tmp_path))
+    monkeypatch.delenv("PLAYER_STAGE_PREFIX", raising=False)
+    monkeypatch.setattr(fleet_module, "DEFAULT_PREFIX", tmp_path / "none")
+    result = CliRunner().invoke(app, ["run", str(FORMATION), "--driver", "player"])
+    assert result.exit_code == 2
+    assert "error: driver player: no Player server found: install Player 3.x with the Stage plugin" in result.output
+    result = CliRunner().invoke(app, ["run", str(FORMATION), "--driver", "player", "--player-prefix", str(tmp_path)])
+    assert result.exit_code == 2 and f"--player-prefix {tmp_path}: no executable" in result.output
+
+
+def test_stage_world_places_robots_from_the_spec_in_metres_and_degrees() -> None:
+    """The generated world has one pioneer per robot at its start pose (mm -> m, rad -> degrees),
+    fiducial ids by team order unless an attribute sets one, and a cfg per layout."""
+    from bite.robots.player import stage_robots, stage_world
+
+    robots = stage_robots(
+        ["a", "b"],
+        {"a": (1000.0, -500.0, math.pi / 2), "b": (0.0, 0.0, 0.0)},
+        {"a": {"color": "pink"}, "b": {"fiducial": 7}},
+    )
+    world, cfg = stage_world(robots, port=7000, speedup=2)
+    assert 'bot( name "a" color "pink" fiducial_return 1 pose [ 1.000 -0.500 0 90.00 ] )' in world
+    assert 'bot( name "b" color "green" fiducial_return 7 pose [ 0.000 0.000 0 0.00 ] )' in world
+    assert 'provides [ "7000:simulation:0" ]' in cfg and "speedup 2 )" in cfg
+    assert '"7001:position2d:0"' in cfg and '"7001:laser:0"' in cfg
+    _, shared = stage_world(robots, port=7000, layout="indices")
+    assert '"7000:position2d:1" "7000:ranger:2" "7000:ranger:3" "7000:fiducial:1"' in shared
