@@ -6,6 +6,7 @@ import asyncio
 import json
 import math
 import struct
+import subprocess
 import sys
 from collections.abc import AsyncIterator
 from pathlib import Path
@@ -405,3 +406,23 @@ def test_stage_world_places_robots_from_the_spec_in_metres_and_degrees() -> None
     assert '"7001:position2d:0"' in cfg and '"7001:laser:0"' in cfg
     _, shared = stage_world(robots, port=7000, layout="indices")
     assert '"7000:position2d:1" "7000:ranger:2" "7000:ranger:3" "7000:fiducial:1"' in shared
+
+
+@needs_player
+@pytest.mark.slow
+def test_mixed_team_of_aibos_and_stage_pioneers_completes(tmp_path: Path) -> None:
+    """`bite run` of the survey example: two simulated AIBOs (the run's default driver) and two
+    Stage pioneers (the spec's `driver: player`) finish one mission in step; each walked its
+    2 m out and back in its own simulator's ground truth."""
+    spec = Path(__file__).parent.parent / "examples" / "survey" / "survey.yaml"
+    out = tmp_path / "run.json"
+    cmd = [sys.executable, "-m", "bite_cli.main", "run", str(spec), "--speed", "2", "--json", str(out)]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=100)
+    assert done.returncode == 0, done.stderr[-2000:]
+    summary = json.loads(out.read_text())
+    robots = {r["robot"]: r for r in summary["robots"]}
+    assert set(robots) == {"aibo1", "aibo2", "pioneer1", "pioneer2"}
+    for r in robots.values():
+        assert r["status"] == "done" and r["distance_mm"] == pytest.approx(2000, abs=150)
+    assert "adapter.worldstate_per_s" in robots["aibo1"]["stats"]["extras"]  # driven through the Tekkotsu adapter
+    assert "player_readings_per_s" in robots["pioneer1"]["stats"]["extras"]  # driven through Player
