@@ -69,7 +69,7 @@ def test_the_toy_drivers_options_are_checked_by_its_struct(dot: ModuleType) -> N
 async def test_a_mission_runs_on_the_toy_driver_named_in_the_spec(dot: ModuleType, tmp_path: Path) -> None:
     """A one-robot spec naming `driver: {kind: dot, rate: 50}` runs to done: the robot walked."""
     register(dot.DRIVER)
-    (tmp_path / "tasks.py").write_text(
+    (tmp_path / "dot_tasks.py").write_text(
         textwrap.dedent(
             """
             from bite import Reading, Taskwork
@@ -84,7 +84,7 @@ async def test_a_mission_runs_on_the_toy_driver_named_in_the_spec(dot: ModuleTyp
     spec = tmp_path / "dot.yaml"
     spec.write_text(
         "mission: dot\nrobots:\n  - {id: d, driver: {kind: dot, rate: 50}}\nstart: forward\n"
-        'behaviors:\n  forward: {taskwork: "tasks:Forward"}\n'
+        'behaviors:\n  forward: {taskwork: "dot_tasks:Forward"}\n'
     )
     team = load_team(spec)
     async with asyncio.timeout(60):

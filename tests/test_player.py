@@ -426,3 +426,17 @@ def test_mixed_team_of_aibos_and_stage_pioneers_completes(tmp_path: Path) -> Non
         assert r["status"] == "done" and r["distance_mm"] == pytest.approx(2000, abs=150)
     assert "adapter.worldstate_per_s" in robots["aibo1"]["stats"]["extras"]  # driven through the Tekkotsu adapter
     assert "player_readings_per_s" in robots["pioneer1"]["stats"]["extras"]  # driven through Player
+
+
+@needs_player
+async def test_push_mode_and_the_blobfinder(pair: StageFleet) -> None:
+    """In PUSH mode readings still follow Stage's steps (sim time advancing); with the blobfinder
+    subscribed the robot also reports the colour blobs in view and declares a camera."""
+    port = pair.options("a").port
+    opts = PlayerOptions(port=port, mode="push", sensors=("fiducial", "laser", "blobfinder"))
+    async with PlayerDriver("a", opts, fiducials=FIDUCIALS) as d:
+        assert {"camera", "fiducial", "laser"} <= d.capabilities
+        times = [(await d.next_reading()).t for _ in range(5)]
+        assert times == sorted(times) and times[-1] > times[0]
+        assert d.latest.sensors["blobs"] >= 1  # b and c ahead, in their colours
+        assert d.client is not None and d.client.stats.synchs == 0  # no PULL rounds
