@@ -104,6 +104,21 @@ def free_ports(count: int, *, host: str = "127.0.0.1", tries: int = 50) -> int:
     raise OSError(f"no {count} consecutive free ports")
 
 
+# player runs under a small shell guard: it exits with player, and kills player when its stdin (a
+# pipe from bite) closes, so a bite that dies without its orderly shutdown leaves no server behind
+# (a background job's stdin is /dev/null in sh: the pipe is kept as fd 3 for it)
+_GUARD = '''exec 3<&0
+"$1" "$2" </dev/null & pid=$!
+(read -r _ <&3; kill -TERM "$pid" 2>/dev/null) &
+wait "$pid"'''
+
+
+def _signal_group(p: asyncio.subprocess.Process, sig: signal.Signals) -> None:
+    """Signal player's guard and everything it started (its own session's process group)."""
+    with contextlib.suppress(ProcessLookupError, PermissionError):
+        os.killpg(p.pid, sig)
+
+
 async def wait_for_server(port: int, process: asyncio.subprocess.Process | None = None) -> None:
     """Return once a Player server on 127.0.0.1:``port`` sends its banner (retrying with a short
     backoff; bound it with a timeout). BiteError if ``process`` exits meanwhile."""
@@ -197,11 +212,15 @@ class StageFleet:
         log = self.log_path.open("ab")
         try:
             self.process = await asyncio.create_subprocess_exec(
+                "sh",
+                "-c",
+                _GUARD,
+                "player-guard",
                 str(binary),
                 "robots.cfg",
                 cwd=self.workdir,
                 env=player_env(binary),
-                stdin=asyncio.subprocess.DEVNULL,
+                stdin=asyncio.subprocess.PIPE,  # the guard's tie to bite: its end kills player
                 stdout=log,
                 stderr=asyncio.subprocess.STDOUT,
                 start_new_session=True,  # a Ctrl-C to bite does not reach it: bite stops it in order
@@ -222,7 +241,7 @@ class StageFleet:
         """SIGKILL the server at once (for tests of a server dying mid-mission)."""
         p, self.process = self.process, None
         if p is not None and p.returncode is None:
-            p.kill()
+            _signal_group(p, signal.SIGKILL)
             await p.wait()
 
     async def _wait_port(self, port: int) -> None:
@@ -233,14 +252,12 @@ class StageFleet:
         p, self.process = self.process, None
         if p is None or p.returncode is not None:
             return
-        with contextlib.suppress(ProcessLookupError):
-            p.send_signal(signal.SIGTERM)
+        _signal_group(p, signal.SIGTERM)
         try:
             async with asyncio.timeout(5.0):
                 await p.wait()
         except TimeoutError:
-            with contextlib.suppress(ProcessLookupError):
-                p.kill()
+            _signal_group(p, signal.SIGKILL)
             await p.wait()
 
     async def watch(self) -> None:
