@@ -249,6 +249,39 @@ async def test_stage_world_command_writes_a_world_player_serves(tmp_path: Path) 
         await proc.wait()
 
 
+@needs_player
+async def test_every_robot_on_one_port_by_device_index(tmp_path: Path) -> None:
+    """With the `indices` layout all robots share one port; option `index` picks robot i's
+    position2d:i, and its sensors default to index i too (robot b sees a and c by fiducial)."""
+    from bite.robots.player import stage_robots, write_stage_world
+
+    assert PLAYER is not None
+    port = free_ports(1)
+    poses = {"a": (0.0, 0.0, 0.0), "b": (2000.0, 0.0, math.pi), "c": (1000.0, 800.0, 0.0)}
+    robots = stage_robots(list(poses), poses, {})
+    write_stage_world(
+        tmp_path, robots, port=port, layout="indices", includes=str(PLAYER.parent.parent / "share/stage/worlds")
+    )
+    proc = await asyncio.create_subprocess_exec(
+        str(PLAYER), "robots.cfg", cwd=tmp_path, env=player_env(PLAYER),
+        stdout=asyncio.subprocess.DEVNULL, stderr=asyncio.subprocess.DEVNULL,
+    )  # fmt: skip
+    try:
+        async with asyncio.timeout(20):
+            await wait_for_server(port, proc)
+        async with PlayerDriver("b", PlayerOptions(port=port, index=1), fiducials=FIDUCIALS) as d:
+            assert (d.latest.x, d.latest.y) == pytest.approx((2000.0, 0.0), abs=1.0)
+            r = d.latest
+            for _ in range(20):
+                if {s.robot for s in r.seen} == {"a", "c"}:
+                    break
+                r = await d.next_reading()
+            assert {s.robot for s in r.seen} == {"a", "c"}
+    finally:
+        proc.terminate()
+        await proc.wait()
+
+
 def test_stage_world_refuses_a_bad_spec_and_layout(tmp_path: Path) -> None:
     """A missing spec file or an unknown --layout exits 2 with the reason, writing nothing."""
     from typer.testing import CliRunner
