@@ -159,6 +159,14 @@ class PlayerClient:
         head = Header(interf, index, typ, subtype, time.time(), len(payload))
         self._writer.write(xdr.encode_header(head) + payload)
 
+    async def drain(self, seconds: float) -> None:
+        """Wait up to ``seconds`` for what was written to go out (nothing raised)."""
+        if self._writer is None:
+            return
+        with contextlib.suppress(OSError, TimeoutError):
+            async with asyncio.timeout(seconds):
+                await self._writer.drain()
+
     def command(self, interf: int, index: int, subtype: int, payload: bytes) -> None:
         """Send a command (no answer comes). ConnectionError when not connected."""
         self._send(interf, index, Type.CMD, subtype, payload)

@@ -195,8 +195,8 @@ class PlayerDriver(DriverBase):
 
     async def start(self) -> None:
         """Connect, subscribe every device, switch the motors on and wait for the first reading
-        (each step bounded by ``timeout``). RobotUnavailable when the server cannot be reached;
-        PlayerError (a ConfigError's sibling: bad input) naming a device the server lacks."""
+        (each step bounded by ``timeout``). RobotUnavailable when the server cannot be reached
+        or sends no odometry; PlayerError naming a device the server lacks, with host and port."""
         t0 = time.monotonic()
         try:
             await self._open()
@@ -264,10 +264,7 @@ class PlayerDriver(DriverBase):
         self._task = None
         if self.client is not None:
             client, self.client = self.client, None
-            if client._writer is not None:
-                with contextlib.suppress(OSError, TimeoutError):
-                    async with asyncio.timeout(0.5):
-                        await client._writer.drain()
+            await client.drain(0.5)  # the stop command goes out before the connection closes
             await client.close()
 
     async def _run(self) -> None:
