@@ -299,12 +299,12 @@ def test_stage_world_refuses_a_bad_spec_and_layout(tmp_path: Path) -> None:
 # -- whole teams on Stage: one bite-agent process per robot, through a `bite router` process ------
 
 FORMATION = Path(__file__).parent.parent / "examples" / "formation" / "formation.yaml"
-SPEED = "2"  # Stage's simulated time at twice the wall clock (the cfg's speedup): the run takes ~25 s
+SPEED = "4"  # Stage's simulated time at four times the wall clock (the cfg's speedup): the run takes ~15 s
 
 
 @pytest.fixture
 async def stage_team(tmp_path: Path) -> AsyncIterator[StageFleet]:
-    """The formation's three robots as Stage pioneers at their spec start poses, at speed 2."""
+    """The formation's three robots as Stage pioneers at their spec start poses, at SPEED."""
     from bite.assembly import start_pose
     from bite.spec import load_team
 
