@@ -20,11 +20,13 @@ __all__ = [
     "ConfigError",
     "DroppedError",
     "DuplicateRobotError",
+    "ExampleError",
     "InteractionError",
     "InteractionFailed",
     "InteractionTimeout",
     "MissionTimeout",
     "MonitorError",
+    "OutputError",
     "PeerLostError",
     "Problem",
     "ProtocolError",
@@ -67,6 +69,14 @@ class ConfigError(BiteError):
 
 class DuplicateRobotError(ConfigError):
     """Another agent already runs this robot in this mission (bad input: exit 2)."""
+
+
+class OutputError(ConfigError):
+    """An output asked for (a file, a folder) cannot be written: found before the work starts (exit 2)."""
+
+
+class ExampleError(ConfigError):
+    """No shipped example of that name, or it cannot be copied where asked (exit 2)."""
 
 
 class MissionTimeout(BiteError):

@@ -96,7 +96,11 @@ def print_spec_error(spec: str, exc: SpecError) -> None:
 
 
 def team_or_exit(spec: str, config: str | None) -> Team:
-    """Load and check ``spec``; on problems print them all and exit 2."""
+    """Load and check ``spec`` (a file, or a shipped example's bare name: ``formation``); on
+    problems print them all and exit 2."""
+    from bite.shipped import resolve_spec
+
+    spec = resolve_spec(spec)
     try:
         return load_team(spec, config)
     except SpecError as exc:

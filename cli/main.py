@@ -53,7 +53,12 @@ def _bite(version: VersionOpt = False) -> None:
     """bite: a robot team runs a team task written as data, while bite does the coordination."""
 
 
-SpecArg = Annotated[str, typer.Argument(help="The team spec (YAML), e.g. examples/formation/formation.yaml.")]
+SpecArg = Annotated[
+    str,
+    typer.Argument(
+        help="The team spec (YAML), e.g. examples/formation/formation.yaml, or a shipped example's name (formation)."
+    ),
+]
 ConfigOpt = Annotated[
     str | None, typer.Option("--config", "-c", help="A named configuration of the spec (rebinds labelled points).")
 ]
@@ -192,6 +197,34 @@ def replay(
         print(f"replay of {recording} (mission {mission}, x{speed:g}) on {url}; Ctrl-C stops it", flush=True)
 
     _serve_page(serve_monitor(team, replay_events(recording, speed), host, port, ready, mission=mission))
+
+
+@app.command()
+def example(
+    name: Annotated[str | None, typer.Argument(help="The shipped example (leave out to list them).")] = None,
+    folder: Annotated[str | None, typer.Argument(help="Where to copy it (default: a folder named after it).")] = None,
+) -> None:
+    """Copy a shipped example (its spec and taskwork) into a folder, to run it or start from it.
+
+    bite example formation my-team, then bite run my-team/formation.yaml. Every command that
+    takes a spec also takes a shipped example's name: bite run formation. Exit 2 for an unknown
+    name or a folder that cannot take the copy (nothing is overwritten).
+    """
+    from bite.errors import ExampleError
+    from bite.shipped import copy_example, example_names
+
+    if name is None:
+        print("shipped examples: " + (", ".join(example_names()) or "none found"))
+        print("copy one with: bite example NAME [FOLDER]")
+        return
+    try:
+        files = copy_example(name, folder or name)
+    except ExampleError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        raise typer.Exit(EXIT_BAD_INPUT) from None
+    spec = next(f for f in files if f.name == f"{name}.yaml")
+    print(f"wrote {', '.join(str(f) for f in files)}")
+    print(f"run it with: bite run {spec}")
 
 
 @app.command()
@@ -621,7 +654,7 @@ def experiment(
                     done = int(bar.tasks[0].completed)
                     print(f"run {done}/{len(names) * runs} done: configuration {config}, run {run}", flush=True)
 
-            rows = run_async(run_experiment(spec, names, runs, speed=speed, progress=advance, link=profile))
+            rows = run_async(run_experiment(team.file, names, runs, speed=speed, progress=advance, link=profile))
     except (KeyboardInterrupt, Terminated):
         print("\nstopped: the experiment was interrupted; nothing was written", file=sys.stderr)
         raise typer.Exit(EXIT_INTERRUPTED) from None

@@ -5,6 +5,8 @@ Hierarchy (the rest live in :mod:`bite.errors`, which re-exports these)::
     BiteError                      anything bite raises on purpose
     ├── SpecError                  a bad team spec (bite.errors; carries every problem)
     ├── ConfigError                a bad option or agent configuration (bite.errors)
+    │   ├── OutputError            an output file or folder that cannot be written
+    │   └── ExampleError           no shipped example of that name, or no room for its copy
     ├── ClosedError                a resource used after it was closed (bite.errors)
     ├── PeerLostError              a teammate or link broke (bite.errors)
     │   └── RouterUnreachable      nothing answers at the router's endpoint yet (retried)
