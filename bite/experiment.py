@@ -23,17 +23,20 @@ from typing import Any
 from .bus.session import free_port
 from .chaos.links import LinkProfile
 from .chaos.proxy import LinkProxy
+from .errors import ConfigError
 from .robots.aibo import FleetConfig
 from .spec import Team, load_team
 from .team import TeamReport, run_team, team_config
 
 __all__ = [
     "COLUMNS",
+    "CsvLog",
     "RunRow",
     "experiment_figure",
     "plot_experiment",
     "run_experiment",
     "runs_label",
+    "selected_configurations",
     "summary_table",
     "write_csv",
 ]
@@ -69,8 +72,11 @@ async def run_experiment(
     noise: tuple[float, float] = (0.03, 0.01),
     progress: Callable[[str, int], None] | None = None,
     link: LinkProfile | None = None,
+    on_row: Callable[[RunRow], None] | None = None,
 ) -> list[RunRow]:
-    """Run every configuration ``runs`` times; ``progress(configuration, run)`` after each.
+    """Run every configuration ``runs`` times; ``on_row(row)`` then ``progress(configuration, run)``
+    after each (write the row there, as :class:`CsvLog` does, and an interrupted experiment keeps
+    the runs it finished).
 
     ``link`` shapes every robot's link to the router (None: agents connect to it directly).
     """
@@ -99,6 +105,8 @@ async def run_experiment(
                     success=report.ok,
                 )
             )
+            if on_row is not None:
+                on_row(rows[-1])
             if progress is not None:
                 progress(name, k + 1)
     return rows
@@ -128,13 +136,54 @@ async def _run_linked(team: Team, speed: float, fleet: FleetConfig, link: LinkPr
     raise AssertionError("unreachable")  # pragma: no cover
 
 
+def selected_configurations(team: Team, configs: str | None) -> list[str]:
+    """The configurations ``--configs`` names (comma separated; None: every one the spec declares);
+    :class:`~bite.errors.ConfigError` naming the unknown ones, or when there are none."""
+    names = [c for c in (configs.split(",") if configs else team.spec.configurations) if c]
+    unknown = [c for c in names if c not in team.spec.configurations]
+    if unknown or not names:
+        raise ConfigError(
+            f"unknown configuration(s) {', '.join(unknown) or '(none given)'}; the spec has "
+            f"{', '.join(team.spec.configurations) or 'none'}"
+        )
+    return names
+
+
 def write_csv(rows: Sequence[RunRow], path: Path) -> None:
     """One row per run, with a header."""
-    with path.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=COLUMNS)
-        w.writeheader()
+    with CsvLog(path) as log:
         for r in rows:
-            w.writerow(asdict(r))
+            log.write(r)
+
+
+class CsvLog:
+    """``experiment.csv`` written as the runs finish: the header when opened, then each row flushed
+    as it comes (use ``with``), so an experiment stopped midway keeps every run it finished.
+    Opening raises ``OSError`` when the file cannot be written."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.rows = 0
+        self._file = path.open("w", newline="")
+        self._writer = csv.DictWriter(self._file, fieldnames=COLUMNS)
+        self._writer.writeheader()
+        self._file.flush()
+
+    def write(self, row: RunRow) -> None:
+        """Append one run's row and flush it to the file."""
+        self._writer.writerow(asdict(row))
+        self._file.flush()
+        self.rows += 1
+
+    def close(self) -> None:
+        """Close the file (idempotent)."""
+        self._file.close()
+
+    def __enter__(self) -> CsvLog:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
 
 def _by_config(rows: Sequence[RunRow]) -> dict[str, list[RunRow]]:

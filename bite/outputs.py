@@ -16,16 +16,34 @@ import json
 import tempfile
 from collections.abc import Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import msgspec
 
 from .errors import OutputError
 
 if TYPE_CHECKING:
+    from .robots import KinematicWorld
+    from .spec import Team
     from .team import TeamReport
 
-__all__ = ["file_problem", "folder_problem", "report_json", "stopped_json", "write_json"]
+__all__ = [
+    "Written",
+    "file_problem",
+    "folder_problem",
+    "report_json",
+    "stopped_json",
+    "write_json",
+    "write_run_outputs",
+    "write_stopped_outputs",
+]
+
+
+class Written(NamedTuple):
+    """One output's fate: where it went, or why it did not."""
+
+    ok: bool
+    line: str
 
 
 def _why(exc: OSError) -> str:
@@ -126,3 +144,74 @@ def _wall_clock(stats: object) -> object:
     if isinstance(stats, dict) and "task_s" in stats:
         stats = {("task_wall_s" if k == "task_s" else k): v for k, v in stats.items()}
     return stats
+
+
+def _plot(report: TeamReport, team: Team, path: str, title: str | None = None) -> Written:
+    from .plot import plot_run  # matplotlib, only when a picture is asked for
+
+    try:
+        plot_run(report, team, path, title)
+    except (OSError, ValueError) as exc:
+        return Written(False, f"cannot write the plot {path}: {exc}")
+    return Written(True, f"plot written to {path}")
+
+
+def write_run_outputs(
+    report: TeamReport, team: Team, *, json_out: str | None, plot: str | None, record: str | None
+) -> list[Written]:
+    """Write the outputs of a finished ``bite run``: the JSON summary, the plot (one that fails
+    does not stop the other); the recording, already closed by the run, is named."""
+    out = []
+    if json_out:
+        try:
+            write_json(json_out, report_json(report))
+            out.append(Written(True, f"summary written to {json_out}"))
+        except OutputError as exc:
+            out.append(Written(False, str(exc)))
+    if plot:
+        out.append(_plot(report, team, plot))
+    if record:
+        out.append(Written(True, f"recording written to {record} (bite inspect {record})"))
+    return out
+
+
+def write_stopped_outputs(
+    team: Team,
+    states: Mapping[str, Any],
+    by: str,
+    *,
+    json_out: str | None,
+    plot: str | None,
+    record: str | None,
+    world: KinematicWorld | None,
+    wall_s: float,
+    speed: float,
+) -> list[Written]:
+    """Write what a ``bite run`` stopped by ``by`` (Ctrl-C, SIGTERM) before its end can still give:
+    each robot's last state as JSON, the paths walked so far, and whether the recording was
+    closed in order (it holds everything up to the stop) or not."""
+    from .team import TeamReport
+
+    out = []
+    if json_out:
+        try:
+            write_json(json_out, stopped_json(team.configuration, list(team.robots), states, by))
+            out.append(Written(True, f"what was seen of the stopped run written to {json_out}"))
+        except OutputError as exc:
+            out.append(Written(False, str(exc)))
+    if plot:
+        if world is None:
+            out.append(Written(False, f"no plot: the run was stopped before its world existed ({plot})"))
+        else:
+            partial = TeamReport(team.configuration, [], wall_s, speed, world)
+            title = f"{team.spec.mission}, configuration {team.configuration}: stopped by {by} after {wall_s:.1f} s"
+            out.append(_plot(partial, team, plot, title))
+    if record:
+        from .record import is_complete
+
+        if is_complete(record):
+            out.append(Written(True, f"recording {record} is complete up to the stop (bite inspect {record})"))
+        else:
+            why = "it was not closed in order (bite inspect reads it up to its last whole chunk)"
+            out.append(Written(False, f"recording {record} is incomplete: {why}"))
+    return out

@@ -33,8 +33,9 @@ def plot_file(path: str) -> tuple[str, str]:
     return path, ""
 
 
-def plot_run(report: TeamReport, team: Team, path: str) -> None:
-    """Write the robots' paths (ground truth) and the formation switches to a PNG at ``path``."""
+def plot_run(report: TeamReport, team: Team, path: str, title: str | None = None) -> None:
+    """Write the robots' paths (ground truth) and the formation switches to a PNG at ``path``
+    (``title``: instead of the mission, configuration and task time, e.g. for a stopped run)."""
     if report.world is None:
         raise ValueError("this run kept no world to plot")
     fig, ax = plt.subplots(figsize=(10, 4))
@@ -53,8 +54,9 @@ def plot_run(report: TeamReport, team: Team, path: str) -> None:
     ax.set_ylabel("y (mm)")
     ax.set_aspect("equal", adjustable="datalim")
     ax.grid(True, alpha=0.3)
-    title = f"{team.spec.mission}, configuration {report.configuration}: task time {report.robot_task_s:.1f} s"
-    ax.set_title(title)
+    ax.set_title(
+        title or f"{team.spec.mission}, configuration {report.configuration}: task time {report.robot_task_s:.1f} s"
+    )
     ax.legend(loc="upper left", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)

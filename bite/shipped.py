@@ -20,6 +20,7 @@ __all__ = ["copy_example", "example_names", "example_spec", "resolve_spec"]
 
 _HERE = Path(__file__).resolve().parent
 
+
 def _root() -> Path | None:
     for folder in (_HERE / "examples", _HERE.parent / "examples"):  # installed, then a clone
         if folder.is_dir():

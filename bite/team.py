@@ -132,6 +132,7 @@ async def run_team(
     on_router: Callable[[tuple[str, ...]], Awaitable[None]] | None = None,
     recorder: FactSink | None = None,
     connect: Mapping[str, tuple[str, ...]] | None = None,
+    on_world: Callable[[KinematicWorld], None] | None = None,
 ) -> TeamReport:
     """Run every robot of ``team`` to the end of its mission; cancellation stops them all.
 
@@ -141,6 +142,9 @@ async def run_team(
     robot starts (attach a recorder or a monitor there, so it misses nothing); ``recorder`` also
     gets the facts in-process agents' taskwork sets; ``connect`` gives a robot other endpoints
     than the router's (a link proxy in front of it, as ``bite experiment --link`` does).
+    ``on_world`` gets the simulated world the report will hold, before any robot starts, so a run
+    that is cancelled can still be drawn (not called when no world is kept: processes that each
+    simulate their own).
     """
     template = template or team_config(team)
     speed = template.speed
@@ -197,6 +201,8 @@ async def run_team(
                     aibo = msgspec.structs.replace(drive, host=sims.host(r), port_offset=offset)
                     configs[r] = msgspec.structs.replace(configs[r], driver=aibo)
             world = sims.world if sims is not None else KinematicWorld(speed=speed)
+            if on_world is not None and (sims is not None or not processes):
+                on_world(world)
             if processes:
                 reports = await _run_processes(team, configs, sims)
             else:

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import json
-import os
 import signal
 import sys
 import threading
+import time
 from collections.abc import Coroutine
 from pathlib import Path
 from typing import Annotated, Any
@@ -17,9 +17,11 @@ from bite.bus import Router, free_port
 from bite.display import TeamDisplay, summary
 from bite.errors import BiteError, BusSetupError, ConfigError, MonitorError
 from bite.logs import configure_logging
+from bite.outputs import file_problem, write_run_outputs, write_stopped_outputs
 from bite.record.live import record_team
+from bite.robots import KinematicWorld
 from bite.robots.aibo import FLAVORS, MODELS, PORTS, FleetConfig, SimFleet
-from bite.spec import Team, json_schema
+from bite.spec import json_schema
 from bite.team import TeamReport, run_team, team_config
 
 from .agent import flag_error
@@ -293,7 +295,7 @@ def run(
     if monitor_keep and not monitor:
         problems.append("--monitor-keep keeps the monitor page up: give --monitor too")
     outputs = ((json_out, "--json"), (plot, "--plot"), (record, "--record"))
-    problems += [p for p in (_output_problem(path, flag) for path, flag in outputs) if p]
+    problems += [p for p in (file_problem(path, flag) for path, flag in outputs) if p]
     drive: dict[str, object] = {"kind": driver}
     if driver == "aibo":
         drive.update(model=model, flavor=flavor)
@@ -309,25 +311,48 @@ def run(
     display = TeamDisplay(team.robots)
     finished: list[int] = []  # the exit code, once the mission is reported
     reporting: list[bool] = []  # the mission ended: a Ctrl-C from here on stops no robot
+    worlds: list[KinematicWorld] = []  # the simulated world, once the run made it (to plot a stopped run)
+    started = time.monotonic()
 
     def finish(report: TeamReport) -> None:
         """The summary and every output file, as soon as the mission ends (the page may stay)."""
         reporting.append(True)
         display.close()
-        finished.append(_report_run(report, team, log_level, json_out, plot, record))
+        print()
+        print(summary(report, debug=log_level == "debug"))
+        written = write_run_outputs(report, team, json_out=json_out, plot=plot, record=record)
+        for w in written:
+            print(w.line if w.ok else f"error: {w.line}", file=sys.stdout if w.ok else sys.stderr)
+        finished.append(0 if report.ok and all(w.ok for w in written) else EXIT_FAILED)
         if monitor_keep:
             print("mission over; the monitor page stays up until Ctrl-C", file=sys.stderr, flush=True)
 
     try:
         with display:
             endpoints = tuple(listen or ()) or ((f"tcp/127.0.0.1:{free_port()}",) if monitor else ())
-            options = {"processes": processes, "listen": endpoints, "fleet": fleet}
 
             async def mission() -> TeamReport:
                 if record:
-                    rep, _ = await record_team(team, record, template=template, on_state=display.update, **options)
+                    rep, _ = await record_team(
+                        team,
+                        record,
+                        template=template,
+                        on_state=display.update,
+                        processes=processes,
+                        listen=endpoints,
+                        fleet=fleet,
+                        on_world=worlds.append,
+                    )
                     return rep
-                return await run_team(team, template, on_state=display.update, **options)
+                return await run_team(
+                    team,
+                    template,
+                    on_state=display.update,
+                    processes=processes,
+                    listen=endpoints,
+                    fleet=fleet,
+                    on_world=worlds.append,
+                )
 
             if monitor:
                 from bite.monitor import monitored
@@ -349,8 +374,19 @@ def run(
             print("\ninterrupted while writing the outputs: the mission itself had ended", file=sys.stderr)
         else:
             print("\nstopped: every robot was stopped and every session closed", file=sys.stderr)
-            if json_out:  # what was seen of a mission stopped midway, rather than no file
-                _write_stopped_json(json_out, team, display, by)
+            stopped = write_stopped_outputs(
+                team,
+                display.states,
+                by,
+                json_out=json_out,
+                plot=plot,
+                record=record,
+                world=worlds[0] if worlds else None,
+                wall_s=time.monotonic() - started,
+                speed=speed,
+            )
+            for w in stopped:
+                print(w.line if w.ok else f"error: {w.line}", file=sys.stderr)
         raise typer.Exit(code) from None
     except BusSetupError as exc:  # a bad --listen, a port in use: bad input, as under `bite router`
         print(f"error: {exc}", file=sys.stderr)
@@ -364,54 +400,9 @@ def run(
     raise typer.Exit(finished[0])
 
 
-def _report_run(
-    report: TeamReport, team: Team, log_level: str, json_out: str | None, plot: str | None, record: str | None
-) -> int:
-    """Print the summary, write the outputs asked for (one that fails does not stop the others),
-    and return the exit code: 0 when every robot finished, 1 when one failed or an output failed."""
-    print()
-    print(summary(report, debug=log_level == "debug"))
-    code = 0 if report.ok else EXIT_FAILED
-    if json_out:
-        try:
-            with open(json_out, "w") as f:
-                json.dump(_report_json(report), f, indent=2)
-            print(f"summary written to {json_out}")
-        except OSError as exc:
-            print(f"error: cannot write {json_out}: {exc.strerror or exc}", file=sys.stderr)
-            code = EXIT_FAILED
-    if plot:
-        from bite.plot import plot_run
-
-        try:
-            plot_run(report, team, plot)
-            print(f"plot written to {plot}")
-        except (OSError, ValueError) as exc:
-            print(f"error: cannot write the plot {plot}: {exc}", file=sys.stderr)
-            code = EXIT_FAILED
-    if record:
-        print(f"recording written to {record} (bite inspect {record})")
-    return code
-
-
 def agent_log_level(level: str) -> str:
     """The agents' log level under ``bite run``: as asked when it is one of the four, else warning."""
     return level if level in ("debug", "info", "warning", "error") else "warning"
-
-
-def _output_problem(path: str | None, flag: str) -> str | None:
-    """Why ``path`` cannot be written after the run (checked before it, so no result is lost)."""
-    if not path:
-        return None
-    p = Path(path)
-    if p.is_dir():
-        return f"{flag} {path}: is a folder"
-    parent = p.parent if str(p.parent) else Path(".")
-    if not parent.is_dir():
-        return f"{flag} {path}: the folder {parent} does not exist"
-    if not os.access(parent, os.W_OK) or (p.exists() and not os.access(p, os.W_OK)):
-        return f"{flag} {path}: not writable"
-    return None
 
 
 def _fleet_or_exit(driver: str, model: str, flavor: str, noise: str, seed: int) -> FleetConfig:
@@ -438,60 +429,6 @@ def _fleet(driver: str, model: str, flavor: str, noise: str, seed: int) -> tuple
         problems.append(f"--noise takes two numbers, e.g. 0.05,0.02, not {noise!r}")
         d = b = 0.0
     return FleetConfig(model=model, flavor=flavor, noise=(d, b), seed=seed), problems
-
-
-def _report_json(report) -> dict[str, object]:  # type: ignore[no-untyped-def]
-    import msgspec
-
-    return {
-        "configuration": report.configuration,
-        "ok": report.ok,
-        "task_s": report.robot_task_s,
-        "task_wall_s": report.task_s,
-        "speed": report.speed,
-        "wall_s": report.wall_s,
-        "robots": [
-            {
-                "robot": r.robot,
-                "status": r.status,
-                "error": r.error,
-                "distance_mm": round(report.distance(r.robot), 1),
-                "stats": _wall_clock(msgspec.to_builtins(r.stats)),
-            }
-            for r in report.reports
-        ],
-        "collisions": report.world.collisions if report.world else None,
-    }
-
-
-def _write_stopped_json(path: str, team: Team, display: TeamDisplay, by: str) -> None:
-    """``--json`` of a run stopped before its end: each robot's last state as it was shown."""
-    robots = []
-    for r in team.robots:
-        state = display.states.get(r)
-        robots.append(
-            {
-                "robot": r,
-                "status": state.status if state else "not seen",  # "stopped" once its agent stopped
-                "stack": list(state.stack) if state else [],
-                "pose": list(state.pose) if state else [],
-            }
-        )
-    data = {"configuration": team.configuration, "ok": False, "stopped_by": by, "robots": robots}
-    try:
-        with open(path, "w") as f:
-            json.dump(data, f, indent=2)
-        print(f"what was seen of the stopped run written to {path}", file=sys.stderr)
-    except OSError as exc:
-        print(f"error: cannot write {path}: {exc.strerror or exc}", file=sys.stderr)
-
-
-def _wall_clock(stats: object) -> object:
-    """An agent's stats with its one time that reads like the run's own (``task_s``, robot time)
-    named for what it is: the agent measures wall-clock seconds (``task_wall_s``)."""
-    if isinstance(stats, dict) and "task_s" in stats:
-        stats = {("task_wall_s" if k == "task_s" else k): v for k, v in stats.items()}
-    return stats
 
 
 @app.command()
@@ -615,58 +552,68 @@ def experiment(
     ] = None,
 ) -> None:
     """Run every configuration N times with simulated AIBOs; write a CSV, a PNG and a table of means."""
-    from pathlib import Path
-
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     from bite.chaos.links import LinkProfile, link_profile
-    from bite.experiment import plot_experiment, run_experiment, runs_label, summary_table, write_csv
+    from bite.experiment import (
+        CsvLog,
+        plot_experiment,
+        run_experiment,
+        runs_label,
+        selected_configurations,
+        summary_table,
+    )
+    from bite.outputs import folder_problem
 
     configure_logging("error")
     team = team_or_exit(spec, None)
+    problems = []
     profile: LinkProfile | None = None
     if link:
         try:
             profile = link_profile(link)
         except ConfigError as exc:
-            print(f"error: --link: {exc}", file=sys.stderr)
-            raise typer.Exit(EXIT_BAD_INPUT) from None
-    names = [c for c in (configs.split(",") if configs else team.spec.configurations) if c]
-    unknown = [c for c in names if c not in team.spec.configurations]
-    if unknown or not names:
-        print(
-            f"error: unknown configuration(s) {', '.join(unknown) or '(none given)'}; the spec has "
-            f"{', '.join(team.spec.configurations) or 'none'}",
-            file=sys.stderr,
-        )
+            problems.append(f"--link: {exc}")
+    try:
+        names = selected_configurations(team, configs)
+    except ConfigError as exc:
+        problems.append(str(exc))
+    problems += [p for p in [folder_problem(out, "--out")] if p]
+    if problems:
+        for p in problems:
+            print(f"error: {p}", file=sys.stderr)
         raise typer.Exit(EXIT_BAD_INPUT)
     folder = Path(out)
-    folder.mkdir(parents=True, exist_ok=True)
     columns = [TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn()]
-    try:
-        with Progress(*columns, transient=False) as bar:
-            what = f"{len(names)} configuration{'s' if len(names) != 1 else ''} x {runs_label(runs)}"
-            task = bar.add_task(what, total=len(names) * runs)
+    csv_file = folder / "experiment.csv"
+    with CsvLog(csv_file) as log:  # each run's row as it finishes: an interrupted experiment keeps them
+        try:
+            with Progress(*columns, transient=False) as bar:
+                what = f"{len(names)} configuration{'s' if len(names) != 1 else ''} x {runs_label(runs)}"
+                task = bar.add_task(what, total=len(names) * runs)
 
-            def advance(config: str, run: int) -> None:
-                bar.update(task, advance=1, description=f"configuration {config}, run {run}/{runs}")
-                if not sys.stdout.isatty():  # no live bar off a terminal: one line per run instead
-                    done = int(bar.tasks[0].completed)
-                    print(f"run {done}/{len(names) * runs} done: configuration {config}, run {run}", flush=True)
+                def advance(config: str, run: int) -> None:
+                    bar.update(task, advance=1, description=f"configuration {config}, run {run}/{runs}")
+                    if not sys.stdout.isatty():  # no live bar off a terminal: one line per run instead
+                        done = int(bar.tasks[0].completed)
+                        print(f"run {done}/{len(names) * runs} done: configuration {config}, run {run}", flush=True)
 
-            rows = run_async(run_experiment(team.file, names, runs, speed=speed, progress=advance, link=profile))
-    except (KeyboardInterrupt, Terminated):
-        print("\nstopped: the experiment was interrupted; nothing was written", file=sys.stderr)
-        raise typer.Exit(EXIT_INTERRUPTED) from None
-    write_csv(rows, folder / "experiment.csv")
+                experiment_runs = run_experiment(
+                    team.file, names, runs, speed=speed, progress=advance, link=profile, on_row=log.write
+                )
+                rows = run_async(experiment_runs)
+        except (KeyboardInterrupt, Terminated) as exc:
+            kept = f"the {log.rows} finished run(s) are in {csv_file}" if log.rows else "no run had finished"
+            print(f"\nstopped: the experiment was interrupted; {kept}", file=sys.stderr)
+            raise typer.Exit(EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED) from None
     if profile is not None:
         print(f"link {profile.describe()}")
     print(summary_table(rows))
     try:
         plot_experiment(rows, folder / "experiment.png", f"{team.spec.mission}: {runs_label(runs)} per configuration")
-        print(f"\nwrote {folder / 'experiment.csv'} and {folder / 'experiment.png'}")
+        print(f"\nwrote {csv_file} and {folder / 'experiment.png'}")
     except ImportError:
-        print(f"\nwrote {folder / 'experiment.csv'} (the PNG needs matplotlib)")
+        print(f"\nwrote {csv_file} (the PNG needs matplotlib)")
     raise typer.Exit(0 if all(r.success for r in rows) else EXIT_FAILED)
 
 
@@ -684,18 +631,6 @@ def inspect_cmd(
         print(f"error: {exc}", file=sys.stderr)
         raise typer.Exit(EXIT_BAD_INPUT) from None
     print(json.dumps(ins.to_json(), indent=2) if json_out else format_inspection(ins))
-
-
-def replay_command(
-    spec: str, config: str | None, lab: bool, fault: str, seed: int, shape: dict[str, object], out: Path
-) -> str:
-    """The ``bite chaos`` command that runs one failing run again: its fault and seed, and every
-    option that shapes a run (``shape``: driver, speed, link, cap, grace) as it was given."""
-    words = ["bite chaos", spec, *(["--config", config] if config else []), *(["--lab"] if lab else [])]
-    words += ["--faults", fault, "--runs", "1", "--seed", str(seed)]
-    for name, value in shape.items():
-        words += [f"--{name}", f"{value:g}" if isinstance(value, float) else str(value)]
-    return " ".join([*words, "--out", str(out)])
 
 
 deploy = typer.Typer(
@@ -735,9 +670,8 @@ def chaos(
     Prints fault x invariant x runs x violations and the seed of every failing run. Exit 0 when
     no run broke an invariant, 1 when one did, 2 for bad options.
     """
-    from pathlib import Path
-
-    from bite.chaos import FAULTS, QUICK, RunResult, link_profile, run_chaos
+    from bite.chaos import FAULTS, QUICK, RunResult, link_profile, replay_command, run_chaos, run_lines, write_result
+    from bite.outputs import folder_problem
 
     configure_logging("error")
     team = team_or_exit(spec, config)
@@ -754,6 +688,7 @@ def chaos(
             import cryptography  # noqa: F401  (the lab PKI is made with it)
         except ImportError:
             problems.append("--lab makes a PKI per run and needs the cryptography package: pip install 'bite[lab]'")
+    problems += [p for p in [folder_problem(out, "--out")] if p]
     if problems:
         for p in problems:
             print(f"error: {p}", file=sys.stderr)
@@ -769,53 +704,30 @@ def chaos(
     )
 
     def progress(r: RunResult) -> None:
-        mark = "ok" if not r.violations else f"{len(r.violations)} violation(s)"
-        detect = f", reaction {r.detect_s:.2f} s" if r.detect_s is not None else ""
-        refused = ", ".join(f"{k} {n}" for k, n in sorted(r.rejected.items()))
-        refused = f", refused: {refused}" if refused else ""
-        denied = ", ".join(f"{k} {n}" for k, n in sorted(r.denied.items()) if n)
-        why = "denied by the router" if r.lab else "never arrived"
-        refused += f", {why}: {denied}" if denied else ""
-        refused += f", stranded within mission_timeout: {','.join(r.stranded)}" if r.stranded else ""
-        print(f"  {r.plan.describe()}: {r.outcome}, {r.wall_s:.1f} s{detect}{refused}: {mark}", flush=True)
-        for v in r.violations[:5]:
-            print(f"      {v.invariant}: {v.detail}", flush=True)
+        for line in run_lines(r):
+            print(line, flush=True)
 
+    chaos_runs = run_chaos(
+        team, template, names, n, seed, folder, cap_s=cap, grace_s=grace, link=profile, progress=progress, lab=lab
+    )
     try:
-        result = run_async(
-            run_chaos(
-                team,
-                template,
-                names,
-                n,
-                seed,
-                folder,
-                cap_s=cap,
-                grace_s=grace,
-                link=profile,
-                progress=progress,
-                lab=lab,
-            )
-        )
-    except (KeyboardInterrupt, Terminated):
+        result = run_async(chaos_runs)
+    except (KeyboardInterrupt, Terminated) as exc:
         print("\nstopped: the chaos run was interrupted; finished runs are in the output folder", file=sys.stderr)
-        raise typer.Exit(EXIT_INTERRUPTED) from None
-    table = result.table()
-    (folder / "table.txt").write_text(table + "\n\n" + result.figures() + "\n")
-    (folder / "summary.json").write_bytes(result.to_json())
+        raise typer.Exit(EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED) from None
+    write_result(result, folder)
     print()
-    print(table)
+    print(result.table())
     print()
     print(result.figures())
-    failing = [r for r in result.runs if r.violations]
-    for r in failing:
-        shape = {"driver": driver, "speed": speed, "link": link, "cap": cap, "grace": grace}
-        again = replay_command(spec, config, lab, r.plan.fault, r.plan.seed, shape, folder / "replay")
-        print(f"replay: {again}  ({r.folder})")
+    shape = {"driver": driver, "speed": speed, "link": link, "cap": cap, "grace": grace}
+    for r in result.runs:
+        if r.violations:
+            again = replay_command(spec, config, lab, r.plan.fault, r.plan.seed, shape, folder / "replay")
+            print(f"replay: {again}  ({r.folder})")
     raise typer.Exit(0 if result.ok else EXIT_FAILED)
 
 
-deploy = typer.Typer(help="Deployment files: lint a router config, make lab certificates, generate configs.")
 app.add_typer(deploy, name="deploy")
 
 
@@ -844,8 +756,6 @@ def deploy_certs(
     days: Annotated[int, Opt("--days", min=1, help="Validity in days.")] = 365,
 ) -> None:
     """Make a lab CA and one certificate per router, robot (CN = robot id) and operator."""
-    from pathlib import Path
-
     try:
         from bite.deploy import make_certs
 
@@ -873,8 +783,6 @@ def deploy_lab_config(
     trunk: Annotated[str, Opt("--trunk", help="Certificate names of meshed routers, comma separated.")] = "",
 ) -> None:
     """Write a secured router config for the spec's robots and a matching client config per robot."""
-    from pathlib import Path
-
     from bite.deploy import client_config, router_config
 
     team = team_or_exit(spec, None)

@@ -371,7 +371,8 @@ def test_the_replay_command_of_a_failing_run_is_the_same_run() -> None:
     shapes a run (a replay at the default speed could pass where the run failed)."""
     import typer
 
-    from bite_cli.main import app, replay_command
+    from bite.chaos import replay_command
+    from bite_cli.main import app
 
     shape = {"driver": "aibo", "speed": 8.0, "link": "lossy", "cap": 40.0, "grace": 1.0}
     line = replay_command("s.yaml", "7", True, "partition", 10, shape, Path("out/replay"))

@@ -152,11 +152,14 @@ async def test_a_killed_agent_is_noticed_and_the_others_stop_cleanly(aborting: P
 
 @pytest.mark.parametrize("mode", ["--processes", "--in-process"])
 async def test_ctrl_c_stops_the_team(spec_copy: Path, mode: str) -> None:
-    """SIGINT to `bite run` stops every agent, closes everything, exits 130, and the --json asked
-    for says what was seen of the stopped run."""
-    out = spec_copy.parent / "stopped.json"
+    """SIGINT to `bite run` stops every agent, closes everything, exits 130; the --json asked for
+    says what was seen of the stopped run, the --plot draws the paths so far, and the stop message
+    says the --record is complete up to the stop (it is: its summary was written)."""
+    from bite.record import is_complete
+
+    out, picture, recording = (spec_copy.parent / f for f in ("stopped.json", "stopped.png", "stopped.mcap"))
     extra = [mode] if mode == "--processes" else []
-    extra += ["--json", str(out)]
+    extra += ["--json", str(out), "--plot", str(picture), "--record", str(recording)]
     proc = await start(
         sys.executable,
         "-m",
@@ -183,6 +186,8 @@ async def test_ctrl_c_stops_the_team(spec_copy: Path, mode: str) -> None:
     assert [r["robot"] for r in seen["robots"]] == ["a", "b", "c"]
     assert {r["status"] for r in seen["robots"]} <= {"stopped", "running"}  # its last state, as shown
     assert any(r["stack"] and r["pose"] for r in seen["robots"])  # where the robots were
+    assert picture.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", err.decode()
+    assert f"recording {recording} is complete up to the stop".encode() in err and is_complete(recording)
 
 
 def processes_mentioning(text: str) -> list[int]:

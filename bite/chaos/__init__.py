@@ -13,7 +13,7 @@ from .history import History
 from .links import PROFILES, LinkProfile, link_profile
 from .nemesis import FAULTS, QUICK, FaultPlan, plan
 from .proxy import LinkProxy
-from .report import ChaosResult, RunResult
+from .report import ChaosResult, RunResult, replay_command, run_lines, write_result
 from .runner import run_chaos, run_once
 
 __all__ = [
@@ -32,6 +32,9 @@ __all__ = [
     "check",
     "link_profile",
     "plan",
+    "replay_command",
     "run_chaos",
+    "run_lines",
     "run_once",
+    "write_result",
 ]

@@ -9,14 +9,16 @@ reached the team, as the witness saw it).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import msgspec
 
 from .checker import INVARIANTS, Violation
 from .nemesis import FaultPlan
 
-__all__ = ["ChaosResult", "RunResult"]
+__all__ = ["ChaosResult", "RunResult", "replay_command", "run_lines", "write_result"]
 
 
 @dataclass
@@ -102,3 +104,36 @@ class ChaosResult:
     def ok(self) -> bool:
         """True when no run broke an invariant."""
         return not any(r.violations for r in self.runs)
+
+
+def run_lines(r: RunResult) -> list[str]:
+    """How ``bite chaos`` reports one run as it finishes: its plan, outcome, wall time, reaction
+    and refusals, then its first five violations."""
+    mark = "ok" if not r.violations else f"{len(r.violations)} violation(s)"
+    detect = f", reaction {r.detect_s:.2f} s" if r.detect_s is not None else ""
+    refused = ", ".join(f"{k} {n}" for k, n in sorted(r.rejected.items()))
+    refused = f", refused: {refused}" if refused else ""
+    denied = ", ".join(f"{k} {n}" for k, n in sorted(r.denied.items()) if n)
+    why = "denied by the router" if r.lab else "never arrived"
+    refused += f", {why}: {denied}" if denied else ""
+    refused += f", stranded within mission_timeout: {','.join(r.stranded)}" if r.stranded else ""
+    lines = [f"  {r.plan.describe()}: {r.outcome}, {r.wall_s:.1f} s{detect}{refused}: {mark}"]
+    return lines + [f"      {v.invariant}: {v.detail}" for v in r.violations[:5]]
+
+
+def write_result(result: ChaosResult, folder: Path) -> None:
+    """``table.txt`` (the table and the figures) and ``summary.json`` into ``folder``."""
+    (folder / "table.txt").write_text(result.table() + "\n\n" + result.figures() + "\n")
+    (folder / "summary.json").write_bytes(result.to_json())
+
+
+def replay_command(
+    spec: str, config: str | None, lab: bool, fault: str, seed: int, shape: Mapping[str, object], out: Path
+) -> str:
+    """The ``bite chaos`` command that runs one failing run again: its fault and seed, and every
+    option that shapes a run (``shape``: driver, speed, link, cap, grace) as it was given."""
+    words = ["bite chaos", spec, *(["--config", config] if config else []), *(["--lab"] if lab else [])]
+    words += ["--faults", fault, "--runs", "1", "--seed", str(seed)]
+    for name, value in shape.items():
+        words += [f"--{name}", f"{value:g}" if isinstance(value, float) else str(value)]
+    return " ".join([*words, "--out", str(out)])

@@ -8,7 +8,7 @@ messages on JSON-schema channels, so Foxglove opens the file and plots its field
 
 from .channels import DECISION, FACT, INFORM, MEMBERSHIP, POSE, PROTOCOL, STATE
 from .inspection import DecisionSummary, Inspection, RobotSummary, format_inspection, inspect_recording
-from .reader import FactChange, Recording, read_events, replay_events
+from .reader import FactChange, Recording, is_complete, read_events, replay_events
 from .recorder import PROFILE, Recorder, record
 
 __all__ = [
@@ -28,6 +28,7 @@ __all__ = [
     "RobotSummary",
     "format_inspection",
     "inspect_recording",
+    "is_complete",
     "read_events",
     "record",
     "replay_events",

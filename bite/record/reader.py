@@ -28,7 +28,7 @@ from ..errors import RecordError
 from .channels import FACT, MEMBERSHIP, POSE, Envelope, fact_value
 from .recorder import PROFILE
 
-__all__ = ["FactChange", "Recording", "read_events", "replay_events"]
+__all__ = ["FactChange", "Recording", "is_complete", "read_events", "replay_events"]
 
 FactValue = float | int | bool | str
 
@@ -157,6 +157,16 @@ class Recording:
                 self.skipped += 1
                 continue
             yield FactChange(rec.log_time / 1e9, f.robot, f.name, value)
+
+
+def is_complete(path: str | Path) -> bool:
+    """True when the recording at ``path`` was closed in order (its data section ends, its summary
+    follows); False for a file whose writer stopped midway, or that is no recording."""
+    try:
+        with Path(path).open("rb") as stream:
+            return any(isinstance(rec, DataEnd) for rec in StreamReader(stream).records)
+    except (McapError, EOFError, ValueError, OSError, struct.error):
+        return False
 
 
 def read_events(path: str | Path) -> Iterator[Event]:
