@@ -18,7 +18,9 @@ from conftest import FORMATION
 
 def bite(*args: str, timeout: float = 60) -> subprocess.CompletedProcess[str]:
     """Run ``bite`` as a real process; bounded in time."""
-    return subprocess.run([sys.executable, "-m", "bite_cli.main", *args], capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "bite_cli.main", *args], capture_output=True, text=True, timeout=timeout
+    )
 
 
 def test_a_file_that_cannot_be_created_is_found_by_trying_not_by_mode_bits(tmp_path: Path) -> None:
