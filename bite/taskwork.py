@@ -5,9 +5,13 @@ A taskwork class derives :class:`Taskwork` and overrides the hooks it needs, eac
 - ``__init__(ctx)``: configuration only (read ``ctx.params``); no I/O.
 - ``async setup()``: get ready (bounded by ``SETUP_TIMEOUT``).
 - ``step(reading) -> bool``: called on every sensor reading; act through ``ctx.robot`` and return
-  True when the behavior is done. Never block here.
+  True when the behavior is done. Never block here. A plain ``def``, never ``async def``.
 - or override ``async run()`` for a behavior that is easier to write as a coroutine.
 - ``async stop()``: the behavior was pre-empted or finished; the default stops the robot.
+
+``setup``, ``run`` and ``stop`` are coroutines (``async def``), ``step`` is not: the kind of each
+hook a class overrides is checked when the class is imported (by ``bite check`` and before a run
+starts, :func:`hook_problems`), naming the file and line of the hook written the wrong way.
 
 A behavior also ends when its ``until`` condition holds; the kernel then cancels ``run`` and calls
 ``stop``. An exception from any hook (or from ``__init__``, or a taskwork name that does not
@@ -19,6 +23,7 @@ from __future__ import annotations
 
 import asyncio
 import importlib
+import inspect
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
@@ -27,7 +32,7 @@ import structlog
 from .kernel import Frame, TaskworkError, Value
 from .robots import Clock, Driver, Reading
 
-__all__ = ["SETUP_TIMEOUT", "TaskContext", "Taskwork", "TaskworkFactory"]
+__all__ = ["SETUP_TIMEOUT", "TaskContext", "Taskwork", "TaskworkFactory", "hook_problems"]
 
 SETUP_TIMEOUT = 10.0
 
@@ -87,6 +92,40 @@ class Taskwork:
     async def stop(self) -> None:
         """Stop the robot."""
         self.ctx.robot.stop()
+
+
+_COROUTINES = ("setup", "run", "stop")
+
+
+def _where(fn: object) -> str:
+    fn = inspect.unwrap(fn)  # type: ignore[arg-type]
+    code = getattr(fn, "__code__", None)
+    file = inspect.getsourcefile(fn) if code is not None else None  # type: ignore[arg-type]
+    return f"{file}:{code.co_firstlineno}" if file and code is not None else "(unknown file)"
+
+
+def hook_problems(cls: type[Taskwork]) -> list[str]:
+    """What is wrong with the kind of each hook ``cls`` overrides: ``setup``, ``run`` and ``stop``
+    written as a plain ``def``, or ``step`` as ``async def`` (it would never run: its coroutine is
+    never awaited, and the behavior would count as done at once), each with the file and line."""
+    problems = []
+    for name in (*_COROUTINES, "step"):
+        fn = getattr(cls, name, None)
+        if fn is None or fn is getattr(Taskwork, name):
+            continue
+        coroutine = inspect.iscoroutinefunction(inspect.unwrap(fn))
+        if name == "step" and (coroutine or inspect.isasyncgenfunction(fn)):
+            problems.append(
+                f"{_where(fn)}: {cls.__qualname__}.step is async def, but the kernel calls step on every"
+                " reading and takes its return value at once: write def step(self, reading) -> bool, or"
+                " put a loop that awaits in async def run(self)"
+            )
+        elif name != "step" and not coroutine:
+            problems.append(
+                f"{_where(fn)}: {cls.__qualname__}.{name} is a plain def, but the kernel awaits it: write"
+                f" async def {name}(self)"
+            )
+    return problems
 
 
 class TaskworkRunner:
@@ -150,6 +189,9 @@ class TaskworkFactory:
                 raise TaskworkError(behavior, exc, f"import of {name}") from exc
             if not (isinstance(found, type) and issubclass(found, Taskwork)):
                 raise TaskworkError(behavior, TypeError(f"{name} is not a Taskwork class"), f"import of {name}")
+            wrong = hook_problems(found)
+            if wrong:
+                raise TaskworkError(behavior, TypeError("; ".join(wrong)), f"import of {name}")
             cls = self._classes[name] = found
         return cls
 

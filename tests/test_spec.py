@@ -124,6 +124,49 @@ def test_taskwork_from_the_spec_folder(tmp_path: Path) -> None:
     assert load_team(spec).graph["x1"].taskwork == "mytasks:Wait"
 
 
+WRONG_HOOKS = """from bite import Taskwork
+
+
+class AsyncStep(Taskwork):
+    async def step(self, reading):
+        return True
+
+
+class PlainSetup(Taskwork):
+    def setup(self):
+        pass
+
+    def stop(self):
+        pass
+"""
+
+
+def test_taskwork_hooks_of_the_wrong_kind_are_refused_naming_the_users_file_and_line(tmp_path: Path) -> None:
+    """async def step (never awaited: the behavior would end at once) and a plain def setup/stop
+    (awaited by the kernel) are refused by load_team and bite check, at the user's file and line,
+    and by the runtime's factory before anything runs."""
+    from bite.errors import TaskworkError
+    from bite.taskwork import TaskworkFactory
+
+    (tmp_path / "wrong_hooks_tasks.py").write_text(WRONG_HOOKS)
+    spec = tmp_path / "s.yaml"
+    text = GOOD.replace("x1: {}", "x1: {taskwork: 'wrong_hooks_tasks:AsyncStep'}")
+    spec.write_text(text.replace("x2: {}", "x2: {taskwork: 'wrong_hooks_tasks:PlainSetup'}"))
+    with pytest.raises(SpecError) as info:
+        load_team(spec)
+    found: dict[str, str] = {}
+    for p in info.value.problems:
+        found[p.path.split(" ")[0]] = found.get(p.path.split(" ")[0], "") + p.message + "\n"
+    user = str(tmp_path / "wrong_hooks_tasks.py")
+    assert f"{user}:5: AsyncStep.step is async def" in found["behaviors.x1.taskwork"]
+    assert f"{user}:10: PlainSetup.setup is a plain def" in found["behaviors.x2.taskwork"]
+    assert f"{user}:13: PlainSetup.stop is a plain def" in found["behaviors.x2.taskwork"]
+    r = CliRunner().invoke(app, ["check", str(spec)])
+    assert r.exit_code == 2 and "AsyncStep.step is async def" in r.output
+    with pytest.raises(TaskworkError, match=f"{user}:5: AsyncStep.step is async def"):
+        TaskworkFactory(context=lambda frame: None).resolve("wrong_hooks_tasks:AsyncStep", "x1")  # type: ignore[arg-type,return-value]
+
+
 def test_condition_that_does_not_parse(write_spec: Write) -> None:
     """A condition with a syntax error is refused with the column."""
     msg = one(write_spec, GOOD.replace("when: f > 1", "when: f >> 1"))

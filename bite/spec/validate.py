@@ -7,8 +7,9 @@ What is checked, each with the path of the offending entry:
 - a sequential edge between behaviors of different parents, or a chain shared by two parents;
 - interactions: that each bound one loads, serves the kind of point it is bound to, sits on a team
   behavior at a real choice/allocation point, and that "interaction X uses Y" has no cycle;
-- taskwork: ``module:Class`` imports (the spec's folder is on the import path), and only on
-  atomic behaviors;
+- taskwork: ``module:Class`` imports (the spec's folder is on the import path), is a
+  ``Taskwork`` class whose hooks are of the right kind (``async def setup/run/stop``, a plain
+  ``def step``: the file and line of a wrong one), and only on atomic behaviors;
 - conditions: parse, and name only declared facts; no precondition (``when``) on a chain head
   that nothing chooses (the start, or a child no sequential edge leads to: Algorithm 1 pushes
   those without a choice, so the condition would be silently ignored);
@@ -228,6 +229,14 @@ def _taskwork(spec: TeamSpec, c: _Collector) -> None:
             continue
         if not inspect.isclass(obj):
             c.add(path, f"{b.taskwork!r} is not a class")
+            continue
+        from ..taskwork import Taskwork, hook_problems  # user code's base class; imports the robots
+
+        if not issubclass(obj, Taskwork):
+            c.add(path, f"{b.taskwork!r} is not a Taskwork class (derive bite.Taskwork)")
+            continue
+        for problem in hook_problems(obj):
+            c.add(path, problem)
 
 
 def _interactions(spec: TeamSpec, c: _Collector, skip: frozenset[str]) -> None:
