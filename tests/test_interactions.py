@@ -277,6 +277,48 @@ async def test_the_documented_example_protocol_runs(tmp_path) -> None:  # type: 
     assert len(net.sent) == 3
 
 
+def test_choices_are_the_points_whole_list_on_every_member_and_the_documented_fallback_uses_them(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """ctx.candidates is each member's own enabled list; ctx.choices is the point's full list in
+    graph order, alike on every member: the docs' fallback reads it, so members whose enabled
+    lists differ still fall back to one result (with candidates, a=x and b=y: a split)."""
+    import re
+
+    from bite.kernel import DecideResult, InteractionContext
+
+    from conftest import ROOT
+
+    doc = (ROOT / "docs" / "interactions.md").read_text()
+    code = re.search(r"```python\n(# my_protocols.py.*?)```", doc, re.S)
+    assert code is not None
+    (tmp_path / "doc_protocols.py").write_text(code.group(1))
+    sys.path.insert(0, str(tmp_path))
+    try:
+        battery = importlib.import_module("doc_protocols").BATTERY
+    finally:
+        sys.path.remove(str(tmp_path))
+        sys.modules.pop("doc_protocols", None)
+    point = B("s", team=True, next=["x", "y", "z"])
+    seen = {"a": ("x", "z"), "b": ("y",)}  # what each member's world model enables
+    ctxs = {
+        me: InteractionContext(
+            protocol="BATTERY",
+            kind="decide",
+            instance="s~decide~1",
+            me=me,
+            members=frozenset(seen),
+            subteam="team",
+            behavior=point,
+            channel=None,  # type: ignore[arg-type]  # a fallback sends nothing
+            state=battery.new_state(),
+            candidates=enabled,
+        )
+        for me, enabled in seen.items()
+    }
+    assert {me: c.choices for me, c in ctxs.items()} == {"a": ("x", "y", "z"), "b": ("x", "y", "z")}
+    assert {me: battery.fallback(c) for me, c in ctxs.items()} == {"a": DecideResult("x"), "b": DecideResult("x")}
+    assert {c.candidates[0] for c in ctxs.values()} == {"x", "y"}  # the old fallback's trap
+
+
 # -- protocols are checked when they are built; messages register themselves -------------------
 
 BROKEN = Path(__file__).parent / "userpkg" / "broken_protocols.py"

@@ -136,7 +136,7 @@ class InteractionContext(Generic[S]):
     behavior: Behavior  # the behavior whose point this is
     channel: Channel
     state: S  # the protocol's own state, created once per instance (Interaction.new_state)
-    candidates: tuple[str, ...] = ()  # decide: enabled next behaviors, in graph order
+    candidates: tuple[str, ...] = ()  # decide: the next behaviors enabled *on this robot*, in graph order
     children: tuple[Behavior, ...] = ()  # allocate: the complementary children
     attributes: Mapping[str, Mapping[str, Value]] = field(default_factory=dict)
     runs: Mapping[str, int] = field(default_factory=dict)  # how often each behavior has run
@@ -144,6 +144,15 @@ class InteractionContext(Generic[S]):
     team: TeamHierarchy | None = None  # the interaction's own hierarchy: who has which role
     result: Result | None = None
     rejected: dict[str, int] = field(default_factory=dict)  # messages dropped, by "tag: why"
+
+    @property
+    def choices(self) -> tuple[str, ...]:
+        """decide: every next behavior of the point, in graph order, whether its ``when`` holds or
+        not: the same on every member. ``candidates`` is this robot's own enabled list, which
+        differs between members whose world models differ; a rule that every member applies by
+        itself (a symmetric protocol, a fallback) must read ``choices`` or what all members
+        exchanged, or the members may commit different results. Empty at other points."""
+        return self.behavior.next if self.kind == "decide" else ()
 
     def reject(self, tag: str, why: str) -> None:
         """Count a message of this instance that was dropped (wrong sender, invalid content)."""
