@@ -12,6 +12,7 @@ from collections.abc import Coroutine
 from pathlib import Path
 from typing import Any
 
+import aiohttp
 import pytest
 from typer.testing import CliRunner
 
@@ -117,17 +118,23 @@ async def test_no_router_is_reported_with_its_endpoint() -> None:
 @pytest.mark.slow
 async def test_a_kept_monitor_page_does_not_hold_back_the_missions_result(tmp_path: Path) -> None:
     """bite run --monitor --monitor-keep: the summary and --json come when the mission ends, the
-    page stays up, and Ctrl-C, which closes it, exits with the mission's result (0), not 130."""
+    page stays up showing the mission ended (state.json: ended), and Ctrl-C, which closes it,
+    exits with the mission's result (0), not 130."""
     out = tmp_path / "run.json"
     cmd = [sys.executable, "-m", "bite_cli.main", "run", str(FORMATION), "--driver", "kinematic", "--speed", "20"]
     cmd += ["--monitor", "--monitor-port", "0", "--monitor-keep", "--json", str(out)]
     proc = await asyncio.create_subprocess_exec(*cmd, stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE)
     try:
         assert proc.stderr is not None and proc.stdout is not None
+        url = ""
         async with asyncio.timeout(GUARD):
             while b"the monitor page stays up until Ctrl-C" not in (line := await proc.stderr.readline()):
                 assert line, "bite run ended without saying the page stays up"
+                if line.startswith(b"monitor on "):
+                    url = line.decode().split()[-1]
         assert json.loads(out.read_text())["ok"] is True  # written before the page closed
+        async with aiohttp.ClientSession() as http, http.get(f"{url.rstrip('/')}/state.json") as page:
+            assert (await page.json())["ended"] is True
         assert proc.returncode is None  # the page is still up
         proc.send_signal(signal.SIGINT)
         stdout = (await asyncio.wait_for(proc.stdout.read(), 30)).decode()

@@ -52,14 +52,16 @@ async def monitored(
             ready(url)
 
     events = tap_events(team.spec.mission, BusConfig(connect=endpoints))
+    over = asyncio.Event()  # the run returned: the page, kept or not, shows the mission ended
     try:
         async with asyncio.TaskGroup() as tg:
-            page = tg.create_task(serve_monitor(team, events, host, port, up, state=state), name="monitor")
+            page = tg.create_task(serve_monitor(team, events, host, port, up, state=state, over=over), name="monitor")
             await asyncio.wait([page, listening], return_when=asyncio.FIRST_COMPLETED)
             if page.done():  # it could not listen
                 await page  # raises the monitor's error
                 raise MonitorError("the monitor stopped before it listened")
             result = await run()
+            over.set()
             if on_result is not None:
                 on_result(result)
             if not keep:

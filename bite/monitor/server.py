@@ -178,11 +178,13 @@ async def serve_monitor(
     mission: str | None = None,
     interval: float = 0.25,
     state: MonitorState | None = None,
+    over: asyncio.Event | None = None,
 ) -> None:
     """Serve the live page for ``events`` on ``host:port`` until cancelled.
 
     ``team`` (or, without a spec, ``mission``) names the mission and gives the graph; ``ready``
-    is called with the page's URL once it listens. When ``events`` ends (a replay finished) the
+    is called with the page's URL once it listens. When ``events`` ends (a replay finished), or
+    ``over`` is set (the mission of a live page ended, though its router may still be up), the
     page stays up, marked ended. ``state`` lets the caller keep the view (a fresh one by
     default). :class:`MonitorError` if the port cannot be bound.
     """
@@ -191,15 +193,31 @@ async def serve_monitor(
     state = state if state is not None else MonitorState(team, mission)
     server = MonitorServer(state, graph_svg(team) if team is not None else None, host, port, interval)
     await server.start()
+
+    def end() -> None:
+        if not state.ended:
+            state.ended = True
+            state.version += 1
+            server.changed()
+
+    async def end_when_over(over: asyncio.Event) -> None:
+        await over.wait()
+        end()
+
     try:
         if ready is not None:
             ready(server.url)
-        async for ev in events:
-            state.apply(ev)
-            server.changed()
-        state.ended = True
-        state.version += 1
-        server.changed()
-        await asyncio.Event().wait()  # keep serving the final view until cancelled
+        async with asyncio.TaskGroup() as tg:
+            if over is not None:
+                tg.create_task(end_when_over(over), name="monitor-over")
+            async for ev in events:
+                state.apply(ev)
+                server.changed()
+            end()
+            await asyncio.Event().wait()  # keep serving the final view until cancelled
+    except ExceptionGroup as group:  # the events' own error, as it was (end_when_over raises none)
+        if len(group.exceptions) == 1:
+            raise group.exceptions[0] from None
+        raise
     finally:
         await server.close()
