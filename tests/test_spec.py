@@ -167,6 +167,13 @@ def test_taskwork_hooks_of_the_wrong_kind_are_refused_naming_the_users_file_and_
         TaskworkFactory(context=lambda frame: None).resolve("wrong_hooks_tasks:AsyncStep", "x1")  # type: ignore[arg-type,return-value]
 
 
+def test_a_typo_in_settings_does_not_hide_the_next_problem_there(write_spec: Write) -> None:
+    """settings: {mission_timout: 5, on_split: ignore}: the unknown key and the bad value are both reported."""
+    found = problems(write_spec, GOOD + "settings: {mission_timout: 5, on_split: ignore}\n")
+    assert any(p.startswith("settings") and "unknown field 'mission_timout'" in p for p in found), found
+    assert any(p.startswith("settings.on_split") for p in found), found
+
+
 def test_condition_that_does_not_parse(write_spec: Write) -> None:
     """A condition with a syntax error is refused with the column."""
     msg = one(write_spec, GOOD.replace("when: f > 1", "when: f >> 1"))

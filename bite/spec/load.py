@@ -275,6 +275,11 @@ def _decode(path: str | Path) -> _Decoded:
     configurations = _convert_map(c, data.get("configurations") or {}, Configuration, "configurations", skip)
     subteams = c.convert(data.get("subteams") or {}, dict[str, list[str]], "subteams")
     settings = c.convert(data.get("settings") or {}, Settings, "settings")
+    salvaged = None
+    if settings is None:  # the first problem is reported; the rest must not hide behind it
+        dropped: list[tuple[str, str, str]] = []
+        salvaged = _salvage(data.get("settings"), Settings, dropped)
+        _report_rest(c, "settings", dropped)
     if not c.problems:
         try:
             return _Decoded(msgspec.convert(data, TeamSpec, strict=True), c.problems, lines)
@@ -294,7 +299,7 @@ def _decode(path: str | Path) -> _Decoded:
         facts=facts or {},
         configurations=configurations or {},
         default_configuration=top.get("default_configuration"),
-        settings=settings or _salvage(data.get("settings"), Settings) or Settings(),
+        settings=settings or salvaged or Settings(),
     )
     return _Decoded(None, c.problems, lines, partial, frozenset(skip))
 
