@@ -621,10 +621,19 @@ def experiment(
 def inspect_cmd(
     recording: Annotated[str, typer.Argument(help="A recording made with --record (an MCAP file).")],
     json_out: Annotated[bool, Opt("--json", help="Print the inspection as JSON instead.")] = False,
+    spec: Annotated[
+        str | None, Opt("--spec", help="The team spec: imports its protocols, so their messages are decoded.")
+    ] = None,
 ) -> None:
-    """Summarize a recording: each decision (who committed what, agreement), message counts, timing."""
+    """Summarize a recording: each decision (who committed what, agreement), message counts, timing.
+
+    Messages of a protocol of the user's are decoded given --spec (its protocols are imported, as
+    the agents do); without it they are counted by type all the same, marked not decoded.
+    """
     from bite.record import format_inspection, inspect_recording
 
+    if spec is not None:
+        team_or_exit(spec, None)  # its protocols' message types register themselves on import
     try:
         ins = inspect_recording(recording)
     except BiteError as exc:

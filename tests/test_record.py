@@ -21,7 +21,17 @@ from bite.bus import DecisionRecord, Event, Inform, Message, RobotState, declare
 from bite.errors import RecordError
 from bite.interactions import load_builtins
 from bite.interactions.s1 import Ballot
-from bite.record import FACT, POSE, Recorder, Recording, inspect_recording, read_events, record, replay_events
+from bite.record import (
+    FACT,
+    POSE,
+    Recorder,
+    Recording,
+    inspect_recording,
+    is_complete,
+    read_events,
+    record,
+    replay_events,
+)
 from bite.record.channels import fact_schema, membership_schema, message_schema, pose_schema
 from bite.record.live import record_team
 from bite.spec import load_team
@@ -293,6 +303,61 @@ def test_a_recording_whose_writer_died_reads_up_to_its_last_chunk(tmp_path: Path
     with Recording(copy) as r:
         assert len(list(r.events())) == 3 and r.truncated
     assert len(list(read_events(path))) == 4
+    assert is_complete(path) and not is_complete(copy)  # what bite run's stop message reports
+
+
+USER_PROTOCOL = """from bite.bus import Message
+from bite.interactions.base import single_step
+from bite.kernel import DecideResult
+from bite import Step
+
+
+class Nudge(Message, frozen=True, kw_only=True, tag="insp.nudge"):
+    choice: str
+
+
+class Pick(Step):
+    async def run(self) -> None:
+        self.ctx.result = DecideResult(self.ctx.choices[0])
+
+
+PICK = single_step("PICK", "decide", Pick, talks=False, doc="the first choice")
+"""
+
+
+def test_bite_inspect_counts_a_user_protocols_messages_by_tag_and_decodes_them_given_the_spec(tmp_path: Path) -> None:
+    """A fresh `bite inspect` has no class for a user protocol's message: it counts it by tag
+    (so its total agrees with what the agents sent) and marks it undecoded; with --spec it
+    imports the spec's protocols, as the agents do, and decodes it."""
+    (tmp_path / "insp_protocols.py").write_text(USER_PROTOCOL)
+    spec = tmp_path / "s.yaml"
+    spec.write_text(
+        "mission: m\nrobots: [{id: a}, {id: b}]\nstart: s\n"
+        "behaviors:\n  s: {team: true, next: [x, y], decide: 'insp_protocols:PICK'}\n  x: {}\n  y: {}\n"
+    )
+    load_team(spec)  # imports insp_protocols here: this process can write its message
+    nudge = declared()["insp.nudge"]
+    path = tmp_path / "user.mcap"
+    with Recorder(path, mission="m") as rec:
+        for i, r in enumerate("ab"):
+            rec.write(Event(1.0 + i, f"bite/m/team/x/{r}", "message", r, nudge(sender=r, choice="x")))  # type: ignore[call-arg]
+        rec.write(Event(3.0, "bite/m/team/x/a", "message", "a", Inform(sender="a", facts={"f": 1.0})))
+
+    def inspect(*extra: str) -> dict[str, object]:
+        done = subprocess.run(
+            [sys.executable, "-m", "bite_cli.main", "inspect", str(path), "--json", *extra],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert done.returncode == 0, done.stderr
+        return json.loads(done.stdout)  # type: ignore[no-any-return]
+
+    blind = inspect()
+    assert blind["messages"] == {"inform": 1, "insp.nudge": 2} and blind["undecoded"] == {"insp.nudge": 2}
+    assert blind["skipped"] == 0
+    seeing = inspect("--spec", str(spec))
+    assert seeing["messages"] == {"inform": 1, "insp.nudge": 2} and seeing["undecoded"] == {}
 
 
 def test_what_is_not_a_recording_is_refused(tmp_path: Path) -> None:

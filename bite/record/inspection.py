@@ -128,6 +128,7 @@ class Inspection:
     mission_end: float | None = None
     skipped: int = 0
     truncated: bool = False
+    undecoded: dict[str, int] = field(default_factory=dict)  # protocol messages by tag, counted but not read
 
     @property
     def span_s(self) -> float:
@@ -156,12 +157,17 @@ class Inspection:
             "memberships": [{"t": t, "robot": r, "event": e} for t, r, e in self.memberships],
             "facts": self.facts,
             "skipped": self.skipped,
+            "undecoded": dict(sorted(self.undecoded.items())),
             "truncated": self.truncated,
         }
 
 
 def inspect_recording(path: str | Path) -> Inspection:
-    """Read the recording at ``path`` and summarize it (:class:`~bite.errors.RecordError` if it is not one)."""
+    """Read the recording at ``path`` and summarize it (:class:`~bite.errors.RecordError` if it is not one).
+
+    A user protocol's messages are decoded when its module was imported before (load the spec,
+    as the agents do); otherwise they are counted by tag all the same, in ``messages`` and in
+    ``undecoded``, so the counts agree with what the agents sent."""
     with Recording(path) as rec:
         out = Inspection(str(path), rec.mission, {}, [], {})
         by_instance: dict[str, DecisionSummary] = {}
@@ -189,6 +195,12 @@ def inspect_recording(path: str | Path) -> Inspection:
                     robot.sent[tag] = robot.sent.get(tag, 0) + 1
         out.facts = sum(1 for _ in rec.facts())
         out.skipped, out.truncated = rec.skipped, rec.truncated
+        for sender, tags in rec.undecoded.items():  # counted as the agents counted them, by tag
+            robot = out.robots.setdefault(sender, RobotSummary(sender))
+            for tag, n in tags.items():
+                out.messages[tag] = out.messages.get(tag, 0) + n
+                out.undecoded[tag] = out.undecoded.get(tag, 0) + n
+                robot.sent[tag] = robot.sent.get(tag, 0) + n
     out.robots = dict(sorted(out.robots.items()))
     out.decisions = sorted(by_instance.values(), key=lambda d: d.started)
     return out
@@ -264,7 +276,8 @@ def format_inspection(ins: Inspection) -> str:
     total = sum(ins.messages.values())
     lines.append(f"coordination messages by type ({total})")
     for tag, n in sorted(ins.messages.items()):
-        lines.append(f"  {tag:<16} {n:>6}")
+        note = "  (not decoded: a protocol this process did not import; give --spec)" if tag in ins.undecoded else ""
+        lines.append(f"  {tag:<16} {n:>6}{note}")
     joined = sum(1 for _, _, e in ins.memberships if e == "joined")
     lines.append("")
     lines.append(

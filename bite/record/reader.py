@@ -3,8 +3,9 @@
 The file is read front to back in one pass (constant memory), in the order it was written, which
 is the order the events arrived in. A file whose writer was killed has no summary and may end in
 a torn chunk: everything up to the last complete chunk is read and :attr:`Recording.truncated`
-tells. Messages of a type this process does not know (a protocol module not imported) are
-counted in :attr:`Recording.skipped`.
+tells. A protocol message of a type this process does not know (a user's protocol whose module
+was not imported: load its spec first, as the agents do) is counted by sender and tag in
+:attr:`Recording.undecoded`; anything else that does not decode, in :attr:`Recording.skipped`.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from mcap.stream_reader import StreamReader
 from ..bus import Event, declared
 from ..bus import Message as WireMessage
 from ..errors import RecordError
-from .channels import FACT, MEMBERSHIP, POSE, Envelope, fact_value
+from .channels import FACT, MEMBERSHIP, POSE, PROTOCOL, Envelope, fact_value
 from .recorder import PROFILE
 
 __all__ = ["FactChange", "Recording", "is_complete", "read_events", "replay_events"]
@@ -59,6 +60,7 @@ class Recording:
         self.mission = ""
         self.version = ""
         self.skipped = 0
+        self.undecoded: dict[str, dict[str, int]] = {}  # robot -> protocol message tag -> count
         self.truncated = False
         self._stream: IO[bytes] | None = None
         from ..interactions import load_builtins
@@ -137,9 +139,18 @@ class Recording:
                 if topic == MEMBERSHIP:
                     yield Event(t, env.key, "joined" if env.event == "joined" else "left", env.robot)
                     continue
-                msg: WireMessage = self._decode_message(rec.data)
             except msgspec.DecodeError:
                 self.skipped += 1
+                continue
+            try:
+                msg: WireMessage = self._decode_message(rec.data)
+            except msgspec.DecodeError:
+                if topic.startswith(PROTOCOL):  # a protocol's message this process has no class for
+                    tags = self.undecoded.setdefault(env.robot, {})
+                    tag = topic.removeprefix(PROTOCOL)
+                    tags[tag] = tags.get(tag, 0) + 1
+                else:
+                    self.skipped += 1
                 continue
             yield Event(t, env.key, "message", env.robot, msg)
 
