@@ -220,6 +220,23 @@ async def test_adapter_drives_the_robot_and_reads_it() -> None:
         assert all(n % 5 == 0 for n in sim.counters.walk_bytes)  # whole records only
 
 
+async def test_a_cancelled_close_is_not_swallowed_and_still_closes_the_links() -> None:
+    """Cancelling the task that tears the adapter down, while it waits for the adapter's own
+    tasks, ends that task cancelled (the cancellation reaches its caller) with every link closed."""
+    async with sim_world("a") as (world, sims), driving(world, sims["a"]) as d:
+        teardown = asyncio.create_task(d._teardown())
+        for _ in range(100):  # the teardown takes the group on its first step
+            if d._tg is None:
+                break
+            await asyncio.sleep(0)
+        assert d._tg is None
+        teardown.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await teardown
+        assert teardown.cancelled()
+        assert not any(link.up for link in d._links.values())
+
+
 async def test_adapter_clamps() -> None:
     """Values beyond the robot's range are clamped to -1..1 (ERS-7 tilt to -1..0)."""
     async with sim_world("a") as (world, sims):

@@ -249,15 +249,21 @@ class AiboDriver:
         await self._teardown()
 
     async def _teardown(self) -> None:
+        """Cancel the adapter's tasks, wait for them, close every link. A cancellation of the
+        caller while it waits is not swallowed: it propagates, once the links are closed."""
         for t in self._tasks:
             t.cancel()
-        if self._tg is not None:
-            tg, self._tg = self._tg, None
-            with contextlib.suppress(BaseExceptionGroup, asyncio.CancelledError):
-                await tg.__aexit__(None, None, None)
-        self._tasks.clear()
-        for link in self._links.values():
-            link.close()
+        try:
+            if self._tg is not None:
+                tg, self._tg = self._tg, None
+                try:
+                    await tg.__aexit__(None, None, None)
+                except BaseExceptionGroup as group:  # a job failed: the robot is going away anyway
+                    _log.warning("aibo_task_failed", robot=self.robot, errors=[repr(e) for e in group.exceptions])
+        finally:
+            self._tasks.clear()
+            for link in self._links.values():
+                link.close()
 
     # -- the driver interface -------------------------------------------------------------------
 
