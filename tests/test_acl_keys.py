@@ -10,7 +10,7 @@ import pytest
 import zenoh
 
 from bite.assembly import open_agent
-from bite.bus import BusConfig, Keys, Router, Tap
+from bite.bus import BusConfig, Keys, RobotState, Router, Tap
 from bite.config import agent_config
 from bite.deploy import router_config
 from bite.robots import KinematicWorld
@@ -45,6 +45,8 @@ async def test_every_key_of_a_real_mission_is_allowed_to_exactly_its_robot(confi
     world = KinematicWorld(speed=20.0)
     published: set[tuple[str, str]] = set()  # (key, robot)
     tokens: set[tuple[str, str]] = set()
+    final: set[str] = set()  # robots whose final state the tap has seen
+    all_final = asyncio.Event()
     async with Router() as router:
         async with Tap(team.spec.mission, BusConfig(connect=router.endpoints)) as tap:
 
@@ -52,6 +54,10 @@ async def test_every_key_of_a_real_mission_is_allowed_to_exactly_its_robot(confi
                 async for ev in tap.events():
                     if ev.kind == "message" and ev.message is not None:
                         published.add((ev.key, ev.message.sender))
+                        if isinstance(ev.message, RobotState) and ev.message.status in ("done", "failed"):
+                            final.add(ev.message.sender)
+                            if final >= set(team.robots):
+                                all_final.set()
                     elif ev.kind == "joined":
                         tokens.add((ev.key, ev.robot))
 
@@ -66,7 +72,8 @@ async def test_every_key_of_a_real_mission_is_allowed_to_exactly_its_robot(confi
                 ticker = tg.create_task(world.run())
                 async with asyncio.timeout(60):
                     reports = await asyncio.gather(*(a.run() for a in agents))
-                await asyncio.sleep(0.3)  # the last states reach the tap
+                async with asyncio.timeout(10):  # every robot's final state, the last it publishes
+                    await all_final.wait()
                 ticker.cancel()
                 watcher.cancel()
     assert [r.status for r in reports] == ["done"] * 3, [r.error for r in reports]

@@ -237,6 +237,32 @@ async def test_a_cancelled_close_is_not_swallowed_and_still_closes_the_links() -
         assert not any(link.up for link in d._links.values())
 
 
+async def test_a_kinematic_robot_walks_at_an_ers7s_limits_as_the_simulated_aibo_does() -> None:
+    """The kinematic world's limits are Tekkotsu's ERS-7 walk (160 forward, 156 backward, 103
+    sideways, 2.03 rad/s), the simulated AIBO's own, not the walk engine's 180/140/1.8 fallback."""
+    from bite.robots import KinematicWorld, Limits
+
+    lim = Limits()
+    assert (lim.forward, lim.reverse, lim.strafe, lim.turn) == (
+        SPEEDS.forward,
+        SPEEDS.reverse,
+        SPEEDS.strafe,
+        SPEEDS.turn,
+    )
+    world = KinematicWorld()
+    d = world.add("a", 0.0, 0.0, 0.0)
+    d.walk(1000.0, 0.0, 0.0)
+    world.step(1.0)
+    assert world.pose("a")[0] == pytest.approx(160.0)
+    d.walk(-1000.0, -1000.0, 0.0)
+    world.step(1.0)
+    x, y, _ = world.pose("a")
+    assert x == pytest.approx(160.0 - 156.0) and y == pytest.approx(-103.0)
+    d.walk(0.0, 0.0, -50.0)
+    world.step(0.5)
+    assert world.pose("a")[2] == pytest.approx(-2.03 * 0.5)
+
+
 async def test_adapter_clamps() -> None:
     """Values beyond the robot's range are clamped to -1..1 (ERS-7 tilt to -1..0)."""
     async with sim_world("a") as (world, sims):

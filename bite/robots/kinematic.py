@@ -1,8 +1,9 @@
 """A simple 2D kinematic world: robots move as commanded, and perceive teammates in view.
 
 It is the stand-in robot of the foundation (the Tekkotsu AIBO adapter and its simulator come
-later). Planar kinematics from body velocities, clamped to an AIBO's limits (180 mm/s forward,
-140 mm/s sideways, 1.8 rad/s turning); the head pans toward its command at a bounded speed; a
+later). Planar kinematics from body velocities, clamped to an ERS-7's limits under Tekkotsu's
+default walk (160 mm/s forward, 156 mm/s backward, 103 mm/s sideways, 2.03 rad/s turning: the
+walk file Tekkotsu loads, as the simulated AIBO uses them too); the head pans toward its command at a bounded speed; a
 teammate is *seen* when it is within range and inside the head's field of view, so searching
 really means turning the head.
 
@@ -39,11 +40,17 @@ __all__ = ["KinematicDriver", "KinematicWorld", "Limits"]
 
 @dataclass(frozen=True)
 class Limits:
-    """Motion and perception limits (AIBO ERS-7 defaults)."""
+    """Motion and perception limits (AIBO ERS-7 defaults).
 
-    forward: float = 180.0
-    strafe: float = 140.0
-    turn: float = 1.8
+    The walk's are Tekkotsu's for an ERS-7 under its default walk file (walk.prm), not the walk
+    engine's built-in fallback (180/140 mm/s, 1.8 rad/s, used only when no file loads), so a
+    kinematic robot walks as fast as a simulated AIBO (``bite.robots.aibo.SPEEDS``).
+    """
+
+    forward: float = 160.0  # mm/s
+    reverse: float = 156.0  # mm/s, walking backward
+    strafe: float = 103.0  # mm/s
+    turn: float = 2.03  # rad/s
     head_speed: float = 3.0  # rad/s
     pan: float = 1.6  # rad either side
     fov: float = math.radians(56.9)  # full horizontal field of view
@@ -287,7 +294,8 @@ class KinematicDriver:
     def walk(self, forward: float, strafe: float, turn: float) -> None:
         self._world.poke()
         lim = self._world.limits
-        self._body.cmd = (_clamp(forward, lim.forward), _clamp(strafe, lim.strafe), _clamp(turn, lim.turn))
+        ahead = 0.0 if math.isnan(forward) else max(-lim.reverse, min(lim.forward, forward))
+        self._body.cmd = (ahead, _clamp(strafe, lim.strafe), _clamp(turn, lim.turn))
         self.commands += 1
 
     def head(self, pan: float, tilt: float = 0.0) -> None:

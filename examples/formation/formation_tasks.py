@@ -10,7 +10,7 @@ import math
 
 from bite import Reading, Taskwork
 
-COURSE_SPEED = 150.0  # mm/s: the leader's pace, leaving followers room to catch up (max 180)
+COURSE_SPEED = 150.0  # mm/s: the leader's pace, leaving followers room to catch up (an ERS-7 walks at most 160)
 SWEEP = 1.55  # rad: how far the head pans either side while searching
 
 
