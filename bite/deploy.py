@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import datetime
 import ipaddress
+import json
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -26,7 +27,15 @@ from .bus.keyexpr import Keys
 from .robots.aibo.protocol import PORTS
 from .spec import Team
 
-__all__ = ["MAX_MESSAGE_SIZE", "ZENOH_VERSION", "client_config", "compose", "make_certs", "router_config"]
+__all__ = [
+    "MAX_MESSAGE_SIZE",
+    "ZENOH_VERSION",
+    "client_config",
+    "compose",
+    "make_certs",
+    "router_config",
+    "write_lab_configs",
+]
 
 ZENOH_VERSION = "1.10.2"  # the eclipse/zenoh image matching the Python package
 MAX_MESSAGE_SIZE = 131072  # bytes; bite's own cap is 64 KiB of payload
@@ -330,3 +339,27 @@ def compose(team: Team, spec_in_image: str, *, stride: int = 100, speed: float =
             "depends_on": {"zenohd": {"condition": "service_started"}, "aibo-sim": {"condition": "service_healthy"}},
         }
     return {"services": services}
+
+
+def write_lab_configs(
+    team: Team,
+    folder: Path,
+    certs: str,
+    listen: str,
+    connect: str,
+    *,
+    mesh: Sequence[str] = (),
+    name: str = "router",
+    trunk: Sequence[str] = (),
+) -> Path:
+    """Write the secured router config (``router.json5``, or ``NAME.json5``), one client config
+    per robot (``agent-<robot>.json5``) and the operator's (``operator.json5``: the router lets it
+    subscribe, never publish) into ``folder``; returns the router's file. ``OSError`` if it cannot."""
+    folder.mkdir(parents=True, exist_ok=True)
+    router_file = folder / ("router.json5" if name == "router" else f"{name}.json5")
+    config = router_config(team, certs, [listen], list(mesh), name=name, trunk=list(trunk))
+    router_file.write_text(json.dumps(config, indent=2) + "\n")
+    for who in (*team.robots, "operator"):
+        file = folder / (f"agent-{who}.json5" if who != "operator" else "operator.json5")
+        file.write_text(json.dumps(client_config(who, certs, [connect]), indent=2) + "\n")
+    return router_file

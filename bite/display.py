@@ -11,9 +11,10 @@ from rich.live import Live
 from rich.table import Table
 
 from .bus import RobotState
+from .spec import Team
 from .team import TeamReport
 
-__all__ = ["TeamDisplay", "summary"]
+__all__ = ["TeamDisplay", "describe_team", "summary"]
 
 
 class TeamDisplay:
@@ -134,4 +135,26 @@ def summary(report: TeamReport, *, debug: bool = False) -> str:
             lines.append(f"robot {r.robot}: {r.status}: {r.error}")
             if debug and r.traceback:
                 lines.append(r.traceback.rstrip())
+    return "\n".join(lines)
+
+
+def describe_team(team: Team) -> str:
+    """What ``bite check`` prints of a spec that passed: mission, robots, subteams, behaviors,
+    facts, configurations, and every point with its protocol."""
+    s, g = team.spec, team.graph
+    atomic = sum(1 for b in g.behaviors.values() if b.atomic)
+    composite = len(g.behaviors) - atomic
+    subteams = ", ".join(f"{k} {{{', '.join(v)}}}" for k, v in s.subteams.items()) or "(whole team and singletons)"
+    lines = [
+        f"  mission     {s.mission}",
+        f"  robots      {', '.join(team.robots)}",
+        f"  subteams    {subteams}",
+        f"  behaviors   {len(g.behaviors)} ({atomic} atomic, {composite} with children), start: {g.start}",
+        f"  facts       {', '.join(s.facts) or '-'}",
+        f"  configuration {team.configuration or '(as written)'}; available: {', '.join(s.configurations) or '-'}",
+        "  points",
+    ]
+    for b, p in g.points():
+        label = f" [{p.label}]" if p.label else ""
+        lines.append(f"    {b.name:<14} {p.kind:<9} {p.protocol}{label}")
     return "\n".join(lines)

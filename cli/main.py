@@ -14,7 +14,7 @@ from typing import Annotated, Any
 import typer
 
 from bite.bus import Router, free_port
-from bite.display import TeamDisplay, summary
+from bite.display import TeamDisplay, describe_team, summary
 from bite.errors import BiteError, BusSetupError, ConfigError, MonitorError
 from bite.logs import configure_logging
 from bite.outputs import file_problem, write_run_outputs, write_stopped_outputs
@@ -70,22 +70,8 @@ ConfigOpt = Annotated[
 def check(spec: SpecArg, config: ConfigOpt = None) -> None:
     """Validate a team spec: list every problem (exit 2), or summarize it (exit 0)."""
     team = team_or_exit(spec, config)
-    s = team.spec
-    g = team.graph
-    atomic = sum(1 for b in g.behaviors.values() if b.atomic)
     print(f"{spec}: ok")
-    print(f"  mission     {s.mission}")
-    print(f"  robots      {', '.join(team.robots)}")
-    subteams = ", ".join(f"{k} {{{', '.join(v)}}}" for k, v in s.subteams.items()) or "(whole team and singletons)"
-    print(f"  subteams    {subteams}")
-    composite = len(g.behaviors) - atomic
-    print(f"  behaviors   {len(g.behaviors)} ({atomic} atomic, {composite} with children), start: {g.start}")
-    print(f"  facts       {', '.join(s.facts) or '-'}")
-    print(f"  configuration {team.configuration or '(as written)'}; available: {', '.join(s.configurations) or '-'}")
-    print("  points")
-    for b, p in g.points():
-        label = f" [{p.label}]" if p.label else ""
-        print(f"    {b.name:<14} {p.kind:<9} {p.protocol}{label}")
+    print(describe_team(team))
     for w in team.warnings():
         print(f"warning: {w}", file=sys.stderr)
 
@@ -792,20 +778,16 @@ def deploy_lab_config(
     trunk: Annotated[str, Opt("--trunk", help="Certificate names of meshed routers, comma separated.")] = "",
 ) -> None:
     """Write a secured router config for the spec's robots and a matching client config per robot."""
-    from bite.deploy import client_config, router_config
+    from bite.deploy import write_lab_configs
+    from bite.outputs import folder_problem
 
     team = team_or_exit(spec, None)
-    folder = Path(out)
-    folder.mkdir(parents=True, exist_ok=True)
-    peers = [m for m in mesh.split(",") if m]
-    router_file = folder / ("router.json5" if name == "router" else f"{name}.json5")
-    others = [t for t in trunk.split(",") if t]
-    config = router_config(team, certs, [listen], peers, name=name, trunk=others)
-    router_file.write_text(json.dumps(config, indent=2) + "\n")
-    for r in team.robots:
-        (folder / f"agent-{r}.json5").write_text(json.dumps(client_config(r, certs, [connect]), indent=2) + "\n")
-    # the operator's (bite monitor --zenoh-config): the router lets it subscribe, never publish
-    (folder / "operator.json5").write_text(json.dumps(client_config("operator", certs, [connect]), indent=2) + "\n")
+    problem = folder_problem(out, "--out")
+    if problem:
+        print(f"error: {problem}", file=sys.stderr)
+        raise typer.Exit(EXIT_BAD_INPUT)
+    peers, others = [m for m in mesh.split(",") if m], [t for t in trunk.split(",") if t]
+    router_file = write_lab_configs(team, Path(out), certs, listen, connect, mesh=peers, name=name, trunk=others)
     print(
         f"wrote {router_file}, {len(team.robots)} agent configs and operator.json5; "
         f"check with: bite deploy check {router_file}"
