@@ -41,8 +41,14 @@ from .common import (
 
 Opt = typer.Option
 
+ABOUT = (
+    "bite: a robot team runs a team task written as data, while bite does the coordination.\n\n"
+    "To start: bite example formation my-team copies a shipped example (spec and taskwork) into"
+    " my-team/; bite run formation runs it where it was installed."
+)
+
 app = typer.Typer(
-    help="bite: a robot team runs a team task written as data, while bite does the coordination.",
+    help=ABOUT,
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
@@ -52,7 +58,11 @@ app = typer.Typer(
 
 @app.callback()
 def _bite(version: VersionOpt = False) -> None:
-    """bite: a robot team runs a team task written as data, while bite does the coordination."""
+    """bite: a robot team runs a team task written as data, while bite does the coordination.
+
+    To start: bite example formation my-team copies a shipped example (spec and taskwork) into
+    my-team/; bite run formation runs it where it was installed.
+    """
 
 
 SpecArg = Annotated[
