@@ -76,6 +76,7 @@ async def _informs(processes: bool, inform: str) -> tuple[TeamReport, int]:
     return report, report.kinds().get("inform", 0)
 
 
+@pytest.mark.slow
 async def test_an_option_reaches_agents_alike_in_process_and_as_processes() -> None:
     """inform=broadcast (once lost on the --processes path) reaches every agent on both paths."""
     _, focused = await _informs(False, "focused")

@@ -281,6 +281,7 @@ async def test_the_witness_sees_what_the_acl_lets_through_and_nothing_it_denies(
 # -- a real run ------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_bite_chaos_quick_runs_real_processes_and_prints_the_table(tmp_path: Path) -> None:
     """`bite chaos --quick` runs kill, pause and forge against real agents and prints every invariant's row."""
@@ -298,6 +299,7 @@ def test_bite_chaos_quick_runs_real_processes_and_prints_the_table(tmp_path: Pat
     assert (out / "table.txt").read_text().startswith("fault")
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(120)
 def test_bite_chaos_lab_forge_changes_nothing_and_every_forgery_is_denied(tmp_path: Path) -> None:
     """`bite chaos --lab --faults forge`: mallory and an insider forge, the ACL denies all, the team ends done."""
