@@ -7,9 +7,10 @@
 FROM python:3.11-slim AS build
 RUN python -m venv /opt/bite
 WORKDIR /src
-COPY pyproject.toml README.md ./
+COPY pyproject.toml setup.py README.md ./
 COPY bite ./bite
 COPY cli ./cli
+COPY examples ./examples
 RUN /opt/bite/bin/pip install --no-cache-dir --disable-pip-version-check . \
  && /opt/bite/bin/pip uninstall --yes pip setuptools
 
