@@ -391,3 +391,19 @@ def test_the_replay_command_of_a_failing_run_is_the_same_run() -> None:
     )
     assert (p["driver"], p["speed"], p["link"], p["cap"], p["grace"]) == ("aibo", 8.0, "lossy", 40.0, 1.0)
     assert p["out"] == "out/replay"
+
+
+def test_the_headers_docs_reliability_shows_are_the_ones_bite_chaos_prints() -> None:
+    """docs/reliability.md shows the table, the figures and the plain-router forged-message headers
+    as ChaosResult prints them today (a doc that drifted once: 'denied by router' on a plain router)."""
+    from bite.chaos import ChaosResult, FaultPlan, RunResult
+
+    from conftest import ROOT
+
+    doc = (ROOT / "docs" / "reliability.md").read_text()
+    forged = RunResult(FaultPlan("forge", 0, 1.0), [], 1.0, "a:done", sent={"s:x": 1}, denied={"s:x": 0})
+    text = ChaosResult([forged]).table() + "\n" + ChaosResult([forged]).figures()
+    headers = [line for line in text.splitlines() if line.startswith("fault ")]
+    assert len(headers) == 3 and "never arrived" in headers[2]
+    for header in headers:
+        assert header.rstrip() in doc, header

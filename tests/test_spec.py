@@ -365,3 +365,15 @@ def test_children_that_can_never_be_staffed_are_warned_about(write_spec: Write) 
     )
     (w,) = load_team(path).warnings()
     assert "behaviors.s.children: 3 children for 2 robots: z can never be staffed" in w
+
+
+def test_docs_spec_describes_every_field_of_a_fact_and_of_settings() -> None:
+    """docs/spec.md names each field a fact or the settings may have (report: was once missing)."""
+    from bite.spec.model import FactSpec, Settings
+
+    from conftest import ROOT
+
+    doc = (ROOT / "docs" / "spec.md").read_text()
+    for struct in (FactSpec, Settings):
+        for name in struct.__struct_fields__:
+            assert f"`{name}" in doc, f"{struct.__name__}.{name}"
