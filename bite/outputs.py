@@ -7,7 +7,10 @@ appending (so nothing in it changes) or created and removed again; a folder is m
 parents) and a scratch file is created in it. Permissions, read-only mounts and ``/proc`` are
 all caught that way, where reading mode bits would pass them.
 
-Errors: none raised; each check returns the reason as text (None when the path is fine).
+Errors: the checks raise nothing (each returns the reason as text, None when the path is fine);
+:func:`write_json` raises :class:`~bite.errors.OutputError`; :func:`write_run_outputs` and
+:func:`write_stopped_outputs` return each output's fate (:class:`Written`), one that failed never
+stopping the others.
 """
 
 from __future__ import annotations
