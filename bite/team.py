@@ -137,6 +137,7 @@ async def run_team(
     on_router: Callable[[tuple[str, ...]], Awaitable[None]] | None = None,
     recorder: FactSink | None = None,
     connect: Mapping[str, tuple[str, ...]] | None = None,
+    on_world: Callable[[KinematicWorld], None] | None = None,
 ) -> TeamReport:
     """Run every robot of ``team`` to the end of its mission; cancellation stops them all.
 
@@ -148,6 +149,9 @@ async def run_team(
     robot starts (attach a recorder or a monitor there, so it misses nothing); ``recorder`` also
     gets the facts in-process agents' taskwork sets; ``connect`` gives a robot other endpoints
     than the router's (a link proxy in front of it, as ``bite experiment --link`` does).
+    ``on_world`` gets the simulated world the report will hold, before any robot starts, so a run
+    that is cancelled can still be drawn (not called when no world is kept: processes that each
+    simulate their own).
     """
     template = template or team_config(team)
     speed = template.speed
@@ -217,12 +221,14 @@ async def run_team(
                         configs[r] = msgspec.structs.replace(configs[r], driver=simulated)
                 kinematic = [r for r in team.robots if choices[r].kind == "kinematic"]
                 world = KinematicWorld(speed=speed)
+                if kinematic and not processes:
+                    services.append(world.run)
+                    worlds.append(world)
+                if on_world is not None and worlds:  # the world the report will hold
+                    on_world(worlds[0])
                 if processes:
                     reports = await _run_processes(team, configs, services)
                 else:
-                    if kinematic:
-                        services.append(world.run)
-                        worlds.append(world)
                     reports = await _run_in_process(team, configs, world, recorder, services)
         finally:
             await monitor.close()

@@ -281,6 +281,7 @@ async def test_the_witness_sees_what_the_acl_lets_through_and_nothing_it_denies(
 # -- a real run ------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_bite_chaos_quick_runs_real_processes_and_prints_the_table(tmp_path: Path) -> None:
     """`bite chaos --quick` runs kill, pause and forge against real agents and prints every invariant's row."""
@@ -298,6 +299,7 @@ def test_bite_chaos_quick_runs_real_processes_and_prints_the_table(tmp_path: Pat
     assert (out / "table.txt").read_text().startswith("fault")
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(120)
 def test_bite_chaos_lab_forge_changes_nothing_and_every_forgery_is_denied(tmp_path: Path) -> None:
     """`bite chaos --lab --faults forge`: mallory and an insider forge, the ACL denies all, the team ends done."""
@@ -371,7 +373,8 @@ def test_the_replay_command_of_a_failing_run_is_the_same_run() -> None:
     shapes a run (a replay at the default speed could pass where the run failed)."""
     import typer
 
-    from bite_cli.main import app, replay_command
+    from bite.chaos import replay_command
+    from bite_cli.main import app
 
     shape = {"driver": "aibo", "speed": 8.0, "link": "lossy", "cap": 40.0, "grace": 1.0}
     line = replay_command("s.yaml", "7", True, "partition", 10, shape, Path("out/replay"))
@@ -388,3 +391,19 @@ def test_the_replay_command_of_a_failing_run_is_the_same_run() -> None:
     )
     assert (p["driver"], p["speed"], p["link"], p["cap"], p["grace"]) == ("aibo", 8.0, "lossy", 40.0, 1.0)
     assert p["out"] == "out/replay"
+
+
+def test_the_headers_docs_reliability_shows_are_the_ones_bite_chaos_prints() -> None:
+    """docs/reliability.md shows the table, the figures and the plain-router forged-message headers
+    as ChaosResult prints them today (a doc that drifted once: 'denied by router' on a plain router)."""
+    from bite.chaos import ChaosResult, FaultPlan, RunResult
+
+    from conftest import ROOT
+
+    doc = (ROOT / "docs" / "reliability.md").read_text()
+    forged = RunResult(FaultPlan("forge", 0, 1.0), [], 1.0, "a:done", sent={"s:x": 1}, denied={"s:x": 0})
+    text = ChaosResult([forged]).table() + "\n" + ChaosResult([forged]).figures()
+    headers = [line for line in text.splitlines() if line.startswith("fault ")]
+    assert len(headers) == 3 and "never arrived" in headers[2]
+    for header in headers:
+        assert header.rstrip() in doc, header
