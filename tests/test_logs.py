@@ -24,8 +24,11 @@ class _Bus:
     def publish_decision(self, record: DecisionRecord) -> None:
         self.records.append(record)
 
-    def publish_state(self, state: RobotState, *, final: bool = False) -> None:
+    def publish_state(self, state: RobotState, *, final: bool = False, wide: bool = False) -> None:
         pass
+
+    def scope(self, subteams: object, *, home: str | None = None) -> None:
+        pass  # which subteams it subscribes to: not what these tests look at
 
 
 async def _decide_once() -> tuple[list[str], int]:

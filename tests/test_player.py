@@ -372,13 +372,13 @@ async def test_player_killed_mid_mission_the_team_learns_the_robots_are_lost(
     and the agents end failed, naming the robot and the server that went away."""
     from test_team import start_router, stop
 
-    from bite.bus import Bus, BusConfig
+    from bite.bus import Bus, BusConfig, BusEvents
 
     router, endpoint = await start_router()
-    monitor = Bus("formation", "monitor", BusConfig(connect=(endpoint,)))
     walking = asyncio.Event()
+    events = BusEvents(state=lambda s: walking.set() if "walk_t" in s.stack else None)
+    monitor = Bus("formation", "monitor", BusConfig(connect=(endpoint,)), events=events)
     await monitor.start(monitor_states=True, token=False)
-    monitor.on_state = lambda s: walking.set() if "walk_t" in s.stack else None
     agents = {}
     try:
         for r in "abc":
