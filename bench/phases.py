@@ -31,6 +31,7 @@ from typing import Any
 from bite.bus.bridge import Relay
 from bite.bus.bus import Bus
 from bite.bus.channel import BusChannel
+from bite.bus.publishers import Publishers
 from bite.kernel import control
 from bite.kernel.control import Control
 from bite.telemetry import Telemetry
@@ -40,7 +41,7 @@ __all__ = ["PHASES", "Phases"]
 # phase -> the functions it is made of (a class's or a module's; plain functions only: a coroutine
 # function's wrapper would time the making of the coroutine, not its run)
 PHASES: dict[str, tuple[tuple[Any, str], ...]] = {
-    "put": ((Bus, "_put"),),  # zenoh's put (or the skip of an unheard one), from the loop
+    "put": ((Publishers, "put"),),  # zenoh's put (or the skip of an unheard one), from the loop
     "receive": ((Relay, "_flush"),),  # what zenoh's thread handed over: parse, decode, deliver
     "channel": ((Bus, "open"), (BusChannel, "expect"), (BusChannel, "close")),
     "encode": ((Bus, "publish"),),  # the codec, the resend log, the counters (put apart)
