@@ -85,6 +85,7 @@ class Telemetry(Observer):
         self.health_file = health_file
         self.reported = reported
         self._frames: tuple[Frame, ...] = ()  # the task's stack as last observed (names made when read)
+        self._subteams: tuple[str, ...] = ()  # the stack's subteams the bus was last told of
         self.interaction = ""
         self.running = False  # publish on stack changes only once the mission runs
         self.spent = {"decide": 0.0, "allocate": 0.0, "terminate": 0.0}
@@ -110,9 +111,15 @@ class Telemetry(Observer):
         if run.depth == 0:
             self._frames = frames  # a stack changes several times per decision; a state goes at most every 0.5 s
             # subscriptions follow membership: the subteams of the stack; the state goes to the
-            # innermost one with teammates in it (a singleton's state would reach no one)
-            home = next((f.subteam for f in reversed(frames) if len(f.members) > 1), WHOLE_TEAM) if frames else None
-            self.bus.scope([f.subteam for f in frames], home=home)
+            # innermost one with teammates in it (a singleton's state would reach no one). Told
+            # only when they change (most pushes and pops stay in one subteam), never for the
+            # empty stack a mission ends with (the team stays subscribed, the final state goes to all)
+            if frames:
+                subteams = tuple([f.subteam for f in frames])
+                if subteams != self._subteams:
+                    self._subteams = subteams
+                    home = next((f.subteam for f in reversed(frames) if len(f.members) > 1), WHOLE_TEAM)
+                    self.bus.scope(subteams, home=home)
             if self.running and self._flush is None:
                 self.changed()
 

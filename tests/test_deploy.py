@@ -213,6 +213,27 @@ def test_an_inbox_reaches_its_robot_alone(secured: str, raw: Raw) -> None:
     assert f"bite/{M}/team/team/to/a/x~decide~1/s1.ballot/c" not in got_a
 
 
+def test_a_new_member_asks_its_subteam_and_hears_answers_under_the_answerers_own_keys(secured: str, raw: Raw) -> None:
+    """Rules ask-team and <robot>-answers: b's question on a subteam reaches a's queryable and a's
+    answer under its own key comes back; an answer a makes under c's key does not."""
+    a, b = raw.client(secured, "a"), raw.client(secured, "b")
+    mine, forged = f"bite/{M}/team/a+b/x~decide~1/sf8.vote/a", f"bite/{M}/team/a+b/x~decide~1/sf8.vote/c"
+
+    def answer(query: zenoh.Query) -> None:
+        query.reply(forged, b"forged")
+        query.reply(mine, b"mine")
+        query.drop()  # type: ignore[no-untyped-call]
+
+    raw.subs.append(a.declare_queryable(f"bite/{M}/team/a+b/**", answer, complete=False))
+    got: list[str] = []
+    deadline = time.monotonic() + 5.0
+    while mine not in got:  # the queryable's declaration may still be on its way to the router
+        assert time.monotonic() < deadline, f"no answer came (got {got})"
+        replies = b.get(f"bite/{M}/team/a+b/**?from=b", consolidation=zenoh.ConsolidationMode.NONE, timeout=1.0)
+        got += [str(r.ok.key_expr) for r in replies if r.ok is not None]
+    assert forged not in got  # the forged answer, made before the good one, was dropped at the router
+
+
 def test_default_deny_for_a_certificate_no_policy_names(secured: str, raw: Raw) -> None:
     """A lab certificate that no subject names ("intruder") may connect but neither speaks nor hears."""
     a, b, intruder = raw.client(secured, "a"), raw.client(secured, "b"), raw.client(secured, "intruder")

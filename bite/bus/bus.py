@@ -109,6 +109,7 @@ class Bus:
         self._carrier: Carrier | None = None
         self._entities: list[Any] = []
         self._stack: tuple[str, ...] = ()  # the subteams of this robot's stack, as last told (scope)
+        self._stack_chunks = frozenset((TEAM,))  # their key chunks, and the team's
         self._scopes: frozenset[str] = frozenset()  # the subteams subscribed to now
         self._home: str | None = None  # the subteam this robot's state is published for (None: none yet)
         self._state_keys: dict[str | None, str] = {}  # subteam -> this robot's state key for it
@@ -257,12 +258,13 @@ class Bus:
         if stack == self._stack and where == self._home:
             return
         self._stack, self._home = stack, where
+        self._stack_chunks = frozenset(chunk(s) for s in (TEAM, *stack))
         self._apply_scope()
 
     def _apply_scope(self) -> None:
         if self._carrier is None:
             return
-        want = frozenset(chunk(s) for s in (TEAM, *self._stack, *(ch.subteam for ch in self._channels.values())))
+        want = self._stack_chunks.union(chunk(ch.subteam) for ch in self._channels.values())
         if want == self._scopes:
             return
         self._scopes = want
@@ -396,11 +398,8 @@ class Bus:
         self._closed_ids[instance] = None
         while len(self._closed_ids) > 16384:
             self._closed_ids.popitem(last=False)
-        if ch is not None and chunk(ch.subteam) not in self._stack_chunks():
+        if ch is not None and chunk(ch.subteam) not in self._stack_chunks:
             self._apply_scope()
-
-    def _stack_chunks(self) -> frozenset[str]:
-        return frozenset(chunk(s) for s in (TEAM, *self._stack))
 
     # -- receiving (on the loop, one call per batch) ------------------------------------------
 
