@@ -139,14 +139,24 @@ class Agent:
         finally:
             if t0 is not None:
                 self.telemetry.task_s = loop.time() - t0
-            splits = self.watch.split_list()
-            report.stats = msgspec.structs.replace(self.telemetry.stats(), splits=splits)
-            if splits and report.status == "done" and settings.on_split == "fail":
-                report.status = "failed"
-                report.error = f"split: members committed different results ({'; '.join(splits)})"
-                _log.error("mission_failed", error=report.error)
+            self._judge_splits(report)
             await self._shutdown(report)  # lingers for the final state, which the witness then has
         return report
+
+    def _judge_splits(self, report: AgentReport) -> bool:
+        """Put the splits seen so far into the report; True if one turns a "done" into "failed".
+
+        Asked again while the agent shuts down: a teammate's state that shows a split may arrive
+        just after this robot's mission ended, and a robot that saw a split must not end done.
+        """
+        splits = self.watch.split_list()
+        report.stats = msgspec.structs.replace(self.telemetry.stats(), splits=splits)
+        if splits and report.status == "done" and self.team.spec.settings.on_split == "fail":
+            report.status = "failed"
+            report.error = f"split: members committed different results ({'; '.join(splits)})"
+            _log.error("mission_failed", error=report.error)
+            return True
+        return False
 
     async def _join(self, within: float) -> None:
         """Wait until every robot of the spec is alive, saying whom it waits for."""
@@ -211,8 +221,12 @@ class Agent:
         except (TimeoutError, BiteError) as exc:
             _log.warning("driver_close_failed", error=str(exc))
         try:
+            self._judge_splits(report)  # a split seen while the robot stopped counts too
             self.telemetry.publish(report.status, error=report.error, stats=report.stats)
             await asyncio.sleep(LINGER)  # let the final state leave before the session closes
+            if self._judge_splits(report):  # seen during the linger: the final state said done
+                self.telemetry.publish(report.status, error=report.error, stats=report.stats)
+                await asyncio.sleep(LINGER)
         except BiteError:
             pass
         await self.close()

@@ -28,7 +28,15 @@ ways, and stops with :class:`~bite.errors.DroppedError`, whose message names thi
   a teammate publishes its state as soon as a robot it dropped comes back), as after a cut link
   that healed.
 
-A pause shorter than the lease is invisible to membership and changes nothing.
+A pause shorter than the lease is invisible to membership and changes nothing. A ride-through
+ends by forgetting the losses the outage caused, never what it told about this robot: a
+teammate's "dropped" that came during the outage stops it once the team is back.
+
+One membership view per mission: a teammate dropped (``reallocate`` or ``continue``) is excluded
+from the bus's membership for the rest of the mission (:meth:`~bite.bus.Membership.exclude`): its
+returning token never counts it alive again, for an allocation or any wait, and what it sends is
+ignored. A teammate's state that lists a robot this one has not dropped makes this one drop it
+too, by its own policy, so the survivors keep one view of who is in the team.
 
 Splits: every state message a teammate publishes carries its latest commits (decision instance ->
 result). Whenever this robot and a teammate have both committed an instance, the results are
@@ -73,6 +81,8 @@ _DUPLICATE = "\0duplicate"  # queued to wake the watch
 _DROPPED = "\0dropped"  # a teammate says it dropped this robot
 _CUT = "\0cut"  # the bus lost its router
 _STOPPED = "\0stopped"  # tokens vanished right after this robot's clock jumped past the lease
+_ADOPT = "\0adopt:"  # a teammate dropped another robot: "<_ADOPT><robot>\0<teammate>"
+_MARKERS = (_DUPLICATE, _DROPPED, _STOPPED)  # what a ride-through must not drain
 TICK = 1.0  # seconds between the clock's readings
 MAX_KEPT = 4096  # instances remembered for comparison
 FINAL = ("done", "failed", "stopped")
@@ -100,6 +110,7 @@ class TeamWatch:
         self.on_rejoin = on_rejoin  # a robot this one dropped came back (publish the state: it must learn)
         self.lease = lease
         self.dropped: set[str] = set()  # teammates given up on (lost before they were done)
+        self._adopting: set[str] = set()  # teammates' drops queued, not yet taken up
         self.dropped_by: str | None = None  # a teammate that says it dropped this robot
         self.stopped_s = 0.0  # the longest this robot's own clock jumped (stopped or starved)
         self._stopped_at = -1e9  # monotonic time it noticed that
@@ -149,7 +160,7 @@ class TeamWatch:
         """True when no teammate that has not finished is alive: this robot is the one cut off."""
         if self.bus.cut_off:
             return True
-        waiting = [r for r in self.team if r != self.robot and self.finished.get(r) != "done"]
+        waiting = [r for r in self.team if r != self.robot and r not in self.dropped and self.finished.get(r) != "done"]
         return len(waiting) > 1 and not (set(waiting) & self.bus.alive())
 
     def _was_stopped(self) -> bool:
@@ -197,9 +208,20 @@ class TeamWatch:
                 f"the router or this robot's link is down, or it was paused; while running {self.where()}"
             ) from None
         self.outages += 1
-        while not self._lost.empty():  # the losses the outage caused are over
-            self._lost.get_nowait()
+        # the losses the outage caused are over; what it told about this robot is not: a teammate
+        # that says it dropped this robot (its state often arrives before the ride-through ends),
+        # a stop past the lease, a duplicate claim, each marked once, must survive the drain
+        kept = [m for m in self._drain() if m in _MARKERS]
+        self._adopting.clear()  # drained: the next state that lists them queues them again
+        for m in dict.fromkeys(kept):
+            self._lost.put_nowait(m)
         _log.warning("team_reachable_again", stack=self.where())
+
+    def _drain(self) -> list[str]:
+        out = []
+        while not self._lost.empty():
+            out.append(self._lost.get_nowait())
+        return out
 
     def committed(self, instance: str, result: str) -> None:
         """This robot committed ``result`` for ``instance`` (a telemetry hook)."""
@@ -234,6 +256,12 @@ class TeamWatch:
             self.dropped_by = state.sender
             with contextlib.suppress(asyncio.QueueFull):
                 self._lost.put_nowait(_DROPPED)
+        if state.sender in self.team and state.sender not in self.dropped:
+            for other in state.dropped:
+                if other != self.robot and other in self.team and other not in self.dropped | self._adopting:
+                    with contextlib.suppress(asyncio.QueueFull):
+                        self._lost.put_nowait(f"{_ADOPT}{other}\0{state.sender}")
+                        self._adopting.add(other)
         if state.status in FINAL:
             self.finished[state.sender] = state.status if not state.error else f"{state.status}: {state.error}"
         commits = dict(state.recent)
@@ -277,6 +305,12 @@ class TeamWatch:
             self.check_duplicate()
             if robot in (_DROPPED, _STOPPED):
                 raise self._dropped_error()
+            if robot.startswith(_ADOPT):  # a teammate dropped it: so does this robot (one view)
+                robot, _, by = robot[len(_ADOPT) :].partition("\0")
+                self._adopting.discard(robot)
+                if robot not in self.dropped:
+                    self._lose(robot, f"robot {robot!r} was dropped by teammate {by!r}")
+                continue
             if robot == _CUT:
                 await asyncio.sleep(LOSS_GRACE)
                 if self._cut_off():
@@ -290,13 +324,21 @@ class TeamWatch:
                 await self._ride_through()
                 continue
             why = f"robot {robot!r} left ({ended})" if ended else f"robot {robot!r} was lost (liveliness)"
-            if self.policy == "reallocate" and self.on_lost is not None:
-                _log.warning("member_lost_reallocating", lost=robot, stack=self.where())
-                self.dropped.add(robot)
-                self.on_lost(robot)
-                continue
-            if self.policy in ("continue", "reallocate"):
-                _log.warning("member_lost", lost=robot, stack=self.where())
-                self.dropped.add(robot)
-                continue
+            self._lose(robot, why)
+
+    def _lose(self, robot: str, why: str) -> None:
+        """Drop ``robot`` for the rest of the mission as the policy says, or raise PeerLostError."""
+        if self.policy == "reallocate" and self.on_lost is not None:
+            _log.warning("member_lost_reallocating", lost=robot, stack=self.where())
+            self._drop(robot)
+            self.on_lost(robot)
+        elif self.policy in ("continue", "reallocate"):
+            _log.warning("member_lost", lost=robot, stack=self.where())
+            self._drop(robot)
+        else:
             raise PeerLostError(f"{why} while running {self.where()}")
+
+    def _drop(self, robot: str) -> None:
+        """``robot`` is out of this robot's view for the rest of the mission (its token may return)."""
+        self.dropped.add(robot)
+        self.bus.membership.exclude(robot)

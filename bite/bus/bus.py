@@ -77,6 +77,7 @@ class BusCounters:
     stale: int = 0  # facts of an inform that came late, under a newer value from the same sender
     errors: int = 0  # messages whose handling raised (counted, logged, skipped)
     unheard: int = 0  # puts skipped while no subscriber matched (decision records; still counted as sent)
+    from_dropped: int = 0  # team messages from a robot dropped for the mission (ignored)
     members_dropped: int = 0  # liveliness events the relay dropped (the loop lagged); membership asked anew
     by_tag: dict[str, int] = field(default_factory=dict)  # coordination messages sent, by type
     received_by_tag: dict[str, int] = field(default_factory=dict)  # decision messages decoded, by type
@@ -528,6 +529,7 @@ class Bus:
         if (
             ch is None
             or run.resent
+            or (self.membership.any_out() and any(self.membership.is_out(s) for _, s in pairs))
             or self.rounds.open
             or run.codec is not self.codec
             or len(ch._items) + len(msgs) > ch._capacity
@@ -549,7 +551,11 @@ class Bus:
 
     def _accept(self, parsed: TeamKey, msg: Message, key: str, payload: bytes, extra: bytes | None) -> None:
         """A decoded team message whose key checked out: to the world model (an inform), to its
-        channel, to pending (its channel not open yet), or counted late or duplicate."""
+        channel, to pending (its channel not open yet), or counted late or duplicate; one from a
+        robot the team dropped for the mission is counted and ignored."""
+        if self.membership.is_out(msg.sender):
+            self.counters.from_dropped += 1
+            return
         if isinstance(msg, Inform):
             if msg.sender == self.robot:
                 self.counters.spoofed += 1

@@ -17,7 +17,8 @@ Four invariants, checked offline over a :class:`~bite.chaos.history.History`:
   under a fault the team is meant to ride through (:data:`RIDE_THROUGH`: a pause shorter than
   the lease, delay, loss, a router outage shorter than ``settings.router_outage``, 10 s by
   default) every agent ends done; a member resumed after a pause longer than the lease does not
-  blame a teammate for its own absence.
+  blame a teammate for its own absence; a robot a teammate's state lists as dropped never ends
+  done (it must stop, naming itself).
 - **integrity**: no agent crashes (exit code 0, 1 or 2, no traceback, unless the nemesis killed
   it); under ``duplicate``, exactly one agent per robot id runs the mission and the other exits 2.
   Under ``forge`` and ``flood`` it depends on the mode (:func:`_forgery`):
@@ -207,6 +208,7 @@ def _termination(history: History, team: Team, lease_s: float, grace_s: float) -
                 out.append(
                     Violation("termination", f"{e.process} resumed after being dropped and blames: {e.error[:160]}")
                 )
+    out += _dropped_but_done(history)
     stranded = _stranded_allowed(history, team, lease_s, grace_s)
     for e in history.ends:
         if e.hung and stranded:
@@ -216,6 +218,20 @@ def _termination(history: History, team: Team, lease_s: float, grace_s: float) -
         elif e.process not in killed and e.status == "failed" and not e.error:
             out.append(Violation("termination", f"{e.process} failed without an error message"))
     return out
+
+
+def _dropped_but_done(history: History) -> list[Violation]:
+    """A robot a teammate dropped must stop (naming itself), never end done: it went on alone."""
+    dropped_by: dict[str, list[str]] = {}
+    for sender, state in sorted(history.finals.items()):
+        for robot in state.dropped:
+            if robot != sender:
+                dropped_by.setdefault(robot, []).append(sender)
+    return [
+        Violation("termination", f"{e.process} ended done though {', '.join(dropped_by[e.robot])} dropped it")
+        for e in history.ends
+        if e.robot in dropped_by and e.status == "done" and not e.process.endswith("#dup")
+    ]
 
 
 def _stranded_allowed(history: History, team: Team, lease_s: float, grace_s: float) -> bool:

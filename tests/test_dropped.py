@@ -1,0 +1,163 @@
+"""A robot dropped stays dropped: the ride-through keeps what it learnt, membership keeps it out."""
+
+from __future__ import annotations
+
+import asyncio
+from pathlib import Path
+
+import pytest
+
+from bite.bus import RobotState
+from bite.bus.membership import Membership
+from bite.errors import DroppedError
+from bite.spec import load_team
+from bite.teamwatch import TeamWatch
+
+
+class _Bus:
+    """The two things a team watch asks a bus (the fast tier; tests/test_faults.py runs real ones)."""
+
+    def __init__(self, robots: set[str]) -> None:
+        self.membership = Membership()
+        for r in robots:
+            self.membership.update(r, True)
+        self.cut_off = False
+
+    def alive(self) -> frozenset[str]:
+        return self.membership.alive()
+
+
+class _Joined(asyncio.Event):
+    """The watch's "a teammate is back" event, telling the test when the ride-through waits on it."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.waiting = asyncio.Event()
+
+    async def wait(self) -> bool:
+        self.waiting.set()
+        return await super().wait()
+
+
+async def test_a_drop_told_during_the_outage_survives_the_ride_through() -> None:
+    """A teammate's "dropped" state arriving while this robot rides an outage through stops it after."""
+    bus = _Bus({"a", "b", "c"})
+    w = TeamWatch("c", ["a", "b", "c"], bus, policy="reallocate")  # type: ignore[arg-type]
+    w._joined = joined = _Joined()
+    bus.cut_off = True
+    w.cut(True)  # the router is lost: the watch rides the outage through
+    task = asyncio.create_task(w.run())
+    await asyncio.wait_for(joined.waiting.wait(), 5)
+    w.on_state(RobotState(sender="a", status="running", dropped=["c"]))  # told during the outage
+    bus.cut_off = False
+    w.cut(False)  # the router is back, the ride-through ends
+    with pytest.raises(DroppedError, match=r"robot 'c' \(this one\) was dropped by its team: teammate 'a'"):
+        await asyncio.wait_for(task, 3)
+
+
+def test_a_teammates_drop_is_taken_up_by_this_robots_own_policy() -> None:
+    """A state listing a teammate as dropped makes this robot drop it too (one view for the team)."""
+    bus = _Bus({"a", "b", "c"})
+    lost: list[str] = []
+    w = TeamWatch("a", ["a", "b", "c"], bus, policy="reallocate", on_lost=lost.append)  # type: ignore[arg-type]
+
+    async def take() -> None:
+        w.on_state(RobotState(sender="zz", status="running", dropped=["b"]))  # not a teammate: ignored
+        w.on_state(RobotState(sender="c", status="running", dropped=["b"]))
+        w.on_state(RobotState(sender="c", status="running", dropped=["b"]))  # queued once
+        assert w._lost.qsize() == 1
+        task = asyncio.create_task(w.run())
+        while not w._lost.empty():  # noqa: ASYNC110 -- the watch's own queue, bounded by the timeout below
+            await asyncio.sleep(0)
+        await asyncio.sleep(0)
+        task.cancel()
+
+    asyncio.run(asyncio.wait_for(take(), 5))
+    assert lost == ["b"] and w.dropped == {"b"}
+    assert "b" not in bus.alive() and bus.membership.is_out("b")
+
+
+async def test_a_dropped_robot_stays_out_when_its_token_returns(router: tuple[str, ...]) -> None:
+    """Real zenoh: once a's watch dropped b, b's returning token never counts it alive again, its
+    messages are ignored, and a tells it (its state) that it was dropped."""
+    from bite.bus import Bus, BusConfig, Inform
+
+    from aibo_helpers import until
+
+    cfg = BusConfig(connect=router)
+    lost: list[str] = []
+    rejoined: list[str] = []
+    heard: list[Inform] = []
+    async with Bus("m", "a", cfg) as a:
+        w = TeamWatch("a", ["a", "b"], a, policy="reallocate", on_lost=lost.append, on_rejoin=rejoined.append)
+        a.membership.subscribe(w.on_member)
+        a.on_inform = lambda team, m: heard.append(m)
+        b = Bus("m", "b", cfg)
+        await b.start()
+        assert await a.membership.wait_for({"b"}, 5) == frozenset()
+        watching = asyncio.create_task(w.run())
+        try:
+            await b.close()  # b is lost: after the grace a drops it
+            await until(lambda: lost == ["b"], within=5)
+            async with Bus("m", "b", cfg) as b2:  # b's token is back (a robot resumed after a long stop)
+                await until(lambda: rejoined == ["b"], within=5)
+                assert "b" not in a.alive() and await a.membership.wait_for({"b"}, 0.3) == {"b"}
+                b2.inform("team", Inform(sender="b", facts={"progress": 1}, behavior="x", reason="until"))
+                await until(lambda: a.counters.from_dropped >= 1, within=5)
+        finally:
+            watching.cancel()
+    assert heard == [] and w.dropped == {"b"}
+
+
+LONE = """\
+mission: lone
+robots: [{id: a}]
+start: s
+behaviors:
+  s: {team: true, taskwork: "lone_tasks:Done", next: [x, y], decide: SF1}
+  x: {taskwork: "lone_tasks:Done"}
+  y: {taskwork: "lone_tasks:Done"}
+"""
+
+
+async def test_a_split_seen_just_after_the_mission_ended_fails_the_robot(
+    tmp_path: Path, router: tuple[str, ...]
+) -> None:
+    """A teammate's state showing a split that arrives while the agent shuts down still fails it."""
+    from bite.assembly import open_agent
+    from bite.team import team_config
+
+    (tmp_path / "lone.yaml").write_text(LONE)
+    (tmp_path / "lone_tasks.py").write_text(
+        "from bite import Taskwork\n\n\nclass Done(Taskwork):\n    async def run(self):\n        return\n"
+    )
+    team = load_team(tmp_path / "lone.yaml")
+    cfg = team_config(team, driver={"kind": "kinematic"}, speed=10, bus={"connect": list(router)})
+    async with open_agent(cfg, team) as agent:
+        close = agent.driver.close
+
+        async def close_and_hear() -> None:  # the split arrives right after mission_done
+            agent.watch.on_state(RobotState(sender="z", status="running", recent={"s~decide~1": "y"}))
+            await close()
+
+        agent.driver.close = close_and_hear  # type: ignore[method-assign]
+        report = await asyncio.wait_for(agent.run(), 30)
+    assert report.status == "failed" and "s~decide~1: a=x, z=y" in report.error, report
+
+
+def test_the_checker_flags_a_dropped_robot_that_ended_done() -> None:
+    """bite chaos: a robot a teammate's final state lists as dropped must not end done."""
+    from bite.chaos import History, check
+    from bite.chaos.history import AgentEnd
+
+    from conftest import FORMATION
+
+    team = load_team(FORMATION)
+    h = History("partition", 2, ["a", "b", "c"])
+    for r in "abc":
+        h.ends.append(AgentEnd(robot=r, process=r, exit_code=0, status="done"))
+    h.finals = {r: RobotState(sender=r, status="done", dropped=["c"] if r != "c" else []) for r in "abc"}
+    found = [v.detail for v in check(h, team, 2.0) if v.invariant == "termination"]
+    assert found == ["c ended done though a, b dropped it"]
+    h.ends[2] = AgentEnd(robot="c", process="c", exit_code=1, status="failed", error="robot 'c' (this one) was dropped")
+    assert check(h, team, 2.0) == []
