@@ -1,5 +1,11 @@
 """Logging setup: structlog, JSON when not on a terminal, context bound through contextvars.
 
+Repeated warnings are rate-limited (:class:`RepeatLimit`): a flood of bad messages from the
+network must not turn into tens of thousands of log lines. Beyond ``BURST`` warnings of one kind
+(event name and the start of its ``reason``) within ``WINDOW`` seconds, the rest are dropped and
+counted; the next one of that kind after the window carries ``repeats_suppressed=N``, and at the
+end of the process every count still pending is logged as ``log_repeats_suppressed``.
+
 Module loggers (``structlog.get_logger`` at import) cache what they assemble on first use, so a
 call below the configured level costs a method lookup, not a fresh bound logger each time. What
 they cache never goes stale: their output resolves ``sys.stderr`` when it writes (a test harness
@@ -9,9 +15,11 @@ cache of bite's module loggers before the configuration changes.
 
 from __future__ import annotations
 
+import atexit
 import logging
 import sys
 import threading
+import time
 from collections.abc import MutableMapping
 from typing import Any
 
@@ -19,7 +27,11 @@ import structlog
 
 from .kernel import DECISION
 
-__all__ = ["LEVELS", "configure_logging", "reset_logging"]
+__all__ = ["BURST", "LEVELS", "WINDOW", "RepeatLimit", "configure_logging", "flush_repeats", "reset_logging"]
+
+BURST = 20  # warnings of one kind logged per window, before the rest are counted instead
+WINDOW = 10.0  # seconds
+_KINDS = 1024  # kinds tracked at once (bounded: reasons can name senders)
 
 _write_lock = threading.Lock()
 
@@ -30,6 +42,66 @@ def _decision(logger: Any, method: str, event: MutableMapping[str, Any]) -> Muta
     if decision:
         event.setdefault("decision", decision)
     return event
+
+
+class RepeatLimit:
+    """A structlog processor: at most ``burst`` warnings of one kind per ``window`` seconds.
+
+    A kind is the event name and the first 24 characters of its ``reason`` (or ``why``), so a
+    refused oversized payload and a refused malformed one are counted apart. What it drops it
+    counts; :meth:`pending` gives those counts not yet logged.
+    """
+
+    def __init__(self, burst: int = BURST, window: float = WINDOW, clock: Any = time.monotonic) -> None:
+        self.burst = burst
+        self.window = window
+        self._clock = clock
+        self._lock = threading.Lock()
+        self._kinds: dict[tuple[str, str], list[Any]] = {}  # kind -> [window start, seen, suppressed, reason]
+
+    def __call__(self, logger: Any, method: str, event: MutableMapping[str, Any]) -> MutableMapping[str, Any]:
+        if method not in ("warning", "warn"):
+            return event
+        reason = str(event.get("reason", event.get("why", "")))
+        kind = (str(event.get("event", "")), reason[:24])
+        now = self._clock()
+        with self._lock:
+            k = self._kinds.get(kind)
+            if k is None or now - k[0] >= self.window:
+                if k is not None and k[2]:
+                    event["repeats_suppressed"] = k[2]  # of this kind, in the window just over
+                self._kinds[kind] = [now, 1, 0, reason]
+                while len(self._kinds) > _KINDS:
+                    del self._kinds[next(iter(self._kinds))]
+                return event
+            k[1] += 1
+            if k[1] <= self.burst:
+                return event
+            k[2] += 1
+        raise structlog.DropEvent
+
+    def clear(self) -> None:
+        """Forget every kind and count (a new logging configuration)."""
+        with self._lock:
+            self._kinds.clear()
+
+    def pending(self) -> list[tuple[str, str, int]]:
+        """(event, reason, count) of the warnings dropped and not yet summed up in the log; clears them."""
+        with self._lock:
+            out = [(kind[0], k[3], k[2]) for kind, k in self._kinds.items() if k[2]]
+            for k in self._kinds.values():
+                k[2] = 0
+        return out
+
+
+_REPEATS = RepeatLimit()
+
+
+def flush_repeats() -> None:
+    """Log how many warnings of each kind were dropped and not yet summed up (at the process's end)."""
+    log = structlog.get_logger("bite.logs")
+    for name, reason, n in _REPEATS.pending():
+        log.warning("log_repeats_suppressed", repeated=name, reason=reason, count=n)
 
 
 class _Stderr:
@@ -87,12 +159,14 @@ def configure_logging(level: str = "warning", *, json: bool | None = None) -> No
         structlog.contextvars.merge_contextvars,
         _decision,
         structlog.processors.add_log_level,
+        _REPEATS,
         structlog.processors.TimeStamper(fmt="iso", utc=True),
     ]
     renderer: structlog.typing.Processor = (
         structlog.processors.JSONRenderer() if as_json else structlog.dev.ConsoleRenderer(colors=False)
     )
     _uncache()
+    _REPEATS.clear()
     LEVELS.info = lvl <= logging.INFO
     structlog.configure(
         processors=[*processors, structlog.processors.format_exc_info, renderer],
@@ -101,10 +175,13 @@ def configure_logging(level: str = "warning", *, json: bool | None = None) -> No
         cache_logger_on_first_use=True,
     )
     logging.basicConfig(level=lvl, stream=sys.stderr, format="%(levelname)s %(name)s: %(message)s")
+    atexit.unregister(flush_repeats)
+    atexit.register(flush_repeats)
 
 
 def reset_logging() -> None:
     """Back to structlog's defaults, with no module logger holding the configuration it cached."""
     _uncache()
+    _REPEATS.clear()
     LEVELS.info = True
     structlog.reset_defaults()

@@ -161,3 +161,24 @@ def test_the_checker_flags_a_dropped_robot_that_ended_done() -> None:
     assert found == ["c ended done though a, b dropped it"]
     h.ends[2] = AgentEnd(robot="c", process="c", exit_code=1, status="failed", error="robot 'c' (this one) was dropped")
     assert check(h, team, 2.0) == []
+
+
+@pytest.mark.slow
+async def test_a_robot_cut_off_past_the_lease_stops_naming_itself_and_the_rest_finish(tmp_path: Path) -> None:
+    """Processes through link proxies: c's link blackholed for 3 leases; a and b drop it and finish,
+    c learns it was dropped once back (not during its ride-through only) and stops; the run is clean."""
+    from bite.chaos import run_once
+    from bite.chaos.nemesis import FaultPlan
+    from bite.team import team_config
+
+    from conftest import FORMATION
+
+    team = load_team(FORMATION)
+    template = team_config(team, driver={"kind": "kinematic"}, speed=5, log_level="warning")
+    p = FaultPlan("partition", 0, 1.5, 6.0, ("c",))
+    r = await run_once(team, template, p, tmp_path / "run", cap_s=60)
+    ends = {e.split(":")[0]: e.split(":")[1] for e in r.outcome.split()}
+    assert ends == {"a": "done(0)", "b": "done(0)", "c": "failed(1)"}, r.outcome
+    errors = (tmp_path / "run" / "c.report.json").read_text()
+    assert "robot 'c' (this one) was dropped by its team" in errors
+    assert r.violations == []

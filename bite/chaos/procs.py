@@ -49,14 +49,24 @@ class RouterProcess:
 
 
 def rejections(log: str) -> dict[str, int]:
-    """Messages an agent refused, by class, from the ``message_dropped`` events in its log."""
+    """Messages an agent refused, by class, from the ``message_dropped`` events in its log (with
+    the repeats the log's rate limit counted instead of logging: bite/logs.py)."""
     out: dict[str, int] = {}
     for line in log.splitlines():
         if '"message_dropped"' not in line:
             continue
         try:
-            reason = str(msgspec.json.decode(line).get("reason", ""))
+            event = msgspec.json.decode(line)
         except msgspec.DecodeError:
+            continue
+        if not isinstance(event, dict):
+            continue
+        reason = str(event.get("reason", ""))
+        if event.get("event") == "log_repeats_suppressed":
+            n = int(event.get("count", 0))
+        elif event.get("event") == "message_dropped":
+            n = 1 + int(event.get("repeats_suppressed", 0))
+        else:
             continue
         if "exceeds the cap" in reason:
             kind = "oversized"
@@ -66,7 +76,7 @@ def rejections(log: str) -> dict[str, int]:
             kind = "impersonation"
         else:
             kind = "other"
-        out[kind] = out.get(kind, 0) + 1
+        out[kind] = out.get(kind, 0) + n
     return out
 
 
