@@ -20,6 +20,7 @@ Failures never escape :meth:`Agent.run` but as cancellation: they end in the rep
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import traceback
 from collections.abc import Callable, Coroutine, Sequence
 from typing import Any
@@ -29,7 +30,7 @@ import structlog
 
 from .bus import Bus
 from .config import AgentConfig, AgentReport
-from .errors import BiteError, DuplicateRobotError, MissionTimeout, PeerLostError, TaskworkError
+from .errors import BiteError, DuplicateRobotError, MissionTimeout, PeerLostError, SpecMismatchError, TaskworkError
 from .kernel import Control, Value
 from .robots import Driver
 from .spec import Team
@@ -41,6 +42,7 @@ __all__ = ["SENSOR_FACTS", "Agent"]
 
 LINGER = 0.2
 JOIN_PROGRESS_S = 5.0
+SPEC_RESEND = 0.3  # seconds between "joining" states while a teammate's spec is not known
 SENSOR_FACTS = ("x", "y", "heading", "head_pan")
 
 _log = structlog.get_logger("bite.agent")
@@ -128,6 +130,10 @@ class Agent:
         except DuplicateRobotError:
             report.error = "duplicate robot id"
             raise  # bad input, not a failed mission: the caller exits 2
+        except SpecMismatchError as exc:
+            report.error = str(exc)
+            _log.error("mission_refused", error=report.error)
+            raise  # bad input too: the caller exits 2
         except TaskworkError as exc:
             report.error = str(exc)
             report.traceback = "".join(traceback.format_exception(exc.error))
@@ -162,15 +168,47 @@ class Agent:
         """Wait until every robot of the spec is alive, saying whom it waits for."""
         loop = asyncio.get_running_loop()
         deadline = loop.time() + within
-        while True:
-            step = min(JOIN_PROGRESS_S, deadline - loop.time())
+        progress = loop.time() + JOIN_PROGRESS_S
+        while True:  # in short steps: a teammate that refused this robot's spec may leave before all are in
+            step = min(SPEC_RESEND, deadline - loop.time())
             missing = await self.bus.membership.wait_for(self.team.robots, max(step, 0.0))
             self.watch.check_duplicate()
+            self.watch.check_spec()
             if not missing:
-                return
+                break
             if loop.time() >= deadline:
                 raise PeerLostError(f"robot(s) {', '.join(sorted(missing))} did not join within {within:g} s")
-            _log.info("waiting_for_teammates", missing=sorted(missing), left_s=round(deadline - loop.time()))
+            if loop.time() >= progress:
+                progress += JOIN_PROGRESS_S
+                _log.info("waiting_for_teammates", missing=sorted(missing), left_s=round(deadline - loop.time()))
+        await self._agree_on_spec(deadline, within)
+
+    async def _agree_on_spec(self, deadline: float, within: float) -> None:
+        """Wait until every teammate's state said which spec it runs; refuse a different one.
+
+        Its own "joining" state goes again every ``SPEC_RESEND`` s meanwhile, for teammates that
+        subscribed after it was first sent. :class:`SpecMismatchError` names both robots and what
+        differs.
+        """
+        loop = asyncio.get_running_loop()
+        watch = self.watch
+        others = [r for r in self.team.robots if r != self.robot]
+        while True:
+            watch.check_spec()
+            unheard = [r for r in others if r not in watch.fingerprints]
+            if not unheard:
+                return
+            left = deadline - loop.time()
+            if left <= 0:
+                raise PeerLostError(
+                    f"robot(s) {', '.join(unheard)} joined but never said which spec they run within {within:g} s"
+                )
+            watch.heard_spec.clear()
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(min(SPEC_RESEND, left)):
+                    await watch.heard_spec.wait()
+            if not watch.heard_spec.is_set():
+                self.telemetry.publish("joining")
 
     async def _mission(self) -> None:
         try:

@@ -35,7 +35,7 @@ from .kernel import Control, Frame, Inbox, Value
 from .robots import Driver, KinematicWorld
 from .spec import Team, load_team
 from .taskwork import TaskContext, TaskworkFactory
-from .teamwatch import TeamWatch
+from .teamwatch import TeamWatch, spec_fingerprint
 from .telemetry import Telemetry
 from .worldmodel import FactDecl, FactStore, WorldModel
 
@@ -180,6 +180,7 @@ async def _assemble(
                 telemetry.publish("running")
 
     settings = team.spec.settings
+    fingerprint = spec_fingerprint(team, cfg.bus.lease_ms)  # compared with every teammate's at join
     watch = TeamWatch(
         robot,
         team.robots,
@@ -190,6 +191,7 @@ async def _assemble(
         outage=settings.router_outage,
         lease=cfg.bus.lease_ms / 1000,
         on_rejoin=rejoined,
+        fingerprint=fingerprint,
     )
     telemetry = Telemetry(
         robot,
@@ -200,6 +202,7 @@ async def _assemble(
         health_file=cfg.health_file,
         on_commit=watch.committed,
         dropped=lambda: watch.dropped,
+        fingerprint=fingerprint,
     )
     attributes = team.attributes()
 

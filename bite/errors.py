@@ -32,6 +32,7 @@ __all__ = [
     "RobotUnavailable",
     "RouterUnreachable",
     "SpecError",
+    "SpecMismatchError",
     "TaskworkError",
     "WireError",
 ]
@@ -67,6 +68,10 @@ class ConfigError(BiteError):
 
 class DuplicateRobotError(ConfigError):
     """Another agent already runs this robot in this mission (bad input: exit 2)."""
+
+
+class SpecMismatchError(ConfigError):
+    """A teammate runs another spec or configuration than this robot (bad input: exit 2)."""
 
 
 class MissionTimeout(BiteError):

@@ -50,16 +50,54 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import hashlib
 import time
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
+import msgspec
 import structlog
 
 from .bus import Bus, RobotState
-from .errors import DroppedError, DuplicateRobotError, PeerLostError
+from .errors import DroppedError, DuplicateRobotError, PeerLostError, SpecMismatchError
 
-__all__ = ["LOSS_GRACE", "TeamWatch", "describe_split", "find_splits"]
+if TYPE_CHECKING:
+    from .spec import Team
+
+__all__ = ["LOSS_GRACE", "TeamWatch", "describe_mismatch", "describe_split", "find_splits", "spec_fingerprint"]
+
+
+def spec_fingerprint(team: Team, lease_ms: int) -> dict[str, str]:
+    """A short digest of each part of the spec and configuration the team must share.
+
+    Robots, behaviors (with the start), subteams, facts, settings, the chosen configuration (its
+    name and binding) and the lease: teammates that differ in any of them would decide apart.
+    Keys are sorted before hashing, so the order of a YAML mapping changes nothing.
+    """
+    spec = team.spec
+    chosen = team.configuration
+    parts: dict[str, object] = {
+        "robots": spec.robots,
+        "behaviors": [spec.start, spec.behaviors],
+        "subteams": spec.subteams,
+        "facts": spec.facts,
+        "settings": spec.settings,
+        "configuration": [chosen, spec.configurations.get(chosen) if chosen else None],
+        "lease_ms": lease_ms,
+    }
+    return {
+        name: hashlib.sha256(msgspec.json.encode(part, order="sorted")).hexdigest()[:12] for name, part in parts.items()
+    }
+
+
+def describe_mismatch(me: str, mine: dict[str, str], other: str, theirs: dict[str, str]) -> str:
+    """What differs between two robots' fingerprints, in words."""
+    differ = sorted(k for k in mine.keys() | theirs.keys() if mine.get(k) != theirs.get(k))
+    parts = ", ".join(f"{k} ({me}: {mine.get(k, '-')}, {other}: {theirs.get(k, '-')})" for k in differ)
+    return (
+        f"robot {me!r} (this one) and robot {other!r} run different specs or configurations: {parts} "
+        "differ; every robot of a team must run the same spec file, configuration and lease"
+    )
 
 
 def describe_split(instance: str, seen: dict[str, str]) -> str:
@@ -81,8 +119,9 @@ _DUPLICATE = "\0duplicate"  # queued to wake the watch
 _DROPPED = "\0dropped"  # a teammate says it dropped this robot
 _CUT = "\0cut"  # the bus lost its router
 _STOPPED = "\0stopped"  # tokens vanished right after this robot's clock jumped past the lease
+_MISMATCH = "\0mismatch"  # a teammate's spec digest differs from this robot's
 _ADOPT = "\0adopt:"  # a teammate dropped another robot: "<_ADOPT><robot>\0<teammate>"
-_MARKERS = (_DUPLICATE, _DROPPED, _STOPPED)  # what a ride-through must not drain
+_MARKERS = (_DUPLICATE, _DROPPED, _STOPPED, _MISMATCH)  # what a ride-through must not drain
 TICK = 1.0  # seconds between the clock's readings
 MAX_KEPT = 4096  # instances remembered for comparison
 FINAL = ("done", "failed", "stopped")
@@ -105,7 +144,12 @@ class TeamWatch:
         outage: float = 10.0,
         lease: float = 2.0,
         on_rejoin: Callable[[str], object] | None = None,
+        fingerprint: dict[str, str] | None = None,
     ) -> None:
+        self.fingerprint = fingerprint or {}  # this robot's spec digest (spec_fingerprint)
+        self.fingerprints: dict[str, dict[str, str]] = {}  # teammate -> the digest its states carry
+        self.mismatch: str | None = None  # how a teammate's spec differs, once seen
+        self.heard_spec = asyncio.Event()  # a teammate's digest came in (the join waits on it)
         self.on_lost = on_lost
         self.on_rejoin = on_rejoin  # a robot this one dropped came back (publish the state: it must learn)
         self.lease = lease
@@ -256,6 +300,14 @@ class TeamWatch:
             self.dropped_by = state.sender
             with contextlib.suppress(asyncio.QueueFull):
                 self._lost.put_nowait(_DROPPED)
+        if state.spec and state.sender in self.team and state.sender not in self.fingerprints:
+            self.fingerprints[state.sender] = dict(state.spec)
+            self.heard_spec.set()
+            if self.fingerprint and state.spec != self.fingerprint and self.mismatch is None:
+                self.mismatch = describe_mismatch(self.robot, self.fingerprint, state.sender, state.spec)
+                _log.error("spec_mismatch", teammate=state.sender, error=self.mismatch)
+                with contextlib.suppress(asyncio.QueueFull):
+                    self._lost.put_nowait(_MISMATCH)
         if state.sender in self.team and state.sender not in self.dropped:
             for other in state.dropped:
                 if other != self.robot and other in self.team and other not in self.dropped | self._adopting:
@@ -277,6 +329,11 @@ class TeamWatch:
         self.duplicate_of = earlier
         with contextlib.suppress(asyncio.QueueFull):
             self._lost.put_nowait(_DUPLICATE)
+
+    def check_spec(self) -> None:
+        """Raise :class:`SpecMismatchError` if a teammate runs another spec or configuration."""
+        if self.mismatch is not None:
+            raise SpecMismatchError(self.mismatch)
 
     def check_duplicate(self) -> None:
         """Raise :class:`DuplicateRobotError` if another agent holds this robot id."""
@@ -303,6 +360,7 @@ class TeamWatch:
         while True:
             robot = await self._lost.get()
             self.check_duplicate()
+            self.check_spec()
             if robot in (_DROPPED, _STOPPED):
                 raise self._dropped_error()
             if robot.startswith(_ADOPT):  # a teammate dropped it: so does this robot (one view)

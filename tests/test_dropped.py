@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 from pathlib import Path
 
+import msgspec
 import pytest
 
 from bite.bus import RobotState
@@ -182,3 +183,116 @@ async def test_a_robot_cut_off_past_the_lease_stops_naming_itself_and_the_rest_f
     errors = (tmp_path / "run" / "c.report.json").read_text()
     assert "robot 'c' (this one) was dropped by its team" in errors
     assert r.violations == []
+
+
+PAIR = """\
+mission: pair
+robots: [{id: a}, {id: b}]
+start: s
+behaviors:
+  s: {team: true, taskwork: "lone_tasks:Done", next: [x, y], decide: SF1}
+  x: {taskwork: "lone_tasks:Done"}
+  y: {taskwork: "lone_tasks:Done"}
+"""
+
+
+async def test_teammates_that_run_different_specs_refuse_each_other_at_join(
+    tmp_path: Path, router: tuple[str, ...]
+) -> None:
+    """Real zenoh: b's spec has one behavior more; both agents refuse at join, naming both robots
+    and what differs, before any decision."""
+    from bite.assembly import open_agent
+    from bite.errors import SpecMismatchError
+    from bite.team import team_config
+
+    (tmp_path / "lone_tasks.py").write_text(
+        "from bite import Taskwork\n\n\nclass Done(Taskwork):\n    async def run(self):\n        return\n"
+    )
+    (tmp_path / "a.yaml").write_text(PAIR)
+    (tmp_path / "b.yaml").write_text(PAIR + '  z: {taskwork: "lone_tasks:Done"}\n')
+    errors: dict[str, str] = {}
+
+    async def run(robot: str) -> None:
+        team = load_team(tmp_path / f"{robot}.yaml")
+        template = team_config(team, driver={"kind": "kinematic"}, speed=10, bus={"connect": list(router)})
+        cfg = msgspec.structs.replace(template, robot=robot)
+        async with open_agent(cfg, team) as agent:
+            with pytest.raises(SpecMismatchError) as exc:
+                await agent.run()
+            errors[robot] = str(exc.value)
+            assert agent.telemetry.commits == {}  # refused before the mission
+
+    async with asyncio.timeout(30):
+        await asyncio.gather(run("a"), run("b"))
+    assert errors["a"].startswith(
+        "robot 'a' (this one) and robot 'b' run different specs or configurations: behaviors ("
+    )
+    assert errors["b"].startswith("robot 'b' (this one) and robot 'a' run different specs")
+    assert "settings" not in errors["a"] and "robots" not in errors["a"]
+
+
+async def test_teammates_that_run_the_same_spec_agree_at_join(tmp_path: Path, router: tuple[str, ...]) -> None:
+    """The same spec, its mappings in another order: the fingerprints agree and the mission runs."""
+    from bite.assembly import open_agent
+    from bite.team import team_config
+
+    (tmp_path / "lone_tasks.py").write_text(
+        "from bite import Taskwork\n\n\nclass Done(Taskwork):\n    async def run(self):\n        return\n"
+    )
+    (tmp_path / "a.yaml").write_text(PAIR)
+    (tmp_path / "b.yaml").write_text(
+        PAIR.replace(
+            '  x: {taskwork: "lone_tasks:Done"}\n  y: {taskwork: "lone_tasks:Done"}\n',
+            '  y: {taskwork: "lone_tasks:Done"}\n  x: {taskwork: "lone_tasks:Done"}\n',
+        )
+    )
+    statuses: dict[str, str] = {}
+
+    async def run(robot: str) -> None:
+        team = load_team(tmp_path / f"{robot}.yaml")
+        template = team_config(team, driver={"kind": "kinematic"}, speed=10, bus={"connect": list(router)})
+        cfg = msgspec.structs.replace(template, robot=robot)
+        async with open_agent(cfg, team) as agent:
+            statuses[robot] = (await agent.run()).status
+
+    async with asyncio.timeout(30):
+        await asyncio.gather(run("a"), run("b"))
+    assert statuses == {"a": "done", "b": "done"}
+
+
+@pytest.mark.slow
+async def test_an_agent_process_given_one_behavior_more_is_refused_by_its_team(tmp_path: Path) -> None:
+    """Three bite-agent processes, c's spec with one extra behavior: every one exits 2 at join, and
+    c's report names c, a teammate and the behaviors."""
+    import json
+    import shutil
+
+    from conftest import FORMATION
+    from test_team import start_agent, start_router, stop
+
+    for sub in ("same", "odd"):
+        (tmp_path / sub).mkdir()
+        for f in ("formation.yaml", "formation_tasks.py"):
+            shutil.copy(FORMATION.parent / f, tmp_path / sub / f)
+    odd = tmp_path / "odd" / "formation.yaml"
+    odd.write_text(
+        odd.read_text().replace("behaviors:\n", "behaviors:\n  idle: {taskwork: formation_tasks:GetReady}\n", 1)
+    )
+    router, endpoint = await start_router()
+    try:
+        agents = {
+            r: await start_agent(
+                tmp_path / ("odd" if r == "c" else "same") / "formation.yaml", r, endpoint, tmp_path / f"{r}.json"
+            )
+            for r in "abc"
+        }
+        async with asyncio.timeout(60):
+            codes = {r: await p.wait() for r, p in agents.items()}
+    finally:
+        for p in agents.values():
+            await stop(p)
+        await stop(router)
+    assert codes == {"a": 2, "b": 2, "c": 2}
+    errors = {r: json.loads((tmp_path / f"{r}.json").read_text())["error"] for r in "abc"}
+    assert errors["c"].startswith("robot 'c' (this one) and robot ") and "behaviors (" in errors["c"], errors
+    assert "robot 'c' run different specs" in errors["a"] and "robot 'c' run different specs" in errors["b"], errors
