@@ -267,8 +267,9 @@ async def test_an_agent_process_given_one_behavior_more_is_refused_by_its_team(t
     import json
     import shutil
 
-    from conftest import FORMATION
     from test_team import start_agent, start_router, stop
+
+    from conftest import FORMATION
 
     for sub in ("same", "odd"):
         (tmp_path / sub).mkdir()
