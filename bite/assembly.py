@@ -192,6 +192,9 @@ async def _assemble(
         lease=cfg.bus.lease_ms / 1000,
         on_rejoin=rejoined,
         fingerprint=fingerprint,
+        stall=settings.stall_timeout,
+        stack=lambda: telemetry.stack_names,
+        pose=lambda: (driver.latest.x, driver.latest.y),
     )
     telemetry = Telemetry(
         robot,

@@ -51,6 +51,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import hashlib
+import math
 import time
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any
@@ -119,14 +120,29 @@ _DUPLICATE = "\0duplicate"  # queued to wake the watch
 _DROPPED = "\0dropped"  # a teammate says it dropped this robot
 _CUT = "\0cut"  # the bus lost its router
 _STOPPED = "\0stopped"  # tokens vanished right after this robot's clock jumped past the lease
+_STALLED = "\0stalled"  # the team waits on a robot that is gone
 _MISMATCH = "\0mismatch"  # a teammate's spec digest differs from this robot's
 _ADOPT = "\0adopt:"  # a teammate dropped another robot: "<_ADOPT><robot>\0<teammate>"
-_MARKERS = (_DUPLICATE, _DROPPED, _STOPPED, _MISMATCH)  # what a ride-through must not drain
+_MARKERS = (_DUPLICATE, _DROPPED, _STOPPED, _MISMATCH, _STALLED)  # what a ride-through must not drain
+MOVED_MM = 50.0  # a member that moved less than this since the last look stood still
 TICK = 1.0  # seconds between the clock's readings
 MAX_KEPT = 4096  # instances remembered for comparison
 FINAL = ("done", "failed", "stopped")
 
 _log = structlog.get_logger("bite.agent")
+
+
+_Seen = tuple[tuple[str, ...], tuple[float, float]]  # a member's stack and (x, y)
+
+
+def _moved(mark: Sequence[_Seen], team: Sequence[_Seen]) -> bool:
+    """True when the team's stacks changed, or some member moved ``MOVED_MM``, since ``mark``."""
+    if len(mark) != len(team):
+        return True
+    for (s0, (x0, y0)), (s1, (x1, y1)) in zip(mark, team, strict=True):
+        if s0 != s1 or math.hypot(x1 - x0, y1 - y0) > MOVED_MM:
+            return True
+    return False
 
 
 class TeamWatch:
@@ -145,7 +161,18 @@ class TeamWatch:
         lease: float = 2.0,
         on_rejoin: Callable[[str], object] | None = None,
         fingerprint: dict[str, str] | None = None,
+        stall: float = 0.0,
+        stack: Callable[[], Sequence[str]] = tuple,
+        pose: Callable[[], tuple[float, float]] | None = None,
     ) -> None:
+        self.stall = stall  # seconds a team waiting on a lost robot may stand still (0: never judged)
+        self._stack = stack  # this robot's stack, outermost first
+        self._pose = pose  # this robot's (x, y) in mm
+        self.states: dict[str, _Seen] = {}  # teammate -> its stack and (x, y), from its states
+        self._held: dict[str, tuple[str, ...]] = {}  # lost teammate -> its last stack (what it held)
+        self._mark: tuple[_Seen, ...] = ()  # the team as it stood when it last moved
+        self._moved_at = 0.0
+        self.stalled: str | None = None  # why the team cannot go on, once judged
         self.fingerprint = fingerprint or {}  # this robot's spec digest (spec_fingerprint)
         self.fingerprints: dict[str, dict[str, str]] = {}  # teammate -> the digest its states carry
         self.mismatch: str | None = None  # how a teammate's spec differs, once seen
@@ -237,6 +264,50 @@ class TeamWatch:
                 _log.warning("this_robot_was_stopped", seconds=round(gap, 2), lease_s=self.lease)
                 if self._contact_lost_at > now - gap - TICK:  # the sign came first, since it resumed
                     self._contact_lost()
+            if self._held and self.stall > 0 and self.stalled is None:
+                self._judge_stall(now)
+
+    def _waited_on(self) -> dict[str, tuple[str, str]]:
+        """Lost teammates that held a part of a team behavior this robot still runs: robot ->
+        (that behavior, the part it ran). One whose behavior this robot has left is forgotten."""
+        mine = tuple(self._stack())
+        out = {}
+        for robot, theirs in list(self._held.items()):
+            n = 0
+            while n < min(len(mine), len(theirs)) and mine[n] == theirs[n]:
+                n += 1
+            if n == 0 or n == len(theirs):
+                del self._held[robot]  # no behavior in common any more, or it held nothing of its own
+                continue
+            out[robot] = (theirs[n - 1], theirs[n])
+        return out
+
+    def _judge_stall(self, now: float) -> None:
+        """A team that waits on a robot that is gone says so: once no remaining member has moved
+        (``MOVED_MM``) or changed behavior for ``stall`` s since the loss, the mission fails."""
+        waited = self._waited_on()
+        if not waited:
+            return
+        others = sorted(
+            r for r in self.states if r not in self.dropped and r in self.bus.alive() and self.finished.get(r) is None
+        )
+        here: _Seen = (tuple(self._stack()), self._pose() if self._pose is not None else (0.0, 0.0))
+        team = [here, *(self.states[r] for r in others)]
+        if not self._mark or _moved(self._mark, team):
+            self._mark, self._moved_at = tuple(team), max(self._moved_at, now)
+            return
+        if now - self._moved_at < self.stall:
+            return
+        robot, (parent, part) = next(iter(sorted(waited.items())))
+        still = ", ".join([self.robot, *others])
+        self.stalled = (
+            f"the team cannot go on without robot {robot!r}: it was lost while it ran {part} under {parent}, "
+            f"and no remaining member ({still}) has moved or changed behavior for {self.stall:g} s since "
+            f"(on_member_lost: {self.policy}); while running {self.where()}"
+        )
+        _log.error("team_stalled", lost=robot, behavior=part, under=parent, seconds=self.stall)
+        with contextlib.suppress(asyncio.QueueFull):
+            self._lost.put_nowait(_STALLED)
 
     async def _ride_through(self) -> None:
         """Wait up to ``outage`` s for the team; PeerLostError naming this robot if it does not return."""
@@ -314,6 +385,8 @@ class TeamWatch:
                     with contextlib.suppress(asyncio.QueueFull):
                         self._lost.put_nowait(f"{_ADOPT}{other}\0{state.sender}")
                         self._adopting.add(other)
+        if state.sender in self.team and state.sender not in self.dropped and len(state.pose) >= 2:
+            self.states[state.sender] = (tuple(state.stack), (state.pose[0], state.pose[1]))
         if state.status in FINAL:
             self.finished[state.sender] = state.status if not state.error else f"{state.status}: {state.error}"
         commits = dict(state.recent)
@@ -363,6 +436,8 @@ class TeamWatch:
             self.check_spec()
             if robot in (_DROPPED, _STOPPED):
                 raise self._dropped_error()
+            if robot == _STALLED:
+                raise PeerLostError(self.stalled or "the team cannot go on")
             if robot.startswith(_ADOPT):  # a teammate dropped it: so does this robot (one view)
                 robot, _, by = robot[len(_ADOPT) :].partition("\0")
                 self._adopting.discard(robot)
@@ -400,3 +475,7 @@ class TeamWatch:
         """``robot`` is out of this robot's view for the rest of the mission (its token may return)."""
         self.dropped.add(robot)
         self.bus.membership.exclude(robot)
+        held = self.states.get(robot)
+        if held is not None:
+            self._held[robot] = held[0]
+            self._mark, self._moved_at = (), time.monotonic()  # the wait is judged from the loss on

@@ -297,3 +297,88 @@ async def test_an_agent_process_given_one_behavior_more_is_refused_by_its_team(t
     errors = {r: json.loads((tmp_path / f"{r}.json").read_text())["error"] for r in "abc"}
     assert errors["c"].startswith("robot 'c' (this one) and robot ") and "behaviors (" in errors["c"], errors
     assert "robot 'c' run different specs" in errors["a"] and "robot 'c' run different specs" in errors["b"], errors
+
+
+async def test_a_team_that_waits_on_a_lost_robot_says_so_within_the_stall_timeout() -> None:
+    """Under continue: a is lost while it leads; b and c stand still behind it; once stall_timeout
+    passes with nobody moving, the mission fails naming a, lead_c and line_walk."""
+    import time
+
+    from bite.errors import PeerLostError
+
+    bus = _Bus({"a", "b", "c"})
+    here = ["column", "line_walk", "follow_1"]
+    w = TeamWatch(
+        "b", ["a", "b", "c"], bus, policy="continue", stall=10.0, stack=lambda: here, pose=lambda: (900.0, 0.0)
+    )  # type: ignore[arg-type]
+    w.on_state(RobotState(sender="a", status="running", stack=["column", "line_walk", "lead_c"], pose=[1500, 0, 0]))
+    w.on_state(RobotState(sender="c", status="running", stack=["column", "line_walk", "follow_2"], pose=[300, 0, 0]))
+    bus.membership.update("a", False)
+    w.on_member("a", False)
+    task = asyncio.create_task(w.run())
+    while "a" not in w.dropped:  # noqa: ASYNC110 -- the watch's grace (0.5 s), bounded below
+        await asyncio.sleep(0.05)
+    t = time.monotonic()
+    w._judge_stall(t + 1)  # the team as it stands
+    w.on_state(RobotState(sender="c", status="running", stack=["column", "line_walk", "follow_2"], pose=[400, 0, 0]))
+    w._judge_stall(t + 9)  # c moved 100 mm: progress, the wait starts again
+    w._judge_stall(t + 18)
+    assert w.stalled is None and not task.done()
+    w._judge_stall(t + 19.5)  # 10.5 s without progress
+    with pytest.raises(
+        PeerLostError, match=r"cannot go on without robot 'a': it was lost while it ran lead_c under line_walk"
+    ):
+        await asyncio.wait_for(task, 3)
+
+
+def test_a_lost_robot_whose_part_the_team_has_left_is_not_waited_on() -> None:
+    """Once this robot's stack no longer holds the behavior the lost robot had a part in, nothing is judged."""
+    bus = _Bus({"a", "b"})
+    here = ["column", "line_walk", "follow_1"]
+    w = TeamWatch("b", ["a", "b"], bus, policy="continue", stall=10.0, stack=lambda: here)  # type: ignore[arg-type]
+    w.on_state(RobotState(sender="a", status="running", stack=["column", "line_walk", "lead_c"], pose=[0, 0, 0]))
+    w._drop("a")
+    assert w._waited_on() == {"a": ("line_walk", "lead_c")}
+    here = ["done_phase"]
+    assert w._waited_on() == {} and w._held == {}
+
+
+@pytest.mark.slow
+async def test_under_continue_followers_of_a_killed_leader_end_within_the_stall_timeout(tmp_path: Path) -> None:
+    """Processes: on_member_lost: continue, the column's leader is killed; b and c, which followed
+    it, fail within stall_timeout (3 s here) naming a and lead_c, not at mission_timeout (600 s)."""
+    import json
+    import shutil
+
+    from test_team import start_agent, start_router, stop
+
+    from bite.bus import Bus, BusConfig
+
+    from conftest import FORMATION
+
+    for f in ("formation.yaml", "formation_tasks.py"):
+        shutil.copy(FORMATION.parent / f, tmp_path / f)
+    spec = tmp_path / "formation.yaml"
+    spec.write_text(
+        spec.read_text().replace("settings:\n", "settings:\n  on_member_lost: continue\n  stall_timeout: 3\n", 1)
+    )
+    router, endpoint = await start_router()
+    monitor = Bus("formation", "monitor", BusConfig(connect=(endpoint,)))
+    leading = asyncio.Event()
+    await monitor.start(monitor_states=True, token=False)
+    monitor.on_state = lambda s: leading.set() if s.sender == "a" and "lead_c" in s.stack else None
+    agents = {r: await start_agent(spec, r, endpoint, tmp_path / f"{r}.json") for r in "abc"}
+    try:
+        async with asyncio.timeout(60):
+            await leading.wait()
+            agents["a"].kill()
+            codes = {r: await agents[r].wait() for r in "bc"}
+    finally:
+        for p in agents.values():
+            await stop(p)
+        await monitor.close()
+        await stop(router)
+    errors = {r: json.loads((tmp_path / f"{r}.json").read_text())["error"] for r in "bc"}
+    assert codes == {"b": 1, "c": 1}, errors
+    for r in "bc":
+        assert "the team cannot go on without robot 'a': it was lost while it ran lead_c under line_walk" in errors[r]

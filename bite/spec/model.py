@@ -91,6 +91,7 @@ class Settings(_Strict, frozen=True):
     on_member_lost: Literal["abort", "continue", "reallocate"] = "reallocate"
     on_split: Literal["fail", "warn"] = "fail"  # members committed different results for one instance
     router_outage: float = 10.0  # seconds to wait for the team when this robot loses every teammate at once
+    stall_timeout: float = 10.0  # seconds a team may stand still waiting on a lost robot's part; 0: forever
 
 
 class TeamSpec(_Strict, frozen=True):
