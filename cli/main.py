@@ -680,7 +680,7 @@ def chaos(
         Opt(
             "--faults",
             help="Comma separated, from: kill, pause, partition, delay, loss, router-restart, "
-            "forge, flood, duplicate (default: all; with --quick: kill, pause, forge).",
+            "forge, flood, duplicate, none (default: all; with --quick: kill, pause, forge).",
         ),
     ] = None,
     runs: Annotated[int, Opt("--runs", min=1, max=100, help="Runs per fault (seeds --seed, --seed + 1, ...).")] = 5,
@@ -690,7 +690,22 @@ def chaos(
     driver: Annotated[str, Opt("--driver", help="kinematic, or aibo (simulated AIBOs via the adapter).")] = "kinematic",
     speed: Annotated[float, Opt("--speed", min=0.5, max=100.0, help="Simulated time scale.")] = 5.0,
     link: Annotated[str, Opt("--link", help="Every agent's link: loopback, wifi-80211b or lossy.")] = "loopback",
-    cap: Annotated[float, Opt("--cap", min=5.0, help="Seconds a run may take before its agents count as hung.")] = 60.0,
+    cap: Annotated[
+        float | None,
+        Opt(
+            "--cap",
+            min=5.0,
+            help="Seconds a run may take before its agents count as hung (default: from the spec's bounds).",
+        ),
+    ] = None,
+    span: Annotated[
+        float | None,
+        Opt(
+            "--span",
+            min=0.1,
+            help="Seconds the mission runs undisturbed; faults start within it (default: measured first).",
+        ),
+    ] = None,
     grace: Annotated[float, Opt("--grace", min=0.0, help="Seconds added to timeout + lease in the bounds.")] = 2.0,
     lab: Annotated[
         bool,
@@ -709,7 +724,7 @@ def chaos(
     configure_logging("error")
     team = team_or_exit(spec, config)
     names = [f for f in faults.split(",") if f] if faults else list(QUICK if quick else FAULTS)
-    problems = [f"unknown fault {f!r} (known: {', '.join(FAULTS)})" for f in names if f not in FAULTS]
+    problems = [f"unknown fault {f!r} (known: {', '.join(FAULTS)})" for f in names if f not in (*FAULTS, "none")]
     if driver not in ("aibo", "kinematic"):
         problems.append(f"--driver must be aibo or kinematic, not {driver!r}")
     try:
@@ -736,7 +751,7 @@ def chaos(
     )
 
     def progress(r: RunResult) -> None:
-        mark = "ok" if not r.violations else f"{len(r.violations)} violation(s)"
+        mark = r.mark
         detect = f", reaction {r.detect_s:.2f} s" if r.detect_s is not None else ""
         refused = ", ".join(f"{k} {n}" for k, n in sorted(r.rejected.items()))
         refused = f", refused: {refused}" if refused else ""
@@ -762,6 +777,7 @@ def chaos(
                 link=profile,
                 progress=progress,
                 lab=lab,
+                span_s=span,
             )
         )
     except (KeyboardInterrupt, Terminated):
@@ -770,13 +786,17 @@ def chaos(
     table = result.table()
     (folder / "table.txt").write_text(table + "\n\n" + result.figures() + "\n")
     (folder / "summary.json").write_bytes(result.to_json())
+    span_text = f"{result.span_s:g} s" if result.span_s else "not measured (faults at 0.5-3 s)"
+    print(f"\nmission span {span_text}, cap {result.cap_s:g} s per run")
     print()
     print(table)
     print()
     print(result.figures())
-    failing = [r for r in result.runs if r.violations]
+    failing = [r for r in result.runs if r.violations or r.not_applied]
     for r in failing:
-        shape = {"driver": driver, "speed": speed, "link": link, "cap": cap, "grace": grace}
+        shape: dict[str, object] = {"driver": driver, "speed": speed, "link": link, "cap": result.cap_s, "grace": grace}
+        if result.span_s:
+            shape["span"] = result.span_s
         again = replay_command(spec, config, lab, r.plan.fault, r.plan.seed, shape, folder / "replay")
         print(f"replay: {again}  ({r.folder})")
     raise typer.Exit(0 if result.ok else EXIT_FAILED)

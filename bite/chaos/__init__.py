@@ -14,7 +14,7 @@ from .links import PROFILES, LinkProfile, link_profile
 from .nemesis import FAULTS, QUICK, FaultPlan, plan
 from .proxy import LinkProxy
 from .report import ChaosResult, RunResult
-from .runner import run_chaos, run_once
+from .runner import run_cap, run_chaos, run_once
 
 __all__ = [
     "AGREES_UNDER",
@@ -32,6 +32,7 @@ __all__ = [
     "check",
     "link_profile",
     "plan",
+    "run_cap",
     "run_chaos",
     "run_once",
 ]

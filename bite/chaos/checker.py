@@ -4,7 +4,9 @@ Four invariants, checked offline over a :class:`~bite.chaos.history.History`:
 
 - **agreement**: members that commit one decision instance commit the same result. A divergence
   is a violation when the protocol's documented guarantee (docs/interactions.md) includes
-  agreement under the run's fault (:data:`AGREES_UNDER`); otherwise it is still a violation when
+  agreement under the run's fault (:data:`AGREES_UNDER`; under ``forge`` on a plain router only
+  the protocols that take no result from others, :func:`claimed`: a forged valid result is the
+  caller's, byte for byte); otherwise it is still a violation when
   the team reported the run as a success (a split must be reported, whatever the protocol), and
   is listed as ``unclaimed`` in the run's notes. One robot id committing two different results
   for one instance (a duplicate id that ran) is a violation.
@@ -45,11 +47,12 @@ from ..bus.messages import DecisionRecord
 from ..spec import Team
 from .history import History
 
-__all__ = ["AGREES_UNDER", "INVARIANTS", "RIDE_THROUGH", "Violation", "check", "fault_class"]
+__all__ = ["AGREES_UNDER", "INVARIANTS", "RIDE_THROUGH", "Violation", "check", "claimed", "fault_class"]
 
 INVARIANTS = ("agreement", "validity", "termination", "integrity")
 
 _CRASH_SAFE = {"SF1", "SF4", "SF7", "SF9", "S1", "S2", "S3"}  # agreement claimed under a crash
+_SILENT = {"SF1", "SF2", "SF7"}  # decide or allocate from what each robot knows, taking no result from others
 _ALL = {"SF1", "SF2", "SF3", "SF4", "SF5", "SF6", "SF7", "SF8", "SF9", "S1", "S2", "S3"}
 
 AGREES_UNDER: dict[str, set[str]] = {
@@ -61,7 +64,7 @@ AGREES_UNDER: dict[str, set[str]] = {
     "delay": _ALL,
     "loss": _ALL,
     "router-restart": _ALL,  # an outage within settings.router_outage is to be ridden through
-    "forge": _ALL,
+    "forge": _ALL,  # in lab mode; on a plain router only the silent ones (see claimed)
     "flood": _ALL,
     "duplicate": _ALL,
 }
@@ -105,9 +108,17 @@ def _team_succeeded(history: History) -> bool:
     return bool(history.ends) and all(e.status == "done" for e in history.ends if not e.process.endswith("#dup"))
 
 
+def claimed(history: History) -> set[str]:
+    """The protocols that promise agreement under this run's fault (and mode)."""
+    if history.fault == "forge" and not history.lab:
+        return set(_SILENT)  # a forged valid result is, byte for byte, the real one: taken as such
+    return AGREES_UNDER.get(fault_class(history), set())
+
+
 def _agreement(history: History) -> list[Violation]:
     out = []
-    claimed_under = AGREES_UNDER.get(fault_class(history), set())
+    claimed_under = claimed(history)
+    when = dict(zip((id(d) for d in history.decisions), history.decision_times, strict=False))
     for instance, records in history.by_instance().items():
         per_robot: dict[str, set[str]] = {}
         for r in records:
@@ -125,7 +136,8 @@ def _agreement(history: History) -> list[Violation]:
         elif _team_succeeded(history):
             out.append(Violation("agreement", f"{instance} ({protocol}) split reported as success: {who}"))
         else:
-            history.note(0.0, "unclaimed_split", instance=instance, protocol=protocol, results=who)
+            t = max((when.get(id(r), 0.0) for r in records), default=0.0)  # when the split was complete
+            history.note(t, "unclaimed_split", instance=instance, protocol=protocol, results=who)
     return out
 
 
@@ -210,9 +222,11 @@ def _termination(history: History, team: Team, lease_s: float, grace_s: float) -
                 )
     out += _dropped_but_done(history)
     stranded = _stranded_allowed(history, team, lease_s, grace_s)
+    capped = [n.t for n in history.noted("cap_reached")]
     for e in history.ends:
         if e.hung and stranded:
-            history.note(0.0, "stranded", process=e.process, bound_s=team.spec.settings.mission_timeout)
+            t = capped[0] if capped else 0.0
+            history.note(t, "stranded", process=e.process, bound_s=team.spec.settings.mission_timeout)
         elif e.hung:
             out.append(Violation("termination", f"{e.process} still running at the run's cap (killed)"))
         elif e.process not in killed and e.status == "failed" and not e.error:

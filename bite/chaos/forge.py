@@ -7,8 +7,12 @@ their ids as sender:
 
 - protocol messages that name things that do not exist (an S1 result for a candidate no behavior
   has, an S2 award of a child that is not there, SF4/SF5/SF9 announcements of a bogus choice);
+- *valid* protocol messages, derived from the spec under test (class ``valid_result``): for a
+  decide instance, an S1 result and SF4/SF5/SF9 announcements naming a real candidate of its
+  point; for an allocate instance, an S2 award that places every robot on a real child;
 - S3 ``done`` for every member of every instance seen (premature termination);
-- informs with an absurd fact value;
+- informs that set every fact the spec declares (a number to 10^12, a bool to true, a text to
+  ``forged``), so a forged inform is a real fact whatever the spec;
 - garbage bytes, a truncated message and an oversized payload;
 - liveliness tokens: one for a stranger robot (``zz-<forger name>``, class ``stranger_token``),
   one for a real robot id (``victim_token``; then withdrawn, so the team sees that robot "leave"
@@ -32,7 +36,7 @@ from __future__ import annotations
 import asyncio
 import threading
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import msgspec
 
@@ -40,29 +44,60 @@ from ..bus import BusConfig
 from ..bus.keyexpr import Keys
 from ..bus.messages import Codec, Inform, Message
 from ..bus.rogue import RogueClient
+from ..kernel import Value
 from .witness import Witness
 
-__all__ = ["BOGUS", "MARK", "Forger"]
+if TYPE_CHECKING:
+    from ..spec import Team
+
+__all__ = ["BOGUS", "MARK", "Forger", "point_of"]
+
+
+def _tag(msg: Message) -> str:
+    return str(type(msg).__struct_config__.tag)
+
 
 BOGUS = "no_such_behavior"  # what forged results name: a candidate or child no spec has
 MARK = "forged_by"  # the extra field on every forged message: unknown to decoders, so ignored
 
 
-def _forged_results(sender: str, instance: str, robots: Sequence[str]) -> list[Message]:
-    """One forged "result" message per protocol that has one, naming :data:`BOGUS`."""
+def _forged_results(
+    sender: str, instance: str, robots: Sequence[str], choice: str = BOGUS, children: Sequence[str] = ()
+) -> list[Message]:
+    """One forged "result" message per protocol that has one: decide results naming ``choice``
+    (:data:`BOGUS` unless given a real candidate), and an S2 award placing the robots on
+    ``children`` in turn (every robot on :data:`BOGUS` when none are given)."""
     from bite.interactions import s1, s2, sf4, sf5, sf9
 
+    place = {r: children[i % len(children)] if children else BOGUS for i, r in enumerate(robots)}
     out: list[Message] = [
-        s1.VoteResult(sender=sender, instance=instance, winner=BOGUS),
-        s2.Award(sender=sender, instance=instance, assignment={r: BOGUS for r in robots}),
+        s1.VoteResult(sender=sender, instance=instance, winner=choice),
+        s2.Award(sender=sender, instance=instance, assignment=place),
     ]
     for mod, cls_name in ((sf4, "Decision"), (sf5, "Pick"), (sf9, "Winner"), (sf9, "Commit")):
         cls: Any = getattr(mod, cls_name)
-        fields = {f: BOGUS for f in cls.__struct_fields__ if f not in ("sender", "instance", "epoch")}
+        fields = {f: choice for f in cls.__struct_fields__ if f not in ("sender", "instance", "epoch")}
         try:
             out.append(cls(sender=sender, instance=instance, **fields))
         except TypeError:  # a field that is not a string: skip this one rather than guess
             continue
+    return out
+
+
+def point_of(instance: str) -> tuple[str, str]:
+    """The behavior and kind of a decision instance id (``column.line_walk~allocate~1``)."""
+    body, _, rest = instance.partition("~")
+    return body.rsplit(".", 1)[-1], rest.partition("~")[0]
+
+
+def _forged_facts(team: Team | None) -> dict[str, Value]:
+    """Every fact the spec declares, set to a value its robots would not have (the formation's
+    ``progress`` without a spec, as before)."""
+    if team is None:
+        return {"progress": 1e12}
+    out: dict[str, Value] = {}
+    for name, f in team.spec.facts.items():
+        out[name] = 1e12 if f.type == "number" else (f.initial is not True if f.type == "bool" else "forged")
     return out
 
 
@@ -78,7 +113,9 @@ class Forger:
         name: str = "stranger",
         identity: str | None = None,
         witness: Witness | None = None,
+        team: Team | None = None,
     ) -> None:
+        self.team = team  # the spec under test: what valid forgeries and real facts are made from
         self.keys = Keys(mission)
         self.robots = list(robots)
         self.name = name
@@ -152,10 +189,15 @@ class Forger:
             for msg in _forged_results(sender, instance, self.robots):
                 tag = str(type(msg).__struct_config__.tag)
                 self._send(self.keys.step(subteam, instance, tag, sender), msg, "invalid_result")
+            for msg in self._valid_results(sender, instance):
+                tag = str(type(msg).__struct_config__.tag)
+                self._send(self.keys.step(subteam, instance, tag, sender), msg, "valid_result")
+        facts = _forged_facts(self.team)
         for subteam in subteams:
             r = self.others[-1]
             key = self.keys.inform(subteam, r)
-            self._send(key, Inform(sender=r, facts={"progress": 1e12}), "inform")
+            if facts:
+                self._send(key, Inform(sender=r, facts=facts), "inform")
             self._serial += 1
             self._put(key, b"\xff\x00garbage" + str(self._serial).encode(), "garbage")
             self._put(key, self._marked(Inform(sender=r, facts={"x": 1.0}))[:-3], "truncated")
@@ -164,6 +206,25 @@ class Forger:
         for robot, what in ((self.stranger_id, "stranger_token"), (target, "victim_token")):
             if self.client.token(self.keys.alive(robot)):
                 self.sent[what] = self.sent.get(what, 0) + 1
+
+    def _valid_results(self, sender: str, instance: str) -> list[Message]:
+        """Results a member could have sent for ``instance``, from its point in the spec: a real
+        candidate (the last, to differ from SF1's usual first) or an award over the real children."""
+        if self.team is None:
+            return []
+        name, kind = point_of(instance)
+        b = self.team.graph.behaviors.get(name)
+        if b is None:
+            return []
+        if kind == "decide" and b.next:
+            return [
+                m for m in _forged_results(sender, instance, self.robots, choice=b.next[-1]) if "award" not in _tag(m)
+            ]
+        if kind == "allocate" and b.children:
+            return [
+                m for m in _forged_results(sender, instance, self.robots, children=b.children) if "award" in _tag(m)
+            ]
+        return []
 
     def withdraw_tokens(self) -> None:
         """Undeclare every faked token (the team sees those robots leave)."""

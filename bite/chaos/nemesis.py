@@ -1,9 +1,15 @@
 """The nemesis: a seeded plan of one fault per run, and its injection into a running team.
 
-A :class:`FaultPlan` is drawn from the fault's name, the run's seed, the robots and the lease, so a
-failing run is replayed from its seed alone. Every fault starts ``at`` seconds after the mission
-started (the first robot reported ``running``) and, when it has a duration, is healed after it,
-so the run can also show whether the team recovers (Jepsen's final heal).
+A :class:`FaultPlan` is drawn from the fault's name, the run's seed, the robots, the lease and the
+mission's span, so a failing run is replayed from its seed (and that span) alone. Every fault
+starts ``at`` seconds after the mission started (the first robot reported ``running``): within
+the first 15-60 % of the span an undisturbed run of the same team took (``span_s``; without it,
+0.5-3 s), so it lands while the mission runs, and, when it has a duration, is healed after it, so
+the run can also show whether the team recovers (Jepsen's final heal).
+
+A fault that cannot be applied when its time comes (its target, or every agent, has already
+exited) is not applied: :func:`inject` notes ``fault_not_applied`` with the reason, and the run
+is reported as such, never as passed.
 
 ============== =================================================================================
 fault          what happens
@@ -14,9 +20,10 @@ partition      blackhole the links of a non-empty proper subset of robots for 0.
 delay          every link gets 100 ms + 0..200 ms of jitter for 4 s
 loss           every link gets the ``lossy`` profile (stalls standing in for loss) for 4 s
 router-restart SIGKILL the router, start it again on the same port after 1-3 s
-forge          a forging client sends invalid results, ``done``s, informs, garbage, fake tokens
+forge          a forging client sends invalid and valid results, ``done``s, informs, garbage, tokens
 flood          the forging client sends 5,000 messages for instances that do not exist
-duplicate      a second agent with a real robot's id, started with the team (even seed) or 2 s in
+duplicate      a second agent with a real robot's id, started with the team (even seed) or later
+none           nothing (the undisturbed run that measures the mission's span)
 ============== =================================================================================
 """
 
@@ -30,10 +37,11 @@ from typing import Protocol
 
 from .links import PROFILES, LinkProfile
 
-__all__ = ["FAULTS", "QUICK", "Cluster", "FaultPlan", "inject", "plan"]
+__all__ = ["FAULTS", "NONE", "QUICK", "Cluster", "FaultPlan", "inject", "not_applicable", "plan"]
 
 FAULTS = ("kill", "pause", "partition", "delay", "loss", "router-restart", "forge", "flood", "duplicate")
 QUICK = ("kill", "pause", "forge")
+NONE = "none"  # an undisturbed run (the baseline that measures the mission's span)
 DELAY = LinkProfile("delay-fault", delay_ms=100.0, jitter_ms=200.0)
 FLOOD = 5000
 
@@ -56,12 +64,15 @@ class FaultPlan:
         return f"{self.fault} on {who} at {self.at:.2f}s for {self.duration:.2f}s {extra}".rstrip()
 
 
-def plan(fault: str, seed: int, robots: Sequence[str], lease_s: float) -> FaultPlan:
-    """The fault ``fault`` for the run with ``seed`` (deterministic)."""
+def plan(fault: str, seed: int, robots: Sequence[str], lease_s: float, span_s: float | None = None) -> FaultPlan:
+    """The fault ``fault`` for the run with ``seed`` (deterministic); ``span_s``: how long the
+    mission runs undisturbed, which the start of the fault falls within (``none``: no fault)."""
+    if fault == NONE:
+        return FaultPlan(NONE, seed, 0.0)
     if fault not in FAULTS:
         raise ValueError(f"unknown fault {fault!r}; known: {', '.join(FAULTS)}")
     rng = random.Random(f"{fault}:{seed}")
-    at = round(rng.uniform(0.5, 3.0), 2)
+    at = round(rng.uniform(0.15, 0.6) * span_s if span_s else rng.uniform(0.5, 3.0), 2)
     one = (rng.choice(list(robots)),)
     if fault == "kill":
         return FaultPlan(fault, seed, at, 0.0, one)
@@ -79,7 +90,8 @@ def plan(fault: str, seed: int, robots: Sequence[str], lease_s: float) -> FaultP
         return FaultPlan(fault, seed, at, round(rng.uniform(1.0, 3.0), 2))
     if fault == "duplicate":
         same = seed % 2 == 0
-        return FaultPlan(fault, seed, 0.0 if same else 2.0, 0.0, one, {"start": "together" if same else "later"})
+        later = min(2.0, round(0.4 * span_s, 2)) if span_s else 2.0
+        return FaultPlan(fault, seed, 0.0 if same else later, 0.0, one, {"start": "together" if same else "later"})
     if fault == "flood":
         return FaultPlan(fault, seed, at, 0.0, (), {"messages": str(FLOOD)})
     return FaultPlan(fault, seed, at, 2.0, one)  # forge: the victim's token is faked for 2 s
@@ -100,10 +112,30 @@ class Cluster(Protocol):
     def withdraw_forged_tokens(self) -> None: ...
     async def flood(self, count: int) -> None: ...
     def note(self, event: str, **detail: object) -> None: ...
+    def running(self, process: str) -> bool: ...
 
 
-async def inject(p: FaultPlan, cluster: Cluster) -> None:
-    """Apply ``p`` now (the caller waited ``p.at``), heal after its duration; notes each step."""
+def not_applicable(p: FaultPlan, cluster: Cluster, robots: Sequence[str]) -> str:
+    """Why ``p`` cannot be applied now ("" when it can): its target or every agent has exited."""
+    if not any(cluster.running(r) for r in robots):
+        return f"every agent had exited before {p.at:.2f} s"
+    if p.fault in ("kill", "pause", "partition", "forge"):
+        gone = [t for t in p.targets if not cluster.running(t)]
+        if gone:
+            return f"{', '.join(gone)} had exited before {p.at:.2f} s"
+    return ""
+
+
+async def inject(p: FaultPlan, cluster: Cluster, robots: Sequence[str] = ()) -> None:
+    """Apply ``p`` now (the caller waited ``p.at``), heal after its duration; notes each step.
+
+    With ``robots`` (the team), a fault that cannot be applied any more is not: ``fault_not_applied``
+    is noted with the reason instead.
+    """
+    why = not_applicable(p, cluster, robots) if robots else ""
+    if why:
+        cluster.note("fault_not_applied", fault=p.fault, why=why)
+        return
     cluster.note("fault_start", fault=p.fault, targets=list(p.targets), duration=p.duration)
     try:
         await _apply(p, cluster)

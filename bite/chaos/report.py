@@ -2,7 +2,9 @@
 
 :meth:`ChaosResult.table` is fault x invariant x runs x violations with the seeds of the failing
 runs (each replays with ``--runs 1 --seed S``); :meth:`ChaosResult.figures` adds, per fault, the
-median wall time, how fast the team reacted, and what the agents refused, by class; and, for
+median wall time, how fast the team reacted, the runs whose fault was not applied (never a pass),
+the runs in which every agent failed with no violation (a fault under which no agreement is
+promised: not a success either), and what the agents refused, by class; and, for
 the runs with a forger, each forged class sent and how many of those the router denied (never
 reached the team, as the witness saw it).
 """
@@ -34,6 +36,26 @@ class RunResult:
     sent: dict[str, int] = field(default_factory=dict)  # forged and sent: "<forger>:<class>"
     lab: bool = False  # the router had mutual TLS and the lab ACL
     stranded: list[str] = field(default_factory=list)  # still running at the cap, within the mission's bound
+    not_applied: str = ""  # why the fault was not applied (its target or every agent had exited): not a pass
+    every_failed: bool = False  # every agent of the team ended failed (or hung)
+    unclaimed: int = 0  # splits of protocols that promise no agreement under this fault (reported by the team)
+    agreeing: list[str] = field(default_factory=list)  # protocols that promise agreement under this fault
+
+    @property
+    def mark(self) -> str:
+        """The run's verdict in a few words: ``ok`` only when the fault was applied, nothing broke
+        and the team did not simply fail where no agreement is promised."""
+        if self.not_applied:
+            return f"fault not applied ({self.not_applied}): not a pass"
+        if self.violations:
+            return f"{len(self.violations)} violation(s)"
+        if self.every_failed:
+            splits = f", {self.unclaimed} split(s) reported" if self.unclaimed else ""
+            promise = f"only {', '.join(self.agreeing)} promise" if self.agreeing else "no protocol promises"
+            return (
+                f"every agent failed{splits} ({promise} agreement under {self.plan.fault}): no violation, not a success"
+            )
+        return "ok"
 
 
 @dataclass
@@ -41,6 +63,8 @@ class ChaosResult:
     """Every run of a ``bite chaos`` invocation."""
 
     runs: list[RunResult] = field(default_factory=list)
+    span_s: float | None = None  # how long the undisturbed mission ran (faults start within it)
+    cap_s: float = 0.0  # the cap every fault's run had
 
     def table(self) -> str:
         """fault x invariant x runs x violations, with the seeds of failing runs."""
@@ -58,7 +82,8 @@ class ChaosResult:
     def figures(self) -> str:
         """Per fault: runs, median wall time, reaction times (first agent to give up), agents stranded, refusals."""
         lines = [
-            f"{'fault':<15} {'runs':>4} {'median wall (s)':>15} {'reaction (s), min-max':>22} {'stranded':>8}  refused"
+            f"{'fault':<15} {'runs':>4} {'median wall (s)':>15} {'reaction (s), min-max':>22} {'stranded':>8} "
+            f"{'not applied':>11} {'all failed':>10}  refused"
         ]
         for f in dict.fromkeys(r.plan.fault for r in self.runs):
             runs = [r for r in self.runs if r.plan.fault == f]
@@ -73,7 +98,11 @@ class ChaosResult:
             ref = ", ".join(f"{k} {n}" for k, n in sorted(refused.items())) or "-"
             stranded = sum(len(r.stranded) for r in runs)
             wall = walls[len(walls) // 2]
-            lines.append(f"{f:<15} {len(runs):>4} {wall:>15.1f} {span:>22} {stranded:>8}  {ref}")
+            unapplied = sum(1 for r in runs if r.not_applied)
+            failed = sum(1 for r in runs if r.every_failed and not r.violations and not r.not_applied)
+            lines.append(
+                f"{f:<15} {len(runs):>4} {wall:>15.1f} {span:>22} {stranded:>8} {unapplied:>11} {failed:>10}  {ref}"
+            )
         forged = [r for r in self.runs if r.denied]
         if forged:
             # in lab mode what never arrived was denied by the router's ACL; on a plain router nothing
@@ -100,5 +129,5 @@ class ChaosResult:
 
     @property
     def ok(self) -> bool:
-        """True when no run broke an invariant."""
-        return not any(r.violations for r in self.runs)
+        """True when every fault was applied and no run broke an invariant."""
+        return not any(r.violations or r.not_applied for r in self.runs)

@@ -42,18 +42,18 @@ from ..config import AgentConfig, AiboDrive, read_report
 from ..robots.aibo import FleetConfig, SimFleet, free_block
 from ..spec import Team
 from ..team import agent_command
-from .checker import check
+from .checker import check, claimed
 from .forge import Forger
 from .history import AgentEnd, History
 from .lab import OPERATOR, STRANGER, Lab
 from .links import LinkProfile
-from .nemesis import FaultPlan, inject, plan
+from .nemesis import NONE, FaultPlan, inject, plan
 from .procs import RouterProcess, rejections
 from .proxy import LinkProxy
 from .report import ChaosResult, RunResult
 from .witness import Witness
 
-__all__ = ["run_chaos", "run_once"]
+__all__ = ["mission_span", "run_cap", "run_chaos", "run_once"]
 
 _log = structlog.get_logger("bite.chaos")
 STOP_GRACE = 3.0
@@ -104,6 +104,10 @@ class _Run:
         if p is not None and p.returncode is None:
             with contextlib.suppress(ProcessLookupError):
                 os.kill(p.pid, sig)
+
+    def running(self, process: str) -> bool:
+        p = self.procs.get(process)
+        return p is not None and p.returncode is None and process not in self.ended
 
     def kill(self, robot: str) -> None:
         self._signal(robot, signal.SIGKILL)
@@ -166,7 +170,7 @@ class _Run:
             insider = next((r for r in robots if r not in self.plan.targets), robots[0])
             who = [(STRANGER, None, self._client(STRANGER)), (f"insider-{insider}", insider, self._client(insider))]
         for name, identity, config in who:
-            f = Forger(mission, config, robots, name=name, identity=identity, witness=self.witness)
+            f = Forger(mission, config, robots, name=name, identity=identity, witness=self.witness, team=self.team)
             self.forgers.append(await f.__aenter__())
             self.note("forger", name=name, certificate=identity or (name if self.lab else "none"))
 
@@ -213,8 +217,8 @@ class _Run:
 
     async def _nemesis(self, join_s: float) -> None:
         p = self.plan
-        if p.fault == "duplicate" and p.at == 0.0:
-            return  # started with the team
+        if p.fault == NONE or (p.fault == "duplicate" and p.at == 0.0):
+            return  # no fault, or started with the team
         try:
             async with asyncio.timeout(join_s):
                 await self.started.wait()
@@ -222,7 +226,7 @@ class _Run:
             self.note("never_started")
             return
         await asyncio.sleep(p.at)
-        await inject(p, self)
+        await inject(p, self, self.team.robots)
 
     async def run(self, cap_s: float) -> None:
         """Run the team under the plan until every agent exited, or ``cap_s``."""
@@ -366,6 +370,12 @@ async def run_once(
         if reactions:
             detect = round(min(reactions) - start[0].t, 3)
     outcome = " ".join(f"{e.process}:{e.status}({e.exit_code})" for e in h.ends)
+    not_applied = [str(n.detail.get("why", "")) for n in h.noted("fault_not_applied")]
+    with_team = p.fault == "duplicate" and p.at == 0.0  # started with the team: no fault_start
+    if p.fault != NONE and not with_team and not h.noted("fault_start") and not not_applied:
+        not_applied = ["the mission never reported running" if h.noted("never_started") else "the run's cap came first"]
+    team_ends = [e for e in h.ends if not e.process.endswith("#dup")]
+    every_failed = bool(team_ends) and all(e.status != "done" for e in team_ends)
     stranded = [str(n.detail["process"]) for n in h.noted("stranded")]
     rejected: dict[str, int] = {}
     for e in h.ends:
@@ -383,7 +393,39 @@ async def run_once(
         h.forged,
         h.lab,
         stranded,
+        not_applied[0] if not_applied else "",
+        every_failed,
+        len(h.noted("unclaimed_split")),
+        sorted(claimed(h)),
     )
+
+
+def run_cap(team: Team, lease_s: float, grace_s: float, span_s: float | None = None) -> float:
+    """How long a run may take by the spec's own bounds, before its agents count as hung.
+
+    Twice the undisturbed mission (``span_s``, 10 s when not measured), plus every point's own
+    bound once (its protocol's timeout + lease + grace: a fault may make each wait its timeout
+    out, as S3's 30 s under a partition), plus the router outage the team rides through; at
+    least 60 s.
+    """
+    points = 0.0
+    for b in team.graph.behaviors.values():
+        for point in b.points.values():
+            try:
+                timeout = team.library(point.protocol).timeout
+            except Exception:  # a protocol that does not load is the spec check's to report
+                timeout = 5.0
+            points += timeout + lease_s + grace_s
+    span = span_s if span_s else 10.0
+    return round(max(60.0, 2 * span + points + team.spec.settings.router_outage), 1)
+
+
+def mission_span(result: RunResult, history: History) -> float | None:
+    """How long the undisturbed mission ran: from its first ``running`` state to the last exit."""
+    ended = [e.ended for e in history.ends if e.ended]
+    if not history.started or not ended or result.violations:
+        return None
+    return round(max(ended) - history.started, 2)
 
 
 async def run_chaos(
@@ -394,23 +436,38 @@ async def run_chaos(
     seed: int,
     out: Path,
     *,
-    cap_s: float = 60.0,
+    cap_s: float | None = None,
     grace_s: float = 2.0,
     link: LinkProfile | None = None,
     progress: Callable[[RunResult], None] | None = None,
     lab: bool = False,
+    span_s: float | None = None,
 ) -> ChaosResult:
     """Every fault ``runs`` times (seeds ``seed``, ``seed + 1``, ...); histories under ``out``.
 
+    Without ``span_s`` an undisturbed run (fault ``none``, in ``out/none-<seed>``) comes first and
+    measures how long the mission runs, so every fault is scheduled inside that span; it is
+    checked and reported like the others. Without ``cap_s`` the cap is :func:`run_cap`.
     ``lab``: every run on a lab router (mutual TLS, ACL), see :func:`run_once`.
     """
     result = ChaosResult()
     lease_s = template.bus.lease_ms / 1e3
+    if span_s is None:
+        p = plan(NONE, seed, team.robots, lease_s)
+        folder = out / f"{NONE}-{seed}"
+        cap = cap_s if cap_s is not None else run_cap(team, lease_s, grace_s)
+        r = await run_once(team, template, p, folder, cap_s=cap, grace_s=grace_s, link=link, lab=lab)
+        result.runs.append(r)
+        span_s = mission_span(r, History.read(folder / "history.json"))
+        if progress is not None:
+            progress(r)
+    result.span_s = span_s
+    result.cap_s = cap_s if cap_s is not None else run_cap(team, lease_s, grace_s, span_s)
     for fault in faults:
         for k in range(runs):
-            p = plan(fault, seed + k, team.robots, lease_s)
+            p = plan(fault, seed + k, team.robots, lease_s, span_s)
             folder = out / f"{fault}-{seed + k}"
-            r = await run_once(team, template, p, folder, cap_s=cap_s, grace_s=grace_s, link=link, lab=lab)
+            r = await run_once(team, template, p, folder, cap_s=result.cap_s, grace_s=grace_s, link=link, lab=lab)
             result.runs.append(r)
             if progress is not None:
                 progress(r)
