@@ -367,7 +367,8 @@ class TeamWatch:
         """Note a teammate's final state, and compare its commits with ours."""
         if state.sender == self.robot:
             return
-        if self.robot in state.dropped and state.sender in self.team and self.dropped_by is None:
+        known = state.sender in self.team and state.sender not in self.dropped  # a robot dropped has no say
+        if self.robot in state.dropped and known and self.dropped_by is None:
             self.dropped_by = state.sender
             with contextlib.suppress(asyncio.QueueFull):
                 self._lost.put_nowait(_DROPPED)
@@ -379,13 +380,18 @@ class TeamWatch:
                 _log.error("spec_mismatch", teammate=state.sender, error=self.mismatch)
                 with contextlib.suppress(asyncio.QueueFull):
                     self._lost.put_nowait(_MISMATCH)
-        if state.sender in self.team and state.sender not in self.dropped:
+        if known:
             for other in state.dropped:
-                if other != self.robot and other in self.team and other not in self.dropped | self._adopting:
+                if (
+                    other != self.robot
+                    and other in self.team
+                    and other not in self.dropped | self._adopting
+                    and self.finished.get(other) != "done"
+                ):
                     with contextlib.suppress(asyncio.QueueFull):
                         self._lost.put_nowait(f"{_ADOPT}{other}\0{state.sender}")
                         self._adopting.add(other)
-        if state.sender in self.team and state.sender not in self.dropped and len(state.pose) >= 2:
+        if known and len(state.pose) >= 2:
             self.states[state.sender] = (tuple(state.stack), (state.pose[0], state.pose[1]))
         if state.status in FINAL:
             self.finished[state.sender] = state.status if not state.error else f"{state.status}: {state.error}"

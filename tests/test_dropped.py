@@ -382,3 +382,12 @@ async def test_under_continue_followers_of_a_killed_leader_end_within_the_stall_
     assert codes == {"b": 1, "c": 1}, errors
     for r in "bc":
         assert "the team cannot go on without robot 'a': it was lost while it ran lead_c under line_walk" in errors[r]
+
+
+def test_a_robot_this_one_dropped_has_no_say_in_who_is_dropped() -> None:
+    """A state from a teammate this robot dropped, listing this robot (or another) as dropped, changes nothing."""
+    bus = _Bus({"a", "b", "c"})
+    w = TeamWatch("a", ["a", "b", "c"], bus, policy="continue")  # type: ignore[arg-type]
+    w._drop("c")
+    w.on_state(RobotState(sender="c", status="running", dropped=["a", "b"]))
+    assert w.dropped_by is None and w._lost.empty() and w.dropped == {"c"}
