@@ -149,3 +149,19 @@ async def test_bite_chaos_on_the_relay_measures_its_span_and_forges_from_it(tmp_
         assert (r.mark == "ok") == (not r.violations and not r.not_applied and not r.every_failed)
     forged = History.read(Path(forge.folder) / "history.json").forged
     assert forged.get("stranger:valid_result", 0) > 0 and forged.get("stranger:inform", 0) > 0
+
+
+def test_a_duplicate_that_came_after_its_team_left_is_not_applied() -> None:
+    """A duplicate started after the mission ended finds no one to join: not applied, not 'not refused'."""
+    team = load_team(str(FORMATION), "1")
+    h = History("duplicate", 1, ["a", "b", "c"])
+    for r in "abc":
+        h.ends.append(AgentEnd(robot=r, process=r, exit_code=0, status="done"))
+    h.ends.append(
+        AgentEnd(
+            robot="c", process="c#dup", exit_code=1, status="failed", error="robot(s) a, b did not join within 30 s"
+        )
+    )
+    assert check(h, team, 2.0) == []
+    (note,) = h.noted("fault_not_applied")
+    assert "started after its team had left" in str(note.detail["why"])

@@ -276,6 +276,11 @@ def _integrity(history: History) -> list[Violation]:
     if fault == "duplicate":
         robot = next((e.robot for e in history.ends if e.process.endswith("#dup")), None)
         pair = [e for e in history.ends if e.robot == robot]
+        dup = next((e for e in pair if e.process.endswith("#dup")), None)
+        if dup is not None and "did not join" in dup.error:  # it came after the team had finished
+            why = f"the duplicate of {robot} started after its team had left (it found no teammate)"
+            history.note(dup.ended, "fault_not_applied", fault=fault, why=why)
+            return out
         desc = ", ".join(f"{e.process}: exit {e.exit_code} {e.status}" for e in pair)
         ran = [e for e in pair if e.status == "done"]
         refused = [e for e in pair if e.status != "done" and ("already running" in e.error or e.exit_code == 2)]
