@@ -794,7 +794,7 @@ def chaos(
     print(result.figures())
     failing = [r for r in result.runs if r.violations or r.not_applied]
     for r in failing:
-        shape: dict[str, object] = {"driver": driver, "speed": speed, "link": link, "cap": result.cap_s, "grace": grace}
+        shape: dict[str, object] = {"driver": driver, "speed": speed, "link": link, "cap": r.cap_s, "grace": grace}
         if result.span_s:
             shape["span"] = result.span_s
         again = replay_command(spec, config, lab, r.plan.fault, r.plan.seed, shape, folder / "replay")

@@ -40,6 +40,7 @@ class RunResult:
     every_failed: bool = False  # every agent of the team ended failed (or hung)
     unclaimed: int = 0  # splits of protocols that promise no agreement under this fault (reported by the team)
     agreeing: list[str] = field(default_factory=list)  # protocols that promise agreement under this fault
+    cap_s: float = 0.0  # the run's own cap
 
     @property
     def mark(self) -> str:

@@ -57,6 +57,7 @@ __all__ = ["mission_span", "run_cap", "run_chaos", "run_once"]
 
 _log = structlog.get_logger("bite.chaos")
 STOP_GRACE = 3.0
+FORGE_CAP = 60.0  # the default cap of a plain-router forge run (see run_chaos)
 
 
 class _Run:
@@ -397,6 +398,7 @@ async def run_once(
         every_failed,
         len(h.noted("unclaimed_split")),
         sorted(claimed(h)),
+        cap_s,
     )
 
 
@@ -447,7 +449,9 @@ async def run_chaos(
 
     Without ``span_s`` an undisturbed run (fault ``none``, in ``out/none-<seed>``) comes first and
     measures how long the mission runs, so every fault is scheduled inside that span; it is
-    checked and reported like the others. Without ``cap_s`` the cap is :func:`run_cap`.
+    checked and reported like the others. Without ``cap_s`` the cap is :func:`run_cap` (60 s at
+    most for a plain-router ``forge``: a victim stranded by a valid forged inform may run until
+    ``settings.mission_timeout``, which a longer cap would not reach either, only wait for).
     ``lab``: every run on a lab router (mutual TLS, ACL), see :func:`run_once`.
     """
     result = ChaosResult()
@@ -467,7 +471,12 @@ async def run_chaos(
         for k in range(runs):
             p = plan(fault, seed + k, team.robots, lease_s, span_s)
             folder = out / f"{fault}-{seed + k}"
-            r = await run_once(team, template, p, folder, cap_s=result.cap_s, grace_s=grace_s, link=link, lab=lab)
+            cap = result.cap_s
+            if fault == "forge" and not lab and cap_s is None:
+                cap = min(
+                    cap, FORGE_CAP
+                )  # a stranded victim is judged by mission_timeout, which no default cap reaches
+            r = await run_once(team, template, p, folder, cap_s=cap, grace_s=grace_s, link=link, lab=lab)
             result.runs.append(r)
             if progress is not None:
                 progress(r)
