@@ -745,7 +745,8 @@ def chaos(
     folder = Path(out)
     cfg = f" --config {config}" if config else ""
     print(
-        f"bite chaos {spec}{cfg}: configuration {team.configuration or '(as written)'}, {len(names)} fault(s) x {n} run(s), "
+        f"bite chaos {spec}{cfg}: configuration {team.configuration or '(as written)'}, "
+        f"{len(names)} fault(s) x {n} run(s), "
         f"seeds from {seed}, link {profile.name}, {'lab mode (mutual TLS + ACL)' if lab else 'plain router'}",
         flush=True,
     )
