@@ -34,6 +34,7 @@ __all__ = [
     "RobotUnavailable",
     "RouterUnreachable",
     "SpecError",
+    "SpecMismatchError",
     "TaskworkError",
     "WireError",
 ]
@@ -77,6 +78,10 @@ class OutputError(ConfigError):
 
 class ExampleError(ConfigError):
     """No shipped example of that name, or it cannot be copied where asked (exit 2)."""
+
+
+class SpecMismatchError(ConfigError):
+    """A teammate runs another spec or configuration than this robot (bad input: exit 2)."""
 
 
 class MissionTimeout(BiteError):

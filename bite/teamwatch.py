@@ -28,7 +28,15 @@ ways, and stops with :class:`~bite.errors.DroppedError`, whose message names thi
   a teammate publishes its state as soon as a robot it dropped comes back), as after a cut link
   that healed.
 
-A pause shorter than the lease is invisible to membership and changes nothing.
+A pause shorter than the lease is invisible to membership and changes nothing. A ride-through
+ends by forgetting the losses the outage caused, never what it told about this robot: a
+teammate's "dropped" that came during the outage stops it once the team is back.
+
+One membership view per mission: a teammate dropped (``reallocate`` or ``continue``) is excluded
+from the bus's membership for the rest of the mission (:meth:`~bite.bus.Membership.exclude`): its
+returning token never counts it alive again, for an allocation or any wait, and what it sends is
+ignored. A teammate's state that lists a robot this one has not dropped makes this one drop it
+too, by its own policy, so the survivors keep one view of who is in the team.
 
 Splits: every state message a teammate publishes carries its latest commits (decision instance ->
 result). Whenever this robot and a teammate have both committed an instance, the results are
@@ -42,16 +50,55 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import hashlib
+import math
 import time
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
+import msgspec
 import structlog
 
 from .bus import Bus, RobotState
-from .errors import DroppedError, DuplicateRobotError, PeerLostError
+from .errors import DroppedError, DuplicateRobotError, PeerLostError, SpecMismatchError
 
-__all__ = ["LOSS_GRACE", "TeamWatch", "describe_split", "find_splits"]
+if TYPE_CHECKING:
+    from .spec import Team
+
+__all__ = ["LOSS_GRACE", "TeamWatch", "describe_mismatch", "describe_split", "find_splits", "spec_fingerprint"]
+
+
+def spec_fingerprint(team: Team, lease_ms: int) -> dict[str, str]:
+    """A short digest of each part of the spec and configuration the team must share.
+
+    Robots, behaviors (with the start), subteams, facts, settings, the chosen configuration (its
+    name and binding) and the lease: teammates that differ in any of them would decide apart.
+    Keys are sorted before hashing, so the order of a YAML mapping changes nothing.
+    """
+    spec = team.spec
+    chosen = team.configuration
+    parts: dict[str, object] = {
+        "robots": spec.robots,
+        "behaviors": [spec.start, spec.behaviors],
+        "subteams": spec.subteams,
+        "facts": spec.facts,
+        "settings": spec.settings,
+        "configuration": [chosen, spec.configurations.get(chosen) if chosen else None],
+        "lease_ms": lease_ms,
+    }
+    return {
+        name: hashlib.sha256(msgspec.json.encode(part, order="sorted")).hexdigest()[:12] for name, part in parts.items()
+    }
+
+
+def describe_mismatch(me: str, mine: dict[str, str], other: str, theirs: dict[str, str]) -> str:
+    """What differs between two robots' fingerprints, in words."""
+    differ = sorted(k for k in mine.keys() | theirs.keys() if mine.get(k) != theirs.get(k))
+    parts = ", ".join(f"{k} ({me}: {mine.get(k, '-')}, {other}: {theirs.get(k, '-')})" for k in differ)
+    return (
+        f"robot {me!r} (this one) and robot {other!r} run different specs or configurations: {parts} "
+        "differ; every robot of a team must run the same spec file, configuration and lease"
+    )
 
 
 def describe_split(instance: str, seen: dict[str, str]) -> str:
@@ -73,11 +120,29 @@ _DUPLICATE = "\0duplicate"  # queued to wake the watch
 _DROPPED = "\0dropped"  # a teammate says it dropped this robot
 _CUT = "\0cut"  # the bus lost its router
 _STOPPED = "\0stopped"  # tokens vanished right after this robot's clock jumped past the lease
+_STALLED = "\0stalled"  # the team waits on a robot that is gone
+_MISMATCH = "\0mismatch"  # a teammate's spec digest differs from this robot's
+_ADOPT = "\0adopt:"  # a teammate dropped another robot: "<_ADOPT><robot>\0<teammate>"
+_MARKERS = (_DUPLICATE, _DROPPED, _STOPPED, _MISMATCH, _STALLED)  # what a ride-through must not drain
+MOVED_MM = 50.0  # a member that moved less than this since the last look stood still
 TICK = 1.0  # seconds between the clock's readings
 MAX_KEPT = 4096  # instances remembered for comparison
 FINAL = ("done", "failed", "stopped")
 
 _log = structlog.get_logger("bite.agent")
+
+
+_Seen = tuple[tuple[str, ...], tuple[float, float]]  # a member's stack and (x, y)
+
+
+def _moved(mark: Sequence[_Seen], team: Sequence[_Seen]) -> bool:
+    """True when the team's stacks changed, or some member moved ``MOVED_MM``, since ``mark``."""
+    if len(mark) != len(team):
+        return True
+    for (s0, (x0, y0)), (s1, (x1, y1)) in zip(mark, team, strict=True):
+        if s0 != s1 or math.hypot(x1 - x0, y1 - y0) > MOVED_MM:
+            return True
+    return False
 
 
 class TeamWatch:
@@ -95,11 +160,28 @@ class TeamWatch:
         outage: float = 10.0,
         lease: float = 2.0,
         on_rejoin: Callable[[str], object] | None = None,
+        fingerprint: dict[str, str] | None = None,
+        stall: float = 0.0,
+        stack: Callable[[], Sequence[str]] = tuple,
+        pose: Callable[[], tuple[float, float]] | None = None,
     ) -> None:
+        self.stall = stall  # seconds a team waiting on a lost robot may stand still (0: never judged)
+        self._stack = stack  # this robot's stack, outermost first
+        self._pose = pose  # this robot's (x, y) in mm
+        self.states: dict[str, _Seen] = {}  # teammate -> its stack and (x, y), from its states
+        self._held: dict[str, tuple[str, ...]] = {}  # lost teammate -> its last stack (what it held)
+        self._mark: tuple[_Seen, ...] = ()  # the team as it stood when it last moved
+        self._moved_at = 0.0
+        self.stalled: str | None = None  # why the team cannot go on, once judged
+        self.fingerprint = fingerprint or {}  # this robot's spec digest (spec_fingerprint)
+        self.fingerprints: dict[str, dict[str, str]] = {}  # teammate -> the digest its states carry
+        self.mismatch: str | None = None  # how a teammate's spec differs, once seen
+        self.heard_spec = asyncio.Event()  # a teammate's digest came in (the join waits on it)
         self.on_lost = on_lost
         self.on_rejoin = on_rejoin  # a robot this one dropped came back (publish the state: it must learn)
         self.lease = lease
         self.dropped: set[str] = set()  # teammates given up on (lost before they were done)
+        self._adopting: set[str] = set()  # teammates' drops queued, not yet taken up
         self.dropped_by: str | None = None  # a teammate that says it dropped this robot
         self.stopped_s = 0.0  # the longest this robot's own clock jumped (stopped or starved)
         self._stopped_at = -1e9  # monotonic time it noticed that
@@ -149,7 +231,7 @@ class TeamWatch:
         """True when no teammate that has not finished is alive: this robot is the one cut off."""
         if self.bus.cut_off:
             return True
-        waiting = [r for r in self.team if r != self.robot and self.finished.get(r) != "done"]
+        waiting = [r for r in self.team if r != self.robot and r not in self.dropped and self.finished.get(r) != "done"]
         return len(waiting) > 1 and not (set(waiting) & self.bus.alive())
 
     def _was_stopped(self) -> bool:
@@ -182,6 +264,50 @@ class TeamWatch:
                 _log.warning("this_robot_was_stopped", seconds=round(gap, 2), lease_s=self.lease)
                 if self._contact_lost_at > now - gap - TICK:  # the sign came first, since it resumed
                     self._contact_lost()
+            if self._held and self.stall > 0 and self.stalled is None:
+                self._judge_stall(now)
+
+    def _waited_on(self) -> dict[str, tuple[str, str]]:
+        """Lost teammates that held a part of a team behavior this robot still runs: robot ->
+        (that behavior, the part it ran). One whose behavior this robot has left is forgotten."""
+        mine = tuple(self._stack())
+        out = {}
+        for robot, theirs in list(self._held.items()):
+            n = 0
+            while n < min(len(mine), len(theirs)) and mine[n] == theirs[n]:
+                n += 1
+            if n == 0 or n == len(theirs):
+                del self._held[robot]  # no behavior in common any more, or it held nothing of its own
+                continue
+            out[robot] = (theirs[n - 1], theirs[n])
+        return out
+
+    def _judge_stall(self, now: float) -> None:
+        """A team that waits on a robot that is gone says so: once no remaining member has moved
+        (``MOVED_MM``) or changed behavior for ``stall`` s since the loss, the mission fails."""
+        waited = self._waited_on()
+        if not waited:
+            return
+        others = sorted(
+            r for r in self.states if r not in self.dropped and r in self.bus.alive() and self.finished.get(r) is None
+        )
+        here: _Seen = (tuple(self._stack()), self._pose() if self._pose is not None else (0.0, 0.0))
+        team = [here, *(self.states[r] for r in others)]
+        if not self._mark or _moved(self._mark, team):
+            self._mark, self._moved_at = tuple(team), max(self._moved_at, now)
+            return
+        if now - self._moved_at < self.stall:
+            return
+        robot, (parent, part) = next(iter(sorted(waited.items())))
+        still = ", ".join([self.robot, *others])
+        self.stalled = (
+            f"the team cannot go on without robot {robot!r}: it was lost while it ran {part} under {parent}, "
+            f"and no remaining member ({still}) has moved or changed behavior for {self.stall:g} s since "
+            f"(on_member_lost: {self.policy}); while running {self.where()}"
+        )
+        _log.error("team_stalled", lost=robot, behavior=part, under=parent, seconds=self.stall)
+        with contextlib.suppress(asyncio.QueueFull):
+            self._lost.put_nowait(_STALLED)
 
     async def _ride_through(self) -> None:
         """Wait up to ``outage`` s for the team; PeerLostError naming this robot if it does not return."""
@@ -197,9 +323,20 @@ class TeamWatch:
                 f"the router or this robot's link is down, or it was paused; while running {self.where()}"
             ) from None
         self.outages += 1
-        while not self._lost.empty():  # the losses the outage caused are over
-            self._lost.get_nowait()
+        # the losses the outage caused are over; what it told about this robot is not: a teammate
+        # that says it dropped this robot (its state often arrives before the ride-through ends),
+        # a stop past the lease, a duplicate claim, each marked once, must survive the drain
+        kept = [m for m in self._drain() if m in _MARKERS]
+        self._adopting.clear()  # drained: the next state that lists them queues them again
+        for m in dict.fromkeys(kept):
+            self._lost.put_nowait(m)
         _log.warning("team_reachable_again", stack=self.where())
+
+    def _drain(self) -> list[str]:
+        out = []
+        while not self._lost.empty():
+            out.append(self._lost.get_nowait())
+        return out
 
     def committed(self, instance: str, result: str) -> None:
         """This robot committed ``result`` for ``instance`` (a telemetry hook)."""
@@ -230,10 +367,32 @@ class TeamWatch:
         """Note a teammate's final state, and compare its commits with ours."""
         if state.sender == self.robot:
             return
-        if self.robot in state.dropped and state.sender in self.team and self.dropped_by is None:
+        known = state.sender in self.team and state.sender not in self.dropped  # a robot dropped has no say
+        if self.robot in state.dropped and known and self.dropped_by is None:
             self.dropped_by = state.sender
             with contextlib.suppress(asyncio.QueueFull):
                 self._lost.put_nowait(_DROPPED)
+        if state.spec and state.sender in self.team and state.sender not in self.fingerprints:
+            self.fingerprints[state.sender] = dict(state.spec)
+            self.heard_spec.set()
+            if self.fingerprint and state.spec != self.fingerprint and self.mismatch is None:
+                self.mismatch = describe_mismatch(self.robot, self.fingerprint, state.sender, state.spec)
+                _log.error("spec_mismatch", teammate=state.sender, error=self.mismatch)
+                with contextlib.suppress(asyncio.QueueFull):
+                    self._lost.put_nowait(_MISMATCH)
+        if known:
+            for other in state.dropped:
+                if (
+                    other != self.robot
+                    and other in self.team
+                    and other not in self.dropped | self._adopting
+                    and self.finished.get(other) != "done"
+                ):
+                    with contextlib.suppress(asyncio.QueueFull):
+                        self._lost.put_nowait(f"{_ADOPT}{other}\0{state.sender}")
+                        self._adopting.add(other)
+        if known and len(state.pose) >= 2:
+            self.states[state.sender] = (tuple(state.stack), (state.pose[0], state.pose[1]))
         if state.status in FINAL:
             self.finished[state.sender] = state.status if not state.error else f"{state.status}: {state.error}"
         commits = dict(state.recent)
@@ -249,6 +408,11 @@ class TeamWatch:
         self.duplicate_of = earlier
         with contextlib.suppress(asyncio.QueueFull):
             self._lost.put_nowait(_DUPLICATE)
+
+    def check_spec(self) -> None:
+        """Raise :class:`SpecMismatchError` if a teammate runs another spec or configuration."""
+        if self.mismatch is not None:
+            raise SpecMismatchError(self.mismatch)
 
     def check_duplicate(self) -> None:
         """Raise :class:`DuplicateRobotError` if another agent holds this robot id."""
@@ -275,8 +439,17 @@ class TeamWatch:
         while True:
             robot = await self._lost.get()
             self.check_duplicate()
+            self.check_spec()
             if robot in (_DROPPED, _STOPPED):
                 raise self._dropped_error()
+            if robot == _STALLED:
+                raise PeerLostError(self.stalled or "the team cannot go on")
+            if robot.startswith(_ADOPT):  # a teammate dropped it: so does this robot (one view)
+                robot, _, by = robot[len(_ADOPT) :].partition("\0")
+                self._adopting.discard(robot)
+                if robot not in self.dropped:
+                    self._lose(robot, f"robot {robot!r} was dropped by teammate {by!r}")
+                continue
             if robot == _CUT:
                 await asyncio.sleep(LOSS_GRACE)
                 if self._cut_off():
@@ -290,13 +463,25 @@ class TeamWatch:
                 await self._ride_through()
                 continue
             why = f"robot {robot!r} left ({ended})" if ended else f"robot {robot!r} was lost (liveliness)"
-            if self.policy == "reallocate" and self.on_lost is not None:
-                _log.warning("member_lost_reallocating", lost=robot, stack=self.where())
-                self.dropped.add(robot)
-                self.on_lost(robot)
-                continue
-            if self.policy in ("continue", "reallocate"):
-                _log.warning("member_lost", lost=robot, stack=self.where())
-                self.dropped.add(robot)
-                continue
+            self._lose(robot, why)
+
+    def _lose(self, robot: str, why: str) -> None:
+        """Drop ``robot`` for the rest of the mission as the policy says, or raise PeerLostError."""
+        if self.policy == "reallocate" and self.on_lost is not None:
+            _log.warning("member_lost_reallocating", lost=robot, stack=self.where())
+            self._drop(robot)
+            self.on_lost(robot)
+        elif self.policy in ("continue", "reallocate"):
+            _log.warning("member_lost", lost=robot, stack=self.where())
+            self._drop(robot)
+        else:
             raise PeerLostError(f"{why} while running {self.where()}")
+
+    def _drop(self, robot: str) -> None:
+        """``robot`` is out of this robot's view for the rest of the mission (its token may return)."""
+        self.dropped.add(robot)
+        self.bus.membership.exclude(robot)
+        held = self.states.get(robot)
+        if held is not None:
+            self._held[robot] = held[0]
+            self._mark, self._moved_at = (), time.monotonic()  # the wait is judged from the loss on

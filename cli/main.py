@@ -707,7 +707,7 @@ def chaos(
         Opt(
             "--faults",
             help="Comma separated, from: kill, pause, partition, delay, loss, router-restart, "
-            "forge, flood, duplicate (default: all; with --quick: kill, pause, forge).",
+            "forge, flood, duplicate, none (default: all; with --quick: kill, pause, forge).",
         ),
     ] = None,
     runs: Annotated[int, Opt("--runs", min=1, max=100, help="Runs per fault (seeds --seed, --seed + 1, ...).")] = 5,
@@ -717,7 +717,22 @@ def chaos(
     driver: Annotated[str, Opt("--driver", help="kinematic, or aibo (simulated AIBOs via the adapter).")] = "kinematic",
     speed: Annotated[float, Opt("--speed", min=0.5, max=100.0, help="Simulated time scale.")] = 5.0,
     link: Annotated[str, Opt("--link", help="Every agent's link: loopback, wifi-80211b or lossy.")] = "loopback",
-    cap: Annotated[float, Opt("--cap", min=5.0, help="Seconds a run may take before its agents count as hung.")] = 60.0,
+    cap: Annotated[
+        float | None,
+        Opt(
+            "--cap",
+            min=5.0,
+            help="Seconds a run may take before its agents count as hung (default: from the spec's bounds).",
+        ),
+    ] = None,
+    span: Annotated[
+        float | None,
+        Opt(
+            "--span",
+            min=0.1,
+            help="Seconds the mission runs undisturbed; faults start within it (default: measured first).",
+        ),
+    ] = None,
     grace: Annotated[float, Opt("--grace", min=0.0, help="Seconds added to timeout + lease in the bounds.")] = 2.0,
     lab: Annotated[
         bool,
@@ -735,7 +750,7 @@ def chaos(
     configure_logging("error")
     team = team_or_exit(spec, config)
     names = [f for f in faults.split(",") if f] if faults else list(QUICK if quick else FAULTS)
-    problems = [f"unknown fault {f!r} (known: {', '.join(FAULTS)})" for f in names if f not in FAULTS]
+    problems = [f"unknown fault {f!r} (known: {', '.join(FAULTS)})" for f in names if f not in (*FAULTS, "none")]
     if driver not in ("aibo", "kinematic"):  # the chaos runner simulates these two
         problems.append(f"--driver must be aibo or kinematic, not {driver!r}")
     try:
@@ -757,7 +772,8 @@ def chaos(
     folder = Path(out)
     cfg = f" --config {config}" if config else ""
     print(
-        f"bite chaos {spec}{cfg}: configuration {team.configuration}, {len(names)} fault(s) x {n} run(s), "
+        f"bite chaos {spec}{cfg}: configuration {team.configuration or '(as written)'}, "
+        f"{len(names)} fault(s) x {n} run(s), "
         f"seeds from {seed}, link {profile.name}, {'lab mode (mutual TLS + ACL)' if lab else 'plain router'}",
         flush=True,
     )
@@ -767,7 +783,18 @@ def chaos(
             print(line, flush=True)
 
     chaos_runs = run_chaos(
-        team, template, names, n, seed, folder, cap_s=cap, grace_s=grace, link=profile, progress=progress, lab=lab
+        team,
+        template,
+        names,
+        n,
+        seed,
+        folder,
+        cap_s=cap,
+        grace_s=grace,
+        link=profile,
+        progress=progress,
+        lab=lab,
+        span_s=span,
     )
     try:
         result = run_async(chaos_runs)
@@ -775,13 +802,17 @@ def chaos(
         print("\nstopped: the chaos run was interrupted; finished runs are in the output folder", file=sys.stderr)
         raise typer.Exit(EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED) from None
     write_result(result, folder)
+    span_text = f"{result.span_s:g} s" if result.span_s else "not measured (faults at 0.5-3 s)"
+    print(f"\nmission span {span_text}, cap {result.cap_s:g} s per run")
     print()
     print(result.table())
     print()
     print(result.figures())
-    shape = {"driver": driver, "speed": speed, "link": link, "cap": cap, "grace": grace}
     for r in result.runs:
-        if r.violations:
+        if r.violations or r.not_applied:
+            shape: dict[str, object] = {"driver": driver, "speed": speed, "link": link, "cap": r.cap_s, "grace": grace}
+            if result.span_s:
+                shape["span"] = result.span_s
             again = replay_command(spec, config, lab, r.plan.fault, r.plan.seed, shape, folder / "replay")
             print(f"replay: {again}  ({r.folder})")
     raise typer.Exit(0 if result.ok else EXIT_FAILED)

@@ -14,7 +14,7 @@ from .links import PROFILES, LinkProfile, link_profile
 from .nemesis import FAULTS, QUICK, FaultPlan, plan
 from .proxy import LinkProxy
 from .report import ChaosResult, RunResult, replay_command, run_lines, write_result
-from .runner import run_chaos, run_once
+from .runner import run_cap, run_chaos, run_once
 
 __all__ = [
     "AGREES_UNDER",
@@ -33,6 +33,7 @@ __all__ = [
     "link_profile",
     "plan",
     "replay_command",
+    "run_cap",
     "run_chaos",
     "run_lines",
     "run_once",
