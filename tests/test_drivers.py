@@ -89,7 +89,7 @@ TOY = DriverPlugin(name="toy", options=ToyOptions, build=build_toy, summary="a t
 
 def _spec(tmp_path: Path, *others: str) -> str:
     """A two-robot team whose robot b names its own driver; each robot waits a moment and is done."""
-    (tmp_path / "tasks.py").write_text(
+    (tmp_path / "seam_tasks.py").write_text(
         textwrap.dedent(
             """
             from bite import Taskwork
@@ -104,7 +104,7 @@ def _spec(tmp_path: Path, *others: str) -> str:
     robots = ["{id: a}", *(others or ["{id: b, driver: {kind: toy, wheel_mm: 80}}"])]
     spec = tmp_path / "team.yaml"
     lines = ["mission: seam", "robots:", *(f"  - {r}" for r in robots), "start: nudge", "behaviors:"]
-    spec.write_text("\n".join([*lines, '  nudge: {taskwork: "tasks:Nudge"}', ""]))
+    spec.write_text("\n".join([*lines, '  nudge: {taskwork: "seam_tasks:Nudge"}', ""]))
     return str(spec)
 
 
