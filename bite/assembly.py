@@ -36,7 +36,7 @@ from .kernel import Control, Frame, Inbox, Value
 from .robots import Driver, DriverChoice, DriverContext, KinematicWorld, plugin
 from .spec import Team, load_team
 from .taskwork import TaskContext, TaskworkFactory
-from .teamwatch import TeamWatch
+from .teamwatch import TeamWatch, spec_fingerprint
 from .telemetry import Telemetry
 from .worldmodel import FactDecl, FactStore, WorldModel
 
@@ -223,6 +223,7 @@ async def _assemble(
                 telemetry.publish("running", wide=True)  # to the whole team: it may be in no subteam of ours
 
     settings = team.spec.settings
+    fingerprint = spec_fingerprint(team, cfg.bus.lease_ms)  # compared with every teammate's at join
     watch = TeamWatch(
         robot,
         team.robots,
@@ -233,6 +234,10 @@ async def _assemble(
         outage=settings.router_outage,
         lease=cfg.bus.lease_ms / 1000,
         on_rejoin=rejoined,
+        fingerprint=fingerprint,
+        stall=settings.stall_timeout,
+        stack=lambda: telemetry.stack_names,
+        pose=lambda: (driver.latest.x, driver.latest.y),
     )
     telemetry = Telemetry(
         robot,
@@ -243,6 +248,7 @@ async def _assemble(
         health_file=cfg.health_file,
         on_commit=watch.committed,
         dropped=lambda: watch.dropped,
+        fingerprint=fingerprint,
     )
     attributes = team.attributes()
 

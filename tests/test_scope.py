@@ -137,11 +137,12 @@ async def test_members_bound_together_never_miss_each_others_first_votes(router:
 async def test_states_reach_the_subteam_they_are_published_for_and_every_monitor(
     router: tuple[str, ...], shared: bool
 ) -> None:
-    """a's state while it works in a+b reaches b and a monitor, not c; its final state reaches c too."""
-    heard: dict[str, list[tuple[str, str]]] = {r: [] for r in ("b", "c", "monitor")}
+    """a's state while it works in a+b reaches b and a monitor, and c only while c has not started
+    (a joining robot hears every state); a state for the whole team, and a final one, reach c too."""
+    heard: dict[str, list[tuple[str, int]]] = {r: [] for r in ("b", "c", "monitor")}
 
     def events(r: str) -> BusEvents:
-        return BusEvents(state=lambda s: heard[r].append((s.sender, s.status)))
+        return BusEvents(state=lambda s: heard[r].append((s.sender, s.seq)))
 
     ca, cb, cc = configs(router, shared)
     a, b, c = Bus("m", "a", ca), Bus("m", "b", cb, events=events("b")), Bus("m", "c", cc, events=events("c"))
@@ -151,12 +152,14 @@ async def test_states_reach_the_subteam_they_are_published_for_and_every_monitor
     try:
         for bus in (a, b):
             bus.scope(["team", SQ])
-        await until(lambda: SQ in b.scopes, 5)
         a.publish_state(RobotState(sender="a", status="running", seq=1))
-        await until(lambda: ("a", "running") in heard["b"] and ("a", "running") in heard["monitor"], 5)
-        a.publish_state(RobotState(sender="a", status="done", seq=2), final=True)
-        await until(lambda: all(("a", "done") in heard[r] for r in heard), 5)
-        assert ("a", "running") not in heard["c"]
+        await until(lambda: all(("a", 1) in heard[r] for r in heard), 5)  # c is joining: it hears all
+        c.scope(["team"])  # c's mission started: it hears the states of its subteams only
+        a.publish_state(RobotState(sender="a", status="running", seq=2))
+        a.publish_state(RobotState(sender="a", status="running", seq=3), wide=True)
+        a.publish_state(RobotState(sender="a", status="done", seq=4), final=True)
+        await until(lambda: all({("a", 3), ("a", 4)} <= set(heard[r]) for r in heard), 5)
+        assert ("a", 2) in heard["b"] and ("a", 2) in heard["monitor"] and ("a", 2) not in heard["c"]
     finally:
         await asyncio.gather(a.close(), b.close(), c.close(), monitor.close())
 
@@ -168,7 +171,8 @@ async def test_a_squad_member_receives_as_much_in_a_team_of_20_as_in_a_team_of_1
 
     small, large = await squads.run(10), await squads.run(20)
     assert small["failed"] == large["failed"] == 0, (small.get("errors"), large.get("errors"))
-    assert large["team_rx_max"] == small["team_rx_max"] and large["team_rx"] == small["team_rx"]
+    # the issue's target: within 1.2x (a member may receive a copy it asked for after joining late)
+    assert large["team_rx"] <= 1.2 * small["team_rx"] and large["team_rx_max"] <= 1.2 * small["team_rx_max"]
 
 
 def test_the_squads_spec_has_squads_of_five(tmp_path: Path) -> None:

@@ -12,8 +12,8 @@ subteam of any channel open) and to its own inbox, and drops a subteam's subscri
 robot leaves it; what a subteam is told reaches its members only. A robot that joins a subteam
 asks its teammates there for what they sent before its subscription took (:mod:`bite.bus.replay`).
 Robot states go the same way: a robot's state is published for the subteam it works in now (the
-innermost on its stack with other members; while in none, joining, for monitors only), its
-final state and the state that tells a returning robot it was dropped for the whole team (a
+innermost on its stack with other members; the whole team while it joins), its final state
+and the state that tells a returning robot it was dropped for the whole team (a
 teammate whose token vanishes counts as lost unless it said it was done); monitors and taps
 hear every state.
 
@@ -111,8 +111,11 @@ class Bus:
         self._stack: tuple[str, ...] = ()  # the subteams of this robot's stack, as last told (scope)
         self._stack_chunks = frozenset((TEAM,))  # their key chunks, and the team's
         self._scopes: frozenset[str] = frozenset()  # the subteams subscribed to now
-        self._home: str | None = None  # the subteam this robot's state is published for (None: none yet)
-        self._state_keys: dict[str | None, str] = {}  # subteam -> this robot's state key for it
+        self._home = TEAM  # the subteam this robot's state is published for
+        self._state_keys: dict[str, str] = {}  # subteam -> this robot's state key for it
+        # which states it hears: none (""), "every" (a monitor), "joining" (every, until its stack
+        # has a frame), "scoped" (those published for its subteams)
+        self._states = ""
         self._decision_key = ""  # made at the first decision (the keys change when the bus joins a hub)
         self._token: Any = None
         self._started = False
@@ -170,7 +173,10 @@ class Bus:
         relay = Relay(loop, live.on_alive, max_pending=ALIVE_PENDING, on_drop=partial(live.dropped_thread, loop))
         self._entities.append(s.liveliness().declare_subscriber(self.keys.alive_all(), relay, history=True))
         if states or monitor_states:
-            carrier.watch_states(self, every=monitor_states)
+            # a robot that has not started its mission hears every state: a teammate that did already
+            # publishes for its subteam, and the join needs every teammate's (which spec it runs)
+            self._states = "every" if monitor_states else "joining" if not self._stack else "scoped"
+            carrier.watch_states(self, every=self._states != "scoped")
         if token:
             key = self.keys.alive(self.robot)
             if await asyncio.to_thread(self._present, key):
@@ -250,16 +256,17 @@ class Bus:
     def scope(self, subteams: Iterable[str], *, home: str | None = None) -> None:
         """This robot belongs to ``subteams`` now (its stack's, outermost first): subscribe to
         them (and the team, and the subteam of any open channel), drop the rest; its state is
-        published for ``home`` (default: the innermost of them; with none, for monitors only).
-        Cheap when nothing changed."""
+        published for ``home`` (default: the innermost of them). Cheap when nothing changed."""
         stack = tuple(subteams)
-        where = home or (stack[-1] if stack else None)
-        where = None if where is None else chunk(where)
+        where = chunk(home or (stack[-1] if stack else TEAM))
         if stack == self._stack and where == self._home:
             return
         self._stack, self._home = stack, where
         self._stack_chunks = frozenset(chunk(s) for s in (TEAM, *stack))
         self._apply_scope()
+        if self._states == "joining" and stack and self._carrier is not None:
+            self._states = "scoped"
+            self._carrier.watch_states(self, every=False)
 
     def _apply_scope(self) -> None:
         if self._carrier is None:
@@ -320,10 +327,11 @@ class Bus:
 
     def publish_state(self, state: RobotState, *, final: bool = False, wide: bool = False) -> None:
         """Publish this robot's state for monitors and the teammates of the subteam it works in
-        now (while in none, to monitors only): low priority and droppable. A final state (done,
-        failed, stopped), and one ``wide`` (a returning robot must learn it was dropped), go to
-        the whole team (a teammate whose token vanishes is lost unless it said it was done); a
-        final one reliably
+        now (the whole team's until its stack says otherwise: a joining robot's state tells its
+        teammates which spec it runs): low priority and droppable. A final state (done, failed,
+        stopped), and one ``wide`` (a returning robot must learn it was dropped), go to the whole
+        team (a teammate whose token vanishes is lost unless it said it was done); a final one
+        reliably
         at high priority (and sent again to a teammate that was out of reach). Not to this
         session's own state subscriber: nothing here reads its own state, and hearing it back
         woke an idle agent once a second for nothing."""
@@ -472,6 +480,7 @@ class Bus:
         if (
             ch is None
             or run.resent
+            or (self.membership.any_out() and any(self.membership.is_out(s) for _, s in pairs))
             or self.rounds.open
             or run.codec is not self.codec
             or len(ch._items) + len(msgs) > ch._capacity
@@ -493,7 +502,11 @@ class Bus:
 
     def _accept(self, parsed: TeamKey, msg: Message, key: str, payload: bytes, extra: bytes | None) -> None:
         """A decoded team message whose key checked out: to the world model (an inform), to its
-        channel, to pending (its channel not open yet), or counted late or duplicate."""
+        channel, to pending (its channel not open yet), or counted late or duplicate; one from a
+        robot the team dropped for the mission is counted and ignored."""
+        if self.membership.is_out(msg.sender):
+            self.counters.from_dropped += 1
+            return
         if isinstance(msg, Inform):
             if msg.sender == self.robot:
                 self.counters.spoofed += 1

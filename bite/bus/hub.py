@@ -257,19 +257,25 @@ class Hub:
 
     def watch_states(self, member: Member, *, every: bool = False) -> None:
         """``member`` hears the states published for its subteams (``every``: every robot's, as a
-        monitor), through the hub's state subscribers."""
+        monitor), through the hub's state subscribers. Called again, it switches."""
         self._watchers = {**self._watchers, member.me: member}
         if every:
             self._every = {**self._every, member.me: member}
             if self._every_sub is None:
                 self._every_sub = self.session.declare_subscriber(member.keys.state_all(), self._on_every_state)
+        else:  # called again, it switches
+            self._every = {k: v for k, v in self._every.items() if v is not member}
         self._watch_scopes()
+        if not self._every and self._every_sub is not None:
+            _undeclare(self._every_sub)
+            self._every_sub = None
 
     def _watch_scopes(self) -> None:
         """A state subscriber for every subteam a watching member belongs to, none for the rest."""
         if not self._watchers:
             return
-        want = {s for s, ms in self._in.items() if any(self._watchers.get(m.me) is m for m in ms)}
+        every = self._every
+        want = {s for s, ms in self._in.items() if any(self._watchers.get(m.me) is m and m.me not in every for m in ms)}
         for s in [s for s in self._state_subs if s not in want]:
             _undeclare(self._state_subs.pop(s))
         for s in want - self._state_subs.keys():

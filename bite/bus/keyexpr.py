@@ -9,7 +9,6 @@
     bite/<mission>/team/<subteam>/inform/<robot>                world-model facts for a subteam
     bite/<mission>/robot/<robot>/state/<subteam>                stack and status, for monitors and the
                                                                 members of the subteam it works in now
-    bite/<mission>/robot/<robot>/state                          the same, while in no subteam (joining)
     bite/<mission>/robot/<robot>/decision                       what the robot committed, per instance
 
 A robot only publishes under keys whose robot chunk is its own id, so a router ACL can keep robot
@@ -64,7 +63,6 @@ _STEP = "{root}/team/{subteam}/{instance}/{step}/{robot}"
 _INBOX = "{root}/team/{subteam}/to/{to}/{instance}/{step}/{robot}"
 _INFORM = "{root}/team/{subteam}/inform/{robot}"
 _STATE = "{root}/robot/{robot}/state/{subteam}"
-_STATE_ALONE = "{root}/robot/{robot}/state"
 _DECISION = "{root}/robot/{robot}/decision"
 _TEAM_ALL = "{root}/team/**"
 
@@ -155,11 +153,8 @@ class Keys:
         """What is meant for ``robot`` alone, in any subteam."""
         return _INBOX.format(root=self.root, subteam="*", to=chunk(robot), instance="*", step="*", robot="*")
 
-    def state(self, robot: str, subteam: str | None = TEAM) -> str:
-        """The state of ``robot``, for monitors and the members of ``subteam`` (where it works now;
-        None: in no subteam, for monitors only)."""
-        if subteam is None:
-            return _STATE_ALONE.format(root=self.root, robot=chunk(robot))
+    def state(self, robot: str, subteam: str = TEAM) -> str:
+        """The state of ``robot``, for monitors and the members of ``subteam`` (where it works now)."""
         return _STATE.format(root=self.root, robot=chunk(robot), subteam=chunk(subteam))
 
     def states_of(self, subteam: str) -> str:
@@ -185,7 +180,7 @@ class Keys:
             _STEP.format(root=self.root, subteam="*", instance="*", step="*", robot=r),
             _INBOX.format(root=self.root, subteam="*", to="*", instance="*", step="*", robot=r),
             _INFORM.format(root=self.root, subteam="*", robot=r),
-            _STATE.format(root=self.root, robot=r, subteam="**"),
+            _STATE.format(root=self.root, robot=r, subteam="*"),
             _DECISION.format(root=self.root, robot=r),
         )
 

@@ -39,7 +39,8 @@ class OwnSession:
         self._team: Relay | None = None
         self._states: Relay | None = None
         self._all_states = False
-        self._every: Any = None  # the one subscriber of every robot's state (a monitor's)
+        self._every: Any = None  # the one subscriber of every robot's state (a monitor's, a joining robot's)
+        self._state_subs: dict[str, Any] = {}  # subteam -> the subscriber of the states published for it
         self._inbox: Any = None
         self._scopes: dict[str, list[Any]] = {}  # subteam -> its subscribers and queryable
         self._replay: Replay | None = None
@@ -68,11 +69,13 @@ class OwnSession:
         added = [s for s in want if s not in self._scopes]
         for s in [s for s in self._scopes if s not in want]:
             _undeclare(*self._scopes.pop(s))
+            if s in self._state_subs:
+                _undeclare(self._state_subs.pop(s))
         assert self._team is not None and self._replay is not None
         for s in added:
             entities = [self.session.declare_subscriber(k, self._team) for k in member.keys.scope(s)]
             if self._states is not None and not self._all_states:
-                entities.append(self.session.declare_subscriber(member.keys.states_of(s), self._states))
+                self._state_subs[s] = self.session.declare_subscriber(member.keys.states_of(s), self._states)
             entities.append(self._replay.answer(s))
             self._scopes[s] = entities
         for s in added:
@@ -81,14 +84,22 @@ class OwnSession:
 
     def watch_states(self, member: Member, *, every: bool = False) -> None:
         """``member`` hears the states published for its subteams (``every``: every robot's, as a
-        monitor; droppable: when the loop lags, the oldest go first)."""
-        self._states = Relay(self.loop, member.on_states, max_pending=256, ring=True)
+        monitor; droppable: when the loop lags, the oldest go first). Called again, it switches."""
+        if self._states is None:
+            self._states = Relay(self.loop, member.on_states, max_pending=256, ring=True)
         self._all_states = every
         if every:
-            self._every = self.session.declare_subscriber(member.keys.state_all(), self._states)
+            if self._every is None:
+                self._every = self.session.declare_subscriber(member.keys.state_all(), self._states)
+            _undeclare(*self._state_subs.values())
+            self._state_subs.clear()
             return
-        for s, entities in self._scopes.items():
-            entities.append(self.session.declare_subscriber(member.keys.states_of(s), self._states))
+        for s in self._scopes:  # the subteams' first, then the rest goes: a state may come twice, none is lost
+            if s not in self._state_subs:
+                self._state_subs[s] = self.session.declare_subscriber(member.keys.states_of(s), self._states)
+        if self._every is not None:
+            _undeclare(self._every)
+            self._every = None
 
     def put(
         self,
@@ -117,7 +128,9 @@ class OwnSession:
             self._replay.close()
         for entities in self._scopes.values():
             _undeclare(*entities)
+        _undeclare(*self._state_subs.values())
         self._scopes.clear()
+        self._state_subs.clear()
         _undeclare(*(e for e in (self._inbox, self._every) if e is not None))
         await asyncio.to_thread(close_session, session)
 

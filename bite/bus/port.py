@@ -79,6 +79,7 @@ class BusCounters:
     stale: int = 0  # facts of an inform that came late, under a newer value from the same sender
     errors: int = 0  # messages whose handling raised (counted, logged, skipped)
     unheard: int = 0  # puts skipped while no subscriber matched (decision records; still counted as sent)
+    from_dropped: int = 0  # team messages from a robot dropped for the mission (ignored)
     members_dropped: int = 0  # liveliness events the relay dropped (the loop lagged); membership asked anew
     scopes: int = 0  # subteam scopes subscribed to (each time this robot joined one)
     replayed: int = 0  # messages a teammate sent before this robot subscribed, asked for and received
