@@ -8,8 +8,10 @@ it receives beyond that grows with the team, not with its squad.
 ``python -m bench.squads --n 10 40`` runs the team in one process (one zenoh session shared by
 the agents through the hub, as ``bite run`` does; the counts are the agents' own bus counters,
 so a message handed over in Python counts as one zenoh would have delivered) and prints per
-robot: team messages received and decoded (``received`` minus states), robot states received,
-and the decide time, with their ratio to the smallest N measured in the same run.
+robot: team messages received and decoded (``received`` minus states), robot states received
+(all of them, and "working": those heard once its mission started, final states left out, since
+a robot hears every state while it joins and every final state goes to the whole team), and the
+decide time, with their ratio to the smallest N measured in the same run.
 """
 
 from __future__ import annotations
@@ -106,6 +108,10 @@ async def _run(n: int, within: float) -> list[dict[str, Any]]:
                         "error": rep.error,
                         "team_rx": a.bus.counters.received - a.bus.counters.state_received,
                         "state_rx": a.bus.counters.state_received,
+                        # while working: not while joining (every state), not the final ones (to all)
+                        "working_rx": a.bus.counters.state_received
+                        - a.bus.counters.state_joining
+                        - a.bus.counters.state_final,
                         "decide_s": rep.stats.decide_s,
                     }
                     for a, rep in zip(agents, reports, strict=True)
@@ -119,7 +125,7 @@ async def run(n: int, within: float = 120.0) -> dict[str, Any]:
     out: dict[str, Any] = {"n": n, "failed": len(failed)}
     if failed:
         out["errors"] = sorted({r["error"] for r in failed})[:3]
-    for field in ("team_rx", "state_rx", "decide_s"):
+    for field in ("team_rx", "state_rx", "working_rx", "decide_s"):
         values = [r[field] for r in rows]
         out[field] = round(statistics.median(values), 4)
         out[f"{field}_max"] = max(values)
@@ -135,10 +141,13 @@ def main(argv: list[str] | None = None) -> None:
     base = results[0]
     rows = []
     for r in results:
-        ratio = [round(r[f] / base[f], 2) if base[f] else "-" for f in ("team_rx", "state_rx", "decide_s")]
-        counts = [r["team_rx"], r["team_rx_max"], r["state_rx"], r["state_rx_max"], r["decide_s"]]
+        ratio = [
+            round(r[f] / base[f], 2) if base[f] else "-" for f in ("team_rx", "state_rx", "working_rx", "decide_s")
+        ]
+        counts = [r["team_rx"], r["team_rx_max"], r["state_rx"], r["state_rx_max"], r["working_rx"], r["decide_s"]]
         rows.append([r["n"], r["failed"], *counts, *ratio])
-    head = ["N", "failed", "team rx", "max", "states rx", "max", "decide s", "team x", "states x", "decide x"]
+    head = ["N", "failed", "team rx", "max", "states rx", "max", "working", "decide s", "team x", "states x"]
+    head += ["working x", "decide x"]
     print(table("per robot: median and max; ratios of medians to the first N", head, rows))
     for r in results:
         if r.get("errors"):

@@ -69,6 +69,8 @@ __all__ = ["Bus", "BusCounters", "BusEvents"]
 
 _log = structlog.get_logger("bite.bus")
 
+FINAL = ("done", "failed", "stopped")  # the statuses a robot's last state may have
+
 
 class Bus:
     """Zenoh traffic of one robot in one mission (the member side: :class:`~bite.bus.port.Member`)."""
@@ -567,6 +569,10 @@ class Bus:
             if deleted:
                 continue
             self.counters.state_received += 1
+            if self._states == "joining":
+                self.counters.state_joining += 1
             msg = self._decode(key, payload, self.keys.robot_of(key))
             if isinstance(msg, RobotState):
+                if msg.status in FINAL:
+                    self.counters.state_final += 1
                 self.events.state(msg)

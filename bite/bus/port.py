@@ -69,6 +69,8 @@ class BusCounters:
     state_bytes: int = 0
     received: int = 0  # every message decoded (team traffic and states)
     state_received: int = 0  # of which robot states
+    state_joining: int = 0  # of which heard before this robot's mission started (it hears every state then)
+    state_final: int = 0  # of which final states (done, failed, stopped: they go to the whole team)
     malformed: int = 0
     spoofed: int = 0
     late: int = 0
