@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from bite.bus import Bus, BusConfig, BusEvents, RobotState
+from bite.bus import Bus, BusConfig, BusEvents, Inform, RobotState
 from bite.interactions.s3 import Done
 from bite.interactions.sf8 import Vote
 from bite.kernel import MembersChanged
@@ -50,27 +50,28 @@ def configs(router: tuple[str, ...], shared: bool) -> list[BusConfig]:
 async def test_a_subteam_is_heard_by_its_members_only_and_no_longer_once_left(
     router: tuple[str, ...], shared: bool
 ) -> None:
-    """A vote to subteam a+b reaches b, never c; once b leaves a+b, the next one reaches no one."""
+    """Facts told to subteam a+b reach b, never c; once b leaves a+b, the next ones reach no one."""
+    heard: dict[str, list[object]] = {"b": [], "c": []}
     ca, cb, cc = configs(router, shared)
-    a, b, c = Bus("m", "a", ca), Bus("m", "b", cb), Bus("m", "c", cc)
+    a = Bus("m", "a", ca)
+    b = Bus("m", "b", cb, events=BusEvents(inform=lambda team, m: heard["b"].append(m.facts["x"])))
+    c = Bus("m", "c", cc, events=BusEvents(inform=lambda team, m: heard["c"].append(m.facts["x"])))
     await started(a, b, c)
     try:
-        a.scope(["team", SQ])
-        b.scope(["team", SQ])
-        ch_b = b.open(SQ, "v~1")
-        await a.open(SQ, "v~1").send(Vote(sender="a", choice="x", candidates=["x"]))
-        assert (await next_message(ch_b)).sender == "a"
+        for bus in (a, b):
+            bus.scope(["team", SQ])
+        c.scope(["team"])
+        a.inform(SQ, Inform(sender="a", facts={"x": 1}))
+        await until(lambda: heard["b"] == [1], 5)
         await marker(a, c, n=1)
-        assert c.counters.received == 1 and c.counters.received_by_tag == {"s3.done": 1}  # the marker only
+        assert heard["c"] == [] and c.counters.received_by_tag == {"s3.done": 1}  # the marker only
         assert SQ not in c.scopes and {SQ, "team"} <= b.scopes
 
-        ch_b.close()
         b.scope(["team"])
         assert SQ not in b.scopes
-        before = b.counters.received
-        await a.open(SQ, "v~2").send(Vote(sender="a", choice="y", candidates=["y"]))
+        a.inform(SQ, Inform(sender="a", facts={"x": 2}))
         await marker(a, b, c, n=2)
-        assert b.counters.received == before + 1 and c.counters.received == 2  # the markers only
+        assert heard["b"] == [1] and heard["c"] == []
     finally:
         await asyncio.gather(a.close(), b.close(), c.close())
 
