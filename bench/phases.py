@@ -32,7 +32,6 @@ from bite.bus.bridge import Relay
 from bite.bus.bus import Bus
 from bite.bus.channel import BusChannel
 from bite.kernel import control
-from bite.kernel.control import Control
 from bite.telemetry import Telemetry
 
 __all__ = ["PHASES", "Phases"]
@@ -45,9 +44,9 @@ PHASES: dict[str, tuple[tuple[Any, str], ...]] = {
     "channel": ((Bus, "open"), (BusChannel, "expect"), (BusChannel, "close")),
     "encode": ((Bus, "publish"),),  # the codec, the resend log, the counters (put apart)
     "telemetry": ((Telemetry, "stack"), (Telemetry, "interaction_started"), (Telemetry, "interaction_ended")),
-    # start and stop of atomic behaviors: Control._begin, and the kernel running a behavior's code
+    # start and stop of atomic behaviors: Leaves.begin, and the kernel running a behavior's code
     # (its run, its stop) where it stands until it first waits
-    "behaviors": ((Control, "_begin"), (control, "drive")),
+    "behaviors": ((control.Leaves, "begin"), (control, "drive")),
 }
 
 

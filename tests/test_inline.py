@@ -167,17 +167,18 @@ WAITS = single_step("waits", "decide", _Waits, talks=False, timeout=0.05, fallba
 
 
 def _count_nested_runs(monkeypatch) -> list[str]:  # type: ignore[no-untyped-def]
-    """The protocols of every InteractionRun built from now on (the nested runs), in order."""
+    """The protocols of every interaction run from now on through Algorithm 1's loop (a nested
+    run with a stack of its own, not a chain of steps run in place), in order."""
     from bite.kernel import run as run_module
 
     built: list[str] = []
-    real = run_module.InteractionRun.__init__
+    real = run_module.InteractionRun._loop
 
-    def counting(self, interaction, ctx, services, *, depth):  # type: ignore[no-untyped-def]
-        built.append(interaction.name)
-        real(self, interaction, ctx, services, depth=depth)
+    async def counting(self):  # type: ignore[no-untyped-def]
+        built.append(self.interaction.name)
+        await real(self)
 
-    monkeypatch.setattr(run_module.InteractionRun, "__init__", counting)
+    monkeypatch.setattr(run_module.InteractionRun, "_loop", counting)
     return built
 
 
@@ -309,7 +310,7 @@ def test_chains_of_steps_are_recognised_and_others_are_not() -> None:
 
 async def test_a_chain_run_in_place_commits_what_the_nested_run_commits(monkeypatch) -> None:  # type: ignore[no-untyped-def]
     """SF8 among three robots gives the same winners whether it runs in place or nested (an
-    observer of nested stacks forces the nested run), and in place builds no InteractionRun."""
+    observer of nested stacks forces the nested run), and in place runs no nested loop."""
     built = _count_nested_runs(monkeypatch)
     g = BehaviorGraph([B("s", team=True, next=["x", "y"], points={"decide": "SF8"}), B("x"), B("y")], "s")
     robots = ["a", "b", "c"]

@@ -163,7 +163,7 @@ async def test_termination_counts_only_after_setup() -> None:
         async def stop(self) -> None:
             rec.events.append(("a", "stop", self.frame.name))
 
-    c._atomic = WithSetup
+    c.line4._atomic = WithSetup
     task = asyncio.get_running_loop().create_task(c.run())
     await ran_t.wait()
     await settle()

@@ -1,8 +1,9 @@
 """Algorithm 1 on a task graph: atomic behaviors run as tasks, conditions end them.
 
 :class:`Control` is the kernel's run of a robot's task behavior graph. The stack machinery and the
-points (Decide, Allocate, Terminate) are :class:`~bite.kernel.run.GraphRun`'s; what this class
-adds is how line 4 executes when a world model watches conditions:
+points (Decide, Allocate, Terminate) are :class:`~bite.kernel.run.GraphRun`'s; what this module
+adds is how line 4 executes when a world model watches conditions (:class:`Leaves`, the run's
+:class:`~bite.kernel.run.Line4`):
 
 - every atomic behavior runs as a task of the run's TaskGroup; its ``setup`` (if any) first, and
   its own termination condition counts only after that setup, so facts a behavior resets when it
@@ -31,7 +32,7 @@ from __future__ import annotations
 
 import asyncio
 import contextvars
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import structlog
@@ -40,10 +41,10 @@ from .conditions import Value
 from .errors import TaskworkError
 from .graph import Behavior, BehaviorGraph
 from .hierarchy import WHOLE_TEAM, TeamHierarchy
-from .inline import drive, within
+from .inline import bounded, drive
 from .interaction import ChannelFactory
 from .links import Atomic, ConditionLink, Finished, Inbox, Lost, Observer, Ready, Resolver, Services, Truths, Wake
-from .run import GraphRun, Reexpand
+from .run import GraphRun, Preempted, Reexpand
 from .stack import Frame
 
 __all__ = ["Control"]
@@ -61,16 +62,6 @@ class _Leaf:
     atomic: Atomic
     task: asyncio.Task[None] | None
     ready: bool
-
-
-class _NoConditions:
-    """The condition link of a run with no world model: nothing holds, ever."""
-
-    def __init__(self, inbox: Inbox) -> None:
-        self._inbox = inbox
-
-    async def stack_changed(self, frames: tuple[Frame, ...], version: int, deciding: Frame | None) -> None:
-        await self._inbox.post(Truths(version, frozenset()))
 
 
 class Control(GraphRun):
@@ -103,17 +94,9 @@ class Control(GraphRun):
             facts=facts if facts is not None else {},
         )
         super().__init__(graph, hierarchy, me, services, root_subteam=root_subteam, instance_prefix=instance_prefix)
-        self._atomic = atomic
         self.inbox = inbox if inbox is not None else Inbox()
-        self.conditions: ConditionLink = conditions or _NoConditions(self.inbox)
-        self._watched = conditions is not None
-        self._version = 0
-        self._truths = Truths(-1, frozenset())
-        self._finished: dict[int, BaseException | None] = {}
-        self._leaf: _Leaf | None = None
-        self._driving = 0  # the frame whose behavior _begin is running where it stands
-        self._lost: set[str] = set()
-        self._tg: asyncio.TaskGroup | None = None
+        self.conditions = conditions
+        self.line4: Leaves = Leaves(self, atomic, self.inbox, conditions)
 
     async def post(self, truths: Truths) -> None:
         """Deliver fresh condition truths; never waits (see :class:`~bite.kernel.links.Inbox`)."""
@@ -125,24 +108,48 @@ class Control(GraphRun):
 
     async def run(self) -> None:
         """Run the graph from b0 until the stack is empty."""
+        line4 = self.line4
         try:
             async with asyncio.TaskGroup() as tg:
-                self._tg = tg
+                line4.tg = tg
                 try:
                     await self._loop()
                 finally:
-                    await self._stop_leaf()
-                    self._tg = None
+                    await line4.stop_leaf()
+                    line4.tg = None
         except BaseExceptionGroup as group:  # the TaskGroup wraps the loop's own error
             if len(group.exceptions) == 1:
                 raise group.exceptions[0] from None
             raise
 
-    # -- line 4 ---------------------------------------------------------------------------------
 
-    async def _execute(self) -> Frame:
+class Leaves:
+    """Line 4 of a task graph: atomic behaviors run as tasks, conditions (if linked) end them.
+
+    Without a condition link nothing ever holds and every precondition counts as met: a
+    behavior ends only when its code returns, and nothing is waited for to choose a successor.
+    """
+
+    def __init__(
+        self, run: GraphRun, atomic: Callable[[Frame], Atomic], inbox: Inbox, conditions: ConditionLink | None
+    ) -> None:
+        self._run = run
+        self._frames = run.stack.live
+        self._atomic = atomic
+        self.inbox = inbox
+        self.conditions = conditions
+        self._version = 0
+        self._truths = Truths(-1, frozenset())
+        self._finished: dict[int, BaseException | None] = {}
+        self._leaf: _Leaf | None = None
+        self._driving = 0  # the frame whose behavior begin is running where it stands
+        self._lost: set[str] = set()
+        self.tg: asyncio.TaskGroup | None = None  # the run's, while it runs
+        self.watches = conditions is not None
+
+    async def execute(self) -> Frame:
         """Wait until a behavior on the stack terminates; the outermost one wins."""
-        watched = self._watched
+        watched = self.watches
         if watched:
             await self._sync(None)
         frames = self._frames
@@ -170,7 +177,7 @@ class Control(GraphRun):
         """Raise :class:`Reexpand` for the innermost allocation a lost teammate was part of."""
         while self._lost:
             robot = self._lost.pop()
-            for f in reversed(self.stack.frames[:-1]):
+            for f in reversed(self._frames[:-1]):
                 if len(f.behavior.children) > 1 and robot in f.members:
                     raise Reexpand(f)
 
@@ -179,10 +186,11 @@ class Control(GraphRun):
         leaf = self._leaf
         return leaf is None or leaf.frame.id != frame.id or leaf.ready
 
-    def _begin(self, top: Frame) -> None:
+    def begin(self, top: Frame) -> None:
+        """Start ``top``'s behavior where it stands until it first waits; then in a task of its own."""
         if self._leaf is not None and self._leaf.frame.id == top.id:
             return
-        assert self._tg is not None
+        assert self.tg is not None
         try:
             atomic = self._atomic(top)
         except TaskworkError as exc:  # reported by the loop, as if the behavior had raised
@@ -204,7 +212,7 @@ class Control(GraphRun):
             self._driving = 0
         task: asyncio.Task[None] | None = None
         if rest is not None:
-            task = self._tg.create_task(rest, name=f"behavior:{top.name}", context=context)
+            task = self.tg.create_task(rest, name=f"behavior:{top.name}", context=context)
         self._leaf = _Leaf(top, atomic, task, ready=not has_setup)
 
     async def _run_leaf(self, frame: Frame, atomic: Atomic, has_setup: bool) -> None:
@@ -227,7 +235,7 @@ class Control(GraphRun):
     def _tell(self, event: Ready | Finished) -> bool:
         """Queue a behavior's event for the loop; False if the inbox is full.
 
-        A behavior without setup that returns where it started (in :meth:`_begin`, the loop
+        A behavior without setup that returns where it started (in :meth:`begin`, the loop
         itself running it) while nothing waits in the inbox is recorded at once: it would be the
         next event the loop reads, and reading it is all the loop would do with it.
         """
@@ -236,12 +244,14 @@ class Control(GraphRun):
             return True
         return self.inbox.put_nowait(event)
 
-    async def _end(self, frame: Frame) -> None:
+    async def end(self, frame: Frame) -> None:
+        """``frame`` leaves the stack: stop its behavior if it is the running one."""
         if self._leaf is not None and self._leaf.frame.id == frame.id:
-            await self._stop_leaf()
+            await self.stop_leaf()
         self._finished.pop(frame.id, None)
 
-    async def _stop_leaf(self) -> None:
+    async def stop_leaf(self) -> None:
+        """Cancel the running behavior's task and await its ``stop`` (each bounded)."""
         leaf, self._leaf = self._leaf, None
         if leaf is None:
             return
@@ -249,20 +259,36 @@ class Control(GraphRun):
             leaf.task.cancel()
             await asyncio.wait({leaf.task}, timeout=STOP_TIMEOUT)
         try:
-            rest = drive(leaf.atomic.stop())  # no timer unless stop waits
-            if rest is not None and not await within(rest, STOP_TIMEOUT):
+            if not await bounded(leaf.atomic.stop(), STOP_TIMEOUT):  # no timer unless stop waits
                 _log.warning("behavior_stop_timed_out", behavior=leaf.frame.name, seconds=STOP_TIMEOUT)
         except Exception as exc:
             _log.error("behavior_stop_failed", behavior=leaf.frame.name, exc_info=exc)
 
     # -- conditions -----------------------------------------------------------------------------
 
+    async def enabled(self, b: Frame, q: Sequence[str]) -> tuple[str, ...]:
+        """Lines 8c-8d: ``b``'s next behaviors whose preconditions hold, waiting until one does;
+        :class:`Preempted` if a behavior on the stack terminates meanwhile."""
+        if self.conditions is None:  # nothing holds, every precondition counts as met: no wait
+            return tuple(q)
+        await self._sync(b)
+        graph = self._run.graph
+        while True:
+            for f in self._frames:
+                if self._holds("until", f.behavior):
+                    raise Preempted(f)
+            enabled = tuple(s for s in q if self._holds("when", graph[s]))
+            if enabled:
+                return enabled
+            await self._next_event()
+
     async def _sync(self, deciding: Frame | None) -> None:
         """Tell the world model the stack and wait for truths at least as new as it."""
-        if not self._watched:
+        conditions = self.conditions
+        if conditions is None:
             return  # no world model: nothing can hold, nothing to wait for
         self._version += 1
-        await self.conditions.stack_changed(self.stack.frames, self._version, deciding)
+        await conditions.stack_changed(self._run.stack.frames, self._version, deciding)
         while self._truths.version < self._version:
             await self._next_event()
 
@@ -289,6 +315,6 @@ class Control(GraphRun):
 
     def _holds(self, kind: str, behavior: Behavior) -> bool:
         cond = behavior.until if kind == "until" else behavior.when
-        if cond is None or not self._watched:
+        if cond is None or self.conditions is None:
             return kind == "when"
         return (kind, behavior.name) in self._truths.holds

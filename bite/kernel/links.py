@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import asyncio
 import contextvars
+import functools
 from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -204,3 +205,24 @@ class Services:
     attributes: Mapping[str, Mapping[str, Value]] = field(default_factory=dict)
     alive: Callable[[], frozenset[str]] | None = None
     facts: Mapping[str, Value] = field(default_factory=dict)
+
+    @functools.cached_property
+    def listens(self) -> Listens:
+        """Which of the observer's hooks anyone listens to (worked out once, not per run)."""
+        obs = type(self.observer)
+        stack = obs.stack is not Observer.stack
+        ends = obs.interaction_started is not Observer.interaction_started or (
+            obs.interaction_ended is not Observer.interaction_ended
+        )
+        nested = self.observer.nested
+        return Listens(stack, nested and stack, ends, nested and ends)
+
+
+@dataclass(frozen=True, slots=True)
+class Listens:
+    """Which observer hooks a run calls: at the task's depth, and in the runs nested in it."""
+
+    stack: bool
+    nested_stack: bool
+    interactions: bool
+    nested_interactions: bool

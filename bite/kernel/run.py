@@ -12,11 +12,14 @@ the algorithm:
      chain ended, which terminates the parent (back to 5);
 9.   repeat while the stack is not empty.
 
-How line 4 executes is what tells the two runs apart. A task graph
-(:class:`~bite.kernel.control.Control`) runs each atomic behavior as a task and sleeps on its
-inbox until a condition or the behavior ends it. An interaction's graph (:class:`InteractionRun`)
-has no condition link, so nothing but the running step can end a behavior: steps are awaited
-inline, the same semantics with fewer hops.
+How line 4 executes is what tells the two runs apart, and it is one strategy, a :class:`Line4`
+the run is given (start a behavior, wait for the first to terminate, stop one, say which next
+behaviors are enabled). A task graph (:class:`~bite.kernel.control.Control`) runs each atomic
+behavior as a task and sleeps on its inbox until a condition or the behavior ends it. An
+interaction's graph (:class:`InteractionRun`, line 4 :class:`Steps`) has no condition link, so
+nothing but the running step can end a behavior: steps are awaited where they stand, the same
+semantics with fewer hops; a graph that is one chain of steps (SF8's cast then tally, a one-step
+rule) is run step after step without the stack at all.
 
 Each Decide / Allocate / Terminate runs the interaction bound at the point as an
 :class:`InteractionRun` over the interaction's own graph, created from this run's
@@ -32,9 +35,9 @@ fallback runs. Cancellation stops the running atomic behavior and propagates.
 from __future__ import annotations
 
 import asyncio
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Coroutine, Mapping, Sequence
 from dataclasses import replace
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, Protocol
 
 import structlog
 
@@ -59,7 +62,7 @@ from .stack import BehaviorStack, Frame
 if TYPE_CHECKING:
     from .links import Atomic
 
-__all__ = ["GraphRun", "InteractionRun", "invalid"]
+__all__ = ["GraphRun", "InteractionRun", "Line4", "Steps", "invalid"]
 
 _log = structlog.get_logger("bite.kernel")
 
@@ -104,11 +107,40 @@ class _Silent:
         pass
 
 
-class _Preempted(Exception):
-    """A behavior further up the stack terminated while a successor was being chosen."""
+class Preempted(Exception):
+    """Raised by :meth:`Line4.enabled`: a behavior further up the stack terminated while a
+    successor was being chosen (the run goes on terminating ``frame``)."""
 
     def __init__(self, frame: Frame) -> None:
         self.frame = frame
+
+
+class Line4(Protocol):
+    """How line 4 of Algorithm 1 executes in one run: the one thing the runs do differently.
+
+    The run calls :meth:`begin` when an atomic behavior is on top of the stack, expanded;
+    :meth:`execute` to wait until a behavior on the stack terminates; :meth:`end` when a frame
+    leaves the stack; :meth:`enabled` when the successors of a behavior that terminated are
+    chosen (lines 8c-8d), unless ``watches`` is False: then no condition ever holds and every
+    precondition counts as met, so the run takes them all without asking.
+    """
+
+    watches: bool
+
+    def begin(self, top: Frame) -> None:
+        """Start the atomic ``top`` if it runs on its own (never waits)."""
+
+    async def execute(self) -> Frame:
+        """Wait until a behavior on the stack terminates; return it."""
+        ...
+
+    async def end(self, frame: Frame) -> None:
+        """``frame`` leaves the stack: stop its atomic behavior if it is the running one."""
+
+    async def enabled(self, b: Frame, q: Sequence[str]) -> tuple[str, ...]:
+        """Which of ``q`` (``b``'s next behaviors) are enabled, waiting until one is; raises
+        :class:`Preempted` if a behavior further up terminates meanwhile."""
+        ...
 
 
 def invalid(result: Result | None, ctx: InteractionContext, graph: BehaviorGraph, team: frozenset[str]) -> str:
@@ -151,17 +183,11 @@ def invalid(result: Result | None, ctx: InteractionContext, graph: BehaviorGraph
 class GraphRun:
     """One robot's run of one behavior graph: the stack, Algorithm 1, and the points.
 
-    Subclasses say how line 4 executes (:meth:`_execute`), whether conditions are watched
-    (``_watched``; then :meth:`_sync`, :meth:`_holds`, :meth:`_next_event`), and how a leaf starts
-    and stops.
+    How line 4 executes is the run's :attr:`line4` (a :class:`Line4`), set by the subclass
+    before :meth:`_loop` runs.
     """
 
-    _watched = False  # no condition link: nothing holds, preconditions count as met, nothing to wait for
-    _leaves = False  # whether leaves start and stop: a subclass overrides _begin or _end (set below)
-
-    def __init_subclass__(cls, **kwargs: object) -> None:
-        super().__init_subclass__(**kwargs)
-        cls._leaves = cls._begin is not GraphRun._begin or cls._end is not GraphRun._end
+    line4: Line4
 
     def __init__(
         self,
@@ -186,14 +212,10 @@ class GraphRun:
         self.runs: dict[str, int] = {}
         self._counts: dict[tuple[tuple[str, ...], str], tuple[int, str]] = {}  # instances opened, key base
         self._kids: dict[str, tuple[Behavior, ...]] = {}  # each behavior's children (the graph never changes)
-        obs = services.observer
-        watched = depth == 0 or obs.nested  # observer snapshots only when someone listens
-        self._watch_stack = watched and type(obs).stack is not Observer.stack
-        self._watch_nested_stack = obs.nested and type(obs).stack is not Observer.stack
-        self._watch_interactions = watched and (
-            type(obs).interaction_started is not Observer.interaction_started
-            or type(obs).interaction_ended is not Observer.interaction_ended
-        )
+        listens = services.listens  # observer snapshots only when someone listens
+        self._watch_stack = listens.stack if depth == 0 else listens.nested_stack
+        self._watch_nested_stack = listens.nested_stack
+        self._watch_interactions = listens.interactions if depth == 0 else listens.nested_interactions
 
     @property
     def observer(self) -> Observer:
@@ -221,35 +243,12 @@ class GraphRun:
         while frames:
             await self._expand()  # line 3
             try:
-                frame = await self._execute()  # line 4
+                frame = await self.line4.execute()  # line 4
             except Reexpand as r:  # a teammate under r.frame was lost: its children are allocated anew
                 await self._pop_to(r.frame)
                 _log.warning("reallocating", behavior=r.frame.name, among=sorted(self._members(r.frame)))
                 continue
             await self._terminate_from(frame)  # lines 5-9
-
-    # -- what subclasses decide -----------------------------------------------------------------
-
-    async def _execute(self) -> Frame:
-        """Line 4: wait until a behavior on the stack terminates; return it."""
-        raise NotImplementedError
-
-    def _begin(self, top: Frame) -> None:
-        """The atomic ``top`` is on the stack, expanded: start it if it runs on its own."""
-
-    async def _end(self, frame: Frame) -> None:
-        """``frame`` leaves the stack: stop its atomic behavior if it is the running one."""
-
-    async def _sync(self, deciding: Frame | None) -> None:
-        """Tell whoever watches conditions the stack, and wait for truths as new as it."""
-
-    def _holds(self, kind: str, behavior: Behavior) -> bool:
-        """Whether ``behavior``'s termination condition ("until") or precondition ("when") holds."""
-        return kind == "when"
-
-    async def _next_event(self) -> None:
-        """Wait for something that may change what holds."""
-        raise InteractionFailed("-", self.prefix, "nothing can change while a choice waits")
 
     # -- Algorithm 1, lines 3-9 -----------------------------------------------------------------
 
@@ -260,10 +259,7 @@ class GraphRun:
         while True:
             if frames[-1] is not b:
                 await self._pop_to(b)  # 4b: pop the descendants, 5: then b itself
-            if self._leaves:
-                await self._pop()
-            else:
-                self._drop()
+            await self._pop()
             try:
                 if "terminate" in b.behavior.points:
                     c = await self._terminate(b)  # 6
@@ -276,11 +272,11 @@ class GraphRun:
                         return
                     b = frames[-1]
                     continue
-                if len(q) == 1 and not self._watched:  # 8c-8d: the only one, enabled (nothing can hold)
+                if len(q) == 1 and not self.line4.watches:  # 8c-8d: the only one, enabled (nothing holds)
                     s = q[0]
                 else:
                     s = await self._select(b, q)  # 8c-8d
-            except _Preempted as p:
+            except Preempted as p:
                 b = p.frame
                 continue
             self._push(self.graph[s], b.subteam, b.members)  # 8e
@@ -300,23 +296,12 @@ class GraphRun:
                     return  # nothing for this robot under top: it waits for top to terminate
                 self._push(*mine)
             top = frames[-1]
-        if self._leaves:
-            self._begin(top)
+        self.line4.begin(top)
 
     async def _select(self, b: Frame, q: Sequence[str]) -> str:
         """Lines 8c-8d: wait until some next behavior is enabled, then Decide if there are several."""
-        if not self._watched:  # nothing holds, every precondition counts as met: no wait
-            enabled = tuple(q)
-        else:
-            await self._sync(b)
-            while True:
-                for f in self.stack:
-                    if self._holds("until", f.behavior):
-                        raise _Preempted(f)
-                enabled = tuple(s for s in q if self._holds("when", self.graph[s]))
-                if enabled:
-                    break
-                await self._next_event()
+        line4 = self.line4
+        enabled = await line4.enabled(b, q) if line4.watches else tuple(q)
         if len(q) == 1:
             return q[0]
         return await self._decide(b, enabled)
@@ -412,8 +397,8 @@ class GraphRun:
         outcome = "ok"
         token = DECISION.set(instance)
         try:
-            if interaction.chain and not self._watch_nested_stack:
-                result = await _run_chain(interaction, ctx)  # steps in a row: no nested run needed
+            if interaction.chain and not self._watch_nested_stack:  # steps in a row: no stack needed
+                result = await InteractionRun.in_place(interaction, ctx)
             else:
                 result = await InteractionRun(interaction, ctx, svc, depth=self.depth + 1).run()
             wrong = invalid(result, ctx, self.graph, frame.members)
@@ -461,12 +446,8 @@ class GraphRun:
             self.services.observer.stack(self, self.stack.frames)
 
     async def _pop(self) -> Frame:
-        if self._leaves:
-            await self._end(self._frames[-1])
-        return self._drop()
-
-    def _drop(self) -> Frame:
-        """Take the top frame off the stack (its behavior stopped, if it has one that runs)."""
+        """Take the top frame off the stack, its behavior stopped if it has one that runs."""
+        await self.line4.end(self._frames[-1])
         frame = self.stack.pop()
         if self._watch_stack:
             self.services.observer.stack(self, self.stack.frames)
@@ -482,8 +463,9 @@ class InteractionRun(GraphRun):
     """An interaction's graph, run for one decision instance: its steps are awaited inline.
 
     Nothing but the running step can end a behavior here (an interaction's graph has no condition
-    link), so each atomic step runs to its end where it stands. The whole run is bounded by the
-    interaction's timeout.
+    link), so each atomic step runs to its end where it stands (line 4 is :class:`Steps`). The
+    whole run is bounded by the interaction's timeout. :meth:`in_place` runs a graph that is one
+    chain of steps the same way without building the run.
     """
 
     def __init__(self, interaction: Interaction, ctx: InteractionContext, services: Services, *, depth: int) -> None:
@@ -499,77 +481,91 @@ class InteractionRun(GraphRun):
         )
         self.interaction = interaction
         self.ctx = ctx
+        self.line4: Steps = Steps(self)
         ctx.team = self.hierarchy
 
     async def run(self) -> Result:  # type: ignore[override]
-        """The protocol's result; :class:`InteractionError` if it cannot give one in time."""
-        i, ctx = self.interaction, self.ctx
-        try:
-            async with asyncio.timeout(i.timeout):
-                await self._loop()
-        except TimeoutError:
-            raise InteractionTimeout(i.name, ctx.instance, f"no result in {i.timeout:g} s") from None
-        if ctx.result is None:
-            raise InteractionFailed(i.name, ctx.instance, "the protocol ended without a result")
-        return ctx.result
+        """The protocol's result; :class:`InteractionError` if it cannot give one in time.
 
-    async def _execute(self) -> Frame:
-        top = self.stack.top
-        if not top.behavior.atomic:
-            raise InteractionFailed(self.interaction.name, self.ctx.instance, f"nothing to run under {top.name!r}")
-        try:
-            step = self.interaction.steps[top.name](self.ctx, top)
-        except Exception as exc:
-            raise _unbuilt(self.interaction, self.ctx, top, exc) from exc
-        try:
-            await step.run()
-        except (asyncio.CancelledError, InteractionError):
-            await _stop_step(self.interaction, step)
-            raise
-        except Exception as exc:  # a bug in a step is the protocol's failure: its fallback runs
-            raise _step_failed(self.interaction, self.ctx, top, exc) from exc
-        return top
+        A timeout cancels the step under way, which is then stopped.
+        """
+        return await _bounded_result(self.interaction, self.ctx, self._loop())
+
+    @staticmethod
+    async def in_place(interaction: Interaction, ctx: InteractionContext) -> Result:
+        """Run an interaction whose graph is a chain of atomic steps (:attr:`Interaction.chain`:
+        SF1's and SF2's rules, computed on the spot, SF8's cast then tally) as :meth:`run` would
+        run it (its hierarchy, each step's frame and link, the steps in order under one timeout,
+        the same errors, a cancelled step stopped), without the stack of a nested run."""
+        team = TeamHierarchy(sorted(ctx.members), {ctx.subteam: ctx.members})
+        ctx.team = team
+
+        async def steps() -> None:
+            graph, subteam, members = interaction.graph, ctx.subteam, ctx.members
+            for name in interaction.chain:
+                team.link(name, subteam)
+                await run_step(interaction, ctx, Frame(graph[name], subteam, members, (name,)))
+
+        return await _bounded_result(interaction, ctx, steps())
 
     def _absorb(self, ctx: InteractionContext) -> None:
         for why, n in ctx.rejected.items():  # the task's decision counts what its sub-protocols dropped
             self.ctx.rejected[why] = self.ctx.rejected.get(why, 0) + n
 
 
-async def _run_chain(interaction: Interaction, ctx: InteractionContext) -> Result:
-    """An interaction whose graph is a chain of atomic steps (:attr:`Interaction.chain`), run as
-    :class:`InteractionRun` would run it (its hierarchy, each step's frame and link, the steps in
-    order under one timeout, the same errors, a cancelled step stopped), without the nested run:
-    SF1's and SF2's rules are computed on the spot (S1's caller, say), SF8 casts then tallies."""
-    members = sorted(ctx.members)
-    team = TeamHierarchy(members, {ctx.subteam: ctx.members})
-    ctx.team = team
-
-    async def steps() -> None:  # a timeout cancels the step under way, which is then stopped
-        for name in interaction.chain:
-            b = interaction.graph[name]
-            team.link(name, ctx.subteam)
-            frame = Frame(b, ctx.subteam, ctx.members, (name,))
-            step = _make_step(interaction, ctx, frame)
-            try:
-                await step.run()
-            except (asyncio.CancelledError, InteractionError):
-                await _stop_step(interaction, step)
-                raise
-            except Exception as exc:
-                raise _step_failed(interaction, ctx, frame, exc) from exc
-
-    if not await bounded(steps(), interaction.timeout):
+async def _bounded_result(interaction: Interaction, ctx: InteractionContext, work: Coroutine[Any, Any, None]) -> Result:
+    """``ctx.result`` once ``work`` is done within the interaction's timeout; else its failure."""
+    if not await bounded(work, interaction.timeout):
         raise InteractionTimeout(interaction.name, ctx.instance, f"no result in {interaction.timeout:g} s")
     if ctx.result is None:
         raise InteractionFailed(interaction.name, ctx.instance, "the protocol ended without a result")
     return ctx.result
 
 
-def _make_step(interaction: Interaction, ctx: InteractionContext, frame: Frame) -> Atomic:
+class Steps:
+    """Line 4 of an interaction's run: the step on top runs to its end where it stands.
+
+    Nothing starts on its own and nothing holds: every next behavior is enabled at once.
+    """
+
+    __slots__ = ("_run",)
+    watches = False
+
+    def __init__(self, run: InteractionRun) -> None:
+        self._run = run
+
+    def begin(self, top: Frame) -> None:
+        pass
+
+    async def end(self, frame: Frame) -> None:
+        pass
+
+    async def enabled(self, b: Frame, q: Sequence[str]) -> tuple[str, ...]:
+        return tuple(q)
+
+    async def execute(self) -> Frame:
+        run = self._run
+        top = run.stack.top
+        if not top.behavior.atomic:
+            raise InteractionFailed(run.interaction.name, run.ctx.instance, f"nothing to run under {top.name!r}")
+        await run_step(run.interaction, run.ctx, top)
+        return top
+
+
+async def run_step(interaction: Interaction, ctx: InteractionContext, frame: Frame) -> None:
+    """Build and run the step of ``frame``: a step that raises (or cannot be built) is the
+    protocol's failure; a cancelled one (a timeout) is stopped, and the cancellation goes on."""
     try:
-        return interaction.steps[frame.name](ctx, frame)
+        step = interaction.steps[frame.name](ctx, frame)
     except Exception as exc:
         raise _unbuilt(interaction, ctx, frame, exc) from exc
+    try:
+        await step.run()
+    except (asyncio.CancelledError, InteractionError):
+        await _stop_step(interaction, step)
+        raise
+    except Exception as exc:  # a bug in a step is the protocol's failure: its fallback runs
+        raise _step_failed(interaction, ctx, frame, exc) from exc
 
 
 def _unbuilt(interaction: Interaction, ctx: InteractionContext, frame: Frame, exc: Exception) -> InteractionFailed:
