@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import asyncio
 
+import structlog
+
 from bite.bus.messages import Inform
 from bite.kernel import BehaviorGraph, BehaviorStack, Truths
 from bite.worldmodel import FactDecl, FactStore, WorldModel
@@ -25,12 +27,15 @@ def test_store_merge_policies() -> None:
 
 
 def test_store_refuses_undeclared_and_mistyped() -> None:
-    """Undeclared facts and values of the wrong type are refused and counted."""
+    """Undeclared facts and values of the wrong type are refused, each name logged once."""
     s = FactStore({"n": FactDecl("number"), "flag": FactDecl("bool")})
-    assert not s.set("typo", 1)
-    assert not s.set("n", "three")
-    assert not s.set("flag", 1)
-    assert s.refused == 3
+    with structlog.testing.capture_logs() as logs:
+        assert not s.set("typo", 1)
+        assert not s.set("typo", 2)
+        assert not s.set("n", "three")
+        assert not s.set("flag", 1)
+    refused = [(e["fact"], e["reason"]) for e in logs if e["event"] == "fact_refused"]
+    assert refused == [("typo", "not declared"), ("n", "'three' is not a number"), ("flag", "1 is not a bool")]
 
 
 class Harness:

@@ -1,7 +1,7 @@
 """Wire messages: frozen, tagged msgspec structs, encoded as MessagePack, decoded strictly.
 
 Every message derives :class:`Message` (it carries the sender and, for protocol traffic, the
-decision instance and the sender's epoch). Protocols declare their own message types in their own
+decision instance). Protocols declare their own message types in their own
 modules; declaring the class registers it (``Message``'s metaclass records each subclass by its
 tag as the class is created, so no message type can be forgotten), and a second class with a tag
 already taken raises :class:`~bite.errors.ProtocolError` at once. The :class:`Codec` builds one
@@ -78,7 +78,6 @@ class Message(
 
     sender: str
     instance: str = ""
-    epoch: int = 0
 
 
 class Inform(Message, frozen=True, kw_only=True, tag="inform"):

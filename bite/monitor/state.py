@@ -24,7 +24,7 @@ from ..spec import Team
 __all__ = ["DecisionView", "MonitorState", "RobotView"]
 
 MIN_STEP_MM = 10.0  # a path point is kept when the robot moved at least this far
-_HIDDEN = {"sender", "instance", "epoch"}
+_HIDDEN = {"sender", "instance"}
 
 
 @dataclass

@@ -3,7 +3,8 @@
 A value set by this robot (sensors, taskwork) replaces the old one. A value reported by a
 teammate combines with it by the fact's ``merge`` policy: ``latest`` takes it, ``max`` / ``min``
 keep the larger / smaller; ``local`` ignores it (a robot's own perception, meaningless to others).
-Undeclared facts are refused (counted) so a typo never goes unseen.
+Undeclared facts and values of the wrong type are refused, and the first refusal of each name is
+logged (``fact_refused``), so a typo never goes unseen.
 """
 
 from __future__ import annotations
@@ -12,11 +13,14 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
 
+import structlog
+
 from ..kernel import Value
 
 __all__ = ["FactDecl", "FactStore"]
 
 LOCAL = "local"
+_log = structlog.get_logger("bite.worldmodel")
 
 
 @dataclass(frozen=True, slots=True)
@@ -41,7 +45,7 @@ class FactStore:
         }
         self._source: dict[str, str] = dict.fromkeys(self._values, LOCAL)
         self.view: Mapping[str, Value] = MappingProxyType(self._values)
-        self.refused = 0
+        self._refused: set[str] = set()  # names already logged as refused
 
     def source(self, name: str) -> str:
         """``local`` or the robot that reported the current value."""
@@ -51,7 +55,10 @@ class FactStore:
         """Record a value; True when the stored value changed."""
         decl = self.decls.get(name)
         if decl is None or not _fits(decl.type, value):
-            self.refused += 1
+            if name not in self._refused:
+                self._refused.add(name)
+                why = "not declared" if decl is None else f"{value!r} is not a {decl.type}"
+                _log.warning("fact_refused", fact=name, reason=why, source=source)
             return False
         old = self._values[name]
         if source != LOCAL and decl.merge == "local":

@@ -69,7 +69,6 @@ class ScaledClock:
 
     def __init__(self, speed: float = 1.0) -> None:
         self.speed = speed
-        self._loop_t0: float | None = None
 
     def now(self) -> float:
         loop = asyncio.get_running_loop()
