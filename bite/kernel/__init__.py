@@ -16,7 +16,7 @@ from .errors import (
     TaskworkError,
     origin,
 )
-from .graph import POINT_KINDS, Behavior, BehaviorGraph, Point, PointKind
+from .graph import POINT_KINDS, RESUMES, Behavior, BehaviorGraph, Interrupt, Point, PointKind, Resume
 from .hierarchy import WHOLE_TEAM, TeamHierarchy
 from .interaction import (
     AllocateResult,
@@ -39,6 +39,7 @@ from .stack import BehaviorStack, Frame
 __all__ = [
     "DECISION",
     "POINT_KINDS",
+    "RESUMES",
     "WHOLE_TEAM",
     "AllocateResult",
     "Atomic",
@@ -62,6 +63,7 @@ __all__ = [
     "InteractionFailed",
     "InteractionRun",
     "InteractionTimeout",
+    "Interrupt",
     "MembersChanged",
     "NoState",
     "Observer",
@@ -70,6 +72,7 @@ __all__ = [
     "ProtocolError",
     "Resolver",
     "Result",
+    "Resume",
     "Services",
     "Step",
     "TaskworkError",

@@ -19,7 +19,10 @@ from .conditions import Condition, Value
 PointKind = Literal["decide", "allocate", "terminate"]
 POINT_KINDS: tuple[PointKind, ...] = ("decide", "allocate", "terminate")
 
-__all__ = ["POINT_KINDS", "Behavior", "BehaviorGraph", "Point", "PointKind"]
+__all__ = ["POINT_KINDS", "RESUMES", "Behavior", "BehaviorGraph", "Interrupt", "Point", "PointKind", "Resume"]
+
+Resume = Literal["next", "restart", "abort"]
+RESUMES: tuple[Resume, ...] = ("next", "restart", "abort")
 
 
 @dataclass(frozen=True, slots=True)
@@ -36,6 +39,17 @@ class Point:
         return self.label or self.kind
 
 
+@dataclass(frozen=True, slots=True)
+class Interrupt:
+    """An emergency on a team behavior: when ``when`` holds in one member's world model, that
+    member leaves the behavior at once and its subteam runs ``do``; then ``resume`` says what
+    follows (the behavior's successors, the behavior again, or the mission fails)."""
+
+    when: Condition
+    do: str
+    resume: Resume = "next"
+
+
 @dataclass(frozen=True)
 class Behavior:
     """One vertex of the graph. ``taskwork`` names the code of an atomic behavior."""
@@ -50,6 +64,7 @@ class Behavior:
     taskwork: str | None = None
     params: Mapping[str, Value] = field(default_factory=dict)
     members: int | None = None  # at most this many robots when allocated (None: no limit)
+    interrupts: tuple[Interrupt, ...] = ()  # emergencies that preempt this team behavior
 
     @cached_property
     def atomic(self) -> bool:

@@ -26,7 +26,7 @@ import yaml
 
 from ..errors import Problem, SpecError
 from ..interactions import Library
-from ..kernel import Behavior, BehaviorGraph, Point, TeamHierarchy, parse_condition
+from ..kernel import Behavior, BehaviorGraph, Interrupt, Point, TeamHierarchy, parse_condition
 from ..kernel.graph import POINT_KINDS
 from .model import BehaviorSpec, Binding, Configuration, FactSpec, Name, RobotSpec, Settings, TeamSpec
 
@@ -395,6 +395,7 @@ def compile_graph(spec: TeamSpec) -> BehaviorGraph:
                 taskwork=b.taskwork,
                 params=dict(b.params),
                 members=b.members,
+                interrupts=tuple(Interrupt(parse_condition(i.when), i.do, i.resume) for i in b.interrupts),
             )
         )
     return BehaviorGraph(out, spec.start)

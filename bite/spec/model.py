@@ -11,7 +11,16 @@ from typing import Annotated, Literal
 
 import msgspec
 
-__all__ = ["BehaviorSpec", "Binding", "Configuration", "FactSpec", "RobotSpec", "Settings", "TeamSpec"]
+__all__ = [
+    "BehaviorSpec",
+    "Binding",
+    "Configuration",
+    "FactSpec",
+    "InterruptSpec",
+    "RobotSpec",
+    "Settings",
+    "TeamSpec",
+]
 
 Name = Annotated[str, msgspec.Meta(pattern=r"^[A-Za-z][A-Za-z0-9_-]*$", description="a name: letters, digits, _ and -")]
 Scalar = float | int | bool | str
@@ -58,6 +67,18 @@ Point = Annotated[
 ]
 
 
+class InterruptSpec(_Strict, frozen=True):
+    """An emergency on a team behavior: the member whose own facts make ``when`` true leaves the
+    behavior at once, alarms its subteam, and the subteam runs ``do``; then ``resume``."""
+
+    when: Annotated[str, msgspec.Meta(description="the emergency, e.g. 'obstacle > 0'")]
+    do: Annotated[str, msgspec.Meta(description="the team behavior the same subteam runs instead")]
+    resume: Annotated[
+        Literal["next", "restart", "abort"],
+        msgspec.Meta(description="after do: the interrupted behavior's successors, it again, or fail"),
+    ] = "next"
+
+
 class BehaviorSpec(_Strict, frozen=True):
     """One behavior of the graph."""
 
@@ -73,6 +94,7 @@ class BehaviorSpec(_Strict, frozen=True):
     decide: Point | None = None
     allocate: Point | None = None
     terminate: Point | None = None
+    interrupts: list[InterruptSpec] = []
 
 
 class Configuration(_Strict, frozen=True):
@@ -91,6 +113,9 @@ class Settings(_Strict, frozen=True):
     on_member_lost: Literal["abort", "continue", "reallocate"] = "reallocate"
     on_split: Literal["fail", "warn"] = "fail"  # members committed different results for one instance
     router_outage: float = 10.0  # seconds to wait for the team when this robot loses every teammate at once
+    alarm_ack_timeout: Annotated[
+        float, msgspec.Meta(gt=0, description="seconds an interrupt's detector waits for every member's ack")
+    ] = 0.5
 
 
 class TeamSpec(_Strict, frozen=True):

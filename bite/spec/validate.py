@@ -12,6 +12,9 @@ What is checked, each with the path of the offending entry:
 - conditions: parse, and name only declared facts; no precondition (``when``) on a chain head
   that nothing chooses (the start, or a child no sequential edge leads to: Algorithm 1 pushes
   those without a choice, so the condition would be silently ignored);
+- interrupts: only on team behaviors; ``when`` parses and names declared facts; ``do`` is a team
+  behavior that exists, is neither the interrupted behavior nor under it, and has no ``next``
+  (``resume`` says what follows it);
 - configurations: name existing labels with interactions of the right kind;
 - facts: initial values of the declared type; settings: timeouts for known interactions.
 """
@@ -70,6 +73,7 @@ def validate(
     _structure(spec, c)
     _facts(spec, c, skip)
     _conditions(spec, c, skip)
+    _interrupts(spec, c, skip)
     if not any(k.endswith(".next") for k in skip):  # which heads are chosen is known
         _heads(spec, c)
     _taskwork(spec, c)
@@ -210,6 +214,49 @@ def _conditions(spec: TeamSpec, c: _Collector, skip: frozenset[str]) -> None:
             for fact in sorted(cond.names - set(spec.facts)):
                 known = ", ".join(sorted(spec.facts)) or "none declared"
                 c.add(f"behaviors.{name}.{field}", f"unknown fact {fact!r} (facts: {known})")
+
+
+def _under(spec: TeamSpec, name: str) -> set[str]:
+    """Every behavior under ``name``: on the chains of its children, and under those (a cycle,
+    reported elsewhere, stops the walk)."""
+    seen: set[str] = set()
+    todo = list(spec.behaviors[name].children) if name in spec.behaviors else []
+    while todo:
+        for n in _chain(spec, todo.pop()):
+            if n not in seen and n in spec.behaviors:
+                seen.add(n)
+                todo.extend(spec.behaviors[n].children)
+    return seen
+
+
+def _interrupts(spec: TeamSpec, c: _Collector, skip: frozenset[str]) -> None:
+    names = list(spec.behaviors)
+    for name, b in spec.behaviors.items():
+        if not b.interrupts:
+            continue
+        if not b.team and f"behaviors.{name}.team" not in skip:
+            c.add(f"behaviors.{name}.interrupts", "interrupts preempt a team behavior: add 'team: true'")
+        under = _under(spec, name)
+        for i, it in enumerate(b.interrupts):
+            path = f"behaviors.{name}.interrupts[{i}]"
+            try:
+                cond = parse_condition(it.when)
+            except ConditionSyntaxError as exc:
+                c.add(f"{path}.when", f"condition does not parse: {exc}")
+            else:
+                if "facts" not in skip:
+                    for fact in sorted(cond.names - set(spec.facts)):
+                        known = ", ".join(sorted(spec.facts)) or "none declared"
+                        c.add(f"{path}.when", f"unknown fact {fact!r} (facts: {known})")
+            handler = spec.behaviors.get(it.do)
+            if handler is None:
+                c.add(f"{path}.do", f"unknown behavior {it.do!r}{_near(it.do, names)}")
+            elif it.do == name or it.do in under:
+                c.add(f"{path}.do", f"{it.do!r} is {'the' if it.do == name else 'under the'} interrupted behavior")
+            elif not handler.team:
+                c.add(f"{path}.do", f"{it.do!r} is not a team behavior (its subteam runs it): add 'team: true'")
+            elif handler.next:
+                c.add(f"{path}.do", f"{it.do!r} has next behaviors; resume: {it.resume} says what follows it")
 
 
 def _taskwork(spec: TeamSpec, c: _Collector) -> None:
