@@ -9,6 +9,7 @@ from .kernel.errors import (
     InteractionError,
     InteractionFailed,
     InteractionTimeout,
+    InterruptAbort,
     ProtocolError,
     TaskworkError,
 )
@@ -23,6 +24,7 @@ __all__ = [
     "InteractionError",
     "InteractionFailed",
     "InteractionTimeout",
+    "InterruptAbort",
     "MissionTimeout",
     "MonitorError",
     "PeerLostError",

@@ -91,6 +91,12 @@ class Facts:
 
     async def publish(self) -> None:
         holds = set()
+        fired = {
+            (f.name, i)
+            for f in self.frames
+            for i, it in enumerate(f.behavior.interrupts)
+            if it.when.evaluate(self.values)
+        }
         watched = [*self.frames, *([self.deciding] if self.deciding else [])]
         for f in watched:
             if f.behavior.until is not None and f.behavior.until.evaluate(self.values):
@@ -99,7 +105,7 @@ class Facts:
                 when = self.graph[s].when
                 if when is not None and when.evaluate(self.values):
                     holds.add(("when", s))
-        await self.inbox.post(Truths(self.version, frozenset(holds)))
+        await self.inbox.post(Truths(self.version, frozenset(holds), frozenset(fired)))
 
     async def set(self, **values: Any) -> None:
         self.values.update(values)

@@ -2,13 +2,20 @@
 
 from __future__ import annotations
 
+import asyncio
 from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 
-from bite.errors import SpecError
+from bite.errors import InterruptAbort, SpecError
+from bite.interactions import Library
+from bite.kernel import Alarm, BehaviorGraph, Control, Interrupt, Observer, parse_condition
+from bite.kernel.interaction import DecideResult, Interaction, Step
 from bite.spec import load_team
+
+from kernel_helpers import B, Facts, Recorder, controls, forever
+from memory import MemoryNet
 
 PATROL = """
 mission: patrol
@@ -69,3 +76,207 @@ def test_bite_check_refuses_a_bad_interrupt(write_spec: Write, edit: tuple[str, 
     assert old in PATROL
     found = problems(write_spec, PATROL.replace(old, new, 1))
     assert any(p.startswith("behaviors.patrol.interrupts") and expected in p for p in found), found
+
+
+# -- the kernel: preemption, in one process over the in-memory net (the fast tier) ---------------
+
+
+class MemoryAlarms:
+    """A stand-in for the bus's alarm link: an alarm reaches every other control one loop turn
+    later, and each switch is recorded (as the agent's preemptions are)."""
+
+    def __init__(self, me: str, net: dict[str, Control]) -> None:
+        self.me = me
+        self.net = net
+        self.sent: list[Alarm] = []
+        self.switches: list[tuple[str, str, str]] = []  # (robot, behavior, cause)
+
+    def raise_alarm(self, alarm: Alarm, subteam: str, members: frozenset[str]) -> None:
+        self.sent.append(alarm)
+        loop = asyncio.get_running_loop()
+        for robot in sorted(members - {self.me}):
+            loop.call_soon(self.net[robot].alarm, alarm)
+
+    def switched(self, alarm: Alarm, at: float) -> None:
+        self.switches.append((self.me, alarm.behavior, alarm.cause))
+
+
+def patrol_graph(resume: str = "next", handler_script: bool = False) -> BehaviorGraph:
+    it = Interrupt(parse_condition("intruder > 0"), "regroup", resume)  # type: ignore[arg-type]
+    return BehaviorGraph(
+        [
+            B("patrol", team=True, children=["beat_a", "beat_b", "beat_c"], next=["home"], interrupts=(it,)),
+            B("beat_a"),
+            B("beat_b"),
+            B("beat_c"),
+            B("regroup", team=True),
+            B("home", team=True),
+        ],
+        "patrol",
+    )
+
+
+def team_of(
+    graph: BehaviorGraph, rec: Recorder, values: dict[str, int] | None = None, **kw: object
+) -> tuple[list[Control], dict[str, Facts], dict[str, MemoryAlarms]]:
+    """Three controls a, b, c over one in-memory net, each with its own facts and alarm link."""
+    robots = ["a", "b", "c"]
+    facts = {r: Facts(graph, **(values or {"intruder": 0})) for r in robots}
+    net: dict[str, Control] = {}
+    links = {r: MemoryAlarms(r, net) for r in robots}
+    cs = []
+    mem = MemoryNet(robots)
+    for r in robots:
+        f = facts[r]
+        (c,) = controls(graph, [r], rec, mem, team=robots, conditions=f, inbox=f.inbox, alarms=links[r], **kw)
+        net[r] = c
+        cs.append(c)
+    return cs, facts, links
+
+
+async def test_one_member_that_sees_the_emergency_switches_its_whole_subteam() -> None:
+    """b alone sees the intruder: b leaves patrol at once and alarms; a and c switch on receipt;
+    all three run the handler, then patrol's successor (resume: next), none its beat again."""
+    rec = Recorder({"beat_a": forever, "beat_b": forever, "beat_c": forever})
+    cs, facts, links = team_of(patrol_graph(), rec)
+    runs = [asyncio.create_task(c.run()) for c in cs]
+    for r, beat in (("a", "beat_a"), ("b", "beat_b"), ("c", "beat_c")):
+        await rec.started(r, beat)
+    await facts["b"].set(intruder=1)
+    async with asyncio.timeout(5):
+        await asyncio.gather(*runs)
+    assert {r: rec.ran(r) for r in "abc"} == {
+        "a": ["beat_a", "regroup", "home"],
+        "b": ["beat_b", "regroup", "home"],
+        "c": ["beat_c", "regroup", "home"],
+    }
+    assert [(a.behavior, a.cause, a.epoch) for a in links["b"].sent] == [("patrol", "b", 1)]
+    assert not links["a"].sent and not links["c"].sent  # one alarm, from the one that knew
+    assert sorted(s for lk in links.values() for s in lk.switches) == [(r, "patrol", "b") for r in "abc"]
+    assert [e for r, e, b in rec.events if b.startswith("beat")].count("stop") == 3  # each beat was stopped
+
+
+async def test_resume_restart_enters_the_behavior_again_and_abort_fails_naming_the_cause() -> None:
+    """restart: after the handler, patrol runs again (allocated anew, its second entry); abort:
+    the run raises InterruptAbort naming the behavior, the handler and who detected it."""
+
+    async def beat(frame, rec: Recorder) -> None:  # type: ignore[no-untyped-def]
+        if [b for _, e, b in rec.events if e == "run"].count(frame.name) < 2:  # the first entry runs until preempted
+            await asyncio.Event().wait()
+
+    async def regroup(frame, rec: Recorder) -> None:  # type: ignore[no-untyped-def]
+        for f in facts.values():
+            f.values["intruder"] = 0  # the emergency is over
+
+    rec = Recorder({"beat_a": beat, "beat_b": beat, "beat_c": beat, "regroup": regroup})
+    cs, facts, _ = team_of(patrol_graph("restart"), rec)
+    runs = [asyncio.create_task(c.run()) for c in cs]
+    await rec.started("c", "beat_c")
+    await rec.started("a", "beat_a")
+    await facts["c"].set(intruder=1)
+    async with asyncio.timeout(5):
+        await asyncio.gather(*runs)
+    assert rec.ran("a") == ["beat_a", "regroup", "beat_a", "home"]
+    assert cs[0]._entries[("patrol",)] == 2
+
+    rec = Recorder({"beat_a": forever, "beat_b": forever, "beat_c": forever})
+    cs, facts, _ = team_of(patrol_graph("abort"), rec)
+    runs = [asyncio.create_task(c.run()) for c in cs]
+    await rec.started("a", "beat_a")
+    await facts["a"].set(intruder=1)
+    async with asyncio.timeout(5):
+        done = await asyncio.gather(*runs, return_exceptions=True)
+    assert all(isinstance(e, InterruptAbort) for e in done), done
+    assert "interrupt of 'patrol' detected by a: ran 'regroup', then resume: abort" in str(done[1])
+
+
+class _Hangs(Step):
+    """A protocol step that waits for ever (only a cancellation ends it)."""
+
+    async def run(self) -> None:
+        await asyncio.Event().wait()
+
+
+async def test_an_interaction_in_flight_is_cancelled_without_committing() -> None:
+    """A decision under way under the interrupted behavior is cancelled at once (no result, no
+    fallback, long before its timeout), and the handler runs instead."""
+    hangs = Interaction(
+        "hangs",
+        "decide",
+        BehaviorGraph([B("wait")], "wait"),
+        {"wait": _Hangs},
+        talks=False,
+        timeout=60.0,
+        fallback=lambda ctx: DecideResult(ctx.candidates[0]),
+    )
+    it = Interrupt(parse_condition("intruder > 0"), "regroup", "next")
+    g = BehaviorGraph(
+        [
+            B("patrol", team=True, children=["sweep"], next=["home"], interrupts=(it,)),
+            B("sweep", team=True, next=["x", "y"], points={"decide": "hangs"}),
+            B("x"),
+            B("y"),
+            B("regroup", team=True),
+            B("home", team=True),
+        ],
+        "patrol",
+    )
+    outcomes: list[str] = []
+
+    class Outcomes(Observer):
+        nested = False
+
+        def interaction_ended(self, run, ctx, seconds, outcome) -> None:  # type: ignore[no-untyped-def]
+            outcomes.append(outcome)
+
+    lib = Library()
+    rec = Recorder()
+    cs, facts, _ = team_of(g, rec, observer=Outcomes())
+    for c in cs:
+        c.resolve = lambda name: hangs if name == "hangs" else lib(name)
+    runs = [asyncio.create_task(c.run()) for c in cs]
+    await rec.started("a", "sweep")
+    for f in facts.values():  # every member is in the decision
+        await f.deciding_seen.wait()
+    await facts["a"].set(intruder=1)
+    async with asyncio.timeout(5):
+        await asyncio.gather(*runs)
+    assert outcomes == ["failed: cancelled"] * 3
+    assert {tuple(rec.ran(r)) for r in "abc"} == {("sweep", "regroup", "home")}
+
+
+async def test_when_two_interrupts_fire_at_once_the_outer_one_wins_on_every_member() -> None:
+    """a sees the inner emergency as b sees the outer one: whatever order the alarms arrive in,
+    every member ends in the outer handler, and the inner handler is left or never entered."""
+    outer = Interrupt(parse_condition("fire > 0"), "evacuate", "next")
+    inner = Interrupt(parse_condition("intruder > 0"), "regroup", "next")
+    g = BehaviorGraph(
+        [
+            B("mission", team=True, children=["patrol"], next=["debrief"], interrupts=(outer,)),
+            B("patrol", team=True, children=["beat_a", "beat_b", "beat_c"], interrupts=(inner,)),
+            B("beat_a"),
+            B("beat_b"),
+            B("beat_c"),
+            B("regroup", team=True),
+            B("evacuate", team=True),
+            B("debrief", team=True),
+        ],
+        "mission",
+    )
+
+    async def hold(frame, rec: Recorder) -> None:  # type: ignore[no-untyped-def]
+        await asyncio.Event().wait()  # a handler that only an outer interrupt ends
+
+    rec = Recorder({"beat_a": forever, "beat_b": forever, "beat_c": forever, "regroup": hold})
+    robots = ["a", "b", "c"]
+    cs, facts, _ = team_of(g, rec, {"intruder": 0, "fire": 0})
+    runs = [asyncio.create_task(c.run()) for c in cs]
+    for r in robots:
+        await rec.started(r, f"beat_{r}")
+    await asyncio.gather(facts["a"].set(intruder=1), facts["b"].set(fire=1))
+    async with asyncio.timeout(5):
+        await asyncio.gather(*runs)
+    for r in robots:
+        ran = rec.ran(r)
+        assert ran[-2:] == ["evacuate", "debrief"], (r, ran)
+        assert "regroup" not in ran[ran.index("evacuate") :]

@@ -12,6 +12,7 @@ from .errors import (
     InteractionError,
     InteractionFailed,
     InteractionTimeout,
+    InterruptAbort,
     ProtocolError,
     TaskworkError,
     origin,
@@ -32,6 +33,7 @@ from .interaction import (
     TerminateResult,
 )
 from .links import DECISION, Atomic, ConditionLink, Inbox, Observer, Resolver, Services, Truths
+from .preempt import Alarm, AlarmLink
 from .rules import allocate_by_ids, first_enabled
 from .run import GraphRun, InteractionRun
 from .stack import BehaviorStack, Frame
@@ -41,6 +43,8 @@ __all__ = [
     "POINT_KINDS",
     "RESUMES",
     "WHOLE_TEAM",
+    "Alarm",
+    "AlarmLink",
     "AllocateResult",
     "Atomic",
     "Behavior",
@@ -64,6 +68,7 @@ __all__ = [
     "InteractionRun",
     "InteractionTimeout",
     "Interrupt",
+    "InterruptAbort",
     "MembersChanged",
     "NoState",
     "Observer",

@@ -18,6 +18,13 @@ adds is how line 4 executes when a world model watches conditions (:class:`Leave
 Without a condition link (``conditions=None``, as in small tests and benchmarks) no condition
 ever holds and preconditions count as met: behaviors end only when their code returns.
 
+Interrupts (:mod:`.preempt`): when truths in which an interrupt of a behavior on the stack holds
+reach the inbox, or a teammate's alarm arrives (:meth:`Control.alarm`), the run's task is
+cancelled wherever it waits (a behavior's event, an interaction in flight, which then commits
+nothing), the cancellation is taken back, the stack is popped down to and including the
+interrupted behavior without its termination point, and the handler is pushed for the same
+subteam. When the handler ends, the interrupt's ``resume`` says what follows.
+
 Re-allocation: :meth:`Control.reallocate` (the team watch calls it when a teammate is lost and the
 spec says ``on_member_lost: reallocate``) makes the loop pop back to the innermost behavior on the
 stack that allocated children among a subteam including the lost robot, and run that allocation
@@ -32,6 +39,7 @@ from __future__ import annotations
 
 import asyncio
 import contextvars
+import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
@@ -44,6 +52,7 @@ from .hierarchy import WHOLE_TEAM, TeamHierarchy
 from .inline import bounded, drive
 from .interaction import ChannelFactory
 from .links import Atomic, ConditionLink, Finished, Inbox, Lost, Observer, Ready, Resolver, Services, Truths, Wake
+from .preempt import Alarm, AlarmLink
 from .run import GraphRun, Preempted, Reexpand
 from .stack import Frame
 
@@ -84,6 +93,7 @@ class Control(GraphRun):
         attributes: Mapping[str, Mapping[str, Value]] | None = None,
         alive: Callable[[], frozenset[str]] | None = None,
         facts: Mapping[str, Value] | None = None,
+        alarms: AlarmLink | None = None,
     ) -> None:
         services = Services(
             resolve=resolve,
@@ -97,6 +107,14 @@ class Control(GraphRun):
         self.inbox = inbox if inbox is not None else Inbox()
         self.conditions = conditions
         self.line4: Leaves = Leaves(self, atomic, self.inbox, conditions)
+        self.alarms = alarms
+        self.inbox.on_interrupt = self._detected
+        self._entries: dict[tuple[str, ...], int] = {}  # how often each path with interrupts was entered
+        self._epochs: dict[int, int] = {}  # frame id -> which entry of its path it is (behaviors with interrupts)
+        self._early: dict[tuple[tuple[str, ...], int], Alarm] = {}  # alarms for entries not reached yet
+        self._pending: tuple[Frame, Alarm] | None = None  # the preemption the cancelled task is to make
+        self._task: asyncio.Task[None] | None = None  # the run's own task, while it runs
+        self._cancelling = 0  # its cancellation count when the run started
 
     async def post(self, truths: Truths) -> None:
         """Deliver fresh condition truths; never waits (see :class:`~bite.kernel.links.Inbox`)."""
@@ -107,20 +125,129 @@ class Control(GraphRun):
         return self.inbox.put_nowait(Lost(robot))
 
     async def run(self) -> None:
-        """Run the graph from b0 until the stack is empty."""
+        """Run the graph from b0 until the stack is empty.
+
+        Raises :class:`~bite.kernel.errors.InterruptAbort` when an interrupt with ``resume: abort``
+        ran its handler.
+        """
         line4 = self.line4
+        self._task = task = asyncio.current_task()
+        self._cancelling = task.cancelling() if task is not None else 0
         try:
             async with asyncio.TaskGroup() as tg:
                 line4.tg = tg
                 try:
                     await self._loop()
                 finally:
+                    self._task = None
                     await line4.stop_leaf()
                     line4.tg = None
         except BaseExceptionGroup as group:  # the TaskGroup wraps the loop's own error
             if len(group.exceptions) == 1:
                 raise group.exceptions[0] from None
             raise
+
+    # -- interrupts -----------------------------------------------------------------------------
+
+    def alarm(self, alarm: Alarm) -> None:
+        """A teammate's alarm (or an acknowledgement carrying it) arrived: switch now if it is for
+        the entry of a behavior on the stack; keep it if that entry is not reached yet; else
+        ignore it (stale, or already handled). Never waits."""
+        for f in self._frames:
+            if f.path == alarm.path:
+                if alarm.cause not in f.members:
+                    return  # not from a member of the behavior's subteam
+                epoch = self._epochs.get(f.id, 0)
+                if epoch == alarm.epoch:
+                    self._preempt(f, alarm)
+                    return
+                if epoch > alarm.epoch:
+                    return  # an older entry's alarm (a copy sent again after a partition)
+                break
+        key = (alarm.path, alarm.epoch)
+        if alarm.epoch > self._entries.get(alarm.path, 0) and key not in self._early and len(self._early) < 64:
+            self._early[key] = alarm  # this robot has not entered that behavior yet: it switches on entry
+
+    def _detected(self, truths: Truths) -> None:
+        """Truths in which an interrupt holds: this robot's own world model detected it. The
+        outermost behavior's interrupt wins; its alarm goes out before anything is stopped."""
+        if self._task is None:
+            return
+        fired = truths.interrupts
+        for f in self._frames:
+            epoch = self._epochs.get(f.id)
+            if epoch is None:
+                continue
+            for i, it in enumerate(f.behavior.interrupts):
+                if (f.name, i) in fired:
+                    if self._outranked(f):
+                        return
+                    alarm = Alarm(f.path, epoch, i, it.do, it.resume, self.me, time.time())
+                    _log.warning("interrupt_detected", behavior=f.name, handler=it.do, epoch=epoch)
+                    if self.alarms is not None:
+                        self.alarms.raise_alarm(alarm, f.subteam, f.members)
+                    self._preempt(f, alarm)
+                    return
+
+    def _outranked(self, frame: Frame) -> bool:
+        """Whether a preemption already waiting is for ``frame`` or a behavior outside it."""
+        pending = self._pending
+        return pending is not None and self.stack.index(pending[0]) <= self.stack.index(frame)
+
+    def _preempt(self, frame: Frame, alarm: Alarm) -> None:
+        """Make the run's task leave ``frame`` for ``alarm``'s handler (the outer one wins)."""
+        if self._task is None or self._outranked(frame):
+            return
+        first = self._pending is None
+        self._pending = (frame, alarm)
+        if first:
+            self._task.cancel()  # wherever it waits; taken back in _steps
+
+    def _entered(self, frame: Frame) -> None:
+        path = frame.path
+        n = self._entries[path] = self._entries.get(path, 0) + 1
+        self._epochs[frame.id] = n
+        if self._early:
+            early = self._early.pop((path, n), None)
+            for key in [k for k in self._early if k[0] == path and k[1] < n]:
+                del self._early[key]  # for entries this robot will never reach
+            if early is not None:
+                self._preempt(frame, early)
+
+    async def _steps(self) -> None:
+        pending: tuple[Frame, Alarm] | None = None
+        while True:
+            try:
+                if pending is not None:
+                    await self._switch(*pending)
+                    pending = None
+                await super()._steps()
+                return
+            except asyncio.CancelledError:
+                pending, self._pending = self._pending, None
+                task = self._task
+                if pending is None or task is None or task.uncancel() > self._cancelling:
+                    raise  # not (only) an interrupt: a stop from outside
+
+    async def _switch(self, frame: Frame, alarm: Alarm) -> None:
+        """Leave ``frame`` (and what runs under it) without its termination point; push the handler."""
+        if self.stack.index(frame) < 0:
+            return  # already gone (an outer interrupt popped it)
+        at = time.time()
+        if self.alarms is not None:
+            self.alarms.switched(alarm, at)
+        _log.warning(
+            "interrupted",
+            behavior=frame.name,
+            handler=alarm.handler,
+            cause=alarm.cause,
+            lag_ms=round((at - alarm.detected_at) * 1000, 3),
+        )
+        await self._pop_to(frame)
+        await self._pop()
+        self._epochs.pop(frame.id, None)
+        self._push(self.graph[alarm.handler], frame.subteam, frame.members)
+        self._handling[self._frames[-1].id] = (frame, alarm)
 
 
 class Leaves:

@@ -17,6 +17,7 @@ Hierarchy (the rest live in :mod:`bite.errors`, which re-exports these)::
     ├── ConditionSyntaxError       a condition that does not parse (bite.kernel.conditions)
     ├── TaskworkError              user taskwork raised (construction, setup, run or stop)
     ├── ProtocolError              a protocol or message class declared wrongly (raised at import)
+    ├── InterruptAbort             an interrupt with resume: abort ended the mission, naming its cause
     └── InteractionError           a social interaction behavior did not produce a result
         ├── InteractionTimeout     ...within its timeout
         └── InteractionFailed      ...because its rule could not be applied, or a step raised
@@ -81,6 +82,11 @@ class TaskworkError(BiteError):
         self.error = error
         self.where = origin(error)
         super().__init__(f"behavior {behavior!r} failed in {phase}: {type(error).__name__}: {error} at {self.where}")
+
+
+class InterruptAbort(BiteError):
+    """An interrupt whose ``resume`` is ``abort`` ran its handler: the mission fails, naming the
+    interrupted behavior, the handler and the robot that detected the emergency."""
 
 
 class ProtocolError(BiteError):

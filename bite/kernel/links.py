@@ -46,6 +46,7 @@ class Truths:
 
     version: int
     holds: frozenset[tuple[str, str]]
+    interrupts: frozenset[tuple[str, int]] = frozenset()  # (behavior, rule) whose interrupt holds
 
 
 @dataclass(frozen=True, slots=True)
@@ -94,6 +95,7 @@ class Inbox:
         self._reader: asyncio.Future[None] | None = None  # the loop waiting in get
         self._writers: deque[asyncio.Future[None]] = deque()  # behaviors waiting for room
         self._wake_queued = False
+        self.on_interrupt: Callable[[Truths], None] | None = None  # told at once, not queued (the kernel)
 
     def empty(self) -> bool:
         """Whether no event waits to be read."""
@@ -105,7 +107,11 @@ class Inbox:
             reader.set_result(None)
 
     async def post(self, truths: Truths) -> None:
-        """Deliver fresh condition truths; never waits (the newer replaces any not yet read)."""
+        """Deliver fresh condition truths; never waits (the newer replaces any not yet read).
+        Truths in which an interrupt holds are also told to ``on_interrupt`` at once: the kernel
+        may be busy in an interaction, not reading its inbox."""
+        if truths.interrupts and self.on_interrupt is not None:
+            self.on_interrupt(truths)
         if truths.version >= self.posted.version:
             self.posted = truths
         if not self._wake_queued:

@@ -41,7 +41,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import structlog
 
-from .errors import InteractionError, InteractionFailed, InteractionTimeout, origin
+from .errors import InteractionError, InteractionFailed, InteractionTimeout, InterruptAbort, origin
 from .graph import Behavior, BehaviorGraph, Point
 from .hierarchy import WHOLE_TEAM, TeamHierarchy
 from .inline import bounded
@@ -61,6 +61,7 @@ from .stack import BehaviorStack, Frame
 
 if TYPE_CHECKING:
     from .links import Atomic
+    from .preempt import Alarm
 
 __all__ = ["GraphRun", "InteractionRun", "Line4", "Steps", "invalid"]
 
@@ -210,6 +211,7 @@ class GraphRun:
         self.stack = BehaviorStack()
         self._frames = self.stack.live  # read on every step of the loop
         self.runs: dict[str, int] = {}
+        self._handling: dict[int, tuple[Frame, Alarm]] = {}  # a handler's frame id -> what it interrupted
         self._counts: dict[tuple[tuple[str, ...], str], tuple[int, str]] = {}  # instances opened, key base
         self._kids: dict[str, tuple[Behavior, ...]] = {}  # each behavior's children (the graph never changes)
         listens = services.listens  # observer snapshots only when someone listens
@@ -239,6 +241,10 @@ class GraphRun:
         """Algorithm 1 proper (lines 1-9)."""
         root = self.hierarchy.members(self.root_subteam)
         self._push(self.graph[self.graph.start], self.root_subteam, root)  # lines 1-2
+        await self._steps()
+
+    async def _steps(self) -> None:
+        """Lines 3-9, until the stack is empty."""
         frames = self._frames
         while frames:
             await self._expand()  # line 3
@@ -261,7 +267,13 @@ class GraphRun:
                 await self._pop_to(b)  # 4b: pop the descendants, 5: then b itself
             await self._pop()
             try:
-                if "terminate" in b.behavior.points:
+                handled = self._handling.pop(b.id, None) if self._handling else None
+                if handled is not None:  # an interrupt's handler ended: its resume says what follows
+                    resumed = self._resume(*handled)
+                    if resumed is None:
+                        return
+                    b = resumed  # next: as if the interrupted behavior had terminated (no terminate point)
+                elif "terminate" in b.behavior.points:
                     c = await self._terminate(b)  # 6
                     if c is not None:  # 7
                         self._push(self.graph[c], b.subteam, b.members)
@@ -404,6 +416,10 @@ class GraphRun:
             wrong = invalid(result, ctx, self.graph, frame.members)
             if wrong:  # a bug, or a forged or stale message the protocol adopted
                 raise InteractionFailed(interaction.name, instance, f"invalid result: {wrong}")
+        except asyncio.CancelledError:  # preempted (an interrupt) or stopped: nothing is committed
+            if watch:
+                svc.observer.interaction_ended(self, ctx, asyncio.get_running_loop().time() - t0, "failed: cancelled")
+            raise
         except InteractionError as exc:
             fallback = interaction.fallback(ctx) if interaction.fallback else None
             if fallback is not None and invalid(fallback, ctx, self.graph, frame.members):
@@ -428,6 +444,22 @@ class GraphRun:
     def _absorb(self, ctx: InteractionContext) -> None:
         """An interaction nested in this run ended (an interaction's run passes its rejections up)."""
 
+    def _resume(self, frame: Frame, alarm: Alarm) -> Frame | None:
+        """The handler of ``alarm`` (which preempted ``frame``) ended: ``restart`` pushes ``frame``'s
+        behavior again (None: nothing more to do); ``next`` gives ``frame``, whose successors the
+        loop then selects; ``abort`` raises :class:`InterruptAbort`."""
+        if alarm.resume == "abort":
+            raise InterruptAbort(
+                f"interrupt of {alarm.behavior!r} detected by {alarm.cause}: ran {alarm.handler!r}, then resume: abort"
+            )
+        if alarm.resume == "restart":
+            self._push(frame.behavior, frame.subteam, frame.members)
+            return None
+        return frame
+
+    def _entered(self, frame: Frame) -> None:
+        """``frame``'s behavior, which has interrupts, was just pushed (a task run numbers it)."""
+
     # -- the stack ------------------------------------------------------------------------------
 
     def _members(self, frame: Frame) -> frozenset[str]:
@@ -442,6 +474,8 @@ class GraphRun:
         self.hierarchy.link(name, subteam)
         runs = self.runs
         runs[name] = runs.get(name, 0) + 1
+        if behavior.interrupts:
+            self._entered(self._frames[-1])
         if self._watch_stack:
             self.services.observer.stack(self, self.stack.frames)
 

@@ -5,8 +5,10 @@ stack changes into :attr:`WorldModel.inbox` (through :meth:`stack_changed`, the 
 ``ConditionLink``); sensors, taskwork and teammates' informs put facts there too (:meth:`offer`);
 the world model answers with :class:`~bite.kernel.Truths` through the kernel's inbox.
 
-What it watches: the termination condition of every behavior on the stack, and the precondition
-of every next behavior of each of them (and of the behavior whose successor is being chosen).
+What it watches: the termination condition of every behavior on the stack, the precondition of
+every next behavior of each of them (and of the behavior whose successor is being chosen), and
+the condition of every interrupt of a behavior on the stack (told in ``Truths.interrupts``; no
+inform follows one: the kernel's alarm is the news).
 
 **Algorithm 2** (focused inform): when a watched condition becomes true and a fact it reads was
 set by this robot, the facts it reads are sent to the subteam responsible for the behavior on
@@ -60,10 +62,11 @@ class _Facts:
 
 @dataclass(frozen=True, slots=True)
 class _Watch:
-    kind: str  # until | when
+    kind: str  # until | when | interrupt
     behavior: str
     cond: Condition
     frame: Frame  # the stack behavior the condition concerns (its subteam is informed)
+    rule: int = -1  # an interrupt's index among its behavior's interrupts
 
 
 class WorldModel:
@@ -155,6 +158,8 @@ class WorldModel:
         for f in ev.frames:
             if f.behavior.until is not None:
                 watch.append(_Watch("until", f.name, f.behavior.until, f))
+            for i, it in enumerate(f.behavior.interrupts):
+                watch.append(_Watch("interrupt", f.name, it.when, f, i))
             watch += self._successors(f)
         if ev.deciding is not None:
             watch += self._successors(ev.deciding)
@@ -171,11 +176,12 @@ class WorldModel:
     async def _evaluate(self, *, force: bool) -> None:
         view = self.store.view
         true = [w for w in self._watch if w.cond.evaluate(view)]
-        holds = frozenset((w.kind, w.behavior) for w in true)
-        newly = [w for w in true if (w.kind, w.behavior) not in self._holds]
+        holds = frozenset((w.kind, w.behavior if w.rule < 0 else f"{w.behavior}#{w.rule}") for w in true)
+        newly = [w for w in true if (w.kind, w.behavior) not in self._holds and w.rule < 0]
         if force or holds != self._holds:
             self._holds = holds
-            await self._post(Truths(self._version, holds))
+            fired = frozenset((w.behavior, w.rule) for w in true if w.rule >= 0)
+            await self._post(Truths(self._version, holds, fired))
         for w in newly:
             self._algorithm2(w)
         if self._links is not None and self.mode == "focused":
