@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING, Protocol
 import structlog
 
 from .agent import Agent, Service
-from .bus import Bus, Inform, RobotState
+from .bus import Alarms, Bus, Inform, RobotState
 from .config import AgentConfig, AiboDrive
 from .errors import BiteError, ConfigError
 from .kernel import Control, Frame, Inbox, Value
@@ -223,6 +223,8 @@ async def _assemble(
             attributes=attributes,
         )
 
+    alarms = Alarms(bus, ack_timeout=settings.alarm_ack_timeout)  # interrupts (bite.bus.alarms)
+    telemetry.alarms = alarms
     control = Control(
         team.graph,
         hierarchy,
@@ -236,7 +238,10 @@ async def _assemble(
         alive=bus.alive,
         attributes=attributes,
         facts=store.view,
+        alarms=alarms,
     )
+    alarms.deliver = control.alarm
+    bus.on_alarm = alarms.heard
 
     def on_state(state: RobotState) -> None:
         watch.on_state(state)

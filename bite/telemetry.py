@@ -21,7 +21,7 @@ from pathlib import Path
 
 import structlog
 
-from .bus import Bus, DecisionRecord, RobotState, Stats
+from .bus import Alarms, Bus, DecisionRecord, RobotState, Stats
 from .errors import BiteError
 from .kernel import (
     AllocateResult,
@@ -85,6 +85,7 @@ class Telemetry(Observer):
         self.reported = reported
         self._frames: tuple[Frame, ...] = ()  # the task's stack as last observed (names made when read)
         self.interaction = ""
+        self.alarms: Alarms | None = None  # this robot's interrupts (preemptions, unacked alarms), if any
         self.running = False  # publish on stack changes only once the mission runs
         self.spent = {"decide": 0.0, "allocate": 0.0, "terminate": 0.0}
         self.decisions = 0
@@ -254,6 +255,8 @@ class Telemetry(Observer):
             rejected=dict(self.rejected),
             commits=dict(self.commits),
             extras=self._extras(),
+            preemptions=list(self.alarms.preemptions) if self.alarms is not None else [],
+            unacked=list(self.alarms.unacked) if self.alarms is not None else [],
         )
 
     def _extras(self) -> dict[str, float]:

@@ -97,7 +97,7 @@ class MemoryAlarms:
         for robot in sorted(members - {self.me}):
             loop.call_soon(self.net[robot].alarm, alarm)
 
-    def switched(self, alarm: Alarm, at: float) -> None:
+    def switched(self, alarm: Alarm, subteam: str, at: float) -> None:
         self.switches.append((self.me, alarm.behavior, alarm.cause))
 
 
@@ -280,3 +280,72 @@ async def test_when_two_interrupts_fire_at_once_the_outer_one_wins_on_every_memb
         ran = rec.ran(r)
         assert ran[-2:] == ["evacuate", "debrief"], (r, ran)
         assert "regroup" not in ran[ran.index("evacuate") :]
+
+
+# -- the whole path on real Zenoh: one process per robot -----------------------------------------
+
+PATROL_TASKS = '''
+"""Patrol taskwork: each beat walks its round; the one with spot_after sees an intruder then."""
+
+from bite import Taskwork
+
+
+class Beat(Taskwork):
+    async def run(self) -> None:
+        spot = float(self.ctx.params.get("spot_after", 0))
+        if spot:
+            await self.ctx.clock.sleep(spot)
+            self.ctx.set_fact("intruder", 1)  # this robot's own perception (merge: local)
+        await self.ctx.clock.sleep(float(self.ctx.params["seconds"]))
+
+
+class Quick(Taskwork):
+    async def run(self) -> None:
+        await self.ctx.clock.sleep(0.05)
+'''
+
+PATROL_RUN = """
+mission: patrol-e2e
+robots: [{id: a}, {id: b}, {id: c}]
+facts:
+  intruder: {type: number, merge: local}
+start: patrol
+behaviors:
+  patrol:
+    team: true
+    children: [beat_a, beat_b, beat_c]
+    next: [home]
+    interrupts:
+      - {when: "intruder > 0", do: regroup, resume: next}
+  beat_a: {taskwork: "patrol_tasks:Beat", params: {seconds: 60}}
+  beat_b: {taskwork: "patrol_tasks:Beat", params: {seconds: 60, spot_after: 1.0}}
+  beat_c: {taskwork: "patrol_tasks:Beat", params: {seconds: 60}}
+  regroup: {team: true, taskwork: "patrol_tasks:Quick"}
+  home: {team: true, taskwork: "patrol_tasks:Quick"}
+settings: {mission_timeout: 40}
+"""
+
+
+@pytest.mark.slow
+async def test_three_robots_in_three_processes_switch_on_one_alarm_over_zenoh(tmp_path: Path) -> None:
+    """Robot b alone sees the intruder (a local fact): b's alarm over a real router switches a
+    and c out of their 60 s beats; every robot records one preemption of patrol by b, switched
+    after b detected it, and the mission ends done without waiting for the beats."""
+    from bite.team import run_team, team_config
+
+    (tmp_path / "patrol_tasks.py").write_text(PATROL_TASKS)
+    spec = tmp_path / "patrol.yaml"
+    spec.write_text(PATROL_RUN)
+    team = load_team(spec)
+    async with asyncio.timeout(90):
+        report = await run_team(team, team_config(team, driver={"kind": "kinematic"}), processes=True)
+    assert report.ok, [(r.robot, r.error) for r in report.reports]
+    seen = {r.robot: r.stats.preemptions for r in report.reports}
+    for robot, (p,) in seen.items():
+        assert (p.behavior, p.handler, p.cause_robot) == ("patrol", "regroup", "b"), robot
+        assert p.switched_at >= p.detected_at
+    assert {p.detected_at for (p,) in seen.values()} == {seen["b"][0].detected_at}  # one detection, told to all
+    assert all(not r.stats.unacked for r in report.reports)  # a and c acknowledged in time
+    assert all(r.stats.by_kind.get("alarm", 0) == (r.robot == "b") for r in report.reports)
+    assert sorted(r.robot for r in report.reports if r.stats.by_kind.get("alarm_ack")) == ["a", "c"]
+    assert max(r.stats.task_s for r in report.reports) < 60  # not one beat ran its course

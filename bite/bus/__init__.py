@@ -5,16 +5,32 @@ Session setup (:class:`BusConfig`), the key-expression scheme (:class:`Keys`), w
 zenoh→asyncio bridge, membership by liveliness, and :class:`Bus`, one robot's connection to its team.
 """
 
+from .alarms import Alarms
 from .bus import Bus, BusCounters
 from .keyexpr import Keys, chunk
 from .membership import Membership
-from .messages import MAX_MESSAGE_BYTES, Codec, DecisionRecord, Inform, Message, RobotState, Stats, declared
+from .messages import (
+    MAX_MESSAGE_BYTES,
+    AlarmAck,
+    AlarmMessage,
+    Codec,
+    DecisionRecord,
+    Inform,
+    Message,
+    Preemption,
+    RobotState,
+    Stats,
+    declared,
+)
 from .router import Router
 from .session import BusConfig, free_port, open_session
 from .tap import Event, Tap
 
 __all__ = [
     "MAX_MESSAGE_BYTES",
+    "AlarmAck",
+    "AlarmMessage",
+    "Alarms",
     "Bus",
     "BusConfig",
     "BusCounters",
@@ -25,6 +41,7 @@ __all__ = [
     "Keys",
     "Membership",
     "Message",
+    "Preemption",
     "RobotState",
     "Router",
     "Stats",

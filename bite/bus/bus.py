@@ -44,7 +44,7 @@ from .hub import join as join_hub
 from .keyexpr import Keys, TeamKey, chunk
 from .liveliness import ALIVE_PENDING, Liveliness
 from .membership import Membership
-from .messages import Codec, DecisionRecord, Inform, Message, RobotState
+from .messages import AlarmMessage, Codec, DecisionRecord, Inform, Message, RobotState
 from .pending import Pending
 from .resend import RESENT, InformOrder, SentLog, seq_bytes, seq_of
 from .rounds import Rounds
@@ -142,6 +142,7 @@ class Bus:
         self.counters = BusCounters()
         self.membership = Membership()
         self.on_inform: Callable[[str, Inform], None] | None = None
+        self.on_alarm: Callable[[AlarmMessage], None] | None = None  # an interrupt's alarm or ack (bite.bus.alarms)
         self.on_state: Callable[[RobotState], None] | None = None
         self.on_duplicate: Callable[[str], None] | None = None  # another agent claimed this robot earlier
         self.duplicate_of: str | None = None
@@ -563,6 +564,10 @@ class Bus:
                     self.on_inform(parsed.subteam, msg)
                 elif facts:
                     self.on_inform(parsed.subteam, msgspec.structs.replace(msg, facts=facts))
+            return
+        if isinstance(msg, AlarmMessage):  # an alarm or an ack: to the kernel at once, never to a channel
+            if self.on_alarm is not None and msg.sender != self.robot:
+                self.on_alarm(msg)
             return
         tag, step = message_tag(type(msg))
         by_tag = self.counters.received_by_tag

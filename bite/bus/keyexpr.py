@@ -4,6 +4,9 @@
 
     bite/<mission>/alive/<robot>                                liveliness token per agent
     bite/<mission>/team/<subteam>/<instance>/<step>/<robot>     traffic of one decision instance
+                                                                (and an interrupt's alarm and acks:
+                                                                <instance> <path>~interrupt, <step>
+                                                                alarm or ack)
     bite/<mission>/team/<subteam>/to/<to>/<instance>/<step>/<robot>
                                                                 the same, meant for member <to> only
     bite/<mission>/team/<subteam>/inform/<robot>                world-model facts for a subteam
@@ -101,6 +104,11 @@ class Keys:
         return _STEP.format(
             root=self.root, subteam=chunk(subteam), instance=chunk(instance), step=chunk(step), robot=chunk(robot)
         )
+
+    def alarm(self, subteam: str, instance: str, robot: str, *, ack: bool = False) -> str:
+        """An interrupt's alarm (or a member's acknowledgement) sent by ``robot`` to ``subteam``:
+        a step key, so every agent already hears it and a lab ACL already allows it."""
+        return self.step(subteam, instance, "ack" if ack else "alarm", robot)
 
     def inbox(self, subteam: str, to: str, instance: str, step: str, robot: str) -> str:
         """A protocol message of ``instance`` sent by ``robot`` to member ``to`` only."""

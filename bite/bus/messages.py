@@ -20,10 +20,13 @@ from ..errors import ProtocolError, WireError
 
 __all__ = [
     "MAX_MESSAGE_BYTES",
+    "AlarmAck",
+    "AlarmMessage",
     "Codec",
     "DecisionRecord",
     "Inform",
     "Message",
+    "Preemption",
     "RobotState",
     "Stats",
     "declared",
@@ -88,6 +91,34 @@ class Inform(Message, frozen=True, kw_only=True, tag="inform"):
     reason: str = ""  # "until" | "when"
 
 
+class AlarmMessage(Message, frozen=True, kw_only=True, tag="alarm"):
+    """An interrupt of one entry of a team behavior, sent once by the robot that detected it to
+    the behavior's subteam (``instance`` is ``<path>~interrupt``, ``epoch`` which entry)."""
+
+    path: list[str]
+    epoch: int
+    rule: int = 0
+    handler: str
+    resume: str = "next"  # next | restart | abort
+    cause: str
+    detected_at: float  # wall-clock seconds (time.time()) at the detector
+
+
+class AlarmAck(AlarmMessage, frozen=True, kw_only=True, tag="alarm_ack"):
+    """A member switched on an alarm. Sent to the whole subteam with the alarm's content, so it
+    also tells a member that missed the alarm (the detector died, a copy sent again after a heal)."""
+
+
+class Preemption(msgspec.Struct, frozen=True, kw_only=True):
+    """One interrupt as one robot lived it (times: wall-clock epoch seconds, so robots compare)."""
+
+    behavior: str
+    handler: str
+    cause_robot: str
+    detected_at: float
+    switched_at: float
+
+
 class Stats(msgspec.Struct, frozen=True, kw_only=True):
     """What one agent measured over its mission."""
 
@@ -105,6 +136,8 @@ class Stats(msgspec.Struct, frozen=True, kw_only=True):
     commits: dict[str, str] = {}  # what this robot committed, by decision instance
     splits: list[str] = []  # instances where a teammate committed otherwise, as this robot saw
     extras: dict[str, float] = {}  # reported facts (name.mean, name.max) and robot adapter figures
+    preemptions: list[Preemption] = []  # interrupts this robot switched on, in order
+    unacked: list[str] = []  # "behavior: robot" for each member that did not ack this robot's alarm in time
 
 
 class RobotState(Message, frozen=True, kw_only=True, tag="state"):

@@ -235,7 +235,7 @@ class Control(GraphRun):
             return  # already gone (an outer interrupt popped it)
         at = time.time()
         if self.alarms is not None:
-            self.alarms.switched(alarm, at)
+            self.alarms.switched(alarm, frame.subteam, at)
         _log.warning(
             "interrupted",
             behavior=frame.name,

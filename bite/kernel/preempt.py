@@ -59,6 +59,6 @@ class AlarmLink(Protocol):
     def raise_alarm(self, alarm: Alarm, subteam: str, members: frozenset[str]) -> None:
         """This robot detected ``alarm``: tell ``subteam`` now (never waits)."""
 
-    def switched(self, alarm: Alarm, at: float) -> None:
-        """This robot left the interrupted behavior for the handler at wall-clock ``at``
-        (acknowledge an alarm heard from a teammate; record the preemption)."""
+    def switched(self, alarm: Alarm, subteam: str, at: float) -> None:
+        """This robot left the interrupted behavior (run by ``subteam``) for the handler at
+        wall-clock ``at`` (acknowledge an alarm heard from a teammate; record the preemption)."""
