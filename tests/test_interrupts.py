@@ -6,6 +6,7 @@ import asyncio
 from collections.abc import Callable
 from pathlib import Path
 
+import msgspec
 import pytest
 
 from bite.errors import InterruptAbort, SpecError
@@ -82,8 +83,8 @@ def test_bite_check_refuses_a_bad_interrupt(write_spec: Write, edit: tuple[str, 
 
 
 class MemoryAlarms:
-    """A stand-in for the bus's alarm link: an alarm reaches every other control one loop turn
-    later, and each switch is recorded (as the agent's preemptions are)."""
+    """A stand-in for the bus's alarm link: an alarm (and each member's ack, which carries it)
+    reaches every other control one loop turn later, and each switch is recorded."""
 
     def __init__(self, me: str, net: dict[str, Control]) -> None:
         self.me = me
@@ -99,6 +100,10 @@ class MemoryAlarms:
 
     def switched(self, alarm: Alarm, subteam: str, at: float) -> None:
         self.switches.append((self.me, alarm.behavior, alarm.cause))
+        if alarm.cause != self.me:  # the ack carries the alarm to everyone, as the bus's does
+            loop = asyncio.get_running_loop()
+            for robot in sorted(set(self.net) - {self.me}):
+                loop.call_soon(self.net[robot].alarm, alarm)
 
 
 def patrol_graph(resume: str = "next", handler_script: bool = False) -> BehaviorGraph:
@@ -349,3 +354,47 @@ async def test_three_robots_in_three_processes_switch_on_one_alarm_over_zenoh(tm
     assert all(r.stats.by_kind.get("alarm", 0) == (r.robot == "b") for r in report.reports)
     assert sorted(r.robot for r in report.reports if r.stats.by_kind.get("alarm_ack")) == ["a", "c"]
     assert max(r.stats.task_s for r in report.reports) < 60  # not one beat ran its course
+
+
+@pytest.mark.slow
+async def test_the_subteam_switches_when_the_detector_dies_right_after_its_alarm(tmp_path: Path) -> None:
+    """b sees the intruder and alarms; its process is SIGKILLed the moment the alarm is seen on
+    the router: a and c still switch on it, run the handler and the rest of the mission without b."""
+    import os
+    import signal
+
+    from bite.bus import AlarmAck, AlarmMessage, BusConfig, Router, Tap
+    from bite.config import read_report
+    from bite.team import agent_command, team_config
+
+    (tmp_path / "patrol_tasks.py").write_text(PATROL_TASKS)
+    spec = tmp_path / "patrol.yaml"
+    spec.write_text(PATROL_RUN)
+    team = load_team(spec)
+    template = team_config(team, driver={"kind": "kinematic"})
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    async with Router() as router, Tap(team.spec.mission, BusConfig(connect=router.endpoints)) as tap:
+        procs = {}
+        for r in team.robots:
+            bus = msgspec.structs.replace(template.bus, connect=router.endpoints)
+            cfg = msgspec.structs.replace(template, robot=r, bus=bus)
+            cmd = agent_command(cfg, tmp_path / f"{r}.json")
+            procs[r] = await asyncio.create_subprocess_exec(*cmd, env=env, start_new_session=True)
+        try:
+            async with asyncio.timeout(60):
+                async for ev in tap.events():
+                    if isinstance(ev.message, AlarmMessage) and not isinstance(ev.message, AlarmAck):
+                        os.kill(procs["b"].pid, signal.SIGKILL)  # right after its alarm left it
+                        break
+                codes = {r: await p.wait() for r, p in procs.items()}
+        finally:
+            for p in procs.values():
+                if p.returncode is None:
+                    p.kill()
+                    await p.wait()
+    by = {r: read_report(tmp_path / f"{r}.json", r, codes[r]) for r in team.robots}
+    assert codes["b"] == -signal.SIGKILL
+    for robot in ("a", "c"):
+        r = by[robot]
+        assert r.status == "done", (robot, r.error)
+        assert [(p.behavior, p.cause_robot) for p in r.stats.preemptions] == [("patrol", "b")]

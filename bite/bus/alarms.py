@@ -72,7 +72,7 @@ class Alarms:
         """Put the alarm now; check the acknowledgements after ``ack_timeout``."""
         msg = _message(AlarmMessage, alarm, self.me)
         key = self.bus.keys.alarm(subteam, alarm.instance, self.me)
-        self.bus.publish(key, msg, remote=True, tag="alarm")
+        self.bus.publish(key, msg, remote=True, tag="alarm", express=True)
         raised = self._raised[(alarm.instance, alarm.epoch)] = _Raised(msg, key, members)
         loop = asyncio.get_running_loop()
         self._timers.append(loop.call_later(self.ack_timeout, self._check, raised))
@@ -90,7 +90,7 @@ class Alarms:
         )
         if alarm.cause != self.me:
             key = self.bus.keys.alarm(subteam, alarm.instance, self.me, ack=True)
-            self.bus.publish(key, _message(AlarmAck, alarm, self.me), remote=True, tag="alarm_ack")
+            self.bus.publish(key, _message(AlarmAck, alarm, self.me), remote=True, tag="alarm_ack", express=True)
 
     # -- from the bus ---------------------------------------------------------------------------
 

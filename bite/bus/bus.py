@@ -316,17 +316,21 @@ class Bus:
         fixed: bool = False,
         unheard: bool = False,
         tag: str = "",
+        express: bool = False,
     ) -> None:
         """Encode and put ``message`` under ``key`` (from the loop thread; never blocks long);
         ``remote``: not to this session's own subscribers (the caller delivers its own copy);
         ``keep``: remember it, to send again to a teammate that was out of reach; ``fixed``: a
         key this robot uses again and again, ``unheard``: one whose puts no one may hear (both:
-        see :meth:`_put`); ``tag``: the message's, when the caller has it at hand."""
+        see :meth:`_put`); ``tag``: the message's, when the caller has it at hand; ``express``:
+        sent at once, not batched with what follows (an interrupt's alarm)."""
         if self._session is None:
             raise ClosedError("the bus is closed")
         data = self.codec.encode(message)
         high = priority == "high"
-        self._put(key, data, high=high, remote=remote, attachment=attachment, fixed=fixed, unheard=unheard)
+        self._put(
+            key, data, high=high, remote=remote, attachment=attachment, fixed=fixed, unheard=unheard, express=express
+        )
         if keep:
             self.sent_log.add(key, data, high=high, attachment=attachment)
         if monitoring:
@@ -348,6 +352,7 @@ class Bus:
         attachment: bytes | None = None,
         fixed: bool = False,
         unheard: bool = False,
+        express: bool = False,
     ) -> None:
         """Put ``data`` under ``key``; ``fixed``: a key this robot puts under again and again (its
         state, its decisions, its informs), sent through a publisher declared once, which is
@@ -388,6 +393,7 @@ class Bus:
                     congestion_control=congestion,
                     allowed_destination=where,
                     attachment=attachment,
+                    express=express or None,
                 )
         except zenoh.ZError as exc:
             raise ClosedError(f"put on {key} failed: {exc}") from None

@@ -231,8 +231,9 @@ class Control(GraphRun):
 
     async def _switch(self, frame: Frame, alarm: Alarm) -> None:
         """Leave ``frame`` (and what runs under it) without its termination point; push the handler."""
-        if self.stack.index(frame) < 0:
-            return  # already gone (an outer interrupt popped it)
+        if self.stack.index(frame) < 0 or self._epochs.pop(frame.id, None) is None:
+            return  # already gone (an outer interrupt popped it) or being left
+        # from here on, a copy of the alarm (a teammate's ack) finds no entry to preempt
         at = time.time()
         if self.alarms is not None:
             self.alarms.switched(alarm, frame.subteam, at)
@@ -245,7 +246,6 @@ class Control(GraphRun):
         )
         await self._pop_to(frame)
         await self._pop()
-        self._epochs.pop(frame.id, None)
         self._push(self.graph[alarm.handler], frame.subteam, frame.members)
         self._handling[self._frames[-1].id] = (frame, alarm)
 
