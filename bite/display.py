@@ -79,6 +79,26 @@ class TeamDisplay:
         return table
 
 
+def interrupt_lines(report: TeamReport) -> list[str]:
+    """One line per interrupt the team lived: the behavior, the handler, who detected it, how many
+    members switched and the switch lag (first detection to the last member switched)."""
+    seen: dict[tuple[str, str, str, float], list[float]] = {}
+    for r in report.reports:
+        for p in r.stats.preemptions:
+            seen.setdefault((p.behavior, p.handler, p.cause_robot, p.detected_at), []).append(p.switched_at)
+    out = []
+    for (behavior, handler, cause, detected), switched in sorted(seen.items(), key=lambda kv: kv[0][3]):
+        lag = (max(switched) - detected) * 1000
+        out.append(
+            f"interrupt           {behavior} -> {handler}, seen by {cause}: "
+            f"{len(switched)} member(s) switched within {lag:.1f} ms"
+        )
+    unacked = [u for r in report.reports for u in r.stats.unacked]
+    if unacked:
+        out.append("  not acknowledged  " + ", ".join(unacked))
+    return out
+
+
 def summary(report: TeamReport, *, debug: bool = False) -> str:
     """The end-of-run summary, as printed by ``bite run`` (with user-code tracebacks when ``debug``)."""
     spent = report.mean("decide_s") + report.mean("allocate_s") + report.mean("terminate_s")
@@ -115,6 +135,7 @@ def summary(report: TeamReport, *, debug: bool = False) -> str:
             f"AIBO adapter        per robot, wall clock: {walk_hz:.0f} walk records/s, {head_hz:.0f} head records/s,"
             f" {ws_hz:.0f} WorldState packets/s; {reconnects} reconnects"
         )
+    lines += interrupt_lines(report)
     rejected: dict[str, int] = {}
     for r in report.reports:
         for why, n in r.stats.rejected.items():

@@ -423,6 +423,7 @@ def _report_json(report) -> dict[str, object]:  # type: ignore[no-untyped-def]
                 "status": r.status,
                 "error": r.error,
                 "distance_mm": round(report.distance(r.robot), 1),
+                "preemptions": msgspec.to_builtins(r.stats.preemptions),  # interrupts, wall-clock epoch s
                 "stats": _wall_clock(msgspec.to_builtins(r.stats)),
             }
             for r in report.reports

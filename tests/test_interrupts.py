@@ -9,11 +9,13 @@ from pathlib import Path
 import msgspec
 import pytest
 
+from bite.display import summary
 from bite.errors import InterruptAbort, SpecError
 from bite.interactions import Library
 from bite.kernel import Alarm, BehaviorGraph, Control, Interrupt, Observer, parse_condition
 from bite.kernel.interaction import DecideResult, Interaction, Step
 from bite.spec import load_team
+from bite_cli.main import _report_json
 
 from kernel_helpers import B, Facts, Recorder, controls, forever
 from memory import MemoryNet
@@ -354,6 +356,11 @@ async def test_three_robots_in_three_processes_switch_on_one_alarm_over_zenoh(tm
     assert all(r.stats.by_kind.get("alarm", 0) == (r.robot == "b") for r in report.reports)
     assert sorted(r.robot for r in report.reports if r.stats.by_kind.get("alarm_ack")) == ["a", "c"]
     assert max(r.stats.task_s for r in report.reports) < 60  # not one beat ran its course
+    (line,) = [x for x in summary(report).splitlines() if x.startswith("interrupt ")]
+    assert "patrol -> regroup, seen by b: 3 member(s) switched within" in line
+    robots = _report_json(report)["robots"]
+    assert isinstance(robots, list) and [len(r["preemptions"]) for r in robots] == [1, 1, 1]
+    assert set(robots[0]["preemptions"][0]) == {"behavior", "handler", "cause_robot", "detected_at", "switched_at"}
 
 
 @pytest.mark.slow
@@ -398,3 +405,28 @@ async def test_the_subteam_switches_when_the_detector_dies_right_after_its_alarm
         r = by[robot]
         assert r.status == "done", (robot, r.error)
         assert [(p.behavior, p.cause_robot) for p in r.stats.preemptions] == [("patrol", "b")]
+
+
+@pytest.mark.slow
+async def test_bite_inspect_shows_the_interrupt_with_every_acknowledgement(tmp_path: Path) -> None:
+    """A recorded patrol (in-process team, real Zenoh) shows its interrupt in the inspection: the
+    behavior, its entry, the handler, who saw it, and an ack from each other member."""
+    from bite.record import inspect_recording
+    from bite.record.inspection import format_inspection
+    from bite.record.live import record_team
+    from bite.team import team_config
+
+    (tmp_path / "patrol_tasks.py").write_text(PATROL_TASKS)
+    spec = tmp_path / "patrol.yaml"
+    spec.write_text(PATROL_RUN)
+    team = load_team(spec)
+    async with asyncio.timeout(90):
+        report, _ = await record_team(
+            team, tmp_path / "p.mcap", template=team_config(team, driver={"kind": "kinematic"})
+        )
+    assert report.ok
+    ins = inspect_recording(tmp_path / "p.mcap")
+    (i,) = ins.interrupts
+    assert (i.behavior, i.epoch, i.handler, i.cause, sorted(i.acks)) == ("patrol", 1, "regroup", "b", ["a", "c"])
+    assert i.alarm_at is not None and all(t >= i.alarm_at for t in i.acks.values())
+    assert "patrol (entry 1) -> regroup, seen by b; acks: a +" in format_inspection(ins)

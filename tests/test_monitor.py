@@ -204,3 +204,20 @@ async def test_serve_monitor_takes_any_event_iterator_and_marks_its_end() -> Non
                     pass
         task.cancel()
     assert snap["totals"]["decisions"] == 3 and len(snap["robots"]) == 3
+
+
+def test_an_interrupt_and_each_members_switch_show_on_the_timeline() -> None:
+    """The alarm shows as the detector's interrupt; each ack as that member's switch, with its lag."""
+    from bite.bus import AlarmAck, AlarmMessage
+
+    fields = {"instance": "patrol~interrupt", "path": ["patrol"], "epoch": 1, "handler": "regroup", "cause": "b"}
+    alarm = AlarmMessage(sender="b", detected_at=100.0, **fields)  # type: ignore[arg-type]
+    ack = AlarmAck(sender="a", detected_at=100.0, **fields)  # type: ignore[arg-type]
+    key = f"{ROOT}/team/team/patrol~interrupt"
+    s = fold([ev(100.001, f"{key}/alarm/b", "b", alarm), ev(100.004, f"{key}/ack/a", "a", ack)]).snapshot()
+    notes = [(e["robot"], e["text"]) for e in s["timeline"] if e["kind"] == "interrupt"]
+    assert notes == [
+        ("b", "interrupt: patrol (entry 1) -> regroup, seen here"),
+        ("a", "switched from patrol to regroup on b's alarm (+4.0 ms)"),
+    ]
+    assert s["decisions"] == []  # an interrupt is not a decision instance

@@ -18,7 +18,7 @@ from typing import Any
 
 import msgspec
 
-from ..bus import DecisionRecord, Event, Inform, Keys, Message, RobotState
+from ..bus import AlarmAck, AlarmMessage, DecisionRecord, Event, Inform, Keys, Message, RobotState
 from ..spec import Team
 
 __all__ = ["DecisionView", "MonitorState", "RobotView"]
@@ -156,8 +156,21 @@ class MonitorState:
             view = self.robot(ev.message.sender)
             view.informs += 1
             view.facts.update(ev.message.facts)
+        elif isinstance(ev.message, AlarmMessage):
+            self._interrupt(ev.t, ev.message)
         elif ev.message is not None:
             self._protocol(ev)
+
+    def _interrupt(self, t: float, m: AlarmMessage) -> None:
+        """An interrupt's alarm, or a member's ack of it, on the timeline."""
+        self.totals["messages"] += 1
+        behavior = m.path[-1] if m.path else "?"
+        if isinstance(m, AlarmAck):
+            lag = (t - m.detected_at) * 1000
+            text = f"switched from {behavior} to {m.handler} on {m.cause}'s alarm (+{lag:.1f} ms)"
+        else:
+            text = f"interrupt: {behavior} (entry {m.epoch}) -> {m.handler}, seen here"
+        self._note(t, m.sender, "interrupt", text, behavior=behavior, handler=m.handler, cause=m.cause)
 
     def _note(self, t: float, robot: str, kind: str, text: str, **extra: Any) -> None:
         self.timeline.append({"t": t, "robot": robot, "kind": kind, "text": text, **extra})

@@ -23,7 +23,7 @@ from typing import Any
 
 import msgspec
 
-from ..bus import DecisionRecord, RobotState, Stats
+from ..bus import AlarmAck, AlarmMessage, DecisionRecord, RobotState, Stats
 from .channels import tag_of
 from .reader import Recording
 
@@ -111,6 +111,31 @@ class RobotSummary:
 
 
 @dataclass
+class InterruptSummary:
+    """One interrupt as the recording saw it: the alarm and every member's acknowledgement."""
+
+    behavior: str
+    epoch: int
+    handler: str
+    cause: str
+    detected_at: float  # wall-clock at the detector
+    alarm_at: float | None = None  # when the recorder saw the alarm (None: only acks were seen)
+    acks: dict[str, float] = field(default_factory=dict)  # member -> when the recorder saw its ack
+
+    def to_json(self) -> dict[str, Any]:
+        """A JSON-ready dict."""
+        return {
+            "behavior": self.behavior,
+            "epoch": self.epoch,
+            "handler": self.handler,
+            "cause_robot": self.cause,
+            "detected_at": self.detected_at,
+            "alarm_at": self.alarm_at,
+            "acks": dict(sorted(self.acks.items())),
+        }
+
+
+@dataclass
 class Inspection:
     """The summary of one recording."""
 
@@ -128,6 +153,7 @@ class Inspection:
     mission_end: float | None = None
     skipped: int = 0
     truncated: bool = False
+    interrupts: list[InterruptSummary] = field(default_factory=list)
 
     @property
     def span_s(self) -> float:
@@ -155,6 +181,7 @@ class Inspection:
             "states": self.states,
             "memberships": [{"t": t, "robot": r, "event": e} for t, r, e in self.memberships],
             "facts": self.facts,
+            "interrupts": [i.to_json() for i in self.interrupts],
             "skipped": self.skipped,
             "truncated": self.truncated,
         }
@@ -165,6 +192,7 @@ def inspect_recording(path: str | Path) -> Inspection:
     with Recording(path) as rec:
         out = Inspection(str(path), rec.mission, {}, [], {})
         by_instance: dict[str, DecisionSummary] = {}
+        alarms: dict[tuple[str, int], InterruptSummary] = {}
         first = True
         for ev in rec.events():
             if first:
@@ -183,6 +211,8 @@ def inspect_recording(path: str | Path) -> Inspection:
                     robot.decisions += 1
                 _decision(by_instance, msg)
             else:
+                if isinstance(msg, AlarmMessage):
+                    _alarm(alarms, msg, ev.t)
                 tag = tag_of(type(msg))
                 out.messages[tag] = out.messages.get(tag, 0) + 1
                 if robot is not None:
@@ -191,7 +221,20 @@ def inspect_recording(path: str | Path) -> Inspection:
         out.skipped, out.truncated = rec.skipped, rec.truncated
     out.robots = dict(sorted(out.robots.items()))
     out.decisions = sorted(by_instance.values(), key=lambda d: d.started)
+    out.interrupts = sorted(alarms.values(), key=lambda i: i.detected_at)
     return out
+
+
+def _alarm(alarms: dict[tuple[str, int], InterruptSummary], msg: AlarmMessage, t: float) -> None:
+    key = (msg.instance, msg.epoch)
+    i = alarms.get(key)
+    if i is None:
+        behavior = msg.path[-1] if msg.path else "?"
+        i = alarms[key] = InterruptSummary(behavior, msg.epoch, msg.handler, msg.cause, msg.detected_at)
+    if isinstance(msg, AlarmAck):
+        i.acks.setdefault(msg.sender, t)
+    elif i.alarm_at is None:
+        i.alarm_at = t
 
 
 def _state(out: Inspection, robot: RobotSummary, msg: RobotState, t: float) -> None:
@@ -261,6 +304,16 @@ def format_inspection(ins: Inspection) -> str:
         row = f"  {at:>7.2f}  {d.instance:<{width}} {d.point:<12} {d.protocol:<8} {yes:<6} {d.slowest_ms:>8.1f}"
         lines.append(f"{row}  {committed}")
     lines.append("")
+    if ins.interrupts:
+        lines.append(f"interrupts ({len(ins.interrupts)})")
+        for i in ins.interrupts:
+            at = i.detected_at - ins.first if ins.first else 0.0
+            acks = ", ".join(f"{r} +{(t - i.detected_at) * 1000:.1f} ms" for r, t in sorted(i.acks.items()))
+            lines.append(
+                f"  {at:>7.2f}  {i.behavior} (entry {i.epoch}) -> {i.handler}, seen by {i.cause}; "
+                f"acks: {acks or 'none'}"
+            )
+        lines.append("")
     total = sum(ins.messages.values())
     lines.append(f"coordination messages by type ({total})")
     for tag, n in sorted(ins.messages.items()):
