@@ -430,3 +430,22 @@ async def test_bite_inspect_shows_the_interrupt_with_every_acknowledgement(tmp_p
     assert (i.behavior, i.epoch, i.handler, i.cause, sorted(i.acks)) == ("patrol", 1, "regroup", "b", ["a", "c"])
     assert i.alarm_at is not None and all(t >= i.alarm_at for t in i.acks.values())
     assert "patrol (entry 1) -> regroup, seen by b; acks: a +" in format_inspection(ins)
+
+
+@pytest.mark.slow
+async def test_the_formation_emergency_halts_regroups_and_goes_on() -> None:
+    """The formation example's emergency spec: the robot in the right-hand slot sees the obstacle,
+    the whole team switches to regroup on its one alarm, then walks the rest of the course."""
+    from bite.team import run_team, team_config
+
+    from conftest import ROOT
+
+    team = load_team(ROOT / "examples" / "formation" / "formation_emergency.yaml")
+    async with asyncio.timeout(90):
+        report = await run_team(team, team_config(team, driver={"kind": "kinematic"}, speed=20))
+    assert report.ok, [(r.robot, r.error) for r in report.reports]
+    preempted = {r.robot: [(p.behavior, p.handler) for p in r.stats.preemptions] for r in report.reports}
+    assert preempted == {r: [("triangle", "regroup")] for r in team.robots}
+    (cause,) = {p.cause_robot for r in report.reports for p in r.stats.preemptions}
+    assert cause in team.robots and report.kinds()["alarm"] == 1
+    assert all(report.distance(r) > 5500 for r in team.robots)  # it went on to the end of the 6 m course

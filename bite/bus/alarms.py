@@ -3,11 +3,13 @@
 The robot that detects an interrupt puts one :class:`~bite.bus.messages.AlarmMessage` under the
 interrupted behavior's subteam (a step key: :meth:`~bite.bus.keyexpr.Keys.alarm`); every member
 hears it on its bus and hands it to its kernel (:meth:`~bite.kernel.Control.alarm`), which
-switches at once. A member that switched answers with an :class:`~bite.bus.messages.AlarmAck`
-to the whole subteam, carrying the alarm: the detector counts the acks, and a member that missed
-the alarm (its detector died right after sending, say) learns it from any teammate's ack. Both
-are kept in the bus's resend log, so a teammate that comes back after a partition is sent them
-again and switches then (an alarm for an entry it already left is ignored by its kernel).
+switches at once. A member that switched answers the detector alone with an
+:class:`~bite.bus.messages.AlarmAck` (to its inbox: N - 1 messages, not N x (N - 1) at the
+moment every member is switching), and keeps a copy addressed to the whole subteam in its
+resend log without sending it: a teammate that comes back after a partition is sent the alarm
+again by every member that switched, not only by a detector that may be gone, and switches then
+(an alarm for an entry it already left is ignored by its kernel, by its epoch). An ack carries the
+alarm's content, so it tells a member that missed the alarm as the alarm would.
 
 The bound: every live member switches within one delivery of the first alarm. When
 ``ack_timeout`` has passed, the detector sends the alarm once more to the subteam and records
@@ -89,8 +91,12 @@ class Alarms:
             )
         )
         if alarm.cause != self.me:
-            key = self.bus.keys.alarm(subteam, alarm.instance, self.me, ack=True)
-            self.bus.publish(key, _message(AlarmAck, alarm, self.me), remote=True, tag="alarm_ack", express=True)
+            ack = _message(AlarmAck, alarm, self.me)
+            keys = self.bus.keys
+            to = keys.inbox(subteam, alarm.cause, alarm.instance, "ack", self.me)
+            self.bus.publish(to, ack, remote=True, keep=False, tag="alarm_ack", express=True)
+            # for a teammate that comes back after a partition: the alarm, told again by this member
+            self.bus.sent_log.add(keys.alarm(subteam, alarm.instance, self.me, ack=True), self.bus.codec.encode(ack))
 
     # -- from the bus ---------------------------------------------------------------------------
 
