@@ -79,6 +79,11 @@ def check(spec: SpecArg, config: ConfigOpt = None) -> None:
     for b, p in g.points():
         label = f" [{p.label}]" if p.label else ""
         print(f"    {b.name:<14} {p.kind:<9} {p.protocol}{label}")
+    for b in g.behaviors.values():  # interrupts and subteam bindings (docs/spec.md)
+        for it in b.interrupts:
+            print(f"  interrupt   {b.name}: when {it.when} -> {it.do} (resume: {it.resume})")
+        if b.subteam:
+            print(f"  bound       {b.name} is run by subteam {b.subteam}")
     for w in team.warnings():
         print(f"warning: {w}", file=sys.stderr)
 

@@ -449,3 +449,81 @@ async def test_the_formation_emergency_halts_regroups_and_goes_on() -> None:
     (cause,) = {p.cause_robot for r in report.reports for p in r.stats.preemptions}
     assert cause in team.robots and report.kinds()["alarm"] == 1
     assert all(report.distance(r) > 5500 for r in team.robots)  # it went on to the end of the 6 m course
+
+
+# -- subteams bound by the organization ------------------------------------------------------------
+
+BOUND = """
+mission: bound
+robots: [{id: a}, {id: b}, {id: c}, {id: d}]
+subteams: {scouts: [a, b], guards: [c, d]}
+start: duty
+behaviors:
+  duty:
+    team: true
+    children: [scout, guard]
+    allocate: S2
+  scout: {team: true, subteam: scouts}
+  guard: {team: true, subteam: guards}
+"""
+
+
+def test_bite_check_refuses_unknown_misplaced_and_overlapping_bindings(write_spec: Write) -> None:
+    """A binding names a declared subteam, sits on a child among several, and no robot is in two
+    bound siblings' subteams; bite graph (and so the monitor's graph) draws it."""
+    team = load_team(write_spec(BOUND))
+    assert team.graph["scout"].subteam == "scouts"
+    from bite.graphview import graph_svg
+
+    assert "run by subteam scouts" in graph_svg(team) and "run by subteam guards" in graph_svg(
+        team
+    )  # bite graph, the monitor
+    found = problems(write_spec, BOUND.replace("subteam: guards", "subteam: gaurds"))
+    assert any("unknown subteam 'gaurds' (did you mean 'guards'?)" in p for p in found), found
+    found = problems(write_spec, BOUND.replace("guards: [c, d]", "guards: [b, c, d]"))
+    assert any("robot 'b' is in the subteams of 'scout' and 'guard'" in p for p in found), found
+    found = problems(
+        write_spec, BOUND.replace("    children: [scout, guard]", "    subteam: scouts\n    children: [scout, guard]")
+    )
+    assert any(p.startswith("behaviors.duty.subteam") and "only a child among several" in p for p in found), found
+
+
+async def test_a_bound_child_is_run_by_its_subteam_with_no_allocation_protocol() -> None:
+    """Children bound to subteams go to their subteams' members: the allocate point's protocol
+    (S2, which talks) never runs, and every robot gets the child its subteam is bound to."""
+    g = BehaviorGraph(
+        [
+            B("duty", team=True, children=["scout", "guard"], points={"allocate": "S2"}),
+            B("scout", team=True, subteam="scouts"),
+            B("guard", team=True, subteam="guards"),
+        ],
+        "duty",
+    )
+    robots = ["a", "b", "c", "d"]
+    rec = Recorder()
+    outcomes: list[str] = []
+
+    class Outcomes(Observer):
+        def interaction_ended(self, run, ctx, seconds, outcome) -> None:  # type: ignore[no-untyped-def]
+            outcomes.append(ctx.protocol)
+
+    from bite.kernel import TeamHierarchy
+
+    net = MemoryNet(robots)
+    lib = Library()
+    cs = [
+        Control(
+            g,
+            TeamHierarchy(robots, {"scouts": frozenset("ab"), "guards": frozenset("cd")}),
+            r,
+            resolve=lib,
+            atomic=rec.atomic(r),
+            channels=net.factory(r),
+            observer=Outcomes(),
+        )
+        for r in robots
+    ]
+    async with asyncio.timeout(5):
+        await asyncio.gather(*(c.run() for c in cs))
+    assert {r: rec.ran(r) for r in robots} == {"a": ["scout"], "b": ["scout"], "c": ["guard"], "d": ["guard"]}
+    assert outcomes == [] and net.sent == []

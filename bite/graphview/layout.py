@@ -122,6 +122,10 @@ def _lines(b: Behavior) -> list[Line]:
         out.append(Line("condition", f"until {b.until}"))
     if b.taskwork:
         out.append(Line("taskwork", b.taskwork.rsplit(":", 1)[-1]))
+    if b.subteam:
+        out.append(Line("condition", f"run by subteam {b.subteam}"))
+    for it in b.interrupts:
+        out.append(Line("condition", f"interrupt {it.when} -> {it.do} ({it.resume})"))
     return out
 
 

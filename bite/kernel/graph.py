@@ -65,6 +65,7 @@ class Behavior:
     params: Mapping[str, Value] = field(default_factory=dict)
     members: int | None = None  # at most this many robots when allocated (None: no limit)
     interrupts: tuple[Interrupt, ...] = ()  # emergencies that preempt this team behavior
+    subteam: str | None = None  # as a child: run by this subteam of the organization (not allocated)
 
     @cached_property
     def atomic(self) -> bool:

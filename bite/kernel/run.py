@@ -214,6 +214,7 @@ class GraphRun:
         self._handling: dict[int, tuple[Frame, Alarm]] = {}  # a handler's frame id -> what it interrupted
         self._counts: dict[tuple[tuple[str, ...], str], tuple[int, str]] = {}  # instances opened, key base
         self._kids: dict[str, tuple[Behavior, ...]] = {}  # each behavior's children (the graph never changes)
+        self._bound: set[str] = set()  # behaviors with a child bound to a subteam (subteam:)
         listens = services.listens  # observer snapshots only when someone listens
         self._watch_stack = listens.stack if depth == 0 else listens.nested_stack
         self._watch_nested_stack = listens.nested_stack
@@ -329,16 +330,34 @@ class GraphRun:
         return result.choice
 
     async def _allocate(self, top: Frame) -> tuple[Behavior, str, frozenset[str]] | None:
+        """Line 3c: this robot's child of ``top`` (with its subteam), or None if it has none.
+
+        A child bound to a subteam of the organization (``subteam:``) is run by that subteam's
+        members among ``top``'s: no protocol is asked; the others are allocated among the rest."""
         kids = self._kids.get(top.name)
         if kids is None:
             kids = self._kids[top.name] = tuple(self.graph[c] for c in top.behavior.children)
+            if any(k.subteam for k in kids):
+                self._bound.add(top.name)
         point = top.behavior.points.get("allocate")
-        if point is None:
-            assignment: Mapping[str, str] = allocate_by_ids(self._members(top), kids)
+        members = self._members(top)
+        assignment: Mapping[str, str]
+        fixed: dict[str, str] = {}
+        free = kids
+        if self._bound and top.name in self._bound:
+            for k in kids:
+                if k.subteam is not None:
+                    fixed.update(dict.fromkeys(sorted(self.hierarchy.members(k.subteam) & members), k.name))
+            free = tuple(k for k in kids if k.subteam is None)
+            members = members - fixed.keys()
+        if not free or not members:
+            assignment = fixed
+        elif point is None:
+            assignment = {**fixed, **allocate_by_ids(members, free)}
         else:
-            result = await self._interact(point, top, children=kids)
+            result = await self._interact(point, top, children=free, members=members)
             assert isinstance(result, AllocateResult)  # checked by _interact
-            assignment = result.assignment
+            assignment = {**fixed, **result.assignment} if fixed else result.assignment
         groups: dict[str, list[str]] = {}
         for r, c in assignment.items():
             groups.setdefault(c, []).append(r)
@@ -369,15 +388,18 @@ class GraphRun:
         *,
         candidates: tuple[str, ...] = (),
         children: tuple[Behavior, ...] = (),
+        members: frozenset[str] | None = None,
     ) -> Result:
-        """Run the interaction bound at ``point`` as a sub-task; apply its fallback on failure."""
+        """Run the interaction bound at ``point`` as a sub-task (among ``members``, by default the
+        frame's alive members); apply its fallback on failure."""
         svc = self.services
         interaction = svc.resolve(point.protocol)
         key = (frame.path, point.kind)
         n, base = self._counts.get(key) or (0, f"{self.prefix}{'.'.join(frame.path)}~{point.kind}~")
         self._counts[key] = (n + 1, base)
         instance = f"{base}{n + 1}"
-        members = self._members(frame)
+        if members is None:
+            members = self._members(frame)
         channel: Channel
         if not interaction.talks:  # cheap: nothing opened on the bus for a protocol that sends nothing
             channel = _Silent(interaction.name, self.me, instance, svc.alive, members)

@@ -396,6 +396,7 @@ def compile_graph(spec: TeamSpec) -> BehaviorGraph:
                 params=dict(b.params),
                 members=b.members,
                 interrupts=tuple(Interrupt(parse_condition(i.when), i.do, i.resume) for i in b.interrupts),
+                subteam=b.subteam,
             )
         )
     return BehaviorGraph(out, spec.start)

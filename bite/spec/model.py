@@ -91,6 +91,10 @@ class BehaviorSpec(_Strict, frozen=True):
     taskwork: Annotated[str, msgspec.Meta(description="module:Class of an atomic behavior")] | None = None
     params: dict[str, Scalar] = {}
     members: Annotated[int, msgspec.Meta(ge=1)] | None = None
+    subteam: (
+        Annotated[Name, msgspec.Meta(description="a declared subteam that runs this child: no allocation for it")]
+        | None
+    ) = None
     decide: Point | None = None
     allocate: Point | None = None
     terminate: Point | None = None

@@ -12,6 +12,9 @@ What is checked, each with the path of the offending entry:
 - conditions: parse, and name only declared facts; no precondition (``when``) on a chain head
   that nothing chooses (the start, or a child no sequential edge leads to: Algorithm 1 pushes
   those without a choice, so the condition would be silently ignored);
+- subteam bindings: a child's ``subteam`` names a declared subteam, only on a child (of a parent
+  with several children), and no robot is in the subteams of two bound siblings (it would have
+  two children to run);
 - interrupts: only on team behaviors; ``when`` parses and names declared facts; ``do`` is a team
   behavior that exists, is neither the interrupted behavior nor under it, and has no ``next``
   (``resume`` says what follows it);
@@ -74,6 +77,7 @@ def validate(
     _facts(spec, c, skip)
     _conditions(spec, c, skip)
     _interrupts(spec, c, skip)
+    _bindings(spec, c, skip)
     if not any(k.endswith(".next") for k in skip):  # which heads are chosen is known
         _heads(spec, c)
     _taskwork(spec, c)
@@ -227,6 +231,40 @@ def _under(spec: TeamSpec, name: str) -> set[str]:
                 seen.add(n)
                 todo.extend(spec.behaviors[n].children)
     return seen
+
+
+def _bindings(spec: TeamSpec, c: _Collector, skip: frozenset[str]) -> None:
+    parent = {h: name for name, b in spec.behaviors.items() if len(b.children) > 1 for h in b.children}
+    declared = spec.subteams if "subteams" not in skip else None
+    for name, b in spec.behaviors.items():
+        if b.subteam is None:
+            continue
+        path = f"behaviors.{name}.subteam"
+        if declared is not None and b.subteam not in declared:
+            names = ", ".join(sorted(declared)) or "none declared"
+            c.add(path, f"unknown subteam {b.subteam!r}{_near(b.subteam, declared)} (subteams: {names})")
+        elif name not in parent:
+            c.add(path, "only a child among several children can be bound to a subteam (it replaces their allocation)")
+    if declared is None:
+        return
+    for name, b in spec.behaviors.items():
+        bound: list[tuple[str, str]] = []
+        for k in b.children:
+            team = spec.behaviors[k].subteam if k in spec.behaviors else None
+            if team is not None and team in declared:
+                bound.append((k, team))
+        if len(b.children) < 2 or not bound:
+            continue
+        holder: dict[str, str] = {}
+        for kid, team in bound:
+            for robot in declared[team]:
+                other = holder.setdefault(robot, kid)
+                if other != kid:
+                    both = f"{other!r} and {kid!r}"
+                    c.add(
+                        f"behaviors.{kid}.subteam",
+                        f"robot {robot!r} is in the subteams of {both}: two children of {name!r}",
+                    )
 
 
 def _interrupts(spec: TeamSpec, c: _Collector, skip: frozenset[str]) -> None:
