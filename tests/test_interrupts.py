@@ -527,3 +527,77 @@ async def test_a_bound_child_is_run_by_its_subteam_with_no_allocation_protocol()
         await asyncio.gather(*(c.run() for c in cs))
     assert {r: rec.ran(r) for r in robots} == {"a": ["scout"], "b": ["scout"], "c": ["guard"], "d": ["guard"]}
     assert outcomes == [] and net.sent == []
+
+
+# -- chaos: the switch invariant and the kill-detector nemesis ---------------------------------------
+
+
+def _final(robot: str, *switches: tuple[float, float]) -> object:
+    from bite.bus import Preemption, RobotState, Stats
+
+    pre = [
+        Preemption(
+            behavior="triangle",
+            handler="regroup",
+            cause_robot="c",
+            detected_at=d,
+            switched_at=s,
+            members=["a", "b", "c"],
+        )
+        for d, s in switches
+    ]
+    return RobotState(sender=robot, status="done", stats=Stats(preemptions=pre))
+
+
+def test_the_switch_invariant_wants_every_member_that_finished_switched_within_the_bound() -> None:
+    """Every member of an interrupt's subteam that ended done switched within alarm_ack_timeout
+    (+ grace) of the detection; one that never did, or too late, is a violation; a killed one is not judged."""
+    from bite.chaos.history import AgentEnd, History, Note
+    from bite.chaos.interrupts import check_switches
+
+    from conftest import ROOT
+
+    team = load_team(ROOT / "examples" / "formation" / "formation_emergency.yaml")
+    h = History("kill-detector", 0, ["a", "b", "c"])
+    h.ends = [AgentEnd(robot=r, process=r, exit_code=0, status="done") for r in "abc"]
+    h.finals = {"a": _final("a", (10.0, 10.004)), "b": _final("b", (10.0, 10.003)), "c": _final("c", (10.0, 10.001))}
+    assert check_switches(h, team) == []  # type: ignore[arg-type]
+    h.finals["b"] = _final("b", (10.0, 12.0))
+    h.finals.pop("a")
+    found = [v.detail for v in check_switches(h, team)]  # type: ignore[arg-type]
+    assert found == [
+        "a never switched on c's interrupt of triangle",
+        "b switched 2.000 s after c saw triangle's interrupt",
+    ]
+    h.notes.append(Note(t=10.0, event="killed", detail={"process": "a"}))
+    assert [v.detail for v in check_switches(h, team)] == [found[1]]  # type: ignore[arg-type]
+    h.notes.clear()
+    late = _final("b", (10.0, 10.002)).stats.preemptions  # type: ignore[attr-defined]
+    h.ends[1] = AgentEnd(robot="b", process="b", exit_code=0, status="done", preemptions=late)
+    h.ends[0] = AgentEnd(robot="a", process="a", exit_code=0, status="done", preemptions=late)
+    assert check_switches(h, team) == []  # type: ignore[arg-type]  # the reports, newer than the states
+
+
+@pytest.mark.slow
+def test_bite_chaos_kills_the_detector_after_its_alarm_and_every_other_member_switches(tmp_path: Path) -> None:
+    """`bite chaos --faults kill-detector` on the formation emergency: the robot that raised the
+    interrupt is killed the moment its alarm is on the router; the switch invariant (and every
+    other) holds: the two others switched within the bound and finished."""
+    import json
+    import subprocess
+    import sys
+
+    from conftest import ROOT
+
+    spec = ROOT / "examples" / "formation" / "formation_emergency.yaml"
+    out = tmp_path / "chaos"
+    cmd = [sys.executable, "-m", "bite_cli.main", "chaos", str(spec), "--faults", "kill-detector", "--runs", "1"]
+    cmd += ["--driver", "kinematic", "--speed", "10", "--out", str(out)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=110, cwd=ROOT)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert any(line.split()[:3] == ["kill-detector", "switch", "1"] for line in proc.stdout.splitlines()), proc.stdout
+    history = json.loads(next(out.glob("kill-detector-*/history.json")).read_text())
+    (killed,) = [n["detail"]["robot"] for n in history["notes"] if n["event"] == "killed_detector"]
+    survivors = [e for e in history["ends"] if e["robot"] != killed]
+    assert len(survivors) == 2 and all(e["status"] == "done" for e in survivors)
+    assert all([p["cause_robot"] for p in e["preemptions"]] == [killed] for e in survivors)

@@ -66,13 +66,15 @@ class Alarms:
         self.preemptions: list[Preemption] = []
         self.unacked: list[str] = []
         self._raised: dict[tuple[str, int], _Raised] = {}
+        self._members: dict[tuple[str, int], list[str]] = {}  # each alarm's subteam, as its detector knew it
         self._timers: list[asyncio.TimerHandle] = []
 
     # -- the kernel's AlarmLink -----------------------------------------------------------------
 
     def raise_alarm(self, alarm: Alarm, subteam: str, members: frozenset[str]) -> None:
         """Put the alarm now; check the acknowledgements after ``ack_timeout``."""
-        msg = _message(AlarmMessage, alarm, self.me)
+        msg = _message(AlarmMessage, alarm, self.me, sorted(members))
+        self._members[(alarm.instance, alarm.epoch)] = msg.members
         key = self.bus.keys.alarm(subteam, alarm.instance, self.me)
         self.bus.publish(key, msg, remote=True, tag="alarm", express=True)
         raised = self._raised[(alarm.instance, alarm.epoch)] = _Raised(msg, key, members)
@@ -88,10 +90,11 @@ class Alarms:
                 cause_robot=alarm.cause,
                 detected_at=alarm.detected_at,
                 switched_at=at,
+                members=self._members.get((alarm.instance, alarm.epoch), []),
             )
         )
         if alarm.cause != self.me:
-            ack = _message(AlarmAck, alarm, self.me)
+            ack = _message(AlarmAck, alarm, self.me, self._members.get((alarm.instance, alarm.epoch), []))
             keys = self.bus.keys
             to = keys.inbox(subteam, alarm.cause, alarm.instance, "ack", self.me)
             self.bus.publish(to, ack, remote=True, keep=False, tag="alarm_ack", express=True)
@@ -103,6 +106,8 @@ class Alarms:
     def heard(self, msg: AlarmMessage) -> None:
         """A teammate's alarm or ack (on the loop): note the ack, hand the alarm to the kernel."""
         key = (msg.instance, msg.epoch)
+        if msg.members:
+            self._members.setdefault(key, list(msg.members))
         if isinstance(msg, AlarmAck):
             raised = self._raised.get(key)
             if raised is not None:
@@ -143,8 +148,9 @@ def _resume(text: str) -> Resume:
     return text if text in ("next", "restart", "abort") else "abort"  # type: ignore[return-value]
 
 
-def _message(cls: type[AlarmMessage], alarm: Alarm, me: str) -> AlarmMessage:
+def _message(cls: type[AlarmMessage], alarm: Alarm, me: str, members: list[str]) -> AlarmMessage:
     return cls(
+        members=members,
         sender=me,
         instance=alarm.instance,
         path=list(alarm.path),

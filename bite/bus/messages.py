@@ -102,6 +102,7 @@ class AlarmMessage(Message, frozen=True, kw_only=True, tag="alarm"):
     resume: str = "next"  # next | restart | abort
     cause: str
     detected_at: float  # wall-clock seconds (time.time()) at the detector
+    members: list[str] = []  # the interrupted behavior's subteam, as the detector knew it
 
 
 class AlarmAck(AlarmMessage, frozen=True, kw_only=True, tag="alarm_ack"):
@@ -117,6 +118,7 @@ class Preemption(msgspec.Struct, frozen=True, kw_only=True):
     cause_robot: str
     detected_at: float
     switched_at: float
+    members: list[str] = []  # who was to switch (the alarm's subteam)
 
 
 class Stats(msgspec.Struct, frozen=True, kw_only=True):

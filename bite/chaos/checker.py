@@ -46,7 +46,7 @@ from .history import History
 
 __all__ = ["AGREES_UNDER", "INVARIANTS", "RIDE_THROUGH", "Violation", "check", "fault_class"]
 
-INVARIANTS = ("agreement", "validity", "termination", "integrity")
+INVARIANTS = ("agreement", "validity", "termination", "integrity", "switch")  # switch: bite.chaos.interrupts
 
 _CRASH_SAFE = {"SF1", "SF4", "SF7", "SF9", "S1", "S2", "S3"}  # agreement claimed under a crash
 _ALL = {"SF1", "SF2", "SF3", "SF4", "SF5", "SF6", "SF7", "SF8", "SF9", "S1", "S2", "S3"}
@@ -97,6 +97,9 @@ def check(history: History, team: Team, lease_s: float, grace_s: float = 2.0) ->
     out += _validity(history, team)
     out += _termination(history, team, lease_s, grace_s)
     out += _integrity(history)
+    from .interrupts import check_switches  # it imports this module's Violation
+
+    out += check_switches(history, team)
     return out
 
 

@@ -15,7 +15,7 @@ from typing import Any
 
 import msgspec
 
-from ..bus.messages import DecisionRecord, RobotState
+from ..bus.messages import DecisionRecord, Preemption, RobotState
 from ..bus.tap import Event
 
 __all__ = ["AgentEnd", "History", "Note"]
@@ -42,6 +42,7 @@ class AgentEnd(msgspec.Struct, frozen=True, kw_only=True):
     hung: bool = False
     dropped: int = 0  # messages it dropped as invalid (its Stats.dropped)
     rejected: dict[str, int] = {}  # messages it refused, by class (from its log's message_dropped)
+    preemptions: list[Preemption] = []  # interrupts it switched on (its report's stats; bite.chaos.interrupts)
 
 
 class Liveness(msgspec.Struct, frozen=True, kw_only=True):

@@ -17,6 +17,8 @@ router-restart SIGKILL the router, start it again on the same port after 1-3 s
 forge          a forging client sends invalid results, ``done``s, informs, garbage, fake tokens
 flood          the forging client sends 5,000 messages for instances that do not exist
 duplicate      a second agent with a real robot's id, started with the team (even seed) or 2 s in
+kill-detector  SIGKILL the robot that raised the first interrupt, the moment its alarm is seen on
+               the router (bite.chaos.interrupts; not applied on a spec without interrupts)
 ============== =================================================================================
 """
 
@@ -32,7 +34,18 @@ from .links import PROFILES, LinkProfile
 
 __all__ = ["FAULTS", "QUICK", "Cluster", "FaultPlan", "inject", "plan"]
 
-FAULTS = ("kill", "pause", "partition", "delay", "loss", "router-restart", "forge", "flood", "duplicate")
+FAULTS = (
+    "kill",
+    "pause",
+    "partition",
+    "delay",
+    "loss",
+    "router-restart",
+    "forge",
+    "flood",
+    "duplicate",
+    "kill-detector",
+)
 QUICK = ("kill", "pause", "forge")
 DELAY = LinkProfile("delay-fault", delay_ms=100.0, jitter_ms=200.0)
 FLOOD = 5000
@@ -65,6 +78,8 @@ def plan(fault: str, seed: int, robots: Sequence[str], lease_s: float) -> FaultP
     one = (rng.choice(list(robots)),)
     if fault == "kill":
         return FaultPlan(fault, seed, at, 0.0, one)
+    if fault == "kill-detector":  # at once: it waits for the first alarm (bite.chaos.interrupts)
+        return FaultPlan(fault, seed, 0.0, 0.0)
     if fault == "pause":
         longer = seed % 2 == 1
         d = lease_s * (2.5 if longer else 0.4)
@@ -99,6 +114,7 @@ class Cluster(Protocol):
     async def forge(self, victim: str) -> None: ...
     def withdraw_forged_tokens(self) -> None: ...
     async def flood(self, count: int) -> None: ...
+    async def kill_detector(self) -> None: ...
     def note(self, event: str, **detail: object) -> None: ...
 
 
@@ -153,3 +169,5 @@ async def _apply(p: FaultPlan, cluster: Cluster) -> None:
         await cluster.forge(p.targets[0])  # a second round, on the instances seen meanwhile
     elif f == "flood":
         await cluster.flood(FLOOD)
+    elif f == "kill-detector":
+        await cluster.kill_detector()

@@ -45,6 +45,7 @@ from ..team import agent_command
 from .checker import check
 from .forge import Forger
 from .history import AgentEnd, History
+from .interrupts import DetectorKiller
 from .lab import OPERATOR, STRANGER, Lab
 from .links import LinkProfile
 from .nemesis import FaultPlan, inject, plan
@@ -78,6 +79,7 @@ class _Run:
         self.folder = folder
         self.lab = lab
         self.history = History(p.fault, p.seed, list(team.robots), lab=lab is not None)
+        self.detector = DetectorKiller(team)  # the kill-detector fault (bite.chaos.interrupts)
         port = lab.port if lab is not None else free_port()
         self.router = RouterProcess(port, folder / "router.log", lab.router_file if lab is not None else None)
         self.upstream = ("127.0.0.1", self.router.port)
@@ -143,6 +145,9 @@ class _Run:
         for f in self.forgers:
             f.withdraw_tokens()
 
+    async def kill_detector(self) -> None:
+        await self.detector.run(self, within=self.team.spec.settings.mission_timeout)
+
     async def flood(self, count: int) -> None:
         for f in self.forgers:
             await f.flood(count)
@@ -203,6 +208,7 @@ class _Run:
     async def _record(self, tap: Tap) -> None:
         async for event in tap.events():
             self.history.record(event)
+            self.detector.seen(event)
             msg = event.message
             for f in self.forgers:  # in lab mode a forger cannot subscribe: it learns from the tap
                 f.learn(event.key)
@@ -330,6 +336,7 @@ class _Run:
                     hung=process in hung,
                     dropped=rep.stats.dropped,
                     rejected=rejections(log),
+                    preemptions=list(rep.stats.preemptions),
                 )
             )
 
