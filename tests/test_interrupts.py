@@ -601,3 +601,58 @@ def test_bite_chaos_kills_the_detector_after_its_alarm_and_every_other_member_sw
     survivors = [e for e in history["ends"] if e["robot"] != killed]
     assert len(survivors) == 2 and all(e["status"] == "done" for e in survivors)
     assert all([p["cause_robot"] for p in e["preemptions"]] == [killed] for e in survivors)
+
+
+@pytest.mark.slow
+async def test_a_member_cut_off_when_the_alarm_went_out_switches_once_the_partition_heals(tmp_path: Path) -> None:
+    """a's link to the router is blackholed from the mission's start until b's alarm is on the
+    router (shorter than the lease, so a stays a member): a missed the alarm, learns it when the
+    link heals, and switches then; the mission still ends done on all three."""
+    import os
+
+    from bite.bus import AlarmAck, AlarmMessage, BusConfig, RobotState, Router, Tap
+    from bite.chaos.proxy import LinkProxy
+    from bite.config import read_report
+    from bite.team import agent_command, team_config
+
+    (tmp_path / "patrol_tasks.py").write_text(PATROL_TASKS)
+    spec = tmp_path / "patrol.yaml"
+    spec.write_text(PATROL_RUN)
+    team = load_team(spec)
+    template = team_config(team, driver={"kind": "kinematic"})
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    async with Router() as router, Tap(team.spec.mission, BusConfig(connect=router.endpoints)) as tap:
+        host, port = router.endpoints[0].removeprefix("tcp/").rsplit(":", 1)
+        proxy = LinkProxy("a", (host, int(port)))
+        async with asyncio.TaskGroup() as tg:
+            serving = tg.create_task(proxy.serve())
+            procs = {}
+            for r in team.robots:
+                via = (proxy.endpoint,) if r == "a" else router.endpoints
+                cfg = msgspec.structs.replace(template, robot=r, bus=msgspec.structs.replace(template.bus, connect=via))
+                procs[r] = await asyncio.create_subprocess_exec(
+                    *agent_command(cfg, tmp_path / f"{r}.json"), env=env, start_new_session=True
+                )
+            try:
+                cut = False
+                async with asyncio.timeout(60):
+                    async for ev in tap.events():
+                        m = ev.message
+                        if isinstance(m, RobotState) and m.sender == "a" and m.status == "running" and not cut:
+                            proxy.blackhole(True)  # a's beat has begun: b sees the intruder 1 s later
+                            cut = True
+                        elif isinstance(m, AlarmMessage) and not isinstance(m, AlarmAck) and cut:
+                            healed_at = ev.t
+                            proxy.blackhole(False)  # a missed the alarm; the link comes back
+                            break
+                    codes = {r: await p.wait() for r, p in procs.items()}
+            finally:
+                for p in procs.values():
+                    if p.returncode is None:
+                        p.kill()
+                        await p.wait()
+                serving.cancel()
+    by = {r: read_report(tmp_path / f"{r}.json", r, codes[r]) for r in team.robots}
+    assert all(r.status == "done" for r in by.values()), {r: x.error for r, x in by.items()}
+    (pa,) = by["a"].stats.preemptions
+    assert pa.cause_robot == "b" and pa.switched_at >= healed_at  # it switched once the link was back
