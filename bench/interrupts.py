@@ -10,15 +10,18 @@ processes' code:
 
 - ``interrupt``: each patrol has ``interrupts: [{when: seen_k > 0, do: regroup_k, resume:
   next}]`` on a ``merge: local`` fact (only r00 knows). Switch lag of a round: from r00's
-  detection to the last member switched (the agents' own ``preemptions``, wall clock).
+  detection to the last member switched (the agents' own ``preemptions``, wall clock). Beside
+  it, from the same records, the bus's one-way delivery in the same processes: from r00's
+  detection to the alarm reaching the last member's event loop (``heard_at``), so what the
+  kernel adds to the delivery (cancelling, leaving the behavior) is their difference.
 - ``S3`` (the paper's way, at its best): the designer wired the emergency into every member's
   view: the fact is shared (``merge: max``) and each patrol has ``until: seen_k > 0`` and
   ``terminate: S3``, so Algorithm 2 tells the subteam and the synchronized termination agrees.
   Switch lag: from r00's detection (the fact's value is its wall-clock time) to the last member
   committing S3's termination (the decision records, heard by a tap in this process).
 
-The floor: the bus's one-way delivery, one zenoh put from one session to N - 1 subscriber
-sessions through the same router (in this process), from the put to the last arrival.
+Also zenoh's own floor: one put from one session to N - 1 subscriber sessions through the same
+router (in this process, no Python per receiver), from the put to the last arrival.
 Everything in one run, so the figures compare; nothing here is an assertion.
 """
 
@@ -100,8 +103,9 @@ def spec(n: int, rounds: int, way: str, after: float) -> str:
     return "\n".join(lines) + "\n"
 
 
-async def mission(n: int, rounds: int, way: str, after: float = 0.3) -> list[float]:
-    """Switch lag (s) of each round of one mission, as described in the module's docstring."""
+async def mission(n: int, rounds: int, way: str, after: float = 0.3) -> tuple[list[float], list[float]]:
+    """Switch lag (s) of each round of one mission, and (interrupts only) the alarm's delivery to
+    the last member's loop, as described in the module's docstring."""
     with tempfile.TemporaryDirectory(prefix="bite-bench-int-") as tmp:
         folder = Path(tmp)
         (folder / "bench_tasks.py").write_text(TASKS)
@@ -149,13 +153,14 @@ async def mission(n: int, rounds: int, way: str, after: float = 0.3) -> list[flo
     if bad:
         raise RuntimeError(f"{way} N={n}: " + "; ".join(bad))
     if way == "interrupt":
-        rounds_seen: dict[float, list[float]] = {}
+        rounds_seen: dict[float, list[tuple[float, float]]] = {}
         for rep in reports:
             for p in rep.stats.preemptions:
-                rounds_seen.setdefault(p.detected_at, []).append(p.switched_at)
-        return [max(s) - d for d, s in sorted(rounds_seen.items()) if len(s) == n]
+                rounds_seen.setdefault(p.detected_at, []).append((p.switched_at, p.heard_at))
+        whole = [(d, s) for d, s in sorted(rounds_seen.items()) if len(s) == n]
+        return [max(x for x, _ in s) - d for d, s in whole], [max(h for _, h in s) - d for d, s in whole]
     # S3: from r00's detection (the value r00 informed the team of) to the last member's commit
-    return [max(commits[p].values()) - t for p, t in sorted(seen.items()) if len(commits.get(p, {})) == n]
+    return [max(commits[p].values()) - t for p, t in sorted(seen.items()) if len(commits.get(p, {})) == n], []
 
 
 def floor(endpoints: tuple[str, ...], n: int, iterations: int) -> list[float]:
@@ -212,30 +217,38 @@ def main(argv: list[str] | None = None) -> None:
         async def one(n: int = n) -> dict[str, Any]:
             async with Router() as router:
                 fl = await asyncio.to_thread(floor, router.endpoints, n, 200)
+            lags, delivery = await mission(n, args.rounds, "interrupt")
+            s3, _ = await mission(n, args.rounds, "S3")
+            over = [a - b for a, b in zip(lags, delivery, strict=True)]
             return {
                 "n": n,
-                "floor": summary_ms(fl),
-                "interrupt": summary_ms(await mission(n, args.rounds, "interrupt")),
-                "S3": summary_ms(await mission(n, args.rounds, "S3")),
+                "zenoh_floor": summary_ms(fl),
+                "delivery": summary_ms(delivery),
+                "interrupt": summary_ms(lags),
+                "interrupt_over_delivery": summary_ms(over),
+                "S3": summary_ms(s3),
+                "load_avg_1m": os.getloadavg()[0],
             }
 
         r = asyncio.run(one())
         results.append(r)
-        f, i, s3 = r["floor"], r["interrupt"], r["S3"]
+        z, d, i, o, s3 = r["zenoh_floor"], r["delivery"], r["interrupt"], r["interrupt_over_delivery"], r["S3"]
         rows.append(
             [
                 n,
-                f"{f['p50_ms']} / {f['p99_ms']}",
+                f"{z['p50_ms']} / {z['p99_ms']}",
+                f"{d['p50_ms']} / {d['p99_ms']}",
                 f"{i['p50_ms']} / {i['p99_ms']}",
-                round(i["p99_ms"] - f["p99_ms"], 3),
+                f"{o['p50_ms']} / {o['p99_ms']}",
                 f"{s3['p50_ms']} / {s3['p99_ms']}",
                 f"{i['n']} / {s3['n']}",
+                f"{r['load_avg_1m']:.1f}",
             ]
         )
     print(
         table(
-            "Switch lag: first detection to the last member switched (ms), one process per robot",
-            ["N", "one-way delivery p50 / p99", "interrupt p50 / p99", "p99 - floor p99", "S3 p50 / p99", "rounds"],
+            "Switch lag, first detection to the last member switched (ms, p50 / p99), one process per robot",
+            ["N", "zenoh put", "alarm to last loop", "interrupt", "interrupt - delivery", "S3", "rounds", "load"],
             rows,
         )
     )

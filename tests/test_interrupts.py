@@ -360,7 +360,7 @@ async def test_three_robots_in_three_processes_switch_on_one_alarm_over_zenoh(tm
     assert "patrol -> regroup, seen by b: 3 member(s) switched within" in line
     robots = _report_json(report)["robots"]
     assert isinstance(robots, list) and [len(r["preemptions"]) for r in robots] == [1, 1, 1]
-    assert set(robots[0]["preemptions"][0]) == {"behavior", "handler", "cause_robot", "detected_at", "switched_at"}
+    assert set(robots[0]["preemptions"][0]) >= {"behavior", "handler", "cause_robot", "detected_at", "switched_at"}
 
 
 @pytest.mark.slow

@@ -24,6 +24,7 @@ times) for the run's outputs.
 from __future__ import annotations
 
 import asyncio
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
@@ -67,6 +68,7 @@ class Alarms:
         self.unacked: list[str] = []
         self._raised: dict[tuple[str, int], _Raised] = {}
         self._members: dict[tuple[str, int], list[str]] = {}  # each alarm's subteam, as its detector knew it
+        self._heard_at: dict[tuple[str, int], float] = {}  # when each alarm first reached this loop
         self._timers: list[asyncio.TimerHandle] = []
 
     # -- the kernel's AlarmLink -----------------------------------------------------------------
@@ -91,6 +93,7 @@ class Alarms:
                 detected_at=alarm.detected_at,
                 switched_at=at,
                 members=self._members.get((alarm.instance, alarm.epoch), []),
+                heard_at=self._heard_at.get((alarm.instance, alarm.epoch), alarm.detected_at),
             )
         )
         if alarm.cause != self.me:
@@ -106,6 +109,7 @@ class Alarms:
     def heard(self, msg: AlarmMessage) -> None:
         """A teammate's alarm or ack (on the loop): note the ack, hand the alarm to the kernel."""
         key = (msg.instance, msg.epoch)
+        self._heard_at.setdefault(key, time.time())
         if msg.members:
             self._members.setdefault(key, list(msg.members))
         if isinstance(msg, AlarmAck):

@@ -119,6 +119,7 @@ class Preemption(msgspec.Struct, frozen=True, kw_only=True):
     detected_at: float
     switched_at: float
     members: list[str] = []  # who was to switch (the alarm's subteam)
+    heard_at: float = 0.0  # when the alarm reached this robot's event loop (the detector: detected_at)
 
 
 class Stats(msgspec.Struct, frozen=True, kw_only=True):

@@ -49,7 +49,7 @@ from .conditions import Value
 from .errors import TaskworkError
 from .graph import Behavior, BehaviorGraph
 from .hierarchy import WHOLE_TEAM, TeamHierarchy
-from .inline import bounded, drive
+from .inline import drive, within
 from .interaction import ChannelFactory
 from .links import Atomic, ConditionLink, Finished, Inbox, Lost, Observer, Ready, Resolver, Services, Truths, Wake
 from .preempt import Alarm, AlarmLink
@@ -108,7 +108,9 @@ class Control(GraphRun):
         self.conditions = conditions
         self.line4: Leaves = Leaves(self, atomic, self.inbox, conditions)
         self.alarms = alarms
-        self.inbox.on_interrupt = self._detected
+        self._interruptible = any(b.interrupts for b in graph.behaviors.values())
+        if self._interruptible:  # a graph without interrupts pays nothing for them
+            self.inbox.on_interrupt = self._detected
         self._entries: dict[tuple[str, ...], int] = {}  # how often each path with interrupts was entered
         self._epochs: dict[int, int] = {}  # frame id -> which entry of its path it is (behaviors with interrupts)
         self._early: dict[tuple[tuple[str, ...], int], Alarm] = {}  # alarms for entries not reached yet
@@ -131,13 +133,14 @@ class Control(GraphRun):
         ran its handler.
         """
         line4 = self.line4
-        self._task = task = asyncio.current_task()
-        self._cancelling = task.cancelling() if task is not None else 0
+        if self._interruptible:
+            self._task = task = asyncio.current_task()
+            self._cancelling = task.cancelling() if task is not None else 0
         try:
             async with asyncio.TaskGroup() as tg:
                 line4.tg = tg
                 try:
-                    await self._loop()
+                    await (self._preemptible() if self._interruptible else self._loop())
                 finally:
                     self._task = None
                     await line4.stop_leaf()
@@ -214,14 +217,18 @@ class Control(GraphRun):
             if early is not None:
                 self._preempt(frame, early)
 
-    async def _steps(self) -> None:
+    async def _preemptible(self) -> None:
+        """Algorithm 1 as :meth:`_loop` runs it, where a preemption cancels lines 3-9 wherever they
+        wait, and they go on from the handler."""
+        root = self.hierarchy.members(self.root_subteam)
+        self._push(self.graph[self.graph.start], self.root_subteam, root)  # lines 1-2
         pending: tuple[Frame, Alarm] | None = None
         while True:
             try:
                 if pending is not None:
                     await self._switch(*pending)
                     pending = None
-                await super()._steps()
+                await self._steps()
                 return
             except asyncio.CancelledError:
                 pending, self._pending = self._pending, None
@@ -386,7 +393,8 @@ class Leaves:
             leaf.task.cancel()
             await asyncio.wait({leaf.task}, timeout=STOP_TIMEOUT)
         try:
-            if not await bounded(leaf.atomic.stop(), STOP_TIMEOUT):  # no timer unless stop waits
+            rest = drive(leaf.atomic.stop())  # no timer unless stop waits
+            if rest is not None and not await within(rest, STOP_TIMEOUT):
                 _log.warning("behavior_stop_timed_out", behavior=leaf.frame.name, seconds=STOP_TIMEOUT)
         except Exception as exc:
             _log.error("behavior_stop_failed", behavior=leaf.frame.name, exc_info=exc)

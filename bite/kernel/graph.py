@@ -86,6 +86,11 @@ class BehaviorGraph:
         for b in list(self.behaviors.values()):
             for child in b.children:
                 self._assign_parent(child, b.name)
+        self.bound = frozenset(  # behaviors with a child bound to a subteam of the organization
+            b.name
+            for b in self.behaviors.values()
+            if any(getattr(self.behaviors.get(c), "subteam", None) for c in b.children)
+        )
 
     def _assign_parent(self, head: str, parent: str | None) -> None:
         todo = [head]

@@ -35,9 +35,9 @@ fallback runs. Cancellation stops the running atomic behavior and propagates.
 from __future__ import annotations
 
 import asyncio
-from collections.abc import Callable, Coroutine, Mapping, Sequence
+from collections.abc import Awaitable, Callable, Mapping, Sequence
 from dataclasses import replace
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import structlog
 
@@ -119,24 +119,28 @@ class Preempted(Exception):
 class Line4(Protocol):
     """How line 4 of Algorithm 1 executes in one run: the one thing the runs do differently.
 
-    The run calls :meth:`begin` when an atomic behavior is on top of the stack, expanded;
-    :meth:`execute` to wait until a behavior on the stack terminates; :meth:`end` when a frame
-    leaves the stack; :meth:`enabled` when the successors of a behavior that terminated are
-    chosen (lines 8c-8d), unless ``watches`` is False: then no condition ever holds and every
-    precondition counts as met, so the run takes them all without asking.
+    The run calls ``begin(top)`` when an atomic behavior is on top of the stack, expanded (start
+    it if it runs on its own; never waits); :meth:`execute` to wait until a behavior on the stack
+    terminates; ``await end(frame)`` when a frame leaves the stack (stop its behavior if it is the
+    running one); :meth:`enabled` when the successors of a behavior that terminated are chosen
+    (lines 8c-8d). A line 4 whose behaviors neither start nor stop on their own (an
+    interaction's steps run where they stand) has ``begin`` and ``end`` None; one with
+    ``watches`` False holds no condition and counts every precondition as met, so the run takes
+    the successors without asking.
     """
 
-    watches: bool
+    @property
+    def watches(self) -> bool: ...
 
-    def begin(self, top: Frame) -> None:
-        """Start the atomic ``top`` if it runs on its own (never waits)."""
+    @property
+    def begin(self) -> Callable[[Frame], None] | None: ...
+
+    @property
+    def end(self) -> Callable[[Frame], Awaitable[None]] | None: ...
 
     async def execute(self) -> Frame:
         """Wait until a behavior on the stack terminates; return it."""
         ...
-
-    async def end(self, frame: Frame) -> None:
-        """``frame`` leaves the stack: stop its atomic behavior if it is the running one."""
 
     async def enabled(self, b: Frame, q: Sequence[str]) -> tuple[str, ...]:
         """Which of ``q`` (``b``'s next behaviors) are enabled, waiting until one is; raises
@@ -214,7 +218,6 @@ class GraphRun:
         self._handling: dict[int, tuple[Frame, Alarm]] = {}  # a handler's frame id -> what it interrupted
         self._counts: dict[tuple[tuple[str, ...], str], tuple[int, str]] = {}  # instances opened, key base
         self._kids: dict[str, tuple[Behavior, ...]] = {}  # each behavior's children (the graph never changes)
-        self._bound: set[str] = set()  # behaviors with a child bound to a subteam (subteam:)
         listens = services.listens  # observer snapshots only when someone listens
         self._watch_stack = listens.stack if depth == 0 else listens.nested_stack
         self._watch_nested_stack = listens.nested_stack
@@ -309,7 +312,9 @@ class GraphRun:
                     return  # nothing for this robot under top: it waits for top to terminate
                 self._push(*mine)
             top = frames[-1]
-        self.line4.begin(top)
+        begin = self.line4.begin
+        if begin is not None:
+            begin(top)
 
     async def _select(self, b: Frame, q: Sequence[str]) -> str:
         """Lines 8c-8d: wait until some next behavior is enabled, then Decide if there are several."""
@@ -337,14 +342,12 @@ class GraphRun:
         kids = self._kids.get(top.name)
         if kids is None:
             kids = self._kids[top.name] = tuple(self.graph[c] for c in top.behavior.children)
-            if any(k.subteam for k in kids):
-                self._bound.add(top.name)
         point = top.behavior.points.get("allocate")
         members = self._members(top)
         assignment: Mapping[str, str]
         fixed: dict[str, str] = {}
         free = kids
-        if self._bound and top.name in self._bound:
+        if top.name in self.graph.bound:
             for k in kids:
                 if k.subteam is not None:
                     fixed.update(dict.fromkeys(sorted(self.hierarchy.members(k.subteam) & members), k.name))
@@ -503,7 +506,9 @@ class GraphRun:
 
     async def _pop(self) -> Frame:
         """Take the top frame off the stack, its behavior stopped if it has one that runs."""
-        await self.line4.end(self._frames[-1])
+        end = self.line4.end
+        if end is not None:
+            await end(self._frames[-1])
         frame = self.stack.pop()
         if self._watch_stack:
             self.services.observer.stack(self, self.stack.frames)
@@ -537,7 +542,7 @@ class InteractionRun(GraphRun):
         )
         self.interaction = interaction
         self.ctx = ctx
-        self.line4: Steps = Steps(self)
+        self.line4: Steps = Steps(self.stack, interaction, ctx)
         ctx.team = self.hierarchy
 
     async def run(self) -> Result:  # type: ignore[override]
@@ -545,7 +550,15 @@ class InteractionRun(GraphRun):
 
         A timeout cancels the step under way, which is then stopped.
         """
-        return await _bounded_result(self.interaction, self.ctx, self._loop())
+        i, ctx = self.interaction, self.ctx
+        try:  # not bounded(): a run that waits again and again would resume through its wrapper each time
+            async with asyncio.timeout(i.timeout):
+                await self._loop()
+        except TimeoutError:
+            raise InteractionTimeout(i.name, ctx.instance, f"no result in {i.timeout:g} s") from None
+        if ctx.result is None:
+            raise InteractionFailed(i.name, ctx.instance, "the protocol ended without a result")
+        return ctx.result
 
     @staticmethod
     async def in_place(interaction: Interaction, ctx: InteractionContext) -> Result:
@@ -562,49 +575,43 @@ class InteractionRun(GraphRun):
                 team.link(name, subteam)
                 await run_step(interaction, ctx, Frame(graph[name], subteam, members, (name,)))
 
-        return await _bounded_result(interaction, ctx, steps())
+        if not await bounded(steps(), interaction.timeout):
+            raise InteractionTimeout(interaction.name, ctx.instance, f"no result in {interaction.timeout:g} s")
+        if ctx.result is None:
+            raise InteractionFailed(interaction.name, ctx.instance, "the protocol ended without a result")
+        return ctx.result
 
     def _absorb(self, ctx: InteractionContext) -> None:
         for why, n in ctx.rejected.items():  # the task's decision counts what its sub-protocols dropped
             self.ctx.rejected[why] = self.ctx.rejected.get(why, 0) + n
 
 
-async def _bounded_result(interaction: Interaction, ctx: InteractionContext, work: Coroutine[Any, Any, None]) -> Result:
-    """``ctx.result`` once ``work`` is done within the interaction's timeout; else its failure."""
-    if not await bounded(work, interaction.timeout):
-        raise InteractionTimeout(interaction.name, ctx.instance, f"no result in {interaction.timeout:g} s")
-    if ctx.result is None:
-        raise InteractionFailed(interaction.name, ctx.instance, "the protocol ended without a result")
-    return ctx.result
-
-
 class Steps:
     """Line 4 of an interaction's run: the step on top runs to its end where it stands.
 
-    Nothing starts on its own and nothing holds: every next behavior is enabled at once.
+    Nothing starts on its own and nothing holds: every next behavior is enabled at once. It
+    holds the run's stack, protocol and context, not the run (no reference cycle: a finished
+    run is freed at once, not left to the cyclic collector).
     """
 
-    __slots__ = ("_run",)
+    __slots__ = ("_ctx", "_interaction", "_stack")
     watches = False
+    begin = None  # a step starts when executed, where it stands
+    end = None  # and has ended by the time its frame leaves
 
-    def __init__(self, run: InteractionRun) -> None:
-        self._run = run
-
-    def begin(self, top: Frame) -> None:
-        pass
-
-    async def end(self, frame: Frame) -> None:
-        pass
+    def __init__(self, stack: BehaviorStack, interaction: Interaction, ctx: InteractionContext) -> None:
+        self._stack = stack
+        self._interaction = interaction
+        self._ctx = ctx
 
     async def enabled(self, b: Frame, q: Sequence[str]) -> tuple[str, ...]:
         return tuple(q)
 
     async def execute(self) -> Frame:
-        run = self._run
-        top = run.stack.top
+        top = self._stack.top
         if not top.behavior.atomic:
-            raise InteractionFailed(run.interaction.name, run.ctx.instance, f"nothing to run under {top.name!r}")
-        await run_step(run.interaction, run.ctx, top)
+            raise InteractionFailed(self._interaction.name, self._ctx.instance, f"nothing to run under {top.name!r}")
+        await run_step(self._interaction, self._ctx, top)
         return top
 
 
