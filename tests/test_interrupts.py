@@ -656,3 +656,43 @@ async def test_a_member_cut_off_when_the_alarm_went_out_switches_once_the_partit
     assert all(r.status == "done" for r in by.values()), {r: x.error for r, x in by.items()}
     (pa,) = by["a"].stats.preemptions
     assert pa.cause_robot == "b" and pa.switched_at >= healed_at  # it switched once the link was back
+
+
+async def test_the_detector_sends_again_once_and_records_who_did_not_ack() -> None:
+    """After alarm_ack_timeout the detector puts its alarm once more and records each live
+    member that did not acknowledge (a gone one is left to the lease); a teammate's alarm reaches
+    the kernel, and an ack is counted for the detector."""
+    from bite.bus import AlarmAck, Alarms, Keys
+
+    class FakeBus:
+        robot = "b"
+        keys = Keys("m")
+
+        def __init__(self) -> None:
+            self.put: list[tuple[str, object]] = []
+            self.again = asyncio.Event()
+            self.sent_log = type("Log", (), {"add": lambda *a, **k: None})()
+            self.codec = type("C", (), {"encode": lambda self, m: b""})()
+
+        def alive(self) -> frozenset[str]:
+            return frozenset("abc")  # d is gone
+
+        def publish(self, key: str, msg: object, **kw: object) -> None:
+            self.put.append((key, msg))
+            if len(self.put) == 2:
+                self.again.set()
+
+    bus = FakeBus()
+    alarms = Alarms(bus, ack_timeout=0.01)  # type: ignore[arg-type]
+    heard: list[Alarm] = []
+    alarms.deliver = heard.append
+    alarm = Alarm(("patrol",), 1, 0, "regroup", "next", "b", 100.0)
+    alarms.raise_alarm(alarm, "team", frozenset("abcd"))
+    fields = {"instance": alarm.instance, "path": ["patrol"], "epoch": 1, "handler": "regroup", "cause": "b"}
+    alarms.heard(AlarmAck(sender="a", detected_at=100.0, **fields))  # type: ignore[arg-type]
+    async with asyncio.timeout(5):
+        await bus.again.wait()
+    assert [k.split("/")[-2:] for k, _ in bus.put] == [["alarm", "b"], ["alarm", "b"]]
+    assert alarms.unacked == ["patrol: c"]  # a acked; d is not alive: the lease decides
+    assert heard == []  # b's own alarm, echoed in a's ack, is not handed back to b's kernel
+    alarms.close()
