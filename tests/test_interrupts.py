@@ -696,3 +696,20 @@ async def test_the_detector_sends_again_once_and_records_who_did_not_ack() -> No
     assert alarms.unacked == ["patrol: c"]  # a acked; d is not alive: the lease decides
     assert heard == []  # b's own alarm, echoed in a's ack, is not handed back to b's kernel
     alarms.close()
+
+
+async def test_an_alarm_for_an_older_entry_is_ignored_and_one_that_came_early_applies_on_entry() -> None:
+    """An alarm numbered for an entry already left (epoch 0) changes nothing; one that reached a
+    robot before it entered the behavior switches it as soon as it enters (the behavior under it,
+    started as it was expanded, is stopped at once), and its ack tells the rest."""
+    rec = Recorder({"beat_a": forever, "beat_b": forever, "beat_c": forever})
+    cs, _facts, links = team_of(patrol_graph(), rec)
+    a = cs[0]
+    a.alarm(Alarm(("patrol",), 0, 0, "regroup", "next", "b", 1.0))  # stale: ignored
+    a.alarm(Alarm(("patrol",), 1, 0, "regroup", "next", "b", 1.0))  # early: kept for entry 1
+    async with asyncio.timeout(5):
+        await asyncio.gather(*(c.run() for c in cs))
+    assert rec.ran("a") == ["beat_a", "regroup", "home"]  # a switched on entering patrol: its beat,
+    assert ("a", "stop", "beat_a") in rec.events  # started as patrol was expanded, was stopped at once
+    assert {r: rec.ran(r)[-2:] for r in "bc"} == {"b": ["regroup", "home"], "c": ["regroup", "home"]}
+    assert [s[0] for s in links["a"].switches] == ["a"] and not links["a"].sent
