@@ -116,6 +116,7 @@ def report_json(report: TeamReport) -> dict[str, object]:
                 "status": r.status,
                 "error": r.error,
                 "distance_mm": round(report.distance(r.robot), 1),
+                "preemptions": msgspec.to_builtins(r.stats.preemptions),  # interrupts, wall-clock epoch s
                 "stats": _wall_clock(msgspec.to_builtins(r.stats)),
             }
             for r in report.reports

@@ -23,6 +23,8 @@ router-restart SIGKILL the router, start it again on the same port after 1-3 s
 forge          a forging client sends invalid and valid results, ``done``s, informs, garbage, tokens
 flood          the forging client sends 5,000 messages for instances that do not exist
 duplicate      a second agent with a real robot's id, started with the team (even seed) or later
+kill-detector  SIGKILL the robot that raised the first interrupt, the moment its alarm is seen on
+               the router (bite.chaos.interrupts; not applied on a spec without interrupts)
 none           nothing (the undisturbed run that measures the mission's span)
 ============== =================================================================================
 """
@@ -39,7 +41,18 @@ from .links import PROFILES, LinkProfile
 
 __all__ = ["FAULTS", "NONE", "QUICK", "Cluster", "FaultPlan", "inject", "not_applicable", "plan"]
 
-FAULTS = ("kill", "pause", "partition", "delay", "loss", "router-restart", "forge", "flood", "duplicate")
+FAULTS = (
+    "kill",
+    "pause",
+    "partition",
+    "delay",
+    "loss",
+    "router-restart",
+    "forge",
+    "flood",
+    "duplicate",
+    "kill-detector",
+)
 QUICK = ("kill", "pause", "forge")
 NONE = "none"  # an undisturbed run (the baseline that measures the mission's span)
 DELAY = LinkProfile("delay-fault", delay_ms=100.0, jitter_ms=200.0)
@@ -76,6 +89,8 @@ def plan(fault: str, seed: int, robots: Sequence[str], lease_s: float, span_s: f
     one = (rng.choice(list(robots)),)
     if fault == "kill":
         return FaultPlan(fault, seed, at, 0.0, one)
+    if fault == "kill-detector":  # at once: it waits for the first alarm (bite.chaos.interrupts)
+        return FaultPlan(fault, seed, 0.0, 0.0)
     if fault == "pause":
         longer = seed % 2 == 1
         d = lease_s * (2.5 if longer else 0.4)
@@ -111,6 +126,7 @@ class Cluster(Protocol):
     async def forge(self, victim: str) -> None: ...
     def withdraw_forged_tokens(self) -> None: ...
     async def flood(self, count: int) -> None: ...
+    async def kill_detector(self) -> None: ...
     def note(self, event: str, **detail: object) -> None: ...
     def running(self, process: str) -> bool: ...
 
@@ -185,3 +201,5 @@ async def _apply(p: FaultPlan, cluster: Cluster) -> None:
         await cluster.forge(p.targets[0])  # a second round, on the instances seen meanwhile
     elif f == "flood":
         await cluster.flood(FLOOD)
+    elif f == "kill-detector":
+        await cluster.kill_detector()

@@ -19,7 +19,10 @@ from .conditions import Condition, Value
 PointKind = Literal["decide", "allocate", "terminate"]
 POINT_KINDS: tuple[PointKind, ...] = ("decide", "allocate", "terminate")
 
-__all__ = ["POINT_KINDS", "Behavior", "BehaviorGraph", "Point", "PointKind"]
+__all__ = ["POINT_KINDS", "RESUMES", "Behavior", "BehaviorGraph", "Interrupt", "Point", "PointKind", "Resume"]
+
+Resume = Literal["next", "restart", "abort"]
+RESUMES: tuple[Resume, ...] = ("next", "restart", "abort")
 
 
 @dataclass(frozen=True, slots=True)
@@ -36,6 +39,17 @@ class Point:
         return self.label or self.kind
 
 
+@dataclass(frozen=True, slots=True)
+class Interrupt:
+    """An emergency on a team behavior: when ``when`` holds in one member's world model, that
+    member leaves the behavior at once and its subteam runs ``do``; then ``resume`` says what
+    follows (the behavior's successors, the behavior again, or the mission fails)."""
+
+    when: Condition
+    do: str
+    resume: Resume = "next"
+
+
 @dataclass(frozen=True)
 class Behavior:
     """One vertex of the graph. ``taskwork`` names the code of an atomic behavior."""
@@ -50,6 +64,8 @@ class Behavior:
     taskwork: str | None = None
     params: Mapping[str, Value] = field(default_factory=dict)
     members: int | None = None  # at most this many robots when allocated (None: no limit)
+    interrupts: tuple[Interrupt, ...] = ()  # emergencies that preempt this team behavior
+    subteam: str | None = None  # as a child: run by this subteam of the organization (not allocated)
 
     @cached_property
     def atomic(self) -> bool:
@@ -70,6 +86,11 @@ class BehaviorGraph:
         for b in list(self.behaviors.values()):
             for child in b.children:
                 self._assign_parent(child, b.name)
+        self.bound = frozenset(  # behaviors with a child bound to a subteam of the organization
+            b.name
+            for b in self.behaviors.values()
+            if any(getattr(self.behaviors.get(c), "subteam", None) for c in b.children)
+        )
 
     def _assign_parent(self, head: str, parent: str | None) -> None:
         todo = [head]
