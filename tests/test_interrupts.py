@@ -14,8 +14,8 @@ from bite.errors import InterruptAbort, SpecError
 from bite.interactions import Library
 from bite.kernel import Alarm, BehaviorGraph, Control, Interrupt, Observer, parse_condition
 from bite.kernel.interaction import DecideResult, Interaction, Step
+from bite.outputs import report_json
 from bite.spec import load_team
-from bite_cli.main import _report_json
 
 from kernel_helpers import B, Facts, Recorder, controls, forever
 from memory import MemoryNet
@@ -358,7 +358,7 @@ async def test_three_robots_in_three_processes_switch_on_one_alarm_over_zenoh(tm
     assert max(r.stats.task_s for r in report.reports) < 60  # not one beat ran its course
     (line,) = [x for x in summary(report).splitlines() if x.startswith("interrupt ")]
     assert "patrol -> regroup, seen by b: 3 member(s) switched within" in line
-    robots = _report_json(report)["robots"]
+    robots = report_json(report)["robots"]
     assert isinstance(robots, list) and [len(r["preemptions"]) for r in robots] == [1, 1, 1]
     assert set(robots[0]["preemptions"][0]) >= {"behavior", "handler", "cause_robot", "detected_at", "switched_at"}
 
