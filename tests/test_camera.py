@@ -343,7 +343,9 @@ async def test_the_formation_completes_on_camera_perception(monkeypatch: pytest.
         fleets.append(fleet)
         return fleet
 
-    monkeypatch.setattr(team_mod, "SimFleet", keep)
+    import bite.robots.aibo.fleet as fleet_mod  # the aibo driver's fleet builds its SimFleet from there
+
+    monkeypatch.setattr(fleet_mod, "SimFleet", keep)
     team = load_team(FORMATION, "1")
     async with asyncio.timeout(120):
         report = await team_mod.run_team(team, team_mod.team_config(team, speed=10.0))

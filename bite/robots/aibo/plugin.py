@@ -9,12 +9,15 @@ from __future__ import annotations
 from collections.abc import AsyncIterator, Mapping
 from contextlib import asynccontextmanager
 from dataclasses import replace
-from typing import Annotated, Literal
+from typing import TYPE_CHECKING, Annotated, Literal
 
 import msgspec
 
 from ..kinematic import KinematicWorld
 from ..seam import Built, DriverContext, DriverPlugin, Fleet, Scalar, Service, TeamContext
+
+if TYPE_CHECKING:
+    from .fleet import SimFleet
 
 __all__ = ["DRIVER", "AiboOptions"]
 
@@ -62,10 +65,7 @@ def build(options: AiboOptions, ctx: DriverContext) -> Built:
 class _SimulatedAibos:
     """The fleet ``bite run --driver aibo`` runs: simulated AIBOs in one shared world."""
 
-    def __init__(self, sims: object, options: dict[str, AiboOptions]) -> None:
-        from .fleet import SimFleet
-
-        assert isinstance(sims, SimFleet)
+    def __init__(self, sims: SimFleet, options: dict[str, AiboOptions]) -> None:
         self._sims = sims
         self._options = options
 
