@@ -2,20 +2,40 @@
 
 The course runs along +x from x = 0, so a robot's progress is its x. Angles are radians, headings
 counter-clockwise from +x; a slot is given behind and to the left of the robot followed.
+
+The tasks read the robot's ``capabilities``: an AIBO (and the kinematic stand-in) pans a head and
+walks sideways; a wheeled base (a ROS 2 or Player robot) has no head and cannot strafe, so it turns
+its body to search and steers its heading to reach a slot or hold its lane.
 """
 
 from __future__ import annotations
 
 import math
 
-from bite import Reading, Taskwork
+from bite import Driver, Reading, Taskwork
 
 COURSE_SPEED = 150.0  # mm/s: the leader's pace, leaving followers room to catch up (max 180)
 SWEEP = 1.55  # rad: how far the head pans either side while searching
+STEER = 0.6  # rad: how far off the course a wheeled base may head to reach its lane or slot
 
 
 def _hold_heading(heading: float) -> float:
     return -2.0 * math.atan2(math.sin(heading), math.cos(heading))
+
+
+def _legged(robot: Driver) -> bool:
+    """Whether the robot pans a head and walks sideways (an AIBO), not a wheeled base."""
+    return "head" in robot.capabilities
+
+
+def _drive(robot: Driver, forward: float, strafe: float, heading: float) -> None:
+    """Walk ``forward`` and ``strafe`` (mm/s) holding the course's heading; a wheeled base, which
+    cannot strafe, heads off the course instead, so its forward motion carries it sideways."""
+    if _legged(robot):
+        robot.walk(forward, strafe, _hold_heading(heading))
+        return
+    want = max(-STEER, min(STEER, math.atan2(strafe, max(forward, 50.0))))
+    robot.walk(forward, 0.0, _hold_heading(heading - want))
 
 
 class GetReady(Taskwork):
@@ -43,6 +63,9 @@ class Search(Taskwork):
         self.seen.update(s.robot for s in r.seen)
         if len(self.seen) != before:
             self.ctx.set_fact("peers_seen", len(self.seen))
+        if not _legged(self.ctx.robot):  # no head to pan: the body turns until everyone was seen
+            self.ctx.robot.walk(0.0, 0.0, 0.8 if len(self.seen) < self.team else 0.0)
+            return False
         if abs(r.head_pan - self.direction * SWEEP) < 0.05:
             self.direction = -self.direction
             self.sweeps += 1
@@ -65,8 +88,7 @@ class Lead(Taskwork):
 
     def step(self, r: Reading) -> bool:
         self.ctx.set_fact("progress", r.x)
-        strafe = 1.0 * (self.lane - r.y)
-        self.ctx.robot.walk(COURSE_SPEED, strafe, _hold_heading(r.heading))
+        _drive(self.ctx.robot, COURSE_SPEED, 1.0 * (self.lane - r.y), r.heading)
         return False
 
 
@@ -102,10 +124,12 @@ class Follow(Taskwork):
             self.ctx.robot.head(self.direction * SWEEP)
             self.ctx.robot.walk(0.5 * COURSE_SPEED, 0.0, turn)
             return False
-        rel = (sight.distance * math.cos(sight.bearing), sight.distance * math.sin(sight.bearing))
+        bearing = sight.bearing if _legged(self.ctx.robot) else sight.bearing + r.heading
+        # a wheeled base steers off the course: its slot is measured along the course, not its body
+        rel = (sight.distance * math.cos(bearing), sight.distance * math.sin(bearing))
         ex, ey = rel[0] - self.want[0], rel[1] - self.want[1]
         self.ctx.set_fact("formation_error", round(math.hypot(ex, ey), 1))
         # never walk backwards: a follower ahead of its slot holds back and lets the target pass
-        self.ctx.robot.walk(max(0.0, COURSE_SPEED + 1.2 * ex), 1.2 * ey, turn)
+        _drive(self.ctx.robot, max(0.0, COURSE_SPEED + 1.2 * ex), 1.2 * ey, r.heading)
         self.ctx.robot.head(sight.bearing)
         return False

@@ -56,9 +56,7 @@ def _clamp(v: float, lim: float) -> float:
 class Ros2Driver:
     """One ROS 2 base (real, or a base of ``bite ros2-sim``)."""
 
-    def __init__(
-        self, robot: str, options: Ros2Options, *, teammates: Sequence[str] = (), speed: float = 1.0
-    ) -> None:
+    def __init__(self, robot: str, options: Ros2Options, *, teammates: Sequence[str] = (), speed: float = 1.0) -> None:
         self.robot = robot
         self.options = options
         self.namespace = namespace_of(options, robot)
@@ -225,7 +223,9 @@ class Ros2Driver:
                 _log.warning("ros2_peer_frame", peer=peer, frame=odom.frame, expected=own.frame)
         sensors: dict[str, float] = {}
         if scan is not None:
-            sensors = {k: v for k, v in (("scan_ahead", scan.ahead), ("scan_nearest", scan.nearest)) if math.isfinite(v)}
+            sensors = {
+                k: v for k, v in (("scan_ahead", scan.ahead), ("scan_nearest", scan.nearest)) if math.isfinite(v)
+            }
         p = own.pose
         self._latest = Reading(
             self._clock.now(),
@@ -236,4 +236,5 @@ class Ros2Driver:
             sensors=sensors,
         )
         self.readings += 1
+        link.keep_moving()
         self._fresh.set()

@@ -4,6 +4,9 @@ teammates') and an optional laser scan in.
 The executor thread only converts each message to bite's units and stores it in a slot (latest
 wins: one for the robot's odometry, one per teammate, one for the scan), then wakes the agent's
 loop through a :class:`~bite.robots.ros2.bridge.Wakeup`; memory stays bounded at any rate.
+Odometry is taken raw and read by :mod:`bite.robots.ros2.cdr`, commands go out serialized, and
+the executor is rclpy's events executor where it has one: together they cut the CPU of reading
+three 20 Hz odometry topics to about a third (``bench/ros2.py``).
 
 QoS follows ROS 2's conventions: commands are reliable (depth 10, as ``teleop_twist_keyboard``
 and Nav2 publish them); odometry is read best-effort, which matches a reliable publisher
@@ -24,6 +27,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from . import cdr
 from .bridge import Wakeup
 from .geometry import M, Pose, yaw
 from .runtime import load, open_context
@@ -86,8 +90,10 @@ class Link:
         self.odom_count = 0
         self.peer_count = 0
         self.sent = 0
+        self.garbled = 0  # odometry that could not be read (dropped)
         self.failure: BaseException | None = None
         self._cmd = (0.0, 0.0)
+        self._sent_at = 0.0
         self._ctx: Any = None
         self._node: Any = None
         self._pub: Any = None
@@ -110,22 +116,22 @@ class Link:
         load()
         from geometry_msgs.msg import Twist
         from nav_msgs.msg import Odometry
-        from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+        from rclpy.serialization import deserialize_message
         from sensor_msgs.msg import LaserScan
 
-        self._twist = Twist
+        self._deserialize = lambda raw: deserialize_message(raw, Odometry)
         self._ctx = open_context(self.domain)
         node = self._node = _node(node_name(self.robot), self.namespace, self._ctx)
         self._pub = node.create_publisher(Twist, "cmd_vel", QoSProfile(depth=10))
         odom_qos = QoSProfile(depth=5, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.BEST_EFFORT)
-        node.create_subscription(Odometry, "odom", self._on_odom, odom_qos)
+        # raw: the bytes, read by bite.robots.ros2.cdr (a Python message object costs more than the rest)
+        node.create_subscription(Odometry, "odom", self._on_odom, odom_qos, raw=True)
         for peer, topic in self._peer_topics.items():
-            node.create_subscription(Odometry, topic, lambda m, p=peer: self._on_peer(p, m), odom_qos)
+            node.create_subscription(Odometry, topic, lambda m, p=peer: self._on_peer(p, m), odom_qos, raw=True)
         if self._scan_wanted:
             node.create_subscription(LaserScan, "scan", self._on_scan, qos_profile_sensor_data)
-        node.create_timer(self._resend, self._on_resend)
-        self._executor = SingleThreadedExecutor(context=self._ctx)
+        self._executor = executor(self._ctx)
         self._executor.add_node(node)
         self._thread = threading.Thread(target=self._spin, name=f"rclpy-{self.robot}", daemon=True)
         self._thread.start()
@@ -149,7 +155,7 @@ class Link:
 
             try:
                 self._pub.wait_for_all_acked(Duration(seconds=max(0.0, min(0.5, deadline - time.monotonic()))))
-            except Exception:  # noqa: BLE001 - best effort: the base may be gone already
+            except Exception:  # best effort: the base may be gone already
                 pass
         self._stopping.set()
         if self._executor is not None:
@@ -175,33 +181,49 @@ class Link:
                 self._executor.spin_once(timeout_sec=0.5)
         except ExternalShutdownException:
             pass
-        except Exception as exc:  # noqa: BLE001 - handed to the loop, which raises it
+        except Exception as exc:  # handed to the loop, which raises it
             if not self._stopping.is_set():
                 self.failure = exc
                 self.wakeup.notify()
 
     def _publish(self, forward: float, turn: float) -> None:
-        msg = self._twist()
-        msg.linear.x = forward / M
-        msg.angular.z = turn
         pub = self._pub
         if pub is not None:
-            pub.publish(msg)
+            pub.publish(cdr.twist(forward / M, turn))
             self.sent += 1
+            self._sent_at = time.monotonic()
 
-    def _on_resend(self) -> None:
-        if self._cmd != (0.0, 0.0):
+    def keep_moving(self) -> None:
+        """Publish the last command again if it moves the base and is older than ``resend`` (on
+        each odometry: a base that stops sending odometry gets no more commands, and stops by its
+        own command timeout)."""
+        if self._cmd != (0.0, 0.0) and time.monotonic() - self._sent_at >= self._resend:
             self._publish(*self._cmd)
 
-    def _on_odom(self, msg: Any) -> None:
-        odom = _odom(msg)
+    def _odom(self, raw: bytes) -> Odom | None:
+        fields = cdr.odometry(raw)
+        if fields is None:  # an encapsulation the fast path does not read: rclpy's own way
+            try:
+                fields = _fields(self._deserialize(raw))
+            except Exception:  # a message that cannot be read is counted and dropped
+                self.garbled += 1
+                return None
+        frame, x, y, qx, qy, qz, qw, vx, wz, _stamp = fields
+        return Odom(Pose(x * M, y * M, yaw(qx, qy, qz, qw)), frame, vx * M, wz, time.monotonic())
+
+    def _on_odom(self, raw: bytes) -> None:
+        odom = self._odom(raw)
+        if odom is None:
+            return
         with self._lock:
             self.own = odom
             self.odom_count += 1
         self.wakeup.notify()
 
-    def _on_peer(self, peer: str, msg: Any) -> None:
-        odom = _odom(msg)
+    def _on_peer(self, peer: str, raw: bytes) -> None:
+        odom = self._odom(raw)
+        if odom is None:
+            return
         with self._lock:
             self.peers[peer] = odom
             self.peer_count += 1
@@ -231,14 +253,21 @@ def _node(name: str, namespace: str, ctx: Any) -> Any:
     return Node(name, namespace=namespace, context=ctx, start_parameter_services=False, enable_rosout=False)
 
 
-def _odom(msg: Any) -> Odom:
+def executor(ctx: Any) -> Any:
+    """rclpy's events executor (its loop in C++: half the CPU per message of the Python one), or
+    the single-threaded one where this rclpy has none."""
+    try:
+        from rclpy.experimental import EventsExecutor
+    except ImportError:
+        from rclpy.executors import SingleThreadedExecutor
+
+        return SingleThreadedExecutor(context=ctx)
+    return EventsExecutor(context=ctx)
+
+
+def _fields(msg: Any) -> cdr.OdometryFields:
     p = msg.pose.pose
     q = p.orientation
     t = msg.twist.twist
-    return Odom(
-        Pose(p.position.x * M, p.position.y * M, yaw(q.x, q.y, q.z, q.w)),
-        msg.header.frame_id,
-        t.linear.x * M,
-        t.angular.z,
-        time.monotonic(),
-    )
+    stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+    return msg.header.frame_id, p.position.x, p.position.y, q.x, q.y, q.z, q.w, t.linear.x, t.angular.z, stamp

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from .geometry import M, wrap, yaw_quaternion
-from .link import _node
+from .link import _node, executor
 from .runtime import load, open_context
 
 __all__ = ["BURGER", "BaseLimits", "Ros2Sim"]
@@ -119,7 +119,8 @@ class _Base:
                 continue
             half = math.asin(lim.radius / dist)
             centre = wrap(math.atan2(dy, dx) - self.heading)
-            for i in range(int(math.floor((centre - half + math.pi) / inc)), int(math.ceil((centre + half + math.pi) / inc))):
+            first, last = math.floor((centre - half + math.pi) / inc), math.ceil((centre + half + math.pi) / inc)
+            for i in range(first, last):
                 a = -math.pi + i * inc
                 off = wrap(a - centre)
                 if abs(off) <= half:  # the near side of the disc, along beam a
@@ -166,10 +167,8 @@ class Ros2Sim:
     def start(self) -> None:
         """Create every base's node and start spinning them."""
         load()
-        from rclpy.executors import SingleThreadedExecutor
-
         self.ctx = open_context(self.domain)
-        self._executor = SingleThreadedExecutor(context=self.ctx)
+        self._executor = executor(self.ctx)
         for robot, pose in self.robots:
             base = self.bases[robot] = _Base(self, robot, pose)
             self._executor.add_node(base.node)
