@@ -362,3 +362,156 @@ def test_the_wire_form_matches_rclpys_serialisation(frame: str) -> None:
     assert cdr.twist(0.22, 1.5) == bytes.fromhex(wire["twist"])
     assert cdr.odometry(b"\x00\x03\x00\x00" + bytes.fromhex(wire["odom"])[4:]) is None  # not CDR v1: rclpy's way
     assert cdr.odometry(bytes.fromhex(wire["odom"])[:40]) is None  # cut short
+
+
+async def _lines_until(stream: asyncio.StreamReader | None, needle: bytes, seen: list[bytes]) -> None:
+    """Read ``stream`` into ``seen`` until a line holds ``needle`` (AssertionError at its end)."""
+    assert stream is not None
+    while needle not in (line := await stream.readline()):
+        assert line, f"ended before {needle!r}: {b''.join(seen[-20:]).decode()}"
+        seen.append(line)
+
+
+@wheels
+async def test_a_wrong_namespace_is_refused_with_one_clear_line(rosnet: RosNet) -> None:
+    """An agent pointed at a namespace nobody publishes in says, in one line, which topic, domain
+    and namespace it waited on and how to list the topics; `bite ros2-topics` lists the real ones."""
+    spec = rosnet.workdir / "formation.yaml"
+    await rosnet.sim(spec)
+    endpoint = await rosnet.router()
+    agent = await rosnet.agent(
+        spec,
+        "a",
+        endpoint,
+        "--ros-namespace",
+        "/wrong",
+        "--driver-option",
+        "timeout=1.5",
+        stderr=asyncio.subprocess.PIPE,
+    )
+    code, _, err = await _finish(agent)
+    assert code == 1, err
+    (line,) = [ln for ln in err.splitlines() if ln.startswith("robot a: failed:")]  # besides the JSON log
+    assert f"no publisher on /wrong/odom after 1.5 s (ROS domain {rosnet.domain}, namespace /wrong)" in line
+    assert f"`ROS_DOMAIN_ID={rosnet.domain} ros2 topic list` (or `bite ros2-topics --domain {rosnet.domain}`)" in line
+    assert "Traceback" not in err
+    topics = await rosnet.start(
+        sys.executable, "-m", "bite_cli.main", "ros2-topics", "--wait", "1.5", stdout=asyncio.subprocess.PIPE
+    )
+    code, out, _ = await _finish(topics, 30)
+    assert code == 0 and "/a/odom [nav_msgs/msg/Odometry]" in out and "/c/cmd_vel [geometry_msgs/msg/Twist]" in out
+
+
+# The test's own node: odometry for robot a, in a frame of its own instead of the shared "map".
+ODOM_IN_ANOTHER_FRAME = """
+import time
+from nav_msgs.msg import Odometry
+from bite.robots.ros2.link import _node
+from bite.robots.ros2.runtime import domain_of, open_context
+
+ctx = open_context(domain_of(None))
+node = _node("odd_base", "/a", ctx)
+pub = node.create_publisher(Odometry, "odom", 10)
+print("ready", flush=True)
+end = time.monotonic() + 60
+while time.monotonic() < end:
+    msg = Odometry()
+    msg.header.frame_id = "a/odom"
+    msg.pose.pose.orientation.w = 1.0
+    pub.publish(msg)
+    time.sleep(0.05)
+"""
+
+
+@wheels
+async def test_odometry_in_another_frame_than_the_shared_one_is_refused(rosnet: RosNet) -> None:
+    """A base whose odometry is not in the shared frame is refused in one line naming both frames."""
+    node = await rosnet.start(
+        sys.executable, str(_script(rosnet, "odd.py", ODOM_IN_ANOTHER_FRAME)), stdout=asyncio.subprocess.PIPE
+    )
+    assert node.stdout is not None and b"ready" in await asyncio.wait_for(node.stdout.readline(), 30)
+    endpoint = await rosnet.router()
+    code, _, err = await _finish(
+        await rosnet.agent(rosnet.workdir / "formation.yaml", "a", endpoint, stderr=asyncio.subprocess.PIPE)
+    )
+    assert code == 1, err
+    (line,) = [ln for ln in err.splitlines() if ln.startswith("robot a: failed:")]
+    assert "odometry on /a/odom is in frame 'a/odom', not the shared frame 'map'" in line
+    assert "Traceback" not in err
+
+
+@wheels
+@pytest.mark.slow
+async def test_the_formation_completes_on_rclpy_bases_one_process_per_robot(rosnet: RosNet) -> None:
+    """`bite ros2-sim`, a `bite router` and one `bite-agent --driver ros2` per robot: the formation
+    example runs to its end on simulated ROS 2 bases, every agent reading its base's odometry."""
+    spec = rosnet.workdir / "formation.yaml"
+    await rosnet.sim(spec, "--speed", "4")
+    endpoint = await rosnet.router()
+    agents = {r: await rosnet.agent(spec, r, endpoint, "--speed", "4", stderr=asyncio.subprocess.PIPE) for r in "abc"}
+    results = {r: await _finish(p) for r, p in agents.items()}
+    assert {r: c for r, (c, _, _) in results.items()} == {"a": 0, "b": 0, "c": 0}, results
+    for r in "abc":
+        rep = rosnet.report(r)
+        assert rep["status"] == "done", rep
+        stats = rep["stats"]
+        assert isinstance(stats, dict) and stats["decisions"] == 7
+        assert stats["extras"]["ros2.odom_per_s"] > 5 and stats["extras"]["ros2.cmd_per_s"] > 1
+    followers = [rosnet.report(r)["stats"]["extras"] for r in "abc"]  # type: ignore[index]
+    assert any("formation_error.mean" in e for e in followers)  # a follower saw its target and held a slot
+
+
+@wheels
+@pytest.mark.slow
+async def test_a_base_killed_mid_mission_is_a_lost_member(rosnet: RosNet) -> None:
+    """Killing one robot's base mid-mission: its agent says the base is gone (its odometry
+    stopped) and leaves; the team's policy (here abort) ends the others naming the lost member."""
+    spec = rosnet.workdir / "formation.yaml"
+    spec.write_text(spec.read_text().replace("settings:\n", "settings:\n  on_member_lost: abort\n", 1))
+    bases = {r: await rosnet.sim(spec, "--robot", r) for r in "abc"}
+    endpoint = await rosnet.router()
+    agents = {r: await rosnet.agent(spec, r, endpoint, stderr=asyncio.subprocess.PIPE) for r in "ab"}
+    c = await rosnet.agent(spec, "c", endpoint, "--log-level", "info", stderr=asyncio.subprocess.PIPE)
+    seen: list[bytes] = []
+    async with asyncio.timeout(GUARD):
+        await _lines_until(c.stderr, b"mission_started", seen)
+    bases["c"].kill()
+    codes = {r: (await _finish(p))[0] for r, p in {**agents, "c": c}.items()}
+    assert codes == {"a": 1, "b": 1, "c": 1}
+    lost = rosnet.report("c")
+    assert lost["status"] == "failed" and "no odometry on /c/odom" in str(lost["error"]), lost
+    assert "the base is gone" in str(lost["error"])
+    for r in "ab":
+        rep = rosnet.report(r)
+        assert rep["status"] == "failed" and "robot 'c' left" in str(rep["error"]), rep
+        assert "the base is gone" in str(rep["error"])  # why it left, as it said when it left
+
+
+@wheels
+@pytest.mark.slow
+async def test_ctrl_c_mid_mission_exits_130_and_leaves_nothing_running(rosnet: RosNet) -> None:
+    """SIGINT to `bite run --driver ros2 --processes` mid-mission stops the agents and the bases
+    cleanly: exit 130, no traceback (rclpy's own handler is off), no process left behind."""
+    spec = rosnet.workdir / "formation.yaml"
+    run = await rosnet.start(
+        sys.executable,
+        "-m",
+        "bite_cli.main",
+        "run",
+        str(spec),
+        "--driver",
+        "ros2",
+        "--processes",
+        "--speed",
+        "2",
+        stdout=asyncio.subprocess.PIPE,
+        stderr=asyncio.subprocess.PIPE,
+    )
+    seen: list[bytes] = []
+    async with asyncio.timeout(GUARD):
+        await _lines_until(run.stdout, b"running", seen)
+    run.send_signal(signal.SIGINT)
+    code, _, err = await _finish(run)
+    assert code == 130, err
+    assert "Traceback" not in err and "rclpy" not in err
+    assert rosnet.pids() == []  # not an agent, not a base, not a router: nothing is left running

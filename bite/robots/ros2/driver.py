@@ -25,7 +25,7 @@ from collections.abc import Sequence
 import structlog
 
 from ...errors import ConfigError, RobotUnavailable
-from ..driver import Clock, Reading, WallClock
+from ..driver import Clock, DriverBase, Reading, WallClock
 from .geometry import Pose, sightings
 from .link import Link
 from .options import Ros2Options, namespace_of
@@ -53,7 +53,7 @@ def _clamp(v: float, lim: float) -> float:
     return 0.0 if math.isnan(v) else max(-lim, min(lim, v))
 
 
-class Ros2Driver:
+class Ros2Driver(DriverBase):
     """One ROS 2 base (real, or a base of ``bite ros2-sim``)."""
 
     def __init__(self, robot: str, options: Ros2Options, *, teammates: Sequence[str] = (), speed: float = 1.0) -> None:
@@ -82,13 +82,6 @@ class Ros2Driver:
     def odom_topic(self) -> str:
         """The odometry topic this driver reads."""
         return f"{self.namespace.rstrip('/')}/odom"
-
-    async def __aenter__(self) -> Ros2Driver:
-        await self.start()
-        return self
-
-    async def __aexit__(self, *exc: object) -> None:
-        await self.close()
 
     async def start(self) -> None:
         """Start the node and wait (up to ``timeout``) for the first odometry in the shared frame."""
@@ -133,7 +126,7 @@ class Ros2Driver:
 
     def _silent(self, publishers: int) -> str:
         where = f"(ROS domain {self.domain}, namespace {self.namespace})"
-        lister = f"`ROS_DOMAIN_ID={self.domain} ros2 topic list`"
+        lister = f"`ROS_DOMAIN_ID={self.domain} ros2 topic list` (or `bite ros2-topics --domain {self.domain}`)"
         if publishers:
             return (
                 f"ROS 2 robot {self.robot}: {publishers} publisher(s) on {self.odom_topic} but no odometry within"

@@ -3,8 +3,9 @@
 The fleet runs one :class:`~bite.robots.ros2.sim.Ros2Sim` in the ``bite run`` process, one base per
 robot of the team at its start pose, and points each robot's driver options at its base
 (namespace ``/<id>``, the fleet's domain, frame ``map``). Its :attr:`Ros2Fleet.world` mirrors the
-bases' true poses (ghost bodies moved by the truth poller among :attr:`Ros2Fleet.services`), so
-the run's distances, collisions and plots are ground truth, not what the agents believe.
+bases' true poses (bodies it never integrates itself, moved by the truth poller among
+:attr:`Ros2Fleet.services`), so the run's distances, collisions and plots are ground truth, not
+what the agents believe.
 
 A simulated team should neither find nor be found by real robots: unless the environment says
 otherwise, the fleet keeps DDS discovery on this machine (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``,
@@ -14,10 +15,11 @@ inherited by agent processes it spawns).
 from __future__ import annotations
 
 import asyncio
+import math
 import os
-from collections.abc import AsyncIterator, Awaitable, Callable
+from collections.abc import AsyncIterator, Callable, Coroutine
 from contextlib import asynccontextmanager
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import msgspec
 
@@ -33,6 +35,7 @@ if TYPE_CHECKING:
 __all__ = ["Ros2Fleet", "open_fleet"]
 
 TRUTH_PERIOD = 0.05  # s: how often the world mirrors the bases
+PATH_STEP = 20.0  # mm: a path point every this far (as the kinematic world records its own)
 
 
 class Ros2Fleet:
@@ -42,7 +45,7 @@ class Ros2Fleet:
         self.sim = sim
         self._options = options
         self.world: KinematicWorld | None = world
-        self.services: list[Callable[[], Awaitable[None]]] = [self._mirror, world.run]
+        self.services: list[Callable[[], Coroutine[Any, Any, None]]] = [self._mirror, world.run]
 
     def options(self, robot: str) -> msgspec.Struct:
         """``robot``'s driver options, pointing at its simulated base."""
@@ -52,8 +55,12 @@ class Ros2Fleet:
         world = self.world
         assert world is not None
         while True:
-            for robot, pose in self.sim.poses().items():
-                world.place(robot, *pose)
+            for robot, (x, y, heading) in self.sim.poses().items():
+                body = world.body(robot)  # a body of the world's own, not a ghost: its path is the truth
+                body.x, body.y, body.heading = x, y, heading
+                if not body.path or math.dist(body.path[-1], (x, y)) > PATH_STEP:
+                    body.path.append((x, y))
+            world.poke()  # a step: collisions are counted
             await asyncio.sleep(TRUTH_PERIOD)
 
 
@@ -76,7 +83,7 @@ async def open_fleet(team: TeamContext) -> AsyncIterator[Ros2Fleet]:
     sim = Ros2Sim([(r, team.poses[r]) for r in team.robots], domain=domain, speed=team.speed)
     world = KinematicWorld(speed=team.speed)
     for robot in team.robots:
-        world.place(robot, *team.poses[robot])
+        world.body(robot, *team.poses[robot]).path.append(team.poses[robot][:2])
     await asyncio.to_thread(sim.start)
     try:
         yield Ros2Fleet(sim, options, world)

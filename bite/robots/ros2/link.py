@@ -94,6 +94,7 @@ class Link:
         self.failure: BaseException | None = None
         self._cmd = (0.0, 0.0)
         self._sent_at = 0.0
+        self._deserialize: Callable[[bytes], Any] = lambda raw: None
         self._ctx: Any = None
         self._node: Any = None
         self._pub: Any = None
@@ -120,7 +121,10 @@ class Link:
         from rclpy.serialization import deserialize_message
         from sensor_msgs.msg import LaserScan
 
-        self._deserialize = lambda raw: deserialize_message(raw, Odometry)
+        def deserialize(raw: bytes) -> Any:
+            return deserialize_message(raw, Odometry)
+
+        self._deserialize = deserialize
         self._ctx = open_context(self.domain)
         node = self._node = _node(node_name(self.robot), self.namespace, self._ctx)
         self._pub = node.create_publisher(Twist, "cmd_vel", QoSProfile(depth=10))
@@ -257,7 +261,7 @@ def executor(ctx: Any) -> Any:
     """rclpy's events executor (its loop in C++: half the CPU per message of the Python one), or
     the single-threaded one where this rclpy has none."""
     try:
-        from rclpy.experimental import EventsExecutor
+        from rclpy.experimental.events_executor import EventsExecutor
     except ImportError:
         from rclpy.executors import SingleThreadedExecutor
 
