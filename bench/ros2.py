@@ -193,7 +193,7 @@ async def _agent(role: str, seconds: float) -> dict[str, float]:
             while time.monotonic() < deadline:
                 r = await d.next_reading()
                 n += 1
-                seen = len(r.seen)
+                seen = max(seen, len(r.seen))
                 d.walk(100.0, 0.0, 0.2 if r.heading < 1.0 else -0.2)
             return {"readings": n, "seen": seen}
 

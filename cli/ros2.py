@@ -88,10 +88,13 @@ def ros2_topics(
     domain: Annotated[
         int | None, Opt("--domain", min=0, max=232, help="ROS domain (default: ROS_DOMAIN_ID, else 0).")
     ] = None,
-    wait: Annotated[float, Opt("--wait", min=0.1, max=30.0, help="Seconds of discovery before listing.")] = 2.0,
+    wait: Annotated[
+        float, Opt("--wait", min=0.1, max=60.0, help="Seconds of discovery at most (it ends once the list holds).")
+    ] = 3.0,
 ) -> None:
     """List the ROS 2 topics (and their types) seen in a domain, as `ros2 topic list -t` does, for a
-    machine with the ROS 2 wheels but no ROS 2 installation."""
+    machine with the ROS 2 wheels but no ROS 2 installation. Discovery goes on until the list has
+    held for a second with someone else's topic in it, or ``--wait`` seconds."""
     import time
 
     _need_rclpy()
@@ -102,13 +105,23 @@ def ros2_topics(
     try:
         node = _node("bite_topics", "/", ctx)
         deadline = time.monotonic() + wait
+        topics: list[tuple[str, list[str]]] = []
+        held_since = time.monotonic()
         while time.monotonic() < deadline:  # discovery runs on the middleware's own threads
+            now = sorted(node.get_topic_names_and_types())
+            if now != topics:
+                topics, held_since = now, time.monotonic()
+            elif time.monotonic() - held_since >= 1.0 and any(name not in _OWN for name, _ in topics):
+                break
             time.sleep(0.1)
-        for name, types in sorted(node.get_topic_names_and_types()):
+        for name, types in topics:
             print(f"{name} [{', '.join(types)}]")
         node.destroy_node()
     finally:
         ctx.try_shutdown()
+
+
+_OWN = {"/parameter_events", "/rosout"}  # this command's own node has these
 
 
 def register(app: typer.Typer) -> None:

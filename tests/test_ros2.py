@@ -317,7 +317,7 @@ async def test_the_driver_moves_a_simulated_base_and_sees_its_teammates(rosnet: 
     x, y, heading = got["last"]
     assert 0 < x and y == pytest.approx(0.0, abs=1e-6) and heading == pytest.approx(0.0, abs=1e-6)
     assert got["strafe_dropped"] == 1 and got["caps"] == ["laser", "odometry"]
-    assert 0 < got["sensors"]["scan_nearest"] <= 600.0  # b and c are discs 600 mm away
+    assert 0 < got["sensors"]["sensor_scan_nearest"] <= 600.0  # b and c are discs 600 mm away
     assert [t for t in got["threads"] if t.startswith("rclpy")] == []
     sim.send_signal(signal.SIGINT)
     code, _, _ = await _finish(sim, 20)
@@ -396,7 +396,7 @@ async def test_a_wrong_namespace_is_refused_with_one_clear_line(rosnet: RosNet) 
     assert f"`ROS_DOMAIN_ID={rosnet.domain} ros2 topic list` (or `bite ros2-topics --domain {rosnet.domain}`)" in line
     assert "Traceback" not in err
     topics = await rosnet.start(
-        sys.executable, "-m", "bite_cli.main", "ros2-topics", "--wait", "1.5", stdout=asyncio.subprocess.PIPE
+        sys.executable, "-m", "bite_cli.main", "ros2-topics", "--wait", "20", stdout=asyncio.subprocess.PIPE
     )
     code, out, _ = await _finish(topics, 30)
     assert code == 0 and "/a/odom [nav_msgs/msg/Odometry]" in out and "/c/cmd_vel [geometry_msgs/msg/Twist]" in out
@@ -515,3 +515,27 @@ async def test_ctrl_c_mid_mission_exits_130_and_leaves_nothing_running(rosnet: R
     assert code == 130, err
     assert "Traceback" not in err and "rclpy" not in err
     assert rosnet.pids() == []  # not an agent, not a base, not a router: nothing is left running
+
+
+@wheels
+@pytest.mark.slow
+def test_the_ros2_benchmark_runs_and_reports_both_figures(tmp_path: Path) -> None:
+    """bench/ros2.py --quick measures rclpy's and bite's round trips and the CPU figures (no time asserted)."""
+    from conftest import ROOT
+
+    out = tmp_path / "ros2.json"
+    ran = subprocess.run(
+        [sys.executable, "-m", "bench.ros2", "--quick", "--json", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=GUARD,
+        cwd=ROOT,
+        env={**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "ROS_DOMAIN_ID": str(random.randint(1, 101))},
+        check=False,
+    )
+    assert ran.returncode == 0, ran.stderr
+    got = json.loads(out.read_text())
+    trips = got["round_trip"]
+    assert trips["bite"]["n"] >= 40 and trips["rclpy"]["n"] >= 40 and trips["rclpy_lost"] == 0
+    assert got["cpu"]["readings_per_s"] > 5 and got["cpu"]["drive"]["seen"] == 2  # both teammates in view at some point
+    assert "beyond idle" in ran.stdout

@@ -6,7 +6,7 @@ readings come from ``nav_msgs/Odometry`` on ``<namespace>/odom``, one per odomet
 bite's units (mm, rad). Teammates are seen from their own odometry (``/<id>/odom`` by default)
 when it is in the robot's frame: range and bearing, within the field of view and range the
 options give. With ``scan`` on, ``sensor_msgs/LaserScan`` on ``<namespace>/scan`` adds
-``scan_ahead`` and ``scan_nearest`` (mm) to the reading's sensors.
+``sensor_scan_ahead`` and ``sensor_scan_nearest`` (mm) to the reading's sensors.
 
 Errors, each one line: :meth:`Ros2Driver.start` raises :class:`~bite.errors.RobotUnavailable`
 when no odometry arrives within ``timeout`` (naming the topic, the domain and the namespace, and
@@ -217,7 +217,7 @@ class Ros2Driver(DriverBase):
         sensors: dict[str, float] = {}
         if scan is not None:
             sensors = {
-                k: v for k, v in (("scan_ahead", scan.ahead), ("scan_nearest", scan.nearest)) if math.isfinite(v)
+                k: v for k, v in (("sensor_scan_ahead", scan.ahead), ("sensor_scan_nearest", scan.nearest)) if math.isfinite(v)
             }
         p = own.pose
         self._latest = Reading(
