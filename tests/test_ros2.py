@@ -111,6 +111,47 @@ def test_missing_wheels_are_one_line_naming_the_extra(monkeypatch: pytest.Monkey
     assert "rclpy is missing" in line and "pip install 'bite[ros2]'" in line
 
 
+NO_WHEELS = """
+import sys
+sys.modules["rclpy"] = None  # as on a machine without the ros2 extra
+sys.argv = sys.argv[1:]
+from bite_cli.{module} import main
+main()
+"""
+
+
+@pytest.mark.parametrize(
+    ("module", "args"),
+    [
+        ("main", ["bite", "run", str(FORMATION), "--driver", "ros2"]),
+        ("main", ["bite", "ros2-sim", str(FORMATION)]),
+        (
+            "agent",
+            [
+                "bite-agent",
+                "--spec",
+                str(FORMATION),
+                "--robot",
+                "a",
+                "--driver",
+                "ros2",
+                "--connect",
+                "tcp/127.0.0.1:9",
+            ],
+        ),
+    ],
+    ids=["bite run", "bite ros2-sim", "bite-agent"],
+)
+def test_without_the_wheels_each_command_says_which_extra_in_one_line(module: str, args: list[str]) -> None:
+    """`bite run --driver ros2`, `bite ros2-sim` and `bite-agent --driver ros2` exit 2 naming the extra."""
+    code = NO_WHEELS.replace("{module}", module)
+    ran = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, timeout=60, check=False)
+    assert ran.returncode == 2, ran.stderr
+    lines = [ln for ln in ran.stderr.splitlines() if "pip install 'bite[ros2]'" in ln]
+    assert len(lines) == 1 and "rclpy is missing" in lines[0], ran.stderr
+    assert "Traceback" not in ran.stderr
+
+
 def test_the_ros2_package_loads_rclpy_only_when_a_ros2_robot_is_used() -> None:
     """Importing bite, its CLI and the ros2 driver's package does not import rclpy."""
     code = "import sys, bite, bite_cli.main, bite.robots.ros2; print('rclpy' in sys.modules)"
@@ -274,7 +315,7 @@ async def _finish(proc: asyncio.subprocess.Process, within: float = GUARD) -> tu
 # A node written here: drives base "a" of `bite ros2-sim` through the ROS 2 driver (no agent), and
 # checks what came back against the base's own odometry, read by a plain rclpy subscription.
 DRIVE = """
-import asyncio, json, math, threading
+import asyncio, json, math, threading, time
 from bite.robots.ros2 import Ros2Driver, Ros2Options
 
 async def main():
@@ -285,8 +326,13 @@ async def main():
     for _ in range(30):
         r = await d.next_reading()
     d.stop()
+    before = d._link.wakeup.coalesced
+    time.sleep(0.5)  # the loop is busy (blocked on purpose): about ten odometry messages arrive meanwhile
+    after_block = await d.next_reading()
+    coalesced = d._link.wakeup.coalesced - before
     await d.close()
     print(json.dumps({
+        "coalesced": coalesced, "after_block": [after_block.x, after_block.y],
         "first": [first.x, first.y, first.heading], "seen": [[s.robot, s.distance, s.bearing] for s in first.seen],
         "last": [r.x, r.y, r.heading], "sensors": dict(r.sensors), "strafe_dropped": d.strafe_dropped,
         "caps": sorted(d.capabilities), "threads": [t.name for t in threading.enumerate()],
@@ -319,6 +365,8 @@ async def test_the_driver_moves_a_simulated_base_and_sees_its_teammates(rosnet: 
     assert got["strafe_dropped"] == 1 and got["caps"] == ["laser", "odometry"]
     assert 0 < got["sensors"]["sensor_scan_nearest"] <= 600.0  # b and c are discs 600 mm away
     assert [t for t in got["threads"] if t.startswith("rclpy")] == []
+    assert got["coalesced"] >= 3  # a burst while the loop was busy cost it one wake-up, not one per message
+    assert got["after_block"][0] >= x  # and that one reading is the newest, not a stale one
     sim.send_signal(signal.SIGINT)
     code, _, _ = await _finish(sim, 20)
     assert code == 130
