@@ -4,10 +4,11 @@
    every ``geometry_msgs/Twist`` on ``cmd_vel`` at once with a ``nav_msgs/Odometry`` on ``odom``
    whose position x is the commanded velocity: the command's effect, back in the odometry. Two
    clients in this process time command -> effect: rclpy alone (publish, then ``spin_once`` on the
-   same thread until the odometry shows the marker: rclpy's own round trip) and bite
-   (``Ros2Driver.walk`` on the asyncio loop, then ``await next_reading()`` until the reading shows
-   it: the driver's thread, its hand-off into the loop, the unit conversions). Blocks of each
-   alternate, so the machine's drift hits both; the figure is bite's median minus rclpy's.
+   same thread until the odometry shows the marker: rclpy's own round trip, read rclpy's default
+   way and the way bite reads, raw on the events executor) and bite (``Ros2Driver.walk`` on the
+   asyncio loop, then ``await next_reading()`` until the reading shows it: the driver's thread,
+   its hand-off into the loop, the unit conversions). Blocks of each alternate, so the machine's
+   drift hits all; the figures are bite's median minus each rclpy median.
 2. CPU. Three simulated bases (``Ros2Sim``, 20 Hz odometry, in a process of their own) and, one
    after the other, two agent-side processes measured by their own CPU time over the same window:
    an idle asyncio loop, and the same loop driving base ``a`` through ``Ros2Driver`` (a reading
@@ -233,25 +234,67 @@ def _rclpy_alone(seconds: float) -> dict[str, float]:
 # -- the measurements ----------------------------------------------------------------------------------
 
 
+class _RclpyClient:
+    """A plain rclpy node commanding the echo base and spinning on the calling thread until the
+    odometry shows the command: rclpy's own round trip. ``fast``: the way bite's driver reads
+    (raw bytes, the events executor); else rclpy's default way (the single-threaded executor,
+    each message a Python object)."""
+
+    def __init__(self, fast: bool) -> None:
+        from geometry_msgs.msg import Twist
+        from nav_msgs.msg import Odometry
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+        from bite.robots.ros2 import cdr
+        from bite.robots.ros2.link import _node, executor
+        from bite.robots.ros2.runtime import domain_of, open_context
+
+        self.ctx = open_context(domain_of(None))
+        self.node = _node("bench_fast" if fast else "bench_rclpy", "/echo", self.ctx)
+        self.pub = self.node.create_publisher(Twist, "cmd_vel", QoSProfile(depth=10))
+        self.twist = Twist
+        self.got: list[float] = []
+        qos = QoSProfile(depth=5, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.BEST_EFFORT)
+        if fast:
+
+            def raw(b: bytes) -> None:
+                fields = cdr.odometry(b)
+                if fields is not None:
+                    self.got.append(fields[1])
+
+            self.node.create_subscription(Odometry, "odom", raw, qos, raw=True)
+            self.ex = executor(self.ctx)
+        else:
+            self.node.create_subscription(Odometry, "odom", lambda m: self.got.append(m.pose.pose.position.x), qos)
+            self.ex = SingleThreadedExecutor(context=self.ctx)
+        self.ex.add_node(self.node)
+
+    def once(self, v: float) -> float:
+        msg = self.twist()
+        msg.linear.x = v / 1000.0
+        self.got.clear()
+        t0 = time.perf_counter()
+        self.pub.publish(msg)
+        deadline = t0 + 2.0
+        while not any(abs(x * 1000.0 - v) < 1e-6 for x in self.got):
+            if time.perf_counter() > deadline:
+                return float("nan")
+            self.ex.spin_once(timeout_sec=0.5)
+        return time.perf_counter() - t0
+
+    def close(self) -> None:
+        self.ex.shutdown()
+        self.node.destroy_node()
+        self.ctx.try_shutdown()
+
+
 async def round_trips(n: int) -> dict[str, Any]:
-    """rclpy's own command -> odometry round trip and bite's, in alternating blocks."""
-    from geometry_msgs.msg import Twist
-    from nav_msgs.msg import Odometry
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-
+    """rclpy's own command -> odometry round trips (its default way and bite's way of reading)
+    and bite's, in alternating blocks."""
     from bite.robots.ros2 import Ros2Driver, Ros2Options
-    from bite.robots.ros2.link import _node
-    from bite.robots.ros2.runtime import domain_of, open_context
 
-    ctx = open_context(domain_of(None))
-    node = _node("bench_rclpy", "/echo", ctx)
-    pub = node.create_publisher(Twist, "cmd_vel", QoSProfile(depth=10))
-    got: list[float] = []
-    qos = QoSProfile(depth=5, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.BEST_EFFORT)
-    node.create_subscription(Odometry, "odom", lambda m: got.append(m.pose.pose.position.x), qos)
-    ex = SingleThreadedExecutor(context=ctx)
-    ex.add_node(node)
+    clients = {"rclpy": _RclpyClient(fast=False), "rclpy_fast": _RclpyClient(fast=True)}
     driver = Ros2Driver(
         "echo", Ros2Options(namespace="/echo", peers="none", resend=600.0, lost_after=10.0, forward=1000.0)
     )
@@ -263,20 +306,6 @@ async def round_trips(n: int) -> dict[str, Any]:
         marker = marker % 900 + 1
         return float(marker)
 
-    def rclpy_once() -> float:
-        v = next_marker()
-        msg = Twist()
-        msg.linear.x = v / 1000.0
-        got.clear()
-        t0 = time.perf_counter()
-        pub.publish(msg)
-        deadline = t0 + 2.0
-        while not any(abs(x * 1000.0 - v) < 1e-6 for x in got):
-            if time.perf_counter() > deadline:
-                return float("nan")
-            ex.spin_once(timeout_sec=0.5)
-        return time.perf_counter() - t0
-
     async def bite_once() -> float:
         v = next_marker()
         t0 = time.perf_counter()
@@ -286,33 +315,33 @@ async def round_trips(n: int) -> dict[str, Any]:
                 pass
         return time.perf_counter() - t0
 
-    for _ in range(20):  # warm up both paths (discovery, first allocations)
-        rclpy_once()
+    for _ in range(20):  # warm up every path (discovery, first allocations)
+        for c in clients.values():
+            c.once(next_marker())
         await bite_once()
-    base: list[float] = []
-    ours: list[float] = []
+    samples: dict[str, list[float]] = {name: [] for name in (*clients, "bite")}
     block = max(10, n // 10)
-    while len(ours) < n:
-        base += [rclpy_once() for _ in range(block)]
+    while len(samples["bite"]) < n:
+        for name, c in clients.items():
+            samples[name] += [c.once(next_marker()) for _ in range(block)]
         for _ in range(block):
-            ours.append(await bite_once())
+            samples["bite"].append(await bite_once())
     driver.stop()
     await driver.close()
-    ex.shutdown()
-    node.destroy_node()
-    ctx.try_shutdown()
-    lost = sum(1 for s in base if s != s)
-    base = [s for s in base if s == s]
+    for c in clients.values():
+        c.close()
 
     def ms(s: list[float]) -> dict[str, float]:
+        s = [x for x in s if x == x]
         return {"p50_ms": round(pct(s, 50) * 1e3, 3), "p90_ms": round(pct(s, 90) * 1e3, 3), "n": len(s)}
 
-    return {
-        "rclpy": ms(base),
-        "bite": ms(ours),
-        "rclpy_lost": lost,
-        "bite_over_rclpy_p50_ms": round((statistics.median(ours) - statistics.median(base)) * 1e3, 3),
-    }
+    out: dict[str, Any] = {name: ms(s) for name, s in samples.items()}
+    out["rclpy_lost"] = sum(1 for name in clients for x in samples[name] if x != x)
+    ours = statistics.median(samples["bite"])
+    for name in clients:
+        kept = [x for x in samples[name] if x == x]
+        out[f"bite_over_{name}_p50_ms"] = round((ours - statistics.median(kept)) * 1e3, 3)
+    return out
 
 
 def cpu(seconds: float, domain: int) -> dict[str, Any]:
@@ -355,9 +384,13 @@ def report(r: dict[str, Any]) -> str:
     return "\n".join(
         [
             "ROS 2 driver (Fast DDS, one machine):",
-            f"  command -> odometry round trip, p50 / p90 ms: rclpy alone {t['rclpy']['p50_ms']} /"
-            f" {t['rclpy']['p90_ms']}, through bite {t['bite']['p50_ms']} / {t['bite']['p90_ms']}"
-            f"  (bite adds {t['bite_over_rclpy_p50_ms']} ms at p50; n = {t['bite']['n']})",
+            "  command -> odometry round trip, p50 / p90 ms:"
+            f" rclpy's default way {t['rclpy']['p50_ms']} / {t['rclpy']['p90_ms']},"
+            " rclpy read as bite reads (raw, events executor)"
+            f" {t['rclpy_fast']['p50_ms']} / {t['rclpy_fast']['p90_ms']},"
+            f" through bite {t['bite']['p50_ms']} / {t['bite']['p90_ms']} (n = {t['bite']['n']} each)",
+            f"    bite minus rclpy at p50: {t['bite_over_rclpy_p50_ms']} ms (default way),"
+            f" {t['bite_over_rclpy_fast_p50_ms']} ms (read as bite reads)",
             f"  CPU, % of one core: idle loop {c['core_pct']['idle']};"
             f" driving a base ({c['readings_per_s']} readings/s,"
             f" two teammates' odometry too) {c['core_pct']['drive']}: {c['beyond_idle_core_pct']} beyond idle",

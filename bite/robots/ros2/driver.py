@@ -102,6 +102,9 @@ class Ros2Driver(DriverBase):
                 await asyncio.to_thread(link.open)
         except TimeoutError:
             raise RobotUnavailable(f"ROS 2 robot {self.robot}: rclpy did not start") from None
+        except Exception as exc:  # rclpy's own errors stop here, said in one line
+            await self.close()
+            raise RobotUnavailable(f"ROS 2 robot {self.robot}: rclpy could not start its node: {exc}") from None
         try:
             async with asyncio.timeout(self.options.timeout):
                 while link.own is None and link.failure is None:
@@ -216,9 +219,8 @@ class Ros2Driver(DriverBase):
                 _log.warning("ros2_peer_frame", peer=peer, frame=odom.frame, expected=own.frame)
         sensors: dict[str, float] = {}
         if scan is not None:
-            sensors = {
-                k: v for k, v in (("sensor_scan_ahead", scan.ahead), ("sensor_scan_nearest", scan.nearest)) if math.isfinite(v)
-            }
+            near = {"sensor_scan_ahead": scan.ahead, "sensor_scan_nearest": scan.nearest}
+            sensors = {k: v for k, v in near.items() if math.isfinite(v)}
         p = own.pose
         self._latest = Reading(
             self._clock.now(),

@@ -101,19 +101,20 @@ class Link:
         self._executor: Any = None
         self._thread: threading.Thread | None = None
         self._stopping = threading.Event()
+        self._life = threading.Lock()  # open and close never overlap (a start cancelled midway)
 
     @property
     def odom_topic(self) -> str:
         """The robot's odometry topic, fully qualified."""
         return f"{self.namespace.rstrip('/')}/odom"
 
-    @property
-    def cmd_topic(self) -> str:
-        """The robot's velocity command topic, fully qualified."""
-        return f"{self.namespace.rstrip('/')}/cmd_vel"
-
     def open(self) -> None:
-        """Create the context, node, publisher and subscriptions, and start spinning."""
+        """Create the context, node, publisher and subscriptions, and start spinning (what
+        rclpy raises goes through; :meth:`close` then releases what was made)."""
+        with self._life:
+            self._open()
+
+    def _open(self) -> None:
         load()
         from geometry_msgs.msg import Twist
         from nav_msgs.msg import Odometry
@@ -150,7 +151,12 @@ class Link:
         self._publish(forward, turn)
 
     def close(self, timeout: float = 2.0) -> None:
-        """Zero the velocity, stop spinning, release everything (idempotent, bounded by ``timeout``)."""
+        """Zero the velocity, stop spinning, release everything (idempotent, bounded by ``timeout``
+        once an :meth:`open` in progress has finished)."""
+        with self._life:
+            self._close(timeout)
+
+    def _close(self, timeout: float) -> None:
         deadline = time.monotonic() + timeout
         if self._pub is not None and self._ctx is not None and self._ctx.ok():
             self._cmd = (0.0, 0.0)
