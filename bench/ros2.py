@@ -15,7 +15,8 @@
    per odometry, its teammates' odometry read too, a velocity command per reading: 20 Hz). The
    figure is the difference, in % of one core. Beside it, the floors no driver of this shape
    avoids, measured in the same run: the loop woken at 20 Hz by a thread (no ROS), and rclpy alone
-   receiving the same three odometry topics.
+   receiving the same three odometry topics; and the same pair with the robot's odometry alone
+   (``peers: none``).
 
 Every process keeps DDS discovery on this machine (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) in a
 domain of the run's own; as root the run re-executes itself inside a private network namespace
@@ -41,6 +42,7 @@ from typing import Any
 from .common import machine, pct
 
 ROOT = Path(__file__).resolve().parent.parent
+ROLES = ("idle", "wake", "rclpy", "rclpy1", "alone", "drive")  # the CPU windows, one process each
 
 
 def _env(domain: int) -> dict[str, str]:
@@ -145,7 +147,8 @@ async def _agent(role: str, seconds: float) -> dict[str, float]:
     """One agent-side process: ``idle`` (the loop alone), ``wake`` (the loop woken at 20 Hz by a
     thread, no ROS: the floor of any driver that reads on a thread of its own), ``rclpy`` (the
     same three odometry topics read by rclpy alone, raw, on the events executor, no loop), or
-    ``drive`` (Ros2Driver driving base a)."""
+    ``drive`` (Ros2Driver driving base a, its teammates' odometry read too); ``rclpy1`` and
+    ``alone``: the same with the robot's own odometry only."""
     if role == "idle":
 
         async def idle(deadline: float) -> dict[str, float]:
@@ -179,10 +182,12 @@ async def _agent(role: str, seconds: float) -> dict[str, float]:
         finally:
             stop.set()
     if role == "rclpy":
-        return await asyncio.to_thread(_rclpy_alone, seconds)
+        return await asyncio.to_thread(_rclpy_alone, seconds, "abc")
+    if role == "rclpy1":
+        return await asyncio.to_thread(_rclpy_alone, seconds, "a")
     from bite.robots.ros2 import Ros2Driver, Ros2Options
 
-    d = Ros2Driver("a", Ros2Options(), teammates=("a", "b", "c"))
+    d = Ros2Driver("a", Ros2Options(peers="none" if role == "alone" else "odom"), teammates=("a", "b", "c"))
     await d.start()
     try:
         for _ in range(10):  # settle: discovery of the teammates' odometry
@@ -204,7 +209,7 @@ async def _agent(role: str, seconds: float) -> dict[str, float]:
         await d.close()
 
 
-def _rclpy_alone(seconds: float) -> dict[str, float]:
+def _rclpy_alone(seconds: float, robots: str) -> dict[str, float]:
     from nav_msgs.msg import Odometry
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -215,7 +220,7 @@ def _rclpy_alone(seconds: float) -> dict[str, float]:
     node = _node("bench_rclpy", "/", ctx)
     qos = QoSProfile(depth=5, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.BEST_EFFORT)
     count = [0]
-    for r in "abc":
+    for r in robots:
         node.create_subscription(Odometry, f"/{r}/odom", lambda _m: count.__setitem__(0, count[0] + 1), qos, raw=True)
     ex = executor(ctx)
     ex.add_node(node)
@@ -346,24 +351,27 @@ async def round_trips(n: int) -> dict[str, Any]:
 
 def cpu(seconds: float, domain: int) -> dict[str, Any]:
     """An idle agent-side loop against one driving a base at 20 Hz, by their own CPU time."""
-    sim = _spawn("bases", domain, "--seconds", str(2 * seconds + 60))
+    sim = _spawn("bases", domain, "--seconds", str(len(ROLES) * (seconds + 30) + 60))
     try:
         _ready(sim)
         out: dict[str, Any] = {}
-        for role in ("idle", "wake", "rclpy", "drive"):
+        for role in ROLES:
             p = _spawn(role, domain, "--seconds", str(seconds))
             assert p.stdout is not None
             out[role] = json.loads(p.stdout.read().strip().splitlines()[-1])
             p.wait(30)
     finally:
         _stop(sim)
-    core = {role: 100 * out[role]["cpu_s"] / out[role]["wall_s"] for role in ("idle", "wake", "rclpy", "drive")}
+    core = {role: 100 * out[role]["cpu_s"] / out[role]["wall_s"] for role in ROLES}
     out["readings_per_s"] = round(out["drive"]["readings"] / out["drive"]["wall_s"], 1)
     out["core_pct"] = {role: round(v, 3) for role, v in core.items()}
     out["beyond_idle_core_pct"] = round(core["drive"] - core["idle"], 3)
     # what no driver of this shape avoids: a loop woken at 20 Hz, and rclpy receiving the topics
     out["floors_beyond_idle_core_pct"] = round(core["wake"] + core["rclpy"] - 2 * core["idle"], 3)
     out["bite_own_core_pct"] = round(out["beyond_idle_core_pct"] - out["floors_beyond_idle_core_pct"], 3)
+    # the same with the robot's own odometry only (peers none)
+    out["alone_beyond_idle_core_pct"] = round(core["alone"] - core["idle"], 3)
+    out["alone_floors_beyond_idle_core_pct"] = round(core["wake"] + core["rclpy1"] - 2 * core["idle"], 3)
     return out
 
 
@@ -376,7 +384,10 @@ def run(n: int, seconds: float) -> dict[str, Any]:
         trips = asyncio.run(round_trips(n))
     finally:
         _stop(echo)
-    return {"round_trip": trips, "cpu": cpu(seconds, domain), "domain": domain, "machine": machine()}
+    from importlib.metadata import version
+
+    about = {**machine(), "ros-rclpy": version("ros-rclpy")}
+    return {"round_trip": trips, "cpu": cpu(seconds, domain), "domain": domain, "machine": about}
 
 
 def report(r: dict[str, Any]) -> str:
@@ -396,6 +407,9 @@ def report(r: dict[str, Any]) -> str:
             f" two teammates' odometry too) {c['core_pct']['drive']}: {c['beyond_idle_core_pct']} beyond idle",
             f"    floors in the same run: a loop woken at 20 Hz by a thread {c['core_pct']['wake']}, rclpy alone"
             f" reading the three topics {c['core_pct']['rclpy']}; bite's own share {c['bite_own_core_pct']}",
+            f"  without teammates (peers none): {c['core_pct']['alone']},"
+            f" {c['alone_beyond_idle_core_pct']} beyond idle; floors {c['alone_floors_beyond_idle_core_pct']}"
+            f" (rclpy alone reading one topic {c['core_pct']['rclpy1']})",
         ]
     )
 
@@ -413,7 +427,7 @@ def _inside_netns() -> list[str] | None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
-    ap.add_argument("--role", choices=["echo", "bases", "idle", "wake", "rclpy", "drive"])
+    ap.add_argument("--role", choices=["echo", "bases", *ROLES])
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--n", type=int, default=500)
     ap.add_argument("--quick", action="store_true", help="small N, short windows (proves the benchmark runs)")
@@ -426,12 +440,12 @@ def main() -> None:
     if a.role == "bases":
         bases(a.seconds)
         return
-    if a.role in ("idle", "wake", "rclpy", "drive"):
+    if a.role in ROLES:
         print(json.dumps(asyncio.run(_agent(a.role, a.seconds))), flush=True)
         return
     if not a.no_netns and (cmd := _inside_netns()) is not None:
         sys.exit(subprocess.run(cmd, cwd=ROOT, check=False).returncode)
-    n, seconds = (40, 2.0) if a.quick else (a.n, a.seconds)
+    n, seconds = (20, 1.0) if a.quick else (a.n, a.seconds)
     results = run(n, seconds)
     print(report(results))
     if a.json:

@@ -584,7 +584,7 @@ def test_the_ros2_benchmark_runs_and_reports_both_figures(tmp_path: Path) -> Non
     assert ran.returncode == 0, ran.stderr
     got = json.loads(out.read_text())
     trips = got["round_trip"]
-    assert trips["bite"]["n"] >= 40 and trips["rclpy"]["n"] >= 40 and trips["rclpy_fast"]["n"] >= 40
+    assert trips["bite"]["n"] >= 20 and trips["rclpy"]["n"] >= 20 and trips["rclpy_fast"]["n"] >= 20
     assert trips["rclpy_lost"] == 0
     assert got["cpu"]["readings_per_s"] > 5 and got["cpu"]["drive"]["seen"] == 2  # both teammates in view at some point
     assert "beyond idle" in ran.stdout
