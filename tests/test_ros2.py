@@ -489,6 +489,26 @@ async def test_odometry_in_another_frame_than_the_shared_one_is_refused(rosnet: 
 
 
 @wheels
+async def test_sigterm_stops_an_agent_on_its_base_in_order(rosnet: RosNet) -> None:
+    """SIGTERM to a `bite-agent --driver ros2` waiting for its team: exit 143, a stopped report,
+    no traceback; `bite ros2-sim` ends the same way."""
+    spec = rosnet.workdir / "formation.yaml"
+    sim = await rosnet.sim(spec)
+    endpoint = await rosnet.router()
+    agent = await rosnet.agent(spec, "a", endpoint, "--log-level", "info", stderr=asyncio.subprocess.PIPE)
+    seen: list[bytes] = []
+    async with asyncio.timeout(GUARD):
+        await _lines_until(agent.stderr, b"ros2_connected", seen)  # its base is up; b and c never come
+    agent.send_signal(signal.SIGTERM)
+    code, _, err = await _finish(agent)
+    assert code == 143, err
+    assert rosnet.report("a")["status"] == "stopped" and "Traceback" not in err
+    sim.send_signal(signal.SIGTERM)
+    code, _, _ = await _finish(sim, 20)
+    assert code == 143
+
+
+@wheels
 @pytest.mark.slow
 async def test_the_formation_completes_on_rclpy_bases_one_process_per_robot(rosnet: RosNet) -> None:
     """`bite ros2-sim`, a `bite router` and one `bite-agent --driver ros2` per robot: the formation
