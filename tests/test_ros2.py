@@ -433,6 +433,8 @@ async def test_a_wrong_namespace_is_refused_with_one_clear_line(rosnet: RosNet) 
         endpoint,
         "--ros-namespace",
         "/wrong",
+        "--ros-domain",
+        str(rosnet.domain),
         "--driver-option",
         "timeout=1.5",
         stderr=asyncio.subprocess.PIPE,
