@@ -69,6 +69,7 @@ class Ros2Driver(DriverBase):
         self._latest = Reading(0.0, 0.0, 0.0, 0.0)
         self._fresh = asyncio.Event()
         self._link: Link | None = None
+        self._counted: Link | None = None  # the closed link, for figures()
         self._odd_frames: set[str] = set()  # teammates whose odometry is in another frame (told once)
         self.readings = 0
         self.strafe_dropped = 0
@@ -145,6 +146,7 @@ class Ros2Driver(DriverBase):
         """Zero the velocity and release the node (bounded; idempotent)."""
         link, self._link = self._link, None
         if link is not None:
+            self._counted = link  # its counters stay readable: a run's figures are taken after the close
             await asyncio.to_thread(link.close, 1.5)
 
     def walk(self, forward: float, strafe: float, turn: float) -> None:
@@ -191,7 +193,7 @@ class Ros2Driver(DriverBase):
 
     def figures(self, wall_s: float) -> dict[str, float]:
         """Odometry and commands per second over ``wall_s``, and wake-ups folded into one."""
-        link = self._link
+        link = self._link or self._counted
         if link is None or wall_s <= 0:
             return {}
         return {
