@@ -316,12 +316,31 @@ async def _finish(proc: asyncio.subprocess.Process, within: float = GUARD) -> tu
 # checks what came back against the base's own odometry, read by a plain rclpy subscription.
 DRIVE = """
 import asyncio, json, math, threading, time
+from nav_msgs.msg import Odometry
 from bite.robots.ros2 import Ros2Driver, Ros2Options
+from bite.robots.ros2.link import _node
+from bite.robots.ros2.runtime import domain_of, open_context
+
+# a teammate "d" 1 m ahead of a, whose odometry is in a frame of its own: it must not be seen
+ctx = open_context(domain_of(None))
+stranger = _node("stranger", "/d", ctx).create_publisher(Odometry, "odom", 10)
+done = threading.Event()
+
+def publish():
+    while not done.wait(0.05):
+        m = Odometry()
+        m.header.frame_id = "d/odom"
+        m.pose.pose.position.x, m.pose.pose.orientation.w = 1.0, 1.0
+        stranger.publish(m)
+
+threading.Thread(target=publish, daemon=True).start()
 
 async def main():
-    d = Ros2Driver("a", Ros2Options(scan=True), teammates=["a", "b", "c"])
+    d = Ros2Driver("a", Ros2Options(scan=True), teammates=["a", "b", "c", "d"])
     await d.start()
     first = await d.next_reading()
+    for _ in range(20):  # long enough for d's odometry to have come in
+        first = await d.next_reading()
     d.walk(900.0, 50.0, 0.0)  # beyond the base's 220 mm/s; a base cannot strafe
     for _ in range(30):
         r = await d.next_reading()
@@ -331,7 +350,10 @@ async def main():
     after_block = await d.next_reading()
     coalesced = d._link.wakeup.coalesced - before
     await d.close()
+    done.set()
+    ctx.try_shutdown()
     print(json.dumps({
+        "odd_frames": sorted(d._odd_frames),
         "coalesced": coalesced, "after_block": [after_block.x, after_block.y],
         "first": [first.x, first.y, first.heading], "seen": [[s.robot, s.distance, s.bearing] for s in first.seen],
         "last": [r.x, r.y, r.heading], "sensors": dict(r.sensors), "strafe_dropped": d.strafe_dropped,
@@ -345,7 +367,8 @@ asyncio.run(main())
 @wheels
 async def test_the_driver_moves_a_simulated_base_and_sees_its_teammates(rosnet: RosNet) -> None:
     """Through rclpy: the driver reads its base's pose in mm, sees teammates by range and bearing
-    within its field of view, is clamped to the base's speed, reads the scan, and leaves no thread."""
+    within its field of view (not one whose odometry is in another frame), is clamped to the base's
+    speed, reads the scan, coalesces a burst, and leaves no thread."""
     sim = await rosnet.sim(rosnet.workdir / "formation.yaml", "--scan")
     code, out, err = await _finish(
         await rosnet.start(
@@ -359,6 +382,8 @@ async def test_the_driver_moves_a_simulated_base_and_sees_its_teammates(rosnet: 
     got = json.loads(out.splitlines()[-1])
     assert got["first"] == [0.0, 0.0, 0.0]  # a's start pose in the spec, now in the map frame
     seen = {s[0]: s[1:] for s in got["seen"]}
+    assert "d" not in seen and got["odd_frames"] == ["d"]  # a teammate in another frame is not placed
+    assert out.count("ros2_peer_frame") == 1  # and it was said, once
     assert seen["b"] == pytest.approx([600.0, math.pi / 2]) and seen["c"] == pytest.approx([600.0, -math.pi / 2])
     x, y, heading = got["last"]
     assert 0 < x and y == pytest.approx(0.0, abs=1e-6) and heading == pytest.approx(0.0, abs=1e-6)
