@@ -26,6 +26,7 @@ from bite.spec import Team, json_schema
 from bite.team import TeamReport, run_team, team_config
 
 from . import player as player_cli
+from . import ros2 as ros2_cli
 from .agent import flag_error
 from .common import (
     EXIT_BAD_INPUT,
@@ -910,6 +911,7 @@ def deploy_compose(
 
 
 player_cli.register(app)
+ros2_cli.register(app)
 unwrap_help(app)
 
 
