@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING, Protocol
 import structlog
 
 from .agent import Agent, Service
-from .bus import Bus, BusEvents, Inform, RobotState
+from .bus import Alarms, Bus, BusEvents, Inform, RobotState
 from .config import AgentConfig
 from .errors import BiteError, ConfigError
 from .kernel import Control, Frame, Inbox, Value
@@ -183,6 +183,7 @@ async def _assemble(
     # what the bus tells this agent: the watch and the world model are made below, before it starts
     events = BusEvents(
         inform=heard,
+        alarm=lambda message: alarms.heard(message),
         state=on_state,
         duplicate=lambda earlier: watch.duplicate(earlier),
         cut_off=lambda on: watch.cut(on),
@@ -272,6 +273,8 @@ async def _assemble(
             attributes=attributes,
         )
 
+    alarms = Alarms(bus, ack_timeout=settings.alarm_ack_timeout)  # interrupts (bite.bus.alarms)
+    telemetry.alarms = alarms
     control = Control(
         team.graph,
         hierarchy,
@@ -285,7 +288,9 @@ async def _assemble(
         alive=bus.alive,
         attributes=attributes,
         facts=store.view,
+        alarms=alarms,
     )
+    alarms.deliver = control.alarm
 
     agent = Agent(
         cfg,

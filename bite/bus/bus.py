@@ -56,7 +56,7 @@ from .hub import join as join_hub
 from .keyexpr import TEAM, Keys, TeamKey, chunk
 from .liveliness import ALIVE_PENDING, Liveliness
 from .membership import Membership
-from .messages import Codec, DecisionRecord, Inform, Message, RobotState
+from .messages import AlarmMessage, Codec, DecisionRecord, Inform, Message, RobotState
 from .own import OwnSession
 from .pending import Pending
 from .port import BusCounters, BusEvents, Carrier
@@ -295,18 +295,28 @@ class Bus:
         fixed: bool = False,
         unheard: bool = False,
         tag: str = "",
+        express: bool = False,
     ) -> None:
         """Encode and put ``message`` under ``key`` (from the loop thread; never blocks long);
         ``remote``: not to this session's own subscribers (the caller delivers its own copy);
         ``keep``: remember it, to send again to a teammate that was out of reach; ``fixed``: a
         key this robot uses again and again, ``unheard``: one whose puts no one may hear (both:
-        see :mod:`bite.bus.publishers`); ``tag``: the message's, when the caller has it at hand."""
+        see :mod:`bite.bus.publishers`); ``tag``: the message's, when the caller has it at hand;
+        ``express``: sent at once, not batched with what follows (an interrupt's alarm)."""
         if self._carrier is None:
             raise ClosedError("the bus is closed")
         data = self.codec.encode(message)
         high = priority == "high"
         self._carrier.put(
-            self, key, data, high=high, remote=remote, attachment=attachment, fixed=fixed, unheard=unheard
+            self,
+            key,
+            data,
+            high=high,
+            remote=remote,
+            attachment=attachment,
+            fixed=fixed,
+            unheard=unheard,
+            express=express,
         )
         if keep:
             self.sent_log.add(key, data, high=high, attachment=attachment)
@@ -360,7 +370,15 @@ class Bus:
             seq, _ = seq_of(s.attachment)
             mark = RESENT if seq is None else seq_bytes(seq, resent=True)
             self._carrier.put(
-                self, s.key, s.data, high=s.high, remote=True, attachment=mark, fixed=False, unheard=False
+                self,
+                s.key,
+                s.data,
+                high=s.high,
+                remote=True,
+                attachment=mark,
+                fixed=False,
+                unheard=False,
+                express=False,
             )
         self.counters.resent += len(again)
         return len(again)
@@ -521,6 +539,10 @@ class Bus:
                 self.events.inform(parsed.subteam, msg)
             elif facts:
                 self.events.inform(parsed.subteam, msgspec.structs.replace(msg, facts=facts))
+            return
+        if isinstance(msg, AlarmMessage):  # an alarm or an ack: to the kernel at once, never to a channel
+            if msg.sender != self.robot:
+                self.events.alarm(msg)
             return
         tag, step = message_tag(type(msg))
         by_tag = self.counters.received_by_tag

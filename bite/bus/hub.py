@@ -412,6 +412,7 @@ class Hub:
         attachment: bytes | None,
         fixed: bool,
         unheard: bool,
+        express: bool = False,
     ) -> None:
         """A member's put: team traffic and states reach the other members from here (and zenoh
         carries them to other processes only, or not at all while no one outside listens)."""
@@ -422,7 +423,9 @@ class Hub:
         pubs = self._publishers.get(member)
         if pubs is None:
             raise ClosedError(f"put on {key} failed: the bus has left its hub")
-        pubs.put(key, data, high=high, remote=remote, attachment=attachment, fixed=fixed, unheard=unheard)
+        pubs.put(
+            key, data, high=high, remote=remote, attachment=attachment, fixed=fixed, unheard=unheard, express=express
+        )
         member.counters.unheard = pubs.unheard
 
     def _send(self, member: Member, key: str, data: bytes, attachment: bytes | None, remote: bool) -> bool:

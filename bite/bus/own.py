@@ -112,8 +112,11 @@ class OwnSession:
         attachment: bytes | None,
         fixed: bool,
         unheard: bool,
+        express: bool = False,
     ) -> None:
-        self.publishers.put(key, data, high=high, remote=remote, attachment=attachment, fixed=fixed, unheard=unheard)
+        self.publishers.put(
+            key, data, high=high, remote=remote, attachment=attachment, fixed=fixed, unheard=unheard, express=express
+        )
         member.counters.unheard = self.publishers.unheard
 
     def holds(self, robots: set[str]) -> bool:

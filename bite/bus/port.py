@@ -27,7 +27,7 @@ if TYPE_CHECKING:
     from .hub import Run
     from .keyexpr import Keys, TeamKey
     from .membership import Membership
-    from .messages import Codec, Inform, Message, RobotState
+    from .messages import AlarmMessage, Codec, Inform, Message, RobotState
     from .rounds import Rounds
     from .session import BusConfig
 
@@ -44,6 +44,7 @@ class BusEvents:
     out does nothing). Given once, when the bus is made.
 
     - ``inform(subteam, message)``: a teammate's facts (the part not older than what came before);
+    - ``alarm(message)``: a teammate's interrupt alarm or acknowledgement (:mod:`bite.bus.alarms`);
     - ``state(state)``: a robot's state, when the bus watches states;
     - ``duplicate(earlier)``: another agent claimed this robot id earlier (this one must stop);
     - ``cut_off(on)``: this client lost its router (True), or has it back and knows who left (False);
@@ -52,6 +53,7 @@ class BusEvents:
     """
 
     inform: Callable[[str, Inform], None] = _nothing
+    alarm: Callable[[AlarmMessage], None] = _nothing
     state: Callable[[RobotState], None] = _nothing
     duplicate: Callable[[str], None] = _nothing
     cut_off: Callable[[bool], None] = _nothing
@@ -155,8 +157,10 @@ class Carrier(Protocol):
         attachment: bytes | None,
         fixed: bool,
         unheard: bool,
+        express: bool = False,
     ) -> None:
-        """Put ``data`` under ``key`` for ``member`` (ClosedError if the session refuses)."""
+        """Put ``data`` under ``key`` for ``member`` (``express``: at once, not batched; ClosedError
+        if the session refuses)."""
 
     def holds(self, robots: set[str]) -> bool:
         """Whether every one of ``robots`` is served here (their traffic never crosses zenoh's thread)."""

@@ -82,9 +82,11 @@ class Publishers:
         attachment: bytes | None = None,
         fixed: bool = False,
         unheard: bool = False,
+        express: bool = False,
     ) -> None:
         """Put ``data`` under ``key`` (``remote``: not to this session's own subscribers;
-        ``fixed``, ``unheard``: see the module); ClosedError if zenoh refuses."""
+        ``fixed``, ``unheard``: see the module; ``express``: at once, not batched with what
+        follows); ClosedError if zenoh refuses."""
         try:
             fix = self._fixed.get((key, high, remote)) if fixed else None
             if fix is not None:
@@ -111,6 +113,7 @@ class Publishers:
                     congestion_control=congestion,
                     allowed_destination=where,
                     attachment=attachment,
+                    express=express or None,
                 )
         except zenoh.ZError as exc:
             raise ClosedError(f"put on {key} failed: {exc}") from None

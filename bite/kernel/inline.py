@@ -94,6 +94,12 @@ async def within(rest: Started, seconds: float) -> bool:
     The bound is what ``asyncio.timeout`` does (the task cancelled when it falls due, that one
     cancellation taken back and turned into the result), with one timer and no context manager:
     a cancellation from elsewhere, before or with the bound's, still propagates.
+
+    Why not ``asyncio.timeout`` itself: it is the kernel's hottest bound (every step of a
+    protocol that waits for a message), and measured on a coroutine that suspends once (seven
+    alternating passes of 20,000, least per pass), the bound costs 2.7 us here against 4.4 us
+    for ``async with asyncio.timeout(...)`` (5.5 against 7.2 us with the await itself, 2.8 us
+    bare): a context manager, a reschedule and a loop lookup more per wait.
     """
     task = asyncio.current_task()
     if task is None:

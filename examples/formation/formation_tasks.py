@@ -4,19 +4,21 @@ The course runs along +x from x = 0, so a robot's progress is its x. Angles are 
 counter-clockwise from +x; a slot is given behind and to the left of the robot followed.
 
 The taskwork reads what the robot has (``ctx.robot.capabilities``): an AIBO pans its head to look
-around, a robot without a head (a Player/Stage pioneer, whose fiducial finder sees a half circle)
-turns its body instead.
+around and walks sideways; a robot without a head (a Player/Stage pioneer, whose fiducial finder
+sees a half circle, or a ROS 2 base) is a wheeled base that cannot strafe either: it turns its body
+to search, and steers its heading to reach a slot or hold its lane.
 """
 
 from __future__ import annotations
 
 import math
 
-from bite import Reading, Taskwork
+from bite import Driver, Reading, Taskwork
 
 COURSE_SPEED = 150.0  # mm/s: the leader's pace, leaving followers room to catch up (an ERS-7 walks at most 160)
 SWEEP = 1.55  # rad: how far the head pans either side while searching
 BODY_SWEEP = 1.6  # rad: how far a robot without a head turns either side while searching
+STEER = 0.6  # rad: how far off the course a wheeled base may head to reach its lane or slot
 
 
 def _wrap(a: float) -> float:
@@ -25,6 +27,21 @@ def _wrap(a: float) -> float:
 
 def _hold_heading(heading: float) -> float:
     return -2.0 * _wrap(heading)
+
+
+def _legged(robot: Driver) -> bool:
+    """Whether the robot pans a head and walks sideways (an AIBO), not a wheeled base."""
+    return "head" in robot.capabilities
+
+
+def _drive(robot: Driver, forward: float, strafe: float, heading: float) -> None:
+    """Walk ``forward`` and ``strafe`` (mm/s) holding the course's heading; a wheeled base, which
+    cannot strafe, heads off the course instead, so its forward motion carries it sideways."""
+    if _legged(robot):
+        robot.walk(forward, strafe, _hold_heading(heading))
+        return
+    want = max(-STEER, min(STEER, math.atan2(strafe, max(forward, 50.0))))
+    robot.walk(forward, 0.0, _hold_heading(heading - want))
 
 
 class GetReady(Taskwork):
@@ -95,8 +112,7 @@ class Lead(Taskwork):
 
     def step(self, r: Reading) -> bool:
         self.ctx.set_fact("progress", r.x)
-        strafe = 1.0 * (self.lane - r.y)
-        self.ctx.robot.walk(COURSE_SPEED, strafe, _hold_heading(r.heading))
+        _drive(self.ctx.robot, COURSE_SPEED, 1.0 * (self.lane - r.y), r.heading)
         return False
 
 
@@ -132,10 +148,12 @@ class Follow(Taskwork):
             self.ctx.robot.head(self.direction * SWEEP)
             self.ctx.robot.walk(0.5 * COURSE_SPEED, 0.0, turn)
             return False
-        rel = (sight.distance * math.cos(sight.bearing), sight.distance * math.sin(sight.bearing))
+        bearing = sight.bearing if _legged(self.ctx.robot) else sight.bearing + r.heading
+        # a wheeled base steers off the course: its slot is measured along the course, not its body
+        rel = (sight.distance * math.cos(bearing), sight.distance * math.sin(bearing))
         ex, ey = rel[0] - self.want[0], rel[1] - self.want[1]
         self.ctx.set_fact("formation_error", round(math.hypot(ex, ey), 1))
         # never walk backwards: a follower ahead of its slot holds back and lets the target pass
-        self.ctx.robot.walk(max(0.0, COURSE_SPEED + 1.2 * ex), 1.2 * ey, turn)
+        _drive(self.ctx.robot, max(0.0, COURSE_SPEED + 1.2 * ex), 1.2 * ey, r.heading)
         self.ctx.robot.head(sight.bearing)
         return False
