@@ -113,7 +113,7 @@ class Agent:
             self.telemetry.publish("joining")
             await self._join(settings.join_timeout)
             t0 = loop.time()
-            self.telemetry.running = True
+            self.telemetry.begin()
             _log.info("mission_started", configuration=self.team.configuration)
             try:
                 async with asyncio.timeout(settings.mission_timeout):
@@ -139,6 +139,7 @@ class Agent:
         finally:
             if t0 is not None:
                 self.telemetry.task_s = loop.time() - t0
+                self.telemetry.end()
             splits = self.watch.split_list()
             report.stats = msgspec.structs.replace(self.telemetry.stats(), splits=splits)
             if splits and report.status == "done" and settings.on_split == "fail":

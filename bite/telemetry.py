@@ -8,6 +8,13 @@ out, and names the last interaction that ran; a final state goes at once), wakes
 rather than on a timer, so an idle robot costs one heartbeat state every ``HEARTBEAT`` seconds,
 publishes a :class:`DecisionRecord` for every committed decision (with what a fallback
 chose), samples the facts the spec marks ``report``, and assembles the agent's :class:`Stats`.
+
+``Stats.cpu_s`` is the CPU time of the mission (from :meth:`Telemetry.begin` to
+:meth:`Telemetry.end`), read from the process's clock (every thread: the event loop's and
+zenoh's). A ``bite-agent`` process runs one agent, so that is its own. Agents of one process
+(``bite run`` without ``--processes``) share one loop and one zenoh session, and no thread's
+clock is one agent's: the process's CPU is shared out evenly among the agents whose missions
+run at the time (the embedded router and monitor of ``bite run`` included).
 """
 
 from __future__ import annotations
@@ -36,7 +43,7 @@ from .kernel import (
 from .logs import LEVELS
 from .robots import Driver
 
-__all__ = ["HEARTBEAT", "Telemetry", "describe_result"]
+__all__ = ["HEARTBEAT", "CpuShares", "Telemetry", "describe_result"]
 
 HEARTBEAT = 1.0  # seconds between states when nothing changes
 STACK_INTERVAL = 0.5  # at least this long between states that only a stack change triggers
@@ -56,6 +63,42 @@ def describe_result(result: object) -> str:
     if isinstance(result, TerminateResult):
         return result.next or "-"
     return "" if result is None else repr(result)
+
+
+class CpuShares:
+    """The process's CPU time, shared out evenly among the missions running in it meanwhile."""
+
+    def __init__(self, clock: Callable[[], float] = time.process_time) -> None:
+        self._clock = clock
+        self._last = clock()
+        self._running: dict[object, float] = {}  # mission -> CPU seconds shared out to it so far
+
+    def _settle(self) -> None:
+        now = self._clock()
+        if self._running:
+            share = (now - self._last) / len(self._running)
+            for who in self._running:
+                self._running[who] += share
+        self._last = now
+
+    def start(self, who: object) -> None:
+        """``who``'s mission starts: it shares the CPU spent from now on."""
+        self._settle()
+        self._running[who] = 0.0
+
+    def read(self, who: object) -> float:
+        """The CPU seconds ``who`` was given so far (0 for a mission that never started)."""
+        self._settle()
+        return self._running.get(who, 0.0)
+
+    def stop(self, who: object) -> float:
+        """``who``'s mission ended: its CPU seconds (it takes no more)."""
+        spent = self.read(who)
+        self._running.pop(who, None)
+        return spent
+
+
+CPU = CpuShares()  # one per process: its agents share its clock
 
 
 class Telemetry(Observer):
@@ -92,6 +135,7 @@ class Telemetry(Observer):
         self.rejected: dict[str, int] = {}
         self.commits: dict[str, str] = {}  # instance -> committed result (depth 0), in order
         self.task_s = 0.0
+        self.cpu_s: float | None = None  # the mission's CPU seconds, once it ended
         self._seq = 0
         self._last = -math.inf  # time.monotonic() of the last state published
         self._flush: asyncio.TimerHandle | None = None  # a coalesced state waiting to go
@@ -229,6 +273,16 @@ class Telemetry(Observer):
 
     # -- figures --------------------------------------------------------------------------------
 
+    def begin(self) -> None:
+        """The mission runs: states go on stack changes, and its CPU time counts from now."""
+        self.running = True
+        CPU.start(self)
+
+    def end(self) -> None:
+        """The mission ended: its CPU time is final (idempotent)."""
+        if self.cpu_s is None:
+            self.cpu_s = CPU.stop(self)
+
     def sample(self, facts: Mapping[str, Value]) -> None:
         """Note the values of the facts the spec reports (mean and max go into the stats)."""
         for name in self.reported.intersection(facts):
@@ -249,6 +303,9 @@ class Telemetry(Observer):
             fallbacks=self.fallbacks,
             messages=c.sent,
             bytes=c.sent_bytes,
+            received=c.received - c.state_received,  # the bus counts states among what it decoded
+            received_states=c.state_received,
+            cpu_s=round(CPU.read(self) if self.cpu_s is None else self.cpu_s, 4),
             dropped=c.malformed + c.spoofed + c.overflow + c.evicted + c.errors,
             by_kind=dict(c.by_tag),
             rejected=dict(self.rejected),

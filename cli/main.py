@@ -520,18 +520,25 @@ def router(
         list[str] | None, typer.Option("--listen", help="Endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable).")
     ] = None,
     config_file: Annotated[str | None, typer.Option("--config", help="A zenoh router config file (json5).")] = None,
+    connect: Annotated[
+        list[str] | None,
+        typer.Option("--connect", help="Another router to link to, e.g. tcp/10.0.2.1:7447 (repeatable; a mesh)."),
+    ] = None,
 ) -> None:
     """Run a Zenoh router that agents join (bite-agent --connect ENDPOINT). Ctrl-C stops it.
 
-    It listens on tcp/127.0.0.1:7447 unless --listen or --config says otherwise. Exit 0 when a
-    service manager stops it (SIGTERM), 130 on Ctrl-C, 2 for a bad endpoint or config.
+    It listens on tcp/127.0.0.1:7447 unless --listen or --config says otherwise, and links to the
+    routers --connect names (one router per site makes a mesh; a link whose far end is down is
+    retried). Exit 0 when a service manager stops it (SIGTERM), 130 on Ctrl-C, 2 for a bad
+    endpoint or config.
     """
     endpoints = tuple(listen or ()) or (() if config_file else ("tcp/127.0.0.1:7447",))
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     try:
-        with Router(endpoints, config_file) as r:
-            print(f"router listening on {', '.join(r.endpoints) or '(from config)'}; Ctrl-C stops it", flush=True)
+        with Router(endpoints, config_file, tuple(connect or ())) as r:
+            links = f", linked to {', '.join(connect)}" if connect else ""
+            print(f"router listening on {', '.join(r.endpoints) or '(from config)'}{links}; Ctrl-C stops it", flush=True)
             while not stop.wait(0.5):
                 pass
     except KeyboardInterrupt:

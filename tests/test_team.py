@@ -112,6 +112,7 @@ async def test_three_agent_processes_through_a_router_process(spec_copy: Path, t
     for r in "abc":
         rep = json.loads((tmp_path / f"{r}.json").read_text())
         assert rep["status"] == "done" and rep["stats"]["decisions"] == 7
+        assert rep["stats"]["received"] > 0 and rep["stats"]["received_states"] > 0 and rep["stats"]["cpu_s"] > 0
 
 
 @pytest.fixture
@@ -218,6 +219,10 @@ def test_bite_run_prints_the_summary_and_writes_json(tmp_path: Path) -> None:
         assert needle in result.stdout
     data = json.loads(out.read_text())
     assert data["ok"] and data["speed"] == float(SPEED) and len(data["robots"]) == 3
+    for r in data["robots"]:  # what each heard of its teammates and the CPU it was given
+        stats = r["stats"]
+        assert stats["received"] > 0 and stats["received_states"] > 0
+        assert stats["cpu_s"] > 0
 
 
 @pytest.mark.parametrize(("model", "flavor"), [("ERS-210", "4.x"), ("ERS-220", "2.4")])

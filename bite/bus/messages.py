@@ -100,6 +100,9 @@ class Stats(msgspec.Struct, frozen=True, kw_only=True):
     fallbacks: int = 0
     messages: int = 0
     bytes: int = 0
+    received: int = 0  # team messages (decisions, informs) this agent's bus received and decoded
+    received_states: int = 0  # teammates' robot states it received
+    cpu_s: float = 0.0  # CPU seconds of the mission (in-process agents: an even share, see Telemetry)
     dropped: int = 0
     by_kind: dict[str, int] = {}
     rejected: dict[str, int] = {}  # protocol messages dropped by a decision, by "tag: why"

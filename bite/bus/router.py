@@ -1,4 +1,11 @@
-"""A Zenoh router run from Python (``bite router``, and the embedded default of ``bite run``)."""
+"""A Zenoh router run from Python (``bite router``, and the embedded default of ``bite run``).
+
+A router may also connect to other routers (``connect``): one router per site, linked to the
+others, makes a mesh that carries one team across sites. Zenoh routes between linked routers by
+itself (link state), forwarding over each link only what a subscriber behind it declared, and a
+router keeps retrying a link whose far end is not up yet, so the routers of a mesh may start in
+any order.
+"""
 
 from __future__ import annotations
 
@@ -14,12 +21,15 @@ __all__ = ["Router"]
 
 
 class Router:
-    """A router session listening on ``listen`` (a free loopback port by default)."""
+    """A router session listening on ``listen`` (a free loopback port by default), linked to the
+    routers at ``connect`` (which replace those a config file names)."""
 
-    def __init__(self, listen: tuple[str, ...] = (), config_file: str | None = None) -> None:
+    def __init__(
+        self, listen: tuple[str, ...] = (), config_file: str | None = None, connect: tuple[str, ...] = ()
+    ) -> None:
         if not listen and not config_file:
             listen = (f"tcp/127.0.0.1:{free_port()}",)
-        self.config = BusConfig(mode="router", listen=listen, config_file=config_file)
+        self.config = BusConfig(mode="router", listen=listen, connect=connect, config_file=config_file)
         self._session: Any = None
 
     @property
