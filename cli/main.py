@@ -538,7 +538,8 @@ def router(
     try:
         with Router(endpoints, config_file, tuple(connect or ())) as r:
             links = f", linked to {', '.join(connect)}" if connect else ""
-            print(f"router listening on {', '.join(r.endpoints) or '(from config)'}{links}; Ctrl-C stops it", flush=True)
+            where = ", ".join(r.endpoints) or "(from config)"
+            print(f"router listening on {where}{links}; Ctrl-C stops it", flush=True)
             while not stop.wait(0.5):
                 pass
     except KeyboardInterrupt:

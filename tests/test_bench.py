@@ -74,3 +74,36 @@ def test_the_phase_split_accounts_for_each_slot_and_counts_calls() -> None:
     assert sf8["calls"] > split["a2a"]["calls"] > 0  # the kernel's calls beside the floor's
     assert split["a2a"]["telemetry"] == 0  # the floor has no kernel: nothing observes it
     assert split["a2a"]["put"] < sf8["put"]  # it puts on zenoh itself (a heartbeat state may fall in a slot)
+
+
+def test_the_squads_spec_has_a_squad_of_five_per_five_robots(tmp_path: Path) -> None:
+    """bench.squads: N robots make N / 5 squads, each with 3 SF8 votes and S3; other sizes are refused."""
+    from bench.squads import squads_spec, write_squads
+    from bite.spec import load_team
+
+    team = load_team(write_squads(tmp_path, 15))
+    b = team.graph.behaviors
+    assert len(team.robots) == 15 and b["squads"].children == ("squad_0", "squad_1", "squad_2")
+    assert b["squads"].points["allocate"].protocol == "SF2"
+    for j in range(3):
+        assert b[f"squad_{j}"].members == 5 and b[f"squad_{j}"].points["terminate"].protocol == "S3"
+        votes = [n for n, x in b.items() if n.endswith(f"_{j}") and "decide" in x.points]
+        assert len(votes) == 5 and {b[n].points["decide"].protocol for n in votes} == {"SF8"}  # 3 on any path
+    with pytest.raises(ValueError, match="multiple of 5"):
+        squads_spec(7)
+
+
+def test_the_scale_bench_runs_and_counts_what_a_squad_member_receives(tmp_path: Path) -> None:
+    """`python -m bench.scale --quick`: every robot done; a lone squad's member receives exactly its
+    4 teammates' 3 votes and S3 dones (16 team messages); N = 5 is given over N = 10."""
+    result = subprocess.run(
+        [sys.executable, "-m", "bench.scale", "--quick", "--out", str(tmp_path)],
+        capture_output=True, text=True, timeout=120, cwd=ROOT,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    runs = json.loads((tmp_path / "scale.json").read_text())["runs"]
+    assert [(r["n"], r["kind"], r["done"]) for r in runs] == [(5, "in-process", 5), (10, "in-process", 10)]
+    assert runs[0]["received"] == 16.0 and runs[1]["received"] > runs[0]["received"]
+    assert runs[0]["received_states"] > 0 and runs[0]["cpu_ms_per_decision"] > 0
+    assert set(runs[0]["over_10"]) == {"received", "received_states", "cpu_ms_per_decision", "decide_s"}
+    assert "Scale: the squads spec" in result.stdout
