@@ -10,6 +10,8 @@ The spec names the robots, so it is the one place a deployment's robots are set:
   of which a message sent to one robot's inbox reaches that robot alone, and an operator
   (``bite monitor``, recorders) may subscribe to the whole mission and publish nothing;
 - :func:`client_config` is the matching config of one robot's agent;
+- :func:`mesh_configs` is a router per site (the lab config of each, linked to the others over
+  mutual TLS and naming them as trunks) and the client configs of the robots at each site;
 - :func:`compose` is a docker-compose file: a zenoh router, the simulated AIBO world and one agent
   container per robot.
 """
@@ -18,7 +20,8 @@ from __future__ import annotations
 
 import datetime
 import ipaddress
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +29,17 @@ from .bus.keyexpr import Keys
 from .robots.aibo.protocol import PORTS
 from .spec import Team
 
-__all__ = ["MAX_MESSAGE_SIZE", "ZENOH_VERSION", "client_config", "compose", "make_certs", "router_config"]
+__all__ = [
+    "MAX_MESSAGE_SIZE",
+    "ZENOH_VERSION",
+    "Site",
+    "client_config",
+    "compose",
+    "make_certs",
+    "mesh_configs",
+    "mesh_problems",
+    "router_config",
+]
 
 ZENOH_VERSION = "1.10.2"  # the eclipse/zenoh image matching the Python package
 MAX_MESSAGE_SIZE = 131072  # bytes; bite's own cap is 64 KiB of payload
@@ -261,6 +274,78 @@ def client_config(robot: str, certs: str, connect: Sequence[str] = ("tls/localho
             }
         },
     }
+
+
+@dataclass(frozen=True)
+class Site:
+    """One site of a mesh: its router's certificate name and where the others reach it
+    (``tls/host:port``; the router's certificate must name ``host``)."""
+
+    name: str
+    endpoint: str
+
+    @property
+    def port(self) -> str:
+        """The port of the endpoint (the router listens on it)."""
+        return self.endpoint.rpartition(":")[2]
+
+
+def mesh_problems(team: Team, sites: Sequence[Site], place: Mapping[str, str]) -> list[str]:
+    """What is wrong with a mesh of ``sites`` placing robots by ``place`` (robot -> site)."""
+    out = []
+    names = [s.name for s in sites]
+    if len(sites) < 2:
+        out.append("a mesh has at least two sites")
+    if len(set(names)) != len(names):
+        out.append(f"site names repeat: {', '.join(names)}")
+    for s in sites:
+        host, _, port = s.endpoint.removeprefix("tls/").rpartition(":")
+        if not s.endpoint.startswith("tls/") or not host or not port.isdigit():
+            out.append(f"site {s.name}: {s.endpoint!r} is not tls/HOST:PORT (routers link over mutual TLS)")
+    for robot, site in place.items():
+        if robot not in team.robots:
+            out.append(f"placed robot {robot!r} is not in the spec (robots: {', '.join(team.robots)})")
+        if site not in names:
+            out.append(f"robot {robot} placed at unknown site {site!r} (sites: {', '.join(names)})")
+    return out
+
+
+def mesh_configs(team: Team, certs: str, sites: Sequence[Site], place: Mapping[str, str] | None = None,
+                 bind: str = "0.0.0.0", operators: Sequence[str] = ("operator",)) -> dict[str, dict[str, Any]]:  # fmt: skip
+    """Per site: ``router`` (its lab config), ``agents`` (robot -> client config) and ``operator``.
+
+    Every router listens on ``tls/<bind>:<its port>`` and carries the lab ACL for every robot of
+    the team (a robot may join any site's router; each router checks the robots it serves), and
+    names the other sites' routers as trunks. Site *i* connects to the sites before it, so every
+    pair of sites has one link of its own (a full mesh: losing one site leaves the others linked).
+    Robots go to the site ``place`` gives them, the others round-robin over the sites in order.
+    Raises ValueError listing every problem (:func:`mesh_problems`).
+    """
+    place = dict(place or {})
+    problems = mesh_problems(team, sites, place)
+    if problems:
+        raise ValueError("; ".join(problems))
+    free = [r for r in team.robots if r not in place]
+    where = {**{r: sites[i % len(sites)].name for i, r in enumerate(free)}, **place}
+    out: dict[str, dict[str, Any]] = {}
+    for i, site in enumerate(sites):
+        others = [s.name for s in sites if s.name != site.name]
+        router = router_config(
+            team,
+            certs,
+            [f"tls/{bind}:{site.port}"],
+            [s.endpoint for s in sites[:i]],
+            operators=operators,
+            name=site.name,
+            trunk=others,
+        )
+        agents = {r: client_config(r, certs, [site.endpoint]) for r in team.robots if where[r] == site.name}
+        out[site.name] = {
+            "router": router,
+            "agents": agents,
+            "operator": client_config(operators[0], certs, [site.endpoint]) if operators else None,
+        }
+    return out
 
 
 def compose(team: Team, spec_in_image: str, *, stride: int = 100, speed: float = 1.0) -> dict[str, Any]:

@@ -24,6 +24,7 @@ from bite.robots.aibo import FLAVORS, MODELS, PORTS, FleetConfig, SimFleet
 from bite.spec import Team, json_schema
 from bite.team import TeamReport, run_team, team_config
 
+from . import mesh as mesh_cli
 from .agent import flag_error
 from .common import (
     EXIT_BAD_INPUT,
@@ -943,6 +944,7 @@ def deploy_compose(
     print(yaml.safe_dump(compose(team, spec_in_image, speed=speed), sort_keys=False), end="")
 
 
+mesh_cli.register(deploy)
 unwrap_help(app)
 
 
