@@ -310,8 +310,14 @@ def mesh_problems(team: Team, sites: Sequence[Site], place: Mapping[str, str]) -
     return out
 
 
-def mesh_configs(team: Team, certs: str, sites: Sequence[Site], place: Mapping[str, str] | None = None,
-                 bind: str = "0.0.0.0", operators: Sequence[str] = ("operator",)) -> dict[str, dict[str, Any]]:  # fmt: skip
+def mesh_configs(
+    team: Team,
+    certs: str,
+    sites: Sequence[Site],
+    place: Mapping[str, str] | None = None,
+    bind: str = "0.0.0.0",
+    operators: Sequence[str] = ("operator",),
+) -> dict[str, dict[str, Any]]:
     """Per site: ``router`` (its lab config), ``agents`` (robot -> client config) and ``operator``.
 
     Every router listens on ``tls/<bind>:<its port>`` and carries the lab ACL for every robot of
