@@ -742,7 +742,7 @@ def chaos(
         Opt(
             "--faults",
             help="Comma separated, from: kill, pause, partition, delay, loss, router-restart, "
-            "forge, flood, duplicate (default: all; with --quick: kill, pause, forge).",
+            "forge, flood, duplicate, site-cut (default: all; with --quick: kill, pause, forge).",
         ),
     ] = None,
     runs: Annotated[int, Opt("--runs", min=1, max=100, help="Runs per fault (seeds --seed, --seed + 1, ...).")] = 5,
@@ -772,6 +772,10 @@ def chaos(
     team = team_or_exit(spec, config)
     names = [f for f in faults.split(",") if f] if faults else list(QUICK if quick else FAULTS)
     problems = [f"unknown fault {f!r} (known: {', '.join(FAULTS)})" for f in names if f not in FAULTS]
+    if lab and "site-cut" in names:  # its mesh of site routers is plain TCP
+        if faults:
+            problems.append("site-cut runs on a mesh of plain routers: not with --lab")
+        names.remove("site-cut")
     if driver not in ("aibo", "kinematic"):  # the chaos runner simulates these two
         problems.append(f"--driver must be aibo or kinematic, not {driver!r}")
     try:

@@ -57,6 +57,7 @@ AGREES_UNDER: dict[str, set[str]] = {
     "pause-short": _ALL,  # a pause shorter than the lease is only a slow member
     "pause-long": _CRASH_SAFE,  # crash-recover: the resumed member must learn it was dropped
     "partition": set(),  # no protocol keeps a quorum: both sides progress
+    "site-cut": set(),  # a partition between sites: both sides progress
     "delay": _ALL,
     "loss": _ALL,
     "router-restart": _ALL,  # an outage within settings.router_outage is to be ridden through

@@ -17,6 +17,8 @@ router-restart SIGKILL the router, start it again on the same port after 1-3 s
 forge          a forging client sends invalid results, ``done``s, informs, garbage, fake tokens
 flood          the forging client sends 5,000 messages for instances that do not exist
 duplicate      a second agent with a real robot's id, started with the team (even seed) or 2 s in
+site-cut       a mesh of 3 site routers; the links between one site and the others are cut for
+               0.5-3 x lease, its robots still linked to their own router (:mod:`.sites`)
 ============== =================================================================================
 """
 
@@ -32,7 +34,7 @@ from .links import PROFILES, LinkProfile
 
 __all__ = ["FAULTS", "QUICK", "Cluster", "FaultPlan", "inject", "plan"]
 
-FAULTS = ("kill", "pause", "partition", "delay", "loss", "router-restart", "forge", "flood", "duplicate")
+FAULTS = ("kill", "pause", "partition", "delay", "loss", "router-restart", "forge", "flood", "duplicate", "site-cut")
 QUICK = ("kill", "pause", "forge")
 DELAY = LinkProfile("delay-fault", delay_ms=100.0, jitter_ms=200.0)
 FLOOD = 5000
@@ -63,6 +65,10 @@ def plan(fault: str, seed: int, robots: Sequence[str], lease_s: float) -> FaultP
     rng = random.Random(f"{fault}:{seed}")
     at = round(rng.uniform(0.5, 3.0), 2)
     one = (rng.choice(list(robots)),)
+    if fault == "site-cut":
+        from .sites import cut_plan  # it builds on this module's FaultPlan
+
+        return cut_plan(seed, robots, lease_s, at)
     if fault == "kill":
         return FaultPlan(fault, seed, at, 0.0, one)
     if fault == "pause":
@@ -92,6 +98,7 @@ class Cluster(Protocol):
     def pause(self, robot: str) -> None: ...
     def resume(self, robot: str) -> None: ...
     def blackhole(self, robot: str, on: bool) -> None: ...
+    def cut_site(self, site: str, on: bool) -> None: ...
     def shape(self, robot: str, profile: LinkProfile | None) -> None: ...
     async def stop_router(self) -> None: ...
     async def start_router(self) -> None: ...
@@ -129,6 +136,12 @@ async def _apply(p: FaultPlan, cluster: Cluster) -> None:
         finally:
             for r in p.targets:
                 cluster.blackhole(r, False)
+    elif f == "site-cut":
+        cluster.cut_site(p.detail["site"], True)
+        try:
+            await asyncio.sleep(p.duration)
+        finally:
+            cluster.cut_site(p.detail["site"], False)
     elif f in ("delay", "loss"):
         profile = DELAY if f == "delay" else PROFILES["lossy"]
         for r in p.targets:

@@ -18,18 +18,21 @@ class RouterProcess:
     """A ``bite router`` OS process on a fixed loopback port (killed and restarted at will).
 
     With ``config`` (a zenoh router config, e.g. the lab one listening with TLS on ``port``) the
-    router runs that config; otherwise it listens on plain TCP.
+    router runs that config; otherwise it listens on plain TCP. It links to the routers at
+    ``connect`` (a mesh of sites: :mod:`.sites`).
     """
 
-    def __init__(self, port: int, log: Path, config: Path | None = None) -> None:
+    def __init__(self, port: int, log: Path, config: Path | None = None, connect: tuple[str, ...] = ()) -> None:
         self.port = port
         self.config = config
+        self.connect = connect
         self.endpoint = f"{'tls' if config else 'tcp'}/127.0.0.1:{port}"
         self.log = log
         self.proc: asyncio.subprocess.Process | None = None
 
     async def start(self) -> None:
         where = ["--config", str(self.config)] if self.config else ["--listen", self.endpoint]
+        where += [a for e in self.connect for a in ("--connect", e)]
         cmd = [sys.executable, "-P", "-m", "bite_cli.main", "router", *where]  # -P: not the working folder's bite/
         with self.log.open("ab") as f:
             self.proc = await asyncio.create_subprocess_exec(*cmd, stdout=f, stderr=f, start_new_session=True)

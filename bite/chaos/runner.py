@@ -53,6 +53,7 @@ from .nemesis import FaultPlan, inject, plan
 from .procs import RouterProcess, rejections
 from .proxy import LinkProxy
 from .report import ChaosResult, RunResult
+from .sites import SiteMesh
 from .witness import Witness
 
 __all__ = ["run_chaos", "run_once"]
@@ -82,6 +83,9 @@ class _Run:
         self.history = History(p.fault, p.seed, list(team.robots), lab=lab is not None)
         port = lab.port if lab is not None else free_port()
         self.router = RouterProcess(port, folder / "router.log", lab.router_file if lab is not None else None)
+        self.mesh = SiteMesh(team.robots, folder, p.seed) if p.fault == "site-cut" else None
+        if self.mesh is not None:  # site 0's router is the harness's (the tap's, the forgers')
+            self.router = self.mesh.routers[0]
         self.upstream = ("127.0.0.1", self.router.port)
         self.proxies: dict[str, LinkProxy] = {}
         self.procs: dict[str, asyncio.subprocess.Process] = {}
@@ -121,6 +125,11 @@ class _Run:
 
     def blackhole(self, robot: str, on: bool) -> None:
         self.proxies[robot].blackhole(on)
+
+    def cut_site(self, site: str, on: bool) -> None:
+        assert self.mesh is not None, "a site-cut run deploys a mesh"
+        self.mesh.cut(int(site.removeprefix("site")), on)
+        self.note("site_cut" if on else "site_healed", site=site)
 
     def shape(self, robot: str, profile: LinkProfile | None) -> None:
         proxy = self.proxies[robot]
@@ -175,7 +184,8 @@ class _Run:
     # -- the run --------------------------------------------------------------------------------
 
     async def _start_agent(self, robot: str, process: str) -> None:
-        proxy = LinkProxy(process, self.upstream, self.link, seed=zlib.crc32(f"{self.plan.seed}:{process}".encode()))
+        upstream = self.mesh.upstream(robot) if self.mesh is not None else self.upstream
+        proxy = LinkProxy(process, upstream, self.link, seed=zlib.crc32(f"{self.plan.seed}:{process}".encode()))
         self.proxies[process] = proxy
         self._relays.append(self._tg.create_task(proxy.serve(), name=f"proxy:{process}"))
         endpoint = Lab.endpoint(proxy.port) if self.lab is not None else proxy.endpoint
@@ -255,6 +265,9 @@ class _Run:
                 await self.sims.start()
             async with asyncio.TaskGroup() as tg:
                 self._tg = tg
+                if self.mesh is not None:  # the links between sites relay, then the other sites start
+                    self._relays += self.mesh.serve(tg)
+                    await self.mesh.start_others()
                 if self.sims is not None:
                     self._relays.append(tg.create_task(self.sims.world.run(), name="chaos:world"))
                 recorder = tg.create_task(self._record(tap), name="chaos:tap")
@@ -290,7 +303,7 @@ class _Run:
                 await self.witness.__aexit__(None, None, None)
             if self.sims is not None:
                 await self.sims.close()
-            await self.router.kill()
+            await (self.mesh.kill() if self.mesh is not None else self.router.kill())
         self._collect()
 
     async def _stop_agents(self) -> None:
