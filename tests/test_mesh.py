@@ -12,6 +12,7 @@ from collections.abc import AsyncIterator, Iterator
 from pathlib import Path
 
 import pytest
+import zenoh
 from typer.testing import CliRunner
 
 from bite.assembly import open_agent
@@ -19,13 +20,13 @@ from bite.bus import Router, free_port
 from bite.bus.lint import lint_config
 from bite.chaos.procs import RouterProcess
 from bite.config import agent_config
-from bite.deploy import Site, make_certs, mesh_configs
+from bite.deploy import Site, client_config, make_certs, mesh_configs
 from bite.robots import KinematicWorld
 from bite.spec import load_team
 from bite_cli.main import app
 
 from conftest import FORMATION, ROOT, raw_session
-from test_deploy import Raw, arrives
+from test_deploy import Raw, _flatten, arrives
 
 pytest.importorskip("cryptography")
 TEAM = load_team(FORMATION)
@@ -164,6 +165,27 @@ def test_the_lab_acl_holds_across_three_meshed_sites(pki: Path, tmp_path: Path, 
         assert f"bite/{M}/team/team/y/s/b" not in got_a + got_b
         assert f"bite/{M}/team/team/y/s/intruder" not in got_a + got_b
         assert [k for k in got_intruder if not k.endswith("/intruder")] == []  # its own put is local delivery
+
+
+def test_a_stranger_linking_as_a_router_is_denied_like_a_client(pki: Path, tmp_path: Path, raw: Raw) -> None:
+    """A session in router mode holding a lab certificate no site names (not a trunk) links to a
+    site's router but hears nothing of the team and forges nothing into it."""
+    with secured_mesh(pki, tmp_path) as at:
+        a, b = raw.client(at["hall"], "a"), raw.client(at["lab2"], "b")
+        cfg = client_config("intruder", str(pki / "lab"), [at["hall"]])
+        cfg["mode"] = "router"
+        cfg["listen"] = {"endpoints": []}
+        z = zenoh.Config()
+        for key, value in _flatten(cfg).items():
+            z.insert_json5(key, json.dumps(value))
+        rogue = zenoh.open(z)
+        raw.sessions.append(rogue)
+        got_rogue, got_b = raw.heard(rogue, f"bite/{M}/team/**"), raw.heard(b, f"bite/{M}/team/**")
+        assert len(rogue.info.routers_zid()) >= 1  # it is linked
+        rogue.put(f"bite/{M}/team/team/x/s/b", b"forged")
+        arrives(got_b, f"bite/{M}/team/team/x/s/a", a.put, within=15)  # a's reach b across the mesh...
+        assert f"bite/{M}/team/team/x/s/b" not in got_b  # ...the rogue router's forgery does not
+        assert not [k for k in got_rogue if k.endswith("/a")]  # and it heard none of a's
 
 
 @pytest.fixture
