@@ -19,7 +19,8 @@ of its kind, measured in the same run. ``--big`` adds the completion runs (N = 6
 with the time the 60 agents took to join, and N = 200 in this process). Nothing here asserts.
 
 60 agent processes load a 2-core machine for a minute: run ``--big`` when the machine is yours.
-``--quick`` runs N = 5 and 10 in this process only (seconds; the test suite uses it).
+``--quick`` runs N = 5 and 10 in this process only (seconds; the test suite uses it); ``--only
+KIND:N`` (repeatable) runs just those configurations.
 """
 
 from __future__ import annotations
@@ -144,10 +145,23 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m bench.scale", description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="N = 5 and 10 in this process only (seconds)")
     parser.add_argument("--big", action="store_true", help="also N = 60 as processes and N = 200 in this process")
+    parser.add_argument(
+        "--only",
+        action="append",
+        metavar="KIND:N",
+        help="run just this configuration (processes:40, in-process:100; repeatable; N = 10 of a kind gives ratios)",
+    )
     parser.add_argument("--out", default="bench-out", help="folder for scale.json (default: bench-out)")
     args = parser.parse_args(argv)
     configure_logging("error")
     configs = QUICK if args.quick else RATIOS + (BIG if args.big else ())
+    if args.only:
+        try:
+            configs = tuple((k, int(n)) for k, _, n in (c.partition(":") for c in args.only))
+        except ValueError:
+            parser.error("--only takes KIND:N, e.g. processes:40")
+        if bad := [k for k, _ in configs if k not in ("processes", "in-process")]:
+            parser.error(f"--only: the kind is processes or in-process, not {', '.join(bad)}")
     t0 = time.monotonic()
     try:
         runs = asyncio.run(run(configs))

@@ -3,7 +3,10 @@
 The team's first behavior allocates it into squads (SF2: no messages); each squad then takes three
 SF8 votes among itself, one after the other, and ends by S3 among itself. Nothing team-wide follows
 the first behavior, so what a squad member needs to hear is its own squad's traffic only: 15
-votes and 5 S3 ``done``s (its own among them), whatever the size of the team.
+votes and 5 S3 ``done``s (its own among them), whatever the size of the team. After its squad
+ends, each robot lingers alone (``LINGER`` s, no interaction) before its mission ends, so the
+squads overlap: without it a robot whose squad finished first would stop counting what the
+other squads still send, and the counts would measure who finished first.
 
 ``python -m bench.squads N > squads.yaml`` prints the spec for N robots (N a multiple of 5).
 """
@@ -17,6 +20,18 @@ __all__ = ["SQUAD", "VOTES", "squads_spec", "write_squads"]
 
 SQUAD = 5
 VOTES = 3  # SF8 votes per squad
+LINGER = 1.0  # seconds each robot stays after its squad ended (robot time)
+
+TASKS = """\
+from bite import Taskwork
+
+
+class Linger(Taskwork):
+    \"\"\"Stay still for ``seconds`` of robot time, then end.\"\"\"
+
+    async def run(self) -> None:
+        await self.ctx.clock.sleep(float(self.ctx.params["seconds"]))
+"""
 
 
 def squads_spec(n: int) -> str:
@@ -31,8 +46,9 @@ def squads_spec(n: int) -> str:
         *(f"  - {{id: r{i:03d}, start: [{(i // 10) * 600}, {(i % 10) * 600}, 0]}}" for i in range(n)),
         "start: squads",
         "behaviors:",
-        f"  squads: {{team: true, children: [{', '.join(f'squad_{j}' for j in range(k))}]"
+        f"  squads: {{team: true, children: [{', '.join(f'squad_{j}' for j in range(k))}], next: [linger]"
         + (", allocate: SF2}" if k > 1 else "}"),  # one squad: no allocation point
+        f'  linger: {{taskwork: "squads_tasks:Linger", params: {{seconds: {LINGER}}}}}',
     ]
     ends = 'until: "true"'  # an atomic step that ends at once: its point comes straight after
     for j in range(k):
@@ -49,7 +65,8 @@ def squads_spec(n: int) -> str:
 
 
 def write_squads(folder: Path, n: int) -> Path:
-    """Write the spec for ``n`` robots into ``folder``; its path."""
+    """Write the spec for ``n`` robots (and its taskwork, ``squads_tasks.py``) into ``folder``; its path."""
+    (folder / "squads_tasks.py").write_text(TASKS)
     path = folder / f"squads-{n}.yaml"
     path.write_text(squads_spec(n))
     return path

@@ -85,6 +85,7 @@ def test_the_squads_spec_has_a_squad_of_five_per_five_robots(tmp_path: Path) -> 
     b = team.graph.behaviors
     assert len(team.robots) == 15 and b["squads"].children == ("squad_0", "squad_1", "squad_2")
     assert b["squads"].points["allocate"].protocol == "SF2"
+    assert b["squads"].next == ("linger",) and not b["linger"].team  # nothing team-wide after the squads
     for j in range(3):
         assert b[f"squad_{j}"].members == 5 and b[f"squad_{j}"].points["terminate"].protocol == "S3"
         votes = [n for n, x in b.items() if n.endswith(f"_{j}") and "decide" in x.points]
