@@ -15,13 +15,10 @@ import pytest
 import zenoh
 from typer.testing import CliRunner
 
-from bite.assembly import open_agent
 from bite.bus import Router, free_port
 from bite.bus.lint import lint_config
 from bite.chaos.procs import RouterProcess
-from bite.config import agent_config
 from bite.deploy import Site, client_config, make_certs, mesh_configs
-from bite.robots import KinematicWorld
 from bite.spec import load_team
 from bite_cli.main import app
 
@@ -206,21 +203,27 @@ async def mesh_processes(pki: Path, tmp_path: Path) -> AsyncIterator[Path]:
 
 @pytest.mark.slow
 async def test_one_team_spread_over_three_router_processes_completes(mesh_processes: Path) -> None:
-    """The formation mission completes with a, b and c at three sites whose routers (separate
-    processes, mutual TLS, the lab ACL) are meshed: every decision crosses the mesh."""
-    world = KinematicWorld(speed=20.0)
+    """The formation mission completes with a, b and c (three `bite-agent` processes) at three sites
+    whose routers (three `bite router --config` processes, mutual TLS, the lab ACL) are meshed:
+    every decision crosses the mesh, and all commit the same results."""
     where = {"a": "hall", "b": "lab2", "c": "yard"}
-    async with contextlib.AsyncExitStack() as stack:
-        agents = []
+    procs = {}
+    try:
         for r in TEAM.robots:
-            path = mesh_processes / where[r] / f"agent-{r}.json5"
-            cfg = agent_config(spec=TEAM.file, robot=r, bus={"zenoh_config": str(path)}, speed=20.0)
-            agents.append(await stack.enter_async_context(open_agent(cfg, TEAM, world=world)))
-        async with asyncio.timeout(90), asyncio.TaskGroup() as tg:
-            ticker = tg.create_task(world.run())
-            reports = await asyncio.gather(*(a.run() for a in agents))
-            ticker.cancel()
-    assert [r.status for r in reports] == ["done"] * 3, [r.error for r in reports]
-    commits = [r.stats.commits for r in reports]
+            config = mesh_processes / where[r] / f"agent-{r}.json5"
+            cmd = [sys.executable, "-P", "-m", "bite_cli.agent", "--spec", str(FORMATION), "--robot", r]
+            cmd += ["--zenoh-config", str(config), "--speed", "20", "--report", str(mesh_processes / f"{r}.json")]
+            procs[r] = await asyncio.create_subprocess_exec(*cmd, "--log-level", "warning")
+        async with asyncio.timeout(90):
+            codes = {r: await p.wait() for r, p in procs.items()}
+    finally:
+        for p in procs.values():
+            if p.returncode is None:
+                p.kill()
+                await p.wait()
+    assert codes == {"a": 0, "b": 0, "c": 0}
+    reports = [json.loads((mesh_processes / f"{r}.json").read_text()) for r in TEAM.robots]
+    assert [r["status"] for r in reports] == ["done"] * 3
+    commits = [r["stats"]["commits"] for r in reports]
     assert commits[0] and commits[0] == commits[1] == commits[2]  # one team: the same results everywhere
-    assert all(r.stats.received > 0 for r in reports)
+    assert all(r["stats"]["received"] > 0 for r in reports)
