@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import datetime
 import ipaddress
+import json
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,6 +40,7 @@ __all__ = [
     "mesh_configs",
     "mesh_problems",
     "router_config",
+    "write_lab_configs",
 ]
 
 ZENOH_VERSION = "1.10.2"  # the eclipse/zenoh image matching the Python package
@@ -421,3 +423,27 @@ def compose(team: Team, spec_in_image: str, *, stride: int = 100, speed: float =
             "depends_on": {"zenohd": {"condition": "service_started"}, "aibo-sim": {"condition": "service_healthy"}},
         }
     return {"services": services}
+
+
+def write_lab_configs(
+    team: Team,
+    folder: Path,
+    certs: str,
+    listen: str,
+    connect: str,
+    *,
+    mesh: Sequence[str] = (),
+    name: str = "router",
+    trunk: Sequence[str] = (),
+) -> Path:
+    """Write the secured router config (``router.json5``, or ``NAME.json5``), one client config
+    per robot (``agent-<robot>.json5``) and the operator's (``operator.json5``: the router lets it
+    subscribe, never publish) into ``folder``; returns the router's file. ``OSError`` if it cannot."""
+    folder.mkdir(parents=True, exist_ok=True)
+    router_file = folder / ("router.json5" if name == "router" else f"{name}.json5")
+    config = router_config(team, certs, [listen], list(mesh), name=name, trunk=list(trunk))
+    router_file.write_text(json.dumps(config, indent=2) + "\n")
+    for who in (*team.robots, "operator"):
+        file = folder / (f"agent-{who}.json5" if who != "operator" else "operator.json5")
+        file.write_text(json.dumps(client_config(who, certs, [connect]), indent=2) + "\n")
+    return router_file

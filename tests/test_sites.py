@@ -83,7 +83,8 @@ def test_lab_mode_refuses_an_explicit_site_cut(tmp_path: Path) -> None:
 @pytest.mark.slow
 def test_a_cut_site_leaves_the_others_view_and_only_it(tmp_path: Path) -> None:
     """`bite chaos --faults site-cut`: three site routers; while site 2 is cut off its robot leaves the
-    operator's view (site 0) within the lease, the others never do; the run is checked and reported."""
+    operator's view (site 0); the others leave only once, when they exit; the run is checked and
+    reported."""
     out = tmp_path / "chaos"
     cmd = [sys.executable, "-m", "bite_cli.main", "chaos", str(FORMATION), "--faults", "site-cut", "--seed", "0"]
     proc = subprocess.run(
@@ -97,7 +98,8 @@ def test_a_cut_site_leaves_the_others_view_and_only_it(tmp_path: Path) -> None:
     notes = {n["event"]: n for n in h["notes"]}
     cut, healed = notes["site_cut"]["t"], notes["site_healed"]["t"]
     assert notes["site_cut"]["detail"]["site"] == "site2"  # seed 0 cuts c's site (see the plan test)
-    during = [(e["robot"], e["kind"]) for e in h["liveness"] if cut <= e["t"] <= healed]
-    assert ("c", "left") in during
-    assert not [r for r, kind in during if kind == "left" and r != "c"]
+    seen = {r: [(e["kind"], e["t"]) for e in h["liveness"] if e["robot"] == r] for r in "abc"}
+    assert [k for k, _ in seen["a"]] == [k for k, _ in seen["b"]] == ["joined", "left"]  # left once: at its exit
+    c_left = [t for k, t in seen["c"] if k == "left"]
+    assert c_left and cut <= c_left[0] <= healed  # c went out of the others' view while its site was cut
     assert h["decisions"]
