@@ -27,6 +27,7 @@ from bite.team import TeamReport, run_team, team_config
 
 from . import mesh as mesh_cli
 from . import player as player_cli
+from . import ros2 as ros2_cli
 from .agent import flag_error
 from .common import (
     EXIT_BAD_INPUT,
@@ -924,6 +925,7 @@ def deploy_compose(
 
 mesh_cli.register(deploy)
 player_cli.register(app)
+ros2_cli.register(app)
 unwrap_help(app)
 
 

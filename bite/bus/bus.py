@@ -44,7 +44,7 @@ from .hub import join as join_hub
 from .keyexpr import Keys, TeamKey, chunk
 from .liveliness import ALIVE_PENDING, Liveliness
 from .membership import Membership
-from .messages import Codec, DecisionRecord, Inform, Message, RobotState
+from .messages import AlarmMessage, Codec, DecisionRecord, Inform, Message, RobotState
 from .pending import Pending
 from .resend import RESENT, InformOrder, SentLog, seq_bytes, seq_of
 from .rounds import Rounds
@@ -143,6 +143,7 @@ class Bus:
         self.counters = BusCounters()
         self.membership = Membership()
         self.on_inform: Callable[[str, Inform], None] | None = None
+        self.on_alarm: Callable[[AlarmMessage], None] | None = None  # an interrupt's alarm or ack (bite.bus.alarms)
         self.on_state: Callable[[RobotState], None] | None = None
         self.on_duplicate: Callable[[str], None] | None = None  # another agent claimed this robot earlier
         self.duplicate_of: str | None = None
@@ -316,17 +317,21 @@ class Bus:
         fixed: bool = False,
         unheard: bool = False,
         tag: str = "",
+        express: bool = False,
     ) -> None:
         """Encode and put ``message`` under ``key`` (from the loop thread; never blocks long);
         ``remote``: not to this session's own subscribers (the caller delivers its own copy);
         ``keep``: remember it, to send again to a teammate that was out of reach; ``fixed``: a
         key this robot uses again and again, ``unheard``: one whose puts no one may hear (both:
-        see :meth:`_put`); ``tag``: the message's, when the caller has it at hand."""
+        see :meth:`_put`); ``tag``: the message's, when the caller has it at hand; ``express``:
+        sent at once, not batched with what follows (an interrupt's alarm)."""
         if self._session is None:
             raise ClosedError("the bus is closed")
         data = self.codec.encode(message)
         high = priority == "high"
-        self._put(key, data, high=high, remote=remote, attachment=attachment, fixed=fixed, unheard=unheard)
+        self._put(
+            key, data, high=high, remote=remote, attachment=attachment, fixed=fixed, unheard=unheard, express=express
+        )
         if keep:
             self.sent_log.add(key, data, high=high, attachment=attachment)
         if monitoring:
@@ -348,6 +353,7 @@ class Bus:
         attachment: bytes | None = None,
         fixed: bool = False,
         unheard: bool = False,
+        express: bool = False,
     ) -> None:
         """Put ``data`` under ``key``; ``fixed``: a key this robot puts under again and again (its
         state, its decisions, its informs), sent through a publisher declared once, which is
@@ -388,6 +394,7 @@ class Bus:
                     congestion_control=congestion,
                     allowed_destination=where,
                     attachment=attachment,
+                    express=express or None,
                 )
         except zenoh.ZError as exc:
             raise ClosedError(f"put on {key} failed: {exc}") from None
@@ -569,6 +576,10 @@ class Bus:
                     self.on_inform(parsed.subteam, msg)
                 elif facts:
                     self.on_inform(parsed.subteam, msgspec.structs.replace(msg, facts=facts))
+            return
+        if isinstance(msg, AlarmMessage):  # an alarm or an ack: to the kernel at once, never to a channel
+            if self.on_alarm is not None and msg.sender != self.robot:
+                self.on_alarm(msg)
             return
         tag, step = message_tag(type(msg))
         by_tag = self.counters.received_by_tag

@@ -12,11 +12,12 @@ from .errors import (
     InteractionError,
     InteractionFailed,
     InteractionTimeout,
+    InterruptAbort,
     ProtocolError,
     TaskworkError,
     origin,
 )
-from .graph import POINT_KINDS, Behavior, BehaviorGraph, Point, PointKind
+from .graph import POINT_KINDS, RESUMES, Behavior, BehaviorGraph, Interrupt, Point, PointKind, Resume
 from .hierarchy import WHOLE_TEAM, TeamHierarchy
 from .interaction import (
     AllocateResult,
@@ -32,6 +33,7 @@ from .interaction import (
     TerminateResult,
 )
 from .links import DECISION, Atomic, ConditionLink, Inbox, Observer, Resolver, Services, Truths
+from .preempt import Alarm, AlarmLink
 from .rules import allocate_by_ids, first_enabled
 from .run import GraphRun, InteractionRun
 from .stack import BehaviorStack, Frame
@@ -39,7 +41,10 @@ from .stack import BehaviorStack, Frame
 __all__ = [
     "DECISION",
     "POINT_KINDS",
+    "RESUMES",
     "WHOLE_TEAM",
+    "Alarm",
+    "AlarmLink",
     "AllocateResult",
     "Atomic",
     "Behavior",
@@ -62,6 +67,8 @@ __all__ = [
     "InteractionFailed",
     "InteractionRun",
     "InteractionTimeout",
+    "Interrupt",
+    "InterruptAbort",
     "MembersChanged",
     "NoState",
     "Observer",
@@ -70,6 +77,7 @@ __all__ = [
     "ProtocolError",
     "Resolver",
     "Result",
+    "Resume",
     "Services",
     "Step",
     "TaskworkError",

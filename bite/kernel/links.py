@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import asyncio
 import contextvars
+import functools
 from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -45,6 +46,7 @@ class Truths:
 
     version: int
     holds: frozenset[tuple[str, str]]
+    interrupts: frozenset[tuple[str, int]] = frozenset()  # (behavior, rule) whose interrupt holds
 
 
 @dataclass(frozen=True, slots=True)
@@ -93,6 +95,7 @@ class Inbox:
         self._reader: asyncio.Future[None] | None = None  # the loop waiting in get
         self._writers: deque[asyncio.Future[None]] = deque()  # behaviors waiting for room
         self._wake_queued = False
+        self.on_interrupt: Callable[[Truths], None] | None = None  # told at once, not queued (the kernel)
 
     def empty(self) -> bool:
         """Whether no event waits to be read."""
@@ -104,7 +107,11 @@ class Inbox:
             reader.set_result(None)
 
     async def post(self, truths: Truths) -> None:
-        """Deliver fresh condition truths; never waits (the newer replaces any not yet read)."""
+        """Deliver fresh condition truths; never waits (the newer replaces any not yet read).
+        Truths in which an interrupt holds are also told to ``on_interrupt`` at once: the kernel
+        may be busy in an interaction, not reading its inbox."""
+        if truths.interrupts and self.on_interrupt is not None:
+            self.on_interrupt(truths)
         if truths.version >= self.posted.version:
             self.posted = truths
         if not self._wake_queued:
@@ -204,3 +211,24 @@ class Services:
     attributes: Mapping[str, Mapping[str, Value]] = field(default_factory=dict)
     alive: Callable[[], frozenset[str]] | None = None
     facts: Mapping[str, Value] = field(default_factory=dict)
+
+    @functools.cached_property
+    def listens(self) -> Listens:
+        """Which of the observer's hooks anyone listens to (worked out once, not per run)."""
+        obs = type(self.observer)
+        stack = obs.stack is not Observer.stack
+        ends = obs.interaction_started is not Observer.interaction_started or (
+            obs.interaction_ended is not Observer.interaction_ended
+        )
+        nested = self.observer.nested
+        return Listens(stack, nested and stack, ends, nested and ends)
+
+
+@dataclass(frozen=True, slots=True)
+class Listens:
+    """Which observer hooks a run calls: at the task's depth, and in the runs nested in it."""
+
+    stack: bool
+    nested_stack: bool
+    interactions: bool
+    nested_interactions: bool
