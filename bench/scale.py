@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import re
 import statistics
 import sys
 import tempfile
@@ -80,6 +81,13 @@ async def run_one(folder: Path, n: int, processes: bool) -> dict[str, Any]:
         # from the router listening to the last agent's mission starting (it saw the whole team)
         "join_s": round(max(running.values()), 2) if len(running) == n else None,
     }
+    why: dict[str, int] = {}  # the robots that did not finish, by the start of their error
+    for r in report.reports:
+        if r.status != "done":
+            key = re.sub(r"'[^']*'", "'...'", (r.error or r.status).split(":")[0])[:100]  # ids apart
+            why[key] = why.get(key, 0) + 1
+    if why:
+        out["not_done"] = why
     if not robots:
         return out
     per_decision = [r.stats.cpu_s / r.stats.decisions * 1e3 for r in robots if r.stats.decisions]
@@ -179,6 +187,9 @@ def main(argv: list[str] | None = None) -> int:
     (out / "scale.json").write_text(json.dumps(results, indent=2))
     print()
     print(report(runs))
+    for r in runs:
+        for why, count in r.get("not_done", {}).items():
+            print(f"N = {r['n']} {r['kind']}: {count} robot(s) did not finish: {why}")
     print(f"\n{results['seconds']} s; JSON in {out / 'scale.json'}")
     return 0
 
