@@ -1,9 +1,12 @@
-"""Benchmark: what each agent receives on a team of squads, as the team grows.
+"""The squads spec of the scale benchmark, and an in-process run of it: a team of N robots in squads of 5.
 
-The spec (:func:`spec`): N robots split by SF2 into squads of 5; each squad takes three SF8 votes
-among itself, then ends by S3 among itself; nothing team-wide follows the split. A squad
-member needs about the same traffic whatever N is: its squad's votes and its squad's S3. What
-it receives beyond that grows with the team, not with its squad.
+The team's first behavior allocates it into squads (SF2: no messages); each squad then takes three
+SF8 votes among itself, one after the other, and ends by S3 among itself. Nothing team-wide follows
+the first behavior, so what a squad member needs to hear is its own squad's traffic only: 15
+votes and 5 S3 ``done``s (its own among them), whatever the size of the team. After its squad
+ends, each robot lingers alone (``LINGER`` s, no interaction) before its mission ends, so the
+squads overlap: without it a robot whose squad finished first would stop counting what the
+other squads still send, and the counts would measure who finished first.
 
 ``python -m bench.squads --n 10 40`` runs the team in one process (one zenoh session shared by
 the agents through the hub, as ``bite run`` does; the counts are the agents' own bus counters,
@@ -11,7 +14,8 @@ so a message handed over in Python counts as one zenoh would have delivered) and
 robot: team messages received and decoded (``received`` minus states), robot states received
 (all of them, and "working": those heard once its mission started, final states left out, since
 a robot hears every state while it joins and every final state goes to the whole team), and the
-decide time, with their ratio to the smallest N measured in the same run.
+decide time, with their ratio to the smallest N measured in the same run. ``--spec N`` prints
+the spec for N robots instead. ``python -m bench.scale`` runs it as processes too.
 """
 
 from __future__ import annotations
@@ -35,55 +39,69 @@ from bite.team import team_config
 
 from .common import table
 
-__all__ = ["TASKS", "main", "run", "spec"]
+__all__ = ["SQUAD", "TASKS", "VOTES", "main", "run", "spec", "squads_spec", "write_squads"]
 
 SQUAD = 5
-VOTES = 3
-DONE = '"squads_tasks:Done"'
+VOTES = 3  # SF8 votes per squad
+LINGER = 1.0  # seconds each robot stays after its squad ended (robot time)
+
 TASKS = """\
 from bite import Taskwork
 
 
-class Done(Taskwork):
-    async def run(self):
-        return
-"""  # squads_tasks.py, beside the spec: a behavior that ends as soon as it starts
+class Linger(Taskwork):
+    \"\"\"Stay still for ``seconds`` of robot time, then end.\"\"\"
+
+    async def run(self) -> None:
+        await self.ctx.clock.sleep(float(self.ctx.params["seconds"]))
+"""
 
 
-def spec(n: int, squad: int = SQUAD) -> str:
-    """The squads spec for ``n`` robots (``n`` a multiple of ``squad``; :data:`TASKS` beside it as
-    ``squads_tasks.py``)."""
-    if n % squad:
-        raise ValueError(f"n={n} is not a multiple of the squad size {squad}")
-    k = n // squad
-    robots = ", ".join(f"{{id: r{i:03d}}}" for i in range(n))
+def squads_spec(n: int) -> str:
+    """The spec's YAML for ``n`` robots (ids r000, r001, ...; SF2 puts robots i, i + K, ... in squad i)."""
+    if n < SQUAD or n % SQUAD:
+        raise ValueError(f"a squads team has a multiple of {SQUAD} robots, not {n}")
+    k = n // SQUAD
     lines = [
-        f"mission: squads{n}",
-        f"robots: [{robots}]",
-        "start: split",
+        f"# {n} robots in {k} squads of {SQUAD}: each squad takes {VOTES} SF8 votes among itself, then S3",
+        "mission: squads",
+        "robots:",
+        *(f"  - {{id: r{i:03d}, start: [{(i // 10) * 600}, {(i % 10) * 600}, 0]}}" for i in range(n)),
+        "start: squads",
         "behaviors:",
-        f"  split: {{team: true, children: [{', '.join(f's{j}' for j in range(k))}], allocate: SF2}}",
+        f"  squads: {{team: true, children: [{', '.join(f'squad_{j}' for j in range(k))}], next: [linger]"
+        + (", allocate: SF2}" if k > 1 else "}"),  # one squad: no allocation point
+        f'  linger: {{taskwork: "squads_tasks:Linger", params: {{seconds: {LINGER}}}}}',
     ]
+    ends = 'until: "true"'  # an atomic step that ends at once: its point comes straight after
     for j in range(k):
-        q = f"s{j}"
-        lines.append(f"  {q}: {{team: true, members: {squad}, children: [{q}v0], terminate: S3}}")
-        for v in range(VOTES):
-            here = [f"{q}v0"] if v == 0 else [f"{q}v{v}a", f"{q}v{v}b"]
-            after = [f"{q}v{v + 1}a", f"{q}v{v + 1}b"] if v + 1 < VOTES else [f"{q}ea", f"{q}eb"]
-            for b in here:
-                lines.append(f"  {b}: {{team: true, taskwork: {DONE}, next: [{', '.join(after)}], decide: SF8}}")
-        lines.append(f"  {q}ea: {{team: true, taskwork: {DONE}}}")
-        lines.append(f"  {q}eb: {{team: true, taskwork: {DONE}}}")
-    return "\n".join(lines) + "\n"
+        lines.append(f"  squad_{j}: {{team: true, members: {SQUAD}, children: [v0_{j}], terminate: S3}}")
+        lines.append(f"  v0_{j}: {{team: true, {ends}, next: [a1_{j}, b1_{j}], decide: SF8}}")
+        for step in range(1, VOTES):
+            for x in "ab":
+                nxt = f"[a{step + 1}_{j}, b{step + 1}_{j}]"
+                lines.append(f"  {x}{step}_{j}: {{team: true, {ends}, next: {nxt}, decide: SF8}}")
+        for x in "ab":
+            lines.append(f"  {x}{VOTES}_{j}: {{team: true, {ends}}}")
+    lines += ["settings:", "  join_timeout: 120", "  mission_timeout: 300", ""]
+    return "\n".join(lines)
+
+
+def write_squads(folder: Path, n: int) -> Path:
+    """Write the spec for ``n`` robots (and its taskwork, ``squads_tasks.py``) into ``folder``; its path."""
+    (folder / "squads_tasks.py").write_text(TASKS)
+    path = folder / f"squads-{n}.yaml"
+    path.write_text(squads_spec(n))
+    return path
+
+
+spec = squads_spec  # the spec for n robots (its taskwork, TASKS, beside it as squads_tasks.py)
 
 
 async def _run(n: int, within: float) -> list[dict[str, Any]]:
     """One in-process team of ``n``; per robot its status and counters."""
     with tempfile.TemporaryDirectory(prefix="bite-squads-") as tmp:
-        path = Path(tmp) / "squads.yaml"
-        path.write_text(spec(n))
-        (Path(tmp) / "squads_tasks.py").write_text(TASKS)
-        team = load_team(path)
+        team = load_team(write_squads(Path(tmp), n))
         async with Router() as router:
             template = team_config(team, driver={"kind": "kinematic"}, speed=10)
             bus = msgspec.structs.replace(template.bus, connect=router.endpoints, share_session=True)
@@ -135,7 +153,11 @@ async def run(n: int, within: float = 120.0) -> dict[str, Any]:
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(prog="python -m bench.squads", description=__doc__.split("\n\n")[0])
     p.add_argument("--n", type=int, nargs="+", default=[10, 40])
+    p.add_argument("--spec", type=int, metavar="N", help="print the spec for N robots and exit")
     args = p.parse_args(argv)
+    if args.spec:
+        print(squads_spec(args.spec), end="")
+        return
     configure_logging("error")
     results = [asyncio.run(run(n)) for n in args.n]
     base = results[0]

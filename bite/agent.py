@@ -115,7 +115,7 @@ class Agent:
             self.telemetry.publish("joining")
             await self._join(settings.join_timeout)
             t0 = loop.time()
-            self.telemetry.running = True
+            self.telemetry.begin()
             _log.info("mission_started", configuration=self.team.configuration)
             try:
                 async with asyncio.timeout(settings.mission_timeout):
@@ -145,6 +145,7 @@ class Agent:
         finally:
             if t0 is not None:
                 self.telemetry.task_s = loop.time() - t0
+                self.telemetry.end()
             self._judge_splits(report)
             await self._shutdown(report)  # lingers for the final state, which the witness then has
         return report

@@ -25,6 +25,7 @@ from bite.robots.aibo import FLAVORS, MODELS, PORTS, FleetConfig, SimFleet
 from bite.spec import Team, json_schema
 from bite.team import TeamReport, run_team, team_config
 
+from . import mesh as mesh_cli
 from . import player as player_cli
 from . import ros2 as ros2_cli
 from .agent import flag_error
@@ -488,18 +489,26 @@ def router(
         list[str] | None, typer.Option("--listen", help="Endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable).")
     ] = None,
     config_file: Annotated[str | None, typer.Option("--config", help="A zenoh router config file (json5).")] = None,
+    connect: Annotated[
+        list[str] | None,
+        typer.Option("--connect", help="Another router to link to, e.g. tcp/10.0.2.1:7447 (repeatable; a mesh)."),
+    ] = None,
 ) -> None:
     """Run a Zenoh router that agents join (bite-agent --connect ENDPOINT). Ctrl-C stops it.
 
-    It listens on tcp/127.0.0.1:7447 unless --listen or --config says otherwise. Exit 0 when a
-    service manager stops it (SIGTERM), 130 on Ctrl-C, 2 for a bad endpoint or config.
+    It listens on tcp/127.0.0.1:7447 unless --listen or --config says otherwise, and links to the
+    routers --connect names (one router per site makes a mesh; a link whose far end is down is
+    retried). Exit 0 when a service manager stops it (SIGTERM), 130 on Ctrl-C, 2 for a bad
+    endpoint or config.
     """
     endpoints = tuple(listen or ()) or (() if config_file else ("tcp/127.0.0.1:7447",))
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     try:
-        with Router(endpoints, config_file) as r:
-            print(f"router listening on {', '.join(r.endpoints) or '(from config)'}; Ctrl-C stops it", flush=True)
+        with Router(endpoints, config_file, tuple(connect or ())) as r:
+            links = f", linked to {', '.join(connect)}" if connect else ""
+            where = ", ".join(r.endpoints) or "(from config)"
+            print(f"router listening on {where}{links}; Ctrl-C stops it", flush=True)
             while not stop.wait(0.5):
                 pass
     except KeyboardInterrupt:
@@ -708,7 +717,7 @@ def chaos(
         Opt(
             "--faults",
             help="Comma separated, from: kill, pause, partition, delay, loss, router-restart, "
-            "forge, flood, duplicate, none (default: all; with --quick: kill, pause, forge).",
+            "forge, flood, duplicate, site-cut, none (default: all; with --quick: kill, pause, forge).",
         ),
     ] = None,
     runs: Annotated[int, Opt("--runs", min=1, max=100, help="Runs per fault (seeds --seed, --seed + 1, ...).")] = 5,
@@ -752,6 +761,10 @@ def chaos(
     team = team_or_exit(spec, config)
     names = [f for f in faults.split(",") if f] if faults else list(QUICK if quick else FAULTS)
     problems = [f"unknown fault {f!r} (known: {', '.join(FAULTS)})" for f in names if f not in (*FAULTS, "none")]
+    if lab and "site-cut" in names:  # its mesh of site routers is plain TCP
+        if faults:
+            problems.append("site-cut runs on a mesh of plain routers: not with --lab")
+        names.remove("site-cut")
     if driver not in ("aibo", "kinematic"):  # the chaos runner simulates these two
         problems.append(f"--driver must be aibo or kinematic, not {driver!r}")
     try:
@@ -910,6 +923,7 @@ def deploy_compose(
     print(yaml.safe_dump(compose(team, spec_in_image, speed=speed), sort_keys=False), end="")
 
 
+mesh_cli.register(deploy)
 player_cli.register(app)
 ros2_cli.register(app)
 unwrap_help(app)

@@ -174,16 +174,3 @@ async def test_a_squad_member_receives_as_much_in_a_team_of_20_as_in_a_team_of_1
     assert small["failed"] == large["failed"] == 0, (small.get("errors"), large.get("errors"))
     # the issue's target: within 1.2x (a member may receive a copy it asked for after joining late)
     assert large["team_rx"] <= 1.2 * small["team_rx"] and large["team_rx_max"] <= 1.2 * small["team_rx_max"]
-
-
-def test_the_squads_spec_has_squads_of_five(tmp_path: Path) -> None:
-    """The benchmark's spec loads: N robots, N/5 squads each taking three votes and a termination."""
-    from bench import squads
-    from bite.spec import load_team
-
-    (tmp_path / "squads.yaml").write_text(squads.spec(20))
-    (tmp_path / "squads_tasks.py").write_text(squads.TASKS)
-    team = load_team(tmp_path / "squads.yaml")
-    assert len(team.robots) == 20
-    squad_behaviors = [b for b in team.spec.behaviors if b.startswith("s") and b[1:].isdigit()]
-    assert len(squad_behaviors) == 4

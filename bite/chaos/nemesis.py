@@ -25,6 +25,8 @@ flood          the forging client sends 5,000 messages for instances that do not
 duplicate      a second agent with a real robot's id, started with the team (even seed) or later
 kill-detector  SIGKILL the robot that raised the first interrupt, the moment its alarm is seen on
                the router (bite.chaos.interrupts; not applied on a spec without interrupts)
+site-cut       a mesh of 3 site routers; the links between one site and the others are cut for
+               0.5-3 x lease, its robots still linked to their own router (:mod:`.sites`)
 none           nothing (the undisturbed run that measures the mission's span)
 ============== =================================================================================
 """
@@ -52,6 +54,7 @@ FAULTS = (
     "flood",
     "duplicate",
     "kill-detector",
+    "site-cut",
 )
 QUICK = ("kill", "pause", "forge")
 NONE = "none"  # an undisturbed run (the baseline that measures the mission's span)
@@ -87,6 +90,10 @@ def plan(fault: str, seed: int, robots: Sequence[str], lease_s: float, span_s: f
     rng = random.Random(f"{fault}:{seed}")
     at = round(rng.uniform(0.15, 0.6) * span_s if span_s else rng.uniform(0.5, 3.0), 2)
     one = (rng.choice(list(robots)),)
+    if fault == "site-cut":
+        from .sites import cut_plan  # it builds on this module's FaultPlan
+
+        return cut_plan(seed, robots, lease_s, at)
     if fault == "kill":
         return FaultPlan(fault, seed, at, 0.0, one)
     if fault == "kill-detector":  # at once: it waits for the first alarm (bite.chaos.interrupts)
@@ -119,6 +126,7 @@ class Cluster(Protocol):
     def pause(self, robot: str) -> None: ...
     def resume(self, robot: str) -> None: ...
     def blackhole(self, robot: str, on: bool) -> None: ...
+    def cut_site(self, site: str, on: bool) -> None: ...
     def shape(self, robot: str, profile: LinkProfile | None) -> None: ...
     async def stop_router(self) -> None: ...
     async def start_router(self) -> None: ...
@@ -177,6 +185,12 @@ async def _apply(p: FaultPlan, cluster: Cluster) -> None:
         finally:
             for r in p.targets:
                 cluster.blackhole(r, False)
+    elif f == "site-cut":
+        cluster.cut_site(p.detail["site"], True)
+        try:
+            await asyncio.sleep(p.duration)
+        finally:
+            cluster.cut_site(p.detail["site"], False)
     elif f in ("delay", "loss"):
         profile = DELAY if f == "delay" else PROFILES["lossy"]
         for r in p.targets:
