@@ -65,7 +65,7 @@ class Agent:
         telemetry: Telemetry,
         watch: TeamWatch,
         services: Sequence[Service] = (),
-        witness: Service | None = None,
+        recording: Service | None = None,
     ) -> None:
         self.config = config
         self.robot = config.robot
@@ -77,30 +77,30 @@ class Agent:
         self.telemetry = telemetry
         self.watch = watch
         self.services = tuple(services)
-        self.witness = witness  # runs from before the join until the final state is out (a recording)
+        self.recording = recording  # records from before the join until the final state is out
         self._closed = False
 
     async def run(self) -> AgentReport:
         """Join the team, run the mission, shut down in order; never raises but for cancellation.
 
-        The witness (if any) runs beside it from before the join until the shutdown has sent the
+        The recording (if any) runs beside it from before the join until the shutdown has sent the
         final state, and is cancelled then; its failure is logged and changes nothing else.
         """
-        if self.witness is None:
+        if self.recording is None:
             return await self._run()
         async with asyncio.TaskGroup() as tg:
-            witness = tg.create_task(self._witnessed(self.witness), name="witness")
+            recording = tg.create_task(self._recorded(self.recording), name="recording")
             try:
                 return await self._run()
             finally:
-                witness.cancel()
+                recording.cancel()
 
     @staticmethod
-    async def _witnessed(witness: Service) -> None:
+    async def _recorded(recording: Service) -> None:
         try:
-            await witness()
+            await recording()
         except Exception as exc:
-            _log.error("witness_failed", error=repr(exc))
+            _log.error("recording_failed", error=repr(exc))
 
     async def _run(self) -> AgentReport:
         structlog.contextvars.bind_contextvars(robot=self.robot, mission=self.team.spec.mission)
@@ -147,7 +147,7 @@ class Agent:
                 self.telemetry.task_s = loop.time() - t0
                 self.telemetry.end()
             self._judge_splits(report)
-            await self._shutdown(report)  # lingers for the final state, which the witness then has
+            await self._shutdown(report)  # lingers for the final state, which the recording then has
         return report
 
     def _judge_splits(self, report: AgentReport) -> bool:

@@ -132,7 +132,7 @@ async def open_agent(
     if driver is None:
         driver_choice(cfg, team)  # a config naming another driver than the spec is refused now
     async with AsyncExitStack() as stack:
-        witness: Service | None = None
+        recording: Service | None = None
         if cfg.record and recorder is None:
             recorder = stack.enter_context(_recorder(cfg, team))
             rec = recorder
@@ -140,8 +140,8 @@ async def open_agent(
             async def record() -> None:
                 await rec.record_tap(cfg.bus.bus_config())
 
-            witness = record  # from before the join until after this robot's final state
-        yield await stack.enter_async_context(_assemble(cfg, team, world, recorder, witness, driver))
+            recording = record  # from before the join until after this robot's final state
+        yield await stack.enter_async_context(_assemble(cfg, team, world, recorder, recording, driver))
 
 
 def _recorder(cfg: AgentConfig, team: Team) -> Recorder:
@@ -161,7 +161,7 @@ async def _assemble(
     team: Team,
     world: KinematicWorld | None,
     recorder: FactSink | None,
-    witness: Service | None,
+    recording: Service | None,
     ready: Driver | None,
 ) -> AsyncIterator[Agent]:
     robot = cfg.robot
@@ -302,7 +302,7 @@ async def _assemble(
         telemetry=telemetry,
         watch=watch,
         services=services,
-        witness=witness,
+        recording=recording,
     )
     try:
         yield agent

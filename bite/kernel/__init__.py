@@ -32,7 +32,7 @@ from .interaction import (
     Step,
     TerminateResult,
 )
-from .links import DECISION, Atomic, ConditionLink, Inbox, Observer, Resolver, Services, Truths
+from .links import DECISION, Atomic, Collaborators, ConditionLink, Inbox, Observer, Resolver, Truths
 from .preempt import Alarm, AlarmLink
 from .rules import allocate_by_ids, first_enabled
 from .run import GraphRun, InteractionRun
@@ -53,6 +53,7 @@ __all__ = [
     "BiteError",
     "Channel",
     "ChannelFactory",
+    "Collaborators",
     "Condition",
     "ConditionLink",
     "ConditionSyntaxError",
@@ -78,7 +79,6 @@ __all__ = [
     "Resolver",
     "Result",
     "Resume",
-    "Services",
     "Step",
     "TaskworkError",
     "TeamHierarchy",

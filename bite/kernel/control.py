@@ -51,7 +51,7 @@ from .graph import Behavior, BehaviorGraph
 from .hierarchy import WHOLE_TEAM, TeamHierarchy
 from .inline import drive, within
 from .interaction import ChannelFactory
-from .links import Atomic, ConditionLink, Finished, Inbox, Lost, Observer, Ready, Resolver, Services, Truths, Wake
+from .links import Atomic, Collaborators, ConditionLink, Finished, Inbox, Lost, Observer, Ready, Resolver, Truths, Wake
 from .preempt import Alarm, AlarmLink
 from .run import GraphRun, Preempted, Reexpand
 from .stack import Frame
@@ -95,7 +95,7 @@ class Control(GraphRun):
         facts: Mapping[str, Value] | None = None,
         alarms: AlarmLink | None = None,
     ) -> None:
-        services = Services(
+        services = Collaborators(
             resolve=resolve,
             channels=channels,
             observer=observer or Observer(),

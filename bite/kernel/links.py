@@ -6,7 +6,7 @@
 - :class:`ConditionLink`: the kernel's side of the world-model queues.
 - :class:`Atomic`: the code of an atomic behavior (taskwork, or an interaction step).
 - :class:`Observer`: hooks for monitors and metrics.
-- :class:`Services`: the collaborators every run shares with the runs nested in it (the protocol
+- :class:`Collaborators`: the collaborators every run shares with the runs nested in it (the protocol
   resolver, the channel factory, the observer, the robots' attributes, who is alive, the facts),
   so an interaction's run is created from its parent's in one call.
 """
@@ -28,7 +28,7 @@ if TYPE_CHECKING:
     from .run import GraphRun
     from .stack import Frame
 
-__all__ = ["DECISION", "Atomic", "ConditionLink", "Inbox", "Observer", "Resolver", "Services", "Truths"]
+__all__ = ["DECISION", "Atomic", "Collaborators", "ConditionLink", "Inbox", "Observer", "Resolver", "Truths"]
 
 DECISION: contextvars.ContextVar[str] = contextvars.ContextVar("bite_decision", default="")
 """The decision instance the current task works for ("" outside interactions); logs bind it."""
@@ -202,7 +202,7 @@ class Observer:
 
 
 @dataclass(frozen=True)
-class Services:
+class Collaborators:
     """The collaborators a run shares with every interaction run nested in it."""
 
     resolve: Resolver

@@ -23,7 +23,7 @@ rule) is run step after step without the stack at all.
 
 Each Decide / Allocate / Terminate runs the interaction bound at the point as an
 :class:`InteractionRun` over the interaction's own graph, created from this run's
-:class:`~bite.kernel.links.Services` in one call; a failed interaction falls back to its local
+:class:`~bite.kernel.links.Collaborators` in one call; a failed interaction falls back to its local
 rule when it has one.
 
 Errors: user code that raises (taskwork, a protocol step) never leaves as a raw exception. In a
@@ -55,7 +55,7 @@ from .interaction import (
     Step,
     TerminateResult,
 )
-from .links import DECISION, Observer, Resolver, Services
+from .links import DECISION, Collaborators, Observer, Resolver
 from .rules import allocate_by_ids, first_enabled
 from .stack import BehaviorStack, Frame
 
@@ -199,7 +199,7 @@ class GraphRun:
         graph: BehaviorGraph,
         hierarchy: TeamHierarchy,
         me: str,
-        services: Services,
+        services: Collaborators,
         *,
         root_subteam: str = WHOLE_TEAM,
         instance_prefix: str = "",
@@ -529,7 +529,9 @@ class InteractionRun(GraphRun):
     chain of steps the same way without building the run.
     """
 
-    def __init__(self, interaction: Interaction, ctx: InteractionContext, services: Services, *, depth: int) -> None:
+    def __init__(
+        self, interaction: Interaction, ctx: InteractionContext, services: Collaborators, *, depth: int
+    ) -> None:
         members = sorted(ctx.members)
         super().__init__(
             interaction.graph,
