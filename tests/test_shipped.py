@@ -43,8 +43,11 @@ def test_bite_example_copies_an_example_that_then_checks_and_never_overwrites(tm
     runner = CliRunner()
     r = runner.invoke(app, ["example", "formation", str(tmp_path / "team")])
     assert r.exit_code == 0, r.output
-    assert sorted(p.name for p in (tmp_path / "team").iterdir()) == ["formation.yaml", "formation_tasks.py"]
-    assert runner.invoke(app, ["check", str(tmp_path / "team" / "formation.yaml")]).exit_code == 0
+    copied = sorted(p.name for p in (tmp_path / "team").iterdir())
+    shipped = sorted(p.name for p in (ROOT / "examples" / "formation").iterdir() if p.suffix in (".py", ".yaml"))
+    assert copied == shipped and {"formation.yaml", "formation_tasks.py"} <= set(copied), copied
+    for spec in (tmp_path / "team").glob("*.yaml"):  # the formation, and its emergency beside it
+        assert runner.invoke(app, ["check", str(spec)]).exit_code == 0, spec
     again = runner.invoke(app, ["example", "formation", str(tmp_path / "team")])
     assert again.exit_code == 2 and "would overwrite" in again.output
     unknown = runner.invoke(app, ["example", "nope", str(tmp_path / "x")])
