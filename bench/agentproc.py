@@ -28,13 +28,13 @@ import os
 import time
 from typing import Any
 
-from bite.assembly import freeze_startup
+from bite.agent.assembly import freeze_startup
+from bite.agent.telemetry import Telemetry
 from bite.bus import Bus, BusConfig, Message
 from bite.interactions import Library
 from bite.kernel import Control, GraphRun, InteractionContext, TeamHierarchy
 from bite.logs import configure_logging
 from bite.robots import KinematicWorld
-from bite.telemetry import Telemetry
 
 from .decisions import Instant, point_graph
 from .floor import PATTERNS, Floor

@@ -24,7 +24,8 @@ from typing import Any
 
 import zenoh
 
-from bite.assembly import freeze_startup
+from bite.agent.assembly import freeze_startup
+from bite.agent.telemetry import Telemetry
 from bite.bus import Bus, BusConfig, Router
 from bite.interactions import Library, load
 from bite.kernel import (
@@ -39,7 +40,6 @@ from bite.kernel import (
     TeamHierarchy,
 )
 from bite.robots import KinematicWorld
-from bite.telemetry import Telemetry
 
 from .common import summary_ms
 from .floor import Floor

@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from bite.spec import load_team
-from bite.team import run_team, team_config
+from bite.team.runner import run_team, team_config
 
 FORMATION = Path(__file__).resolve().parent.parent / "examples" / "formation" / "formation.yaml"
 

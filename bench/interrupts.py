@@ -41,10 +41,10 @@ from typing import Any
 import msgspec
 import zenoh
 
+from bite.agent.config import read_report
 from bite.bus import BusConfig, DecisionRecord, Inform, Router, Tap
-from bite.config import read_report
 from bite.spec import load_team
-from bite.team import agent_command, team_config
+from bite.team.runner import agent_command, team_config
 
 from .common import summary_ms, table
 

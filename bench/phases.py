@@ -28,12 +28,12 @@ from collections import defaultdict
 from collections.abc import Callable
 from typing import Any
 
+from bite.agent.telemetry import Telemetry
 from bite.bus.bridge import Relay
 from bite.bus.bus import Bus
 from bite.bus.channel import BusChannel
 from bite.bus.publishers import Publishers
 from bite.kernel import control
-from bite.telemetry import Telemetry
 
 __all__ = ["PHASES", "Phases"]
 

@@ -1,14 +1,14 @@
 """The scale benchmark: what a squad member receives and spends as the team grows.
 
 ``python -m bench.scale`` runs the squads spec (:mod:`bench.squads`: squads of 5, three SF8 votes
-each, then S3; nothing team-wide after the first behavior) through :func:`bite.team.run_team`,
+each, then S3; nothing team-wide after the first behavior) through :func:`bite.team.runner.run_team`,
 as ``bite run`` does, and reads every robot's own counts from its report (the ``stats`` of
 ``bite run --json``):
 
 - ``received``: team messages the robot's bus received and decoded (votes, ``done``s);
 - ``received_states``: teammates' robot states it received;
 - ``cpu_s``: the CPU seconds of its mission (a ``bite-agent`` process's own; in one process, an
-  even share of that process's, see :mod:`bite.telemetry`), per decision (its 5: the squads'
+  even share of that process's, see :mod:`bite.agent.telemetry`), per decision (its 5: the squads'
   allocation, 3 votes, S3);
 - ``decide_s``: the time its 3 votes took, summed (wall clock).
 
@@ -39,7 +39,7 @@ from typing import Any
 from bite.bus import RobotState
 from bite.logs import configure_logging
 from bite.spec import load_team
-from bite.team import TeamReport, run_team, team_config
+from bite.team.runner import TeamReport, run_team, team_config
 
 from .common import machine, table
 from .squads import write_squads

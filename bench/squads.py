@@ -30,12 +30,12 @@ from typing import Any
 
 import msgspec
 
-from bite.assembly import freeze_startup, open_agent
+from bite.agent.assembly import freeze_startup, open_agent
 from bite.bus import Router
 from bite.logs import configure_logging
 from bite.robots import KinematicWorld
 from bite.spec import load_team
-from bite.team import team_config
+from bite.team.runner import team_config
 
 from .common import table
 

@@ -1,6 +1,6 @@
 """``bite-agent``: one robot's agent, joining its team through a Zenoh router.
 
-The flags only fill an :class:`~bite.config.AgentConfig` (or ``--config-json`` gives one whole,
+The flags only fill an :class:`~bite.agent.config.AgentConfig` (or ``--config-json`` gives one whole,
 as ``bite run --processes`` does); validation, assembly and the run are the library's.
 """
 
@@ -12,9 +12,9 @@ from typing import Annotated, Any
 
 import typer
 
-from bite.assembly import freeze_startup, open_agent
+from bite.agent.assembly import freeze_startup, open_agent
+from bite.agent.config import AgentConfig, AgentReport, agent_config, write_report
 from bite.bus.session import zenoh_config as bus_zenoh_config
-from bite.config import AgentConfig, AgentReport, agent_config, write_report
 from bite.errors import BiteError, ConfigError, SpecError
 from bite.logs import configure_logging
 from bite.robots import driver_names

@@ -98,7 +98,7 @@ def print_spec_error(spec: str, exc: SpecError) -> None:
 def team_or_exit(spec: str, config: str | None) -> Team:
     """Load and check ``spec`` (a file, or a shipped example's bare name: ``formation``); on
     problems print them all and exit 2."""
-    from bite.shipped import resolve_spec
+    from bite.spec.shipped import resolve_spec
 
     spec = resolve_spec(spec)
     try:

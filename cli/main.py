@@ -15,15 +15,15 @@ from typing import Annotated, Any
 import typer
 
 from bite.bus import Router, free_port
-from bite.display import TeamDisplay, describe_team, summary
 from bite.errors import BiteError, BusSetupError, ConfigError, MonitorError
 from bite.logs import configure_logging
-from bite.outputs import file_problem, write_run_outputs, write_stopped_outputs
 from bite.record.live import record_team
 from bite.robots import DriverChoice, KinematicWorld, driver_names, plugin
 from bite.robots.aibo import FLAVORS, MODELS, PORTS, FleetConfig, SimFleet
 from bite.spec import Team, json_schema
-from bite.team import TeamReport, run_team, team_config
+from bite.team.display import TeamDisplay, describe_team, summary
+from bite.team.outputs import file_problem, write_run_outputs, write_stopped_outputs
+from bite.team.runner import TeamReport, run_team, team_config
 
 from . import mesh as mesh_cli
 from . import player as player_cli
@@ -213,7 +213,7 @@ def example(
     name or a folder that cannot take the copy (nothing is overwritten).
     """
     from bite.errors import ExampleError
-    from bite.shipped import copy_example, example_names
+    from bite.spec.shipped import copy_example, example_names
 
     if name is None:
         print("shipped examples: " + (", ".join(example_names()) or "none found"))
@@ -316,7 +316,7 @@ def run(
     fleet, problems = _fleet(driver, model, flavor, noise, seed)
     problems += player_cli.use_prefix(player_prefix) + _drivers_problems(team, driver)
     if plot:
-        from bite.plot import plot_file
+        from bite.team.plot import plot_file
 
         plot, why = plot_file(plot)
         if why:
@@ -542,7 +542,7 @@ def aibo_sim(
     port_stride: Annotated[int, Opt("--port-stride", help="With --bind: port distance between robots.")] = 100,
 ) -> None:
     """Run simulated AIBOs in one shared 2D world, each on its own loopback address; Ctrl-C stops them."""
-    from bite.assembly import start_pose
+    from bite.agent.assembly import start_pose
 
     base = _fleet_or_exit("aibo", model, flavor, noise, seed)
     parts = block.split(".")
@@ -614,8 +614,8 @@ def experiment(
     """Run every configuration N times with simulated AIBOs; write a CSV, a PNG and a table of means."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from bite.chaos.links import LinkProfile, link_profile
-    from bite.experiment import (
+    from bite.chaos.linkprofile import LinkProfile, link_profile
+    from bite.team.experiment import (
         CsvLog,
         plot_experiment,
         run_experiment,
@@ -623,7 +623,7 @@ def experiment(
         selected_configurations,
         summary_table,
     )
-    from bite.outputs import folder_problem
+    from bite.team.outputs import folder_problem
 
     configure_logging("error")
     team = team_or_exit(spec, None)
@@ -755,7 +755,7 @@ def chaos(
     no run broke an invariant, 1 when one did, 2 for bad options.
     """
     from bite.chaos import FAULTS, QUICK, RunResult, link_profile, replay_command, run_chaos, run_lines, write_result
-    from bite.outputs import folder_problem
+    from bite.team.outputs import folder_problem
 
     configure_logging("error")
     team = team_or_exit(spec, config)
@@ -888,7 +888,7 @@ def deploy_lab_config(
 ) -> None:
     """Write a secured router config for the spec's robots and a matching client config per robot."""
     from bite.deploy import write_lab_configs
-    from bite.outputs import folder_problem
+    from bite.team.outputs import folder_problem
 
     team = team_or_exit(spec, None)
     problem = folder_problem(out, "--out")

@@ -52,7 +52,7 @@ def stage_world(
 ) -> None:
     """Write the Stage world and Player cfg of SPEC's team: one pioneer2dx per robot (laser, fiducial,
     blobfinder) at its start pose. Run it with `player robots.cfg` in that folder; exit 2 on a bad spec."""
-    from bite.assembly import start_pose
+    from bite.agent.assembly import start_pose
     from bite.robots.player.fleet import DEFAULT_PREFIX, find_player, stage_includes
     from bite.robots.player.world import stage_robots, write_stage_world
 

@@ -51,7 +51,7 @@ def ros2_sim(
     """Simulate the spec's robots as differential-drive ROS 2 bases (real rclpy nodes), one namespace
     per robot (/<id>): Twist on cmd_vel in, Odometry on odom out (in the shared frame), within a
     small base's limits (0.22 m/s, 2.84 rad/s). Ctrl-C stops them."""
-    from bite.assembly import start_pose
+    from bite.agent.assembly import start_pose
     from bite.robots.ros2 import Ros2Sim
 
     team = team_or_exit(spec, None)

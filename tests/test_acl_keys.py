@@ -9,9 +9,9 @@ from typing import Any
 import pytest
 import zenoh
 
-from bite.assembly import open_agent
+from bite.agent.assembly import open_agent
+from bite.agent.config import agent_config
 from bite.bus import BusConfig, Keys, RobotState, Router, Tap
-from bite.config import agent_config
 from bite.deploy import router_config
 from bite.robots import KinematicWorld
 from bite.spec import load_team

@@ -11,11 +11,11 @@ from pathlib import Path
 
 import pytest
 
-from bite.config import AgentConfig, AgentReport, agent_config, read_report, write_report
-from bite.display import TeamDisplay, summary
+from bite.agent.config import AgentConfig, AgentReport, agent_config, read_report, write_report
 from bite.errors import ConfigError
 from bite.spec import load_team
-from bite.team import TeamReport, agent_command, run_team, team_config
+from bite.team.display import TeamDisplay, summary
+from bite.team.runner import TeamReport, agent_command, run_team, team_config
 
 from conftest import FORMATION, ROOT
 
@@ -88,7 +88,7 @@ async def test_an_option_reaches_agents_alike_in_process_and_as_processes() -> N
 
 async def test_a_kinematic_team_runs_shows_and_plots(tmp_path: Path) -> None:
     """The fast tier runs a whole team: live lines while it runs, a summary, and a PNG of the paths."""
-    from bite.plot import plot_run
+    from bite.team.plot import plot_run
 
     team = load_team(FORMATION)
     out = io.StringIO()

@@ -18,7 +18,7 @@ from bite.chaos import FAULTS, History, LinkProxy, check, link_profile, plan
 from bite.chaos.checker import fault_class
 from bite.chaos.history import AgentEnd, Liveness
 from bite.chaos.lab import OPERATOR, Lab
-from bite.chaos.links import LinkProfile
+from bite.chaos.linkprofile import LinkProfile
 from bite.chaos.procs import rejections
 from bite.chaos.witness import Witness
 from bite.errors import ConfigError
@@ -329,7 +329,7 @@ async def test_an_experiment_under_a_link_profile_goes_through_one_proxy_per_rob
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     """With --link every robot's traffic passes its own shaped proxy, and the run still succeeds."""
-    import bite.experiment as experiment
+    import bite.team.experiment as experiment
 
     made: list[LinkProxy] = []
 

@@ -137,7 +137,7 @@ async def test_bite_chaos_on_the_relay_measures_its_span_and_forges_from_it(tmp_
     """Real processes: an undisturbed relay first (its span), then a kill inside it and a forge
     whose valid results and facts come from the relay; no verdict reads ok unless it was applied."""
     from bite.chaos import run_chaos
-    from bite.team import team_config
+    from bite.team.runner import team_config
 
     team = load_team(RELAY)
     template = team_config(team, driver={"kind": "kinematic"}, speed=5, log_level="warning")

@@ -17,10 +17,10 @@ import typer
 import yaml
 import zenoh
 
-from bite.assembly import open_agent
+from bite.agent.assembly import open_agent
+from bite.agent.config import agent_config
 from bite.bus import BusConfig, Router, free_port, open_session
 from bite.bus.lint import lint_config
-from bite.config import agent_config
 from bite.deploy import ZENOH_VERSION, client_config, make_certs, router_config
 from bite.errors import PeerLostError
 from bite.robots import KinematicWorld

@@ -9,9 +9,9 @@ from pathlib import Path
 import msgspec
 import pytest
 
-from bite.assembly import driver_choice, open_agent
+from bite.agent.assembly import driver_choice, open_agent
+from bite.agent.config import AgentConfig, agent_config
 from bite.bus import Router
-from bite.config import AgentConfig, agent_config
 from bite.errors import ConfigError, SpecError
 from bite.robots import (
     Built,
@@ -27,7 +27,7 @@ from bite.robots import (
     register,
 )
 from bite.spec import load_team
-from bite.team import run_team, team_config
+from bite.team.runner import run_team, team_config
 
 from conftest import FORMATION
 from test_errors_cli import bite

@@ -15,7 +15,7 @@ import pytest
 from bite.errors import ConfigError, RobotUnavailable
 from bite.robots import DriverContext, DriverPlugin, driver_options, register
 from bite.spec import load_team
-from bite.team import run_team, team_config
+from bite.team.runner import run_team, team_config
 
 DOC = Path(__file__).parent.parent / "docs" / "drivers.md"
 MARK = "<!-- toy driver: tests/test_drivers_doc.py runs the next python block -->"

@@ -8,11 +8,11 @@ from pathlib import Path
 import msgspec
 import pytest
 
+from bite.agent.teamwatch import TeamWatch
 from bite.bus import RobotState
 from bite.bus.membership import Membership
 from bite.errors import DroppedError
 from bite.spec import load_team
-from bite.teamwatch import TeamWatch
 
 
 class _Bus:
@@ -124,8 +124,8 @@ async def test_a_split_seen_just_after_the_mission_ended_fails_the_robot(
     tmp_path: Path, router: tuple[str, ...]
 ) -> None:
     """A teammate's state showing a split that arrives while the agent shuts down still fails it."""
-    from bite.assembly import open_agent
-    from bite.team import team_config
+    from bite.agent.assembly import open_agent
+    from bite.team.runner import team_config
 
     (tmp_path / "lone.yaml").write_text(LONE)
     (tmp_path / "lone_tasks.py").write_text(
@@ -169,7 +169,7 @@ async def test_a_robot_cut_off_past_the_lease_stops_naming_itself_and_the_rest_f
     c learns it was dropped once back (not during its ride-through only) and stops; the run is clean."""
     from bite.chaos import run_once
     from bite.chaos.nemesis import FaultPlan
-    from bite.team import team_config
+    from bite.team.runner import team_config
 
     from conftest import FORMATION
 
@@ -200,9 +200,9 @@ async def test_teammates_that_run_different_specs_refuse_each_other_at_join(
 ) -> None:
     """Real zenoh: b's spec has one behavior more; both agents refuse at join, naming both robots
     and what differs, before any decision."""
-    from bite.assembly import open_agent
+    from bite.agent.assembly import open_agent
     from bite.errors import SpecMismatchError
-    from bite.team import team_config
+    from bite.team.runner import team_config
 
     (tmp_path / "lone_tasks.py").write_text(
         "from bite import Taskwork\n\n\nclass Done(Taskwork):\n    async def run(self):\n        return\n"
@@ -232,8 +232,8 @@ async def test_teammates_that_run_different_specs_refuse_each_other_at_join(
 
 async def test_teammates_that_run_the_same_spec_agree_at_join(tmp_path: Path, router: tuple[str, ...]) -> None:
     """The same spec, its mappings in another order: the fingerprints agree and the mission runs."""
-    from bite.assembly import open_agent
-    from bite.team import team_config
+    from bite.agent.assembly import open_agent
+    from bite.team.runner import team_config
 
     (tmp_path / "lone_tasks.py").write_text(
         "from bite import Taskwork\n\n\nclass Done(Taskwork):\n    async def run(self):\n        return\n"

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from bite.experiment import COLUMNS, RunRow, experiment_figure, runs_label
+from bite.team.experiment import COLUMNS, RunRow, experiment_figure, runs_label
 from bite_cli.main import app
 
 from conftest import FORMATION

@@ -19,7 +19,7 @@ from bite.interactions.s3 import Done
 from bite.interactions.sf8 import Vote
 from bite.kernel import MembersChanged
 from bite.spec import load_team
-from bite.team import run_team, team_config
+from bite.team.runner import run_team, team_config
 
 from aibo_helpers import until
 from conftest import FORMATION, raw_session

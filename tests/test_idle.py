@@ -5,9 +5,9 @@ from __future__ import annotations
 import asyncio
 from typing import Any
 
+from bite.agent.telemetry import Telemetry
 from bite.bus import RobotState
 from bite.robots import KinematicWorld
-from bite.telemetry import Telemetry
 
 from aibo_helpers import until
 

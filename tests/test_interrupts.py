@@ -9,13 +9,13 @@ from pathlib import Path
 import msgspec
 import pytest
 
-from bite.display import summary
 from bite.errors import InterruptAbort, SpecError
 from bite.interactions import Library
 from bite.kernel import Alarm, BehaviorGraph, Control, Interrupt, Observer, parse_condition
 from bite.kernel.interaction import DecideResult, Interaction, Step
-from bite.outputs import report_json
 from bite.spec import load_team
+from bite.team.display import summary
+from bite.team.outputs import report_json
 
 from kernel_helpers import B, Facts, Recorder, controls, forever
 from memory import MemoryNet
@@ -338,7 +338,7 @@ async def test_three_robots_in_three_processes_switch_on_one_alarm_over_zenoh(tm
     """Robot b alone sees the intruder (a local fact): b's alarm over a real router switches a
     and c out of their 60 s beats; every robot records one preemption of patrol by b, switched
     after b detected it, and the mission ends done without waiting for the beats."""
-    from bite.team import run_team, team_config
+    from bite.team.runner import run_team, team_config
 
     (tmp_path / "patrol_tasks.py").write_text(PATROL_TASKS)
     spec = tmp_path / "patrol.yaml"
@@ -370,9 +370,9 @@ async def test_the_subteam_switches_when_the_detector_dies_right_after_its_alarm
     import os
     import signal
 
+    from bite.agent.config import read_report
     from bite.bus import AlarmAck, AlarmMessage, BusConfig, Router, Tap
-    from bite.config import read_report
-    from bite.team import agent_command, team_config
+    from bite.team.runner import agent_command, team_config
 
     (tmp_path / "patrol_tasks.py").write_text(PATROL_TASKS)
     spec = tmp_path / "patrol.yaml"
@@ -414,7 +414,7 @@ async def test_bite_inspect_shows_the_interrupt_with_every_acknowledgement(tmp_p
     from bite.record import inspect_recording
     from bite.record.inspection import format_inspection
     from bite.record.live import record_team
-    from bite.team import team_config
+    from bite.team.runner import team_config
 
     (tmp_path / "patrol_tasks.py").write_text(PATROL_TASKS)
     spec = tmp_path / "patrol.yaml"
@@ -436,7 +436,7 @@ async def test_bite_inspect_shows_the_interrupt_with_every_acknowledgement(tmp_p
 async def test_the_formation_emergency_halts_regroups_and_goes_on() -> None:
     """The formation example's emergency spec: the robot in the right-hand slot sees the obstacle,
     the whole team switches to regroup on its one alarm, then walks the rest of the course."""
-    from bite.team import run_team, team_config
+    from bite.team.runner import run_team, team_config
 
     from conftest import ROOT
 
@@ -610,10 +610,10 @@ async def test_a_member_cut_off_when_the_alarm_went_out_switches_once_the_partit
     link heals, and switches then; the mission still ends done on all three."""
     import os
 
+    from bite.agent.config import read_report
     from bite.bus import AlarmAck, AlarmMessage, BusConfig, RobotState, Router, Tap
     from bite.chaos.proxy import LinkProxy
-    from bite.config import read_report
-    from bite.team import agent_command, team_config
+    from bite.team.runner import agent_command, team_config
 
     (tmp_path / "patrol_tasks.py").write_text(PATROL_TASKS)
     spec = tmp_path / "patrol.yaml"

@@ -5,7 +5,7 @@ from __future__ import annotations
 import asyncio
 
 from bite.kernel import BehaviorGraph, Inbox, Truths
-from bite.kernel.links import WAKE, Finished, Lost, Ready
+from bite.kernel.interfaces import WAKE, Finished, Lost, Ready
 
 from kernel_helpers import B, Recorder, controls
 

@@ -92,6 +92,6 @@ def test_a_kinematic_agent_loads_no_aibo_camera_stack() -> None:
     import subprocess
     import sys
 
-    code = "import sys, bite_cli.agent, bite.assembly; print(sorted({'numpy', 'PIL'} & set(sys.modules)))"
+    code = "import sys, bite_cli.agent, bite.agent.assembly; print(sorted({'numpy', 'PIL'} & set(sys.modules)))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
     assert out.stdout.strip() == "[]", out.stdout

@@ -6,11 +6,11 @@ import asyncio
 
 from structlog.testing import capture_logs
 
+from bite.agent.telemetry import Telemetry
 from bite.bus import DecisionRecord, RobotState
 from bite.kernel import BehaviorGraph
 from bite.logs import LEVELS, configure_logging, reset_logging
 from bite.robots import KinematicWorld
-from bite.telemetry import Telemetry
 
 from kernel_helpers import B, Recorder, controls
 

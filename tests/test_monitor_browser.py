@@ -15,7 +15,7 @@ import pytest
 from bite.bus import BusConfig, free_port
 from bite.monitor import serve_monitor, tap_events
 from bite.spec import load_team
-from bite.team import run_team, team_config
+from bite.team.runner import run_team, team_config
 
 from conftest import FORMATION, ROOT
 

@@ -19,7 +19,7 @@ from typer.testing import CliRunner
 from bite.bus import free_port
 from bite.monitor import MonitorError, MonitorState, monitored
 from bite.spec import load_team
-from bite.team import TeamReport, run_team, team_config
+from bite.team.runner import TeamReport, run_team, team_config
 from bite_cli.main import app
 
 from conftest import FORMATION
@@ -162,7 +162,7 @@ def test_outputs_a_run_cannot_write_are_refused_before_it(tmp_path: Path) -> Non
 
 def test_a_plot_without_a_suffix_is_named_as_written() -> None:
     """matplotlib writes a PNG for a name without a suffix; the name reported is that file's."""
-    from bite.plot import plot_file
+    from bite.team.plot import plot_file
 
     assert plot_file("out/run") == ("out/run.png", "")
     assert plot_file("run.SVG") == ("run.SVG", "")

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from bite.outputs import file_problem, folder_problem
+from bite.team.outputs import file_problem, folder_problem
 
 from conftest import FORMATION
 

@@ -305,7 +305,7 @@ SPEED = "4"  # Stage's simulated time at four times the wall clock (the cfg's sp
 @pytest.fixture
 async def stage_team(tmp_path: Path) -> AsyncIterator[StageFleet]:
     """The formation's three robots as Stage pioneers at their spec start poses, at SPEED."""
-    from bite.assembly import start_pose
+    from bite.agent.assembly import start_pose
     from bite.spec import load_team
 
     team = load_team(FORMATION)

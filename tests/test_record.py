@@ -35,7 +35,7 @@ from bite.record import (
 from bite.record.channels import fact_schema, membership_schema, message_schema, pose_schema
 from bite.record.live import record_team
 from bite.spec import load_team
-from bite.team import TeamReport, team_config
+from bite.team.runner import TeamReport, team_config
 from bite_cli.main import app
 
 from conftest import FORMATION

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from typer.testing import CliRunner
 
-from bite.shipped import copy_example, example_names, resolve_spec
+from bite.spec.shipped import copy_example, example_names, resolve_spec
 from bite_cli.main import app
 
 from conftest import ROOT

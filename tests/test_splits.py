@@ -7,9 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from bite.display import summary
 from bite.spec import load_team
-from bite.team import run_team, team_config
+from bite.team.display import summary
+from bite.team.runner import run_team, team_config
 
 SPEC = """\
 mission: split
@@ -58,8 +58,8 @@ async def test_members_that_commit_differently_are_reported_as_a_split(tmp_path:
 
 def test_a_member_sees_a_split_live_from_a_teammates_state() -> None:
     """The team watch compares a teammate's recent commits with this robot's, in either order of arrival."""
+    from bite.agent.teamwatch import TeamWatch
     from bite.bus import RobotState
-    from bite.teamwatch import TeamWatch
 
     w = TeamWatch("a", ["a", "b", "c"], bus=None)  # type: ignore[arg-type]  # comparisons only
     w.committed("i1", "x")
@@ -72,9 +72,9 @@ def test_a_member_sees_a_split_live_from_a_teammates_state() -> None:
 
 async def test_a_robot_a_teammate_says_it_dropped_stops_naming_itself() -> None:
     """A teammate's state listing this robot as dropped ends its mission with an error naming it."""
+    from bite.agent.teamwatch import TeamWatch
     from bite.bus import RobotState
     from bite.errors import DroppedError
-    from bite.teamwatch import TeamWatch
 
     w = TeamWatch("b", ["a", "b", "c"], bus=None)  # type: ignore[arg-type]  # no membership needed
     w.on_state(RobotState(sender="a", status="running", dropped=[]))
@@ -87,8 +87,8 @@ async def test_a_robot_a_teammate_says_it_dropped_stops_naming_itself() -> None:
 
 def test_a_dropped_teammates_commits_are_not_a_split() -> None:
     """What a robot this one dropped committed alone (cut off, say) is not compared with ours."""
+    from bite.agent.teamwatch import TeamWatch
     from bite.bus import RobotState
-    from bite.teamwatch import TeamWatch
 
     w = TeamWatch("a", ["a", "b", "c"], bus=None)  # type: ignore[arg-type]  # comparisons only
     w.dropped.add("c")

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from bite.telemetry import CpuShares
+from bite.agent.telemetry import CpuShares
 
 
 class Clock:

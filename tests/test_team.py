@@ -16,7 +16,7 @@ import pytest
 
 from bite.bus import Bus, BusConfig, BusEvents, RobotState, free_port
 from bite.spec import load_team
-from bite.team import run_team, team_config
+from bite.team.runner import run_team, team_config
 
 from conftest import FORMATION, ROOT
 
@@ -252,7 +252,7 @@ async def test_formation_through_other_aibo_models_and_flavors(model: str, flavo
 async def test_aibo_run_reports_formation_error_distance_and_plot(tmp_path: Path) -> None:
     """An AIBO-backed run reports formation error and distance, and --plot draws a PNG."""
     pytest.importorskip("matplotlib")
-    from bite.plot import plot_run
+    from bite.team.plot import plot_run
 
     team = load_team(FORMATION)
     async with asyncio.timeout(GUARD):

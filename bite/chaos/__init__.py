@@ -10,7 +10,7 @@ table.
 
 from .checker import AGREES_UNDER, INVARIANTS, Violation, check
 from .history import History
-from .links import PROFILES, LinkProfile, link_profile
+from .linkprofile import PROFILES, LinkProfile, link_profile
 from .nemesis import FAULTS, QUICK, FaultPlan, plan
 from .proxy import LinkProxy
 from .report import ChaosResult, RunResult, replay_command, run_lines, write_result

@@ -39,7 +39,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 
-from .links import PROFILES, LinkProfile
+from .linkprofile import PROFILES, LinkProfile
 
 __all__ = ["FAULTS", "NONE", "QUICK", "Cluster", "FaultPlan", "inject", "not_applicable", "plan"]
 

@@ -27,7 +27,7 @@ import socket
 
 import structlog
 
-from .links import PROFILES, LinkProfile
+from .linkprofile import PROFILES, LinkProfile
 
 __all__ = ["LinkProxy"]
 

@@ -33,23 +33,23 @@ from pathlib import Path
 import msgspec
 import structlog
 
-from ..assembly import start_pose
+from ..agent.assembly import start_pose
+from ..agent.config import AgentConfig, read_report
 from ..bus import BusConfig
 from ..bus.messages import DecisionRecord
 from ..bus.session import free_port
 from ..bus.tap import Tap
-from ..config import AgentConfig, read_report
 from ..robots import DriverChoice, driver_options
 from ..robots.aibo import FleetConfig, SimFleet, free_block
 from ..robots.aibo.plugin import AiboOptions
 from ..spec import Team
-from ..team import agent_command
+from ..team.runner import agent_command
 from .checker import check, claimed
 from .forge import Forger
 from .history import AgentEnd, History
 from .interrupts import DetectorKiller
 from .lab import OPERATOR, STRANGER, Lab
-from .links import LinkProfile
+from .linkprofile import LinkProfile
 from .nemesis import NONE, FaultPlan, inject, plan
 from .procs import RouterProcess, rejections
 from .proxy import LinkProxy

@@ -32,7 +32,7 @@ from .interaction import (
     Step,
     TerminateResult,
 )
-from .links import DECISION, Atomic, Collaborators, ConditionLink, Inbox, Observer, Resolver, Truths
+from .interfaces import DECISION, Atomic, Collaborators, ConditionLink, Inbox, Observer, Resolver, Truths
 from .preempt import Alarm, AlarmLink
 from .rules import allocate_by_ids, first_enabled
 from .run import GraphRun, InteractionRun

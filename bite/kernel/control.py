@@ -10,7 +10,7 @@ adds is how line 4 executes when a world model watches conditions (:class:`Leave
   starts are never judged stale. It starts where it stands, in its task's own context, until it
   first waits (:func:`~bite.kernel.inline.drive`): one that returns at once needs no task, so it
   costs no turns of the event loop;
-- the loop is event driven: it sleeps on its :class:`~bite.kernel.links.Inbox`, woken by
+- the loop is event driven: it sleeps on its :class:`~bite.kernel.interfaces.Inbox`, woken by
   condition truths from the world model, by an atomic behavior finishing, and by interaction
   results (awaited as sub-runs);
 - the outermost behavior whose termination condition holds wins (its descendants are popped).
@@ -51,7 +51,19 @@ from .graph import Behavior, BehaviorGraph
 from .hierarchy import WHOLE_TEAM, TeamHierarchy
 from .inline import drive, within
 from .interaction import ChannelFactory
-from .links import Atomic, Collaborators, ConditionLink, Finished, Inbox, Lost, Observer, Ready, Resolver, Truths, Wake
+from .interfaces import (
+    Atomic,
+    Collaborators,
+    ConditionLink,
+    Finished,
+    Inbox,
+    Lost,
+    Observer,
+    Ready,
+    Resolver,
+    Truths,
+    Wake,
+)
 from .preempt import Alarm, AlarmLink
 from .run import GraphRun, Preempted, Reexpand
 from .stack import Frame
@@ -119,7 +131,7 @@ class Control(GraphRun):
         self._cancelling = 0  # its cancellation count when the run started
 
     async def post(self, truths: Truths) -> None:
-        """Deliver fresh condition truths; never waits (see :class:`~bite.kernel.links.Inbox`)."""
+        """Deliver fresh condition truths; never waits (see :class:`~bite.kernel.interfaces.Inbox`)."""
         await self.inbox.post(truths)
 
     def reallocate(self, robot: str) -> bool:

@@ -23,7 +23,7 @@ rule) is run step after step without the stack at all.
 
 Each Decide / Allocate / Terminate runs the interaction bound at the point as an
 :class:`InteractionRun` over the interaction's own graph, created from this run's
-:class:`~bite.kernel.links.Collaborators` in one call; a failed interaction falls back to its local
+:class:`~bite.kernel.interfaces.Collaborators` in one call; a failed interaction falls back to its local
 rule when it has one.
 
 Errors: user code that raises (taskwork, a protocol step) never leaves as a raw exception. In a
@@ -55,12 +55,12 @@ from .interaction import (
     Step,
     TerminateResult,
 )
-from .links import DECISION, Collaborators, Observer, Resolver
+from .interfaces import DECISION, Collaborators, Observer, Resolver
 from .rules import allocate_by_ids, first_enabled
 from .stack import BehaviorStack, Frame
 
 if TYPE_CHECKING:
-    from .links import Atomic
+    from .interfaces import Atomic
     from .preempt import Alarm
 
 __all__ = ["GraphRun", "InteractionRun", "Line4", "Steps", "invalid"]

@@ -1,6 +1,6 @@
 """A team run with its live monitor beside it: what ``bite run --monitor`` needs.
 
-:func:`monitored` runs any awaitable (normally :func:`bite.team.run_team`, told to listen on
+:func:`monitored` runs any awaitable (normally :func:`bite.team.runner.run_team`, told to listen on
 ``endpoints``) and, in the same task group, a monitor whose read-only tap connects to those
 endpoints (it waits, bounded, for the router the run starts). When the run ends the monitor
 either stops with it or, with ``keep``, goes on showing the final view until cancelled (Ctrl-C).

@@ -1,4 +1,4 @@
-"""Recording a whole team run: :func:`bite.team.run_team` with a recorder on its router."""
+"""Recording a whole team run: :func:`bite.team.runner.run_team` with a recorder on its router."""
 
 from __future__ import annotations
 
@@ -11,19 +11,19 @@ from .recorder import Recorder
 
 if TYPE_CHECKING:
     from ..spec import Team
-    from ..team import TeamReport
+    from ..team.runner import TeamReport
 
 __all__ = ["record_team"]
 
 
 async def record_team(team: Team, path: str | Path, **run_team_options: Any) -> tuple[TeamReport, Recorder]:
-    """Run ``team`` with :func:`~bite.team.run_team` and record its traffic into ``path``.
+    """Run ``team`` with :func:`~bite.team.runner.run_team` and record its traffic into ``path``.
 
     The recorder's tap subscribes as soon as the team's router listens, before any robot starts,
     and is closed after the last robot has ended; the file is closed (summary written) whatever
     happens, Ctrl-C included. Returns the team's report and the closed recorder (its ``counts``).
     """
-    from ..team import run_team
+    from ..team.runner import run_team
 
     rec = Recorder(path, mission=team.spec.mission)
     with rec:

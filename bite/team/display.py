@@ -10,9 +10,9 @@ from rich.console import Console
 from rich.live import Live
 from rich.table import Table
 
-from .bus import RobotState
-from .spec import Team
-from .team import TeamReport
+from ..bus import RobotState
+from ..spec import Team
+from .runner import TeamReport
 
 __all__ = ["TeamDisplay", "describe_team", "summary"]
 

@@ -1,8 +1,8 @@
 """Running a whole team on this machine: an embedded router, one agent per robot.
 
-Every agent is configured by one :class:`~bite.config.AgentConfig` made from the team's template
+Every agent is configured by one :class:`~bite.agent.config.AgentConfig` made from the team's template
 (:func:`team_config`), with only the robot, the router's endpoints and the robot's own driver
-address filled in per robot; in this process each goes through :func:`bite.assembly.open_agent`,
+address filled in per robot; in this process each goes through :func:`bite.agent.assembly.open_agent`,
 and with ``processes=True`` the very same config goes as JSON to its own ``bite-agent`` OS
 process, so an option reaches an agent the same way on both paths.
 
@@ -34,13 +34,13 @@ from typing import Any
 import msgspec
 import structlog
 
-from .assembly import FactSink, driver_choice, freeze_startup, open_agent, start_pose
-from .bus import Bus, BusConfig, BusEvents, RobotState, Router
-from .config import AgentConfig, AgentReport, agent_config, read_report
-from .robots import DriverChoice, Fleet, KinematicWorld, TeamContext, plugin
-from .robots.seam import Service
-from .spec import Team
-from .teamwatch import find_splits
+from ..agent.assembly import FactSink, driver_choice, freeze_startup, open_agent, start_pose
+from ..agent.config import AgentConfig, AgentReport, agent_config, read_report
+from ..agent.teamwatch import find_splits
+from ..bus import Bus, BusConfig, BusEvents, RobotState, Router
+from ..robots import DriverChoice, Fleet, KinematicWorld, TeamContext, plugin
+from ..robots.seam import Service
+from ..spec import Team
 
 __all__ = ["TeamReport", "agent_command", "run_team", "team_config"]
 

@@ -1,7 +1,7 @@
 """One robot's agent: join the team, run the mission, shut down in order.
 
-An :class:`Agent` is built by :func:`bite.assembly.open_agent` from one
-:class:`~bite.config.AgentConfig`; it owns no wiring of its own. :meth:`Agent.run`:
+An :class:`Agent` is built by :func:`bite.agent.assembly.open_agent` from one
+:class:`~bite.agent.config.AgentConfig`; it owns no wiring of its own. :meth:`Agent.run`:
 
 1. starts the bus (liveliness token, subscriptions) and the robot driver, publishes "joining",
    and waits until every robot of the spec is alive (``settings.join_timeout``), saying every few
@@ -28,15 +28,15 @@ from typing import Any
 import msgspec
 import structlog
 
-from .bus import Bus
+from ..bus import Bus
+from ..errors import BiteError, DuplicateRobotError, MissionTimeout, PeerLostError, SpecMismatchError, TaskworkError
+from ..kernel import Control, Value
+from ..robots import Driver
+from ..spec import Team
+from ..worldmodel import WorldModel
 from .config import AgentConfig, AgentReport
-from .errors import BiteError, DuplicateRobotError, MissionTimeout, PeerLostError, SpecMismatchError, TaskworkError
-from .kernel import Control, Value
-from .robots import Driver
-from .spec import Team
 from .teamwatch import TeamWatch
 from .telemetry import Telemetry
-from .worldmodel import WorldModel
 
 __all__ = ["SENSOR_FACTS", "Agent"]
 
@@ -51,7 +51,7 @@ Service = Callable[[], Coroutine[Any, Any, None]]
 
 
 class Agent:
-    """Runs one robot of a team; built by :func:`bite.assembly.open_agent`."""
+    """Runs one robot of a team; built by :func:`bite.agent.assembly.open_agent`."""
 
     def __init__(
         self,

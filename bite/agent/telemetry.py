@@ -28,9 +28,9 @@ from pathlib import Path
 
 import structlog
 
-from .bus import Alarms, Bus, DecisionRecord, RobotState, Stats
-from .errors import BiteError
-from .kernel import (
+from ..bus import Alarms, Bus, DecisionRecord, RobotState, Stats
+from ..errors import BiteError
+from ..kernel import (
     WHOLE_TEAM,
     AllocateResult,
     DecideResult,
@@ -41,8 +41,8 @@ from .kernel import (
     TerminateResult,
     Value,
 )
-from .logs import LEVELS
-from .robots import Driver
+from ..logs import LEVELS
+from ..robots import Driver
 
 __all__ = ["HEARTBEAT", "CpuShares", "Telemetry", "describe_result"]
 

@@ -23,12 +23,12 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 
 import msgspec
 
-from .errors import OutputError
+from ..errors import OutputError
 
 if TYPE_CHECKING:
-    from .robots import KinematicWorld
-    from .spec import Team
-    from .team import TeamReport
+    from ..robots import KinematicWorld
+    from ..spec import Team
+    from .runner import TeamReport
 
 __all__ = [
     "Written",
@@ -102,7 +102,7 @@ def write_json(path: str | Path, data: object) -> None:
 
 
 def report_json(report: TeamReport) -> dict[str, object]:
-    """The ``--json`` summary of a finished ``bite run`` (a :class:`~bite.team.TeamReport`)."""
+    """The ``--json`` summary of a finished ``bite run`` (a :class:`~bite.team.runner.TeamReport`)."""
     return {
         "configuration": report.configuration,
         "ok": report.ok,
@@ -194,7 +194,7 @@ def write_stopped_outputs(
     """Write what a ``bite run`` stopped by ``by`` (Ctrl-C, SIGTERM) before its end can still give:
     each robot's last state as JSON, the paths walked so far, and whether the recording was
     closed in order (it holds everything up to the stop) or not."""
-    from .team import TeamReport
+    from .runner import TeamReport
 
     out = []
     if json_out:
@@ -211,7 +211,7 @@ def write_stopped_outputs(
             title = f"{team.spec.mission}, configuration {team.configuration}: stopped by {by} after {wall_s:.1f} s"
             out.append(_plot(partial, team, plot, title))
     if record:
-        from .record import is_complete
+        from ..record import is_complete
 
         if is_complete(record):
             out.append(Written(True, f"recording {record} is complete up to the stop (bite inspect {record})"))

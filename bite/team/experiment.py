@@ -1,11 +1,11 @@
 """The paper's experiment (§IV-A): every configuration, several runs, one row per run.
 
-Each run is a whole team through :func:`bite.team.run_team`: simulated AIBOs through the real
+Each run is a whole team through :func:`bite.team.runner.run_team`: simulated AIBOs through the real
 Tekkotsu adapter, real Zenoh through an embedded router, with perception noise seeded by the run
 number so runs differ. Times are in robot seconds (the world runs ``speed`` times faster); the
 interaction split is the team's mean per robot.
 
-With a :class:`~bite.chaos.links.LinkProfile` (``bite experiment --link wifi-80211b``) every
+With a :class:`~bite.chaos.linkprofile.LinkProfile` (``bite experiment --link wifi-80211b``) every
 robot reaches the router through its own :class:`~bite.chaos.proxy.LinkProxy` shaped by that
 profile, standing in for the paper's wireless network.
 """
@@ -20,13 +20,13 @@ from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
-from .bus.session import free_port
-from .chaos.links import LinkProfile
-from .chaos.proxy import LinkProxy
-from .errors import ConfigError
-from .robots.aibo import FleetConfig
-from .spec import Team, load_team
-from .team import TeamReport, run_team, team_config
+from ..bus.session import free_port
+from ..chaos.linkprofile import LinkProfile
+from ..chaos.proxy import LinkProxy
+from ..errors import ConfigError
+from ..robots.aibo import FleetConfig
+from ..spec import Team, load_team
+from .runner import TeamReport, run_team, team_config
 
 __all__ = [
     "COLUMNS",

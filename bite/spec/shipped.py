@@ -14,7 +14,7 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
-from .errors import ExampleError
+from ..errors import ExampleError
 
 __all__ = ["copy_example", "example_names", "example_spec", "resolve_spec"]
 

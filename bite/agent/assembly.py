@@ -1,11 +1,11 @@
-"""The one place an agent is assembled, from one :class:`~bite.config.AgentConfig`.
+"""The one place an agent is assembled, from one :class:`~bite.agent.config.AgentConfig`.
 
 :func:`open_agent` builds, in dependency order and with nothing patched afterwards: the robot
 driver (:func:`make_driver`, the only place a driver is built: the plugin the config or the spec
 names, :mod:`bite.robots.seam`; or a ready driver handed in), the bus, the fact store, the
 kernel's inbox, the world model (posting into that inbox), the telemetry observer, the team
 watch, and the kernel's :class:`~bite.kernel.Control` (linked to the world model), and yields the
-:class:`~bite.agent.Agent`. ``bite-agent``, an in-process team and a team of processes all come
+:class:`~bite.agent.lifecycle.Agent`. ``bite-agent``, an in-process team and a team of processes all come
 through here.
 
 A kinematic robot runs in the team's shared world when one is given (an in-process team);
@@ -28,20 +28,20 @@ from typing import TYPE_CHECKING, Protocol
 
 import structlog
 
-from .agent import Agent, Service
-from .bus import Alarms, Bus, BusEvents, Inform, RobotState
+from ..bus import Alarms, Bus, BusEvents, Inform, RobotState
+from ..errors import BiteError, ConfigError
+from ..kernel import Control, Frame, Inbox, Value
+from ..robots import Driver, DriverChoice, DriverContext, KinematicWorld, plugin
+from ..spec import Team, load_team
+from ..taskwork import TaskContext, TaskworkFactory
+from ..worldmodel import FactDecl, FactStore, WorldModel
 from .config import AgentConfig
-from .errors import BiteError, ConfigError
-from .kernel import Control, Frame, Inbox, Value
-from .robots import Driver, DriverChoice, DriverContext, KinematicWorld, plugin
-from .spec import Team, load_team
-from .taskwork import TaskContext, TaskworkFactory
+from .lifecycle import Agent, Service
 from .teamwatch import TeamWatch, spec_fingerprint
 from .telemetry import Telemetry
-from .worldmodel import FactDecl, FactStore, WorldModel
 
 if TYPE_CHECKING:
-    from .record import Recorder
+    from ..record import Recorder
 
 __all__ = ["FactSink", "driver_choice", "freeze_startup", "make_driver", "open_agent", "start_pose"]
 
@@ -145,8 +145,8 @@ async def open_agent(
 
 
 def _recorder(cfg: AgentConfig, team: Team) -> Recorder:
-    from .errors import RecordError
-    from .record import Recorder
+    from ..errors import RecordError
+    from ..record import Recorder
 
     assert cfg.record is not None
     try:

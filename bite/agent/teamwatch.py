@@ -59,11 +59,11 @@ from typing import TYPE_CHECKING, Any
 import msgspec
 import structlog
 
-from .bus import Bus, RobotState
-from .errors import DroppedError, DuplicateRobotError, PeerLostError, SpecMismatchError
+from ..bus import Bus, RobotState
+from ..errors import DroppedError, DuplicateRobotError, PeerLostError, SpecMismatchError
 
 if TYPE_CHECKING:
-    from .spec import Team
+    from ..spec import Team
 
 __all__ = ["LOSS_GRACE", "TeamWatch", "describe_mismatch", "describe_split", "find_splits", "spec_fingerprint"]
 

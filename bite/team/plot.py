@@ -10,8 +10,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 from matplotlib.backend_bases import FigureCanvasBase
 
-from .spec import Team
-from .team import TeamReport
+from ..spec import Team
+from .runner import TeamReport
 
 __all__ = ["FORMATS", "plot_file", "plot_run"]
 

@@ -27,9 +27,9 @@ from typing import Annotated, Any, Literal
 
 import msgspec
 
-from .bus import BusConfig, Stats
-from .errors import ConfigError
-from .robots import DriverChoice, driver_options
+from ..bus import BusConfig, Stats
+from ..errors import ConfigError
+from ..robots import DriverChoice, driver_options
 
 __all__ = [
     "DEFAULT_ROUTER",
@@ -127,7 +127,7 @@ class AgentConfig(msgspec.Struct, frozen=True, kw_only=True):
             out.insert(0, f"robot {self.robot!r} is not in {self.spec} (robots: {', '.join(robots)})")
         cert = self.bus.tls_cert
         if cert is None and self.bus.zenoh_config:
-            from .bus.session import client_certificate
+            from ..bus.session import client_certificate
 
             cert = client_certificate(self.bus.bus_config())
         holder = certificate_name(cert) if cert else None
