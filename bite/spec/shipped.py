@@ -18,11 +18,11 @@ from ..errors import ExampleError
 
 __all__ = ["copy_example", "example_names", "example_spec", "resolve_spec"]
 
-_HERE = Path(__file__).resolve().parent
+_BITE = Path(__file__).resolve().parents[1]  # the bite package (this module is bite/spec/shipped.py)
 
 
 def _root() -> Path | None:
-    for folder in (_HERE / "examples", _HERE.parent / "examples"):  # installed, then a clone
+    for folder in (_BITE / "examples", _BITE.parent / "examples"):  # installed, then a clone
         if folder.is_dir():
             return folder
     return None
