@@ -315,8 +315,9 @@ async def test_a_team_that_waits_on_a_lost_robot_says_so_within_the_stall_timeou
     bus.membership.update("a", False)
     w.on_member("a", False)
     task = asyncio.create_task(w.run())
-    while "a" not in w.dropped:  # noqa: ASYNC110 -- the watch's grace (0.5 s), bounded below
-        await asyncio.sleep(0.05)
+    async with asyncio.timeout(5):  # the watch's grace is 0.5 s; it exposes no event for a drop
+        while "a" not in w.dropped:  # noqa: ASYNC110
+            await asyncio.sleep(0.05)
     t = time.monotonic()
     w._judge_stall(t + 1)  # the team as it stands
     w.on_state(RobotState(sender="c", status="running", stack=["column", "line_walk", "follow_2"], pose=[400, 0, 0]))
