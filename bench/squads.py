@@ -126,10 +126,8 @@ async def _run(n: int, within: float) -> list[dict[str, Any]]:
                         "error": rep.error,
                         "team_rx": a.bus.counters.received - a.bus.counters.state_received,
                         "state_rx": a.bus.counters.state_received,
-                        # while working: not while joining (every state), not the final ones (to all)
-                        "working_rx": a.bus.counters.state_received
-                        - a.bus.counters.state_joining
-                        - a.bus.counters.state_final,
+                        # while working: not the final ones
+                        "working_rx": a.bus.counters.state_received - a.bus.counters.state_final,
                         "decide_s": rep.stats.decide_s,
                     }
                     for a, rep in zip(agents, reports, strict=True)

@@ -130,7 +130,7 @@ def _acl(mission: str, robots: Sequence[str], operators: Sequence[str], trunk: S
                 "permission": "allow",
                 "flows": ["ingress"],
                 "messages": ["liveliness_token"],
-                "key_exprs": [keys.alive(r), keys.claims(r)],
+                "key_exprs": list(keys.tokens_of(r)),
             }
         )
         rules.append(

@@ -137,8 +137,8 @@ async def test_members_bound_together_never_miss_each_others_first_votes(router:
 async def test_states_reach_the_subteam_they_are_published_for_and_every_monitor(
     router: tuple[str, ...], shared: bool
 ) -> None:
-    """a's state while it works in a+b reaches b and a monitor, and c only while c has not started
-    (a joining robot hears every state); a state for the whole team, and a final one, reach c too."""
+    """a's state while it joins reaches a monitor only; while it works in a+b, b and the monitor
+    (its final state too), never c; a state for the whole team (wide) reaches c too."""
     heard: dict[str, list[tuple[str, int]]] = {r: [] for r in ("b", "c", "monitor")}
 
     def events(r: str) -> BusEvents:
@@ -150,18 +150,52 @@ async def test_states_reach_the_subteam_they_are_published_for_and_every_monitor
     await monitor.start(monitor_states=True, token=False)
     await started(a, b, c, states=True)
     try:
+        a.publish_state(RobotState(sender="a", status="joining", seq=1))  # no stack yet: monitors only
+        await until(lambda: ("a", 1) in heard["monitor"], 5)
         for bus in (a, b):
             bus.scope(["team", SQ])
-        a.publish_state(RobotState(sender="a", status="running", seq=1))
-        await until(lambda: all(("a", 1) in heard[r] for r in heard), 5)  # c is joining: it hears all
-        c.scope(["team"])  # c's mission started: it hears the states of its subteams only
+        c.scope(["team"])
         a.publish_state(RobotState(sender="a", status="running", seq=2))
-        a.publish_state(RobotState(sender="a", status="running", seq=3), wide=True)
-        a.publish_state(RobotState(sender="a", status="done", seq=4), final=True)
-        await until(lambda: all({("a", 3), ("a", 4)} <= set(heard[r]) for r in heard), 5)
-        assert ("a", 2) in heard["b"] and ("a", 2) in heard["monitor"] and ("a", 2) not in heard["c"]
+        a.publish_state(RobotState(sender="a", status="done", seq=3), final=True)
+        a.publish_state(RobotState(sender="a", status="running", seq=4), wide=True)
+        a.publish_state(RobotState(sender="a", status="done", seq=5), final=True, wide=True)
+        # 4 and 5 went after 2 and 3 in their lanes (low, high): once c has them, it would have those
+        await until(lambda: all({("a", 4), ("a", 5)} <= set(heard[r]) for r in heard), 5)
+        assert {("a", 2), ("a", 3)} <= set(heard["b"]) and {("a", 2), ("a", 3)} <= set(heard["monitor"])
+        assert sorted(heard["c"]) == [("a", 4), ("a", 5)] and ("a", 1) not in heard["b"]
     finally:
         await asyncio.gather(a.close(), b.close(), c.close(), monitor.close())
+
+
+@pytest.mark.parametrize("shared", [False, True], ids=["own-sessions", "hub"])
+async def test_a_mark_reaches_every_teammate_also_one_that_starts_later(router: tuple[str, ...], shared: bool) -> None:
+    """A robot's marks (liveliness tokens) reach every teammate watching states, whatever its
+    subteams, one that starts after they were made too; never the robot itself, nor a bus that
+    does not watch states."""
+    marks: dict[str, list[tuple[str, str, str]]] = {r: [] for r in ("a", "b", "c", "d")}
+
+    def events(r: str) -> BusEvents:
+        return BusEvents(mark=lambda robot, kind, value: marks[r].append((robot, kind, value)))
+
+    ca, cb, cc = configs(router, shared)
+    a, b = Bus("m", "a", ca, events=events("a")), Bus("m", "b", cb, events=events("b"))
+    d = Bus("m", "d", BusConfig(connect=router), events=events("d"))
+    await started(a, b, states=True)
+    await d.start()
+    c = Bus("m", "c", cc, events=events("c"))
+    try:
+        a.scope(["team", SQ])
+        a.mark("spec", "robots=1a2b+behaviors=3c4d")
+        a.mark("end", "done")
+        want = [("a", "spec", "robots=1a2b+behaviors=3c4d"), ("a", "end", "done")]
+        await until(lambda: sorted(marks["b"]) == sorted(want), 5)
+        await c.start(states=True)  # after the marks were made: it learns them from zenoh's history
+        await until(lambda: sorted(marks["c"]) == sorted(want), 5)
+        b.mark("end", "failed")  # after it: a hears b's, then c does too
+        await until(lambda: ("b", "end", "failed") in marks["a"] and ("b", "end", "failed") in marks["c"], 5)
+        assert not [m for m in marks["a"] if m[0] == "a"] and marks["d"] == []
+    finally:
+        await asyncio.gather(a.close(), b.close(), c.close(), d.close())
 
 
 @pytest.mark.slow

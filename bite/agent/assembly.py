@@ -185,6 +185,8 @@ async def _assemble(
         inform=heard,
         alarm=lambda message: alarms.heard(message),
         state=on_state,
+        mark=lambda teammate, kind, value: watch.on_mark(teammate, kind, value),
+        record=lambda record: watch.on_record(record),
         duplicate=lambda earlier: watch.duplicate(earlier),
         cut_off=lambda on: watch.cut(on),
         vanish=lambda teammate: watch.vanished(teammate),

@@ -3,15 +3,17 @@
 An :class:`Agent` is built by :func:`bite.agent.assembly.open_agent` from one
 :class:`~bite.agent.config.AgentConfig`; it owns no wiring of its own. :meth:`Agent.run`:
 
-1. starts the bus (liveliness token, subscriptions) and the robot driver, publishes "joining",
-   and waits until every robot of the spec is alive (``settings.join_timeout``), saying every few
-   seconds whom it still waits for;
+1. starts the bus (liveliness token, subscriptions), marks which spec it runs (a token every
+   teammate sees, one that starts later too), starts the robot driver, publishes "joining" (for
+   monitors), and waits until every robot of the spec is alive and runs the same spec
+   (``settings.join_timeout``), saying every few seconds whom it still waits for;
 2. runs the mission under one TaskGroup, bounded by ``settings.mission_timeout``: the kernel
    (Algorithm 1) while the world model, the sensor pump, the telemetry publisher, the team watch
    and any driver service (a kinematic world's ticker) run beside it; the mission ends when the
    kernel's stack is empty;
 3. shuts down in order and bounded, whatever the cause (done, error, Ctrl-C): stop the running
-   behavior, stop the robot, publish the final state, linger briefly so it leaves, close the bus.
+   behavior, stop the robot, mark how it ended (the whole team sees it), publish the final state,
+   linger briefly so it leaves, close the bus.
 
 Failures never escape :meth:`Agent.run` but as cancellation: they end in the report's ``error``
 (a user-code failure with its file and line, and its traceback in ``report.traceback``).
@@ -35,14 +37,14 @@ from ..robots import Driver
 from ..spec import Team
 from ..worldmodel import WorldModel
 from .config import AgentConfig, AgentReport
-from .teamwatch import TeamWatch
+from .teamwatch import END, SPEC, TeamWatch, spec_mark
 from .telemetry import Telemetry
 
 __all__ = ["SENSOR_FACTS", "Agent"]
 
 LINGER = 0.2
 JOIN_PROGRESS_S = 5.0
-SPEC_RESEND = 0.3  # seconds between "joining" states while a teammate's spec is not known
+JOIN_STEP = 0.3  # seconds between looks at the join (a teammate may refuse this robot's spec meanwhile)
 SENSOR_FACTS = ("x", "y", "heading", "head_pan")
 
 _log = structlog.get_logger("bite.agent")
@@ -110,6 +112,7 @@ class Agent:
         t0: float | None = None
         try:
             await self.bus.start(states=True)
+            self.bus.mark(SPEC, spec_mark(self.watch.fingerprint))
             self.bus.membership.subscribe(self.watch.on_member)
             await self.driver.start()
             self.telemetry.publish("joining")
@@ -171,7 +174,7 @@ class Agent:
         deadline = loop.time() + within
         progress = loop.time() + JOIN_PROGRESS_S
         while True:  # in short steps: a teammate that refused this robot's spec may leave before all are in
-            step = min(SPEC_RESEND, deadline - loop.time())
+            step = min(JOIN_STEP, deadline - loop.time())
             missing = await self.bus.membership.wait_for(self.team.robots, max(step, 0.0))
             self.watch.check_duplicate()
             self.watch.check_spec()
@@ -185,11 +188,10 @@ class Agent:
         await self._agree_on_spec(deadline, within)
 
     async def _agree_on_spec(self, deadline: float, within: float) -> None:
-        """Wait until every teammate's state said which spec it runs; refuse a different one.
+        """Wait until every teammate's ``spec`` mark said which spec it runs; refuse a different one.
 
-        Its own "joining" state goes again every ``SPEC_RESEND`` s meanwhile, for teammates that
-        subscribed after it was first sent. :class:`SpecMismatchError` names both robots and what
-        differs.
+        A mark is a liveliness token, so a teammate that subscribed after it was declared sees it
+        too. :class:`SpecMismatchError` names both robots and what differs.
         """
         loop = asyncio.get_running_loop()
         watch = self.watch
@@ -206,10 +208,8 @@ class Agent:
                 )
             watch.heard_spec.clear()
             with contextlib.suppress(TimeoutError):
-                async with asyncio.timeout(min(SPEC_RESEND, left)):
+                async with asyncio.timeout(min(JOIN_STEP, left)):
                     await watch.heard_spec.wait()
-            if not watch.heard_spec.is_set():
-                self.telemetry.publish("joining")
 
     async def _mission(self) -> None:
         try:
@@ -261,6 +261,7 @@ class Agent:
             _log.warning("driver_close_failed", error=str(exc))
         try:
             self._judge_splits(report)  # a split seen while the robot stopped counts too
+            self.bus.mark(END, report.status)  # before the token goes: the team sees it ended, not lost
             self.telemetry.publish(report.status, error=report.error, stats=report.stats)
             await asyncio.sleep(LINGER)  # let the final state leave before the session closes
             if self._judge_splits(report):  # seen during the linger: the final state said done

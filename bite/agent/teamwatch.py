@@ -38,8 +38,16 @@ returning token never counts it alive again, for an allocation or any wait, and 
 ignored. A teammate's state that lists a robot this one has not dropped makes this one drop it
 too, by its own policy, so the survivors keep one view of who is in the team.
 
-Splits: every state message a teammate publishes carries its latest commits (decision instance ->
-result). Whenever this robot and a teammate have both committed an instance, the results are
+What every robot must know of every other rides on its *marks* (liveliness tokens whose key
+says it, :meth:`~bite.bus.Bus.mark`), not on its states, which reach only the members of the
+subteam it works in: which spec it runs (``spec``: compared at join, so the states of a team that
+grows need not reach everyone), and how it ended (``end``: a teammate whose token then vanishes
+finished, it was not lost).
+
+Splits: every member of a decision instance sends its decision record (what it committed) to the
+next member in a ring of the instance's members (:func:`~bite.agent.telemetry.next_in_ring`), and
+every state message a teammate publishes, for the subteam it works in, carries its latest commits
+(decision instance -> result). Whenever this robot and a teammate have both committed an instance, the results are
 compared (except with a teammate this robot dropped: it decided without the team, and stops once
 it learns it was dropped); a difference is a split, logged (``split_detected``, naming the instance and both
 results) and kept for the report, whose mission then fails unless the spec says
@@ -59,13 +67,27 @@ from typing import TYPE_CHECKING, Any
 import msgspec
 import structlog
 
-from ..bus import Bus, RobotState
+from ..bus import Bus, DecisionRecord, RobotState
 from ..errors import DroppedError, DuplicateRobotError, PeerLostError, SpecMismatchError
 
 if TYPE_CHECKING:
     from ..spec import Team
 
-__all__ = ["LOSS_GRACE", "TeamWatch", "describe_mismatch", "describe_split", "find_splits", "spec_fingerprint"]
+__all__ = [
+    "END",
+    "LOSS_GRACE",
+    "SPEC",
+    "TeamWatch",
+    "describe_mismatch",
+    "describe_split",
+    "find_splits",
+    "read_spec_mark",
+    "spec_fingerprint",
+    "spec_mark",
+]
+
+SPEC = "spec"  # the mark (a liveliness token, bite.bus.Bus.mark) that says which spec a robot runs
+END = "end"  # the mark that says how a robot's mission ended (done, failed, stopped)
 
 
 def spec_fingerprint(team: Team, lease_ms: int) -> dict[str, str]:
@@ -89,6 +111,21 @@ def spec_fingerprint(team: Team, lease_ms: int) -> dict[str, str]:
     return {
         name: hashlib.sha256(msgspec.json.encode(part, order="sorted")).hexdigest()[:12] for name, part in parts.items()
     }
+
+
+def spec_mark(fingerprint: dict[str, str]) -> str:
+    """A fingerprint as one key chunk: ``behaviors=1a2b...+robots=...`` (parts in order)."""
+    return "+".join(f"{name}={digest}" for name, digest in sorted(fingerprint.items()))
+
+
+def read_spec_mark(value: str) -> dict[str, str]:
+    """The fingerprint a ``spec`` mark carries (:func:`spec_mark`); parts without ``=`` are skipped."""
+    out = {}
+    for part in value.split("+"):
+        name, eq, digest = part.partition("=")
+        if eq:
+            out[name] = digest
+    return out
 
 
 def describe_mismatch(me: str, mine: dict[str, str], other: str, theirs: dict[str, str]) -> str:
@@ -363,6 +400,26 @@ class TeamWatch:
         """Each split as text: ``instance: a=x, b=y``."""
         return [describe_split(i, seen) for i, seen in self.splits.items()]
 
+    def on_mark(self, robot: str, kind: str, value: str) -> None:
+        """A teammate's mark (a bus hook): the spec it runs, or how it ended."""
+        if robot == self.robot or robot not in self.team:
+            return
+        if kind == SPEC:
+            self._heard_spec(robot, read_spec_mark(value))
+        elif kind == END and value in FINAL:
+            self.finished.setdefault(robot, value)
+
+    def _heard_spec(self, robot: str, spec: dict[str, str]) -> None:
+        if robot in self.fingerprints:
+            return
+        self.fingerprints[robot] = spec
+        self.heard_spec.set()
+        if self.fingerprint and spec != self.fingerprint and self.mismatch is None:
+            self.mismatch = describe_mismatch(self.robot, self.fingerprint, robot, spec)
+            _log.error("spec_mismatch", teammate=robot, error=self.mismatch)
+            with contextlib.suppress(asyncio.QueueFull):
+                self._lost.put_nowait(_MISMATCH)
+
     def on_state(self, state: RobotState) -> None:
         """Note a teammate's final state, and compare its commits with ours."""
         if state.sender == self.robot:
@@ -372,14 +429,8 @@ class TeamWatch:
             self.dropped_by = state.sender
             with contextlib.suppress(asyncio.QueueFull):
                 self._lost.put_nowait(_DROPPED)
-        if state.spec and state.sender in self.team and state.sender not in self.fingerprints:
-            self.fingerprints[state.sender] = dict(state.spec)
-            self.heard_spec.set()
-            if self.fingerprint and state.spec != self.fingerprint and self.mismatch is None:
-                self.mismatch = describe_mismatch(self.robot, self.fingerprint, state.sender, state.spec)
-                _log.error("spec_mismatch", teammate=state.sender, error=self.mismatch)
-                with contextlib.suppress(asyncio.QueueFull):
-                    self._lost.put_nowait(_MISMATCH)
+        if state.spec and state.sender in self.team:
+            self._heard_spec(state.sender, dict(state.spec))
         if known:
             for other in state.dropped:
                 if (
@@ -401,6 +452,15 @@ class TeamWatch:
         for instance, result in commits.items():
             self.theirs.setdefault(instance, {})[state.sender] = result
             self._compare(instance)
+        self._bound(self.theirs)
+
+    def on_record(self, record: DecisionRecord) -> None:
+        """A teammate's decision record meant for this robot (the one before it in the instance's
+        ring, :func:`~bite.agent.telemetry.next_in_ring`): compare its commit with ours."""
+        if record.sender == self.robot or record.sender not in self.team or record.outcome.startswith("failed"):
+            return
+        self.theirs.setdefault(record.instance, {})[record.sender] = record.result
+        self._compare(record.instance)
         self._bound(self.theirs)
 
     def duplicate(self, earlier: str) -> None:

@@ -9,6 +9,14 @@ rather than on a timer, so an idle robot costs one heartbeat state every ``HEART
 publishes a :class:`DecisionRecord` for every committed decision (with what a fallback
 chose), samples the facts the spec marks ``report``, and assembles the agent's :class:`Stats`.
 
+A state goes to the subteam the robot works in (:meth:`bite.bus.Bus.publish_state`): the
+innermost team behavior with teammates in it on its stack when it last entered a behavior.
+Leaving behaviors does not move it out, nor entering one it works alone in (no such behavior on
+the stack), so a robot whose squad ended tells its squad, not the whole team, how it lingers and
+how it ended. The first state of the mission goes one ``STACK_INTERVAL`` after it starts, with
+the stack as it is then: a team that splits into subteams at once does not tell the whole team
+where each robot begins.
+
 ``Stats.cpu_s`` is the CPU time of the mission (from :meth:`Telemetry.begin` to
 :meth:`Telemetry.end`), read from the process's clock (every thread: the event loop's and
 zenoh's). A ``bite-agent`` process runs one agent, so that is its own. Agents of one process
@@ -44,7 +52,7 @@ from ..kernel import (
 from ..logs import LEVELS
 from ..robots import Driver
 
-__all__ = ["HEARTBEAT", "CpuShares", "Telemetry", "describe_result"]
+__all__ = ["HEARTBEAT", "CpuShares", "Telemetry", "describe_result", "next_in_ring"]
 
 HEARTBEAT = 1.0  # seconds between states when nothing changes
 STACK_INTERVAL = 0.5  # at least this long between states that only a stack change triggers
@@ -102,6 +110,17 @@ class CpuShares:
 CPU = CpuShares()  # one per process: its agents share its clock
 
 
+def next_in_ring(robot: str, members: list[str]) -> str:
+    """The member after ``robot`` in the sorted ``members``, the first after the last ("" when it
+    is alone). Each member's decision record goes to the next one, which compares it with its own
+    commit: around the ring every pair of neighbours is compared, so members that committed
+    differently are noticed by at least two of them, whatever the size of the instance, for one
+    record received per member."""
+    if len(members) < 2 or robot not in members:
+        return ""
+    return members[(members.index(robot) + 1) % len(members)]
+
+
 class Telemetry(Observer):
     """Observes one agent's task run and publishes what monitors need."""
 
@@ -131,6 +150,7 @@ class Telemetry(Observer):
         self.reported = reported
         self._frames: tuple[Frame, ...] = ()  # the task's stack as last observed (names made when read)
         self._subteams: tuple[str, ...] = ()  # the stack's subteams the bus was last told of
+        self._home = WHOLE_TEAM  # where its state was last told to go
         self.interaction = ""
         self.alarms: Alarms | None = None  # this robot's interrupts (preemptions, unacked alarms), if any
         self.running = False  # publish on stack changes only once the mission runs
@@ -156,17 +176,19 @@ class Telemetry(Observer):
 
     def stack(self, run: GraphRun, frames: tuple[Frame, ...]) -> None:
         if run.depth == 0:
+            popped = len(frames) < len(self._frames) and all(a is b for a, b in zip(frames, self._frames, strict=False))
             self._frames = frames  # a stack changes several times per decision; a state goes at most every 0.5 s
-            # subscriptions follow membership: the subteams of the stack; the state goes to the
-            # innermost one with teammates in it (a singleton's state would reach no one). Told
-            # only when they change (most pushes and pops stay in one subteam), never for the
-            # empty stack a mission ends with (the team stays subscribed, the final state goes to all)
+            if not popped:  # a behavior entered: where the robot works now
+                home = next((f.subteam for f in reversed(frames) if f.behavior.team and len(f.members) > 1), None)
+                self._home = home or self._home
+            # subscriptions follow membership: the subteams of the stack. Told only when they
+            # change (most pushes and pops stay in one subteam), never for the empty stack a
+            # mission ends with (the team stays subscribed)
             if frames:
                 subteams = tuple([f.subteam for f in frames])
                 if subteams != self._subteams:
                     self._subteams = subteams
-                    home = next((f.subteam for f in reversed(frames) if len(f.members) > 1), WHOLE_TEAM)
-                    self.bus.scope(subteams, home=home)
+                    self.bus.scope(subteams)
             if self.running and self._flush is None:
                 self.changed()
 
@@ -200,23 +222,23 @@ class Telemetry(Observer):
                 del self.commits[next(iter(self.commits))]
             if self.on_commit is not None:
                 self.on_commit(ctx.instance, result)
+        members = sorted(ctx.members)
+        record = DecisionRecord(
+            sender=self.robot,
+            instance=ctx.instance,
+            point=ctx.behavior.name,
+            kind=ctx.kind,
+            protocol=ctx.protocol,
+            subteam=ctx.subteam,
+            members=members,
+            result=result,
+            outcome=outcome,
+            fallback=fallback,
+            started=time.time() - seconds,
+            ms=round(seconds * 1e3, 3),
+        )
         try:  # not contextlib.suppress: a decision's path is short, and each call on it counts
-            self.bus.publish_decision(
-                DecisionRecord(
-                    sender=self.robot,
-                    instance=ctx.instance,
-                    point=ctx.behavior.name,
-                    kind=ctx.kind,
-                    protocol=ctx.protocol,
-                    subteam=ctx.subteam,
-                    members=sorted(ctx.members),
-                    result=result,
-                    outcome=outcome,
-                    fallback=fallback,
-                    started=time.time() - seconds,
-                    ms=round(seconds * 1e3, 3),
-                )
-            )
+            self.bus.publish_decision(record, to=next_in_ring(self.robot, members))
         except BiteError:  # the bus closed meanwhile
             pass
 
@@ -262,7 +284,12 @@ class Telemetry(Observer):
             dropped=sorted(self.dropped()),
             spec=self.fingerprint,
         )
-        self.bus.publish_state(state, final=status in ("done", "failed", "stopped"), wide=wide)
+        final = status in ("done", "failed", "stopped")
+        self.bus.publish_state(state, subteam=self._where(), final=final, wide=wide)
+
+    def _where(self) -> str | None:
+        """The subteam this state goes to (before the mission, monitors only: None)."""
+        return self._home if self.running else None
 
     async def run(self) -> None:
         """Publish the state when the robot moves (at most ``state_rate`` a second), and a
@@ -291,8 +318,10 @@ class Telemetry(Observer):
     # -- figures --------------------------------------------------------------------------------
 
     def begin(self) -> None:
-        """The mission runs: states go on stack changes, and its CPU time counts from now."""
+        """The mission runs: states go on stack changes (the first one ``STACK_INTERVAL`` from
+        now), and its CPU time counts from now."""
         self.running = True
+        self._last = time.monotonic()
         CPU.start(self)
 
     def end(self) -> None:
@@ -320,8 +349,9 @@ class Telemetry(Observer):
             fallbacks=self.fallbacks,
             messages=c.sent,
             bytes=c.sent_bytes,
-            received=c.received - c.state_received,  # the bus counts states among what it decoded
+            received=c.received - c.state_received - c.records_received,  # the bus decodes those too
             received_states=c.state_received,
+            received_records=c.records_received,
             cpu_s=round(CPU.read(self) if self.cpu_s is None else self.cpu_s, 4),
             dropped=c.malformed + c.spoofed + c.overflow + c.evicted + c.errors,
             by_kind=dict(c.by_tag),

@@ -12,10 +12,11 @@ subteam of any channel open) and to its own inbox, and drops a subteam's subscri
 robot leaves it; what a subteam is told reaches its members only. A robot that joins a subteam
 asks its teammates there for what they sent before its subscription took (:mod:`bite.bus.replay`).
 Robot states go the same way: a robot's state is published for the subteam it works in now (the
-innermost on its stack with other members; the whole team while it joins), its final state
-and the state that tells a returning robot it was dropped for the whole team (a
-teammate whose token vanishes counts as lost unless it said it was done); monitors and taps
-hear every state.
+innermost on its stack with other members; for monitors only while it joins), and the state that
+tells a returning robot it was dropped for the whole team. What the whole team must know of
+every robot rides on liveliness instead, as *marks* (:meth:`Bus.mark`: tokens whose key says it):
+which spec it runs, and how it ended (a teammate whose token vanishes counts as lost unless it
+said it was done). Monitors and taps hear every state.
 
 Dispatch is in-process by decision instance, so a message that arrives before this robot reaches
 the point is kept until the instance opens (bounded per sender, :class:`~bite.bus.pending.Pending`).
@@ -113,12 +114,12 @@ class Bus:
         self._stack: tuple[str, ...] = ()  # the subteams of this robot's stack, as last told (scope)
         self._stack_chunks = frozenset((TEAM,))  # their key chunks, and the team's
         self._scopes: frozenset[str] = frozenset()  # the subteams subscribed to now
-        self._home = TEAM  # the subteam this robot's state is published for
-        self._state_keys: dict[str, str] = {}  # subteam -> this robot's state key for it
-        # which states it hears: none (""), "every" (a monitor), "joining" (every, until its stack
-        # has a frame), "scoped" (those published for its subteams)
+        self._home: str | None = None  # the subteam this robot's state is published for (None: monitors only)
+        self._marks: dict[tuple[str, str], Any] = {}  # (kind, value) -> this robot's mark token
+        self._state_keys: dict[str | None, str] = {}  # subteam -> this robot's state key for it
+        # which states it hears: none (""), "every" (a monitor), "scoped" (those published for its subteams)
         self._states = ""
-        self._decision_key = ""  # made at the first decision (the keys change when the bus joins a hub)
+        self._decision_keys: dict[str, str] = {}  # recipient -> key (made when used: the keys change in a hub)
         self._token: Any = None
         self._started = False
 
@@ -140,7 +141,8 @@ class Bus:
         """Open the session, subscribe, and declare this robot alive.
 
         ``states``: hear the states robots publish for this robot's subteams
-        (:attr:`BusEvents.state`); ``monitor_states``: every robot's, as a monitor. A router that
+        (:attr:`BusEvents.state`), and every robot's marks (:attr:`BusEvents.mark`);
+        ``monitor_states``: every robot's states, as a monitor. A router that
         is not up yet (nothing answers) is retried with backoff for ``connect_within`` seconds (an
         agent may start before its router); then RouterUnreachable names the endpoints tried. A
         router that answers but refuses, or a bad setup, fails at once.
@@ -175,10 +177,13 @@ class Bus:
         relay = Relay(loop, live.on_alive, max_pending=ALIVE_PENDING, on_drop=partial(live.dropped_thread, loop))
         self._entities.append(s.liveliness().declare_subscriber(self.keys.alive_all(), relay, history=True))
         if states or monitor_states:
-            # a robot that has not started its mission hears every state: a teammate that did already
-            # publishes for its subteam, and the join needs every teammate's (which spec it runs)
-            self._states = "every" if monitor_states else "joining" if not self._stack else "scoped"
-            carrier.watch_states(self, every=self._states != "scoped")
+            self._states = "every" if monitor_states else "scoped"
+            carrier.watch_states(self, every=monitor_states)
+        if states:  # marks, as tokens: a teammate's that were declared before this bus started too
+            marks = Relay(loop, self.on_marks, max_pending=ALIVE_PENDING)
+            self._entities.append(s.liveliness().declare_subscriber(self.keys.marks_all(), marks, history=True))
+            records = Relay(loop, self.on_records)  # teammates' commits meant for this robot to compare
+            self._entities.append(s.declare_subscriber(self.keys.decisions_for(self.robot), records))
         if token:
             key = self.keys.alive(self.robot)
             if await asyncio.to_thread(self._present, key):
@@ -242,9 +247,12 @@ class Bus:
         if self._claim is not None:
             self._claim.close()
         self.liveliness.close()
+        marks, self._marks = list(self._marks.values()), {}
         for ch in list(self._channels.values()):
             ch.closed = True
         try:
+            for m in marks:
+                m.undeclare()
             if self._token is not None:
                 self._token.undeclare()
             for e in self._entities:
@@ -255,20 +263,28 @@ class Bus:
 
     # -- membership of subteams -----------------------------------------------------------------
 
-    def scope(self, subteams: Iterable[str], *, home: str | None = None) -> None:
+    def scope(self, subteams: Iterable[str]) -> None:
         """This robot belongs to ``subteams`` now (its stack's, outermost first): subscribe to
         them (and the team, and the subteam of any open channel), drop the rest; its state is
-        published for ``home`` (default: the innermost of them). Cheap when nothing changed."""
+        published for the innermost of them unless told otherwise (:meth:`publish_state`). Cheap
+        when nothing changed."""
         stack = tuple(subteams)
-        where = chunk(home or (stack[-1] if stack else TEAM))
-        if stack == self._stack and where == self._home:
+        if stack == self._stack:
             return
-        self._stack, self._home = stack, where
+        self._stack, self._home = stack, chunk(stack[-1] if stack else TEAM)
         self._stack_chunks = frozenset(chunk(s) for s in (TEAM, *stack))
         self._apply_scope()
-        if self._states == "joining" and stack and self._carrier is not None:
-            self._states = "scoped"
-            self._carrier.watch_states(self, every=False)
+
+    def mark(self, kind: str, value: str) -> None:
+        """Tell the whole team one thing about this robot, as a liveliness token (``kind``/``value``
+        key chunks; :attr:`BusEvents.mark` on every teammate, one that starts later too). It stays
+        until the bus closes; another of the same kind is added beside it."""
+        if self._carrier is None:
+            raise ClosedError("the bus is closed")
+        if (kind, value) not in self._marks:
+            self._marks[kind, value] = self._carrier.session.liveliness().declare_token(
+                self.keys.mark(self.robot, kind, value)
+            )
 
     def _apply_scope(self) -> None:
         if self._carrier is None:
@@ -337,17 +353,24 @@ class Bus:
         # not to this session: an inform heard under this robot's own key is then someone else's
         self.publish(key, message, priority=priority, remote=True, attachment=seq_bytes(self._inform_seq), fixed=True)
 
-    def publish_state(self, state: RobotState, *, final: bool = False, wide: bool = False) -> None:
-        """Publish this robot's state for monitors and the teammates of the subteam it works in
-        now (the whole team's until its stack says otherwise: a joining robot's state tells its
-        teammates which spec it runs): low priority and droppable. A final state (done, failed,
-        stopped), and one ``wide`` (a returning robot must learn it was dropped), go to the whole
-        team (a teammate whose token vanishes is lost unless it said it was done); a final one
-        reliably
-        at high priority (and sent again to a teammate that was out of reach). Not to this
-        session's own state subscriber: nothing here reads its own state, and hearing it back
-        woke an idle agent once a second for nothing."""
-        where = TEAM if final or wide else self._home
+    def publish_state(
+        self, state: RobotState, *, subteam: str | None = "", final: bool = False, wide: bool = False
+    ) -> None:
+        """Publish this robot's state for monitors and the members of ``subteam`` (by default the
+        innermost of :meth:`scope`'s; ``None``, or no scope yet: for monitors only, as while it
+        joins, since the team learns a joining robot's spec from its mark): low priority and
+        droppable. One ``wide`` (a returning robot must learn it was dropped) goes to the whole
+        team; a final one (done, failed, stopped) reliably at high priority (and sent again to a
+        teammate that was out of reach); the team learns that the robot ended from its ``end``
+        mark. Not to this session's own state subscriber: nothing here reads its own state, and
+        hearing it back woke an idle agent once a second for nothing."""
+        where: str | None
+        if wide:
+            where = TEAM
+        elif subteam == "":
+            where = self._home
+        else:
+            where = None if subteam is None else chunk(subteam)
         key = self._state_keys.get(where)
         if key is None:
             key = self._state_keys[where] = self.keys.state(self.robot, where)
@@ -395,11 +418,12 @@ class Bus:
             out.append((s.key, s.data, RESENT if seq is None else seq_bytes(seq, resent=True)))
         return out
 
-    def publish_decision(self, record: DecisionRecord) -> None:
-        """Publish what this robot committed for one decision instance, reliably."""
-        key = self._decision_key
-        if not key:
-            key = self._decision_key = self.keys.decision(self.robot)
+    def publish_decision(self, record: DecisionRecord, *, to: str = "") -> None:
+        """Publish what this robot committed for one decision instance, reliably, for monitors and
+        member ``to`` of the instance, which compares it with its own (:attr:`BusEvents.record`)."""
+        key = self._decision_keys.get(to)
+        if key is None:
+            key = self._decision_keys[to] = self.keys.decision(self.robot, to)
         self.publish(key, record, priority="high", monitoring=True, fixed=True, unheard=True)
 
     # -- channels (the kernel's ChannelFactory) -------------------------------------------------
@@ -591,10 +615,27 @@ class Bus:
             if deleted:
                 continue
             self.counters.state_received += 1
-            if self._states == "joining":
-                self.counters.state_joining += 1
             msg = self._decode(key, payload, self.keys.robot_of(key))
             if isinstance(msg, RobotState):
                 if msg.status in FINAL:
                     self.counters.state_final += 1
                 self.events.state(msg)
+
+    def on_records(self, batch: list[Received]) -> None:
+        """Teammates' decision records meant for this robot, one batch: each to the owner."""
+        for key, payload, deleted, _ in batch:
+            if deleted:
+                continue
+            self.counters.records_received += 1
+            msg = self._decode(key, payload, self.keys.robot_of(key))
+            if isinstance(msg, DecisionRecord):
+                self.events.record(msg)
+
+    def on_marks(self, batch: list[Received]) -> None:
+        """Teammates' marks off the wire (:meth:`mark`), one batch: each new one to the owner."""
+        for key, _, deleted, _ in batch:
+            parsed = self.keys.parse_mark(key)
+            if deleted or parsed is None or parsed[0] == self.me:
+                continue
+            self.counters.marks_received += 1
+            self.events.mark(*parsed)

@@ -433,7 +433,12 @@ class Hub:
         members (and ``member`` itself unless ``remote``) get from here, so zenoh must carry them to
         other processes only; False for the rest (decision records), left to zenoh."""
         team = bool(self._prefix) and key.startswith(self._prefix)
-        state = not team and bool(self._state_root) and key.startswith(self._state_root) and "/state/" in key
+        state = (
+            not team
+            and bool(self._state_root)
+            and key.startswith(self._state_root)
+            and ("/state/" in key or key.endswith("/state"))
+        )
         if not (team or state):
             return False
         if not self._outgoing:

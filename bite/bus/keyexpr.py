@@ -3,6 +3,9 @@
 ::
 
     bite/<mission>/alive/<robot>                                liveliness token per agent
+    bite/<mission>/alive/<robot>/<kind>/<value>                 a mark: a token that says one thing about
+                                                                its robot to the whole team (``spec``: the
+                                                                spec digest it runs; ``end``: how it ended)
     bite/<mission>/team/<subteam>/<instance>/<step>/<robot>     traffic of one decision instance
                                                                 (and an interrupt's alarm and acks:
                                                                 <instance> <path>~interrupt, <step>
@@ -12,7 +15,10 @@
     bite/<mission>/team/<subteam>/inform/<robot>                world-model facts for a subteam
     bite/<mission>/robot/<robot>/state/<subteam>                stack and status, for monitors and the
                                                                 members of the subteam it works in now
-    bite/<mission>/robot/<robot>/decision                       what the robot committed, per instance
+    bite/<mission>/robot/<robot>/state                          the same while it joins: monitors only
+    bite/<mission>/robot/<robot>/decision/<to>                  what the robot committed, per instance, for
+                                                                monitors and one member of the instance
+                                                                (<to>: the next after it, in a ring)
 
 A robot only publishes under keys whose robot chunk is its own id, so a router ACL can keep robot
 ``a`` from speaking for robot ``b``; receivers also drop messages whose sender field disagrees with
@@ -66,7 +72,9 @@ _STEP = "{root}/team/{subteam}/{instance}/{step}/{robot}"
 _INBOX = "{root}/team/{subteam}/to/{to}/{instance}/{step}/{robot}"
 _INFORM = "{root}/team/{subteam}/inform/{robot}"
 _STATE = "{root}/robot/{robot}/state/{subteam}"
-_DECISION = "{root}/robot/{robot}/decision"
+_LOBBY = "{root}/robot/{robot}/state"  # a joining robot's state: for no subteam, monitors only
+_MARK = "{root}/alive/{robot}/{kind}/{value}"
+_DECISION = "{root}/robot/{robot}/decision/{to}"
 _TEAM_ALL = "{root}/team/**"
 
 
@@ -104,6 +112,21 @@ class Keys:
     def alive_all(self) -> str:
         """Every robot's liveliness token."""
         return _ALIVE.format(root=self.root, robot="*")
+
+    def mark(self, robot: str, kind: str, value: str) -> str:
+        """A mark of ``robot``: a liveliness token whose key says one thing about it to the team."""
+        return _MARK.format(root=self.root, robot=chunk(robot), kind=chunk(kind), value=chunk(value))
+
+    def marks_all(self) -> str:
+        """Every robot's marks."""
+        return _MARK.format(root=self.root, robot="*", kind="*", value="*")
+
+    def parse_mark(self, key: str) -> tuple[str, str, str] | None:
+        """``(robot, kind, value)`` of a mark's key; None if it has another shape."""
+        parts = key.split("/")
+        if len(parts) != 6 or parts[2] != "alive":
+            return None
+        return parts[3], parts[4], parts[5]
 
     def step(self, subteam: str, instance: str, step: str, robot: str) -> str:
         """A protocol message of ``instance`` sent by ``robot``."""
@@ -161,21 +184,29 @@ class Keys:
         """What is meant for ``robot`` alone, in any subteam."""
         return _INBOX.format(root=self.root, subteam="*", to=chunk(robot), instance="*", step="*", robot="*")
 
-    def state(self, robot: str, subteam: str = TEAM) -> str:
-        """The state of ``robot``, for monitors and the members of ``subteam`` (where it works now)."""
+    def state(self, robot: str, subteam: str | None = TEAM) -> str:
+        """The state of ``robot``, for monitors and the members of ``subteam`` (where it works now);
+        ``None``: for monitors only (a robot that has not joined a subteam yet)."""
+        if subteam is None:
+            return _LOBBY.format(root=self.root, robot=chunk(robot))
         return _STATE.format(root=self.root, robot=chunk(robot), subteam=chunk(subteam))
 
     def states_of(self, subteam: str) -> str:
         """Every robot's state published for the members of ``subteam``."""
         return _STATE.format(root=self.root, robot="*", subteam=chunk(subteam))
 
-    def decision(self, robot: str) -> str:
-        """The decision records of ``robot`` (one message per committed instance)."""
-        return _DECISION.format(root=self.root, robot=chunk(robot))
+    def decision(self, robot: str, to: str = "") -> str:
+        """The decision records of ``robot`` (one message per committed instance), for monitors and
+        member ``to`` of the instance ("": monitors only)."""
+        return _DECISION.format(root=self.root, robot=chunk(robot), to=chunk(to))
+
+    def decisions_for(self, robot: str) -> str:
+        """Every robot's decision records meant for ``robot`` (it compares them with its own)."""
+        return _DECISION.format(root=self.root, robot="*", to=chunk(robot))
 
     def decision_all(self) -> str:
         """Every robot's decision records."""
-        return _DECISION.format(root=self.root, robot="*")
+        return _DECISION.format(root=self.root, robot="*", to="*")
 
     def state_all(self) -> str:
         """Every robot's state, whatever subteam it was published for (what a monitor hears)."""
@@ -189,8 +220,15 @@ class Keys:
             _INBOX.format(root=self.root, subteam="*", to="*", instance="*", step="*", robot=r),
             _INFORM.format(root=self.root, subteam="*", robot=r),
             _STATE.format(root=self.root, robot=r, subteam="*"),
-            _DECISION.format(root=self.root, robot=r),
+            _DECISION.format(root=self.root, robot=r, to="*"),
+            _LOBBY.format(root=self.root, robot=r),
         )
+
+    def tokens_of(self, robot: str) -> tuple[str, ...]:
+        """Key expressions covering every liveliness token ``robot`` declares (for an ACL): its
+        membership token, its claims (:mod:`bite.bus.claim`) and its marks."""
+        r = chunk(robot)
+        return (self.alive(robot), self.claims(robot), _MARK.format(root=self.root, robot=r, kind="*", value="*"))
 
     def subscriptions(self, robot: str | None = None) -> tuple[str, ...]:
         """What an agent may subscribe to: its subteams' traffic, their robots' states, liveliness.
@@ -201,7 +239,8 @@ class Keys:
         """
         team = self.heard_by(robot) if robot is not None else (self.team_all(),)
         claims = self.claims(robot) if robot is not None else self.alive_all() + "/*"
-        return (*team, self.state_all(), self.alive_all(), claims)
+        records = self.decisions_for(robot) if robot is not None else self.decision_all()
+        return (*team, self.state_all(), records, self.alive_all(), claims, self.marks_all())
 
     def parse_team(self, key: str) -> TeamKey | None:
         """Split a ``team/`` key; None if it does not have the scheme's shape."""

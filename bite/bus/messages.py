@@ -135,6 +135,7 @@ class Stats(msgspec.Struct, frozen=True, kw_only=True):
     bytes: int = 0
     received: int = 0  # team messages (decisions, informs) this agent's bus received and decoded
     received_states: int = 0  # teammates' robot states it received
+    received_records: int = 0  # teammates' decision records meant for it (one per instance shared, in a ring)
     cpu_s: float = 0.0  # CPU seconds of the mission (in-process agents: an even share, see Telemetry)
     dropped: int = 0
     by_kind: dict[str, int] = {}

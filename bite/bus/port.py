@@ -27,7 +27,7 @@ if TYPE_CHECKING:
     from .hub import Run
     from .keyexpr import Keys, TeamKey
     from .membership import Membership
-    from .messages import AlarmMessage, Codec, Inform, Message, RobotState
+    from .messages import AlarmMessage, Codec, DecisionRecord, Inform, Message, RobotState
     from .rounds import Rounds
     from .session import BusConfig
 
@@ -46,6 +46,11 @@ class BusEvents:
     - ``inform(subteam, message)``: a teammate's facts (the part not older than what came before);
     - ``alarm(message)``: a teammate's interrupt alarm or acknowledgement (:mod:`bite.bus.alarms`);
     - ``state(state)``: a robot's state, when the bus watches states;
+    - ``record(record)``: a teammate's decision record meant for this robot (it compares the
+      teammate's commit with its own), when the bus watches states;
+    - ``mark(robot, kind, value)``: a teammate's mark (:meth:`~bite.bus.Bus.mark`), when the bus
+      watches states: what a robot tells the whole team about itself (which spec it runs, how it
+      ended);
     - ``duplicate(earlier)``: another agent claimed this robot id earlier (this one must stop);
     - ``cut_off(on)``: this client lost its router (True), or has it back and knows who left (False);
     - ``vanish(robot)``: a teammate's token vanished, before it settles (it may come back at once);
@@ -55,6 +60,8 @@ class BusEvents:
     inform: Callable[[str, Inform], None] = _nothing
     alarm: Callable[[AlarmMessage], None] = _nothing
     state: Callable[[RobotState], None] = _nothing
+    mark: Callable[[str, str, str], None] = _nothing
+    record: Callable[[DecisionRecord], None] = _nothing
     duplicate: Callable[[str], None] = _nothing
     cut_off: Callable[[bool], None] = _nothing
     vanish: Callable[[str], None] = _nothing
@@ -71,8 +78,9 @@ class BusCounters:
     state_bytes: int = 0
     received: int = 0  # every message decoded (team traffic and states)
     state_received: int = 0  # of which robot states
-    state_joining: int = 0  # of which heard before this robot's mission started (it hears every state then)
-    state_final: int = 0  # of which final states (done, failed, stopped: they go to the whole team)
+    state_final: int = 0  # of which final states (done, failed, stopped)
+    marks_received: int = 0  # teammates' marks (liveliness tokens: which spec, how it ended)
+    records_received: int = 0  # teammates' decision records meant for this robot
     malformed: int = 0
     spoofed: int = 0
     late: int = 0
