@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import time
 from pathlib import Path
 
 import msgspec
@@ -391,3 +392,18 @@ def test_a_robot_this_one_dropped_has_no_say_in_who_is_dropped() -> None:
     w._drop("c")
     w.on_state(RobotState(sender="c", status="running", dropped=["a", "b"]))
     assert w.dropped_by is None and w._lost.empty() and w.dropped == {"c"}
+
+
+async def test_a_stalled_loop_is_not_taken_for_a_stop_when_teammates_that_ended_leave() -> None:
+    """Right after this robot's clock jumped past the lease, a teammate that said it ended (its
+    ``end`` mark) and then vanished is no sign it was dropped; one that vanished without is."""
+    bus = _Bus({"a", "b", "c"})
+    w = TeamWatch("c", ["a", "b", "c"], bus, policy="reallocate", lease=2.0)  # type: ignore[arg-type]
+    w.stopped_s, w._stopped_at = 3.0, time.monotonic()  # as clock() notes a 3 s jump
+    w.on_mark("a", "end", "done")
+    w.vanished("a")  # a finished and left while c's loop stalled
+    assert w._lost.empty()
+    w.vanished("b")  # b vanished without ending: with the jump, c was dropped
+    task = asyncio.create_task(w.run())
+    with pytest.raises(DroppedError, match=r"robot 'c' \(this one\) was dropped by its team: its process was stopped"):
+        await asyncio.wait_for(task, 3)

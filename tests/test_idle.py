@@ -40,18 +40,28 @@ class _Bus:
 
     def __init__(self) -> None:
         self.states: list[tuple[RobotState, bool]] = []
+        self.where: list[str | None] = []  # the subteam each state was published for
         self.published = asyncio.Event()
 
-    def publish_state(self, state: RobotState, *, final: bool = False, wide: bool = False) -> None:
+    def publish_state(
+        self, state: RobotState, *, subteam: str | None = "", final: bool = False, wide: bool = False
+    ) -> None:
         self.states.append((state, final))
+        self.where.append(subteam)
         self.published.set()
 
-    def scope(self, subteams: Any, *, home: str | None = None) -> None:
+    def scope(self, subteams: Any) -> None:
         pass  # which subteams it subscribes to: nothing to capture here
 
 
 class _Run:
     depth = 0
+
+
+def _frame(name: str, subteam: str, members: str, *, team: bool = True) -> Any:
+    """A stack frame as the telemetry reads it: a behavior (team or not) run by ``members``."""
+    behavior = type("B", (), {"team": team})()
+    return type("F", (), {"name": name, "subteam": subteam, "members": frozenset(members), "behavior": behavior})()
 
 
 async def test_stack_changes_are_coalesced_into_the_newest_state_and_a_final_state_goes_at_once() -> None:
@@ -64,9 +74,7 @@ async def test_stack_changes_are_coalesced_into_the_newest_state_and_a_final_sta
     bus.published.clear()
     frames: Any = ()
     for i in range(10):
-        frames = tuple(
-            type("F", (), {"name": f"b{j}", "subteam": "team", "members": frozenset("ab")})() for j in range(i + 1)
-        )
+        frames = tuple(_frame(f"b{j}", "team", "ab") for j in range(i + 1))
         t.stack(_Run(), frames)  # type: ignore[arg-type]
     await asyncio.wait_for(bus.published.wait(), 5)
     assert len(bus.states) == 2 and bus.states[1][0].stack == [f"b{j}" for j in range(10)]
@@ -74,3 +82,23 @@ async def test_stack_changes_are_coalesced_into_the_newest_state_and_a_final_sta
     t.publish("done")  # final: at once, and the pending change is folded into it
     assert bus.states[-1][1] and bus.states[-1][0].status == "done" and len(bus.states) == 3
     assert t._flush is None  # nothing else is pending
+
+
+async def test_a_state_goes_to_the_subteam_last_entered_and_stays_there_while_the_robot_works_alone() -> None:
+    """Before the mission: monitors only (None); in a squad: the squad; back out, and lingering
+    alone afterwards (an individual behavior), still the squad; entering a team behavior of the
+    whole team again: the team."""
+    world = KinematicWorld()
+    bus = _Bus()
+    t = Telemetry("a", bus, world.add("a", 0.0, 0.0, 0.0))  # type: ignore[arg-type]
+    t.publish("joining")
+    root, squad = _frame("squads", "team", "abcd"), _frame("squad_0", "a+b", "ab")
+    t.running = True
+    for frames in ((root,), (root, squad), (root, squad, _frame("vote", "a+b", "ab")), (root, squad), (root,), ()):
+        t.stack(_Run(), frames)  # type: ignore[arg-type]
+        t.publish("running")
+    t.stack(_Run(), (_frame("linger", "team", "abcd", team=False),))  # type: ignore[arg-type]
+    t.publish("running")
+    t.stack(_Run(), (_frame("regroup", "team", "abcd"),))  # type: ignore[arg-type]
+    t.publish("done")
+    assert bus.where == [None, "team", "a+b", "a+b", "a+b", "a+b", "a+b", "a+b", "team"]

@@ -21,13 +21,15 @@ class _Bus:
     def __init__(self) -> None:
         self.records: list[DecisionRecord] = []
 
-    def publish_decision(self, record: DecisionRecord) -> None:
+    def publish_decision(self, record: DecisionRecord, *, to: str = "") -> None:
         self.records.append(record)
 
-    def publish_state(self, state: RobotState, *, final: bool = False, wide: bool = False) -> None:
+    def publish_state(
+        self, state: RobotState, *, subteam: str | None = "", final: bool = False, wide: bool = False
+    ) -> None:
         pass
 
-    def scope(self, subteams: object, *, home: str | None = None) -> None:
+    def scope(self, subteams: object) -> None:
         pass  # which subteams it subscribes to: not what these tests look at
 
 

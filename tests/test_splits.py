@@ -6,6 +6,7 @@ import asyncio
 from pathlib import Path
 
 import pytest
+from msgspec.structs import replace as msgspec_replace
 
 from bite.spec import load_team
 from bite.team.display import summary
@@ -48,6 +49,10 @@ async def test_members_that_commit_differently_are_reported_as_a_split(tmp_path:
     async with asyncio.timeout(60):
         report = await run_team(team, team_config(team, driver={"kind": "kinematic"}, speed=10))
     assert report.splits == ["s~decide~1: a=x, b=y, c=y"]
+    # live too: each member's decision record went to the next in the ring a -> b -> c -> a, so b
+    # (a's x against its y) and a (c's y against its x) saw the split themselves; c (b's y) did not
+    seen = {r.robot for r in report.reports if r.stats is not None and any("s~decide~1" in x for x in r.stats.splits)}
+    assert {"a", "b"} <= seen
     text = summary(report)
     assert "SPLITS              1 decision(s) committed differently" in text and "s~decide~1: a=x, b=y, c=y" in text
     if policy == "fail":
@@ -99,3 +104,29 @@ def test_a_dropped_teammates_commits_are_not_a_split() -> None:
     w.on_state(RobotState(sender="b", status="running", recent={"other": "x"}))
     w.committed("other", "y")  # b is still compared
     assert w.split_list() == ["other: a=y, b=x"]
+
+
+def test_decision_records_go_around_a_ring_and_a_split_is_seen_by_two_neighbours() -> None:
+    """Each member's record goes to the next member by id (the last to the first); a member that
+    committed otherwise is noticed by the one after it and by itself, from the one before it."""
+    from bite.agent.teamwatch import TeamWatch
+    from bite.agent.telemetry import next_in_ring
+    from bite.bus import DecisionRecord
+
+    members = ["a", "b", "c", "d"]
+    assert [next_in_ring(r, members) for r in members] == ["b", "c", "d", "a"]
+    assert next_in_ring("a", ["a"]) == "" and next_in_ring("z", members) == ""
+    results = {"a": "x", "b": "x", "c": "y", "d": "x"}  # c committed otherwise
+    watches = {r: TeamWatch(r, members, bus=None) for r in members}  # type: ignore[arg-type]  # comparisons only
+    for r, w in watches.items():
+        w.committed("i1", results[r])
+    for r in members:
+        record = DecisionRecord(
+            sender=r, instance="i1", point="p", kind="decide", protocol="SF8", subteam="team", result=results[r]
+        )
+        watches[next_in_ring(r, members)].on_record(record)
+    assert {r for r, w in watches.items() if w.splits} == {"c", "d"}
+    assert watches["d"].split_list() == ["i1: c=y, d=x"]
+    failed = DecisionRecord(sender="a", instance="i2", point="p", kind="decide", protocol="SF8", subteam="team")
+    watches["b"].on_record(msgspec_replace(failed, outcome="failed: no quorum", result="-"))
+    assert "i2" not in watches["b"].theirs  # a failed instance committed nothing: nothing to compare

@@ -22,8 +22,10 @@ ways, and stops with :class:`~bite.errors.DroppedError`, whose message names thi
 - its own clock jumped by more than the lease (the process was stopped, e.g. SIGSTOP, or
   starved: ``clock()`` ticks once a second and notices the gap), and then zenoh closed its link
   to the router (``Bus.on_link_lost``: the router had dropped its session; zenoh may reconnect
-  within milliseconds, so this does not wait for tokens to vanish) or the team vanished: it stops
-  at once, before it acts on what it knew;
+  within milliseconds, so this does not wait for tokens to vanish) or a teammate's token vanished
+  before that teammate said it ended (its ``end`` mark): it stops at once, before it acts on what
+  it knew. Teammates that finish while this robot's loop stalls (agents sharing one loop) are no
+  such sign;
 - a teammate's state lists it among the robots that teammate dropped (``RobotState.dropped``;
   a teammate publishes its state as soon as a robot it dropped comes back), as after a cut link
   that healed.
@@ -243,8 +245,10 @@ class TeamWatch:
         self._contact_lost()
 
     def vanished(self, robot: str) -> None:
-        """A teammate's token vanished, perhaps only for a moment (a bus hook)."""
-        if robot in self.team:
+        """A teammate's token vanished, perhaps only for a moment (a bus hook). One that said it
+        ended (its ``end`` mark comes before its token goes) left: no sign that this robot was
+        dropped, even right after its own clock jumped (a loop that many agents share stalled)."""
+        if robot in self.team and robot not in self.finished:
             self._contact_lost()
 
     def _contact_lost(self) -> None:
