@@ -102,3 +102,19 @@ async def test_a_state_goes_to_the_subteam_last_entered_and_stays_there_while_th
     t.stack(_Run(), (_frame("regroup", "team", "abcd"),))  # type: ignore[arg-type]
     t.publish("done")
     assert bus.where == [None, "team", "a+b", "a+b", "a+b", "a+b", "a+b", "a+b", "team"]
+
+
+async def test_a_heartbeat_goes_to_monitors_only_unless_the_robot_dropped_a_teammate() -> None:
+    """A heartbeat repeats what teammates have: monitors only (None); one that lists a dropped
+    teammate goes to the robot's subteam, which takes the drop up."""
+    world = KinematicWorld()
+    bus = _Bus()
+    gone: list[str] = []
+    t = Telemetry("a", bus, world.add("a", 0.0, 0.0, 0.0), dropped=lambda: gone)  # type: ignore[arg-type]
+    t.running = True
+    t.stack(_Run(), (_frame("squad_0", "a+b", "ab"),))  # type: ignore[arg-type]
+    t.publish("running", beat=True)
+    gone.append("b")
+    t.publish("running", beat=True)
+    t.publish("running")
+    assert bus.where == [None, "a+b", "a+b"]

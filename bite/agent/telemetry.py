@@ -5,7 +5,8 @@ the running interaction, times every interaction by kind, publishes a :class:`Ro
 pose changes (at most ``state_rate`` times a second) or the stack does (at most every
 ``STACK_INTERVAL`` s: changes in between are coalesced into the newest state, which always goes
 out, and names the last interaction that ran; a final state goes at once), wakes on the robot's readings
-rather than on a timer, so an idle robot costs one heartbeat state every ``HEARTBEAT`` seconds,
+rather than on a timer, so an idle robot costs one heartbeat state every ``HEARTBEAT`` seconds
+(for monitors: teammates already have what it repeats),
 publishes a :class:`DecisionRecord` for every committed decision (with what a fallback
 chose), samples the facts the spec marks ``report``, and assembles the agent's :class:`Stats`.
 
@@ -261,9 +262,13 @@ class Telemetry(Observer):
         with contextlib.suppress(BiteError):  # the bus closed meanwhile
             self.publish("running")
 
-    def publish(self, status: str, *, error: str = "", stats: Stats | None = None, wide: bool = False) -> None:
-        """Publish this robot's state now (a final one reliably, and to the whole team, as one
-        ``wide``; else to the subteam it works in now)."""
+    def publish(
+        self, status: str, *, error: str = "", stats: Stats | None = None, wide: bool = False, beat: bool = False
+    ) -> None:
+        """Publish this robot's state now (a final one reliably; to the whole team, as one
+        ``wide``; else to the subteam it works in now). A heartbeat (``beat``: nothing changed
+        since the last state) goes to monitors only, unless the robot dropped teammates: its
+        subteam takes the drops up from its states (one view of the team)."""
         if self._flush is not None:
             self._flush.cancel()
             self._flush = None
@@ -285,7 +290,8 @@ class Telemetry(Observer):
             spec=self.fingerprint,
         )
         final = status in ("done", "failed", "stopped")
-        self.bus.publish_state(state, subteam=self._where(), final=final, wide=wide)
+        where = None if beat and not state.dropped else self._where()
+        self.bus.publish_state(state, subteam=where, final=final, wide=wide)
 
     def _where(self) -> str | None:
         """The subteam this state goes to (before the mission, monitors only: None)."""
@@ -310,7 +316,7 @@ class Telemetry(Observer):
                 self.changed(moving=True)
                 await asyncio.sleep(1.0 / self.state_rate)  # readings in between add nothing
             elif time.monotonic() - self._last >= HEARTBEAT:
-                self.publish("running")
+                self.publish("running", beat=True)
                 if self.health_file:  # container health checks read its age
                     with contextlib.suppress(OSError):
                         await asyncio.to_thread(Path(self.health_file).touch)

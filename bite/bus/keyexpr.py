@@ -15,7 +15,8 @@
     bite/<mission>/team/<subteam>/inform/<robot>                world-model facts for a subteam
     bite/<mission>/robot/<robot>/state/<subteam>                stack and status, for monitors and the
                                                                 members of the subteam it works in now
-    bite/<mission>/robot/<robot>/state                          the same while it joins: monitors only
+    bite/<mission>/robot/<robot>/state                          the same while it joins, and its heartbeats:
+                                                                monitors only
     bite/<mission>/robot/<robot>/decision/<to>                  what the robot committed, per instance, for
                                                                 monitors and one member of the instance
                                                                 (<to>: the next after it, in a ring)
@@ -72,7 +73,7 @@ _STEP = "{root}/team/{subteam}/{instance}/{step}/{robot}"
 _INBOX = "{root}/team/{subteam}/to/{to}/{instance}/{step}/{robot}"
 _INFORM = "{root}/team/{subteam}/inform/{robot}"
 _STATE = "{root}/robot/{robot}/state/{subteam}"
-_LOBBY = "{root}/robot/{robot}/state"  # a joining robot's state: for no subteam, monitors only
+_LOBBY = "{root}/robot/{robot}/state"  # a joining robot's state, a heartbeat: for no subteam, monitors only
 _MARK = "{root}/alive/{robot}/{kind}/{value}"
 _DECISION = "{root}/robot/{robot}/decision/{to}"
 _TEAM_ALL = "{root}/team/**"

@@ -219,10 +219,13 @@ class KinematicWorld:
     def _collide(self) -> None:
         names = sorted(self.bodies)
         touching = set()
+        near = 2 * self.limits.radius
         for i, a in enumerate(names):
+            ba = self.bodies[a]
             for b in names[i + 1 :]:
-                ba, bb = self.bodies[a], self.bodies[b]
-                if math.hypot(ba.x - bb.x, ba.y - bb.y) < 2 * self.limits.radius:
+                bb = self.bodies[b]
+                dx, dy = ba.x - bb.x, ba.y - bb.y
+                if abs(dx) < near and abs(dy) < near and math.hypot(dx, dy) < near:  # most pairs: the first test
                     touching.add((a, b))
         self.collisions += len(touching - self._touching)
         self._touching = touching
@@ -230,10 +233,11 @@ class KinematicWorld:
     def _reading(self, name: str, body: _Body) -> Reading:
         seen = []
         half = self.limits.fov / 2
+        sight = self.limits.sight
         for other, ob in self.bodies.items():
-            if other == name:
-                continue
             dx, dy = ob.x - body.x, ob.y - body.y
+            if other == name or abs(dx) > sight or abs(dy) > sight:  # out of sight: the bearing is not needed
+                continue
             dist = math.hypot(dx, dy)
             rel = _wrap(math.atan2(dy, dx) - body.heading)
             if dist <= self.limits.sight and abs(_wrap(rel - body.pan)) <= half:
