@@ -143,10 +143,15 @@ class KinematicWorld:
         return False
 
     def poke(self) -> None:
-        """Something is about to change: bring an idle world up to now (so the change is
-        integrated from now on, not since the last step) and wake its ticker."""
+        """Something is about to change: bring an idle world's clock up to now (so the change is
+        integrated from now on, not since the last step) and wake its ticker, which steps once
+        for every poke made meanwhile. Idle, nothing moved since the last step, so only the
+        clock needs bringing up: no readings, no collisions (a burst of pokes from a hundred
+        robots of one process makes one step, not a hundred)."""
         if self._idle and self._last_real is not None:
-            self._tick()
+            now = time.monotonic()
+            self.t += (now - self._last_real) * self.speed
+            self._last_real = now
         self._wake.set()
 
     def _tick(self) -> None:
@@ -318,8 +323,10 @@ class KinematicDriver(DriverBase):
         return {}
 
     def stop(self) -> None:
-        self._world.poke()
-        self._body.cmd = (0.0, 0.0, 0.0)
+        body = self._body
+        if body.cmd != (0.0, 0.0, 0.0):  # a robot standing still already changes nothing
+            self._world.poke()
+            body.cmd = (0.0, 0.0, 0.0)
 
     @property
     def latest(self) -> Reading:
