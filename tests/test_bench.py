@@ -96,7 +96,8 @@ def test_the_squads_spec_has_a_squad_of_five_per_five_robots(tmp_path: Path) -> 
 
 def test_the_scale_bench_runs_and_counts_what_a_squad_member_receives(tmp_path: Path) -> None:
     """`python -m bench.scale --quick`: every robot done; a lone squad's member receives exactly its
-    4 teammates' 3 votes and S3 dones (16 team messages); N = 5 is given over N = 10."""
+    4 teammates' 3 votes and S3 dones (16 team messages) and one decision record per decision;
+    N = 5 is given over N = 10."""
     result = subprocess.run(
         [sys.executable, "-m", "bench.scale", "--quick", "--out", str(tmp_path)],
         capture_output=True, text=True, timeout=120, cwd=ROOT,
@@ -105,6 +106,10 @@ def test_the_scale_bench_runs_and_counts_what_a_squad_member_receives(tmp_path: 
     runs = json.loads((tmp_path / "scale.json").read_text())["runs"]
     assert [(r["n"], r["kind"], r["done"]) for r in runs] == [(5, "in-process", 5), (10, "in-process", 10)]
     assert runs[0]["received"] == 16.0 and runs[1]["received"] > runs[0]["received"]
-    assert runs[0]["received_states"] > 0 and runs[0]["cpu_ms_per_decision"] > 0
-    assert set(runs[0]["over_10"]) == {"received", "received_states", "cpu_ms_per_decision", "decide_s"}
+    # a decision record from the member before it in the ring for each of its 3 votes and S3 (a
+    # lone squad's allocation chooses nothing: no interaction, no record)
+    assert runs[0]["received_records"] == 4.0 and runs[0]["cpu_ms_per_decision"] > 0
+    assert set(runs[0]["over_10"]) == {
+        *("received", "received_states", "received_records", "cpu_ms_per_decision", "decide_s"),
+    }
     assert "Scale: the squads spec" in result.stdout
