@@ -94,6 +94,20 @@ def test_the_sent_log_forgets_by_age_and_size() -> None:
     assert [s.key for s in log.since(3.5)] == []
 
 
+def test_the_sent_log_answers_for_a_group_from_what_was_put_under_it_lately() -> None:
+    """A question about a group nothing was put under since ``t`` reads nothing (``skipped``); one
+    about a group put under gets what was put since ``t``, oldest first, whatever its group."""
+    now = [0.0]
+    log = SentLog(keep_s=60.0, clock=lambda: now[0], group_of=lambda key: key.split("/", 1)[0])
+    for i in range(6):
+        now[0] = float(i)
+        log.add(f"{'a' if i < 4 else 'b'}/k{i}", b"x")
+    assert log.since(4.5, group="a") == [] and log.skipped == 1  # a's last put was at 3
+    assert [s.key for s in log.since(2.5, group="a")] == ["a/k3", "b/k4", "b/k5"]  # the caller tells keys apart
+    assert log.since(0.0, group="c") == [] and log.skipped == 2
+    assert [s.key for s in log.since(4.5)] == ["b/k5"]  # without a group, as before
+
+
 def test_a_flood_evicts_only_the_flooders_pending_messages() -> None:
     """Per-sender bounds: 5,000 early messages under a member's name, or under 900 made-up names,
     leave a quiet teammate's pending messages in place."""

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import threading
 
 import pytest
 
@@ -173,3 +174,47 @@ async def test_a_squad_member_receives_as_much_in_a_team_of_20_as_in_a_team_of_1
     assert small["failed"] == large["failed"] == 0, (small.get("errors"), large.get("errors"))
     # the issue's target: within 1.2x (a member may receive a copy it asked for after joining late)
     assert large["team_rx"] <= 1.2 * small["team_rx"] and large["team_rx_max"] <= 1.2 * small["team_rx_max"]
+
+
+async def test_a_subteams_queryable_and_a_new_members_question_start_no_thread(router: tuple[str, ...]) -> None:
+    """Declared at every allocation, a queryable and a question run their callbacks on zenoh's
+    thread (zenoh-python would start a Python thread for each), and still answer and are answered."""
+    a, b = Bus("m", "a", BusConfig(connect=router)), Bus("m", "b", BusConfig(connect=router))
+    await started(a, b)
+    try:
+        a.scope(["team", SQ])
+        await a.open(SQ, "v~1").send(Vote(sender="a", choice="x", candidates=["x", "y"]))
+        await marker(a, b, n=1)  # the questions of the start (about the team) are answered by now
+        ra, rb = a.carrier.replay, b.carrier.replay  # type: ignore[union-attr]
+        heard = ra.questions
+        before = set(threading.enumerate())
+        queryable = rb.answer(SQ)
+        rb.ask(b, SQ)
+        assert set(threading.enumerate()) - before == set()
+        await until(lambda: b.counters.replayed == 1, 5)  # a's queryable answered b's question with its vote
+        assert ra.questions == heard + 1 and a.counters.replies == 1
+        queryable.undeclare()
+    finally:
+        await asyncio.gather(a.close(), b.close())
+
+
+async def test_a_robot_on_its_own_session_does_not_ask_itself(router: tuple[str, ...]) -> None:
+    """Joining a subteam, a robot with a session of its own asks its teammates only: its own
+    queryable never hears its question (it would only wake its loop to skip it); a teammate that
+    sent nothing there answers without reading its log."""
+    a, b = Bus("m", "a", BusConfig(connect=router)), Bus("m", "b", BusConfig(connect=router))
+    await started(a, b)
+    try:
+        await marker(a, b, n=1)
+        await marker(b, a, n=2)  # the questions of the start (about the team) are answered by now
+        ra, rb = a.carrier.replay, b.carrier.replay  # type: ignore[union-attr]
+        heard, skipped = (ra.questions, rb.questions), a.sent_log.skipped
+        a.scope(["team", SQ])  # a asks too, and no one else is in a+b yet
+        b.scope(["team", SQ])
+        await until(lambda: ra.questions > heard[0], 5)  # b's question reached a
+        await marker(b, a, n=3)
+        assert (ra.questions, rb.questions) == (heard[0] + 1, heard[1])  # not a's, nor b's own
+        assert ra.asked == rb.asked == 2  # the team's at the start, a+b's now
+        assert a.sent_log.skipped == skipped + 1  # a sent nothing to a+b: it answered without reading its log
+    finally:
+        await asyncio.gather(a.close(), b.close())

@@ -1,10 +1,11 @@
 """The bridge from zenoh's threads into asyncio, in batches.
 
-:class:`Relay` (what an agent's bus uses for everything it hears) is a subscriber callback on
-zenoh's own receiving thread: a sample joins a pending batch, and one ``call_soon_threadsafe``
-hands the batch to the loop. No thread of ours waits for samples, so an idle agent wakes nothing:
-a thread blocked in a zenoh handler's ``recv()`` is woken about ten times a second by zenoh-python
-itself, each time taking the GIL, whether or not anything came (measured with ``strace``).
+:class:`Relay` (what an agent's bus uses for everything it hears) is a subscriber callback (which
+zenoh-python runs on a thread of its own per subscriber, see below): a sample joins a pending
+batch, and one ``call_soon_threadsafe`` hands the batch to the loop. No thread of ours waits for
+samples, so an idle agent wakes nothing: a thread blocked in a zenoh handler's ``recv()`` is woken
+about ten times a second by zenoh-python itself, each time taking the GIL, whether or not anything
+came (measured with ``strace``).
 
 :class:`Bridge` is for a reader that must push back instead of dropping (the tap records every
 message of a mission, through a bounded FIFO handler that holds zenoh back when full): one reader
@@ -15,6 +16,16 @@ reader thread first and may hold samples back (the bus collects a round's messag
 them over when the round is complete, so the loop wakes once per round, not once per message); an
 empty batch wakes nobody. The thread ends when the subscriber is undeclared (its channel closes) or
 the loop is gone.
+
+zenoh-python runs a plain Python callable on a Python thread of its own, started when the entity
+is declared and ended when it is undeclared: about 0.14 ms of CPU per subscriber declared and
+undeclared on this machine, 0.17 ms per question asked (measured in one process against a router
+on loopback). :func:`direct` makes a callback that runs on zenoh's receiving thread instead (about
+5 us each). The questions a new member of a subteam asks and the queryables that answer them
+(:mod:`bite.bus.replay`), declared at every allocation that binds a robot to a subteam and
+called only when someone asks, are direct. Subscribers keep their thread: handing the team's
+traffic to the loop from zenoh's own thread made decisions slower (S2 among five processes, p50
+about 0.2 ms later), and a subteam's subscribers carry its traffic the same way.
 """
 
 from __future__ import annotations
@@ -26,9 +37,16 @@ from typing import Any
 
 import zenoh
 
-__all__ = ["Bridge", "Received", "Relay"]
+__all__ = ["Bridge", "Received", "Relay", "direct"]
 
 Received = tuple[str, bytes, bool, bytes | None]  # key, payload, is_delete, attachment
+
+
+def direct(callback: Callable[[Any], None]) -> Any:
+    """``callback`` as a zenoh handler run on zenoh's own thread (no Python thread started for
+    it): for callbacks that only hand over to the loop (a :class:`Relay`, a
+    ``call_soon_threadsafe``) and never wait for anything."""
+    return zenoh.handlers.Callback(callback, indirect=False)
 
 
 def _convert(sample: zenoh.Sample) -> Received:
@@ -100,10 +118,11 @@ class Bridge:
 class Relay:
     """A zenoh subscriber callback that hands samples to ``on_batch`` on the event loop.
 
-    It runs on zenoh's receiving thread, so a sample reaches the loop without waking a reader
-    thread of ours: ``sort`` (as for :class:`Bridge`) may hold it back, and what goes on joins a
-    pending batch that one ``call_soon_threadsafe`` delivers, however many samples join it before
-    the loop runs. The pending batch is bounded (``max_pending``; beyond it samples are dropped
+    It runs on the thread zenoh-python keeps for its subscriber (or on zenoh's own, made
+    :func:`direct`), so a sample reaches the loop without waking a reader thread of ours:
+    ``sort`` (as for :class:`Bridge`) may hold it back, and what goes on joins a pending batch
+    that one ``call_soon_threadsafe`` delivers, however many samples join it before the loop
+    runs. The pending batch is bounded (``max_pending``; beyond it samples are dropped
     and counted in ``dropped``), since a callback cannot push back on zenoh: the newest are
     dropped, or with ``ring`` the oldest (for what a newer sample supersedes: robot states).
     """

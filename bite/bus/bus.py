@@ -94,6 +94,7 @@ class Bus:
         self.config = config
         self.events = events or BusEvents()
         self.keys = Keys(mission)
+        self._team_head = self.keys.team_all()[:-2]  # bite/<mission>/team/ (a hub's keys say the same)
         self.codec = codec or Codec()
         self.counters = BusCounters()
         self.membership = Membership()
@@ -102,7 +103,7 @@ class Bus:
         self._capacity = channel_capacity
         self._channels: dict[str, BusChannel] = {}
         self._pending = Pending(pending_limit, pending_per_sender, known=self.membership.has)
-        self.sent_log = SentLog(resend_keep_s)
+        self.sent_log = SentLog(resend_keep_s, group_of=self._replay_group)
         self._inform_order = InformOrder()
         self._inform_seq = time.time_ns()  # increasing across restarts of this robot's agent
         self.liveliness = Liveliness(self)  # tokens lost and back, this client cut off (bite.bus.liveliness)
@@ -383,12 +384,21 @@ class Bus:
         self.counters.resent += len(again)
         return len(again)
 
+    def _replay_group(self, key: str) -> str:
+        """The subteam part of a team key (``bite/<mission>/team/<subteam>/``), what a new member of
+        that subteam asks for; "" for any other key."""
+        head = self._team_head
+        if not key.startswith(head):
+            return ""
+        end = key.find("/", len(head))
+        return key[: end + 1] if end > 0 else ""
+
     def replay(self, key: str) -> list[tuple[str, bytes, bytes | None]]:
         """What this robot sent to the subteam of key expression ``key`` (``team/<subteam>/**``) in
         the last ``REPLAY_S`` seconds, not to one member's inbox, marked as copies sent again."""
         prefix = key[:-2] if key.endswith("/**") else key
         out: list[tuple[str, bytes, bytes | None]] = []
-        for s in self.sent_log.since(time.monotonic() - REPLAY_S):
+        for s in self.sent_log.since(time.monotonic() - REPLAY_S, group=prefix):
             if not s.key.startswith(prefix) or "/to/" in s.key[len(prefix) :]:
                 continue
             seq, _ = seq_of(s.attachment)

@@ -51,10 +51,15 @@ class OwnSession:
             raise ClosedError("the bus is closed")
         return self._session
 
+    @property
+    def replay(self) -> Replay | None:
+        """The questions this session's member asks and the queryables that answer its teammates'."""
+        return self._replay
+
     def attach(self, member: Member) -> None:
         self._team = Relay(self.loop, member.on_team, sort=member.rounds.sort, on_drop=self._overflow(member))
         team = self._team
-        self._replay = Replay(self.loop, self.session, member.keys, lambda: (member,), lambda _: team)
+        self._replay = Replay(self.loop, self.session, member.keys, lambda: (member,), lambda _: team, here=False)
         self._inbox = self.session.declare_subscriber(member.keys.inbox_of(member.robot), self._team)
 
     @staticmethod

@@ -29,6 +29,7 @@ from typing import Any
 import structlog
 import zenoh
 
+from .bridge import direct
 from .keyexpr import Keys
 from .port import Member
 
@@ -51,26 +52,33 @@ class Replay:
         keys: Keys,
         answerers: Callable[[], Iterable[Member]],
         sink: Callable[[Member], Callable[[zenoh.Sample], None]],
+        *,
+        here: bool = True,
     ) -> None:
         self.loop = loop
         self.session = session
         self.keys = keys
         self._answerers = answerers  # the members whose logs answer (all of a hub's)
         self._sink = sink  # a member's way to the loop for what it is answered (a relay)
+        # whether this session's own queryables are asked too: a hub's other members answer there;
+        # a session of one member would only wake its loop to skip its own question
+        self._where = zenoh.Locality.ANY if here else zenoh.Locality.REMOTE
         self._closed = False
         self.asked = 0
+        self.questions = 0  # questions that reached this session's queryables
         self.answered = 0
 
     def answer(self, subteam: str) -> Any:
         """A queryable answering questions about ``subteam`` (undeclare it when leaving)."""
 
         def on_query(query: zenoh.Query) -> None:  # on zenoh's thread
+            self.questions += 1
             try:
                 self.loop.call_soon_threadsafe(self._answer, query)
             except RuntimeError:  # the loop is closed
                 query.drop()  # type: ignore[no-untyped-call]
 
-        return self.session.declare_queryable(self.keys.scope_all(subteam), on_query, complete=False)
+        return self.session.declare_queryable(self.keys.scope_all(subteam), direct(on_query), complete=False)
 
     def _answer(self, query: zenoh.Query) -> None:
         try:
@@ -106,9 +114,10 @@ class Replay:
         try:
             self.session.get(
                 f"{self.keys.scope_all(subteam)}?from={member.me}",
-                on_reply,
+                direct(on_reply),
                 consolidation=zenoh.ConsolidationMode.NONE,
                 timeout=ASK_TIMEOUT,
+                allowed_destination=self._where,
             )
         except zenoh.ZError as exc:  # the session is closing: nothing to catch up on
             _log.debug("replay_ask_failed", subteam=subteam, error=str(exc))

@@ -21,6 +21,7 @@ default router-outage ride-through of 10 s) may still miss messages; nothing is 
 from __future__ import annotations
 
 import collections
+import math
 import time
 from collections.abc import Callable, Mapping
 from typing import NamedTuple, TypeVar
@@ -30,6 +31,7 @@ V = TypeVar("V")
 __all__ = ["RESENT", "InformOrder", "Sent", "SentLog", "seq_bytes", "seq_of"]
 
 RESENT = b"R"
+_GROUPS = 1024  # groups remembered before those not put under within keep_s are forgotten
 
 
 class Sent(NamedTuple):
@@ -43,26 +45,63 @@ class Sent(NamedTuple):
 
 
 class SentLog:
-    """A bounded, time-limited log of this robot's puts."""
+    """A bounded, time-limited log of this robot's puts.
 
-    def __init__(self, keep_s: float = 60.0, limit: int = 4096, clock: Callable[[], float] = time.monotonic) -> None:
+    ``group_of`` names the group of a key (for the bus: the subteam part of a team key, what a new
+    member of that subteam asks for, :mod:`bite.bus.replay`); the log remembers when it last put
+    under each group, so that a question about a group it put nothing under lately is answered
+    without reading the log (``skipped``), and one about a group it did reads back from the newest
+    put only as far as asked.
+    """
+
+    def __init__(
+        self,
+        keep_s: float = 60.0,
+        limit: int = 4096,
+        clock: Callable[[], float] = time.monotonic,
+        group_of: Callable[[str], str] | None = None,
+    ) -> None:
         self.keep_s = keep_s
         self.clock = clock
         self._log: collections.deque[Sent] = collections.deque(maxlen=limit)
+        self._group_of = group_of
+        self._last: dict[str, float] = {}  # group -> when something was last put under it
+        self.skipped = 0  # questions about a group answered without reading the log
 
     def __len__(self) -> int:
         return len(self._log)
 
     def add(self, key: str, data: bytes, *, high: bool = True, attachment: bytes | None = None) -> None:
         """Remember one put (the oldest goes when the log is full)."""
-        self._log.append(Sent(self.clock(), key, data, high, attachment))
+        at = self.clock()
+        self._log.append(Sent(at, key, data, high, attachment))
+        if self._group_of is not None:
+            group = self._group_of(key)
+            if group:
+                self._last[group] = at
+                if len(self._last) > _GROUPS:  # forget the groups nothing was put under within keep_s
+                    horizon = at - self.keep_s
+                    self._last = {g: t for g, t in self._last.items() if t >= horizon}
 
-    def since(self, t: float) -> list[Sent]:
-        """What was put at or after monotonic time ``t`` (forgetting what is older than ``keep_s``)."""
+    def since(self, t: float, group: str | None = None) -> list[Sent]:
+        """What was put at or after monotonic time ``t`` (forgetting what is older than ``keep_s``);
+        with ``group``, only what may be under it: nothing at all when nothing was put under it since
+        ``t``, else what was put since ``t`` (the caller tells the keys apart)."""
+        if group is not None and self._last.get(group, -math.inf) < t:
+            self.skipped += 1
+            return []
         horizon = self.clock() - self.keep_s
         while self._log and self._log[0].at < horizon:
             self._log.popleft()
-        return [s for s in self._log if s.at >= t]
+        if group is None:
+            return [s for s in self._log if s.at >= t]
+        out = []
+        for s in reversed(self._log):  # newest first: the log is in the order of the clock
+            if s.at < t:
+                break
+            out.append(s)
+        out.reverse()
+        return out
 
 
 def seq_bytes(seq: int, *, resent: bool = False) -> bytes:
