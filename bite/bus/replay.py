@@ -18,6 +18,13 @@ reaches the router after the subscription is delivered; one put before it is in 
 teammate's log when the query reaches it. The bound: a member that joins more than
 ``REPLAY_S`` seconds after its teammates sent there misses what they sent (their interactions
 have timed out by then).
+
+What it costs: both are declared at every allocation that binds a robot to a subteam, so their
+callbacks run on zenoh's own thread (:func:`~bite.bus.bridge.direct`: zenoh-python would start a
+Python thread for each); a robot on a session of its own does not ask its own queryable (a hub's
+members do, for each other); and a member that put nothing under the subteam in the last
+``REPLAY_S`` seconds answers without reading its log (:class:`~bite.bus.resend.SentLog` keeps when
+it last put under each subteam).
 """
 
 from __future__ import annotations
