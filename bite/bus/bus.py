@@ -49,7 +49,7 @@ import structlog
 
 from ..errors import ClosedError, DuplicateRobotError, RouterUnreachable, WireError
 from ..kernel.interaction import MembersChanged
-from .bridge import Received, Relay
+from .bridge import Received, Relay, direct
 from .channel import BusChannel, message_tag
 from .claim import Claim
 from .hub import Run, shares
@@ -181,9 +181,10 @@ class Bus:
             self._states = "every" if monitor_states else "scoped"
             carrier.watch_states(self, every=monitor_states)
         if states:  # marks, as tokens: a teammate's that were declared before this bus started too
-            marks = Relay(loop, self.on_marks, max_pending=ALIVE_PENDING)
+            # both on zenoh's thread (they only hand over to the loop): no Python thread of their own
+            marks = direct(Relay(loop, self.on_marks, max_pending=ALIVE_PENDING))
             self._entities.append(s.liveliness().declare_subscriber(self.keys.marks_all(), marks, history=True))
-            records = Relay(loop, self.on_records)  # teammates' commits meant for this robot to compare
+            records = direct(Relay(loop, self.on_records))  # teammates' commits meant for this robot to compare
             self._entities.append(s.declare_subscriber(self.keys.decisions_for(self.robot), records))
         if token:
             key = self.keys.alive(self.robot)

@@ -55,7 +55,7 @@ import structlog
 import zenoh
 
 from ..errors import ClosedError, DuplicateRobotError
-from .bridge import Received, Relay
+from .bridge import Received, Relay, direct
 from .keyexpr import TeamKey, chunk
 from .messages import Inform, Message
 from .port import Member
@@ -279,7 +279,7 @@ class Hub:
         for s in [s for s in self._state_subs if s not in want]:
             _undeclare(self._state_subs.pop(s))
         for s in want - self._state_subs.keys():
-            self._state_subs[s] = self.session.declare_subscriber(self.keys.states_of(s), self._on_state_sample)
+            self._state_subs[s] = self.session.declare_subscriber(self.keys.states_of(s), direct(self._on_state_sample))
 
     def detach(self, member: Member) -> None:
         """Stop routing to ``member`` (idempotent)."""

@@ -18,7 +18,7 @@ import structlog
 import zenoh
 
 from ..errors import ClosedError
-from .bridge import Relay
+from .bridge import Relay, direct
 from .port import Member
 from .publishers import Publishers
 from .replay import Replay
@@ -80,7 +80,7 @@ class OwnSession:
         for s in added:
             entities = [self.session.declare_subscriber(k, self._team) for k in member.keys.scope(s)]
             if self._states is not None and not self._all_states:
-                self._state_subs[s] = self.session.declare_subscriber(member.keys.states_of(s), self._states)
+                self._state_subs[s] = self.session.declare_subscriber(member.keys.states_of(s), direct(self._states))
             entities.append(self._replay.answer(s))
             self._scopes[s] = entities
         for s in added:
@@ -101,7 +101,7 @@ class OwnSession:
             return
         for s in self._scopes:  # the subteams' first, then the rest goes: a state may come twice, none is lost
             if s not in self._state_subs:
-                self._state_subs[s] = self.session.declare_subscriber(member.keys.states_of(s), self._states)
+                self._state_subs[s] = self.session.declare_subscriber(member.keys.states_of(s), direct(self._states))
         if self._every is not None:
             _undeclare(self._every)
             self._every = None
