@@ -7,8 +7,9 @@ as ``bite run`` does, and reads every robot's own counts from its report (the ``
 
 - ``received``: team messages the robot's bus received and decoded (votes, ``done``s);
 - ``received_states``: teammates' robot states it received;
-- ``received_records``: teammates' decision records it received (one per instance it shared with
-  others: each member's goes to the next in a ring, which compares it with its own commit);
+- ``received_commits``: teammates' commits it received (each member's commits go to the next
+  member in the ring of each instance's members, which compares them with its own; a robot's
+  commits of the last 0.1 s go in one message);
 - ``cpu_s``: the CPU seconds of its mission (a ``bite-agent`` process's own; in one process, an
   even share of that process's, see :mod:`bite.agent.telemetry`), per decision (its 5: the squads'
   allocation, 3 votes, S3);
@@ -51,7 +52,7 @@ __all__ = ["main", "run", "run_one"]
 RATIOS = (("processes", 10), ("processes", 40), ("in-process", 10), ("in-process", 100))
 BIG = (("processes", 60), ("in-process", 200))
 QUICK = (("in-process", 5), ("in-process", 10))
-FIELDS = ("received", "received_states", "received_records", "cpu_ms_per_decision", "decide_s")
+FIELDS = ("received", "received_states", "received_commits", "cpu_ms_per_decision", "decide_s")
 
 
 async def run_one(folder: Path, n: int, processes: bool) -> dict[str, Any]:
@@ -96,7 +97,7 @@ async def run_one(folder: Path, n: int, processes: bool) -> dict[str, Any]:
     out.update(
         received=round(statistics.fmean(r.stats.received for r in robots), 1),
         received_states=round(statistics.fmean(r.stats.received_states for r in robots), 1),
-        received_records=round(statistics.fmean(r.stats.received_records for r in robots), 1),
+        received_commits=round(statistics.fmean(r.stats.received_commits for r in robots), 1),
         cpu_ms_per_decision=round(statistics.fmean(per_decision), 3) if per_decision else None,
         decide_s=round(statistics.fmean(r.stats.decide_s for r in robots), 4),
         decisions=round(statistics.fmean(r.stats.decisions for r in robots), 1),
@@ -145,7 +146,7 @@ def report(runs: list[dict[str, Any]]) -> str:
         "Scale: the squads spec (squads of 5, 3 SF8 votes, S3), per squad member (mean over robots;"
         " in brackets: over N = 10 of the same kind)",
         [
-            *("N", "agents", "done", "team msgs received", "states received", "records received"),
+            *("N", "agents", "done", "team msgs received", "states received", "commits received"),
             "CPU ms/decision",
             *("decide s (3 votes)", "join s", "run wall s"),
         ],

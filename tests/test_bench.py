@@ -106,10 +106,10 @@ def test_the_scale_bench_runs_and_counts_what_a_squad_member_receives(tmp_path: 
     runs = json.loads((tmp_path / "scale.json").read_text())["runs"]
     assert [(r["n"], r["kind"], r["done"]) for r in runs] == [(5, "in-process", 5), (10, "in-process", 10)]
     assert runs[0]["received"] == 16.0 and runs[1]["received"] > runs[0]["received"]
-    # a decision record from the member before it in the ring for each of its 3 votes and S3 (a
-    # lone squad's allocation chooses nothing: no interaction, no record)
-    assert runs[0]["received_records"] == 4.0 and runs[0]["cpu_ms_per_decision"] > 0
+    # the commits of its 3 votes and S3 from the member before it in the ring, in one message or a
+    # few (a lone squad's allocation chooses nothing: no interaction, no commit)
+    assert 1.0 <= runs[0]["received_commits"] <= 4.0 and runs[0]["cpu_ms_per_decision"] > 0
     assert set(runs[0]["over_10"]) == {
-        *("received", "received_states", "received_records", "cpu_ms_per_decision", "decide_s"),
+        *("received", "received_states", "received_commits", "cpu_ms_per_decision", "decide_s"),
     }
     assert "Scale: the squads spec" in result.stdout

@@ -43,6 +43,9 @@ class _Bus:
         self.where: list[str | None] = []  # the subteam each state was published for
         self.published = asyncio.Event()
 
+    def publish_commits(self, to: str, commits: dict[str, str]) -> None:
+        pass  # what the ring's next member compares: not what these tests look at
+
     def publish_state(
         self, state: RobotState, *, subteam: str | None = "", final: bool = False, wide: bool = False
     ) -> None:

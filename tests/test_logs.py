@@ -21,8 +21,11 @@ class _Bus:
     def __init__(self) -> None:
         self.records: list[DecisionRecord] = []
 
-    def publish_decision(self, record: DecisionRecord, *, to: str = "") -> None:
+    def publish_decision(self, record: DecisionRecord) -> None:
         self.records.append(record)
+
+    def publish_commits(self, to: str, commits: dict[str, str]) -> None:
+        pass  # what the ring's next member compares: not what these tests look at
 
     def publish_state(
         self, state: RobotState, *, subteam: str | None = "", final: bool = False, wide: bool = False

@@ -107,10 +107,10 @@ def test_the_operator_cannot_publish_anything(pki: Path, tmp_path: Path) -> None
             watch.liveliness().declare_subscriber(f"bite/{M}/alive/*", lambda s: tokens.append(str(s.key_expr))),
         ]
         try:
-            decision = f"bite/{M}/robot/a/decision/b"
+            decision = f"bite/{M}/robot/a/decision"
             _until(lambda: decision in heard, lambda: a.put(decision, b"a robot reports its decision"))
             token = op.liveliness().declare_token(f"bite/{M}/alive/operator")
-            forged = (f"bite/{M}/robot/a/state", f"bite/{M}/robot/a/decision/b", f"bite/{M}/team/team/i/s/a")
+            forged = (f"bite/{M}/robot/a/state", f"bite/{M}/robot/a/decision", f"bite/{M}/team/team/i/s/a")
             for key in forged:
                 op.put(key, b"operators only watch")
             time.sleep(0.1)  # a moment for a put that has no marker behind it (as in test_deploy's grace)

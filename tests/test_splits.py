@@ -6,7 +6,6 @@ import asyncio
 from pathlib import Path
 
 import pytest
-from msgspec.structs import replace as msgspec_replace
 
 from bite.spec import load_team
 from bite.team.display import summary
@@ -106,12 +105,12 @@ def test_a_dropped_teammates_commits_are_not_a_split() -> None:
     assert w.split_list() == ["other: a=y, b=x"]
 
 
-def test_decision_records_go_around_a_ring_and_a_split_is_seen_by_two_neighbours() -> None:
-    """Each member's record goes to the next member by id (the last to the first); a member that
+def test_commits_go_around_a_ring_and_a_split_is_seen_by_two_neighbours() -> None:
+    """Each member's commits go to the next member by id (the last to the first); a member that
     committed otherwise is noticed by the one after it and by itself, from the one before it."""
     from bite.agent.teamwatch import TeamWatch
     from bite.agent.telemetry import next_in_ring
-    from bite.bus import DecisionRecord
+    from bite.bus import Commits
 
     members = ["a", "b", "c", "d"]
     assert [next_in_ring(r, members) for r in members] == ["b", "c", "d", "a"]
@@ -121,12 +120,36 @@ def test_decision_records_go_around_a_ring_and_a_split_is_seen_by_two_neighbours
     for r, w in watches.items():
         w.committed("i1", results[r])
     for r in members:
-        record = DecisionRecord(
-            sender=r, instance="i1", point="p", kind="decide", protocol="SF8", subteam="team", result=results[r]
-        )
-        watches[next_in_ring(r, members)].on_record(record)
+        watches[next_in_ring(r, members)].on_commits(Commits(sender=r, commits={"i1": results[r]}))
     assert {r for r, w in watches.items() if w.splits} == {"c", "d"}
     assert watches["d"].split_list() == ["i1: c=y, d=x"]
-    failed = DecisionRecord(sender="a", instance="i2", point="p", kind="decide", protocol="SF8", subteam="team")
-    watches["b"].on_record(msgspec_replace(failed, outcome="failed: no quorum", result="-"))
-    assert "i2" not in watches["b"].theirs  # a failed instance committed nothing: nothing to compare
+    watches["b"].on_commits(Commits(sender="zz", commits={"i1": "q"}))  # not a teammate: no say
+    assert "zz" not in watches["b"].theirs["i1"]
+
+
+async def test_a_robots_commits_of_a_moment_go_to_each_ring_neighbour_in_one_message() -> None:
+    """Two decisions committed within COMMITS_DELAY go to the next member in one message; a
+    decision among other members goes to its own next member; a failed one is not sent."""
+    import asyncio
+
+    from bite.agent.telemetry import Telemetry
+    from bite.robots import KinematicWorld
+
+    sent: list[tuple[str, dict[str, str]]] = []
+    flushed = asyncio.Event()
+
+    class Bus:
+        def publish_commits(self, to: str, commits: dict[str, str]) -> None:
+            sent.append((to, commits))
+            flushed.set()
+
+        def publish_decision(self, record: object) -> None:
+            pass
+
+    t = Telemetry("b", Bus(), KinematicWorld().add("b", 0.0, 0.0, 0.0))  # type: ignore[arg-type]
+    t._for_ring("i1", "x", ["a", "b", "c"])
+    t._for_ring("i2", "y", ["a", "b", "c"])
+    t._for_ring("i3", "z", ["a", "b"])  # b is last: its next is a
+    t._for_ring("i4", "-", ["b"])  # alone: no one to compare with
+    await asyncio.wait_for(flushed.wait(), 5)
+    assert sorted(sent) == [("a", {"i3": "z"}), ("c", {"i1": "x", "i2": "y"})]

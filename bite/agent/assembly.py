@@ -186,7 +186,7 @@ async def _assemble(
         alarm=lambda message: alarms.heard(message),
         state=on_state,
         mark=lambda teammate, kind, value: watch.on_mark(teammate, kind, value),
-        record=lambda record: watch.on_record(record),
+        commits=lambda message: watch.on_commits(message),
         duplicate=lambda earlier: watch.duplicate(earlier),
         cut_off=lambda on: watch.cut(on),
         vanish=lambda teammate: watch.vanished(teammate),

@@ -261,6 +261,7 @@ class Agent:
             _log.warning("driver_close_failed", error=str(exc))
         try:
             self._judge_splits(report)  # a split seen while the robot stopped counts too
+            self.telemetry.flush_commits()  # the last commits, for the teammates to compare
             self.bus.mark(END, report.status)  # before the token goes: the team sees it ended, not lost
             self.telemetry.publish(report.status, error=report.error, stats=report.stats)
             await asyncio.sleep(LINGER)  # let the final state leave before the session closes

@@ -46,8 +46,9 @@ subteam it works in: which spec it runs (``spec``: compared at join, so the stat
 grows need not reach everyone), and how it ended (``end``: a teammate whose token then vanishes
 finished, it was not lost).
 
-Splits: every member of a decision instance sends its decision record (what it committed) to the
-next member in a ring of the instance's members (:func:`~bite.agent.telemetry.next_in_ring`), and
+Splits: every member of a decision instance sends what it committed to the next member in a ring
+of the instance's members (:func:`~bite.agent.telemetry.next_in_ring`; a robot's commits of the
+last 0.1 s go in one message), and
 every state message a teammate publishes, for the subteam it works in, carries its latest commits
 (decision instance -> result). Whenever this robot and a teammate have both committed an instance, the results are
 compared (except with a teammate this robot dropped: it decided without the team, and stops once
@@ -69,7 +70,7 @@ from typing import TYPE_CHECKING, Any
 import msgspec
 import structlog
 
-from ..bus import Bus, DecisionRecord, RobotState
+from ..bus import Bus, Commits, RobotState
 from ..errors import DroppedError, DuplicateRobotError, PeerLostError, SpecMismatchError
 
 if TYPE_CHECKING:
@@ -458,13 +459,14 @@ class TeamWatch:
             self._compare(instance)
         self._bound(self.theirs)
 
-    def on_record(self, record: DecisionRecord) -> None:
-        """A teammate's decision record meant for this robot (the one before it in the instance's
-        ring, :func:`~bite.agent.telemetry.next_in_ring`): compare its commit with ours."""
-        if record.sender == self.robot or record.sender not in self.team or record.outcome.startswith("failed"):
+    def on_commits(self, message: Commits) -> None:
+        """What a teammate committed lately, meant for this robot (the one before it in those
+        instances' rings, :func:`~bite.agent.telemetry.next_in_ring`): compare with ours."""
+        if message.sender == self.robot or message.sender not in self.team:
             return
-        self.theirs.setdefault(record.instance, {})[record.sender] = record.result
-        self._compare(record.instance)
+        for instance, result in message.commits.items():
+            self.theirs.setdefault(instance, {})[message.sender] = result
+            self._compare(instance)
         self._bound(self.theirs)
 
     def duplicate(self, earlier: str) -> None:

@@ -56,6 +56,7 @@ from ..robots import Driver
 __all__ = ["HEARTBEAT", "CpuShares", "Telemetry", "describe_result", "next_in_ring"]
 
 HEARTBEAT = 1.0  # seconds between states when nothing changes
+COMMITS_DELAY = 0.1  # seconds a commit waits for others to go with it to the next member of its ring
 STACK_INTERVAL = 0.5  # at least this long between states that only a stack change triggers
 
 _log = structlog.get_logger("bite.agent")
@@ -113,10 +114,10 @@ CPU = CpuShares()  # one per process: its agents share its clock
 
 def next_in_ring(robot: str, members: list[str]) -> str:
     """The member after ``robot`` in the sorted ``members``, the first after the last ("" when it
-    is alone). Each member's decision record goes to the next one, which compares it with its own
-    commit: around the ring every pair of neighbours is compared, so members that committed
-    differently are noticed by at least two of them, whatever the size of the instance, for one
-    record received per member."""
+    is alone). Each member's commit goes to the next one, which compares it with its own: around
+    the ring every pair of neighbours is compared, so members that committed differently are
+    noticed by at least two of them, whatever the size of the instance, for one commit received
+    per member (several decisions' in one message, :data:`COMMITS_DELAY`)."""
     if len(members) < 2 or robot not in members:
         return ""
     return members[(members.index(robot) + 1) % len(members)]
@@ -152,6 +153,8 @@ class Telemetry(Observer):
         self._frames: tuple[Frame, ...] = ()  # the task's stack as last observed (names made when read)
         self._subteams: tuple[str, ...] = ()  # the stack's subteams the bus was last told of
         self._home = WHOLE_TEAM  # where its state was last told to go
+        self._ring: dict[str, dict[str, str]] = {}  # member -> commits queued for it (next_in_ring)
+        self._ring_flush: asyncio.TimerHandle | None = None
         self.interaction = ""
         self.alarms: Alarms | None = None  # this robot's interrupts (preemptions, unacked alarms), if any
         self.running = False  # publish on stack changes only once the mission runs
@@ -238,10 +241,32 @@ class Telemetry(Observer):
             started=time.time() - seconds,
             ms=round(seconds * 1e3, 3),
         )
+        if not outcome.startswith("failed"):
+            self._for_ring(ctx.instance, result, members)
         try:  # not contextlib.suppress: a decision's path is short, and each call on it counts
-            self.bus.publish_decision(record, to=next_in_ring(self.robot, members))
+            self.bus.publish_decision(record)
         except BiteError:  # the bus closed meanwhile
             pass
+
+    def _for_ring(self, instance: str, result: str, members: list[str]) -> None:
+        """Queue a commit for the next member of the instance's ring; the queue goes within
+        ``COMMITS_DELAY`` (off the decision's path, several decisions' commits in one message)."""
+        to = next_in_ring(self.robot, members)
+        if not to:
+            return
+        self._ring.setdefault(to, {})[instance] = result
+        if self._ring_flush is None:
+            self._ring_flush = asyncio.get_running_loop().call_later(COMMITS_DELAY, self.flush_commits)
+
+    def flush_commits(self) -> None:
+        """Send the queued commits now (the shutdown does, before the final state)."""
+        if self._ring_flush is not None:
+            self._ring_flush.cancel()
+            self._ring_flush = None
+        queued, self._ring = self._ring, {}
+        for to, commits in queued.items():
+            with contextlib.suppress(BiteError):  # the bus closed meanwhile
+                self.bus.publish_commits(to, commits)
 
     # -- state ----------------------------------------------------------------------------------
 
@@ -355,9 +380,9 @@ class Telemetry(Observer):
             fallbacks=self.fallbacks,
             messages=c.sent,
             bytes=c.sent_bytes,
-            received=c.received - c.state_received - c.records_received,  # the bus decodes those too
+            received=c.received - c.state_received - c.commits_received,  # the bus decodes those too
             received_states=c.state_received,
-            received_records=c.records_received,
+            received_commits=c.commits_received,
             cpu_s=round(CPU.read(self) if self.cpu_s is None else self.cpu_s, 4),
             dropped=c.malformed + c.spoofed + c.overflow + c.evicted + c.errors,
             by_kind=dict(c.by_tag),

@@ -57,7 +57,7 @@ from .hub import join as join_hub
 from .keyexpr import TEAM, Keys, TeamKey, chunk
 from .liveliness import ALIVE_PENDING, Liveliness
 from .membership import Membership
-from .messages import AlarmMessage, Codec, DecisionRecord, Inform, Message, RobotState
+from .messages import AlarmMessage, Codec, Commits, DecisionRecord, Inform, Message, RobotState
 from .own import OwnSession
 from .pending import Pending
 from .port import BusCounters, BusEvents, Carrier
@@ -120,7 +120,8 @@ class Bus:
         self._state_keys: dict[str | None, str] = {}  # subteam -> this robot's state key for it
         # which states it hears: none (""), "every" (a monitor), "scoped" (those published for its subteams)
         self._states = ""
-        self._decision_keys: dict[str, str] = {}  # recipient -> key (made when used: the keys change in a hub)
+        self._decision_key = ""  # made at the first decision (the keys change when the bus joins a hub)
+        self._commits_keys: dict[str, str] = {}  # recipient -> key of this robot's commits for it
         self._token: Any = None
         self._started = False
 
@@ -184,8 +185,8 @@ class Bus:
             # both on zenoh's thread (they only hand over to the loop): no Python thread of their own
             marks = direct(Relay(loop, self.on_marks, max_pending=ALIVE_PENDING))
             self._entities.append(s.liveliness().declare_subscriber(self.keys.marks_all(), marks, history=True))
-            records = direct(Relay(loop, self.on_records))  # teammates' commits meant for this robot to compare
-            self._entities.append(s.declare_subscriber(self.keys.decisions_for(self.robot), records))
+            commits = direct(Relay(loop, self.on_commits))  # teammates' commits meant for this robot to compare
+            self._entities.append(s.declare_subscriber(self.keys.commits_for(self.robot), commits))
         if token:
             key = self.keys.alive(self.robot)
             if await asyncio.to_thread(self._present, key):
@@ -429,13 +430,21 @@ class Bus:
             out.append((s.key, s.data, RESENT if seq is None else seq_bytes(seq, resent=True)))
         return out
 
-    def publish_decision(self, record: DecisionRecord, *, to: str = "") -> None:
-        """Publish what this robot committed for one decision instance, reliably, for monitors and
-        member ``to`` of the instance, which compares it with its own (:attr:`BusEvents.record`)."""
-        key = self._decision_keys.get(to)
-        if key is None:
-            key = self._decision_keys[to] = self.keys.decision(self.robot, to)
+    def publish_decision(self, record: DecisionRecord) -> None:
+        """Publish what this robot committed for one decision instance, reliably, for monitors
+        (not put while none listens)."""
+        key = self._decision_key
+        if not key:
+            key = self._decision_key = self.keys.decision(self.robot)
         self.publish(key, record, priority="high", monitoring=True, fixed=True, unheard=True)
+
+    def publish_commits(self, to: str, commits: dict[str, str]) -> None:
+        """Send member ``to`` what this robot committed lately (instance -> result), reliably: it
+        compares them with its own (:attr:`BusEvents.commits`)."""
+        key = self._commits_keys.get(to)
+        if key is None:
+            key = self._commits_keys[to] = self.keys.commits(self.robot, to)
+        self.publish(key, Commits(sender=self.robot, commits=commits), monitoring=True, keep=False, fixed=True)
 
     # -- channels (the kernel's ChannelFactory) -------------------------------------------------
 
@@ -632,15 +641,15 @@ class Bus:
                     self.counters.state_final += 1
                 self.events.state(msg)
 
-    def on_records(self, batch: list[Received]) -> None:
-        """Teammates' decision records meant for this robot, one batch: each to the owner."""
+    def on_commits(self, batch: list[Received]) -> None:
+        """Teammates' commits meant for this robot, one batch: each to the owner."""
         for key, payload, deleted, _ in batch:
             if deleted:
                 continue
-            self.counters.records_received += 1
+            self.counters.commits_received += 1
             msg = self._decode(key, payload, self.keys.robot_of(key))
-            if isinstance(msg, DecisionRecord):
-                self.events.record(msg)
+            if isinstance(msg, Commits):
+                self.events.commits(msg)
 
     def on_marks(self, batch: list[Received]) -> None:
         """Teammates' marks off the wire (:meth:`mark`), one batch: each new one to the owner."""

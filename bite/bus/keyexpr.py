@@ -17,9 +17,11 @@
                                                                 members of the subteam it works in now
     bite/<mission>/robot/<robot>/state                          the same while it joins, and its heartbeats:
                                                                 monitors only
-    bite/<mission>/robot/<robot>/decision/<to>                  what the robot committed, per instance, for
-                                                                monitors and one member of the instance
-                                                                (<to>: the next after it, in a ring)
+    bite/<mission>/robot/<robot>/decision                       what the robot committed, per instance (for
+                                                                monitors)
+    bite/<mission>/robot/<robot>/commits/<to>                   what it committed lately, for member <to> of
+                                                                those instances (the next after it, in a
+                                                                ring of their members) to compare
 
 A robot only publishes under keys whose robot chunk is its own id, so a router ACL can keep robot
 ``a`` from speaking for robot ``b``; receivers also drop messages whose sender field disagrees with
@@ -75,7 +77,8 @@ _INFORM = "{root}/team/{subteam}/inform/{robot}"
 _STATE = "{root}/robot/{robot}/state/{subteam}"
 _LOBBY = "{root}/robot/{robot}/state"  # a joining robot's state, a heartbeat: for no subteam, monitors only
 _MARK = "{root}/alive/{robot}/{kind}/{value}"
-_DECISION = "{root}/robot/{robot}/decision/{to}"
+_DECISION = "{root}/robot/{robot}/decision"
+_COMMITS = "{root}/robot/{robot}/commits/{to}"
 _TEAM_ALL = "{root}/team/**"
 
 
@@ -196,18 +199,21 @@ class Keys:
         """Every robot's state published for the members of ``subteam``."""
         return _STATE.format(root=self.root, robot="*", subteam=chunk(subteam))
 
-    def decision(self, robot: str, to: str = "") -> str:
-        """The decision records of ``robot`` (one message per committed instance), for monitors and
-        member ``to`` of the instance ("": monitors only)."""
-        return _DECISION.format(root=self.root, robot=chunk(robot), to=chunk(to))
-
-    def decisions_for(self, robot: str) -> str:
-        """Every robot's decision records meant for ``robot`` (it compares them with its own)."""
-        return _DECISION.format(root=self.root, robot="*", to=chunk(robot))
+    def decision(self, robot: str) -> str:
+        """The decision records of ``robot`` (one message per committed instance, for monitors)."""
+        return _DECISION.format(root=self.root, robot=chunk(robot))
 
     def decision_all(self) -> str:
         """Every robot's decision records."""
-        return _DECISION.format(root=self.root, robot="*", to="*")
+        return _DECISION.format(root=self.root, robot="*")
+
+    def commits(self, robot: str, to: str) -> str:
+        """What ``robot`` committed lately, for ``to`` to compare with its own commits."""
+        return _COMMITS.format(root=self.root, robot=chunk(robot), to=chunk(to))
+
+    def commits_for(self, robot: str) -> str:
+        """Every robot's commits meant for ``robot``."""
+        return _COMMITS.format(root=self.root, robot="*", to=chunk(robot))
 
     def state_all(self) -> str:
         """Every robot's state, whatever subteam it was published for (what a monitor hears)."""
@@ -221,8 +227,9 @@ class Keys:
             _INBOX.format(root=self.root, subteam="*", to="*", instance="*", step="*", robot=r),
             _INFORM.format(root=self.root, subteam="*", robot=r),
             _STATE.format(root=self.root, robot=r, subteam="*"),
-            _DECISION.format(root=self.root, robot=r, to="*"),
+            _DECISION.format(root=self.root, robot=r),
             _LOBBY.format(root=self.root, robot=r),
+            _COMMITS.format(root=self.root, robot=r, to="*"),
         )
 
     def tokens_of(self, robot: str) -> tuple[str, ...]:
@@ -240,8 +247,8 @@ class Keys:
         """
         team = self.heard_by(robot) if robot is not None else (self.team_all(),)
         claims = self.claims(robot) if robot is not None else self.alive_all() + "/*"
-        records = self.decisions_for(robot) if robot is not None else self.decision_all()
-        return (*team, self.state_all(), records, self.alive_all(), claims, self.marks_all())
+        heard = (self.commits_for(robot),) if robot is not None else ()
+        return (*team, self.state_all(), *heard, self.alive_all(), claims, self.marks_all())
 
     def parse_team(self, key: str) -> TeamKey | None:
         """Split a ``team/`` key; None if it does not have the scheme's shape."""

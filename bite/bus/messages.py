@@ -23,6 +23,7 @@ __all__ = [
     "AlarmAck",
     "AlarmMessage",
     "Codec",
+    "Commits",
     "DecisionRecord",
     "Inform",
     "Message",
@@ -135,7 +136,7 @@ class Stats(msgspec.Struct, frozen=True, kw_only=True):
     bytes: int = 0
     received: int = 0  # team messages (decisions, informs) this agent's bus received and decoded
     received_states: int = 0  # teammates' robot states it received
-    received_records: int = 0  # teammates' decision records meant for it (one per instance shared, in a ring)
+    received_commits: int = 0  # teammates' Commits meant for it (from the one before it in each ring)
     cpu_s: float = 0.0  # CPU seconds of the mission (in-process agents: an even share, see Telemetry)
     dropped: int = 0
     by_kind: dict[str, int] = {}
@@ -181,6 +182,14 @@ class DecisionRecord(Message, frozen=True, kw_only=True, tag="decision"):
     fallback: bool = False
     started: float = 0.0  # wall-clock seconds (time.time()) when the instance opened
     ms: float = 0.0
+
+
+class Commits(Message, frozen=True, kw_only=True, tag="commits"):
+    """What a robot committed lately (instance -> result), for the member after it in the ring
+    of each of those instances' members, which compares them with its own commits (split
+    detection; several decisions' commits go in one message)."""
+
+    commits: dict[str, str]
 
 
 class Codec:

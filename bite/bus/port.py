@@ -27,7 +27,7 @@ if TYPE_CHECKING:
     from .hub import Run
     from .keyexpr import Keys, TeamKey
     from .membership import Membership
-    from .messages import AlarmMessage, Codec, DecisionRecord, Inform, Message, RobotState
+    from .messages import AlarmMessage, Codec, Commits, Inform, Message, RobotState
     from .rounds import Rounds
     from .session import BusConfig
 
@@ -46,8 +46,8 @@ class BusEvents:
     - ``inform(subteam, message)``: a teammate's facts (the part not older than what came before);
     - ``alarm(message)``: a teammate's interrupt alarm or acknowledgement (:mod:`bite.bus.alarms`);
     - ``state(state)``: a robot's state, when the bus watches states;
-    - ``record(record)``: a teammate's decision record meant for this robot (it compares the
-      teammate's commit with its own), when the bus watches states;
+    - ``commits(message)``: what a teammate committed lately, meant for this robot (it compares
+      them with its own commits), when the bus watches states;
     - ``mark(robot, kind, value)``: a teammate's mark (:meth:`~bite.bus.Bus.mark`), when the bus
       watches states: what a robot tells the whole team about itself (which spec it runs, how it
       ended);
@@ -61,7 +61,7 @@ class BusEvents:
     alarm: Callable[[AlarmMessage], None] = _nothing
     state: Callable[[RobotState], None] = _nothing
     mark: Callable[[str, str, str], None] = _nothing
-    record: Callable[[DecisionRecord], None] = _nothing
+    commits: Callable[[Commits], None] = _nothing
     duplicate: Callable[[str], None] = _nothing
     cut_off: Callable[[bool], None] = _nothing
     vanish: Callable[[str], None] = _nothing
@@ -80,7 +80,7 @@ class BusCounters:
     state_received: int = 0  # of which robot states
     state_final: int = 0  # of which final states (done, failed, stopped)
     marks_received: int = 0  # teammates' marks (liveliness tokens: which spec, how it ended)
-    records_received: int = 0  # teammates' decision records meant for this robot
+    commits_received: int = 0  # teammates' Commits messages meant for this robot
     malformed: int = 0
     spoofed: int = 0
     late: int = 0
