@@ -18,7 +18,7 @@ from typing import Any
 
 import msgspec
 
-from ..bus import AlarmAck, AlarmMessage, DecisionRecord, Event, Inform, Keys, Message, RobotState
+from ..bus import AlarmAck, AlarmMessage, Commits, DecisionRecord, Event, Inform, Keys, Message, RobotState
 from ..spec import Team
 
 __all__ = ["DecisionView", "MonitorState", "RobotView"]
@@ -158,6 +158,8 @@ class MonitorState:
             view.facts.update(ev.message.facts)
         elif isinstance(ev.message, AlarmMessage):
             self._interrupt(ev.t, ev.message)
+        elif isinstance(ev.message, Commits):
+            pass  # what a member tells the next of a ring to compare: its decision records say it too
         elif ev.message is not None:
             self._protocol(ev)
 

@@ -23,7 +23,7 @@ from typing import Any
 
 import msgspec
 
-from ..bus import AlarmAck, AlarmMessage, DecisionRecord, RobotState, Stats
+from ..bus import AlarmAck, AlarmMessage, Commits, DecisionRecord, RobotState, Stats
 from .channels import tag_of
 from .reader import Recording
 
@@ -216,6 +216,8 @@ def inspect_recording(path: str | Path) -> Inspection:
                 if robot is not None:
                     robot.decisions += 1
                 _decision(by_instance, msg)
+            elif isinstance(msg, Commits):
+                pass  # monitoring traffic (commits for the next member of a ring): not the team's messages
             else:
                 if isinstance(msg, AlarmMessage):
                     _alarm(alarms, msg, ev.t)
