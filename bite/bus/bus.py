@@ -174,10 +174,10 @@ class Bus:
         self.liveliness.bind(s, token=token)
         # zenoh says when this client's transport to its router closes, even if it reconnects at once
         self._entities.append(s.info.declare_transport_events_listener(partial(self.liveliness.transport_thread, loop)))
-        # liveliness through a relay: no reader thread of ours waits (and wakes) for it
+        # liveliness through a relay on zenoh's thread: no reader thread waits (and wakes) for it
         live = self.liveliness
         relay = Relay(loop, live.on_alive, max_pending=ALIVE_PENDING, on_drop=partial(live.dropped_thread, loop))
-        self._entities.append(s.liveliness().declare_subscriber(self.keys.alive_all(), relay, history=True))
+        self._entities.append(s.liveliness().declare_subscriber(self.keys.alive_all(), direct(relay), history=True))
         if states or monitor_states:
             self._states = "every" if monitor_states else "scoped"
             carrier.watch_states(self, every=monitor_states)

@@ -18,7 +18,7 @@ from typing import Any
 
 import zenoh
 
-from .bridge import Received, Relay
+from .bridge import Received, Relay, direct
 from .keyexpr import Keys
 
 __all__ = ["Claim"]
@@ -41,7 +41,7 @@ class Claim:
         self._on_conflict = on_conflict
         self._closed = False
         self._sub: Any = session.liveliness().declare_subscriber(
-            keys.claims(robot), Relay(loop, self._on_claims), history=True
+            keys.claims(robot), direct(Relay(loop, self._on_claims)), history=True
         )
         self._token: Any = session.liveliness().declare_token(keys.claim(robot, self.mark))
 
