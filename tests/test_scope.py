@@ -252,3 +252,25 @@ async def test_a_robot_on_its_own_session_does_not_ask_itself(router: tuple[str,
         assert a.sent_log.skipped == skipped + 1  # a sent nothing to a+b: it answered without reading its log
     finally:
         await asyncio.gather(a.close(), b.close())
+
+
+@pytest.mark.parametrize("shared", [False, True], ids=["own-sessions", "hub"])
+async def test_a_robots_own_singleton_subteam_costs_no_subscription_and_its_channel_still_works(
+    router: tuple[str, ...], shared: bool
+) -> None:
+    """A subteam named after the robot is the robot alone: scoping into it declares nothing (no
+    subscriber, no queryable, no question), and a channel there still hears the robot's own message."""
+    ca, _, _ = configs(router, shared)
+    a = Bus("m", "a", ca)
+    await started(a)
+    try:
+        a.scope(["team"])
+        before = a.counters.scopes
+        a.scope(["team", "a"])  # an allocation gave a a child of its own
+        assert a.scopes == {"team"} and a.counters.scopes == before
+        ch = a.open("a", "solo~1")
+        await ch.send(Done(sender="a", instance="solo~1"))
+        assert await next_message(ch) == Done(sender="a", instance="solo~1")
+        assert a.scopes == {"team"}
+    finally:
+        await a.close()

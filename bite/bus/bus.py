@@ -293,6 +293,9 @@ class Bus:
         if self._carrier is None:
             return
         want = self._stack_chunks.union(chunk(ch.subteam) for ch in self._channels.values())
+        # the subteam named after this robot is it alone (no subteam may take a robot's name): no
+        # one else sends there, its own messages come back without zenoh, and no one is there to ask
+        want = want - {self.me}
         if want == self._scopes:
             return
         self._scopes = want
@@ -452,7 +455,10 @@ class Bus:
         """A channel for ``instance``; messages that arrived early are delivered first."""
         ch = BusChannel(self, subteam, instance, self._capacity)
         self._channels[instance] = ch
-        if chunk(subteam) not in self._scopes:  # a subteam off the stack (an interaction's own): heard while open
+        here = chunk(subteam)
+        if (
+            here not in self._scopes and here != self.me
+        ):  # a subteam off the stack (an interaction's own): heard while open
             self._apply_scope()
         for msg in self._pending.take(instance):
             ch.deliver(msg)
