@@ -251,7 +251,6 @@ async def _assemble(
         health_file=cfg.health_file,
         on_commit=watch.committed,
         dropped=lambda: watch.dropped,
-        fingerprint=fingerprint,
     )
     attributes = team.attributes()
 

@@ -409,15 +409,11 @@ class TeamWatch:
         """A teammate's mark (a bus hook): the spec it runs, or how it ended."""
         if robot == self.robot or robot not in self.team:
             return
-        if kind == SPEC:
-            self._heard_spec(robot, read_spec_mark(value))
-        elif kind == END and value in FINAL:
+        if kind == END and value in FINAL:
             self.finished.setdefault(robot, value)
-
-    def _heard_spec(self, robot: str, spec: dict[str, str]) -> None:
-        if robot in self.fingerprints:
+        if kind != SPEC or robot in self.fingerprints:
             return
-        self.fingerprints[robot] = spec
+        spec = self.fingerprints[robot] = read_spec_mark(value)
         self.heard_spec.set()
         if self.fingerprint and spec != self.fingerprint and self.mismatch is None:
             self.mismatch = describe_mismatch(self.robot, self.fingerprint, robot, spec)
@@ -434,8 +430,6 @@ class TeamWatch:
             self.dropped_by = state.sender
             with contextlib.suppress(asyncio.QueueFull):
                 self._lost.put_nowait(_DROPPED)
-        if state.spec and state.sender in self.team:
-            self._heard_spec(state.sender, dict(state.spec))
         if known:
             for other in state.dropped:
                 if (

@@ -139,9 +139,7 @@ class Telemetry(Observer):
         health_file: str | None = None,
         on_commit: Callable[[str, str], None] | None = None,
         dropped: Callable[[], Iterable[str]] = tuple,
-        fingerprint: Mapping[str, str] | None = None,
     ) -> None:
-        self.fingerprint = dict(fingerprint or {})  # what spec this robot runs, in every state
         self.on_commit = on_commit
         self.dropped = dropped  # the teammates this robot gave up on, for its states
         self.robot = robot
@@ -312,7 +310,6 @@ class Telemetry(Observer):
             seq=self._seq,
             recent=dict(list(self.commits.items())[-RECENT:]),
             dropped=sorted(self.dropped()),
-            spec=self.fingerprint,
         )
         final = status in ("done", "failed", "stopped")
         where = None if beat and not state.dropped else self._where()

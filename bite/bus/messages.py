@@ -160,7 +160,6 @@ class RobotState(Message, frozen=True, kw_only=True, tag="state"):
     seq: int = 0
     recent: dict[str, str] = {}  # the robot's latest commits (instance -> result), for split detection
     dropped: list[str] = []  # teammates this robot gave up on (lost before done): a resumed one stops
-    spec: dict[str, str] = {}  # a digest per part of the spec and configuration it runs (compared at join)
 
 
 class DecisionRecord(Message, frozen=True, kw_only=True, tag="decision"):
