@@ -312,12 +312,9 @@ class Telemetry(Observer):
             dropped=sorted(self.dropped()),
         )
         final = status in ("done", "failed", "stopped")
-        where = None if beat and not state.dropped else self._where()
+        # before the mission, and a heartbeat that lists no drop: monitors only (None)
+        where = self._home if self.running and not (beat and not state.dropped) else None
         self.bus.publish_state(state, subteam=where, final=final, wide=wide)
-
-    def _where(self) -> str | None:
-        """The subteam this state goes to (before the mission, monitors only: None)."""
-        return self._home if self.running else None
 
     async def run(self) -> None:
         """Publish the state when the robot moves (at most ``state_rate`` a second), and a
